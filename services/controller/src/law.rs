@@ -1,0 +1,399 @@
+//! The control law of Theorem 1: u = u0 + u1 on the predictor state (eqs. 14, 17–20).
+//!
+//! [`Controller::step`] is the one step function: the lockstep simulation and the real-time
+//! controller process both call it. It does no I/O, never allocates and cannot fail; faults in
+//! its input are answered with zero torque and a [`StepStatus`].
+
+use crate::design::Design;
+use crate::exp_poly::ExpPoly;
+use crate::predictor::{IssuedCommand, Predictor};
+use nalgebra::{RowVector4, Vector4};
+use twip_shared_types::{StateVector, TimeNs, ns_to_seconds};
+
+/// Choices a user of the rig compares: what the law uses and how it is clocked.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LawOptions {
+    /// Add the switched control u1 of eq. (19); false gives pure optimal tracking (eq. 14).
+    pub switching: bool,
+    /// Use the predictor state Ȳ of Theorem 1; false uses the raw delayed measurement.
+    pub predictor: bool,
+    /// Symmetric torque limit applied to every command, N·m.
+    pub torque_limit_nm: f64,
+    /// Control period, ns: sizes the predictor buffer.
+    pub period_ns: TimeNs,
+    /// Oldest measurement age the predictor buffer must cover, ns.
+    pub max_measurement_age_ns: TimeNs,
+}
+
+/// A measured state and when it was sampled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Measurement {
+    /// Sampling instant of the state.
+    pub sampled_ns: TimeNs,
+    /// X = [φ, φ̇, x, ẋ].
+    pub state: StateVector,
+}
+
+/// How a step went.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepStatus {
+    /// Normal step.
+    Ok,
+    /// The step came before the motion start: zero torque, nothing integrated.
+    BeforeStart,
+    /// The measurement had a NaN or infinite entry: zero torque, nothing integrated.
+    NonFiniteMeasurement,
+    /// The measurement is older than the predictor buffer covers: the prediction is approximate.
+    MeasurementTooOld,
+}
+
+/// What one step computed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ControlOutput {
+    /// When this command was issued.
+    pub issued_ns: TimeNs,
+    /// When the design expects it to act (issued + assumed delay).
+    pub acts_at_ns: TimeNs,
+    /// Optimal tracking part, eq. (14), N·m.
+    pub u0: f64,
+    /// Switched part, eq. (19), N·m.
+    pub u1: f64,
+    /// The command sent: u0 + u1 clamped to the torque limit, N·m.
+    pub torque_nm: f64,
+    /// True when the limit clamped the command.
+    pub saturated: bool,
+    /// The sliding functional s of eq. (17).
+    pub s: f64,
+    /// The tracking error Ȳ the law used (predicted, or raw when the predictor is off).
+    pub error_used: StateVector,
+    /// Prediction horizon, ns (0 with the predictor off).
+    pub horizon_ns: TimeNs,
+    /// How the step went.
+    pub status: StepStatus,
+}
+
+/// Scalar e^(−rate·t)(c₀ + c₁t + c₂t²).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct ScalarExpPoly {
+    rate: f64,
+    coeffs: [f64; 3],
+}
+
+impl ScalarExpPoly {
+    fn eval(&self, t_s: f64) -> f64 {
+        let [c0, c1, c2] = self.coeffs;
+        (c0 + (c1 + c2 * t_s) * t_s) * (-self.rate * t_s).exp()
+    }
+}
+
+/// The running part of eq. (17): Z*(0) and the integral of the nominal closed loop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SlidingState {
+    z_star0: Vector4<f64>,
+    integral: f64,
+    last_t_s: f64,
+    last_integrand: f64,
+}
+
+/// The robust delayed optimal controller of Theorem 1 with its predictor buffer.
+#[derive(Clone, Debug)]
+pub struct Controller {
+    design: Design,
+    options: LawOptions,
+    start_ns: TimeNs,
+    delay_ns: TimeNs,
+    predictor: Predictor,
+    g: RowVector4<f64>,
+    g_closed_loop: RowVector4<f64>,
+    /// R⁻¹ B0ᵀ b_z(t).
+    feedforward: ScalarExpPoly,
+    /// G (−B0 R⁻¹ B0ᵀ b_z(t) + e^(−Aτ) σ(t + τ)): the exogenous part of eq. (17)'s integrand.
+    exogenous: ScalarExpPoly,
+    /// X̄(t).
+    target: ExpPoly,
+    sliding: Option<SlidingState>,
+}
+
+impl Controller {
+    /// A controller for `design`, whose target time 0 is `start_ns`.
+    pub fn new(design: Design, options: LawOptions, start_ns: TimeNs) -> Self {
+        let delay_ns = twip_shared_types::seconds_to_ns(design.params.delay_s);
+        let period = options.period_ns.max(1);
+        let capacity = ((delay_ns + options.max_measurement_age_ns) / period) as usize + 4;
+        let predictor = Predictor::new(design.linear.a, design.linear.b, delay_ns, capacity);
+        let g = RowVector4::from(design.params.g);
+        let r = design.params.r;
+        let rate = design.bz.rate;
+        let feedforward = ScalarExpPoly {
+            rate,
+            coeffs: design.bz.project(&(design.b0 / r)),
+        };
+        let sigma_part = design
+            .sigma
+            .shifted(design.params.delay_s)
+            .mapped(&design.exp_neg_a_tau)
+            .project(&g.transpose());
+        let exogenous = ScalarExpPoly {
+            rate,
+            coeffs: std::array::from_fn(|i| sigma_part[i] - design.g_b0 * feedforward.coeffs[i]),
+        };
+        Self {
+            g_closed_loop: g * design.closed_loop,
+            g,
+            feedforward,
+            exogenous,
+            target: design.params.target.state(),
+            design,
+            options,
+            start_ns,
+            delay_ns,
+            predictor,
+            sliding: None,
+        }
+    }
+
+    /// The design this controller runs.
+    pub fn design(&self) -> &Design {
+        &self.design
+    }
+
+    /// The options this controller runs with.
+    pub fn options(&self) -> &LawOptions {
+        &self.options
+    }
+
+    /// One control step at `now_ns` from the newest `measurement` (eq. 20).
+    ///
+    /// The command acts at `now_ns + τ` (design delay); the predictor bridges the measurement's
+    /// age plus τ. The command is recorded in the predictor buffer before it is returned.
+    pub fn step(&mut self, measurement: &Measurement, now_ns: TimeNs) -> ControlOutput {
+        let acts_at_ns = now_ns.saturating_add(self.delay_ns);
+        let mut out = ControlOutput {
+            issued_ns: now_ns,
+            acts_at_ns,
+            u0: 0.0,
+            u1: 0.0,
+            torque_nm: 0.0,
+            saturated: false,
+            s: 0.0,
+            error_used: [0.0; 4],
+            horizon_ns: 0,
+            status: StepStatus::Ok,
+        };
+        if now_ns < self.start_ns {
+            out.status = StepStatus::BeforeStart;
+            return self.issue(out);
+        }
+        if !measurement.state.iter().all(|v| v.is_finite()) {
+            out.status = StepStatus::NonFiniteMeasurement;
+            return self.issue(out);
+        }
+        let measured = Vector4::from(measurement.state);
+        let t_s = self.target_time_s(now_ns);
+        let error = if self.options.predictor {
+            let prediction = self.predictor.predict(&measured, measurement.sampled_ns, acts_at_ns);
+            out.horizon_ns = prediction.horizon_ns;
+            if !prediction.history_covered {
+                out.status = StepStatus::MeasurementTooOld;
+            }
+            prediction.state - self.target.eval(self.target_time_s(acts_at_ns))
+        } else {
+            measured - self.target.eval(self.target_time_s(measurement.sampled_ns))
+        };
+        out.error_used = error.into();
+
+        // Z(t) = e^(−Aτ) Ȳ(t + τ) (eq. 11); u0 of eq. (14).
+        let z = self.design.exp_neg_a_tau * error;
+        out.u0 = -(self.design.gain * z)[0] - self.feedforward.eval(t_s);
+
+        // s of eq. (17), its integral by the trapezoidal rule; Z*(0) is the first Z (s starts at 0).
+        let integrand = (self.g_closed_loop * z)[0] + self.exogenous.eval(t_s);
+        let sliding = match self.sliding {
+            None => SlidingState {
+                z_star0: z,
+                integral: 0.0,
+                last_t_s: t_s,
+                last_integrand: integrand,
+            },
+            Some(prev) => SlidingState {
+                integral: prev.integral + 0.5 * (t_s - prev.last_t_s) * (prev.last_integrand + integrand),
+                last_t_s: t_s,
+                last_integrand: integrand,
+                ..prev
+            },
+        };
+        self.sliding = Some(sliding);
+        out.s = (self.g * (z - sliding.z_star0))[0] - sliding.integral;
+
+        // u1 of eq. (19).
+        if self.options.switching {
+            out.u1 = -self.design.switching_gain * signum_or_zero(out.s);
+        }
+        let total = out.u0 + out.u1;
+        let limit = self.options.torque_limit_nm;
+        out.torque_nm = total.clamp(-limit, limit);
+        out.saturated = out.torque_nm != total;
+        self.issue(out)
+    }
+
+    fn issue(&mut self, out: ControlOutput) -> ControlOutput {
+        self.predictor.record(IssuedCommand {
+            issued_ns: out.issued_ns,
+            torque_nm: out.torque_nm,
+        });
+        out
+    }
+
+    /// Seconds since the motion start (negative before it).
+    fn target_time_s(&self, t_ns: TimeNs) -> f64 {
+        if t_ns >= self.start_ns {
+            ns_to_seconds(t_ns - self.start_ns)
+        } else {
+            -ns_to_seconds(self.start_ns - t_ns)
+        }
+    }
+}
+
+/// sgn with sgn(0) = 0, as in eq. (19).
+fn signum_or_zero(s: f64) -> f64 {
+    if s > 0.0 {
+        1.0
+    } else if s < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::design::DesignParams;
+
+    fn options() -> LawOptions {
+        LawOptions {
+            switching: true,
+            predictor: true,
+            torque_limit_nm: 1000.0,
+            period_ns: 1_000_000,
+            max_measurement_age_ns: 5_000_000,
+        }
+    }
+
+    fn controller(options: LawOptions) -> Controller {
+        match Design::new(DesignParams::paper()) {
+            Ok(d) => Controller::new(d, options, 0),
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn first_step_from_rest_is_the_feedforward_and_starts_on_the_manifold() {
+        let mut c = controller(options());
+        let out = c.step(
+            &Measurement {
+                sampled_ns: 0,
+                state: [0.0; 4],
+            },
+            0,
+        );
+        assert_eq!(out.s, 0.0);
+        assert_eq!(out.u1, 0.0);
+        // From rest with no commands, Ȳ(τ) = −X̄(τ): u0 = K e^(−Aτ) X̄(τ) − R⁻¹ B0ᵀ b_z(0).
+        let d = c.design().clone();
+        let xbar = d.params.target.state().eval(0.01);
+        let expected = (d.gain * d.exp_neg_a_tau * xbar)[0] - d.b0.dot(&d.bz.eval(0.0));
+        assert!((out.u0 - expected).abs() < 1e-9 * expected.abs().max(1.0));
+        assert_eq!(out.horizon_ns, 10_000_000);
+    }
+
+    #[test]
+    fn non_finite_measurement_gives_zero_torque() {
+        let mut c = controller(options());
+        let out = c.step(
+            &Measurement {
+                sampled_ns: 0,
+                state: [f64::NAN, 0.0, 0.0, 0.0],
+            },
+            0,
+        );
+        assert_eq!(out.torque_nm, 0.0);
+        assert_eq!(out.status, StepStatus::NonFiniteMeasurement);
+    }
+
+    #[test]
+    fn torque_is_clamped_to_the_limit() {
+        let mut c = controller(LawOptions {
+            torque_limit_nm: 0.5,
+            ..options()
+        });
+        let out = c.step(
+            &Measurement {
+                sampled_ns: 0,
+                state: [0.2, 0.0, 0.0, 0.0],
+            },
+            0,
+        );
+        assert_eq!(out.torque_nm.abs(), 0.5);
+        assert!(out.saturated);
+    }
+
+    #[test]
+    fn switching_off_gives_pure_optimal_tracking() {
+        let mut on = controller(options());
+        let mut off = controller(LawOptions {
+            switching: false,
+            ..options()
+        });
+        let m = Measurement {
+            sampled_ns: 0,
+            state: [0.0; 4],
+        };
+        let _ = (on.step(&m, 0), off.step(&m, 0));
+        let m = Measurement {
+            sampled_ns: 1_000_000,
+            state: [0.01, 0.0, 0.0, 0.0],
+        };
+        let (a, b) = (on.step(&m, 1_000_000), off.step(&m, 1_000_000));
+        assert_eq!(b.u1, 0.0);
+        assert_ne!(a.u1, 0.0);
+        assert_eq!(a.u0, b.u0);
+        assert_eq!(a.s, b.s);
+    }
+
+    #[test]
+    fn predictor_off_uses_the_raw_measurement() {
+        let mut c = controller(LawOptions {
+            predictor: false,
+            ..options()
+        });
+        let out = c.step(
+            &Measurement {
+                sampled_ns: 0,
+                state: [0.1, 0.0, 0.0, 0.0],
+            },
+            0,
+        );
+        // Y = X − X̄(0) with X̄(0) = [0, 0, 0, a] (dx̄/dt = a at t = 0).
+        assert_eq!(out.error_used, [0.1, 0.0, 0.0, -20.0]);
+        assert_eq!(out.horizon_ns, 0);
+    }
+
+    #[test]
+    fn steps_before_start_issue_zero() {
+        let d = match Design::new(DesignParams::paper()) {
+            Ok(d) => d,
+            Err(e) => panic!("{e}"),
+        };
+        let mut c = Controller::new(d, options(), 5_000_000);
+        let out = c.step(
+            &Measurement {
+                sampled_ns: 0,
+                state: [0.0; 4],
+            },
+            1_000_000,
+        );
+        assert_eq!(out.status, StepStatus::BeforeStart);
+        assert_eq!(out.torque_nm, 0.0);
+    }
+}

@@ -1,0 +1,48 @@
+//! The monitor side of twip-rig: recording runs and presenting them.
+//!
+//! The rig's cores — the controller and the plant model — only produce
+//! numbers; this crate turns them into files a person can look at:
+//!
+//! - [`csv`]: a buffered CSV time-series writer ([`CsvWriter`]) whose values
+//!   read back bit-exact, and [`read_csv`] to load a recording again.
+//! - [`plot`]: PNG line plots ([`render_png`]) of a grid of [`Panel`]s, with
+//!   a per-pixel min/max envelope so long, chattering sliding-mode signals
+//!   stay visible and render quickly.
+//!
+//! The cores never depend on this crate. It is where the heavy
+//! dependencies (plotters and its font and image stack) live, so that the
+//! control code builds and tests without them.
+//!
+//! ```
+//! use twip_monitor::{read_csv, render_png, CsvWriter, Panel, Series};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let dir = tempfile::tempdir()?;
+//! let csv = dir.path().join("run.csv");
+//! let mut rec = CsvWriter::create(&csv, &["t", "theta"])?;
+//! for i in 0..100 {
+//!     let t = f64::from(i) * 0.01;
+//!     rec.write_row(&[t, 0.1 * (-t).exp()])?;
+//! }
+//! rec.finish()?;
+//!
+//! let (columns, rows) = read_csv(&csv)?;
+//! assert_eq!(columns, ["t", "theta"]);
+//! assert_eq!(rows[1], [0.01, 0.1 * (-0.01f64).exp()]);
+//!
+//! let theta = Series::new("theta", rows.iter().map(|r| (r[0], r[1])));
+//! let panel = Panel::new("Tilt", "t [s]", "theta [rad]")
+//!     .with_series(theta)
+//!     .with_reference("±0.13 rad bound", 0.13)
+//!     .with_reference("±0.13 rad bound", -0.13);
+//! let png = dir.path().join("tilt.png");
+//! render_png(&png, &[panel], 1, (640, 360))?;
+//! assert!(png.exists());
+//! # Ok(()) }
+//! ```
+
+pub mod csv;
+pub mod plot;
+
+pub use csv::{CsvWriter, RecordError, read_csv};
+pub use plot::{MAX_FIGURE_SIDE_PX, MIN_PANEL_SIZE_PX, Panel, PlotError, Series, render_png};

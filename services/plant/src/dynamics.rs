@@ -1,0 +1,120 @@
+//! The TWIP's equations of motion: the nonlinear eq. (2), or its linearization eq. (4).
+
+use twip_shared_types::{ModelParams, StateVector};
+
+/// Which equations the plant integrates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlantMode {
+    /// Eq. (2): the full mass matrix with cos φ, gravity with sin φ, the centripetal φ̇² sin φ.
+    Nonlinear,
+    /// Eq. (4): eq. (2) linearized about φ = 0 (sin φ → φ, cos φ → 1, φ̇² sin φ → 0).
+    Linear,
+}
+
+/// The TWIP model: parameters, the equations to use and derived constants.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dynamics {
+    mode: PlantMode,
+    /// M l² + I_B.
+    m11: f64,
+    /// M l (times cos φ in the mass matrix).
+    m12: f64,
+    /// M_w + M + I_w / r².
+    m22: f64,
+    /// M g l.
+    gravity_torque_nm: f64,
+    /// 1 / r.
+    inv_radius: f64,
+}
+
+impl Dynamics {
+    /// The model of `params` integrated in `mode`.
+    pub fn new(params: &ModelParams, mode: PlantMode) -> Self {
+        let (m11, m12, m22) = params.mass_matrix_upright();
+        Self {
+            mode,
+            m11,
+            m12,
+            m22,
+            gravity_torque_nm: params.body_mass_kg * params.gravity_m_s2 * params.com_height_m,
+            inv_radius: 1.0 / params.wheel_radius_m,
+        }
+    }
+
+    /// The mode this model integrates.
+    pub fn mode(&self) -> PlantMode {
+        self.mode
+    }
+
+    /// Ẋ for state X = [φ, φ̇, x, ẋ] under the motor torque T and an external pitch torque on
+    /// the body (a push, positive towards +φ), both N·m.
+    ///
+    /// Eq. (2) as M(φ) [φ̈, ẍ]ᵀ = [M g l sin φ − T + T_ext, T / r + M l φ̇² sin φ]ᵀ with
+    /// M(φ) = [[M l² + I_B, M l cos φ], [M l cos φ, M_w + M + I_w / r²]], solved exactly.
+    pub fn derivative(&self, x: &StateVector, torque_nm: f64, body_torque_nm: f64) -> StateVector {
+        let [phi, phi_dot, _, x_dot] = *x;
+        let (sin_phi, cos_phi) = match self.mode {
+            PlantMode::Nonlinear => phi.sin_cos(),
+            PlantMode::Linear => (phi, 1.0),
+        };
+        let centripetal = match self.mode {
+            PlantMode::Nonlinear => self.m12 * phi_dot * phi_dot * sin_phi,
+            PlantMode::Linear => 0.0,
+        };
+        let coupling = self.m12 * cos_phi;
+        let rhs_phi = self.gravity_torque_nm * sin_phi - torque_nm + body_torque_nm;
+        let rhs_x = torque_nm * self.inv_radius + centripetal;
+        let det = self.m11 * self.m22 - coupling * coupling;
+        let phi_ddot = (self.m22 * rhs_phi - coupling * rhs_x) / det;
+        let x_ddot = (self.m11 * rhs_x - coupling * rhs_phi) / det;
+        [phi_dot, phi_ddot, x_dot, x_ddot]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn linear_mode_reproduces_the_printed_a_and_b() {
+        // Sect. 4: A21 = 140/27, A41 = −80/27, B = [0, −23/108, 0, 11/27]ᵀ, from eq. (3) by hand.
+        let d = Dynamics::new(&ModelParams::paper(), PlantMode::Linear);
+        let free = d.derivative(&[1.0, 0.0, 0.0, 0.0], 0.0, 0.0);
+        assert!((free[1] - 140.0 / 27.0).abs() < 1e-13);
+        assert!((free[3] + 80.0 / 27.0).abs() < 1e-13);
+        let forced = d.derivative(&[0.0; 4], 1.0, 0.0);
+        assert!((forced[1] + 23.0 / 108.0).abs() < 1e-15);
+        assert!((forced[3] - 11.0 / 27.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn nonlinear_mode_satisfies_eq_2() {
+        // Put the accelerations back into both rows of eq. (2) at a large angle.
+        let p = ModelParams::paper();
+        let d = Dynamics::new(&p, PlantMode::Nonlinear);
+        let (phi, phi_dot, torque) = (0.7_f64, -1.3_f64, 4.5_f64);
+        let dx = d.derivative(&[phi, phi_dot, 2.0, 0.3], torque, 0.0);
+        let (m, l, r, g) = (p.body_mass_kg, p.com_height_m, p.wheel_radius_m, p.gravity_m_s2);
+        let (ib, iw, mw) = (p.body_inertia_kg_m2, p.wheel_inertia_kg_m2, p.wheel_mass_kg);
+        let row1 = (m * l * l + ib) * dx[1] + m * l * phi.cos() * dx[3] - m * g * l * phi.sin();
+        let row2 = m * l * dx[1] * phi.cos() + (mw + m + iw / (r * r)) * dx[3] - m * l * phi_dot * phi_dot * phi.sin();
+        assert!((row1 + torque).abs() < 1e-12, "{row1}");
+        assert!((row2 - torque / r).abs() < 1e-12, "{row2}");
+        assert_eq!(dx[0], phi_dot);
+        assert_eq!(dx[2], 0.3);
+    }
+
+    #[test]
+    fn the_modes_agree_near_upright() {
+        let p = ModelParams::paper();
+        let (nl, li) = (
+            Dynamics::new(&p, PlantMode::Nonlinear),
+            Dynamics::new(&p, PlantMode::Linear),
+        );
+        let x = [1e-4, 1e-4, 0.0, 0.0];
+        let (a, b) = (nl.derivative(&x, 0.3, 0.0), li.derivative(&x, 0.3, 0.0));
+        for i in 0..4 {
+            assert!((a[i] - b[i]).abs() < 1e-7);
+        }
+    }
+}

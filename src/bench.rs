@@ -1,0 +1,198 @@
+//! `twip-rig bench`: what the cores cost, beside their budgets, measured in one run.
+//!
+//! Three figures: one controller step (the predictor over τ, the law of eq. 20), one plant RK4
+//! step of eq. (2), and the whole configured scenario in lockstep. Each is reported with the
+//! clock-read overhead measured in the same run and as a share of its budget: the control
+//! period, the plant step, real time, and the 50 ms target for the 25 s scenario.
+
+use crate::config::Scenario;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::hint::black_box;
+use std::time::Instant;
+use twip_controller::{Controller, Design, Measurement};
+use twip_plant::Plant;
+use twip_shared_types::ns_to_seconds;
+
+/// Distribution of one timed operation, ns.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Timing {
+    /// What was timed.
+    pub name: String,
+    /// Operations timed.
+    pub count: u64,
+    /// Mean over all operations (batch total / count), ns.
+    pub mean_ns: f64,
+    /// Median of per-batch means, ns.
+    pub p50_ns: f64,
+    /// 99th percentile of per-batch means, ns.
+    pub p99_ns: f64,
+    /// Slowest batch mean, ns.
+    pub max_ns: f64,
+    /// The budget this operation has, ns.
+    pub budget_ns: f64,
+    /// mean / budget.
+    pub share_of_budget: f64,
+}
+
+/// Everything `bench` measured.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BenchResults {
+    /// Cost of one `Instant::now()` pair, ns: the floor under every per-batch figure.
+    pub clock_overhead_ns: f64,
+    /// One controller step.
+    pub controller_step: Timing,
+    /// One plant RK4 step.
+    pub plant_step: Timing,
+    /// The whole scenario in lockstep (one "operation" = one run).
+    pub scenario: Timing,
+    /// Simulated seconds per wall-clock second in lockstep.
+    pub real_time_factor: f64,
+    /// The scenario's simulated length, s.
+    pub scenario_duration_s: f64,
+}
+
+/// Times the cores on `scenario`; `quick` runs a few repetitions only.
+pub fn run(scenario: &Scenario, quick: bool) -> anyhow::Result<BenchResults> {
+    let (batches, batch) = if quick { (20, 200) } else { (400, 1000) };
+    let scenario_runs = if quick { 2 } else { 15 };
+    let clock_overhead_ns = clock_overhead();
+
+    // Realistic inputs: the states of one lockstep run of the scenario.
+    let reference = crate::sim::run(scenario)?;
+    let states: Vec<[f64; 4]> = reference.rows.iter().map(|r| r.state).collect();
+    let design = Design::new(scenario.design)?;
+    let period = scenario.period_ns;
+    let mut controller = Controller::new(design, scenario.law, 0);
+    let mut k = 0u64;
+    let controller_means = time_batches(batches, batch, || {
+        let now = k * period;
+        let state = states[(k as usize) % states.len()];
+        black_box(controller.step(&Measurement { sampled_ns: now, state }, now));
+        k += 1;
+    });
+
+    let mut plant = Plant::new(scenario.plant, 0);
+    let mut issued = 0u64;
+    let plant_means = time_batches(batches, batch, || {
+        if plant.time_ns() >= issued * period {
+            plant.command(issued * period, 0.5);
+            issued += 1;
+        }
+        black_box(plant.advance());
+        if plant.fall().is_some() {
+            plant = Plant::new(scenario.plant, 0);
+            issued = 0;
+        }
+    });
+
+    let scenario_means = time_batches(scenario_runs, 1, || {
+        let _ = black_box(crate::sim::run(scenario));
+    });
+    let scenario_duration_s = ns_to_seconds(scenario.duration_ns);
+    let scenario_timing = summarize(
+        "lockstep scenario",
+        &scenario_means,
+        1,
+        50e6 * scenario_duration_s / 25.0,
+    );
+    Ok(BenchResults {
+        clock_overhead_ns,
+        controller_step: summarize("controller step", &controller_means, batch, period as f64),
+        plant_step: summarize("plant RK4 step", &plant_means, batch, scenario.plant.step_ns as f64),
+        real_time_factor: scenario_duration_s / (scenario_timing.p50_ns * 1e-9),
+        scenario: scenario_timing,
+        scenario_duration_s,
+    })
+}
+
+/// Mean ns per operation of each of `batches` batches of `batch` calls.
+fn time_batches(batches: usize, batch: usize, mut op: impl FnMut()) -> Vec<f64> {
+    for _ in 0..batch.min(100) {
+        op(); // warm-up, discarded
+    }
+    (0..batches)
+        .map(|_| {
+            let start = Instant::now();
+            for _ in 0..batch {
+                op();
+            }
+            start.elapsed().as_nanos() as f64 / batch as f64
+        })
+        .collect()
+}
+
+fn clock_overhead() -> f64 {
+    let n = 10_000;
+    let start = Instant::now();
+    for _ in 0..n {
+        black_box(Instant::now());
+    }
+    start.elapsed().as_nanos() as f64 / n as f64
+}
+
+fn summarize(name: &str, means: &[f64], batch: usize, budget_ns: f64) -> Timing {
+    let mut sorted = means.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let pick = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
+    let mean = means.iter().sum::<f64>() / means.len() as f64;
+    Timing {
+        name: name.into(),
+        count: (means.len() * batch) as u64,
+        mean_ns: mean,
+        p50_ns: pick(0.5),
+        p99_ns: pick(0.99),
+        max_ns: pick(1.0),
+        budget_ns,
+        share_of_budget: mean / budget_ns,
+    }
+}
+
+/// A human table of the results.
+pub fn table(r: &BenchResults) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "clock read overhead: {:.1} ns (per-step figures below are batch means, so it is amortized)",
+        r.clock_overhead_ns
+    );
+    let _ = writeln!(
+        out,
+        "{:<20} {:>10} {:>12} {:>12} {:>12} {:>12} {:>14} {:>10}",
+        "operation", "count", "mean", "p50", "p99", "max", "budget", "share"
+    );
+    for t in [&r.controller_step, &r.plant_step, &r.scenario] {
+        let _ = writeln!(
+            out,
+            "{:<20} {:>10} {:>12} {:>12} {:>12} {:>12} {:>14} {:>9.4}%",
+            t.name,
+            t.count,
+            human_ns(t.mean_ns),
+            human_ns(t.p50_ns),
+            human_ns(t.p99_ns),
+            human_ns(t.max_ns),
+            human_ns(t.budget_ns),
+            100.0 * t.share_of_budget
+        );
+    }
+    let _ = writeln!(
+        out,
+        "budgets: controller = one control period, plant = one RK4 step of simulated time, scenario = 50 ms per 25 s simulated"
+    );
+    let _ = writeln!(
+        out,
+        "lockstep runs {:.0}× faster than real time ({} s simulated)",
+        r.real_time_factor, r.scenario_duration_s
+    );
+    out
+}
+
+fn human_ns(ns: f64) -> String {
+    if ns >= 1e6 {
+        format!("{:.2} ms", ns / 1e6)
+    } else if ns >= 1e3 {
+        format!("{:.2} µs", ns / 1e3)
+    } else {
+        format!("{ns:.1} ns")
+    }
+}

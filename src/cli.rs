@@ -1,0 +1,105 @@
+//! Command-line types (clap). `main.rs` only dispatches on them.
+
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+/// twip-rig: a hardware-in-the-loop rig for a two-wheeled inverted pendulum (TWIP) under the
+/// robust delayed controller of Zhou & Wang (optimal tracking + integral sliding mode on a
+/// predictor state).
+///
+/// Every subcommand reads one launch file (default `launch.toml`); `--set dotted.key=value`
+/// overrides any key of it for one run, e.g. `--set plant.input_delay_s=0.015`.
+#[derive(Debug, Parser)]
+#[command(name = "twip-rig", version, about, long_about, propagate_version = true)]
+pub struct Cli {
+    /// What to do; without one, `sim` runs on the default launch file.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Print the controller design: A, B, B0, P_z, the gain K, b_z(t), the switching gain.
+    ///
+    /// The design of Sect. 3 of the paper for the configured model, delay and weights: B0 =
+    /// e^(−Aτ)B, P_z from the Riccati equation (15) with t_f = ∞, b_z(t) from eq. (16) in closed
+    /// form, the switching gain (G B0)⁻¹(μ + D‖G e^(−Aτ)‖) of eq. (19).
+    Design(DesignArgs),
+    /// Run the configured scenario in lockstep (controller and plant on one simulated clock).
+    ///
+    /// Writes `sim.csv` (t, φ, φ̇, x, ẋ, x̄, u0, u1, u, s, J per control step), `sim.png` and
+    /// `summary.json` to the output folder and prints the summary.
+    Sim(SimArgs),
+    /// Reproduce the paper's Sect. 4: Figs. 2–7 as PNG and a table of every printed number.
+    ///
+    /// Runs the nominal and uncertain scenarios (Ω = 200 Hz and 0.02 Hz) and τ = 0.015 s, and
+    /// writes `paper.md` with each printed value or claim beside the rig's, pass or fail.
+    /// Exits non-zero when a row fails.
+    Paper(PaperArgs),
+    /// Time the cores: one controller step, one plant RK4 step, the whole scenario in lockstep.
+    ///
+    /// Prints figures beside their budgets (the control period, real time, 50 ms per 25 s).
+    Bench(BenchArgs),
+}
+
+/// The launch file and overrides, shared by every subcommand.
+#[derive(Debug, Clone, Args)]
+pub struct ConfigArgs {
+    /// The launch file.
+    #[arg(long, short = 'c', value_name = "FILE", default_value = "launch.toml")]
+    pub config: PathBuf,
+    /// Override one key of the launch file: `dotted.key=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+}
+
+/// `design`.
+#[derive(Debug, Args)]
+pub struct DesignArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `sim`.
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Output folder (default: `rig.out_dir` of the launch file).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// `paper`.
+#[derive(Debug, Args)]
+pub struct PaperArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// Output folder (default: `paper` beside `rig.out_dir`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// `bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// A few repetitions only (seconds, for tests).
+    #[arg(long)]
+    pub quick: bool,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}

@@ -1,0 +1,246 @@
+//! The `twip-rig` binary end to end: its JSON, its files, its errors and exit codes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_twip-rig"))
+}
+
+fn launch_toml() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml")
+}
+
+fn run(args: &[&str]) -> Output {
+    match bin().args(args).output() {
+        Ok(o) => o,
+        Err(e) => panic!("cannot run twip-rig: {e}"),
+    }
+}
+
+fn stdout_json(output: &Output) -> serde_json::Value {
+    let text = String::from_utf8_lossy(&output.stdout);
+    match serde_json::from_str(&text) {
+        Ok(v) => v,
+        Err(e) => panic!(
+            "not JSON ({e}): {text}\nstderr: {}",
+            String::from_utf8_lossy(&output.stderr)
+        ),
+    }
+}
+
+fn temp_dir() -> tempfile::TempDir {
+    match tempfile::tempdir() {
+        Ok(d) => d,
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[test]
+fn design_json_has_the_documented_keys_and_the_printed_numbers() {
+    let cfg = launch_toml();
+    let out = run(&["design", "--json", "--config", cfg.to_str().unwrap_or_default()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = stdout_json(&out);
+    for key in [
+        "a",
+        "b",
+        "b0",
+        "pz",
+        "k",
+        "bz_coeffs",
+        "switching_gain",
+        "riccati_residual",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    // Spot checks against the paper: P_z[0][0] = 4810.8, B0[1] = −0.2130, A[1][0] = 140/27.
+    assert!((v["pz"][0][0].as_f64().unwrap_or(0.0) - 4810.8).abs() < 0.5);
+    assert!((v["b0"][1].as_f64().unwrap_or(0.0) + 0.2130).abs() < 5e-5);
+    assert!((v["a"][1][0].as_f64().unwrap_or(0.0) - 140.0 / 27.0).abs() < 1e-12);
+    assert_eq!(v["bz_coeffs"].as_array().map(Vec::len), Some(4));
+    assert!(v["riccati_residual"].as_f64().unwrap_or(1.0) < 1e-10);
+}
+
+#[test]
+fn sim_writes_csv_plot_and_summary_and_prints_json() {
+    let dir = temp_dir();
+    let cfg = launch_toml();
+    let out = run(&[
+        "sim",
+        "--json",
+        "--config",
+        cfg.to_str().unwrap_or_default(),
+        "--out",
+        dir.path().to_str().unwrap_or_default(),
+        "--set",
+        "rig.duration_s=2",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = stdout_json(&out);
+    for key in [
+        "phi_max_rad",
+        "x_peak_m",
+        "t_x_peak_s",
+        "x_final_m",
+        "cost_j",
+        "fell",
+        "duration_s",
+        "steps",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}");
+    }
+    assert_eq!(v["steps"].as_u64(), Some(2000));
+    assert_eq!(v["fell"].as_bool(), Some(false));
+    let csv = match std::fs::read_to_string(dir.path().join("sim.csv")) {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
+    };
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("t_s,phi_rad,phi_dot_rad_s,x_m,x_dot_m_s,x_target_m,u0_nm,u1_nm,u_nm,s,cost_j")
+    );
+    assert_eq!(lines.count(), 2001, "one row per control step and one at the end");
+    let png = std::fs::read(dir.path().join("sim.png")).unwrap_or_default();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap_or_default())
+            .unwrap_or_default();
+    assert_eq!(summary, v, "summary.json is what --json printed");
+}
+
+#[test]
+fn paper_reproduces_every_row() {
+    let dir = temp_dir();
+    let cfg = launch_toml();
+    let out = run(&[
+        "paper",
+        "--config",
+        cfg.to_str().unwrap_or_default(),
+        "--out",
+        dir.path().to_str().unwrap_or_default(),
+    ]);
+    let table = std::fs::read_to_string(dir.path().join("paper.md")).unwrap_or_default();
+    assert!(
+        out.status.success(),
+        "{table}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!table.contains("FAIL"), "{table}");
+    assert!(table.contains(" 0 failed"), "{table}");
+    for fig in [
+        "fig2_tilt_angle",
+        "fig3_displacement",
+        "fig4_tilt_rate",
+        "fig5_velocity",
+        "fig6_delay_0015",
+        "fig7_cost",
+    ] {
+        assert!(dir.path().join(format!("{fig}.png")).is_file(), "missing {fig}");
+    }
+}
+
+#[test]
+fn a_fall_exits_with_code_2() {
+    let dir = temp_dir();
+    let cfg = launch_toml();
+    let out = run(&[
+        "sim",
+        "--config",
+        cfg.to_str().unwrap_or_default(),
+        "--out",
+        dir.path().to_str().unwrap_or_default(),
+        "--set",
+        "plant.disturbance.push_nm=500",
+        "--set",
+        "plant.disturbance.push_at_s=0.5",
+        "--set",
+        "plant.disturbance.push_for_s=0.2",
+        "--set",
+        "controller.switching=false",
+        "--set",
+        "rig.duration_s=3",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("yes, at"));
+    assert!(dir.path().join("sim.csv").is_file(), "what was recorded is kept");
+}
+
+#[test]
+fn bad_input_fails_with_a_message_that_names_it() {
+    let dir = temp_dir();
+    let bad = dir.path().join("bad.toml");
+    let cfg = launch_toml();
+    let cfg = cfg.to_str().unwrap_or_default();
+    let write = |text: &str| {
+        if let Err(e) = std::fs::write(&bad, text) {
+            panic!("{e}");
+        }
+    };
+    let bad_path = bad.to_str().unwrap_or_default().to_string();
+    let cases: Vec<(Option<&str>, Vec<&str>, Vec<&str>)> = vec![
+        (
+            Some("[plant]\nstep_z = 1\n"),
+            vec!["sim", "--config", &bad_path],
+            vec!["bad.toml", "plant", "step_z"],
+        ),
+        (
+            Some("[controller]\nmu = -1\n"),
+            vec!["design", "--config", &bad_path],
+            vec!["controller.mu", "> 0"],
+        ),
+        (
+            None,
+            vec!["design", "--config", cfg, "--set", "plant.input_delay_s=5"],
+            vec!["plant.input_delay_s", "[0, 1]"],
+        ),
+        (
+            None,
+            vec!["design", "--config", cfg, "--set", "nonsense"],
+            vec!["--set nonsense", "dotted.key=value"],
+        ),
+        (
+            None,
+            vec!["design", "--config", "/nonexistent/launch.toml"],
+            vec!["/nonexistent/launch.toml", "cannot read"],
+        ),
+    ];
+    for (file, args, words) in cases {
+        if let Some(text) = file {
+            write(text);
+        }
+        let out = run(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {stderr}");
+        for w in words {
+            assert!(stderr.contains(w), "{args:?}: {stderr:?} lacks {w:?}");
+        }
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+}
+
+#[test]
+fn bench_quick_prints_parsable_figures() {
+    let cfg = launch_toml();
+    let out = run(&[
+        "bench",
+        "--quick",
+        "--json",
+        "--config",
+        cfg.to_str().unwrap_or_default(),
+        "--set",
+        "rig.duration_s=1",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v = stdout_json(&out);
+    for key in ["controller_step", "plant_step", "scenario"] {
+        let t = &v[key];
+        let (p50, p99, max) = (t["p50_ns"].as_f64(), t["p99_ns"].as_f64(), t["max_ns"].as_f64());
+        assert!(
+            matches!((p50, p99, max), (Some(a), Some(b), Some(c)) if 0.0 < a && a <= b && b <= c),
+            "{key}: {t}"
+        );
+    }
+    assert!(v["real_time_factor"].as_f64().unwrap_or(0.0) > 0.0);
+}

@@ -1,0 +1,74 @@
+//! The step functions never allocate: counted by a global allocator around the hot loops.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement};
+use twip_plant::{Plant, PlantConfig};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator unchanged and only counts calls.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn controller_and_plant_steps_do_not_allocate() {
+    let design = Design::new(DesignParams::paper()).unwrap();
+    let options = LawOptions {
+        switching: true,
+        predictor: true,
+        torque_limit_nm: 100.0,
+        period_ns: 1_000_000,
+        max_measurement_age_ns: 1_000_000,
+    };
+    let mut controller = Controller::new(design, options, 0);
+    let mut plant = Plant::new(PlantConfig::paper(), 0);
+    // Warm up: the predictor's exponential cache fills on the first steps.
+    let step = |k: u64, plant: &mut Plant, controller: &mut Controller| {
+        let now = k * 1_000_000;
+        let out = controller.step(
+            &Measurement {
+                sampled_ns: now,
+                state: plant.state(),
+            },
+            now,
+        );
+        plant.command(now, out.torque_nm);
+        for _ in 0..10 {
+            plant.advance();
+        }
+    };
+    for k in 0..50 {
+        step(k, &mut plant, &mut controller);
+    }
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for k in 50..3_050 {
+        step(k, &mut plant, &mut controller);
+    }
+    let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    assert!(plant.fall().is_none());
+    assert_eq!(allocated, 0, "{allocated} allocations in 3000 control periods");
+    // The counter does see allocations.
+    let boxed = std::hint::black_box(Box::new(1.0_f64));
+    assert!(ALLOCATIONS.load(Ordering::Relaxed) > before, "{boxed}");
+}
