@@ -12,7 +12,7 @@ use std::path::PathBuf;
 #[derive(Debug, Parser)]
 #[command(name = "twip-rig", version, about, long_about, propagate_version = true)]
 pub struct Cli {
-    /// What to do; without one, `sim` runs on the default launch file.
+    /// What to do; without one, `launch` runs the rig on `launch.toml`.
     #[command(subcommand)]
     pub command: Option<Command>,
 }
@@ -20,6 +20,20 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the real-time rig: plant, controller and monitor as three processes over iceoryx2.
+    ///
+    /// Starts `twip-rig plant`, `twip-rig controller` and `twip-rig monitor` with the same launch
+    /// file and overrides, waits until all are connected before the motion starts, supervises
+    /// them and stops all on Ctrl-C or at the end. The monitor leaves summary.json, plots, CSV,
+    /// MCAP and report.md in `rig.out_dir`. Exit codes: 0 done, 2 the pendulum fell, 3 a service
+    /// died or lost its peer, 4 the controller's deadline-miss budget was exceeded, 130 interrupted.
+    Launch(LaunchArgs),
+    /// The plant process alone (the launcher starts it; run it by hand in its own terminal).
+    Plant(ServiceArgs),
+    /// The controller process alone (the launcher starts it; run it by hand in its own terminal).
+    Controller(ServiceArgs),
+    /// The monitor process alone (the launcher starts it; run it by hand in its own terminal).
+    Monitor(ServiceArgs),
     /// Print the controller design: A, B, B0, P_z, the gain K, b_z(t), the switching gain.
     ///
     /// The design of Sect. 3 of the paper for the configured model, delay and weights: B0 =
@@ -52,6 +66,25 @@ pub struct ConfigArgs {
     /// Override one key of the launch file: `dotted.key=value` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
+}
+
+/// `launch`.
+#[derive(Debug, Args)]
+pub struct LaunchArgs {
+    /// The launch file (also accepted as `--config FILE`).
+    #[arg(value_name = "FILE")]
+    pub file: Option<PathBuf>,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+}
+
+/// `plant`, `controller`, `monitor`.
+#[derive(Debug, Args)]
+pub struct ServiceArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
 }
 
 /// `design`.

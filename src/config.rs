@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use twip_controller::{BackAndForthTarget, DesignParams, LawOptions};
 use twip_plant::{Disturbance, PlantConfig, PlantMode, Push};
+use twip_runtime::rt_setup::RtRequest;
 use twip_shared_types::{ModelParams, TimeNs, seconds_to_ns};
 
 /// Why a configuration could not be used.
@@ -89,6 +90,12 @@ pub struct RigSection {
     pub duration_s: f64,
     /// Folder the run writes its CSV, plots and summary to.
     pub out_dir: PathBuf,
+    /// Real-time rig: the plant starts the motion only once the monitor is connected too.
+    pub wait_for_monitor: bool,
+    /// Real-time rig: how long the processes wait for each other before giving up, s.
+    pub connect_timeout_s: f64,
+    /// Real-time rig: a larger fraction of controller cycles missing their deadline fails the run.
+    pub max_deadline_miss_fraction: f64,
 }
 
 impl Default for RigSection {
@@ -97,6 +104,46 @@ impl Default for RigSection {
             name: "twip".into(),
             duration_s: 25.0,
             out_dir: PathBuf::from("runs/latest"),
+            wait_for_monitor: true,
+            connect_timeout_s: 10.0,
+            max_deadline_miss_fraction: 0.01,
+        }
+    }
+}
+
+/// `[controller.rt]`, `[plant.rt]`: scheduling of a real-time process.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtSection {
+    /// SCHED_FIFO priority 1–99; 0 keeps the default scheduler.
+    pub fifo_priority: u8,
+    /// CPU to pin the process to; −1 lets the kernel choose.
+    pub cpu: i64,
+    /// Lock the process's current memory (mlockall MCL_CURRENT).
+    pub lock_memory: bool,
+    /// Hold /dev/cpu_dma_latency at this many µs while the process runs (as cyclictest does);
+    /// −1 leaves CPU power management alone.
+    pub cpu_dma_latency_us: i64,
+}
+
+impl Default for RtSection {
+    fn default() -> Self {
+        Self {
+            fifo_priority: 0,
+            cpu: -1,
+            lock_memory: false,
+            cpu_dma_latency_us: -1,
+        }
+    }
+}
+
+impl RtSection {
+    fn settings(&self) -> RtRequest {
+        RtRequest {
+            fifo_priority: (self.fifo_priority > 0).then_some(self.fifo_priority),
+            cpu: usize::try_from(self.cpu).ok(),
+            lock_memory: self.lock_memory,
+            cpu_dma_latency_us: u32::try_from(self.cpu_dma_latency_us).ok(),
         }
     }
 }
@@ -155,6 +202,14 @@ pub struct ControllerSection {
     pub mu: f64,
     /// D of eq. (19).
     pub d: f64,
+    /// Real-time rig: no state sample for this long means the plant is lost, s.
+    pub plant_timeout_s: f64,
+    /// Real-time rig: wake-up lateness plus compute time beyond this is a deadline miss, s.
+    pub lateness_budget_s: f64,
+    /// Real-time rig: how long a cycle waits for the state sampled at its deadline, s.
+    pub sample_wait_s: f64,
+    /// `[controller.rt]`.
+    pub rt: RtSection,
 }
 
 impl Default for ControllerSection {
@@ -170,6 +225,15 @@ impl Default for ControllerSection {
             g: p.g,
             mu: p.mu,
             d: p.d,
+            plant_timeout_s: 0.05,
+            lateness_budget_s: 0.0005,
+            sample_wait_s: 0.0003,
+            rt: RtSection {
+                fifo_priority: 80,
+                cpu: 1,
+                lock_memory: true,
+                cpu_dma_latency_us: 0,
+            },
         }
     }
 }
@@ -194,6 +258,12 @@ pub struct PlantSection {
     pub params: ParamsOverride,
     /// `[plant.disturbance]`.
     pub disturbance: DisturbanceSection,
+    /// Real-time rig: the plant publishes its state this often, s (a whole number of steps).
+    pub sensor_period_s: f64,
+    /// Real-time rig: no torque command for this long latches zero torque, s.
+    pub controller_timeout_s: f64,
+    /// `[plant.rt]`.
+    pub rt: RtSection,
 }
 
 impl Default for PlantSection {
@@ -208,6 +278,14 @@ impl Default for PlantSection {
             initial_state: p.initial_state,
             params: ParamsOverride::default(),
             disturbance: DisturbanceSection::default(),
+            sensor_period_s: 0.001,
+            controller_timeout_s: 0.05,
+            rt: RtSection {
+                fifo_priority: 70,
+                cpu: 0,
+                lock_memory: true,
+                cpu_dma_latency_us: 0,
+            },
         }
     }
 }
@@ -308,6 +386,35 @@ pub struct Scenario {
     pub period_ns: TimeNs,
     /// Where outputs go.
     pub out_dir: PathBuf,
+    /// The real-time rig's timing and scheduling.
+    pub realtime: RealTime,
+}
+
+/// What the real-time processes need beyond the cores' parameters.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RealTime {
+    /// The rig's name (prefixes its iceoryx2 resources and services).
+    pub rig_name: String,
+    /// State sample period, ns.
+    pub sensor_period_ns: TimeNs,
+    /// Plant watchdog on torque commands, ns.
+    pub controller_timeout_ns: TimeNs,
+    /// Controller watchdog on state samples, ns.
+    pub plant_timeout_ns: TimeNs,
+    /// Lateness + compute beyond this is a deadline miss, ns.
+    pub lateness_budget_ns: TimeNs,
+    /// How long a controller cycle waits for the state of its deadline, ns.
+    pub sample_wait_ns: TimeNs,
+    /// How long processes wait for their peers, ns.
+    pub connect_timeout_ns: TimeNs,
+    /// A larger fraction of missed cycles fails the run.
+    pub max_deadline_miss_fraction: f64,
+    /// Start the motion only with the monitor connected.
+    pub wait_for_monitor: bool,
+    /// The controller's scheduling.
+    pub controller_rt: RtRequest,
+    /// The plant's scheduling.
+    pub plant_rt: RtRequest,
 }
 
 impl Scenario {
@@ -468,6 +575,98 @@ impl Scenario {
             "[0, 3600] seconds",
         )?;
 
+        check.range(
+            "rig.max_deadline_miss_fraction",
+            rig.max_deadline_miss_fraction,
+            0.0,
+            true,
+            1.0,
+            "[0, 1]",
+        )?;
+        check.range(
+            "rig.connect_timeout_s",
+            rig.connect_timeout_s,
+            0.0,
+            false,
+            600.0,
+            "(0, 600] seconds",
+        )?;
+        check.range(
+            "plant.sensor_period_s",
+            p.sensor_period_s,
+            1e-6,
+            true,
+            1.0,
+            "[0.000001, 1] seconds",
+        )?;
+        let sensor_period_ns = seconds_to_ns(p.sensor_period_s);
+        if !sensor_period_ns.is_multiple_of(step_ns) {
+            return Err(check.error(
+                "plant.sensor_period_s",
+                &p.sensor_period_s.to_string(),
+                &format!("must be a whole number of plant.step_s = {} s", p.step_s),
+            ));
+        }
+        check.range(
+            "plant.controller_timeout_s",
+            p.controller_timeout_s,
+            0.0,
+            false,
+            10.0,
+            "(0, 10] seconds",
+        )?;
+        check.range(
+            "controller.plant_timeout_s",
+            c.plant_timeout_s,
+            0.0,
+            false,
+            10.0,
+            "(0, 10] seconds",
+        )?;
+        check.range(
+            "controller.lateness_budget_s",
+            c.lateness_budget_s,
+            0.0,
+            false,
+            1.0,
+            "(0, 1] seconds",
+        )?;
+        if !(c.sample_wait_s.is_finite() && c.sample_wait_s >= 0.0 && c.sample_wait_s < c.period_s) {
+            return Err(check.error(
+                "controller.sample_wait_s",
+                &c.sample_wait_s.to_string(),
+                &format!("allowed [0, controller.period_s = {}) seconds", c.period_s),
+            ));
+        }
+        for (key, rt) in [("controller.rt", &c.rt), ("plant.rt", &p.rt)] {
+            if rt.fifo_priority > 99 {
+                return Err(check.error(
+                    &format!("{key}.fifo_priority"),
+                    &rt.fifo_priority.to_string(),
+                    "0 (off) or 1..=99",
+                ));
+            }
+            if rt.cpu < -1 {
+                return Err(check.error(
+                    &format!("{key}.cpu"),
+                    &rt.cpu.to_string(),
+                    "-1 (any) or a CPU index >= 0",
+                ));
+            }
+        }
+        let realtime = RealTime {
+            rig_name: rig.name.clone(),
+            sensor_period_ns,
+            controller_timeout_ns: seconds_to_ns(p.controller_timeout_s),
+            plant_timeout_ns: seconds_to_ns(c.plant_timeout_s),
+            lateness_budget_ns: seconds_to_ns(c.lateness_budget_s),
+            sample_wait_ns: seconds_to_ns(c.sample_wait_s),
+            connect_timeout_ns: seconds_to_ns(rig.connect_timeout_s),
+            max_deadline_miss_fraction: rig.max_deadline_miss_fraction,
+            wait_for_monitor: rig.wait_for_monitor,
+            controller_rt: c.rt.settings(),
+            plant_rt: p.rt.settings(),
+        };
         let design = DesignParams {
             model: file.model,
             delay_s: c.design_delay_s,
@@ -486,7 +685,7 @@ impl Scenario {
             predictor: c.predictor,
             torque_limit_nm: p.torque_limit_nm,
             period_ns,
-            max_measurement_age_ns: period_ns,
+            max_measurement_age_ns: seconds_to_ns(c.plant_timeout_s).max(period_ns) + sensor_period_ns,
         };
         let push = (d.push_nm != 0.0 && d.push_for_s > 0.0).then(|| Push {
             torque_nm: d.push_nm,
@@ -519,6 +718,7 @@ impl Scenario {
             design,
             law,
             plant,
+            realtime,
             file,
         })
     }

@@ -20,4 +20,5 @@ pub mod bench;
 pub mod config;
 pub mod paper;
 pub mod report;
+pub mod rig;
 pub mod sim;

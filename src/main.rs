@@ -4,10 +4,15 @@ mod cli;
 
 use anyhow::Context;
 use clap::Parser;
-use cli::{BenchArgs, Cli, Command, ConfigArgs, DesignArgs, PaperArgs, SimArgs};
+use cli::{BenchArgs, Cli, Command, ConfigArgs, DesignArgs, LaunchArgs, PaperArgs, ServiceArgs, SimArgs};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 use twip_rig::config::Scenario;
+use twip_rig::rig::{controller, launch, monitor, plant};
 use twip_rig::{bench, paper, report, sim};
+
+/// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
+static STOP: AtomicBool = AtomicBool::new(false);
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
@@ -19,16 +24,19 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let command = cli.command.unwrap_or_else(|| {
-        Command::Sim(SimArgs {
+        Command::Launch(LaunchArgs {
+            file: None,
             config: ConfigArgs {
                 config: "launch.toml".into(),
                 overrides: Vec::new(),
             },
-            json: false,
-            out: None,
         })
     });
     let result = match command {
+        Command::Launch(args) => run_launch(args),
+        Command::Plant(args) => run_service(args, "plant"),
+        Command::Controller(args) => run_service(args, "controller"),
+        Command::Monitor(args) => run_service(args, "monitor"),
         Command::Design(args) => run_design(args),
         Command::Sim(args) => run_sim(args),
         Command::Paper(args) => run_paper(args),
@@ -41,6 +49,32 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn install_stop_handler() -> anyhow::Result<()> {
+    ctrlc::set_handler(|| STOP.store(true, Ordering::Relaxed)).context("cannot install the Ctrl-C handler")
+}
+
+fn run_launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
+    install_stop_handler()?;
+    let file = args.file.unwrap_or(args.config.config);
+    let outcome = launch::launch(&file, &args.config.overrides, &STOP)?;
+    Ok(ExitCode::from(outcome as u8))
+}
+
+fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
+    install_stop_handler()?;
+    let scenario = load(&args.config)?;
+    let code = match role {
+        "plant" => plant::run(&scenario, &STOP)? as u8,
+        "controller" => controller::run(&scenario, &STOP)? as u8,
+        _ => match monitor::run(&scenario, &STOP)? {
+            monitor::MonitorOutcome::Completed => 0,
+            monitor::MonitorOutcome::Interrupted => 130,
+            monitor::MonitorOutcome::PlantLost => 3,
+        },
+    };
+    Ok(ExitCode::from(code))
 }
 
 fn load(args: &ConfigArgs) -> anyhow::Result<Scenario> {

@@ -1,5 +1,6 @@
 //! Types every twip-rig process agrees on: the TWIP's physical parameters (the paper's Table 1),
-//! the layout of its state vector and the clock the rig stamps samples with.
+//! the layout of its state vector, the clock the rig stamps samples with, and the iceoryx2
+//! payloads and service names ([`payload`]).
 //!
 //! This crate has no logic beyond plain accessors, so the controller, the plant and the monitor
 //! can all depend on it without depending on each other.
@@ -13,6 +14,8 @@
 //! ```
 
 use serde::{Deserialize, Serialize};
+
+pub mod payload;
 
 /// Number of state variables: X = [φ, φ̇, x, ẋ] (Sect. 2, after eq. 3).
 pub const STATE_DIM: usize = 4;

@@ -8,6 +8,8 @@
 //! - [`plot`]: PNG line plots ([`render_png`]) of a grid of [`Panel`]s, with
 //!   a per-pixel min/max envelope so long, chattering sliding-mode signals
 //!   stay visible and render quickly.
+//! - [`mod@mcap`]: MCAP recordings ([`McapRecorder`]) of JSON channels with
+//!   JSON Schemas ([`json_schema_for`]), which Foxglove and PlotJuggler open.
 //!
 //! The cores never depend on this crate. It is where the heavy
 //! dependencies (plotters and its font and image stack) live, so that the
@@ -42,7 +44,9 @@
 //! ```
 
 pub mod csv;
+pub mod mcap;
 pub mod plot;
 
+pub use self::mcap::{ChannelId, JsonType, McapError, McapRecorder, json_bytes, json_schema_for};
 pub use csv::{CsvWriter, RecordError, read_csv};
 pub use plot::{MAX_FIGURE_SIDE_PX, MIN_PANEL_SIZE_PX, Panel, PlotError, Series, render_png};

@@ -7,8 +7,11 @@ use twip_shared_types::TimeNs;
 #[derive(Clone, Debug)]
 pub struct DelayLine {
     delay_ns: TimeNs,
-    pending: VecDeque<(TimeNs, f64)>,
+    /// (acts at, torque, issued at), in acting order.
+    pending: VecDeque<(TimeNs, f64, TimeNs)>,
     acting_nm: f64,
+    acting_issued_ns: Option<TimeNs>,
+    acting_since_ns: Option<TimeNs>,
 }
 
 impl DelayLine {
@@ -18,6 +21,8 @@ impl DelayLine {
             delay_ns,
             pending: VecDeque::with_capacity(capacity.max(1)),
             acting_nm: 0.0,
+            acting_issued_ns: None,
+            acting_since_ns: None,
         }
     }
 
@@ -32,29 +37,48 @@ impl DelayLine {
     /// nothing and is dropped (returns false), as a real delay line would not reorder.
     pub fn push(&mut self, issued_ns: TimeNs, torque_nm: f64) -> bool {
         let acts_at = issued_ns.saturating_add(self.delay_ns);
-        if self.pending.back().is_some_and(|&(last, _)| acts_at < last) {
+        if self.pending.back().is_some_and(|&(last, _, _)| acts_at < last) {
             return false;
         }
-        self.pending.push_back((acts_at, torque_nm));
+        self.pending.push_back((acts_at, torque_nm, issued_ns));
         true
     }
 
     /// The torque acting at `t_ns`: the newest command whose acting instant has come.
     pub fn acting_at(&mut self, t_ns: TimeNs) -> f64 {
-        while let Some(&(acts_at, torque)) = self.pending.front() {
+        while let Some(&(acts_at, torque, issued)) = self.pending.front() {
             if acts_at > t_ns {
                 break;
             }
             self.acting_nm = torque;
+            self.acting_issued_ns = Some(issued);
+            self.acting_since_ns = Some(t_ns);
             self.pending.pop_front();
         }
         self.acting_nm
+    }
+
+    /// When the next queued command starts acting, if any is queued.
+    pub fn next_acting_ns(&self) -> Option<TimeNs> {
+        self.pending.front().map(|&(acts_at, _, _)| acts_at)
+    }
+
+    /// Since when the acting command acts: the instant [`Self::acting_at`] first returned it.
+    pub fn acting_since_ns(&self) -> Option<TimeNs> {
+        self.acting_since_ns
+    }
+
+    /// The stamp of the command acting since the last [`Self::acting_at`], if any.
+    pub fn acting_issued_ns(&self) -> Option<TimeNs> {
+        self.acting_issued_ns
     }
 
     /// Drops every pending command and acts with zero torque from now on (a safe state).
     pub fn clear(&mut self) {
         self.pending.clear();
         self.acting_nm = 0.0;
+        self.acting_issued_ns = None;
+        self.acting_since_ns = None;
     }
 }
 
@@ -68,7 +92,9 @@ mod tests {
         assert!(line.push(0, 1.0));
         assert!(line.push(5, 2.0));
         assert_eq!(line.acting_at(9), 0.0);
+        assert_eq!(line.acting_issued_ns(), None);
         assert_eq!(line.acting_at(10), 1.0);
+        assert_eq!(line.acting_issued_ns(), Some(0));
         assert_eq!(line.acting_at(14), 1.0);
         assert_eq!(line.acting_at(15), 2.0);
         assert_eq!(line.acting_at(1_000), 2.0);

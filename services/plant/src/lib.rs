@@ -82,6 +82,10 @@ pub struct StepReport {
     pub clamped: bool,
     /// The total torque between body and wheels, bias included, N·m.
     pub total_torque_nm: f64,
+    /// The stamp of the command acting at the end of the step (None before the first).
+    pub acting_issued_ns: Option<TimeNs>,
+    /// Since when that command acts: its stamp + τ, or later if it arrived late.
+    pub acting_since_ns: Option<TimeNs>,
 }
 
 /// The plant: state, clock, delay line and disturbances.
@@ -151,38 +155,83 @@ impl Plant {
         self.delay_line.clear();
     }
 
-    /// Advances the plant by one RK4 step of `step_ns`, torque held over the step.
+    /// The injected input delay τ, ns.
+    pub fn input_delay_ns(&self) -> TimeNs {
+        self.delay_line.delay_ns()
+    }
+
+    /// Advances the plant by one step of `step_ns` (RK4), the torque held between changes.
     ///
-    /// After a fall the plant no longer moves.
+    /// A command whose acting instant falls inside the step splits it: the model integrates up
+    /// to that instant with the old torque and on with the new one, so a command stamped off the
+    /// step grid (the real-time rig) acts exactly τ after its stamp. After a fall the plant no
+    /// longer moves.
     pub fn advance(&mut self) -> StepReport {
         let t0 = self.time_ns;
-        let since_start = t0.saturating_sub(self.start_ns);
+        let t1 = t0 + self.config.step_ns;
         let limit = self.config.torque_limit_nm;
-        let delayed = self.delay_line.acting_at(t0);
+        let bias = self.config.disturbance.torque_bias_nm;
+        let mut delayed = self.delay_line.acting_at(t0);
         let motor = delayed.clamp(-limit, limit);
-        let disturbance = &self.config.disturbance;
-        let total = motor + disturbance.torque_bias_nm;
-        let report = StepReport {
+        let mut report = StepReport {
             motor_torque_nm: motor,
             clamped: motor != delayed,
-            total_torque_nm: total,
+            total_torque_nm: motor + bias,
+            acting_issued_ns: self.delay_line.acting_issued_ns(),
+            acting_since_ns: self.delay_line.acting_since_ns(),
         };
-        self.time_ns = t0 + self.config.step_ns;
-        if self.fall.is_some() {
-            return report;
+        if self.fall.is_none() {
+            let mut t = t0;
+            loop {
+                let until = self.delay_line.next_acting_ns().filter(|&a| a < t1).unwrap_or(t1);
+                self.integrate(t, until - t, delayed.clamp(-limit, limit) + bias);
+                t = until;
+                if t >= t1 {
+                    break;
+                }
+                delayed = self.delay_line.acting_at(t);
+                report.acting_issued_ns = self.delay_line.acting_issued_ns();
+                report.acting_since_ns = self.delay_line.acting_since_ns();
+            }
+            let phi = self.state[0];
+            if phi.is_nan() || phi.abs() > self.config.fall_angle_rad {
+                self.fall = Some(Fall {
+                    at_ns: t1,
+                    phi_rad: phi,
+                });
+            }
         }
+        self.time_ns = t1;
+        report
+    }
+
+    /// One RK4 step of `length_ns` from `t_ns` under the total torque `torque_nm`.
+    fn integrate(&mut self, t_ns: TimeNs, length_ns: TimeNs, torque_nm: f64) {
+        if length_ns == 0 {
+            return;
+        }
+        let disturbance = &self.config.disturbance;
+        let since_start = t_ns.saturating_sub(self.start_ns);
         let body = disturbance.body_torque_nm(since_start);
-        let h = ns_to_seconds(self.config.step_ns);
-        // sin(2πΩt) at the stage times t, t + h/2, t + h by angle addition: one sin_cos a step.
+        let h = ns_to_seconds(length_ns);
+        let t = ns_to_seconds(since_start);
+        // sin(2πΩt) at the stage times t, t + h/2, t + h; for a whole step by angle addition
+        // (one sin_cos), for a split step directly.
         let (wave, wave_half, wave_full) = if disturbance.omega_is_zero() {
             (0.0, 0.0, 0.0)
-        } else {
-            let (s, c) = (std::f64::consts::TAU * disturbance.omega_hz * ns_to_seconds(since_start)).sin_cos();
+        } else if length_ns == self.config.step_ns {
+            let (s, c) = (std::f64::consts::TAU * disturbance.omega_hz * t).sin_cos();
             let ((sh, ch), (sf, cf)) = (self.half_step_rotation, self.full_step_rotation);
             (s, s * ch + c * sh, s * cf + c * sf)
+        } else {
+            (
+                disturbance.wave(t),
+                disturbance.wave(t + 0.5 * h),
+                disturbance.wave(t + h),
+            )
         };
         let f = |x: &StateVector, wave: f64| {
-            let dx = self.dynamics.derivative(x, total, body);
+            let dx = self.dynamics.derivative(x, torque_nm, body);
             let w = disturbance.state_rate_with_wave(wave, x);
             [dx[0] + w[0], dx[1] + w[1], dx[2] + w[2], dx[3] + w[3]]
         };
@@ -192,14 +241,6 @@ impl Plant {
         let k3 = f(&axpy(&x, 0.5 * h, &k2), wave_half);
         let k4 = f(&axpy(&x, h, &k3), wave_full);
         self.state = std::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]));
-        let phi = self.state[0];
-        if phi.is_nan() || phi.abs() > self.config.fall_angle_rad {
-            self.fall = Some(Fall {
-                at_ns: self.time_ns,
-                phi_rad: phi,
-            });
-        }
-        report
     }
 }
 
@@ -283,6 +324,35 @@ mod tests {
         }
         assert_eq!(first_acting, Some(100)); // 10 ms / 0.1 ms
         assert!(!plant.command(0, f64::NAN));
+    }
+
+    #[test]
+    fn a_command_off_the_step_grid_splits_the_step() {
+        // Linear mode from rest, torque u from t_a = 10.03 ms (mid-step): afterwards the state is
+        // the linear response over exactly 10.07 ms − 10.03 ms = 40 µs, to RK4 accuracy.
+        let mut plant = Plant::new(
+            PlantConfig {
+                mode: PlantMode::Linear,
+                ..quiet()
+            },
+            0,
+        );
+        assert!(plant.command(30_000, 2.0));
+        let mut report = None;
+        while plant.time_ns() < 10_100_000 {
+            report = Some(plant.advance());
+        }
+        let report = report.unwrap();
+        assert_eq!(report.acting_issued_ns, Some(30_000));
+        assert_eq!(report.acting_since_ns, Some(10_030_000));
+        // φ̇ = B2 u t for small t (the A φ term is second order): B2 = −23/108.
+        let t = 70e-6;
+        let expected = -23.0 / 108.0 * 2.0 * t;
+        assert!(
+            (plant.state()[1] - expected).abs() < 1e-7 * expected.abs(),
+            "{}",
+            plant.state()[1]
+        );
     }
 
     #[test]

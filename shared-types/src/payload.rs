@@ -1,0 +1,346 @@
+//! The samples the rig's processes exchange over iceoryx2, and the names of their services.
+//!
+//! Every payload is `#[repr(C)]`, `Copy`, fixed-size, heap-free and named by `#[type_name]`, so
+//! processes built from different crates agree on it. Times are CLOCK_MONOTONIC nanoseconds.
+//! Enumerations travel as `u32` codes; a receiver decodes them with a fallible `from_code`, so a
+//! corrupt or newer peer can never make it panic.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// The services of one rig, all under `twip/<rig name>/`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ServiceNames {
+    /// Plant → all: [`StateSample`] every sensor period.
+    pub state: String,
+    /// Controller → plant, monitor: [`TorqueSample`] every control period.
+    pub torque: String,
+    /// Controller and plant → monitor: [`TimingStats`] a few times a second and at the end.
+    pub stats: String,
+    /// Plant → all: [`PlantEvent`] (start, fall, watchdog, end).
+    pub events: String,
+    /// Every process → all: [`Heartbeat`] every [`HEARTBEAT_PERIOD_NS`].
+    pub heartbeat: String,
+}
+
+impl ServiceNames {
+    /// The service names of the rig called `rig_name`.
+    pub fn for_rig(rig_name: &str) -> Self {
+        let name = |s: &str| format!("twip/{rig_name}/{s}");
+        Self {
+            state: name("state"),
+            torque: name("torque"),
+            stats: name("stats"),
+            events: name("events"),
+            heartbeat: name("heartbeat"),
+        }
+    }
+}
+
+/// How often every process announces itself, ns.
+pub const HEARTBEAT_PERIOD_NS: u64 = 100_000_000;
+
+/// Flag in [`StateSample::flags`]: the pendulum has fallen; the plant no longer moves.
+pub const STATE_FELL: u32 = 1;
+/// Flag in [`StateSample::flags`]: the watchdog latched zero torque (controller lost).
+pub const STATE_ZERO_TORQUE: u32 = 2;
+/// Flag in [`StateSample::flags`]: the run's duration is over; this is the last sample.
+pub const STATE_FINISHED: u32 = 4;
+
+/// The plant's state, as sampled.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[type_name("twip::StateSample")]
+pub struct StateSample {
+    /// Sequence number, from 0, +1 per sample.
+    pub seq: u64,
+    /// When the state was sampled (the plant's model time on CLOCK_MONOTONIC).
+    pub sampled_ns: u64,
+    /// When the sample was published.
+    pub sent_ns: u64,
+    /// The motion's t = 0; 0 while the plant is still waiting for its peers.
+    pub motion_start_ns: u64,
+    /// X = [φ, φ̇, x, ẋ].
+    pub state: [f64; 4],
+    /// The motor torque acting at `sampled_ns` (after the limit), N·m.
+    pub applied_torque_nm: f64,
+    /// `STATE_*` flags.
+    pub flags: u32,
+    /// Padding, zero.
+    pub reserved: u32,
+}
+
+/// A torque command.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[type_name("twip::TorqueSample")]
+pub struct TorqueSample {
+    /// Sequence number, from 0, +1 per command.
+    pub seq: u64,
+    /// The command's stamp: the plant applies it from `issued_ns + τ`.
+    pub issued_ns: u64,
+    /// When the controller's design expects it to act (`issued_ns` + the assumed delay).
+    pub acts_at_ns: u64,
+    /// When it was published.
+    pub sent_ns: u64,
+    /// The state sample it was computed from.
+    pub state_seq: u64,
+    /// That sample's `sampled_ns`.
+    pub state_sampled_ns: u64,
+    /// The command, N·m.
+    pub torque_nm: f64,
+    /// Its optimal part u0 (eq. 14), N·m.
+    pub u0_nm: f64,
+    /// Its switched part u1 (eq. 19), N·m.
+    pub u1_nm: f64,
+    /// The sliding functional s (eq. 17).
+    pub s: f64,
+    /// The controller core's step status (`StepStatus` as a code).
+    pub status: u32,
+    /// Padding, zero.
+    pub reserved: u32,
+}
+
+/// A latency distribution, ns (count, min, percentiles, max, mean, standard deviation).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[type_name("twip::LatencySummary")]
+pub struct LatencySummary {
+    /// Values recorded.
+    pub count: u64,
+    /// Smallest, ns.
+    pub min_ns: u64,
+    /// Median, ns.
+    pub p50_ns: u64,
+    /// 90th percentile, ns.
+    pub p90_ns: u64,
+    /// 99th percentile, ns.
+    pub p99_ns: u64,
+    /// 99.9th percentile, ns.
+    pub p999_ns: u64,
+    /// Largest, ns.
+    pub max_ns: u64,
+    /// Mean, ns.
+    pub mean_ns: f64,
+    /// Standard deviation, ns.
+    pub stddev_ns: f64,
+}
+
+/// Which process sent a sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// The controller process.
+    Controller = 1,
+    /// The plant process.
+    Plant = 2,
+    /// The monitor process.
+    Monitor = 3,
+    /// The launcher.
+    Launcher = 4,
+}
+
+impl Role {
+    /// Decodes a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::Controller),
+            2 => Some(Self::Plant),
+            3 => Some(Self::Monitor),
+            4 => Some(Self::Launcher),
+            _ => None,
+        }
+    }
+
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Controller => "controller",
+            Self::Plant => "plant",
+            Self::Monitor => "monitor",
+            Self::Launcher => "launcher",
+        }
+    }
+}
+
+/// Timing statistics of one process's loop, cumulative since the motion started.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[type_name("twip::TimingStats")]
+pub struct TimingStats {
+    /// Sequence number of this report.
+    pub seq: u64,
+    /// When it was sent.
+    pub sent_ns: u64,
+    /// [`Role`] code of the sender.
+    pub role: u32,
+    /// 1 for the final, complete report of the run.
+    pub is_final: u32,
+    /// Loop cycles run.
+    pub cycles: u64,
+    /// Cycles whose wake-up lateness plus compute time exceeded the budget.
+    pub deadline_misses: u64,
+    /// Periods skipped entirely because a wake-up came after the next deadline.
+    pub skipped_cycles: u64,
+    /// Received samples rejected (NaN or infinite values).
+    pub rejected_samples: u64,
+    /// Samples missing from the sequence (gaps).
+    pub sequence_gaps: u64,
+    /// Samples that arrived with an older sequence number than one already seen.
+    pub reordered_samples: u64,
+    /// Cycles without a fresh sample from the peer.
+    pub stale_cycles: u64,
+    /// Wake-up lateness against the absolute deadline.
+    pub wake_lateness: LatencySummary,
+    /// Time between consecutive wake-ups.
+    pub period: LatencySummary,
+    /// Work done per cycle (receive, step, publish).
+    pub compute: LatencySummary,
+    /// Controller: age of the state sample when used (now − sampled).
+    pub sample_age: LatencySummary,
+    /// Plant: from the state's sampling to the instant the torque computed from it acted.
+    pub sensor_to_actuation: LatencySummary,
+    /// Plant: from a command's stamp to the instant it acted (the injected τ as achieved).
+    pub achieved_delay: LatencySummary,
+}
+
+/// What happened in the plant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    /// The motion started (`value`: 0).
+    MotionStarted = 1,
+    /// The pendulum fell (`value`: φ, rad).
+    Fell = 2,
+    /// No torque command within the watchdog timeout: zero torque latched (`value`: silence, s).
+    ControllerLost = 3,
+    /// A received sample was rejected (`value`: the offending torque).
+    SampleRejected = 4,
+    /// The run's duration is over (`value`: duration, s).
+    Finished = 5,
+    /// The plant stopped on request (Ctrl-C, SIGTERM) (`value`: 0).
+    Stopped = 6,
+}
+
+impl EventKind {
+    /// Decodes a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::MotionStarted),
+            2 => Some(Self::Fell),
+            3 => Some(Self::ControllerLost),
+            4 => Some(Self::SampleRejected),
+            5 => Some(Self::Finished),
+            6 => Some(Self::Stopped),
+            _ => None,
+        }
+    }
+}
+
+/// A plant event.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[type_name("twip::PlantEvent")]
+pub struct PlantEvent {
+    /// Sequence number.
+    pub seq: u64,
+    /// When it happened.
+    pub t_ns: u64,
+    /// [`EventKind`] code.
+    pub kind: u32,
+    /// Padding, zero.
+    pub reserved: u32,
+    /// The event's value (see [`EventKind`]).
+    pub value: f64,
+}
+
+/// Lifecycle of a process, as its heartbeat says.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Connected, waiting for the motion to start.
+    Ready = 1,
+    /// The motion runs.
+    Running = 2,
+    /// Done; about to exit.
+    Finished = 3,
+    /// Stopped by a fault.
+    Faulted = 4,
+}
+
+impl Phase {
+    /// Decodes a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::Ready),
+            2 => Some(Self::Running),
+            3 => Some(Self::Finished),
+            4 => Some(Self::Faulted),
+            _ => None,
+        }
+    }
+}
+
+/// "I am alive": sent by every process every [`HEARTBEAT_PERIOD_NS`].
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[type_name("twip::Heartbeat")]
+pub struct Heartbeat {
+    /// Sequence number.
+    pub seq: u64,
+    /// When it was sent.
+    pub sent_ns: u64,
+    /// [`Role`] code.
+    pub role: u32,
+    /// The sender's process id.
+    pub pid: u32,
+    /// [`Phase`] code.
+    pub phase: u32,
+    /// Padding, zero.
+    pub reserved: u32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_round_trip_and_unknown_codes_are_none() {
+        for role in [Role::Controller, Role::Plant, Role::Monitor, Role::Launcher] {
+            assert_eq!(Role::from_code(role as u32), Some(role));
+        }
+        for kind in [
+            EventKind::MotionStarted,
+            EventKind::Fell,
+            EventKind::ControllerLost,
+            EventKind::SampleRejected,
+            EventKind::Finished,
+            EventKind::Stopped,
+        ] {
+            assert_eq!(EventKind::from_code(kind as u32), Some(kind));
+        }
+        for phase in [Phase::Ready, Phase::Running, Phase::Finished, Phase::Faulted] {
+            assert_eq!(Phase::from_code(phase as u32), Some(phase));
+        }
+        assert_eq!(Role::from_code(0), None);
+        assert_eq!(EventKind::from_code(99), None);
+        assert_eq!(Phase::from_code(u32::MAX), None);
+    }
+
+    #[test]
+    fn service_names_are_scoped_by_rig() {
+        let a = ServiceNames::for_rig("a");
+        let b = ServiceNames::for_rig("b");
+        assert_eq!(a.state, "twip/a/state");
+        assert_ne!(a.torque, b.torque);
+    }
+
+    #[test]
+    fn payloads_have_no_implicit_padding() {
+        // Sizes are the sums of the fields: nothing uninitialized crosses a process boundary.
+        assert_eq!(std::mem::size_of::<StateSample>(), 4 * 8 + 4 * 8 + 8 + 8);
+        assert_eq!(std::mem::size_of::<TorqueSample>(), 10 * 8 + 8);
+        assert_eq!(std::mem::size_of::<LatencySummary>(), 9 * 8);
+        assert_eq!(std::mem::size_of::<PlantEvent>(), 8 + 8 + 8 + 8);
+        assert_eq!(std::mem::size_of::<Heartbeat>(), 8 + 8 + 16);
+    }
+}

@@ -1,0 +1,310 @@
+//! The plant process: the TWIP model advanced in real time, with the injected delay and disturbances.
+//!
+//! The model's time is the wall clock. The loop wakes every sensor period on absolute deadlines
+//! (a late wake-up catches up, never drifts); at the deadline D it takes the torque commands that
+//! arrived, queues them in the core's delay line under their own stamps (a command stamped t acts
+//! exactly from t + τ: the RK4 step containing that instant is split), publishes the state at D,
+//! and integrates the period [D, D + period) in RK4 steps of `plant.step_s`. Integrating the
+//! period at its start is exact whenever τ exceeds one sensor period plus the transport latency:
+//! every command that acts within it was stamped before D. A shorter τ makes commands act late,
+//! and the achieved-delay statistics show by how much. A watchdog latches zero torque when the
+//! controller goes silent: a real motor must not keep its last command.
+
+use crate::config::Scenario;
+use crate::rig::health::{Watchdog, all_finite};
+use crate::rig::timing::LoopStats;
+use crate::rig::transport::{Beacon, Peers, RigNode, drain, publish};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use twip_plant::Plant;
+use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
+use twip_shared_types::payload::{
+    EventKind, Phase, PlantEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample, TorqueSample,
+};
+
+/// How a plant run ended; also its process exit code.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PlantOutcome {
+    /// The run's duration passed.
+    Finished = 0,
+    /// The pendulum fell.
+    Fell = 2,
+    /// The controller went silent; zero torque was latched.
+    ControllerLost = 3,
+    /// Stopped on request before the end.
+    Stopped = 130,
+}
+
+/// Delay between the moment every peer is ready and the motion start, so all of them see the
+/// start instant before it comes.
+const START_MARGIN_NS: u64 = 50_000_000;
+/// After the end, keep the node alive this long so the peers read the last samples.
+const LINGER_NS: u64 = 300_000_000;
+/// How often timing statistics are published.
+const STATS_PERIOD_NS: u64 = 250_000_000;
+
+/// Runs the plant process until the end of the run, a fall, a lost controller or `stop`.
+pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcome> {
+    let rt = &scenario.realtime;
+    let node = RigNode::create(&rt.rig_name, Role::Plant)?;
+    let state_pub = node.publisher::<StateSample>(&node.names.state)?;
+    let event_pub = node.publisher::<PlantEvent>(&node.names.events)?;
+    let stats_pub = node.publisher::<twip_shared_types::payload::TimingStats>(&node.names.stats)?;
+    let torque_sub = node.subscriber::<TorqueSample>(&node.names.torque, 64)?;
+    let mut beacon = Beacon::new(&node, Role::Plant)?;
+    let mut peers = Peers::new(&node)?;
+    let report = twip_runtime::rt_setup::apply(&rt.plant_rt);
+    tracing::info!("plant scheduling: {report}");
+
+    let mut events = EventLog {
+        publisher: event_pub,
+        seq: 0,
+    };
+    let initial = scenario.plant.initial_state;
+    let mut samples = SampleCounter::default();
+
+    // Arming: publish the resting state until the controller (and the monitor) are up.
+    let armed_at = monotonic_now_ns();
+    let start_ns = loop {
+        let now = monotonic_now_ns();
+        if stop.load(Ordering::Relaxed) {
+            return Ok(PlantOutcome::Stopped);
+        }
+        beacon.poll(now, Phase::Ready);
+        peers.update(now);
+        drain(&torque_sub, |_| {}); // commands before the start are meaningless
+        publish(&state_pub, samples.next(now, now, 0, initial, 0.0, 0));
+        let fresh = 3 * twip_shared_types::payload::HEARTBEAT_PERIOD_NS;
+        let controller = peers.is_up(Role::Controller, now, fresh);
+        let monitor = !rt.wait_for_monitor || peers.is_up(Role::Monitor, now, fresh);
+        if controller && monitor {
+            break now + START_MARGIN_NS;
+        }
+        if now - armed_at > rt.connect_timeout_ns {
+            anyhow::bail!(
+                "no {} connected within rig.connect_timeout_s = {} s",
+                if controller { "monitor" } else { "controller" },
+                rt.connect_timeout_ns as f64 / 1e9
+            );
+        }
+        sleep_until_ns(now + scenario.realtime.sensor_period_ns);
+    };
+    tracing::info!(
+        "plant: all peers ready; the motion starts in {} ms",
+        START_MARGIN_NS / 1_000_000
+    );
+    // Keep announcing the resting state, now with the start instant, until it comes.
+    while monotonic_now_ns() < start_ns {
+        let now = monotonic_now_ns();
+        publish(&state_pub, samples.next(now, now, start_ns, initial, 0.0, 0));
+        beacon.poll(now, Phase::Ready);
+        sleep_until_ns((now + rt.sensor_period_ns).min(start_ns));
+    }
+
+    let mut plant = Plant::new(scenario.plant, start_ns);
+    let step_ns = scenario.plant.step_ns;
+    let steps_per_sample = (rt.sensor_period_ns / step_ns).max(1);
+    let end_ns = start_ns + scenario.duration_ns;
+    let tau = plant.input_delay_ns();
+    let loop_ns = rt.sensor_period_ns;
+    let mut timer = PeriodicLoop::new(loop_ns, start_ns)?;
+    let mut stats = LoopStats::new(Role::Plant, loop_ns);
+    let mut watchdog = Watchdog::new(rt.controller_timeout_ns, start_ns);
+    let mut zero_torque_latched = false;
+    let mut outcome = PlantOutcome::Finished;
+    // (stamp, sampled_ns of the state it was computed from) of recent commands.
+    let mut origins: VecDeque<(u64, u64)> = VecDeque::with_capacity(256);
+    let mut last_acting: Option<u64> = None;
+    let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
+    events.send(start_ns, EventKind::MotionStarted, 0.0);
+
+    loop {
+        let tick = timer.wait_next();
+        let now = tick.woke_ns;
+        stats.woke(&tick);
+        if stop.load(Ordering::Relaxed) {
+            events.send(now, EventKind::Stopped, 0.0);
+            outcome = PlantOutcome::Stopped;
+            break;
+        }
+        // Commands that arrived, under their own stamps.
+        let mut rejected = None;
+        drain(&torque_sub, |cmd| {
+            if !all_finite(&[cmd.torque_nm]) || cmd.issued_ns == 0 {
+                stats.rejected_samples += 1;
+                rejected = Some(cmd.torque_nm);
+                return;
+            }
+            if !stats.sequence.accept(cmd.seq) {
+                return;
+            }
+            watchdog.feed(now);
+            if zero_torque_latched {
+                return;
+            }
+            plant.command(cmd.issued_ns, cmd.torque_nm);
+            if origins.len() == origins.capacity() {
+                origins.pop_front();
+            }
+            origins.push_back((cmd.issued_ns, cmd.state_sampled_ns));
+        });
+        if let Some(value) = rejected {
+            events.send(now, EventKind::SampleRejected, value);
+        }
+        if !zero_torque_latched && watchdog.expired(now) {
+            zero_torque_latched = true;
+            plant.zero_torque();
+            let silence = watchdog.silence_ns(now) as f64 / 1e9;
+            tracing::error!("plant: no torque command for {silence:.3} s: zero torque latched");
+            events.send(now, EventKind::ControllerLost, silence);
+            outcome = PlantOutcome::ControllerLost;
+        }
+
+        // This period (and any a late wake-up skipped), step by step; the state is sampled at each
+        // step's own instant, before the step.
+        let mut finished = false;
+        let until = tick.deadline_ns + (tick.skipped + 1) * loop_ns;
+        while plant.time_ns() < until {
+            let sampled_ns = plant.time_ns();
+            let state = plant.state();
+            let step_index = (sampled_ns - start_ns) / step_ns;
+            let report = plant.advance();
+            if let (Some(issued), Some(since)) = (report.acting_issued_ns, report.acting_since_ns)
+                && Some(issued) != last_acting
+            {
+                last_acting = Some(issued);
+                stats.achieved_delay.record(since.saturating_sub(issued));
+                if let Some(&(_, origin)) = origins.iter().rev().find(|(i, _)| *i == issued) {
+                    stats.sensor_to_actuation.record(since.saturating_sub(origin));
+                }
+            }
+            let fell = plant.fall().is_some();
+            let ended = sampled_ns >= end_ns;
+            if step_index.is_multiple_of(steps_per_sample) || fell || ended {
+                let mut flags = 0;
+                if zero_torque_latched {
+                    flags |= STATE_ZERO_TORQUE;
+                }
+                if fell {
+                    flags |= STATE_FELL | STATE_FINISHED;
+                }
+                if ended {
+                    flags |= STATE_FINISHED;
+                }
+                let sample = samples.next(
+                    sampled_ns,
+                    monotonic_now_ns(),
+                    start_ns,
+                    state,
+                    report.motor_torque_nm,
+                    flags,
+                );
+                publish(&state_pub, sample);
+            }
+            if let Some(fall) = plant.fall() {
+                tracing::warn!("plant: the pendulum fell (φ = {:.3} rad)", fall.phi_rad);
+                events.send(fall.at_ns, EventKind::Fell, fall.phi_rad);
+                if outcome == PlantOutcome::Finished {
+                    outcome = PlantOutcome::Fell;
+                }
+                finished = true;
+                break;
+            }
+            if ended {
+                events.send(sampled_ns, EventKind::Finished, scenario.duration_ns as f64 / 1e9);
+                finished = true;
+                break;
+            }
+        }
+        let done = monotonic_now_ns();
+        stats.done(&tick, done, loop_ns);
+        beacon.poll(done, Phase::Running);
+        if done >= next_stats_ns {
+            publish(&stats_pub, stats.report(done, false));
+            next_stats_ns = done + STATS_PERIOD_NS;
+        }
+        if finished {
+            break;
+        }
+    }
+
+    let now = monotonic_now_ns();
+    publish(&stats_pub, stats.report(now, true));
+    let phase = if outcome == PlantOutcome::Finished {
+        Phase::Finished
+    } else {
+        Phase::Faulted
+    };
+    beacon.send(now, phase);
+    let a = stats.achieved_delay.summary();
+    tracing::info!(
+        "plant: {} steps; injected τ = {} µs achieved p50 {} µs, p99 {} µs; wake-up lateness p50 {} µs, p99 {} µs",
+        stats.cycles,
+        tau / 1000,
+        a.p50_ns / 1000,
+        a.p99_ns / 1000,
+        stats.wake_lateness.summary().p50_ns / 1000,
+        stats.wake_lateness.summary().p99_ns / 1000
+    );
+    linger(&mut beacon, phase, stop);
+    Ok(outcome)
+}
+
+/// Keeps the node alive for [`LINGER_NS`] so that readers drain what was sent.
+pub fn linger(beacon: &mut Beacon, phase: Phase, stop: &AtomicBool) {
+    let until = monotonic_now_ns() + LINGER_NS;
+    while monotonic_now_ns() < until && !stop.load(Ordering::Relaxed) {
+        beacon.poll(monotonic_now_ns(), phase);
+        sleep_until_ns(monotonic_now_ns() + 10_000_000);
+    }
+}
+
+/// Numbers the state samples.
+#[derive(Default)]
+struct SampleCounter {
+    seq: u64,
+}
+
+impl SampleCounter {
+    fn next(
+        &mut self,
+        sampled_ns: u64,
+        sent_ns: u64,
+        start_ns: u64,
+        state: [f64; 4],
+        torque: f64,
+        flags: u32,
+    ) -> StateSample {
+        self.seq += 1;
+        StateSample {
+            seq: self.seq - 1,
+            sampled_ns,
+            sent_ns,
+            motion_start_ns: start_ns,
+            state,
+            applied_torque_nm: torque,
+            flags,
+            reserved: 0,
+        }
+    }
+}
+
+/// Publishes numbered plant events.
+struct EventLog {
+    publisher: crate::rig::transport::Pub<PlantEvent>,
+    seq: u64,
+}
+
+impl EventLog {
+    fn send(&mut self, t_ns: u64, kind: EventKind, value: f64) {
+        let event = PlantEvent {
+            seq: self.seq,
+            t_ns,
+            kind: kind as u32,
+            reserved: 0,
+            value,
+        };
+        self.seq += 1;
+        publish(&self.publisher, event);
+    }
+}

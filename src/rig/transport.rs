@@ -1,0 +1,238 @@
+//! iceoryx2 plumbing shared by the three processes: one node per process, isolated per rig.
+//!
+//! Every process of a rig builds the same [`Config`] (prefix and root path from the rig name), so
+//! two rigs or two tests on one machine never see each other, and opens every service with the
+//! same QoS (iceoryx2 treats QoS on open as minimum requirements). Signal handling is left to
+//! `ctrlc`. Dead nodes of earlier runs are cleaned up when a node is created.
+
+use anyhow::{Context, anyhow};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::fmt::Debug;
+use twip_shared_types::payload::{HEARTBEAT_PERIOD_NS, Heartbeat, Phase, Role, ServiceNames};
+
+/// iceoryx2 publisher of `T` between processes.
+pub type Pub<T> = Publisher<ipc::Service, T, ()>;
+/// iceoryx2 subscriber of `T` between processes.
+pub type Sub<T> = Subscriber<ipc::Service, T, ()>;
+
+/// Samples a subscriber may hold before the oldest is dropped (safe overflow).
+pub const SUBSCRIBER_BUFFER: usize = 256;
+
+/// The iceoryx2 configuration of the rig called `rig_name`.
+pub fn rig_config(rig_name: &str) -> anyhow::Result<Config> {
+    let mut config = Config::default();
+    let prefix = format!("twip_{rig_name}_");
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|e| anyhow!("rig.name {rig_name:?} gives no valid prefix: {e:?}"))?;
+    let root = format!("/tmp/iceoryx2/twip_{rig_name}/");
+    let root =
+        Path::new(root.as_bytes()).map_err(|e| anyhow!("rig.name {rig_name:?} gives no valid root path: {e:?}"))?;
+    config.global.set_root_path(&root);
+    Ok(config)
+}
+
+/// Removes what dead processes of this rig left behind; returns how many nodes were cleaned.
+pub fn remove_dead_nodes(config: &Config) -> usize {
+    let mut cleaned = 0;
+    let listed = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(_) => cleaned += 1,
+                Err(e) => tracing::warn!("could not remove the resources of a dead node: {e:?}"),
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::debug!("cannot list iceoryx2 nodes: {e:?}");
+    }
+    cleaned
+}
+
+/// A process's iceoryx2 node and the rig's service names.
+pub struct RigNode {
+    node: Node<ipc::Service>,
+    /// The rig's service names.
+    pub names: ServiceNames,
+}
+
+impl RigNode {
+    /// Creates the node of `role` in the rig `rig_name`, after cleaning up dead nodes.
+    pub fn create(rig_name: &str, role: Role) -> anyhow::Result<Self> {
+        let config = rig_config(rig_name)?;
+        let cleaned = remove_dead_nodes(&config);
+        if cleaned > 0 {
+            tracing::info!("removed the stale resources of {cleaned} dead iceoryx2 node(s) of rig {rig_name:?}");
+        }
+        let name =
+            NodeName::new(&format!("twip-{rig_name}-{}", role.name())).map_err(|e| anyhow!("node name: {e:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow!("cannot create the iceoryx2 node of the {}: {e:?}", role.name()))?;
+        Ok(Self {
+            node,
+            names: ServiceNames::for_rig(rig_name),
+        })
+    }
+
+    fn service<T: ZeroCopySend + Debug + Copy + 'static>(
+        &self,
+        name: &str,
+    ) -> anyhow::Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>> {
+        let service_name = ServiceName::new(name).map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
+        self.node
+            .service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .max_publishers(4)
+            .max_subscribers(8)
+            .max_nodes(16)
+            .history_size(0)
+            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open or create service {name:?}: {e:?}"))
+    }
+
+    /// A publisher on `service`.
+    pub fn publisher<T: ZeroCopySend + Debug + Copy + 'static>(&self, service: &str) -> anyhow::Result<Pub<T>> {
+        self.service::<T>(service)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create a publisher on {service:?}: {e:?}"))
+    }
+
+    /// A subscriber on `service` that keeps up to `buffer` unread samples.
+    pub fn subscriber<T: ZeroCopySend + Debug + Copy + 'static>(
+        &self,
+        service: &str,
+        buffer: usize,
+    ) -> anyhow::Result<Sub<T>> {
+        self.service::<T>(service)?
+            .subscriber_builder()
+            .buffer_size(buffer.min(SUBSCRIBER_BUFFER))
+            .create()
+            .map_err(|e| anyhow!("cannot create a subscriber on {service:?}: {e:?}"))
+    }
+
+    /// Cleans up dead nodes now (a peer was found silent).
+    pub fn cleanup_dead_nodes(&self) {
+        let _ = self.node.try_cleanup_dead_nodes();
+    }
+}
+
+/// Publishes one value by copy; a failure is logged, never fatal (the peer may be gone).
+pub fn publish<T: ZeroCopySend + Debug + Copy + 'static>(publisher: &Pub<T>, value: T) -> bool {
+    match publisher.send_copy(value) {
+        Ok(_) => true,
+        Err(e) => {
+            tracing::debug!("send failed: {e:?}");
+            false
+        }
+    }
+}
+
+/// Drains `subscriber`, calling `each` for every sample in arrival order; returns how many.
+pub fn drain<T: ZeroCopySend + Debug + Copy + 'static>(subscriber: &Sub<T>, mut each: impl FnMut(T)) -> usize {
+    let mut n = 0;
+    loop {
+        match subscriber.receive() {
+            Ok(Some(sample)) => {
+                each(*sample);
+                n += 1;
+            }
+            Ok(None) => return n,
+            Err(e) => {
+                tracing::debug!("receive failed: {e:?}");
+                return n;
+            }
+        }
+    }
+}
+
+/// Context for errors of a service shell.
+pub fn in_role<T>(result: anyhow::Result<T>, role: Role) -> anyhow::Result<T> {
+    result.with_context(|| format!("{} process", role.name()))
+}
+
+/// Sends this process's [`Heartbeat`] every [`HEARTBEAT_PERIOD_NS`].
+pub struct Beacon {
+    publisher: Pub<Heartbeat>,
+    role: Role,
+    seq: u64,
+    next_ns: u64,
+}
+
+impl Beacon {
+    /// A beacon for `role` on the rig's heartbeat service.
+    pub fn new(node: &RigNode, role: Role) -> anyhow::Result<Self> {
+        Ok(Self {
+            publisher: node.publisher::<Heartbeat>(&node.names.heartbeat)?,
+            role,
+            seq: 0,
+            next_ns: 0,
+        })
+    }
+
+    /// Sends a heartbeat if one is due at `now_ns`.
+    pub fn poll(&mut self, now_ns: u64, phase: Phase) {
+        if now_ns >= self.next_ns {
+            self.send(now_ns, phase);
+        }
+    }
+
+    /// Sends a heartbeat now.
+    pub fn send(&mut self, now_ns: u64, phase: Phase) {
+        let beat = Heartbeat {
+            seq: self.seq,
+            sent_ns: now_ns,
+            role: self.role as u32,
+            pid: std::process::id(),
+            phase: phase as u32,
+            reserved: 0,
+        };
+        publish(&self.publisher, beat);
+        self.seq += 1;
+        self.next_ns = now_ns + HEARTBEAT_PERIOD_NS;
+    }
+}
+
+/// The last heartbeat heard from each peer role.
+pub struct Peers {
+    subscriber: Sub<Heartbeat>,
+    last: [Option<(u64, Phase)>; 5],
+}
+
+impl Peers {
+    /// Listens on the rig's heartbeat service.
+    pub fn new(node: &RigNode) -> anyhow::Result<Self> {
+        Ok(Self {
+            subscriber: node.subscriber::<Heartbeat>(&node.names.heartbeat, 64)?,
+            last: [None; 5],
+        })
+    }
+
+    /// Reads the heartbeats that arrived, stamping them with `now_ns`.
+    pub fn update(&mut self, now_ns: u64) {
+        let last = &mut self.last;
+        drain(&self.subscriber, |beat| {
+            if let (Some(role), Some(phase)) = (Role::from_code(beat.role), Phase::from_code(beat.phase)) {
+                last[role as usize] = Some((now_ns, phase));
+            }
+        });
+    }
+
+    /// When `role` was last heard and in which phase.
+    pub fn last(&self, role: Role) -> Option<(u64, Phase)> {
+        self.last[role as usize]
+    }
+
+    /// True when `role` was heard within `within_ns` of `now_ns` and is ready or running.
+    pub fn is_up(&self, role: Role, now_ns: u64, within_ns: u64) -> bool {
+        matches!(self.last(role), Some((t, Phase::Ready | Phase::Running)) if now_ns.saturating_sub(t) <= within_ns)
+    }
+}

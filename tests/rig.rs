@@ -1,0 +1,284 @@
+//! The real-time rig end to end: the launcher, three processes, iceoryx2, real time.
+//!
+//! Each test runs the real binary with its own rig name (so its iceoryx2 prefix, root path and
+//! service names are its own) and run folder, under a time limit, and removes its shared-memory
+//! files afterwards. The tests take the rig in turn: they share two cores.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static ONE_RIG_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// A rig of one test: its name, folder, and cleanup.
+struct TestRig {
+    name: String,
+    dir: tempfile::TempDir,
+}
+
+impl TestRig {
+    fn new(tag: &str) -> Self {
+        Self {
+            name: format!("t{}_{tag}", std::process::id()),
+            dir: tempfile::tempdir().unwrap(),
+        }
+    }
+
+    fn out(&self) -> PathBuf {
+        self.dir.path().join("run")
+    }
+
+    /// The overrides every test uses, plus `extra`.
+    fn args(&self, extra: &[&str]) -> Vec<String> {
+        let mut sets = vec![
+            format!("rig.name={}", self.name),
+            format!("rig.out_dir=\"{}\"", self.out().display()),
+            // Timing on a shared 2-core VM is not what these tests check: no budget failures,
+            // and watchdogs that only a dead process trips.
+            "rig.max_deadline_miss_fraction=1".to_string(),
+            "plant.controller_timeout_s=0.5".to_string(),
+            "controller.plant_timeout_s=0.5".to_string(),
+        ];
+        sets.extend(extra.iter().map(|s| s.to_string()));
+        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml");
+        let mut args = vec!["launch".to_string(), config.display().to_string()];
+        for s in sets {
+            args.push("--set".into());
+            args.push(s);
+        }
+        args
+    }
+
+    fn spawn(&self, extra: &[&str]) -> Child {
+        Command::new(env!("CARGO_BIN_EXE_twip-rig"))
+            .args(self.args(extra))
+            .spawn()
+            .unwrap()
+    }
+
+    fn summary(&self) -> serde_json::Value {
+        let text = std::fs::read_to_string(self.out().join("summary.json")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    }
+
+    fn pid_of(&self, role: &str) -> u32 {
+        let path = self.out().join("processes.json");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !path.exists() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let children = v["children"].as_array().unwrap();
+        let entry = children.iter().find(|c| c[0] == role).unwrap();
+        entry[1].as_u64().unwrap() as u32
+    }
+}
+
+impl Drop for TestRig {
+    fn drop(&mut self) {
+        let prefix = format!("twip_{}_", self.name);
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(format!("/tmp/iceoryx2/twip_{}", self.name));
+    }
+}
+
+/// Waits for `child` at most `limit`, killing it past that (a wedged rig fails fast).
+fn wait_with_limit(child: &mut Child, limit: Duration) -> ExitStatus {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the rig did not end within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn signal(pid: u32, sig: &str) {
+    let status = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(pid.to_string())
+        .status()
+        .unwrap();
+    assert!(status.success(), "kill -{sig} {pid}");
+}
+
+fn lockstep(overrides: &[&str]) -> twip_rig::sim::SimSummary {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml");
+    let sets: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let scenario = twip_rig::config::Scenario::load(&path, &sets).unwrap();
+    twip_rig::sim::run(&scenario).unwrap().summary
+}
+
+fn mcap_check(path: &Path) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap_check.py");
+    let out = Command::new("python3").arg(script).arg(path).output().unwrap();
+    assert!(
+        out.status.success(),
+        "the independent MCAP reader failed (pip install mcap): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn the_rig_holds_the_pendulum_up_agrees_with_lockstep_and_records_everything() {
+    let _turn = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let rig = TestRig::new("nominal");
+    let mut child = rig.spawn(&["rig.duration_s=4"]);
+    let status = wait_with_limit(&mut child, Duration::from_secs(60));
+    assert_eq!(status.code(), Some(0));
+
+    let s = rig.summary();
+    let reference = lockstep(&["rig.duration_s=4"]);
+    assert_eq!(s["fell"], false);
+    let phi = s["phi_max_rad"].as_f64().unwrap();
+    let x_end = s["x_final_m"].as_f64().unwrap();
+    let x_peak = s["x_peak_m"].as_f64().unwrap();
+    assert!(
+        (phi - reference.phi_max_rad).abs() < 0.05 * reference.phi_max_rad,
+        "φ_max {phi} vs lockstep {}",
+        reference.phi_max_rad
+    );
+    assert!(
+        (x_peak - reference.x_peak_m).abs() < 0.05 * reference.x_peak_m,
+        "x_peak {x_peak} vs {}",
+        reference.x_peak_m
+    );
+    assert!(
+        (x_end - reference.x_final_m).abs() < 0.05 * reference.x_final_m.abs(),
+        "x(4 s) {x_end} vs {}",
+        reference.x_final_m
+    );
+
+    // Timing statistics: present, ordered, counted right.
+    for role in ["controller", "plant"] {
+        let lateness = &s["timing"][role]["wake_lateness"];
+        let (p50, p99, max) = (
+            lateness["p50_ns"].as_u64().unwrap(),
+            lateness["p99_ns"].as_u64().unwrap(),
+            lateness["max_ns"].as_u64().unwrap(),
+        );
+        assert!(p50 <= p99 && p99 <= max, "{role}: {lateness}");
+        assert!(lateness["count"].as_u64().unwrap() > 0);
+    }
+    // Every deadline of the 4 s is either run or counted as skipped (a stall of the VM).
+    let controller = &s["timing"]["controller"];
+    let cycles = controller["cycles"].as_u64().unwrap() + controller["skipped_cycles"].as_u64().unwrap();
+    assert!(
+        (3_990..=4_010).contains(&cycles),
+        "controller cycles + skipped {cycles} for 4 s at 1 kHz"
+    );
+    let age = &s["timing"]["controller"]["sample_age"];
+    assert!(age["p50_ns"].as_u64().unwrap() < 1_000_000, "{age}");
+    let delay = &s["timing"]["plant"]["achieved_delay"];
+    let tau = 10_000_000u64;
+    assert!(
+        delay["min_ns"].as_u64().unwrap() >= tau,
+        "a command never acts before τ: {delay}"
+    );
+    assert!(delay["p50_ns"].as_u64().unwrap() < tau + 100_000, "{delay}");
+
+    // Files, and the MCAP file in an independent reader with the expected channels and counts.
+    for f in [
+        "summary.json",
+        "state.csv",
+        "torque.csv",
+        "events.csv",
+        "stats.csv",
+        "run.mcap",
+        "run.png",
+        "report.md",
+    ] {
+        assert!(rig.out().join(f).is_file(), "missing {f}");
+    }
+    let mcap = mcap_check(&rig.out().join("run.mcap"));
+    let states = mcap["channels"]["/state"]["count"].as_u64().unwrap();
+    let torques = mcap["channels"]["/torque"]["count"].as_u64().unwrap();
+    assert!(states >= 3_900, "{mcap}");
+    assert!((3_900..=4_100).contains(&torques), "{mcap}");
+    assert_eq!(s["samples"]["torque"].as_u64(), Some(torques));
+    assert!(
+        mcap["channels"]["/events"]["count"].as_u64().unwrap() >= 2,
+        "started and finished: {mcap}"
+    );
+}
+
+#[test]
+fn ctrl_c_leaves_a_complete_run_folder() {
+    let _turn = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let rig = TestRig::new("sigint");
+    let mut child = rig.spawn(&["rig.duration_s=30"]);
+    std::thread::sleep(Duration::from_secs(3));
+    signal(child.id(), "INT");
+    let status = wait_with_limit(&mut child, Duration::from_secs(30));
+    assert_eq!(status.code(), Some(130));
+    let s = rig.summary();
+    assert_eq!(s["interrupted"], true);
+    assert!(s["samples"]["state"].as_u64().unwrap() > 500, "{}", s["samples"]);
+    let mcap = mcap_check(&rig.out().join("run.mcap"));
+    assert!(mcap["channels"]["/state"]["count"].as_u64().unwrap() > 500);
+    let csv = std::fs::read_to_string(rig.out().join("state.csv")).unwrap();
+    assert!(csv.lines().count() > 500);
+}
+
+#[test]
+fn a_killed_controller_makes_the_plant_zero_its_torque_and_the_launcher_report_it() {
+    let _turn = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let rig = TestRig::new("killctl");
+    let mut child = rig.spawn(&["rig.duration_s=20", "plant.controller_timeout_s=0.1"]);
+    std::thread::sleep(Duration::from_secs(3));
+    signal(rig.pid_of("controller"), "KILL");
+    let status = wait_with_limit(&mut child, Duration::from_secs(40));
+    assert_eq!(status.code(), Some(3), "the launcher reports a dead service");
+
+    let s = rig.summary();
+    let events = s["events"].as_array().unwrap();
+    let lost = events.iter().find(|e| e["kind"] == "controller_lost");
+    let lost_at = lost
+        .and_then(|e| e["t_s"].as_f64())
+        .unwrap_or_else(|| panic!("no controller_lost event: {events:?}"));
+    // The last torque command and the watchdog: zero torque within 0.1 s (+ one step) of it.
+    let (cols, rows) = twip_monitor::read_csv(&rig.out().join("state.csv")).unwrap();
+    let t = cols.iter().position(|c| c == "t_s").unwrap();
+    let u = cols.iter().position(|c| c == "applied_torque_nm").unwrap();
+    let (_, torque_rows) = twip_monitor::read_csv(&rig.out().join("torque.csv")).unwrap();
+    let last_command_s = torque_rows.iter().map(|r| r[1]).fold(f64::NEG_INFINITY, f64::max);
+    assert!(
+        lost_at - last_command_s < 0.1 + 0.02,
+        "watchdog fired at {lost_at}, last command {last_command_s}"
+    );
+    let after: Vec<&Vec<f64>> = rows.iter().filter(|r| r[t] > lost_at + 0.001).collect();
+    assert!(!after.is_empty(), "state samples after the loss");
+    assert!(after.iter().all(|r| r[u] == 0.0), "torque not zero after the watchdog");
+}
+
+#[test]
+fn a_killed_plant_is_reported_and_the_next_launch_starts_cleanly() {
+    let _turn = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let rig = TestRig::new("killplant");
+    let mut child = rig.spawn(&["rig.duration_s=20"]);
+    std::thread::sleep(Duration::from_secs(3));
+    signal(rig.pid_of("plant"), "KILL");
+    let status = wait_with_limit(&mut child, Duration::from_secs(40));
+    assert_eq!(status.code(), Some(3));
+
+    // Same rig name: the dead plant's iceoryx2 resources must not get in the way.
+    let mut again = rig.spawn(&["rig.duration_s=2"]);
+    let status = wait_with_limit(&mut again, Duration::from_secs(60));
+    assert_eq!(status.code(), Some(0));
+    assert_eq!(rig.summary()["fell"], false);
+}
