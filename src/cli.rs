@@ -51,9 +51,17 @@ pub enum Command {
     /// writes `paper.md` with each printed value or claim beside the rig's, pass or fail.
     /// Exits non-zero when a row fails.
     Paper(PaperArgs),
-    /// Time the cores: one controller step, one plant RK4 step, the whole scenario in lockstep.
+    /// The peer process of `bench`'s transport measurements (started by `bench`, not by hand).
+    #[command(hide = true)]
+    BenchPeer(BenchPeerArgs),
+    /// Latency benchmarks: transport, loop timing, end to end, compute; each against a baseline.
     ///
-    /// Prints figures beside their budgets (the control period, real time, 50 ms per 25 s).
+    /// transport: the rig's samples between two processes over iceoryx2 (busy poll and event
+    /// wake-up) against a Unix domain socket and UDP on loopback, and payloads of 64 B to 64 KiB.
+    /// loop: the controller's fixed-period loop at 1-10 kHz against a bare absolute-deadline
+    /// sleep, with and without SCHED_FIFO and pinning, optionally under load, and cyclictest.
+    /// end-to-end: sensor-to-actuation beyond τ in the full rig. compute: the cores' step costs.
+    /// Writes bench.csv (one row per series), bench.json and PNG plots to --out.
     Bench(BenchArgs),
 }
 
@@ -123,6 +131,14 @@ pub struct PaperArgs {
     pub out: Option<PathBuf>,
 }
 
+/// `bench-peer`.
+#[derive(Debug, Args)]
+pub struct BenchPeerArgs {
+    /// Arguments from the benchmark that started this peer.
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+    pub args: Vec<String>,
+}
+
 /// `bench`.
 #[derive(Debug, Args)]
 pub struct BenchArgs {
@@ -135,4 +151,13 @@ pub struct BenchArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Only these groups (repeatable; default: all).
+    #[arg(long = "only", value_enum)]
+    pub groups: Vec<twip_rig::bench::Group>,
+    /// Also measure the loops under a CPU load the bench starts and stops itself.
+    #[arg(long)]
+    pub load: bool,
+    /// Output folder (default: `bench` beside `rig.out_dir`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }

@@ -522,15 +522,14 @@ impl Scenario {
 
         let p = &file.plant;
         check.range("plant.step_s", p.step_s, 1e-6, true, 0.01, "[0.000001, 0.01] seconds")?;
-        let period_ns = seconds_to_ns(c.period_s);
         let step_ns = seconds_to_ns(p.step_s);
-        if !period_ns.is_multiple_of(step_ns) {
-            return Err(check.error(
-                "plant.step_s",
-                &p.step_s.to_string(),
-                &format!("must divide controller.period_s = {} s into whole steps", c.period_s),
-            ));
-        }
+        let period_ns = check.whole_steps(
+            "plant.step_s",
+            p.step_s,
+            c.period_s,
+            step_ns,
+            &format!("must divide controller.period_s = {} s into whole steps", c.period_s),
+        )?;
         check.range("plant.input_delay_s", p.input_delay_s, 0.0, true, 1.0, "[0, 1] seconds")?;
         check.range(
             "plant.fall_angle_rad",
@@ -599,14 +598,13 @@ impl Scenario {
             1.0,
             "[0.000001, 1] seconds",
         )?;
-        let sensor_period_ns = seconds_to_ns(p.sensor_period_s);
-        if !sensor_period_ns.is_multiple_of(step_ns) {
-            return Err(check.error(
-                "plant.sensor_period_s",
-                &p.sensor_period_s.to_string(),
-                &format!("must be a whole number of plant.step_s = {} s", p.step_s),
-            ));
-        }
+        let sensor_period_ns = check.whole_steps(
+            "plant.sensor_period_s",
+            p.sensor_period_s,
+            p.sensor_period_s,
+            step_ns,
+            &format!("must be a whole number of plant.step_s = {} s", p.step_s),
+        )?;
         check.range(
             "plant.controller_timeout_s",
             p.controller_timeout_s,
@@ -758,6 +756,23 @@ impl Checker<'_> {
             key: key.to_owned(),
             value: value.to_owned(),
             allowed: allowed.to_owned(),
+        }
+    }
+
+    /// `interval_s` in ns when it is a whole number of `step_ns`; else an error on `key` = `value`.
+    fn whole_steps(
+        &self,
+        key: &str,
+        value: f64,
+        interval_s: f64,
+        step_ns: TimeNs,
+        allowed: &str,
+    ) -> Result<TimeNs, ConfigError> {
+        let interval_ns = seconds_to_ns(interval_s);
+        if interval_ns.is_multiple_of(step_ns) {
+            Ok(interval_ns)
+        } else {
+            Err(self.error(key, &value.to_string(), allowed))
         }
     }
 
@@ -939,6 +954,27 @@ mod tests {
             ),
             ("", &["rig.duration_s.x=2"], &["rig.duration_s", "invalid type"]),
             ("", &["plant.params.mass=2"], &["plant.params", "unknown field `mass`"]),
+            (
+                "[plant]\nsensor_period_s = 0.00015\n",
+                &[],
+                &["plant.sensor_period_s", "whole number"],
+            ),
+            (
+                "",
+                &["controller.rt.fifo_priority=100"],
+                &["controller.rt.fifo_priority", "1..=99"],
+            ),
+            ("", &["plant.rt.cpu=-2"], &["plant.rt.cpu", "-1 (any)"]),
+            (
+                "",
+                &["controller.sample_wait_s=0.002"],
+                &["controller.sample_wait_s", "period_s"],
+            ),
+            (
+                "",
+                &["rig.max_deadline_miss_fraction=2"],
+                &["rig.max_deadline_miss_fraction", "[0, 1]"],
+            ),
         ];
         for (text, overrides, words) in cases {
             let message = error_text(text, overrides);

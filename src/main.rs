@@ -4,7 +4,9 @@ mod cli;
 
 use anyhow::Context;
 use clap::Parser;
-use cli::{BenchArgs, Cli, Command, ConfigArgs, DesignArgs, LaunchArgs, PaperArgs, ServiceArgs, SimArgs};
+use cli::{
+    BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, LaunchArgs, PaperArgs, ServiceArgs, SimArgs,
+};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_rig::config::Scenario;
@@ -41,6 +43,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => run_sim(args),
         Command::Paper(args) => run_paper(args),
         Command::Bench(args) => run_bench(args),
+        Command::BenchPeer(args) => run_bench_peer(args),
     };
     match result {
         Ok(code) => code,
@@ -144,13 +147,30 @@ fn run_paper(args: PaperArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
+fn run_bench_peer(args: BenchPeerArgs) -> anyhow::Result<ExitCode> {
+    bench::transport::peer_main(&args.args)?;
+    Ok(ExitCode::SUCCESS)
+}
+
 fn run_bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let scenario = load(&args.config)?;
-    let results = bench::run(&scenario, args.quick)?;
+    let out_dir = args.out.unwrap_or_else(|| scenario.out_dir.with_file_name("bench"));
+    let options = bench::BenchOptions {
+        quick: args.quick,
+        exe: std::env::current_exe().context("cannot find the twip-rig executable")?,
+        run_id: format!("bench{}", std::process::id()),
+        scratch: out_dir.join("scratch"),
+        with_load: args.load,
+    };
+    let report = bench::run(&scenario, &options, &args.groups)?;
+    let files = bench::write_outputs(&report, &out_dir)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&results)?);
+        println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print!("{}", bench::table(&results));
+        print!("{}", bench::table(&report));
+        for f in files {
+            println!("wrote {}", f.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

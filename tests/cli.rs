@@ -221,7 +221,8 @@ fn bad_input_fails_with_a_message_that_names_it() {
 }
 
 #[test]
-fn bench_quick_prints_parsable_figures() {
+fn bench_quick_writes_every_group_with_sane_values() {
+    let dir = temp_dir();
     let cfg = launch_toml();
     let out = run(&[
         "bench",
@@ -229,18 +230,56 @@ fn bench_quick_prints_parsable_figures() {
         "--json",
         "--config",
         cfg.to_str().unwrap_or_default(),
+        "--out",
+        dir.path().to_str().unwrap_or_default(),
         "--set",
         "rig.duration_s=1",
+        "--set",
+        &format!("rig.name=clibench{}", std::process::id()),
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v = stdout_json(&out);
-    for key in ["controller_step", "plant_step", "scenario"] {
-        let t = &v[key];
-        let (p50, p99, max) = (t["p50_ns"].as_f64(), t["p99_ns"].as_f64(), t["max_ns"].as_f64());
-        assert!(
-            matches!((p50, p99, max), (Some(a), Some(b), Some(c)) if 0.0 < a && a <= b && b <= c),
-            "{key}: {t}"
-        );
+    let series = v["series"].as_array().cloned().unwrap_or_default();
+    let f = |s: &serde_json::Value, k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+    for group in ["compute", "transport", "loop", "end-to-end"] {
+        assert!(series.iter().any(|s| s["group"] == group), "no {group} series");
     }
-    assert!(v["real_time_factor"].as_f64().unwrap_or(0.0) > 0.0);
+    for s in &series {
+        let p = [
+            f(s, "min_ns"),
+            f(s, "p50_ns"),
+            f(s, "p90_ns"),
+            f(s, "p99_ns"),
+            f(s, "p999_ns"),
+            f(s, "max_ns"),
+        ];
+        assert!(p.windows(2).all(|w| w[0] <= w[1]), "percentiles out of order: {s}");
+        assert!(s["count"].as_u64().unwrap_or(0) > 0, "{s}");
+        if !s["baseline"].as_str().unwrap_or_default().is_empty() {
+            assert!(f(s, "ratio_p50").is_finite() && f(s, "ratio_p50") >= 0.0, "{s}");
+            assert!(
+                series.iter().any(|b| b["name"] == s["baseline"]),
+                "baseline of {} missing",
+                s["name"]
+            );
+        }
+    }
+    // Round trip ≥ one way, for every transport and size measured both ways.
+    for rt in series.iter().filter(|s| s["metric"] == "round-trip") {
+        let one_way = series.iter().find(|s| {
+            s["metric"] == "one-way" && s["transport"] == rt["transport"] && s["payload_bytes"] == rt["payload_bytes"]
+        });
+        if let Some(ow) = one_way {
+            assert!(f(rt, "p50_ns") >= f(ow, "p50_ns"), "{} < {}", rt["name"], ow["name"]);
+        }
+    }
+    // The CSV: the documented header and one row per series.
+    let csv = std::fs::read_to_string(dir.path().join("bench.csv")).unwrap_or_default();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next(), Some(twip_rig::bench::CSV_HEADER));
+    assert_eq!(lines.count(), series.len());
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("bench.json")).unwrap_or_default())
+            .unwrap_or_default();
+    assert_eq!(json["series"].as_array().map(Vec::len), Some(series.len()));
 }

@@ -209,7 +209,12 @@ fn the_rig_holds_the_pendulum_up_agrees_with_lockstep_and_records_everything() {
     let states = mcap["channels"]["/state"]["count"].as_u64().unwrap();
     let torques = mcap["channels"]["/torque"]["count"].as_u64().unwrap();
     assert!(states >= 3_900, "{mcap}");
-    assert!((3_900..=4_100).contains(&torques), "{mcap}");
+    // One command per cycle that ran (a stall of the VM skips cycles; they are counted above).
+    let ran = controller["cycles"].as_u64().unwrap();
+    assert!(
+        torques <= ran && torques + 50 >= ran,
+        "{torques} commands for {ran} cycles: {mcap}"
+    );
     assert_eq!(s["samples"]["torque"].as_u64(), Some(torques));
     assert!(
         mcap["channels"]["/events"]["count"].as_u64().unwrap() >= 2,

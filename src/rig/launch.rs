@@ -46,6 +46,8 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
     let scenario = Scenario::load(config_path, overrides)?;
     std::fs::create_dir_all(&scenario.out_dir)
         .with_context(|| format!("cannot create the run folder {}", scenario.out_dir.display()))?;
+    // A summary left by an earlier run in the same folder must not pass for this run's.
+    let _ = std::fs::remove_file(scenario.out_dir.join("summary.json"));
     let exe = std::env::current_exe().context("cannot find the twip-rig executable")?;
     let mut children: Vec<(&str, Child)> = Vec::new();
     for role in ROLES {

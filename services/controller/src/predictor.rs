@@ -217,19 +217,48 @@ impl Predictor {
     }
 }
 
-/// e^(Aδ) and Γ(δ) from one exponential of the augmented matrix [[A, B], [0, 0]] δ.
+/// e^(Aδ) and Γ(δ) from one exponential of the augmented matrix M = [[A, B], [0, 0]] δ.
+///
+/// Scaling and squaring on a Taylor series: M / 2^k has norm ≤ 1/4, where 14 terms are exact to
+/// double precision (the remainder is below (1/4)^15 / 15! ≈ 1e-21). A few hundred flops, so an
+/// interval of any length (a measurement stamped off the grid, a delay off the period) costs
+/// well under a microsecond even when it misses the cache.
 fn interval_exponential(a: &Matrix4<f64>, b: &Vector4<f64>, length_ns: TimeNs, uses: u64) -> IntervalMap {
     let delta = twip_shared_types::ns_to_seconds(length_ns);
-    let mut augmented = SMatrix::<f64, 5, 5>::zeros();
-    augmented.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * delta));
-    augmented.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * delta));
-    let e = augmented.exp();
+    let mut m = SMatrix::<f64, 5, 5>::zeros();
+    m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * delta));
+    m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * delta));
+    let e = exp_taylor(&m);
     IntervalMap {
         length_ns,
         last_used: uses,
         transition: e.fixed_view::<4, 4>(0, 0).into_owned(),
         input: e.fixed_view::<4, 1>(0, 4).into_owned(),
     }
+}
+
+/// e^M for a small square matrix by scaling and squaring a 14-term Taylor series.
+fn exp_taylor(m: &SMatrix<f64, 5, 5>) -> SMatrix<f64, 5, 5> {
+    let norm = m.column_iter().map(|c| c.lp_norm(1)).fold(0.0, f64::max);
+    if !norm.is_finite() {
+        return SMatrix::from_element(f64::NAN);
+    }
+    let squarings = if norm > 0.25 {
+        (norm / 0.25).log2().ceil() as i32
+    } else {
+        0
+    };
+    let scaled = m / 2f64.powi(squarings);
+    let mut result = SMatrix::<f64, 5, 5>::identity();
+    let mut term = SMatrix::<f64, 5, 5>::identity();
+    for k in 1..=14 {
+        term = term * scaled / f64::from(k);
+        result += term;
+    }
+    for _ in 0..squarings {
+        result = result * result;
+    }
+    result
 }
 
 #[cfg(test)]
@@ -323,6 +352,29 @@ mod tests {
         assert!(!pred.history_covered);
         let fresh = p.predict(&Vector4::zeros(), 6_500_000, 8_000_000);
         assert!(fresh.history_covered);
+    }
+
+    #[test]
+    fn taylor_exponential_matches_pade_over_many_scales() {
+        // nalgebra's Padé exponential as the independent reference, on the paper's (A, B).
+        #[rustfmt::skip]
+        let a = Matrix4::new(
+            0.0, 1.0, 0.0, 0.0,
+            140.0 / 27.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 1.0,
+            -80.0 / 27.0, 0.0, 0.0, 0.0,
+        );
+        let b = Vector4::new(0.0, -23.0 / 108.0, 0.0, 11.0 / 27.0);
+        for length_ns in [1, 777, 100_000, 1_000_000, 10_000_000, 123_456_789, 2_000_000_000] {
+            let delta = twip_shared_types::ns_to_seconds(length_ns);
+            let mut m = SMatrix::<f64, 5, 5>::zeros();
+            m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * delta));
+            m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * delta));
+            let reference = m.exp();
+            let got = exp_taylor(&m);
+            let error = (got - reference).norm() / reference.norm();
+            assert!(error < 1e-13, "δ = {length_ns} ns: relative error {error:e}");
+        }
     }
 
     #[test]

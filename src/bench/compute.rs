@@ -1,4 +1,4 @@
-//! `twip-rig bench`: what the cores cost, beside their budgets, measured in one run.
+//! What the cores cost, beside their budgets, measured in one run.
 //!
 //! Three figures: one controller step (the predictor over τ, the law of eq. 20), one plant RK4
 //! step of eq. (2), and the whole configured scenario in lockstep. Each is reported with the
@@ -23,10 +23,18 @@ pub struct Timing {
     pub count: u64,
     /// Mean over all operations (batch total / count), ns.
     pub mean_ns: f64,
+    /// Fastest batch mean, ns.
+    pub min_ns: f64,
     /// Median of per-batch means, ns.
     pub p50_ns: f64,
+    /// 90th percentile of per-batch means, ns.
+    pub p90_ns: f64,
     /// 99th percentile of per-batch means, ns.
     pub p99_ns: f64,
+    /// 99.9th percentile of per-batch means, ns.
+    pub p999_ns: f64,
+    /// Standard deviation of the batch means, ns.
+    pub stddev_ns: f64,
     /// Slowest batch mean, ns.
     pub max_ns: f64,
     /// The budget this operation has, ns.
@@ -136,15 +144,58 @@ fn summarize(name: &str, means: &[f64], batch: usize, budget_ns: f64) -> Timing 
     sorted.sort_by(f64::total_cmp);
     let pick = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
     let mean = means.iter().sum::<f64>() / means.len() as f64;
+    let variance = means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / means.len() as f64;
     Timing {
         name: name.into(),
         count: (means.len() * batch) as u64,
         mean_ns: mean,
+        min_ns: pick(0.0),
         p50_ns: pick(0.5),
+        p90_ns: pick(0.9),
         p99_ns: pick(0.99),
+        p999_ns: pick(0.999),
+        stddev_ns: variance.sqrt(),
         max_ns: pick(1.0),
         budget_ns,
         share_of_budget: mean / budget_ns,
+    }
+}
+
+impl BenchResults {
+    /// The figures as rows of the bench's common schema (group `compute`). There is no baseline
+    /// series: each states its budget and share of it in `conditions`.
+    pub fn series(&self) -> Vec<super::Series> {
+        let row = |t: &Timing, metric: &str, what: &str| super::Series {
+            name: format!("compute/{what}/{metric}"),
+            group: "compute".into(),
+            transport: String::new(),
+            payload_bytes: 0,
+            rate_hz: 0.0,
+            conditions: format!(
+                "batch means; budget {} ns, share {:.4} %; clock read {:.1} ns",
+                t.budget_ns,
+                100.0 * t.share_of_budget,
+                self.clock_overhead_ns
+            ),
+            metric: metric.into(),
+            count: t.count,
+            min_ns: t.min_ns,
+            p50_ns: t.p50_ns,
+            p90_ns: t.p90_ns,
+            p99_ns: t.p99_ns,
+            p999_ns: t.p999_ns,
+            max_ns: t.max_ns,
+            mean_ns: t.mean_ns,
+            stddev_ns: t.stddev_ns,
+            baseline: String::new(),
+            ratio_p50: f64::NAN,
+            ratio_p99: f64::NAN,
+        };
+        vec![
+            row(&self.controller_step, "step", "controller"),
+            row(&self.plant_step, "step", "plant-rk4"),
+            row(&self.scenario, "run", "lockstep-scenario"),
+        ]
     }
 }
 
