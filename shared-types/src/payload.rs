@@ -48,7 +48,7 @@ pub const STATE_FINISHED: u32 = 4;
 
 /// The plant's state, as sampled.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[type_name("twip::StateSample")]
 pub struct StateSample {
     /// Sequence number, from 0, +1 per sample.
@@ -71,7 +71,7 @@ pub struct StateSample {
 
 /// A torque command.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[type_name("twip::TorqueSample")]
 pub struct TorqueSample {
     /// Sequence number, from 0, +1 per command.
@@ -238,7 +238,7 @@ impl EventKind {
 
 /// A plant event.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[type_name("twip::PlantEvent")]
 pub struct PlantEvent {
     /// Sequence number.
@@ -282,7 +282,7 @@ impl Phase {
 
 /// "I am alive": sent by every process every [`HEARTBEAT_PERIOD_NS`].
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
 #[type_name("twip::Heartbeat")]
 pub struct Heartbeat {
     /// Sequence number.

@@ -505,20 +505,7 @@ fn measure(config: &LoopConfig, inputs: &ControllerInputs) -> anyhow::Result<Mea
             start_ns,
         )),
     };
-    let mut command = TorqueSample {
-        seq: 0,
-        issued_ns: 0,
-        acts_at_ns: 0,
-        sent_ns: 0,
-        state_seq: 0,
-        state_sampled_ns: 0,
-        torque_nm: 0.0,
-        u0_nm: 0.0,
-        u1_nm: 0.0,
-        s: 0.0,
-        status: 0,
-        reserved: 0,
-    };
+    let mut command = TorqueSample::default();
     let report = rt_setup::apply(&config.sched.request());
     let granted = granted_conditions(&report, cpu_dma_latency_held(), config.load);
     let mut timer = PeriodicLoop::new(period_ns, start_ns)?;

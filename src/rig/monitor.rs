@@ -1301,57 +1301,6 @@ fn stats_fields(st: &TimingStats, recv_ns: TimeNs, start: Option<TimeNs>, accept
     f
 }
 
-fn zero_state() -> StateSample {
-    StateSample {
-        seq: 0,
-        sampled_ns: 0,
-        sent_ns: 0,
-        motion_start_ns: 0,
-        state: [0.0; 4],
-        applied_torque_nm: 0.0,
-        flags: 0,
-        reserved: 0,
-    }
-}
-
-fn zero_torque() -> TorqueSample {
-    TorqueSample {
-        seq: 0,
-        issued_ns: 0,
-        acts_at_ns: 0,
-        sent_ns: 0,
-        state_seq: 0,
-        state_sampled_ns: 0,
-        torque_nm: 0.0,
-        u0_nm: 0.0,
-        u1_nm: 0.0,
-        s: 0.0,
-        status: 0,
-        reserved: 0,
-    }
-}
-
-fn zero_event() -> PlantEvent {
-    PlantEvent {
-        seq: 0,
-        t_ns: 0,
-        kind: 0,
-        reserved: 0,
-        value: 0.0,
-    }
-}
-
-fn zero_heartbeat() -> Heartbeat {
-    Heartbeat {
-        seq: 0,
-        sent_ns: 0,
-        role: 0,
-        pid: 0,
-        phase: 0,
-        reserved: 0,
-    }
-}
-
 /// Writes `fields` as one flat JSON object into `buf` (cleared first).
 fn json_object(buf: &mut Vec<u8>, fields: &[(&'static str, Val)]) {
     buf.clear();
@@ -1441,14 +1390,14 @@ impl Recorder {
             Some(dir.join("state.csv")),
             "/state",
             "twip.StateSample",
-            &state_fields(&zero_state(), 0, true),
+            &state_fields(&StateSample::default(), 0, true),
         )?;
         let torque = Channel::open(
             &mut mcap,
             Some(dir.join("torque.csv")),
             "/torque",
             "twip.TorqueSample",
-            &torque_fields(&zero_torque(), 0, None, true),
+            &torque_fields(&TorqueSample::default(), 0, None, true),
         )?;
         let stats = Channel::open(
             &mut mcap,
@@ -1462,14 +1411,14 @@ impl Recorder {
             Some(dir.join("events.csv")),
             "/events",
             "twip.PlantEvent",
-            &event_fields(&zero_event(), 0, None, true),
+            &event_fields(&PlantEvent::default(), 0, None, true),
         )?;
         let heartbeat = Channel::open(
             &mut mcap,
             None,
             "/heartbeat",
             "twip.Heartbeat",
-            &heartbeat_fields(&zero_heartbeat(), 0, true),
+            &heartbeat_fields(&Heartbeat::default(), 0, true),
         )?;
         Ok(Self {
             mcap,
@@ -2491,8 +2440,8 @@ mod tests {
             .to_vec(),
             torque_fields(&torque(1, 1, MS, 2.0), START + 2 * MS, Some(START), true).to_vec(),
             stats_fields(&stats(Role::Controller, 1, true), START, None, true),
-            event_fields(&zero_event(), START, Some(START), false).to_vec(),
-            heartbeat_fields(&zero_heartbeat(), START, false).to_vec(),
+            event_fields(&PlantEvent::default(), START, Some(START), false).to_vec(),
+            heartbeat_fields(&Heartbeat::default(), START, false).to_vec(),
         ];
         for fields in &checks {
             let names: Vec<&str> = fields.iter().map(|(n, _)| *n).collect();
