@@ -1,6 +1,7 @@
 //! The step functions never allocate: counted by a global allocator around the hot loops.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement};
 use twip_plant::{Plant, PlantConfig};
@@ -9,11 +10,22 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Only the test's own thread counts: the harness allocates on its threads meanwhile.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if COUNTING.with(Cell::get) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 // SAFETY: forwards to the system allocator unchanged and only counts calls.
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -22,7 +34,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -61,6 +73,7 @@ fn controller_and_plant_steps_do_not_allocate() {
     for k in 0..50 {
         step(k, &mut plant, &mut controller);
     }
+    COUNTING.with(|c| c.set(true));
     let before = ALLOCATIONS.load(Ordering::Relaxed);
     for k in 50..3_050 {
         step(k, &mut plant, &mut controller);
@@ -70,5 +83,6 @@ fn controller_and_plant_steps_do_not_allocate() {
     assert_eq!(allocated, 0, "{allocated} allocations in 3000 control periods");
     // The counter does see allocations.
     let boxed = std::hint::black_box(Box::new(1.0_f64));
+    COUNTING.with(|c| c.set(false));
     assert!(ALLOCATIONS.load(Ordering::Relaxed) > before, "{boxed}");
 }
