@@ -79,15 +79,7 @@ impl TestRig {
 
 impl Drop for TestRig {
     fn drop(&mut self) {
-        let prefix = format!("twip_{}_", self.name);
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&prefix) {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
-        }
-        let _ = std::fs::remove_dir_all(format!("/tmp/iceoryx2/twip_{}", self.name));
+        twip_rig::rig::transport::remove_rig_files(&self.name);
     }
 }
 

@@ -31,6 +31,7 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
     let status = command
         .status()
         .context("cannot run the rig for the end-to-end benchmark")?;
+    crate::rig::transport::remove_rig_files(&format!("{}_e2e", opts.run_id));
     if !status.success() {
         anyhow::bail!("the rig run for the end-to-end benchmark failed ({status})");
     }

@@ -23,14 +23,39 @@ pub const SUBSCRIBER_BUFFER: usize = 256;
 /// The iceoryx2 configuration of the rig called `rig_name`.
 pub fn rig_config(rig_name: &str) -> anyhow::Result<Config> {
     let mut config = Config::default();
-    let prefix = format!("twip_{rig_name}_");
+    let prefix = shm_prefix(rig_name);
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|e| anyhow!("rig.name {rig_name:?} gives no valid prefix: {e:?}"))?;
-    let root = format!("/tmp/iceoryx2/twip_{rig_name}/");
+    let root = format!("{}/", root_path(rig_name));
     let root =
         Path::new(root.as_bytes()).map_err(|e| anyhow!("rig.name {rig_name:?} gives no valid root path: {e:?}"))?;
     config.global.set_root_path(&root);
     Ok(config)
+}
+
+/// Removes what iceoryx2 leaves of a rig once all its processes are gone: the shared-memory
+/// files `/dev/shm/twip_<rig>_*` (a 16-byte management file stays even after a clean exit) and
+/// the rig's root path. Never call it while a process of the rig runs.
+pub fn remove_rig_files(rig_name: &str) {
+    let prefix = shm_prefix(rig_name);
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for entry in entries.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(&prefix) {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(root_path(rig_name));
+}
+
+/// The iceoryx2 file prefix of a rig: its files in `/dev/shm` start with it.
+fn shm_prefix(rig_name: &str) -> String {
+    format!("twip_{rig_name}_")
+}
+
+/// The iceoryx2 root path of a rig.
+fn root_path(rig_name: &str) -> String {
+    format!("/tmp/iceoryx2/twip_{rig_name}")
 }
 
 /// Removes what dead processes of this rig left behind; returns how many nodes were cleaned.
