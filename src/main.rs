@@ -67,6 +67,7 @@ fn run_launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
 
 fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
     install_stop_handler()?;
+    twip_rig::rig::supervision::watch_launcher()?;
     let scenario = load(&args.config)?;
     let code = match role {
         "plant" => plant::run(&scenario, &STOP)? as u8,

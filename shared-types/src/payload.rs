@@ -16,7 +16,7 @@ pub struct ServiceNames {
     pub torque: String,
     /// Controller and plant → monitor: [`TimingStats`] a few times a second and at the end.
     pub stats: String,
-    /// Plant → all: [`PlantEvent`] (start, fall, watchdog, end).
+    /// Every service → all: [`RigEvent`] (start, fall, watchdog, faults, end).
     pub events: String,
     /// Every process → all: [`Heartbeat`] every [`HEARTBEAT_PERIOD_NS`].
     pub heartbeat: String,
@@ -35,6 +35,12 @@ impl ServiceNames {
         }
     }
 }
+
+/// A loop wake-up at least this late (and at least [`STALL_MIN_PERIODS`] periods) is reported
+/// as an [`EventKind::Stalled`] event, ns.
+pub const STALL_MIN_NS: u64 = 5_000_000;
+/// See [`STALL_MIN_NS`].
+pub const STALL_MIN_PERIODS: u64 = 5;
 
 /// How often every process announces itself, ns.
 pub const HEARTBEAT_PERIOD_NS: u64 = 100_000_000;
@@ -189,6 +195,11 @@ pub struct TimingStats {
     pub reordered_samples: u64,
     /// Cycles without a fresh sample from the peer.
     pub stale_cycles: u64,
+    /// Samples rejected because they came from a publisher other than the peer's.
+    pub foreign_samples: u64,
+    /// Control periods without a fresh command: late or skipped wake-ups and cycles that
+    /// published nothing (controller only).
+    pub periods_without_command: u64,
     /// Wake-up lateness against the absolute deadline.
     pub wake_lateness: LatencySummary,
     /// Time between consecutive wake-ups.
@@ -203,55 +214,115 @@ pub struct TimingStats {
     pub achieved_delay: LatencySummary,
 }
 
-/// What happened in the plant.
+/// What happened in the rig. Each event names the service that reports it ([`RigEvent::source`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EventKind {
-    /// The motion started (`value`: 0).
+    /// Plant: the motion started (`value`: 0).
     MotionStarted = 1,
-    /// The pendulum fell (`value`: φ, rad).
+    /// Plant: the pendulum fell (`value`: φ, rad).
     Fell = 2,
-    /// No torque command within the watchdog timeout: zero torque latched (`value`: silence, s).
+    /// Plant: no torque command within the watchdog timeout of the last command's stamp: zero
+    /// torque latched from this instant, the safe state (`value`: the last stamp's age, s).
     ControllerLost = 3,
-    /// A received sample was rejected (`value`: the offending torque).
+    /// A received sample was rejected as non-finite or out of order in time (`value`: the
+    /// offending value).
     SampleRejected = 4,
-    /// The run's duration is over (`value`: duration, s).
+    /// Plant: the run's duration is over (`value`: duration, s).
     Finished = 5,
-    /// The plant stopped on request (Ctrl-C, SIGTERM) (`value`: 0).
+    /// The service stopped on request (Ctrl-C, SIGTERM) (`value`: 0).
     Stopped = 6,
+    /// A sample came from a publisher that is not the holder of the role that sends the stream;
+    /// it was rejected (`value`: foreign samples so far).
+    ForeignSample = 7,
+    /// The launcher that started this service is gone; the service went to its safe state
+    /// (`value`: 0).
+    LauncherLost = 8,
+    /// Controller: no state sample for `controller.plant_timeout_s`; commanding stopped
+    /// (`value`: the silence, s).
+    PlantLost = 9,
+    /// Monitor: a recording could not be written; the rig stops (`value`: the OS error code).
+    RecordingFailed = 10,
+    /// A fault of the scenario's schedule began (`value`: its index in `[[faults]]`).
+    FaultInjected = 11,
+    /// A fault of the schedule ended (`value`: its index).
+    FaultCleared = 12,
+    /// Controller: more control periods without a fresh command than the budget allows
+    /// (`value`: the fraction so far).
+    DeadlineBudgetExceeded = 13,
+    /// Controller: the same state arrived for `frozen_sensor_samples` samples in a row while
+    /// commands changed: the sensor is frozen (`value`: samples in a row).
+    FrozenSensor = 14,
+    /// Controller or plant: a wake-up came this late, its loop stalled (`value`: lateness, s).
+    Stalled = 15,
 }
 
 impl EventKind {
+    /// Every kind, in code order.
+    pub const ALL: [EventKind; 15] = [
+        Self::MotionStarted,
+        Self::Fell,
+        Self::ControllerLost,
+        Self::SampleRejected,
+        Self::Finished,
+        Self::Stopped,
+        Self::ForeignSample,
+        Self::LauncherLost,
+        Self::PlantLost,
+        Self::RecordingFailed,
+        Self::FaultInjected,
+        Self::FaultCleared,
+        Self::DeadlineBudgetExceeded,
+        Self::FrozenSensor,
+        Self::Stalled,
+    ];
+
     /// Decodes a wire code.
     pub fn from_code(code: u32) -> Option<Self> {
-        match code {
-            1 => Some(Self::MotionStarted),
-            2 => Some(Self::Fell),
-            3 => Some(Self::ControllerLost),
-            4 => Some(Self::SampleRejected),
-            5 => Some(Self::Finished),
-            6 => Some(Self::Stopped),
-            _ => None,
+        Self::ALL.into_iter().find(|k| *k as u32 == code)
+    }
+
+    /// Snake-case name, as in `events.csv` and `summary.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::MotionStarted => "motion_started",
+            Self::Fell => "fell",
+            Self::ControllerLost => "controller_lost",
+            Self::SampleRejected => "sample_rejected",
+            Self::Finished => "finished",
+            Self::Stopped => "stopped",
+            Self::ForeignSample => "foreign_sample",
+            Self::LauncherLost => "launcher_lost",
+            Self::PlantLost => "plant_lost",
+            Self::RecordingFailed => "recording_failed",
+            Self::FaultInjected => "fault_injected",
+            Self::FaultCleared => "fault_cleared",
+            Self::DeadlineBudgetExceeded => "deadline_budget_exceeded",
+            Self::FrozenSensor => "frozen_sensor",
+            Self::Stalled => "stalled",
         }
     }
 }
 
-/// A plant event.
+/// An event of one of the rig's services.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("twip::PlantEvent")]
-pub struct PlantEvent {
-    /// Sequence number.
+#[type_name("twip::RigEvent")]
+pub struct RigEvent {
+    /// Sequence number, per source.
     pub seq: u64,
     /// When it happened.
     pub t_ns: u64,
     /// [`EventKind`] code.
     pub kind: u32,
-    /// Padding, zero.
-    pub reserved: u32,
+    /// [`Role`] code of the service that reports it.
+    pub source: u32,
     /// The event's value (see [`EventKind`]).
     pub value: f64,
 }
+
+/// The former name of [`RigEvent`], from when only the plant reported events.
+pub type PlantEvent = RigEvent;
 
 /// Lifecycle of a process, as its heartbeat says.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -308,16 +379,12 @@ mod tests {
         for role in [Role::Controller, Role::Plant, Role::Monitor, Role::Launcher] {
             assert_eq!(Role::from_code(role as u32), Some(role));
         }
-        for kind in [
-            EventKind::MotionStarted,
-            EventKind::Fell,
-            EventKind::ControllerLost,
-            EventKind::SampleRejected,
-            EventKind::Finished,
-            EventKind::Stopped,
-        ] {
+        for (i, kind) in EventKind::ALL.into_iter().enumerate() {
+            assert_eq!(kind as u32, i as u32 + 1, "codes are dense from 1");
             assert_eq!(EventKind::from_code(kind as u32), Some(kind));
         }
+        let names: std::collections::BTreeSet<_> = EventKind::ALL.iter().map(|k| k.name()).collect();
+        assert_eq!(names.len(), EventKind::ALL.len(), "names are distinct");
         for phase in [Phase::Ready, Phase::Running, Phase::Finished, Phase::Faulted] {
             assert_eq!(Phase::from_code(phase as u32), Some(phase));
         }
@@ -340,7 +407,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<StateSample>(), 4 * 8 + 4 * 8 + 8 + 8);
         assert_eq!(std::mem::size_of::<TorqueSample>(), 10 * 8 + 8);
         assert_eq!(std::mem::size_of::<LatencySummary>(), 9 * 8);
-        assert_eq!(std::mem::size_of::<PlantEvent>(), 8 + 8 + 8 + 8);
+        assert_eq!(std::mem::size_of::<RigEvent>(), 8 + 8 + 8 + 8);
         assert_eq!(std::mem::size_of::<Heartbeat>(), 8 + 8 + 16);
     }
 }

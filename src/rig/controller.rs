@@ -3,17 +3,24 @@
 //! Each cycle takes the newest state sample, runs the same step function as the lockstep
 //! simulation (the predictor bridges the sample's age plus τ, from the sample's own time stamp
 //! to the command's acting instant) and publishes the torque. When the plant goes silent the
-//! controller stops commanding and reports it.
+//! controller stops commanding and reports it. State samples are accepted only from the plant
+//! that holds the rig's plant role ([`Origin`]). Every control period that passes without a
+//! fresh command (a skipped or late wake-up) counts against `rig.max_deadline_miss_fraction`.
 
 use crate::config::Scenario;
 use crate::rig::health::{Watchdog, all_finite};
-use crate::rig::plant::linger;
+use crate::rig::plant::{EventLog, linger};
+use crate::rig::roles::Origin;
+use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
-use crate::rig::transport::{Beacon, RigNode, drain, publish};
+use crate::rig::transport::{Beacon, RigNode, publish};
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_controller::{Controller, Design, Measurement, StepStatus};
 use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
-use twip_shared_types::payload::{Phase, Role, STATE_FINISHED, StateSample, TimingStats, TorqueSample};
+use twip_shared_types::payload::{
+    EventKind, Phase, RigEvent, Role, STALL_MIN_NS, STALL_MIN_PERIODS, STATE_FINISHED, StateSample, TimingStats,
+    TorqueSample,
+};
 
 /// How a controller run ended; also its process exit code.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -22,8 +29,13 @@ pub enum ControllerOutcome {
     Finished = 0,
     /// The plant went silent; the controller stopped commanding.
     PlantLost = 3,
-    /// More deadline misses than `rig.max_deadline_miss_fraction` of the cycles.
+    /// More control periods without a fresh command than `rig.max_deadline_miss_fraction`.
     DeadlineBudgetExceeded = 4,
+    /// The run finished, but state samples from a publisher other than the armed plant arrived
+    /// (rejected, never used).
+    ForeignSamples = 5,
+    /// The launcher died; commanding stopped.
+    LauncherLost = 7,
     /// Stopped on request.
     Stopped = 130,
 }
@@ -34,11 +46,19 @@ const STATS_PERIOD_NS: u64 = 250_000_000;
 pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerOutcome> {
     let rt = &scenario.realtime;
     let design = Design::new(scenario.design)?;
-    let node = RigNode::create(&rt.rig_name, Role::Controller)?;
+    let mut node = RigNode::create(&rt.rig_name, Role::Controller)?;
     let state_sub = node.subscriber::<StateSample>(&node.names.state, 16)?;
     let torque_pub = node.publisher::<TorqueSample>(&node.names.torque)?;
     let stats_pub = node.publisher::<TimingStats>(&node.names.stats)?;
+    let mut events = EventLog::new(node.publisher::<RigEvent>(&node.names.events)?, Role::Controller);
     let mut beacon = Beacon::new(&node, Role::Controller)?;
+    node.announce(&[
+        ("torque", torque_pub.id().value()),
+        ("stats", stats_pub.id().value()),
+        ("events", events.publisher_id()),
+        ("heartbeat", beacon.publisher_id()),
+    ])?;
+    let mut state_origin = Origin::new(&rt.rig_name, Role::Plant, "state");
     let report = twip_runtime::rt_setup::apply(&rt.controller_rt);
     tracing::info!("controller scheduling: {report}");
 
@@ -47,11 +67,11 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     let start_ns = loop {
         let now = monotonic_now_ns();
         if stop.load(Ordering::Relaxed) {
-            return Ok(ControllerOutcome::Stopped);
+            return Ok(stop_outcome());
         }
         beacon.poll(now, Phase::Ready);
         let mut start = 0;
-        drain(&state_sub, |s| start = start.max(s.motion_start_ns));
+        state_origin.drain(&state_sub, |s| start = start.max(s.motion_start_ns), |_, _| {});
         if start != 0 {
             break start;
         }
@@ -73,29 +93,52 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     let mut seq = 0u64;
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
     let mut outcome = ControllerOutcome::Finished;
+    let mut foreign_samples = false;
+    // The whole run's periods: past this many without a command, the run is out of budget.
+    let allowed_without_command = rt.max_deadline_miss_fraction * (scenario.duration_ns / period) as f64;
+    let mut budget_reported = false;
 
     loop {
         let tick = timer.wait_next();
         stats.woke(&tick);
+        // Periods a late wake-up skipped got no command.
+        stats.periods_without_command += tick.skipped;
+        if is_stall(tick.lateness_ns, period) {
+            events.send(tick.woke_ns, EventKind::Stalled, tick.lateness_ns as f64 / 1e9);
+        }
         if stop.load(Ordering::Relaxed) {
-            outcome = ControllerOutcome::Stopped;
+            outcome = stop_outcome();
+            let kind = if outcome == ControllerOutcome::LauncherLost {
+                EventKind::LauncherLost
+            } else {
+                EventKind::Stopped
+            };
+            events.send(tick.woke_ns, kind, 0.0);
             break;
         }
         // The plant samples on the same grid: wait (busy-polling, bounded) for the sample of this
         // deadline, so the command is computed from a state as fresh as the transport allows.
         let mut fresh = false;
+        let mut foreign_first = false;
         let wait_until = tick.deadline_ns + rt.sample_wait_ns;
         loop {
-            drain(&state_sub, |s| {
-                if !all_finite(&s.state) {
-                    stats.rejected_samples += 1;
-                    return;
-                }
-                if stats.sequence.accept(s.seq) {
-                    newest = Some(s);
-                    fresh = true;
-                }
-            });
+            state_origin.drain(
+                &state_sub,
+                |s| {
+                    if !all_finite(&s.state) {
+                        stats.rejected_samples += 1;
+                        return;
+                    }
+                    if stats.sequence.accept(s.seq) {
+                        newest = Some(s);
+                        fresh = true;
+                    }
+                },
+                |_, first| {
+                    stats.foreign_samples += 1;
+                    foreign_first |= first;
+                },
+            );
             let current = newest.is_some_and(|s| s.sampled_ns >= tick.deadline_ns || s.flags & STATE_FINISHED != 0);
             if current || monotonic_now_ns() >= wait_until {
                 break;
@@ -103,20 +146,26 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
             std::hint::spin_loop();
         }
         let now = monotonic_now_ns();
+        if foreign_first {
+            foreign_samples = true;
+            events.send(now, EventKind::ForeignSample, stats.foreign_samples as f64);
+        }
         if fresh {
             watchdog.feed(now);
         } else {
             stats.stale_cycles += 1;
         }
         if watchdog.expired(now) {
-            tracing::error!(
-                "controller: no state sample for {:.3} s: the plant is lost; commanding stops",
-                watchdog.silence_ns(now) as f64 / 1e9
-            );
+            let silence = watchdog.silence_ns(now) as f64 / 1e9;
+            tracing::error!("controller: no state sample for {silence:.3} s: the plant is lost; commanding stops");
+            events.send(now, EventKind::PlantLost, silence);
             outcome = ControllerOutcome::PlantLost;
             break;
         }
-        let Some(sample) = newest else { continue };
+        let Some(sample) = newest else {
+            stats.periods_without_command += 1;
+            continue;
+        };
         if sample.flags & STATE_FINISHED != 0 {
             break;
         }
@@ -145,7 +194,21 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         seq += 1;
         let done = monotonic_now_ns();
         stats.sample_age.record(now.saturating_sub(sample.sampled_ns));
-        stats.done(&tick, done, rt.lateness_budget_ns);
+        if stats.done(&tick, done, rt.lateness_budget_ns) {
+            stats.periods_without_command += 1; // the command came too late for its period
+        }
+        if !budget_reported && stats.periods_without_command as f64 > allowed_without_command {
+            budget_reported = true;
+            let fraction = stats.periods_without_command as f64 * period as f64 / scenario.duration_ns as f64;
+            tracing::error!(
+                "controller: {} control periods without a fresh command ({:.2} % of the run) exceed \
+                 rig.max_deadline_miss_fraction = {}",
+                stats.periods_without_command,
+                100.0 * fraction,
+                rt.max_deadline_miss_fraction
+            );
+            events.send(done, EventKind::DeadlineBudgetExceeded, fraction);
+        }
         beacon.poll(done, Phase::Running);
         if done >= next_stats_ns {
             publish(&stats_pub, stats.report(done, false));
@@ -155,27 +218,37 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
 
     let now = monotonic_now_ns();
     publish(&stats_pub, stats.report(now, true));
-    let allowed = rt.max_deadline_miss_fraction * (stats.cycles + stats.skipped_cycles) as f64;
-    if outcome == ControllerOutcome::Finished && stats.deadline_misses as f64 > allowed {
+    // Against the periods that elapsed (a run cut short is judged on what it ran).
+    let elapsed_periods = stats.cycles + stats.skipped_cycles;
+    let allowed = rt.max_deadline_miss_fraction * elapsed_periods as f64;
+    if outcome == ControllerOutcome::Finished && stats.periods_without_command as f64 > allowed {
         tracing::error!(
-            "controller: {} deadline misses (lateness + compute > {} µs) exceed rig.max_deadline_miss_fraction = {} \
-             of {} cycles",
-            stats.deadline_misses,
+            "controller: {} of {elapsed_periods} control periods without a fresh command (skipped, or lateness + \
+             compute > {} µs) exceed rig.max_deadline_miss_fraction = {}",
+            stats.periods_without_command,
             rt.lateness_budget_ns / 1000,
             rt.max_deadline_miss_fraction,
-            stats.cycles + stats.skipped_cycles
         );
         outcome = ControllerOutcome::DeadlineBudgetExceeded;
     }
+    if outcome == ControllerOutcome::Finished && foreign_samples {
+        tracing::error!(
+            "controller: {} state samples came from a publisher other than the armed plant (all rejected)",
+            stats.foreign_samples
+        );
+        outcome = ControllerOutcome::ForeignSamples;
+    }
     let l = stats.wake_lateness.summary();
     tracing::info!(
-        "controller: {} cycles, wake-up lateness p50 {} µs p99 {} µs max {} µs, {} misses, {} skipped",
+        "controller: {} cycles, wake-up lateness p50 {} µs p99 {} µs max {} µs, {} late, {} skipped, {} periods \
+         without a fresh command",
         stats.cycles,
         l.p50_ns / 1000,
         l.p99_ns / 1000,
         l.max_ns / 1000,
         stats.deadline_misses,
-        stats.skipped_cycles
+        stats.skipped_cycles,
+        stats.periods_without_command
     );
     let phase = if outcome == ControllerOutcome::Finished {
         Phase::Finished
@@ -185,6 +258,20 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     beacon.send(now, phase);
     linger(&mut beacon, phase, stop);
     Ok(outcome)
+}
+
+/// True when a wake-up `lateness_ns` late on a loop of `period_ns` is a stall worth an event.
+pub fn is_stall(lateness_ns: u64, period_ns: u64) -> bool {
+    lateness_ns >= STALL_MIN_NS.max(STALL_MIN_PERIODS * period_ns)
+}
+
+/// Why a stop was requested: the launcher died, or Ctrl-C / SIGTERM.
+fn stop_outcome() -> ControllerOutcome {
+    if supervision::launcher_lost() {
+        ControllerOutcome::LauncherLost
+    } else {
+        ControllerOutcome::Stopped
+    }
 }
 
 /// The step status as a wire code.

@@ -1,38 +1,42 @@
 //! The launcher: starts the plant, controller and monitor as child processes and supervises them.
 //!
 //! Each child is this same binary (`twip-rig plant|controller|monitor --config FILE --set ...`),
-//! so every service can also be started by hand in its own terminal. The launcher waits for
-//! the children; when one dies, it reports which and how, stops the others, and exits non-zero.
-//! Ctrl-C (or SIGTERM) is forwarded to the children as SIGINT, so they finish their records.
+//! so every service can also be started by hand in its own terminal. Before it spawns anything the
+//! launcher checks what the run needs (the run folder, free space, that no process holds a role
+//! of the rig) and takes the rig's launcher role. It then watches the children three ways: their
+//! exit statuses, their heartbeats (a live process whose heartbeat stops has stalled) and the
+//! events every service publishes. When a service fails it gives the others [`FAULT_SETTLE`] to
+//! reach their safe states, stops them, and writes its [`verdict`](crate::rig::verdict) — which
+//! service failed, how, when, and what followed — into `summary.json` and `report.md`.
+//! Ctrl-C (or SIGTERM) is forwarded to the children as SIGINT, so they finish their records; if
+//! the launcher itself dies, every child gets SIGTERM from the kernel
+//! ([`supervision`](crate::rig::supervision)).
 
 use crate::config::Scenario;
+use crate::rig::roles::{RoleOrigins, held_roles};
+use crate::rig::supervision::LAUNCHER_PID_ENV;
+use crate::rig::transport::{RigNode, Sub, drain_with_origin};
+use crate::rig::verdict::{Exit, Observations, ServiceObservation, Verdict, judge};
 use anyhow::Context;
 use serde::Serialize;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use twip_runtime::monotonic_now_ns;
+use twip_shared_types::payload::{HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role};
 
-/// The launcher's exit codes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum LaunchOutcome {
-    /// Every service finished normally.
-    Completed = 0,
-    /// The pendulum fell.
-    Fell = 2,
-    /// A service died or lost a peer.
-    ServiceFailed = 3,
-    /// The controller exceeded its deadline-miss budget.
-    DeadlineBudgetExceeded = 4,
-    /// Stopped by Ctrl-C / SIGTERM; the run folder is complete up to that point.
-    Interrupted = 130,
-}
+pub use crate::rig::verdict::LaunchOutcome;
 
-const ROLES: [&str; 3] = ["plant", "controller", "monitor"];
+const ROLES: [Role; 3] = [Role::Plant, Role::Controller, Role::Monitor];
 /// How long children get to finish after SIGINT before SIGKILL.
 const GRACE: Duration = Duration::from_secs(5);
-/// After a service died, how long the others run on to detect it and reach their safe state.
+/// After a service failed, how long the others run on to detect it and reach their safe state.
 const FAULT_SETTLE: Duration = Duration::from_millis(1500);
+/// A running service whose heartbeat is silent this long while its process lives has stalled.
+const STALL_AFTER_NS: u64 = 5 * HEARTBEAT_PERIOD_NS;
+/// How often the launcher looks at its children.
+const POLL: Duration = Duration::from_millis(10);
 
 /// The child processes as written to `processes.json` in the run folder.
 #[derive(Serialize)]
@@ -41,39 +45,204 @@ struct ProcessTable<'a> {
     children: Vec<(&'a str, u32)>,
 }
 
-/// Launches the rig of `config_path` (with `overrides`), supervises it, returns the outcome.
-pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> anyhow::Result<LaunchOutcome> {
-    let scenario = Scenario::load(config_path, overrides)?;
-    std::fs::create_dir_all(&scenario.out_dir)
-        .with_context(|| format!("cannot create the run folder {}", scenario.out_dir.display()))?;
-    // A summary left by an earlier run in the same folder must not pass for this run's.
-    let _ = std::fs::remove_file(scenario.out_dir.join("summary.json"));
-    let exe = std::env::current_exe().context("cannot find the twip-rig executable")?;
-    let mut children: Vec<(&str, Child)> = Vec::new();
-    for role in ROLES {
-        let mut command = Command::new(&exe);
-        command.arg(role).arg("--config").arg(config_path).stdin(Stdio::null());
-        for o in overrides {
-            command.arg("--set").arg(o);
+/// The children, stopped and reaped on every exit path (an early error included).
+struct Children {
+    list: Vec<(Role, Child, Option<ExitStatus>)>,
+}
+
+impl Children {
+    fn spawn(config_path: &Path, overrides: &[String]) -> anyhow::Result<Self> {
+        let exe = std::env::current_exe().context("cannot find the twip-rig executable")?;
+        let mut children = Self { list: Vec::new() };
+        for role in ROLES {
+            let mut command = Command::new(&exe);
+            command
+                .arg(role.name())
+                .arg("--config")
+                .arg(config_path)
+                .stdin(Stdio::null())
+                .env(LAUNCHER_PID_ENV, std::process::id().to_string());
+            for o in overrides {
+                command.arg("--set").arg(o);
+            }
+            let child = command
+                .spawn()
+                .with_context(|| format!("cannot start the {} process", role.name()))?;
+            children.list.push((role, child, None));
         }
-        match command.spawn() {
-            Ok(child) => children.push((role, child)),
-            Err(e) => {
-                stop_all(&mut children);
-                return Err(e).with_context(|| format!("cannot start the {role} process"));
+        Ok(children)
+    }
+
+    /// Collects the exits that happened; returns the roles that exited now.
+    fn poll(&mut self) -> Vec<(Role, ExitStatus)> {
+        let mut exited = Vec::new();
+        for (role, child, status) in &mut self.list {
+            if status.is_none()
+                && let Ok(Some(s)) = child.try_wait()
+            {
+                *status = Some(s);
+                exited.push((*role, s));
+            }
+        }
+        exited
+    }
+
+    fn all_exited(&self) -> bool {
+        self.list.iter().all(|(_, _, s)| s.is_some())
+    }
+
+    fn pid(&self, role: Role) -> Option<u32> {
+        self.list.iter().find(|(r, _, _)| *r == role).map(|(_, c, _)| c.id())
+    }
+
+    fn running(&self, role: Role) -> bool {
+        self.list.iter().any(|(r, _, s)| *r == role && s.is_none())
+    }
+
+    /// Sends `signal` to `role` if it still runs.
+    fn signal(&self, role: Role, signal: libc::c_int) {
+        if self.running(role)
+            && let Some(pid) = self.pid(role)
+        {
+            send_signal(pid, signal);
+        }
+    }
+
+    /// SIGINT to every child still running, then up to [`GRACE`] for them to finish, then SIGKILL.
+    fn stop(&mut self, on_exit: &mut impl FnMut(Role, ExitStatus)) {
+        for role in ROLES {
+            self.signal(role, libc::SIGINT);
+        }
+        let until = Instant::now() + GRACE;
+        while Instant::now() < until && !self.all_exited() {
+            for (role, status) in self.poll() {
+                on_exit(role, status);
+            }
+            std::thread::sleep(POLL);
+        }
+        for (role, child, status) in &mut self.list {
+            if status.is_none() {
+                tracing::warn!(
+                    "the {} process did not stop within {} s: killing it",
+                    role.name(),
+                    GRACE.as_secs()
+                );
+                let _ = child.kill();
+                *status = child.wait().ok();
+                if let Some(s) = *status {
+                    on_exit(*role, s);
+                }
             }
         }
     }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        if !self.all_exited() {
+            self.stop(&mut |_, _| {});
+        }
+    }
+}
+
+/// The launcher's own view of the rig: every service's events and heartbeats.
+struct Watch {
+    events: Sub<RigEvent>,
+    heartbeats: Sub<Heartbeat>,
+    event_origins: RoleOrigins,
+    heartbeat_origins: RoleOrigins,
+    /// Last heartbeat (launcher clock) and phase per role code.
+    last_beat: [Option<(u64, Phase)>; 5],
+    /// Last, so that the ports are dropped before the node.
+    _node: RigNode,
+}
+
+impl Watch {
+    fn open(rig_name: &str) -> anyhow::Result<Self> {
+        let node = RigNode::create(rig_name, Role::Launcher)?;
+        Ok(Self {
+            events: node.subscriber::<RigEvent>(&node.names.events, 256)?,
+            heartbeats: node.subscriber::<Heartbeat>(&node.names.heartbeat, 256)?,
+            event_origins: RoleOrigins::new(rig_name, "events"),
+            heartbeat_origins: RoleOrigins::new(rig_name, "heartbeat"),
+            last_beat: [None; 5],
+            _node: node,
+        })
+    }
+
+    fn poll(&mut self, now: u64, events: &mut Vec<RigEvent>) {
+        let origins = &mut self.event_origins;
+        drain_with_origin(&self.events, |e: RigEvent, publisher| {
+            if origins.check(e.source, publisher) == crate::rig::roles::OriginCheck::Accepted {
+                events.push(e);
+            }
+        });
+        let (origins, last) = (&mut self.heartbeat_origins, &mut self.last_beat);
+        drain_with_origin(&self.heartbeats, |h: Heartbeat, publisher| {
+            if origins.check(h.role, publisher) == crate::rig::roles::OriginCheck::Accepted
+                && let (Some(role), Some(phase)) = (Role::from_code(h.role), Phase::from_code(h.phase))
+            {
+                last[role as usize] = Some((now, phase));
+            }
+        });
+    }
+
+    /// The last heartbeat of `role` if it was running and has been silent for [`STALL_AFTER_NS`].
+    fn stalled_since(&self, role: Role, now: u64) -> Option<u64> {
+        match self.last_beat[role as usize] {
+            Some((t, Phase::Running)) if now.saturating_sub(t) > STALL_AFTER_NS => Some(t),
+            _ => None,
+        }
+    }
+}
+
+/// Checks that the rig's roles are free before anything starts.
+fn refuse_held_roles(rig_name: &str) -> anyhow::Result<()> {
+    let held = held_roles(rig_name);
+    if held.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> = held
+        .iter()
+        .map(|(role, record)| format!("the {} role by pid {}", role.name(), record.pid))
+        .collect();
+    anyhow::bail!(
+        "rig {rig_name:?} is in use: {}; stop those processes, or give this run another rig.name",
+        list.join(", ")
+    )
+}
+
+/// Checks that the run folder can be created and written before any child starts.
+fn check_out_dir(dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
+    let probe = dir.join(".twip-write-check");
+    std::fs::write(&probe, b"ok").with_context(|| format!("cannot write into the run folder {}", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Launches the rig of `config_path` (with `overrides`), supervises it, returns the outcome.
+pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> anyhow::Result<LaunchOutcome> {
+    let scenario = Scenario::load(config_path, overrides)?;
+    let rig = scenario.realtime.rig_name.clone();
+    check_out_dir(&scenario.out_dir)?;
+    refuse_held_roles(&rig)?;
+    let mut watch = Watch::open(&rig)?;
+    // A summary left by an earlier run in the same folder must not pass for this run's.
+    let _ = std::fs::remove_file(scenario.out_dir.join("summary.json"));
+    let mut children = Children::spawn(config_path, overrides)?;
     let table = ProcessTable {
         launcher: std::process::id(),
-        children: children.iter().map(|(r, c)| (*r, c.id())).collect(),
+        children: ROLES
+            .iter()
+            .filter_map(|r| children.pid(*r).map(|p| (r.name(), p)))
+            .collect(),
     };
     let table_path = scenario.out_dir.join("processes.json");
     std::fs::write(&table_path, serde_json::to_string_pretty(&table)? + "\n")
         .with_context(|| format!("cannot write {}", table_path.display()))?;
     tracing::info!(
-        "launched rig {:?}: {}; recording to {}",
-        scenario.realtime.rig_name,
+        "launched rig {rig:?}: {}; recording to {}",
         table
             .children
             .iter()
@@ -87,149 +256,181 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
     let deadline = Instant::now()
         + Duration::from_nanos(scenario.realtime.connect_timeout_ns + scenario.duration_ns)
         + Duration::from_secs(30);
-    let mut statuses: Vec<Option<ExitStatus>> = vec![None; children.len()];
-    let mut failure: Option<String> = None;
-    let mut interrupted = false;
+    let mut obs = Observations {
+        services: ROLES.iter().map(|r| ServiceObservation::new(*r)).collect(),
+        ..Observations::default()
+    };
     let mut failed_at: Option<Instant> = None;
+    let note_exit = |obs: &mut Observations, role: Role, status: ExitStatus| {
+        let now = monotonic_now_ns();
+        tracing::info!("{} {}", role.name(), describe(status));
+        if let Some(s) = obs.services.iter_mut().find(|s| s.role == role) {
+            s.exit = Some((exit_of(status), now));
+        }
+    };
     loop {
-        for (i, (role, child)) in children.iter_mut().enumerate() {
-            if statuses[i].is_none()
-                && let Ok(Some(status)) = child.try_wait()
+        let now = monotonic_now_ns();
+        watch.poll(now, &mut obs.events);
+        for (role, status) in children.poll() {
+            note_exit(&mut obs, role, status);
+        }
+        for s in &mut obs.services {
+            if s.stall.is_none()
+                && s.exit.is_none()
+                && let Some(since) = watch.stalled_since(s.role, now)
             {
-                statuses[i] = Some(status);
-                if !status_is_expected(role, status) && failure.is_none() {
-                    failure = Some(format!("the {role} process {}", describe(status)));
-                }
+                let state = children.pid(s.role).and_then(process_state);
+                tracing::error!(
+                    "the {} process (pid {}) has sent no heartbeat for {:.1} s{}",
+                    s.role.name(),
+                    children.pid(s.role).unwrap_or(0),
+                    (now - since) as f64 / 1e9,
+                    if matches!(state, Some('T' | 't')) {
+                        " and is stopped"
+                    } else {
+                        ""
+                    }
+                );
+                s.stall = Some((since, now, state));
             }
         }
-        if statuses.iter().all(Option::is_some) {
+        if children.all_exited() {
             break;
         }
-        if let Some(f) = &failure {
-            // Let the others notice the fault and go to their safe states on their own first.
+        // A service that failed stops the rig; a budget overrun only fails the verdict.
+        let failing = judge(&obs).failure.is_some_and(|f| f.how != "deadline_budget");
+        if failing {
             let since = *failed_at.get_or_insert_with(|| {
                 tracing::error!(
-                    "{f}; the others get {} s to react before they are stopped",
+                    "{}; the others get {} s to reach their safe states before they are stopped",
+                    judge(&obs).sentence(),
                     FAULT_SETTLE.as_secs_f64()
                 );
                 Instant::now()
             });
             if since.elapsed() >= FAULT_SETTLE {
-                interrupt_all(&children, &statuses);
-                wait_all(&mut children, &mut statuses);
+                children.stop(&mut |role, status| note_exit(&mut obs, role, status));
                 break;
             }
         }
         if stop.load(Ordering::Relaxed) {
-            interrupted = true;
+            obs.interrupted_at_ns = Some(monotonic_now_ns());
             tracing::warn!("interrupted: stopping the services");
-            interrupt_all(&children, &statuses);
-            wait_all(&mut children, &mut statuses);
+            children.stop(&mut |role, status| note_exit(&mut obs, role, status));
             break;
         }
         if Instant::now() > deadline {
-            failure = Some("the run did not end in time".into());
-            interrupt_all(&children, &statuses);
-            wait_all(&mut children, &mut statuses);
+            obs.timed_out_at_ns = Some(monotonic_now_ns());
+            children.stop(&mut |role, status| note_exit(&mut obs, role, status));
             break;
         }
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(POLL);
     }
-
-    let code = |role: &str| {
-        ROLES
-            .iter()
-            .position(|r| *r == role)
-            .and_then(|i| statuses[i])
-            .and_then(|s| s.code())
-    };
-    for (i, role) in ROLES.iter().enumerate() {
-        if let Some(status) = statuses[i] {
-            tracing::info!("{role} {}", describe(status));
-        }
+    watch.poll(monotonic_now_ns(), &mut obs.events);
+    if let Some(m) = obs.services.iter_mut().find(|s| s.role == Role::Monitor) {
+        m.error = recording_error(&scenario.out_dir);
+    }
+    let verdict = judge(&obs);
+    if let Err(e) = write_verdict(&scenario.out_dir, &verdict) {
+        tracing::error!("cannot write the verdict into {}: {e:#}", scenario.out_dir.display());
     }
     print_summary(&scenario.out_dir);
-    if interrupted {
-        return Ok(LaunchOutcome::Interrupted);
+    if verdict.failure.is_some() {
+        tracing::error!("verdict: {}", verdict.sentence());
+    } else {
+        tracing::info!("verdict: {}", verdict.sentence());
     }
-    if let Some(f) = failure {
-        tracing::error!("{f}");
-        return Ok(LaunchOutcome::ServiceFailed);
-    }
-    Ok(match (code("plant"), code("controller")) {
-        (Some(2), _) => LaunchOutcome::Fell,
-        (Some(0), Some(4)) => LaunchOutcome::DeadlineBudgetExceeded,
-        (Some(0), Some(0)) => LaunchOutcome::Completed,
-        _ => LaunchOutcome::ServiceFailed,
-    })
+    Ok(verdict.outcome)
 }
 
-/// Exit statuses that are a normal end of a service (a fall is a result, not a failure).
-fn status_is_expected(role: &str, status: ExitStatus) -> bool {
-    matches!(
-        (role, status.code()),
-        ("plant", Some(0 | 2)) | ("controller", Some(0 | 4)) | ("monitor", Some(0))
-    )
+/// The monitor's own account of a recording failure, from its summary.
+fn recording_error(out_dir: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(out_dir.join("summary.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v.get("recording_error").and_then(|e| e.as_str()).map(str::to_owned)
+}
+
+/// Puts the verdict into `summary.json` (creating a minimal one when the monitor wrote none)
+/// and appends it to `report.md`.
+fn write_verdict(out_dir: &Path, verdict: &Verdict) -> anyhow::Result<()> {
+    let path = out_dir.join("summary.json");
+    let mut summary = std::fs::read_to_string(&path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .unwrap_or_else(|| serde_json::json!({ "note": "the monitor wrote no summary; this is the launcher's" }));
+    if let Some(map) = summary.as_object_mut() {
+        if let Some(monitor_outcome) = map.remove("outcome") {
+            map.insert("monitor_outcome".into(), monitor_outcome);
+        }
+        map.insert("outcome".into(), serde_json::to_value(verdict.outcome)?);
+        map.insert("verdict".into(), serde_json::to_value(verdict)?);
+    }
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    let report = out_dir.join("report.md");
+    let mut text = std::fs::read_to_string(&report).unwrap_or_else(|_| "# Real-time run\n".into());
+    text.push_str(&verdict_markdown(verdict));
+    std::fs::write(&report, text).with_context(|| format!("cannot write {}", report.display()))?;
+    Ok(())
+}
+
+/// The verdict as a section of `report.md`.
+pub fn verdict_markdown(verdict: &Verdict) -> String {
+    let mut md = format!(
+        "\n## Verdict\n\n**{}** (exit code {})",
+        verdict.outcome.name(),
+        verdict.exit_code
+    );
+    if let Some(f) = &verdict.failure {
+        md.push_str(&format!(
+            ": the {} {} ({}{}).",
+            f.service,
+            f.detail,
+            f.how,
+            f.at_s.map(|t| format!(", t = {t:.3} s")).unwrap_or_default()
+        ));
+    }
+    md.push_str("\n\n");
+    if !verdict.timeline.is_empty() {
+        md.push_str("| t (s) | service | what |\n|---:|---|---|\n");
+        for m in &verdict.timeline {
+            md.push_str(&format!("| {:.3} | {} | {} |\n", m.at_s, m.service, m.what));
+        }
+    }
+    md
+}
+
+fn exit_of(status: ExitStatus) -> Exit {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => Exit::Code(c),
+        (None, Some(s)) => Exit::Signal(s),
+        _ => Exit::Code(-1),
+    }
 }
 
 fn describe(status: ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
-    match (status.code(), status.signal()) {
-        (Some(0), _) => "exited normally".into(),
-        (Some(c), _) => format!("exited with code {c}"),
-        (None, Some(s)) => format!("was killed by signal {s}{}", if s == 9 { " (SIGKILL)" } else { "" }),
-        _ => "ended".into(),
+    match exit_of(status) {
+        Exit::Code(0) => "exited normally".into(),
+        Exit::Code(c) => format!("exited with code {c}"),
+        Exit::Signal(s) => format!("was killed by signal {s}{}", if s == 9 { " (SIGKILL)" } else { "" }),
     }
 }
 
-/// Sends SIGINT to every child still running.
-fn interrupt_all(children: &[(&str, Child)], statuses: &[Option<ExitStatus>]) {
-    for ((_, child), status) in children.iter().zip(statuses) {
-        if status.is_none() {
-            send_sigint(child.id());
-        }
-    }
-}
-
-/// Waits up to [`GRACE`] for every child, then kills what is left.
-fn wait_all(children: &mut [(&str, Child)], statuses: &mut [Option<ExitStatus>]) {
-    let until = Instant::now() + GRACE;
-    while Instant::now() < until && statuses.iter().any(Option::is_none) {
-        for (i, (_, child)) in children.iter_mut().enumerate() {
-            if statuses[i].is_none()
-                && let Ok(Some(s)) = child.try_wait()
-            {
-                statuses[i] = Some(s);
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    for (i, (role, child)) in children.iter_mut().enumerate() {
-        if statuses[i].is_none() {
-            tracing::warn!(
-                "the {role} process did not stop within {} s: killing it",
-                GRACE.as_secs()
-            );
-            let _ = child.kill();
-            statuses[i] = child.wait().ok();
-        }
-    }
-}
-
-fn stop_all(children: &mut [(&str, Child)]) {
-    for (_, child) in children.iter_mut() {
-        let _ = child.kill();
-        let _ = child.wait();
-    }
+/// The state letter of `/proc/<pid>/stat` (`R`, `S`, `T` stopped, `Z` zombie, ...).
+fn process_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name is in parentheses and may contain spaces: the state follows the last ')'.
+    stat.rsplit_once(')')?.1.trim_start().chars().next()
 }
 
 #[allow(unsafe_code)]
-fn send_sigint(pid: u32) {
+fn send_signal(pid: u32, signal: libc::c_int) {
     let Ok(pid) = libc::pid_t::try_from(pid) else { return };
     // SAFETY: kill(2) with a child's pid (not yet reaped, so not reused) and a valid signal
     // number has no memory-safety preconditions.
     unsafe {
-        libc::kill(pid, libc::SIGINT);
+        libc::kill(pid, signal);
     }
 }
 
@@ -262,4 +463,35 @@ fn print_summary(out_dir: &Path) {
         );
     }
     println!("  summary          {}", path.display());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stopped_process_reads_as_t() {
+        let Ok(mut child) = Command::new("sleep").arg("5").spawn() else {
+            panic!("cannot run sleep");
+        };
+        let pid = child.id();
+        let wait_for = |want: char| {
+            let mut state = None;
+            for _ in 0..200 {
+                state = process_state(pid);
+                if state == Some(want) {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            state
+        };
+        let sleeping = wait_for('S');
+        send_signal(pid, libc::SIGSTOP);
+        let stopped = wait_for('T');
+        let _ = child.kill();
+        let _ = child.wait();
+        assert_eq!((sleeping, stopped), (Some('S'), Some('T')));
+        assert_eq!(process_state(u32::MAX), None);
+    }
 }

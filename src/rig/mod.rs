@@ -10,5 +10,8 @@ pub mod health;
 pub mod launch;
 pub mod monitor;
 pub mod plant;
+pub mod roles;
+pub mod supervision;
 pub mod timing;
 pub mod transport;
+pub mod verdict;

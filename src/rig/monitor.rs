@@ -90,7 +90,9 @@ impl MonitorOutcome {
 pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutcome> {
     let rig = &scenario.realtime.rig_name;
     let node = RigNode::create(rig, Role::Monitor)?;
-    let ports = Ports::open(node)?;
+    let mut ports = Ports::open(node)?;
+    let heartbeat_id = ports.heartbeat_pub.id().value();
+    ports.node.announce(&[("heartbeat", heartbeat_id)])?;
     let dir = &scenario.out_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
     let recorder = Recorder::create(dir)?;
@@ -1505,14 +1507,7 @@ impl Recorder {
 
 /// Lower-case name of an event kind (as in `summary.json`).
 pub fn event_name(kind: EventKind) -> &'static str {
-    match kind {
-        EventKind::MotionStarted => "motion_started",
-        EventKind::Fell => "fell",
-        EventKind::ControllerLost => "controller_lost",
-        EventKind::SampleRejected => "sample_rejected",
-        EventKind::Finished => "finished",
-        EventKind::Stopped => "stopped",
-    }
+    kind.name()
 }
 
 fn phase_name(phase: Phase) -> &'static str {
@@ -2135,7 +2130,7 @@ mod tests {
             seq: 0,
             t_ns: START + 39_500_000,
             kind: EventKind::Fell as u32,
-            reserved: 0,
+            source: Role::Plant as u32,
             value: 0.395,
         };
         assert_eq!(rec.on_event(&e).ends_run, Some(MonitorOutcome::Completed));
@@ -2176,7 +2171,7 @@ mod tests {
             seq: 0,
             t_ns: START,
             kind: 99,
-            reserved: 0,
+            source: Role::Plant as u32,
             value: 0.0,
         };
         assert!(!rec.on_event(&bad_event).accepted);
@@ -2357,7 +2352,7 @@ mod tests {
             seq,
             t_ns: t,
             kind: kind as u32,
-            reserved: 0,
+            source: Role::Plant as u32,
             value: f64::NAN,
         };
         assert_eq!(rec.on_event(&ev(0, EventKind::MotionStarted, START)).ends_run, None);
@@ -2597,7 +2592,7 @@ mod tests {
                 seq: seq as u64,
                 t_ns: START + 1234 * MS,
                 kind: kind as u32,
-                reserved: 0,
+                source: Role::Plant as u32,
                 value: f64::NAN,
             });
         }

@@ -7,19 +7,27 @@
 //! and integrates the period [D, D + period) in RK4 steps of `plant.step_s`. Integrating the
 //! period at its start is exact whenever τ exceeds one sensor period plus the transport latency:
 //! every command that acts within it was stamped before D. A shorter τ makes commands act late,
-//! and the achieved-delay statistics show by how much. A watchdog latches zero torque when the
-//! controller goes silent: a real motor must not keep its last command.
+//! and the achieved-delay statistics show by how much.
+//!
+//! Safety: torque commands are accepted only from the controller that holds the rig's
+//! controller role ([`Origin`]); anything else is rejected, counted and reported. A watchdog
+//! latches zero torque at the first integrator step `plant.controller_timeout_s` after the last
+//! command's own stamp (a real motor must not keep its last command), and so do a recording
+//! failure of the monitor and the loss of the launcher.
 
 use crate::config::Scenario;
 use crate::rig::health::{Watchdog, all_finite};
+use crate::rig::roles::{Origin, OriginCheck, RoleOrigins};
+use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
-use crate::rig::transport::{Beacon, Peers, RigNode, drain, publish};
+use crate::rig::transport::{Beacon, Peers, RigNode, drain, drain_with_origin, publish};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_plant::Plant;
 use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{
-    EventKind, Phase, PlantEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample, TorqueSample,
+    EventKind, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample, TimingStats,
+    TorqueSample,
 };
 
 /// How a plant run ended; also its process exit code.
@@ -31,6 +39,13 @@ pub enum PlantOutcome {
     Fell = 2,
     /// The controller went silent; zero torque was latched.
     ControllerLost = 3,
+    /// The run finished, but commands from a publisher other than the armed controller arrived
+    /// (rejected, never applied): the rig was not under this run's control alone.
+    ForeignCommands = 5,
+    /// The monitor could not record; zero torque was latched and the run stopped.
+    RecordingFailed = 6,
+    /// The launcher died; zero torque was latched and the run stopped.
+    LauncherLost = 7,
     /// Stopped on request before the end.
     Stopped = 130,
 }
@@ -46,20 +61,26 @@ const STATS_PERIOD_NS: u64 = 250_000_000;
 /// Runs the plant process until the end of the run, a fall, a lost controller or `stop`.
 pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcome> {
     let rt = &scenario.realtime;
-    let node = RigNode::create(&rt.rig_name, Role::Plant)?;
+    let mut node = RigNode::create(&rt.rig_name, Role::Plant)?;
     let state_pub = node.publisher::<StateSample>(&node.names.state)?;
-    let event_pub = node.publisher::<PlantEvent>(&node.names.events)?;
-    let stats_pub = node.publisher::<twip_shared_types::payload::TimingStats>(&node.names.stats)?;
+    let event_pub = node.publisher::<RigEvent>(&node.names.events)?;
+    let stats_pub = node.publisher::<TimingStats>(&node.names.stats)?;
     let torque_sub = node.subscriber::<TorqueSample>(&node.names.torque, 64)?;
+    let event_sub = node.subscriber::<RigEvent>(&node.names.events, 64)?;
     let mut beacon = Beacon::new(&node, Role::Plant)?;
     let mut peers = Peers::new(&node)?;
+    node.announce(&[
+        ("state", state_pub.id().value()),
+        ("events", event_pub.id().value()),
+        ("stats", stats_pub.id().value()),
+        ("heartbeat", beacon.publisher_id()),
+    ])?;
+    let mut torque_origin = Origin::new(&rt.rig_name, Role::Controller, "torque");
+    let mut event_origins = RoleOrigins::new(&rt.rig_name, "events");
     let report = twip_runtime::rt_setup::apply(&rt.plant_rt);
     tracing::info!("plant scheduling: {report}");
 
-    let mut events = EventLog {
-        publisher: event_pub,
-        seq: 0,
-    };
+    let mut events = EventLog::new(event_pub, Role::Plant);
     let initial = scenario.plant.initial_state;
     let mut samples = SampleCounter::default();
 
@@ -68,10 +89,11 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let start_ns = loop {
         let now = monotonic_now_ns();
         if stop.load(Ordering::Relaxed) {
-            return Ok(PlantOutcome::Stopped);
+            return Ok(stop_outcome());
         }
         beacon.poll(now, Phase::Ready);
         peers.update(now);
+        drain(&event_sub, |_| {});
         drain(&torque_sub, |_| {}); // commands before the start are meaningless
         publish(&state_pub, samples.next(now, now, 0, initial, 0.0, 0));
         let fresh = 3 * twip_shared_types::payload::HEARTBEAT_PERIOD_NS;
@@ -109,9 +131,11 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let loop_ns = rt.sensor_period_ns;
     let mut timer = PeriodicLoop::new(loop_ns, start_ns)?;
     let mut stats = LoopStats::new(Role::Plant, loop_ns);
+    // Fed with each accepted command's own stamp: torque stops timeout after the last stamp.
     let mut watchdog = Watchdog::new(rt.controller_timeout_ns, start_ns);
     let mut zero_torque_latched = false;
     let mut outcome = PlantOutcome::Finished;
+    let mut foreign_commands = false;
     // (stamp, sampled_ns of the state it was computed from) of recent commands.
     let mut origins: VecDeque<(u64, u64)> = VecDeque::with_capacity(256);
     let mut last_acting: Option<u64> = None;
@@ -122,42 +146,77 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         let tick = timer.wait_next();
         let now = tick.woke_ns;
         stats.woke(&tick);
+        if crate::rig::controller::is_stall(tick.lateness_ns, loop_ns) {
+            events.send(now, EventKind::Stalled, tick.lateness_ns as f64 / 1e9);
+        }
         if stop.load(Ordering::Relaxed) {
-            events.send(now, EventKind::Stopped, 0.0);
-            outcome = PlantOutcome::Stopped;
+            plant.zero_torque();
+            outcome = stop_outcome();
+            let kind = if outcome == PlantOutcome::LauncherLost {
+                EventKind::LauncherLost
+            } else {
+                EventKind::Stopped
+            };
+            events.send(now, kind, 0.0);
             break;
         }
-        // Commands that arrived, under their own stamps.
-        let mut rejected = None;
-        drain(&torque_sub, |cmd| {
-            if !all_finite(&[cmd.torque_nm]) || cmd.issued_ns == 0 {
-                stats.rejected_samples += 1;
-                rejected = Some(cmd.torque_nm);
-                return;
+        // A recorder that cannot record stops the run: nothing unrecorded happens on a rig.
+        let mut recording_failed = None;
+        drain_with_origin(&event_sub, |e: RigEvent, publisher| {
+            if e.source == Role::Monitor as u32
+                && EventKind::from_code(e.kind) == Some(EventKind::RecordingFailed)
+                && event_origins.check(e.source, publisher) == OriginCheck::Accepted
+            {
+                recording_failed = Some(e.value);
             }
-            if !stats.sequence.accept(cmd.seq) {
-                return;
-            }
-            watchdog.feed(now);
-            if zero_torque_latched {
-                return;
-            }
-            plant.command(cmd.issued_ns, cmd.torque_nm);
-            if origins.len() == origins.capacity() {
-                origins.pop_front();
-            }
-            origins.push_back((cmd.issued_ns, cmd.state_sampled_ns));
         });
+        if let Some(code) = recording_failed {
+            plant.zero_torque();
+            tracing::error!("plant: the monitor cannot record (OS error {code}): zero torque, the run stops");
+            events.send(now, EventKind::Stopped, code);
+            outcome = PlantOutcome::RecordingFailed;
+            publish(
+                &state_pub,
+                samples.next(now, now, start_ns, plant.state(), 0.0, STATE_FINISHED),
+            );
+            break;
+        }
+        // Commands that arrived, under their own stamps, from the armed controller only.
+        let mut rejected = None;
+        let mut foreign_first = false;
+        let latest_valid_stamp = now + loop_ns;
+        torque_origin.drain(
+            &torque_sub,
+            |cmd| {
+                if !all_finite(&[cmd.torque_nm]) || cmd.issued_ns == 0 || cmd.issued_ns > latest_valid_stamp {
+                    stats.rejected_samples += 1;
+                    rejected = Some(cmd.torque_nm);
+                    return;
+                }
+                if !stats.sequence.accept(cmd.seq) {
+                    return;
+                }
+                watchdog.feed(cmd.issued_ns);
+                if zero_torque_latched {
+                    return;
+                }
+                plant.command(cmd.issued_ns, cmd.torque_nm);
+                if origins.len() == origins.capacity() {
+                    origins.pop_front();
+                }
+                origins.push_back((cmd.issued_ns, cmd.state_sampled_ns));
+            },
+            |_, first| {
+                stats.foreign_samples += 1;
+                foreign_first |= first;
+            },
+        );
         if let Some(value) = rejected {
             events.send(now, EventKind::SampleRejected, value);
         }
-        if !zero_torque_latched && watchdog.expired(now) {
-            zero_torque_latched = true;
-            plant.zero_torque();
-            let silence = watchdog.silence_ns(now) as f64 / 1e9;
-            tracing::error!("plant: no torque command for {silence:.3} s: zero torque latched");
-            events.send(now, EventKind::ControllerLost, silence);
-            outcome = PlantOutcome::ControllerLost;
+        if foreign_first {
+            foreign_commands = true;
+            events.send(now, EventKind::ForeignSample, stats.foreign_samples as f64);
         }
 
         // This period (and any a late wake-up skipped), step by step; the state is sampled at each
@@ -166,6 +225,14 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         let until = tick.deadline_ns + (tick.skipped + 1) * loop_ns;
         while plant.time_ns() < until {
             let sampled_ns = plant.time_ns();
+            if !zero_torque_latched && watchdog.expired(sampled_ns) {
+                zero_torque_latched = true;
+                plant.zero_torque();
+                let age = watchdog.silence_ns(sampled_ns) as f64 / 1e9;
+                tracing::error!("plant: no torque command stamped within {age:.4} s: zero torque latched");
+                events.send(sampled_ns, EventKind::ControllerLost, age);
+                outcome = PlantOutcome::ControllerLost;
+            }
             let state = plant.state();
             let step_index = (sampled_ns - start_ns) / step_ns;
             let report = plant.advance();
@@ -226,6 +293,13 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         if finished {
             break;
         }
+    }
+    if foreign_commands && outcome == PlantOutcome::Finished {
+        tracing::error!(
+            "plant: {} torque commands came from a publisher other than the armed controller (all rejected)",
+            stats.foreign_samples
+        );
+        outcome = PlantOutcome::ForeignCommands;
     }
 
     let now = monotonic_now_ns();
@@ -289,19 +363,44 @@ impl SampleCounter {
     }
 }
 
-/// Publishes numbered plant events.
-struct EventLog {
-    publisher: crate::rig::transport::Pub<PlantEvent>,
+/// Why a stop was requested: the launcher died, or Ctrl-C / SIGTERM.
+fn stop_outcome() -> PlantOutcome {
+    if supervision::launcher_lost() {
+        PlantOutcome::LauncherLost
+    } else {
+        PlantOutcome::Stopped
+    }
+}
+
+/// Publishes one service's numbered events.
+pub struct EventLog {
+    publisher: crate::rig::transport::Pub<RigEvent>,
+    source: Role,
     seq: u64,
 }
 
 impl EventLog {
-    fn send(&mut self, t_ns: u64, kind: EventKind, value: f64) {
-        let event = PlantEvent {
+    /// Events of `source` on `publisher`.
+    pub fn new(publisher: crate::rig::transport::Pub<RigEvent>, source: Role) -> Self {
+        Self {
+            publisher,
+            source,
+            seq: 0,
+        }
+    }
+
+    /// The iceoryx2 id of the events publisher (for the role claim).
+    pub fn publisher_id(&self) -> u128 {
+        self.publisher.id().value()
+    }
+
+    /// Publishes an event of `kind` that happened at `t_ns`.
+    pub fn send(&mut self, t_ns: u64, kind: EventKind, value: f64) {
+        let event = RigEvent {
             seq: self.seq,
             t_ns,
             kind: kind as u32,
-            reserved: 0,
+            source: self.source as u32,
             value,
         };
         self.seq += 1;

@@ -21,6 +21,11 @@ pub struct LoopStats {
     pub rejected_samples: u64,
     /// Cycles without a fresh sample from the peer.
     pub stale_cycles: u64,
+    /// Samples rejected as coming from a publisher other than the peer's.
+    pub foreign_samples: u64,
+    /// Controller: control periods without a fresh command (skipped, late beyond the budget, or
+    /// nothing published).
+    pub periods_without_command: u64,
     /// Order of the peer's samples.
     pub sequence: SequenceTracker,
     /// Wake-up lateness against the absolute deadline (coordinated omission corrected).
@@ -50,6 +55,8 @@ impl LoopStats {
             skipped_cycles: 0,
             rejected_samples: 0,
             stale_cycles: 0,
+            foreign_samples: 0,
+            periods_without_command: 0,
             sequence: SequenceTracker::default(),
             wake_lateness: LatencyStats::new(),
             period: LatencyStats::new(),
@@ -72,13 +79,15 @@ impl LoopStats {
         self.last_woke_ns = Some(tick.woke_ns);
     }
 
-    /// Notes the end of a cycle's work at `done_ns`; a miss when lateness + work > `budget_ns`.
-    pub fn done(&mut self, tick: &Tick, done_ns: u64, budget_ns: u64) {
+    /// Notes the end of a cycle's work at `done_ns`; true (a miss) when lateness + work > `budget_ns`.
+    pub fn done(&mut self, tick: &Tick, done_ns: u64, budget_ns: u64) -> bool {
         let work = done_ns.saturating_sub(tick.woke_ns);
         self.compute.record(work);
-        if tick.lateness_ns + work > budget_ns {
+        let missed = tick.lateness_ns + work > budget_ns;
+        if missed {
             self.deadline_misses += 1;
         }
+        missed
     }
 
     /// The statistics as a payload sent at `now_ns`.
@@ -96,6 +105,8 @@ impl LoopStats {
             sequence_gaps: self.sequence.gaps,
             reordered_samples: self.sequence.reordered,
             stale_cycles: self.stale_cycles,
+            foreign_samples: self.foreign_samples,
+            periods_without_command: self.periods_without_command,
             wake_lateness: self.wake_lateness.summary(),
             period: self.period.summary(),
             compute: self.compute.summary(),

@@ -5,6 +5,7 @@
 //! same QoS (iceoryx2 treats QoS on open as minimum requirements). Signal handling is left to
 //! `ctrlc`. Dead nodes of earlier runs are cleaned up when a node is created.
 
+use crate::rig::roles::{OriginCheck, RoleClaim, RoleOrigins};
 use anyhow::{Context, anyhow};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -58,6 +59,11 @@ fn root_path(rig_name: &str) -> String {
     format!("/tmp/iceoryx2/twip_{rig_name}")
 }
 
+/// The rig's own directory for files beside iceoryx2's (the role claims).
+pub fn private_dir(rig_name: &str) -> std::path::PathBuf {
+    std::path::PathBuf::from(root_path(rig_name)).join("twip-rig")
+}
+
 /// Removes what dead processes of this rig left behind; returns how many nodes were cleaned.
 pub fn remove_dead_nodes(config: &Config) -> usize {
     let mut cleaned = 0;
@@ -76,16 +82,20 @@ pub fn remove_dead_nodes(config: &Config) -> usize {
     cleaned
 }
 
-/// A process's iceoryx2 node and the rig's service names.
+/// A process's iceoryx2 node, its claim on its role, and the rig's service names.
 pub struct RigNode {
     node: Node<ipc::Service>,
+    claim: RoleClaim,
+    rig_name: String,
     /// The rig's service names.
     pub names: ServiceNames,
 }
 
 impl RigNode {
-    /// Creates the node of `role` in the rig `rig_name`, after cleaning up dead nodes.
+    /// Takes `role` in the rig `rig_name` (refused when another process holds it) and creates
+    /// its node, after cleaning up dead nodes.
     pub fn create(rig_name: &str, role: Role) -> anyhow::Result<Self> {
+        let claim = RoleClaim::take(rig_name, role)?;
         let config = rig_config(rig_name)?;
         let cleaned = remove_dead_nodes(&config);
         if cleaned > 0 {
@@ -101,8 +111,23 @@ impl RigNode {
             .map_err(|e| anyhow!("cannot create the iceoryx2 node of the {}: {e:?}", role.name()))?;
         Ok(Self {
             node,
+            claim,
+            rig_name: rig_name.to_owned(),
             names: ServiceNames::for_rig(rig_name),
         })
+    }
+
+    /// The rig's name.
+    pub fn rig_name(&self) -> &str {
+        &self.rig_name
+    }
+
+    /// Announces this process's publishers (stream name, publisher id) in its role claim, once,
+    /// before the first send: receivers accept each stream only from them.
+    pub fn announce(&mut self, publishers: &[(&str, u128)]) -> anyhow::Result<()> {
+        self.claim
+            .announce(publishers)
+            .with_context(|| format!("cannot write the role claim of rig {:?}", self.rig_name))
     }
 
     fn service<T: ZeroCopySend + Debug + Copy + 'static>(
@@ -179,6 +204,27 @@ pub fn drain<T: ZeroCopySend + Debug + Copy + 'static>(subscriber: &Sub<T>, mut 
     }
 }
 
+/// Drains `subscriber`, calling `each` with every sample and its publisher's iceoryx2 id.
+pub fn drain_with_origin<T: ZeroCopySend + Debug + Copy + 'static>(
+    subscriber: &Sub<T>,
+    mut each: impl FnMut(T, u128),
+) -> usize {
+    let mut n = 0;
+    loop {
+        match subscriber.receive() {
+            Ok(Some(sample)) => {
+                each(*sample, sample.header().publisher_id().value());
+                n += 1;
+            }
+            Ok(None) => return n,
+            Err(e) => {
+                tracing::debug!("receive failed: {e:?}");
+                return n;
+            }
+        }
+    }
+}
+
 /// Context for errors of a service shell.
 pub fn in_role<T>(result: anyhow::Result<T>, role: Role) -> anyhow::Result<T> {
     result.with_context(|| format!("{} process", role.name()))
@@ -201,6 +247,11 @@ impl Beacon {
             seq: 0,
             next_ns: 0,
         })
+    }
+
+    /// The iceoryx2 id of the heartbeat publisher (for the role claim).
+    pub fn publisher_id(&self) -> u128 {
+        self.publisher.id().value()
     }
 
     /// Sends a heartbeat if one is due at `now_ns`.
@@ -226,10 +277,11 @@ impl Beacon {
     }
 }
 
-/// The last heartbeat heard from each peer role.
+/// The last heartbeat heard from each peer role, from the role's holder only.
 pub struct Peers {
     subscriber: Sub<Heartbeat>,
     last: [Option<(u64, Phase)>; 5],
+    origins: RoleOrigins,
 }
 
 impl Peers {
@@ -238,17 +290,26 @@ impl Peers {
         Ok(Self {
             subscriber: node.subscriber::<Heartbeat>(&node.names.heartbeat, 64)?,
             last: [None; 5],
+            origins: RoleOrigins::new(node.rig_name(), "heartbeat"),
         })
     }
 
-    /// Reads the heartbeats that arrived, stamping them with `now_ns`.
+    /// Reads the heartbeats that arrived, stamping them with `now_ns`. A heartbeat counts only
+    /// when it comes from the publisher the holder of the role it names announced.
     pub fn update(&mut self, now_ns: u64) {
-        let last = &mut self.last;
-        drain(&self.subscriber, |beat| {
-            if let (Some(role), Some(phase)) = (Role::from_code(beat.role), Phase::from_code(beat.phase)) {
+        let (last, origins) = (&mut self.last, &mut self.origins);
+        drain_with_origin(&self.subscriber, |beat: Heartbeat, publisher| {
+            if origins.check(beat.role, publisher) == OriginCheck::Accepted
+                && let (Some(role), Some(phase)) = (Role::from_code(beat.role), Phase::from_code(beat.phase))
+            {
                 last[role as usize] = Some((now_ns, phase));
             }
         });
+    }
+
+    /// Heartbeats rejected as foreign.
+    pub fn foreign(&self) -> u64 {
+        self.origins.foreign()
     }
 
     /// When `role` was last heard and in which phase.

@@ -1,0 +1,619 @@
+//! The launcher's verdict on a run: which service failed, how, when, and what followed.
+//!
+//! Pure: [`judge`] takes what the launcher observed (each child's exit and stalls, the events
+//! every service published, a Ctrl-C) and names the root cause as the earliest fault, so that a
+//! fall caused by a frozen controller is blamed on the controller and not on the plant that
+//! reported it. The result goes into `summary.json`, `report.md` and the launcher's last lines.
+
+use serde::Serialize;
+use twip_shared_types::payload::{EventKind, RigEvent, Role};
+use twip_shared_types::{TimeNs, ns_to_seconds};
+
+/// Stalls shorter than this stay in `events.csv` but out of the verdict's timeline, s.
+const TIMELINE_STALL_S: f64 = 0.025;
+
+/// How far apart a service's stall and the silence a peer saw may begin and still be one fault.
+const STALL_MATCH_NS: TimeNs = 100_000_000;
+
+/// The launcher's exit codes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LaunchOutcome {
+    /// Every service finished normally.
+    Completed = 0,
+    /// The pendulum fell, with every service healthy.
+    Fell = 2,
+    /// A service died, stalled, went silent or could not record.
+    ServiceFailed = 3,
+    /// More control periods without a fresh command than `rig.max_deadline_miss_fraction`.
+    DeadlineBudgetExceeded = 4,
+    /// A process that does not hold a role published on the rig's streams (rejected, never
+    /// applied): the run was not under its own control alone.
+    ForeignPublisher = 5,
+    /// Stopped by Ctrl-C / SIGTERM; the run folder is complete up to that point.
+    Interrupted = 130,
+}
+
+impl LaunchOutcome {
+    /// Snake-case name, as in `summary.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Completed => "completed",
+            Self::Fell => "fell",
+            Self::ServiceFailed => "service_failed",
+            Self::DeadlineBudgetExceeded => "deadline_budget_exceeded",
+            Self::ForeignPublisher => "foreign_publisher",
+            Self::Interrupted => "interrupted",
+        }
+    }
+}
+
+/// How a child process ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Exit {
+    /// It exited with this code.
+    Code(i32),
+    /// A signal killed it.
+    Signal(i32),
+}
+
+/// What the launcher saw of one service.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ServiceObservation {
+    /// The service.
+    pub role: Role,
+    /// How and when (launcher clock, CLOCK_MONOTONIC ns) it ended, if it did.
+    pub exit: Option<(Exit, TimeNs)>,
+    /// Its heartbeat stopped while it was alive: (last heartbeat, when the launcher noticed,
+    /// the process state letter from `/proc/<pid>/stat` then, e.g. `T` for stopped).
+    pub stall: Option<(TimeNs, TimeNs, Option<char>)>,
+    /// The error a service reported about itself (the monitor's recording error).
+    pub error: Option<String>,
+}
+
+impl ServiceObservation {
+    /// A service seen running, nothing else yet.
+    pub fn new(role: Role) -> Self {
+        Self {
+            role,
+            exit: None,
+            stall: None,
+            error: None,
+        }
+    }
+
+    /// True when its exit is a normal end (a fall is a result, not a failure).
+    pub fn exited_normally(&self) -> bool {
+        matches!(
+            (self.role, self.exit),
+            (_, None)
+                | (Role::Plant, Some((Exit::Code(0 | 2), _)))
+                | (Role::Controller, Some((Exit::Code(0 | 4), _)))
+                | (Role::Monitor, Some((Exit::Code(0), _)))
+        )
+    }
+}
+
+/// Everything [`judge`] decides on.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Observations {
+    /// Plant, controller and monitor.
+    pub services: Vec<ServiceObservation>,
+    /// The events of every service, as received (origin-checked).
+    pub events: Vec<RigEvent>,
+    /// When the user interrupted (Ctrl-C / SIGTERM to the launcher).
+    pub interrupted_at_ns: Option<TimeNs>,
+    /// The run did not end in time and was stopped.
+    pub timed_out_at_ns: Option<TimeNs>,
+}
+
+/// The verdict's root cause.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Failure {
+    /// The service at fault (`plant`, `controller`, `monitor`) or `rig` for a foreign publisher.
+    pub service: &'static str,
+    /// `died`, `stalled`, `silent`, `recording_failed`, `deadline_budget`, `foreign_publisher`,
+    /// `timed_out`.
+    pub how: &'static str,
+    /// In words, with the exit status, signal, OS error or figures.
+    pub detail: String,
+    /// When, s since the motion started (null when it never started or is unknown).
+    pub at_s: Option<f64>,
+}
+
+/// One thing that followed (or preceded) the failure.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Moment {
+    /// s since the motion started.
+    pub at_s: f64,
+    /// The service that reported it.
+    pub service: &'static str,
+    /// What happened, e.g. `safe state: zero torque latched`.
+    pub what: String,
+}
+
+/// The launcher's verdict, as written to `summary.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Verdict {
+    /// The run's outcome; the launcher's exit code.
+    pub outcome: LaunchOutcome,
+    /// The launcher's exit code.
+    pub exit_code: u8,
+    /// The root cause, when a service failed.
+    pub failure: Option<Failure>,
+    /// The safety-relevant events of the run, in time order.
+    pub timeline: Vec<Moment>,
+}
+
+impl Verdict {
+    /// One line for the terminal: the cause and what followed.
+    pub fn sentence(&self) -> String {
+        let mut text = match &self.failure {
+            Some(f) => format!(
+                "{}: the {} {}{}",
+                self.outcome.name(),
+                f.service,
+                f.detail,
+                f.at_s.map(|t| format!(" at t = {t:.3} s")).unwrap_or_default()
+            ),
+            None => self.outcome.name().to_string(),
+        };
+        for m in self.timeline.iter().filter(|m| is_consequence(&m.what)) {
+            text.push_str(&format!("; {} at t = {:.3} s ({})", m.what, m.at_s, m.service));
+        }
+        text
+    }
+}
+
+fn is_consequence(what: &str) -> bool {
+    what.starts_with("safe state") || what.starts_with("the pendulum fell") || what.starts_with("stopped")
+}
+
+fn signal_name(signal: i32) -> String {
+    let name = match signal {
+        1 => "SIGHUP",
+        2 => "SIGINT",
+        6 => "SIGABRT",
+        9 => "SIGKILL",
+        11 => "SIGSEGV",
+        15 => "SIGTERM",
+        _ => return format!("signal {signal}"),
+    };
+    format!("signal {signal} ({name})")
+}
+
+fn source_name(e: &RigEvent) -> &'static str {
+    Role::from_code(e.source).map_or("unknown", Role::name)
+}
+
+/// Judges a run from what the launcher observed; `motion_start_ns` from the MotionStarted event.
+pub fn judge(obs: &Observations) -> Verdict {
+    let start = obs
+        .events
+        .iter()
+        .find(|e| EventKind::from_code(e.kind) == Some(EventKind::MotionStarted) && e.source == Role::Plant as u32)
+        .map(|e| e.t_ns);
+    let at = |t: TimeNs| start.map(|s| ns_to_seconds(t.saturating_sub(s)) * if t >= s { 1.0 } else { -1.0 });
+    let event_time = |kind: EventKind| {
+        obs.events
+            .iter()
+            .filter(|e| EventKind::from_code(e.kind) == Some(kind))
+            .map(|e| (e.t_ns, e))
+            .min_by_key(|(t, _)| *t)
+    };
+    let service = |role: Role| obs.services.iter().find(|s| s.role == role);
+
+    // Candidates for the root cause: (when the fault began, failure).
+    let mut candidates: Vec<(TimeNs, Failure)> = Vec::new();
+    for s in &obs.services {
+        if let Some(error) = &s.error {
+            let t = s.exit.map_or(0, |(_, t)| t);
+            candidates.push((
+                event_time(EventKind::RecordingFailed).map_or(t, |(t, _)| t),
+                Failure {
+                    service: s.role.name(),
+                    how: "recording_failed",
+                    detail: format!("could not record: {error}"),
+                    at_s: None,
+                },
+            ));
+            continue;
+        }
+        if let Some((began, noticed, state)) = s.stall
+            && s.exit.is_none_or(|(_, t)| t > noticed)
+        {
+            let how = match state {
+                Some('T') | Some('t') => "was stopped (SIGSTOP or a debugger) and stalled".to_string(),
+                Some(c) => format!("stalled (heartbeat silent, process state {c})"),
+                None => "stalled (heartbeat silent)".to_string(),
+            };
+            candidates.push((
+                began,
+                Failure {
+                    service: s.role.name(),
+                    how: "stalled",
+                    detail: how,
+                    at_s: None,
+                },
+            ));
+        }
+        if !s.exited_normally()
+            && let Some((exit, t)) = s.exit
+        {
+            let detail = match exit {
+                Exit::Signal(sig) => format!("process was killed by {}", signal_name(sig)),
+                Exit::Code(c) => format!("process exited with code {c}"),
+            };
+            candidates.push((
+                t,
+                Failure {
+                    service: s.role.name(),
+                    how: "died",
+                    detail,
+                    at_s: None,
+                },
+            ));
+        }
+    }
+    // Silence seen by a peer: the fault began at the last sign of life the event names.
+    if let Some((t, e)) = event_time(EventKind::ControllerLost) {
+        let began = t.saturating_sub((e.value.max(0.0) * 1e9) as u64);
+        candidates.push((
+            began,
+            Failure {
+                service: "controller",
+                how: "silent",
+                detail: format!(
+                    "sent no command for {:.1} ms (plant.controller_timeout_s)",
+                    1e3 * e.value.max(0.0)
+                ),
+                at_s: None,
+            },
+        ));
+    }
+    if let Some((t, e)) = event_time(EventKind::PlantLost) {
+        let began = t.saturating_sub((e.value.max(0.0) * 1e9) as u64);
+        candidates.push((
+            began,
+            Failure {
+                service: "plant",
+                how: "silent",
+                detail: format!(
+                    "sent no state for {:.1} ms (controller.plant_timeout_s)",
+                    1e3 * e.value.max(0.0)
+                ),
+                at_s: None,
+            },
+        ));
+    }
+    if let Some((t, e)) = event_time(EventKind::ForeignSample) {
+        candidates.push((
+            t,
+            Failure {
+                service: "rig",
+                how: "foreign_publisher",
+                detail: format!(
+                    "received samples from a process that holds no role (seen by the {}; rejected, never applied)",
+                    source_name(e)
+                ),
+                at_s: None,
+            },
+        ));
+    }
+    if let Some((t, e)) = event_time(EventKind::DeadlineBudgetExceeded) {
+        candidates.push((
+            t,
+            Failure {
+                service: "controller",
+                how: "deadline_budget",
+                detail: format!(
+                    "left {:.2} % of the run's control periods without a fresh command (over \
+                     rig.max_deadline_miss_fraction)",
+                    100.0 * e.value
+                ),
+                at_s: None,
+            },
+        ));
+    }
+    if let Some(t) = obs.timed_out_at_ns {
+        candidates.push((
+            t,
+            Failure {
+                service: "rig",
+                how: "timed_out",
+                detail: "did not end in time and was stopped".into(),
+                at_s: None,
+            },
+        ));
+    }
+    // A fault that began after the user's Ctrl-C is a consequence of the stop.
+    if let Some(stop) = obs.interrupted_at_ns {
+        candidates.retain(|(t, _)| *t < stop);
+    }
+    // Prefer the earliest; a budget overrun only when nothing else failed (it is a degraded run,
+    // not a broken one); at equal times a death or stall over its symptom (silence).
+    candidates.sort_by_key(|(t, f)| (f.how == "deadline_budget", *t, f.how == "silent"));
+    let failure = candidates.into_iter().next().map(|(mut t, mut f)| {
+        // A silence that a stall of the same service explains is that stall.
+        if f.how == "silent"
+            && let Some(stall) = obs.events.iter().find(|e| {
+                let began = e.t_ns.saturating_sub((e.value.max(0.0) * 1e9) as u64);
+                EventKind::from_code(e.kind) == Some(EventKind::Stalled)
+                    && source_name(e) == f.service
+                    && began <= t + STALL_MATCH_NS
+                    && e.t_ns + STALL_MATCH_NS >= t
+            })
+        {
+            t = t.min(stall.t_ns.saturating_sub((stall.value.max(0.0) * 1e9) as u64));
+            f.how = "stalled";
+            f.detail = format!(
+                "stalled for {:.1} ms (its loop woke that late), so it {}",
+                1e3 * stall.value,
+                f.detail
+            );
+        }
+        f.at_s = at(t);
+        f
+    });
+
+    let mut timeline: Vec<Moment> = obs
+        .events
+        .iter()
+        .filter_map(|e| {
+            let kind = EventKind::from_code(e.kind)?;
+            let what = match kind {
+                EventKind::ControllerLost => "safe state: zero torque latched".to_string(),
+                EventKind::PlantLost => "stopped commanding (plant silent)".to_string(),
+                EventKind::Fell => format!("the pendulum fell (φ = {:.3} rad)", e.value),
+                EventKind::LauncherLost => "safe state: launcher lost".to_string(),
+                EventKind::RecordingFailed => format!("recording failed (OS error {})", e.value),
+                EventKind::ForeignSample => format!("rejected foreign samples ({} so far)", e.value),
+                EventKind::DeadlineBudgetExceeded => "control-period budget exceeded".to_string(),
+                EventKind::FrozenSensor => format!("frozen sensor detected ({} equal samples)", e.value),
+                EventKind::FaultInjected => format!("fault {} injected", e.value),
+                EventKind::FaultCleared => format!("fault {} cleared", e.value),
+                EventKind::Stalled if e.value >= TIMELINE_STALL_S => format!("loop stalled {:.1} ms", 1e3 * e.value),
+                EventKind::Stopped if e.source == Role::Plant as u32 => {
+                    "stopped: zero torque, the run ends".to_string()
+                }
+                _ => return None,
+            };
+            Some(Moment {
+                at_s: at(e.t_ns)?,
+                service: source_name(e),
+                what,
+            })
+        })
+        .collect();
+    for s in &obs.services {
+        if let Some((exit, t)) = s.exit
+            && !s.exited_normally()
+            && let Some(at_s) = at(t)
+        {
+            let what = match exit {
+                Exit::Signal(sig) => format!("process killed by {}", signal_name(sig)),
+                Exit::Code(c) => format!("process exited with code {c}"),
+            };
+            timeline.push(Moment {
+                at_s,
+                service: s.role.name(),
+                what,
+            });
+        }
+    }
+    timeline.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+
+    let fell = event_time(EventKind::Fell).is_some()
+        || service(Role::Plant).is_some_and(|s| matches!(s.exit, Some((Exit::Code(2), _))));
+    let outcome = match &failure {
+        Some(f) if f.how == "foreign_publisher" => LaunchOutcome::ForeignPublisher,
+        Some(f) if f.how == "deadline_budget" => LaunchOutcome::DeadlineBudgetExceeded,
+        Some(_) => LaunchOutcome::ServiceFailed,
+        None if obs.interrupted_at_ns.is_some() => LaunchOutcome::Interrupted,
+        None if fell => LaunchOutcome::Fell,
+        None => LaunchOutcome::Completed,
+    };
+    Verdict {
+        outcome,
+        exit_code: outcome as u8,
+        failure,
+        timeline,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+    const START: u64 = 1_000 * MS;
+
+    fn event(source: Role, kind: EventKind, t_ns: u64, value: f64) -> RigEvent {
+        RigEvent {
+            seq: 0,
+            t_ns,
+            kind: kind as u32,
+            source: source as u32,
+            value,
+        }
+    }
+
+    fn healthy() -> Observations {
+        Observations {
+            services: [Role::Plant, Role::Controller, Role::Monitor]
+                .into_iter()
+                .map(|r| ServiceObservation {
+                    exit: Some((Exit::Code(0), START + 5_000 * MS)),
+                    ..ServiceObservation::new(r)
+                })
+                .collect(),
+            events: vec![event(Role::Plant, EventKind::MotionStarted, START, 0.0)],
+            ..Observations::default()
+        }
+    }
+
+    fn set_exit(obs: &mut Observations, role: Role, exit: Exit, t: u64) {
+        if let Some(s) = obs.services.iter_mut().find(|s| s.role == role) {
+            s.exit = Some((exit, t));
+        }
+    }
+
+    #[test]
+    fn a_clean_run_completes() {
+        let v = judge(&healthy());
+        assert_eq!(v.outcome, LaunchOutcome::Completed);
+        assert_eq!(v.exit_code, 0);
+        assert!(v.failure.is_none());
+    }
+
+    #[test]
+    fn a_frozen_controller_is_blamed_not_the_plant_that_reported_it() {
+        // SIGSTOP at 2.000 s: the plant latches zero torque 50 ms after the last stamp, the
+        // pendulum falls, the plant exits 2 (fell); the launcher saw the heartbeat stop.
+        let mut obs = healthy();
+        obs.events
+            .push(event(Role::Plant, EventKind::ControllerLost, START + 2_050 * MS, 0.050));
+        obs.events
+            .push(event(Role::Plant, EventKind::Fell, START + 2_900 * MS, 0.51));
+        set_exit(&mut obs, Role::Plant, Exit::Code(2), START + 3_200 * MS);
+        set_exit(&mut obs, Role::Controller, Exit::Signal(9), START + 4_800 * MS);
+        if let Some(c) = obs.services.iter_mut().find(|s| s.role == Role::Controller) {
+            c.stall = Some((START + 1_990 * MS, START + 2_300 * MS, Some('T')));
+        }
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::ServiceFailed);
+        let f = v.failure.clone().unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("controller", "stalled"));
+        assert!(f.detail.contains("SIGSTOP"), "{}", f.detail);
+        assert!((f.at_s.unwrap_or(f64::NAN) - 1.990).abs() < 1e-9);
+        let sentence = v.sentence();
+        assert!(sentence.contains("zero torque latched at t = 2.050"), "{sentence}");
+        assert!(sentence.contains("fell (φ = 0.510 rad) at t = 2.900"), "{sentence}");
+    }
+
+    #[test]
+    fn a_short_freeze_the_controller_reported_itself_is_a_stall() {
+        // Frozen 200 ms at 2.000 s (shorter than the launcher's heartbeat check): the plant
+        // latches zero torque at 2.050 s; on waking, the controller reports a 200 ms stall.
+        let mut obs = healthy();
+        obs.events.push(event(
+            Role::Plant,
+            EventKind::ControllerLost,
+            START + 2_050 * MS,
+            0.0505,
+        ));
+        obs.events
+            .push(event(Role::Controller, EventKind::Stalled, START + 2_200 * MS, 0.2));
+        obs.events
+            .push(event(Role::Plant, EventKind::Fell, START + 2_600 * MS, 0.5));
+        set_exit(&mut obs, Role::Plant, Exit::Code(2), START + 2_900 * MS);
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::ServiceFailed);
+        let f = v.failure.clone().unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("controller", "stalled"), "{f:?}");
+        assert!(f.detail.contains("200.0 ms"), "{}", f.detail);
+        assert!((f.at_s.unwrap_or(f64::NAN) - 1.9995).abs() < 1e-6, "{f:?}");
+    }
+
+    #[test]
+    fn a_budget_overrun_yields_to_a_later_service_failure() {
+        let mut obs = healthy();
+        obs.events.push(event(
+            Role::Controller,
+            EventKind::DeadlineBudgetExceeded,
+            START + 800 * MS,
+            0.011,
+        ));
+        obs.events
+            .push(event(Role::Plant, EventKind::ControllerLost, START + 2_900 * MS, 0.05));
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::ServiceFailed);
+        assert_eq!(v.failure.map(|f| f.how), Some("silent"));
+    }
+
+    #[test]
+    fn a_silent_controller_without_a_stall_is_silent_from_its_last_stamp() {
+        let mut obs = healthy();
+        obs.events
+            .push(event(Role::Plant, EventKind::ControllerLost, START + 1_050 * MS, 0.050));
+        set_exit(&mut obs, Role::Plant, Exit::Code(3), START + 5_000 * MS);
+        let v = judge(&obs);
+        let f = v.failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("controller", "silent"));
+        assert!((f.at_s.unwrap_or(f64::NAN) - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_killed_plant_is_died_not_interrupted() {
+        let mut obs = healthy();
+        set_exit(&mut obs, Role::Plant, Exit::Signal(9), START + 1_500 * MS);
+        obs.events
+            .push(event(Role::Controller, EventKind::PlantLost, START + 1_560 * MS, 0.055));
+        // The launcher stops the others afterwards: that is not a user interrupt.
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::ServiceFailed);
+        let f = v.failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("plant", "died"));
+        assert!(f.detail.contains("SIGKILL"));
+    }
+
+    #[test]
+    fn foreign_samples_and_budget_get_their_own_codes() {
+        let mut obs = healthy();
+        obs.events
+            .push(event(Role::Plant, EventKind::ForeignSample, START + 100 * MS, 1.0));
+        assert_eq!(judge(&obs).outcome, LaunchOutcome::ForeignPublisher);
+        let mut obs = healthy();
+        obs.events.push(event(
+            Role::Controller,
+            EventKind::DeadlineBudgetExceeded,
+            START + 900 * MS,
+            0.032,
+        ));
+        set_exit(&mut obs, Role::Controller, Exit::Code(4), START + 5_000 * MS);
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::DeadlineBudgetExceeded);
+        assert!(
+            v.failure
+                .unwrap_or_else(|| panic!("no failure"))
+                .detail
+                .contains("3.20 %")
+        );
+    }
+
+    #[test]
+    fn a_fall_alone_is_a_fall_and_a_ctrl_c_alone_an_interrupt() {
+        let mut obs = healthy();
+        obs.events
+            .push(event(Role::Plant, EventKind::Fell, START + 900 * MS, 0.6));
+        set_exit(&mut obs, Role::Plant, Exit::Code(2), START + 1_000 * MS);
+        assert_eq!(judge(&obs).outcome, LaunchOutcome::Fell);
+        let mut obs = healthy();
+        obs.interrupted_at_ns = Some(START + 700 * MS);
+        set_exit(&mut obs, Role::Plant, Exit::Code(130), START + 710 * MS);
+        set_exit(&mut obs, Role::Controller, Exit::Code(130), START + 710 * MS);
+        set_exit(&mut obs, Role::Monitor, Exit::Code(130), START + 720 * MS);
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::Interrupted);
+        assert!(
+            v.failure.is_none(),
+            "exits after the user's stop are not failures: {v:?}"
+        );
+    }
+
+    #[test]
+    fn a_recording_failure_names_the_error() {
+        let mut obs = healthy();
+        obs.events
+            .push(event(Role::Monitor, EventKind::RecordingFailed, START + 300 * MS, 28.0));
+        if let Some(m) = obs.services.iter_mut().find(|s| s.role == Role::Monitor) {
+            m.exit = Some((Exit::Code(6), START + 400 * MS));
+            m.error = Some("state.csv: No space left on device (os error 28)".into());
+        }
+        let v = judge(&obs);
+        let f = v.failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("monitor", "recording_failed"));
+        assert!(f.detail.contains("No space left"));
+        assert!((f.at_s.unwrap_or(f64::NAN) - 0.3).abs() < 1e-9);
+    }
+}
