@@ -5,6 +5,7 @@
 //! same QoS (iceoryx2 treats QoS on open as minimum requirements). Signal handling is left to
 //! `ctrlc`. Dead nodes of earlier runs are cleaned up when a node is created.
 
+use crate::rig::shm;
 use anyhow::{Context, anyhow};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -20,42 +21,18 @@ pub type Sub<T> = Subscriber<ipc::Service, T, ()>;
 /// Samples a subscriber may hold before the oldest is dropped (safe overflow).
 pub const SUBSCRIBER_BUFFER: usize = 256;
 
-/// The iceoryx2 configuration of the rig called `rig_name`.
+/// The iceoryx2 configuration of the rig called `rig_name`: this user's private root path and
+/// prefix for it, made ready and checked by [`shm::prepare`].
 pub fn rig_config(rig_name: &str) -> anyhow::Result<Config> {
-    let mut config = Config::default();
-    let prefix = shm_prefix(rig_name);
-    config.global.prefix =
-        FileName::new(prefix.as_bytes()).map_err(|e| anyhow!("rig.name {rig_name:?} gives no valid prefix: {e:?}"))?;
-    let root = format!("{}/", root_path(rig_name));
-    let root =
-        Path::new(root.as_bytes()).map_err(|e| anyhow!("rig.name {rig_name:?} gives no valid root path: {e:?}"))?;
-    config.global.set_root_path(&root);
+    let (_, config) = shm::prepare(rig_name).with_context(|| format!("rig {rig_name:?}: iceoryx2 resources"))?;
     Ok(config)
 }
 
-/// Removes what iceoryx2 leaves of a rig once all its processes are gone: the shared-memory
-/// files `/dev/shm/twip_<rig>_*` (a 16-byte management file stays even after a clean exit) and
-/// the rig's root path. Never call it while a process of the rig runs.
+/// Removes what iceoryx2 leaves of a rig once all its processes are gone ([`shm::remove`]): this
+/// user's shared-memory files of the rig (a 16-byte node-id file stays even after a clean exit)
+/// and the rig's root path. Never call it while a process of the rig runs.
 pub fn remove_rig_files(rig_name: &str) {
-    let prefix = shm_prefix(rig_name);
-    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-        for entry in entries.flatten() {
-            if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                let _ = std::fs::remove_file(entry.path());
-            }
-        }
-    }
-    let _ = std::fs::remove_dir_all(root_path(rig_name));
-}
-
-/// The iceoryx2 file prefix of a rig: its files in `/dev/shm` start with it.
-fn shm_prefix(rig_name: &str) -> String {
-    format!("twip_{rig_name}_")
-}
-
-/// The iceoryx2 root path of a rig.
-fn root_path(rig_name: &str) -> String {
-    format!("/tmp/iceoryx2/twip_{rig_name}")
+    shm::remove(rig_name);
 }
 
 /// Removes what dead processes of this rig left behind; returns how many nodes were cleaned.

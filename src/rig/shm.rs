@@ -1,0 +1,597 @@
+//! Where a rig's iceoryx2 resources live, what they are called, and checks that nobody else owns
+//! or can write them.
+//!
+//! What iceoryx2 0.10 does by itself, and why this module exists:
+//! - Node ids come from a counter in one POSIX shared-memory file per prefix,
+//!   `/dev/shm/<prefix><hash>_node.0_10_0.global_mgmt`. `GlobalManagementSegment::open_or_create`
+//!   (iceoryx2 `src/node/global_management_segment.rs`) builds it with
+//!   `.enable_global_access(true)`, so iceoryx2-cal's `posix_shared_memory` `init_impl` gives it
+//!   `FINAL_PERMISSIONS_GLOBAL_ACCESS` (rw for owner, group and others: 0666, set by `fchmod`, so
+//!   the umask does not help) and `has_ownership(false)` keeps it forever. Anyone may write it,
+//!   and a file of another user at that name (pre-created, or with a wrong version word) makes
+//!   every node creation fail with `UnableToGenerateUniqueNodeId`. No configuration key changes
+//!   this; everything else iceoryx2 puts in `/dev/shm` is 0600.
+//! - Every missing directory of the root path is made with iceoryx2-cal `static_storage::file`'s
+//!   `DIR_PERMISSIONS` (0750), so a `/tmp/iceoryx2` made by root locks every other user out.
+//!
+//! So each user's rigs live in a private directory of their own (0700, checked to be theirs and
+//! not a symlink), their file prefix holds the uid and a random token kept in that directory (so
+//! nobody can pre-create the names of a rig not yet run), and the node-id file is made here,
+//! before iceoryx2 looks for it, through the same iceoryx2-cal builder but with owner-only access.
+//! A foreign or writable file at one of the rig's names is reported with path, owner and the
+//! command that clears it, and the rig moves to a fresh token when none of its processes runs.
+
+use anyhow::{Context, anyhow};
+use iceoryx2::prelude::*;
+use iceoryx2_cal::dynamic_storage::posix_shared_memory::{Configuration, Storage};
+use iceoryx2_cal::dynamic_storage::{DynamicStorage, DynamicStorageBuilder, DynamicStorageCreateError};
+use iceoryx2_cal::named_concept::{NamedConceptBuilder, NamedConceptConfiguration};
+use std::fmt;
+use std::fs::{DirBuilder, File, OpenOptions};
+use std::io::{ErrorKind, Read, Write};
+use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt, PermissionsExt};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// The directory POSIX shared memory lives in.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// Characters in a token: 5 bits each.
+const TOKEN_ALPHABET: &[u8; 32] = b"abcdefghijklmnopqrstuvwxyz234567";
+/// Characters of a token (40 random bits).
+pub const TOKEN_LEN: usize = 8;
+
+/// The type name iceoryx2 0.10 hashes into the node-id file's name
+/// (`core::any::type_name` of its `GlobalManagementSegment` state).
+const NODE_COUNTER_TYPE_NAME: &str = "iceoryx2::node::global_management_segment::State";
+/// The name iceoryx2 gives the node-id storage before prefix and suffix.
+const NODE_COUNTER_NAME: &[u8] = b"node";
+
+/// Leases on the rigs this process uses: shared locks held to the end of the process, so no other
+/// process moves a running rig to a new token.
+static LEASES: Mutex<Vec<File>> = Mutex::new(Vec::new());
+
+/// A rig's iceoryx2 place: its private root path and its file prefix.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RigShm {
+    /// iceoryx2's root path for this rig (inside the user's private directory).
+    pub root: PathBuf,
+    /// The prefix of every file iceoryx2 makes for this rig, in `/dev/shm` and under `root`.
+    pub prefix: String,
+}
+
+/// A file or directory in a rig's way that another user owns or may write.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Problem {
+    /// The path.
+    pub path: PathBuf,
+    /// Its owner's uid.
+    pub owner: u32,
+    /// Its mode bits (type bits dropped).
+    pub mode: u32,
+    /// What is wrong with it.
+    pub what: String,
+    /// The command that clears it.
+    pub fix: String,
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} (owner {}, mode {:04o}) {}; clear it with `{}`",
+            self.path.display(),
+            owner_label(self.owner),
+            self.mode,
+            self.what,
+            self.fix
+        )
+    }
+}
+
+/// The effective uid of this process.
+#[allow(unsafe_code)]
+pub fn euid() -> u32 {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() }
+}
+
+/// The prefix of a rig's files: user, rig name, token. The '.' cannot occur in a rig name, so no
+/// rig's prefix starts with another's. Its length is `17 + digits(uid) + len(rig)`.
+pub fn prefix(uid: u32, rig_name: &str, token: &str) -> String {
+    format!("{}{token}_", rig_stem(uid, rig_name))
+}
+
+/// What every prefix of this user's rig starts with, whatever its token.
+fn rig_stem(uid: u32, rig_name: &str) -> String {
+    format!("twip_u{uid}_{rig_name}.")
+}
+
+/// A token from 5 random bytes.
+pub fn token_from_bytes(bytes: [u8; 5]) -> String {
+    let bits = bytes.iter().fold(0u64, |acc, &b| (acc << 8) | u64::from(b));
+    (0..TOKEN_LEN)
+        .map(|i| TOKEN_ALPHABET[((bits >> (35 - 5 * i)) & 31) as usize] as char)
+        .collect()
+}
+
+/// True for a string [`token_from_bytes`] can make.
+pub fn is_token(s: &str) -> bool {
+    s.len() == TOKEN_LEN && s.bytes().all(|b| TOKEN_ALPHABET.contains(&b))
+}
+
+/// True when `file_name` (in `/dev/shm`) belongs to `rig_name` of `uid`, under any token.
+pub fn is_rig_file(file_name: &str, uid: u32, rig_name: &str) -> bool {
+    file_name
+        .strip_prefix(&rig_stem(uid, rig_name))
+        .and_then(|rest| rest.get(..TOKEN_LEN + 1))
+        .is_some_and(|head| head.ends_with('_') && is_token(&head[..TOKEN_LEN]))
+}
+
+/// What is wrong with a directory that should be `uid`'s own, from its `lstat`; `None` if fine.
+/// (One of `uid`'s own with looser modes is tightened to 0700 rather than refused.)
+pub fn judge_dir(is_symlink: bool, is_dir: bool, owner: u32, uid: u32) -> Option<&'static str> {
+    if is_symlink {
+        Some("is a symbolic link, not a directory of this user")
+    } else if !is_dir {
+        Some("is not a directory")
+    } else if owner != uid {
+        Some("belongs to another user")
+    } else {
+        None
+    }
+}
+
+/// What is wrong with a file at one of the rig's names, from its `lstat`; `None` if fine.
+pub fn judge_file(is_file: bool, owner: u32, mode: u32, uid: u32) -> Option<&'static str> {
+    if !is_file {
+        Some("is not a regular file")
+    } else if owner != uid {
+        Some("belongs to another user")
+    } else if mode & 0o022 != 0 {
+        Some("may be written by other users")
+    } else {
+        None
+    }
+}
+
+/// The command that removes `path`: `sudo` unless this process is root, `-r` for a directory.
+pub fn fix_command(path: &Path, is_dir: bool, as_root: bool) -> String {
+    format!(
+        "{}rm -{}f -- {}",
+        if as_root { "" } else { "sudo " },
+        if is_dir { "r" } else { "" },
+        path.display()
+    )
+}
+
+/// The name of `uid` in an `/etc/passwd` text.
+pub fn user_name_in(passwd: &str, uid: u32) -> Option<String> {
+    passwd.lines().find_map(|line| {
+        let mut fields = line.split(':');
+        let name = fields.next()?;
+        let id: u32 = fields.nth(1)?.parse().ok()?;
+        (id == uid).then(|| name.to_owned())
+    })
+}
+
+/// "name (uid N)" or "uid N".
+fn owner_label(uid: u32) -> String {
+    match std::fs::read_to_string("/etc/passwd")
+        .ok()
+        .and_then(|p| user_name_in(&p, uid))
+    {
+        Some(name) => format!("{name} (uid {uid})"),
+        None => format!("uid {uid}"),
+    }
+}
+
+/// The problem `what` with `path`, given its `lstat`.
+fn problem_at(path: &Path, meta: &std::fs::Metadata, what: &str) -> Problem {
+    Problem {
+        path: path.to_owned(),
+        owner: meta.uid(),
+        mode: meta.mode() & 0o7777,
+        what: what.to_owned(),
+        fix: fix_command(path, meta.is_dir(), euid() == 0),
+    }
+}
+
+/// Makes sure `path` is a directory of `uid` that only `uid` can enter: creates it 0700 when
+/// `create` (a missing one is fine when not), tightens one of `uid`'s with looser modes, and
+/// refuses a symlink or another user's. Returns whether it exists.
+fn private_dir(path: &Path, uid: u32, create: bool) -> Result<bool, Problem> {
+    if create {
+        match DirBuilder::new().mode(0o700).create(path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == ErrorKind::AlreadyExists => {}
+            Err(e) => {
+                return Err(Problem {
+                    path: path.to_owned(),
+                    owner: uid,
+                    mode: 0,
+                    what: format!("cannot be created: {e}"),
+                    fix: format!("check the parent directory of {}", path.display()),
+                });
+            }
+        }
+    }
+    let meta = match std::fs::symlink_metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == ErrorKind::NotFound && !create => return Ok(false),
+        Err(e) => {
+            return Err(Problem {
+                path: path.to_owned(),
+                owner: uid,
+                mode: 0,
+                what: format!("cannot be read: {e}"),
+                fix: format!("check the parent directory of {}", path.display()),
+            });
+        }
+    };
+    let mode = meta.mode() & 0o7777;
+    if let Some(what) = judge_dir(meta.file_type().is_symlink(), meta.is_dir(), meta.uid(), uid) {
+        return Err(problem_at(path, &meta, what));
+    }
+    if mode & 0o077 != 0 {
+        // Ours but open to others (made by hand or under another umask): close it.
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o700)).map_err(|_| {
+            problem_at(
+                path,
+                &meta,
+                "is this user's but open to others and cannot be made private",
+            )
+        })?;
+    }
+    Ok(true)
+}
+
+/// True when `dir` (from the environment) is a directory only `uid` can use.
+fn is_private_parent(dir: &Path, uid: u32, strict: bool) -> bool {
+    dir.is_absolute()
+        && std::fs::symlink_metadata(dir)
+            .is_ok_and(|m| m.is_dir() && m.uid() == uid && m.mode() & if strict { 0o077 } else { 0o022 } == 0)
+}
+
+/// The user's private directory for rigs: `$XDG_RUNTIME_DIR/twip-rig` when that is the user's own
+/// 0700 directory, else `/tmp/twip-rig-<uid>`, else (when that is another user's or a symlink:
+/// reported) `$HOME/.cache/twip-rig`. Every process of a user picks the same one.
+fn base_dir(uid: u32, create: bool) -> anyhow::Result<PathBuf> {
+    if let Some(xdg) = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from)
+        && is_private_parent(&xdg, uid, true)
+    {
+        let dir = xdg.join("twip-rig");
+        match private_dir(&dir, uid, create) {
+            Ok(_) => return Ok(dir),
+            Err(p) => tracing::warn!("{p}"),
+        }
+    }
+    let tmp = PathBuf::from(format!("/tmp/twip-rig-{uid}"));
+    let tmp_problem = match private_dir(&tmp, uid, create) {
+        Ok(_) => return Ok(tmp),
+        Err(p) => p,
+    };
+    if let Some(home) = std::env::var_os("HOME").map(PathBuf::from)
+        && is_private_parent(&home, uid, false)
+    {
+        let cache = home.join(".cache");
+        if create {
+            let _ = DirBuilder::new().mode(0o700).create(&cache);
+        }
+        if is_private_parent(&cache, uid, false) || !create {
+            let dir = cache.join("twip-rig");
+            if private_dir(&dir, uid, create).is_ok() {
+                tracing::warn!("{tmp_problem}; using {} instead", dir.display());
+                return Ok(dir);
+            }
+        }
+    }
+    Err(anyhow!(
+        "no private directory for iceoryx2: {tmp_problem}; $XDG_RUNTIME_DIR and $HOME/.cache are not this user's either"
+    ))
+}
+
+/// The rig's place as it stands (its token read, nothing created), or `None` if it has none yet.
+pub fn current(rig_name: &str) -> Option<RigShm> {
+    let uid = euid();
+    let root = base_dir(uid, false).ok()?.join(rig_name);
+    let token = read_token(&root)?;
+    Some(RigShm {
+        prefix: prefix(uid, rig_name, &token),
+        root,
+    })
+}
+
+/// The iceoryx2 configuration of a rig's place.
+pub fn iceoryx2_config(rig: &RigShm) -> anyhow::Result<Config> {
+    let mut config = Config::default();
+    config.global.prefix = FileName::new(rig.prefix.as_bytes())
+        .map_err(|e| anyhow!("the iceoryx2 prefix {:?} is not a valid file name: {e:?}", rig.prefix))?;
+    let root = format!("{}/", rig.root.display());
+    let root = iceoryx2::prelude::Path::new(root.as_bytes())
+        .map_err(|e| anyhow!("the iceoryx2 root path {root:?} is not valid: {e:?}"))?;
+    config.global.set_root_path(&root);
+    Ok(config)
+}
+
+/// Makes the rig's place ready for this process and returns it: the private root path, the
+/// token (new, read, or replaced when a foreign or writable file holds one of its names and no
+/// process of the rig runs), the node-id file (owner-only). Holds a lease on the rig until the
+/// process ends. Problems found are logged as warnings with path, owner and fix.
+pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
+    let uid = euid();
+    let base = base_dir(uid, true)?;
+    let root = base.join(rig_name);
+    private_dir(&root, uid, true).map_err(|p| anyhow!("rig {rig_name:?}: {p}"))?;
+    let lock = private_file(&root.join("lock"))?;
+    lock.lock()
+        .with_context(|| format!("cannot lock {}", root.join("lock").display()))?;
+    let lease_path = root.join("lease");
+    let mut token = match read_token(&root) {
+        Some(t) => t,
+        None => write_token(&root)?,
+    };
+    let mut attempts = 0;
+    let (rig, config) = loop {
+        let rig = RigShm {
+            prefix: prefix(uid, rig_name, &token),
+            root: root.clone(),
+        };
+        let config = iceoryx2_config(&rig)?;
+        create_node_counter(&config);
+        let problems = scan_shm(&rig.prefix, uid);
+        if problems.is_empty() {
+            break (rig, config);
+        }
+        for p in &problems {
+            tracing::warn!("rig {rig_name:?}: {p}");
+        }
+        let lease = private_file(&lease_path)?;
+        attempts += 1;
+        if attempts > 3 || lease.try_lock().is_err() {
+            tracing::warn!(
+                "rig {rig_name:?}: keeping the iceoryx2 prefix {} (a process of the rig is running); \
+                 the rig may fail until the files above are removed",
+                rig.prefix
+            );
+            break (rig, config);
+        }
+        token = write_token(&root)?;
+        tracing::warn!(
+            "rig {rig_name:?}: moved from the iceoryx2 prefix {} to {}",
+            rig.prefix,
+            prefix(uid, rig_name, &token)
+        );
+    };
+    let lease = private_file(&lease_path)?;
+    lease
+        .lock_shared()
+        .with_context(|| format!("cannot lock {}", lease_path.display()))?;
+    if let Ok(mut leases) = LEASES.lock() {
+        leases.push(lease);
+    }
+    drop(lock);
+    Ok((rig, config))
+}
+
+/// Removes what iceoryx2 leaves of a rig once all its processes are gone: this user's
+/// `/dev/shm/twip_u<uid>_<rig>.*` files (of every token) and the rig's root path with its token.
+/// A file another user owns and this process cannot remove is reported.
+pub fn remove(rig_name: &str) {
+    let uid = euid();
+    if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+        for entry in entries.flatten() {
+            if is_rig_file(&entry.file_name().to_string_lossy(), uid, rig_name)
+                && let Err(e) = std::fs::remove_file(entry.path())
+                && e.kind() != ErrorKind::NotFound
+                && let Ok(meta) = std::fs::symlink_metadata(entry.path())
+            {
+                tracing::warn!("{}", problem_at(&entry.path(), &meta, "cannot be removed"));
+            }
+        }
+    }
+    if let Ok(base) = base_dir(uid, false) {
+        let _ = std::fs::remove_dir_all(base.join(rig_name));
+    }
+}
+
+/// Files in `/dev/shm` whose names start with `prefix` that another user owns or may write.
+pub fn scan_shm(prefix: &str, uid: u32) -> Vec<Problem> {
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
+        return Vec::new();
+    };
+    let mut problems: Vec<Problem> = entries
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+        .filter_map(|e| {
+            let meta = std::fs::symlink_metadata(e.path()).ok()?;
+            judge_file(meta.file_type().is_file(), meta.uid(), meta.mode() & 0o7777, uid)
+                .map(|what| problem_at(&e.path(), &meta, what))
+        })
+        .collect();
+    problems.sort_by(|a, b| a.path.cmp(&b.path));
+    problems
+}
+
+/// Every rig file in `/dev/shm` with this user's stem (`twip_u<uid>_`) that another user owns or
+/// may write, for `twip-rig doctor`.
+pub fn foreign_resources() -> Vec<Problem> {
+    scan_shm(&format!("twip_u{}_", euid()), euid())
+}
+
+/// Opens (creating 0600) a file in the rig's private root, never through a symlink.
+fn private_file(path: &Path) -> anyhow::Result<File> {
+    OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .mode(0o600)
+        .custom_flags(libc::O_NOFOLLOW)
+        .open(path)
+        .with_context(|| format!("cannot open {}", path.display()))
+}
+
+/// The token kept in `root`, if any and well formed.
+fn read_token(root: &Path) -> Option<String> {
+    let mut text = String::new();
+    File::open(root.join("token")).ok()?.read_to_string(&mut text).ok()?;
+    let token = text.trim();
+    is_token(token).then(|| token.to_owned())
+}
+
+/// Writes a new random token into `root` (atomically: a reader sees the old or the new one).
+fn write_token(root: &Path) -> anyhow::Result<String> {
+    let mut bytes = [0u8; 5];
+    File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .context("cannot read /dev/urandom for a rig token")?;
+    let token = token_from_bytes(bytes);
+    let tmp = root.join(format!("token.{}", std::process::id()));
+    let _ = std::fs::remove_file(&tmp);
+    let mut file = OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&tmp)
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    writeln!(file, "{token}").with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, root.join("token")).with_context(|| format!("cannot write {}", root.display()))?;
+    Ok(token)
+}
+
+/// The layout of iceoryx2's node counter (`GlobalManagementSegment`'s `State`: one `AtomicU32`).
+#[derive(Debug, Default, ZeroCopySend)]
+#[repr(C)]
+struct NodeCounter {
+    node_counter: u32,
+}
+
+/// Creates the rig's node-id file the way iceoryx2 does but readable and writable by the owner
+/// only (iceoryx2's own builder with `enable_global_access(false)`). One that exists is left as is
+/// (the scan judges it); a failure is logged, and iceoryx2 then makes the file itself.
+#[allow(unsafe_code)]
+fn create_node_counter(config: &Config) {
+    let mut suffix = config.global.node.global_mgmt_suffix;
+    let version = iceoryx2_bb_elementary::package_version::PackageVersion::get();
+    let tag = format!(".{}_{}_{}", version.major(), version.minor(), version.patch());
+    if suffix.insert_bytes(0, tag.as_bytes()).is_err() {
+        tracing::warn!("cannot name the iceoryx2 node-id file");
+        return;
+    }
+    let mut storage_config = Configuration::<NodeCounter>::default()
+        .prefix(&config.global.prefix)
+        .suffix(&suffix)
+        .path_hint(config.global.root_path());
+    // SAFETY: `NodeCounter` has the layout of the state iceoryx2 keeps under this type name (one
+    // 32-bit counter, `#[repr(C)]`); the name only enters the file name.
+    unsafe { Storage::<NodeCounter>::__internal_set_type_name_in_config(&mut storage_config, NODE_COUNTER_TYPE_NAME) };
+    let Ok(name) = FileName::new(NODE_COUNTER_NAME) else {
+        return;
+    };
+    let created = <Storage<NodeCounter> as DynamicStorage<NodeCounter>>::Builder::new(&name)
+        .config(&storage_config)
+        .has_ownership(false)
+        .enable_global_access(false)
+        .initializer(|value, _| {
+            value.write(NodeCounter::default());
+            true
+        })
+        .create();
+    match created {
+        Ok(_) | Err(DynamicStorageCreateError::AlreadyExists) => {}
+        Err(e) => tracing::warn!(
+            "cannot create the iceoryx2 node-id file of {}: {e:?}",
+            config.global.prefix
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn prefix_names_user_rig_and_token() {
+        assert_eq!(prefix(1000, "bench_e2e", "abcd2345"), "twip_u1000_bench_e2e.abcd2345_");
+        // The length the rig-name check budgets for: 17 + digits(uid) + len(rig).
+        for (uid, rig) in [(0u32, "a"), (65534, "t123_x"), (u32::MAX, "some-rig")] {
+            assert_eq!(
+                prefix(uid, rig, "aaaaaaaa").len(),
+                17 + uid.to_string().len() + rig.len()
+            );
+        }
+    }
+
+    #[test]
+    fn tokens_use_all_forty_bits() {
+        assert_eq!(token_from_bytes([0; 5]), "aaaaaaaa");
+        assert_eq!(token_from_bytes([0xff; 5]), "77777777");
+        // 0x0842108421 = 00001 00001 ... (eight 5-bit ones) in binary.
+        assert_eq!(token_from_bytes([0x08, 0x42, 0x10, 0x84, 0x21]), "bbbbbbbb");
+        assert!(is_token(&token_from_bytes([1, 2, 3, 4, 5])));
+        for bad in ["", "aaaaaaa", "aaaaaaaaa", "AAAAAAAA", "aaaa_aaa", "aaaaaaa1"] {
+            assert!(!is_token(bad), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn rig_files_are_told_apart_from_other_rigs_and_users() {
+        let cases = [
+            ("twip_u0_a.abcdefgh_xyz_node.0_10_0.global_mgmt", true),
+            ("twip_u0_a.zzzzzzzz_anything", true),
+            ("twip_u0_a_b.abcdefgh_x", false), // rig "a_b"
+            ("twip_u0_a-b.abcdefgh_x", false), // rig "a-b"
+            ("twip_u00_a.abcdefgh_x", false),  // another uid spelling
+            ("twip_u10_a.abcdefgh_x", false),  // uid 10
+            ("twip_u0_a.abcdefg_x", false),    // short token
+            ("twip_u0_a.ABCDEFGH_x", false),   // not a token
+            ("twip_a_x", false),               // the old naming
+        ];
+        for (name, expected) in cases {
+            assert_eq!(is_rig_file(name, 0, "a"), expected, "{name}");
+        }
+    }
+
+    #[test]
+    fn directories_must_be_ours_and_not_links() {
+        let me = 1000;
+        assert_eq!(judge_dir(false, true, me, me), None);
+        assert!(judge_dir(true, false, me, me).is_some());
+        assert!(judge_dir(false, false, me, me).is_some());
+        assert!(judge_dir(false, true, 0, me).is_some());
+        assert!(judge_dir(false, true, 65534, me).is_some());
+    }
+
+    #[test]
+    fn files_must_be_ours_and_owner_writable_only() {
+        let me = 0;
+        assert_eq!(judge_file(true, me, 0o600, me), None);
+        assert_eq!(judge_file(true, me, 0o644, me), None);
+        assert_eq!(judge_file(true, me, 0o400, me), None);
+        assert!(judge_file(true, me, 0o666, me).is_some()); // what iceoryx2 makes
+        assert!(judge_file(true, me, 0o620, me).is_some());
+        assert!(judge_file(true, 65534, 0o600, me).is_some());
+        assert!(judge_file(false, me, 0o600, me).is_some());
+    }
+
+    #[test]
+    fn fixes_name_the_path() {
+        let p = Path::new("/dev/shm/twip_u0_a.abcdefgh_x");
+        assert_eq!(fix_command(p, false, true), "rm -f -- /dev/shm/twip_u0_a.abcdefgh_x");
+        assert_eq!(
+            fix_command(Path::new("/tmp/twip-rig-5"), true, false),
+            "sudo rm -rf -- /tmp/twip-rig-5"
+        );
+    }
+
+    #[test]
+    fn user_names_come_from_passwd() {
+        let passwd = "root:x:0:0:root:/root:/bin/bash\nnobody:x:65534:65534:nobody:/nonexistent:/usr/sbin/nologin\n";
+        assert_eq!(user_name_in(passwd, 0).as_deref(), Some("root"));
+        assert_eq!(user_name_in(passwd, 65534).as_deref(), Some("nobody"));
+        assert_eq!(user_name_in(passwd, 1000), None);
+        assert_eq!(user_name_in("garbage\n::\n", 0), None);
+    }
+}
