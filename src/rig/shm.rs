@@ -65,10 +65,8 @@ pub struct RigShm {
 pub struct Problem {
     /// The path.
     pub path: PathBuf,
-    /// Its owner's uid.
-    pub owner: u32,
-    /// Its mode bits (type bits dropped).
-    pub mode: u32,
+    /// Its owner's uid and its mode bits (type bits dropped), when it could be read.
+    pub stat: Option<(u32, u32)>,
     /// What is wrong with it.
     pub what: String,
     /// The command that clears it.
@@ -77,15 +75,11 @@ pub struct Problem {
 
 impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "{} (owner {}, mode {:04o}) {}; clear it with `{}`",
-            self.path.display(),
-            owner_label(self.owner),
-            self.mode,
-            self.what,
-            self.fix
-        )
+        write!(f, "{}", self.path.display())?;
+        if let Some((owner, mode)) = self.stat {
+            write!(f, " (owner {}, mode {mode:04o})", owner_label(owner))?;
+        }
+        write!(f, " {}; clear it with `{}`", self.what, self.fix)
     }
 }
 
@@ -118,6 +112,14 @@ pub fn token_from_bytes(bytes: [u8; 5]) -> String {
 /// True for a string [`token_from_bytes`] can make.
 pub fn is_token(s: &str) -> bool {
     s.len() == TOKEN_LEN && s.bytes().all(|b| TOKEN_ALPHABET.contains(&b))
+}
+
+/// True for a name `rig.name` allows: it becomes a directory and a file-name part as is.
+pub fn is_rig_name(rig_name: &str) -> bool {
+    !rig_name.is_empty()
+        && rig_name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
 /// True when `file_name` (in `/dev/shm`) belongs to `rig_name` of `uid`, under any token.
@@ -155,11 +157,12 @@ pub fn judge_file(is_file: bool, owner: u32, mode: u32, uid: u32) -> Option<&'st
     }
 }
 
-/// The command that removes `path`: `sudo` unless this process is root, `-r` for a directory.
-pub fn fix_command(path: &Path, is_dir: bool, as_root: bool) -> String {
+/// The command that removes `path`, owned by `owner`, for user `uid`: `sudo` when it is another
+/// user's and `uid` is not root, `-r` for a directory.
+pub fn fix_command(path: &Path, is_dir: bool, owner: u32, uid: u32) -> String {
     format!(
         "{}rm -{}f -- {}",
-        if as_root { "" } else { "sudo " },
+        if uid == 0 || owner == uid { "" } else { "sudo " },
         if is_dir { "r" } else { "" },
         path.display()
     )
@@ -190,10 +193,9 @@ fn owner_label(uid: u32) -> String {
 fn problem_at(path: &Path, meta: &std::fs::Metadata, what: &str) -> Problem {
     Problem {
         path: path.to_owned(),
-        owner: meta.uid(),
-        mode: meta.mode() & 0o7777,
+        stat: Some((meta.uid(), meta.mode() & 0o7777)),
         what: what.to_owned(),
-        fix: fix_command(path, meta.is_dir(), euid() == 0),
+        fix: fix_command(path, meta.is_dir(), meta.uid(), euid()),
     }
 }
 
@@ -208,8 +210,7 @@ fn private_dir(path: &Path, uid: u32, create: bool) -> Result<bool, Problem> {
             Err(e) => {
                 return Err(Problem {
                     path: path.to_owned(),
-                    owner: uid,
-                    mode: 0,
+                    stat: None,
                     what: format!("cannot be created: {e}"),
                     fix: format!("check the parent directory of {}", path.display()),
                 });
@@ -222,8 +223,7 @@ fn private_dir(path: &Path, uid: u32, create: bool) -> Result<bool, Problem> {
         Err(e) => {
             return Err(Problem {
                 path: path.to_owned(),
-                owner: uid,
-                mode: 0,
+                stat: None,
                 what: format!("cannot be read: {e}"),
                 fix: format!("check the parent directory of {}", path.display()),
             });
@@ -319,6 +319,9 @@ pub fn iceoryx2_config(rig: &RigShm) -> anyhow::Result<Config> {
 /// process of the rig runs), the node-id file (owner-only). Holds a lease on the rig until the
 /// process ends. Problems found are logged as warnings with path, owner and fix.
 pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
+    if !is_rig_name(rig_name) {
+        anyhow::bail!("rig name {rig_name:?}: only letters, digits, '_' and '-' make a file name of the rig");
+    }
     let uid = euid();
     let base = base_dir(uid, true)?;
     let root = base.join(rig_name);
@@ -555,6 +558,16 @@ mod tests {
     }
 
     #[test]
+    fn rig_names_cannot_leave_their_directory() {
+        for good in ["a", "t123_x-y", "RIG"] {
+            assert!(is_rig_name(good), "{good:?}");
+        }
+        for bad in ["", ".", "..", "a/b", "a.b", "a b", "ä"] {
+            assert!(!is_rig_name(bad), "{bad:?}");
+        }
+    }
+
+    #[test]
     fn directories_must_be_ours_and_not_links() {
         let me = 1000;
         assert_eq!(judge_dir(false, true, me, me), None);
@@ -579,11 +592,16 @@ mod tests {
     #[test]
     fn fixes_name_the_path() {
         let p = Path::new("/dev/shm/twip_u0_a.abcdefgh_x");
-        assert_eq!(fix_command(p, false, true), "rm -f -- /dev/shm/twip_u0_a.abcdefgh_x");
         assert_eq!(
-            fix_command(Path::new("/tmp/twip-rig-5"), true, false),
-            "sudo rm -rf -- /tmp/twip-rig-5"
+            fix_command(p, false, 65534, 0),
+            "rm -f -- /dev/shm/twip_u0_a.abcdefgh_x"
         );
+        assert_eq!(
+            fix_command(p, false, 1000, 1000),
+            "rm -f -- /dev/shm/twip_u0_a.abcdefgh_x"
+        );
+        let dir = Path::new("/tmp/twip-rig-5");
+        assert_eq!(fix_command(dir, true, 0, 5), "sudo rm -rf -- /tmp/twip-rig-5");
     }
 
     #[test]
