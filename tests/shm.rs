@@ -180,8 +180,13 @@ fn assert_private_tree(path: &Path, uid: u32) {
 /// Asserts `files` belong to `uid` and no other user may read or write them.
 fn assert_private_files(files: &[PathBuf], uid: u32) {
     assert!(!files.is_empty());
+    let mut seen = 0;
     for file in files {
-        let meta = std::fs::symlink_metadata(file).unwrap();
+        // A rig that runs may drop a segment between the listing and the look.
+        let Ok(meta) = std::fs::symlink_metadata(file) else {
+            continue;
+        };
+        seen += 1;
         assert!(meta.is_file(), "{}", file.display());
         assert_eq!(meta.uid(), uid, "{} owner", file.display());
         assert_eq!(
@@ -191,6 +196,23 @@ fn assert_private_files(files: &[PathBuf], uid: u32) {
             file.display(),
             meta.mode() & 0o7777
         );
+    }
+    assert!(seen > 0, "all of {files:?} vanished");
+}
+
+/// A launched rig that is killed and cleaned up if the test fails before it ends.
+struct Running {
+    child: std::process::Child,
+    name: String,
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+        twip_rig::rig::transport::remove_rig_files(&self.name);
     }
 }
 
@@ -202,7 +224,7 @@ fn nothing_a_rig_creates_is_open_to_other_users() {
     let me = shm::euid();
     // A longer run, inspected while it runs.
     let out = exe.out_dir(me).join(&name);
-    let mut child = Command::new(exe.dir.path().join("twip-rig"))
+    let child = Command::new(exe.dir.path().join("twip-rig"))
         .arg("launch")
         .arg(exe.dir.path().join("launch.toml"))
         .args(["--set", &format!("rig.name={name}")])
@@ -212,11 +234,16 @@ fn nothing_a_rig_creates_is_open_to_other_users() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    // Wait until the rig's services exist (data segments in /dev/shm), then look.
+    let mut rig = Running {
+        child,
+        name: name.clone(),
+    };
+    let child = &mut rig.child;
+    // Wait until the rig's ports are connected (connection segments in /dev/shm), then look.
     let deadline = Instant::now() + Duration::from_secs(60);
     while !shm_files(me, &name)
         .iter()
-        .any(|f| f.to_string_lossy().ends_with(".data"))
+        .any(|f| f.to_string_lossy().ends_with(".connection"))
     {
         assert!(Instant::now() < deadline, "the rig made no shared memory within 60 s");
         assert!(
@@ -251,7 +278,7 @@ fn nothing_a_rig_creates_is_open_to_other_users() {
     // Nothing under the old names or iceoryx2's shared default root.
     assert!(!Path::new(&format!("/tmp/iceoryx2/twip_{name}")).exists());
     assert!(!place.root.starts_with("/tmp/iceoryx2"), "{}", place.root.display());
-    twip_rig::rig::transport::remove_rig_files(&name);
+    drop(rig); // removes the rig's files
     assert!(shm_files(me, &name).is_empty());
     assert!(!place.root.exists());
 }
@@ -315,7 +342,8 @@ fn a_file_planted_at_a_rig_name_does_not_deny_the_name() {
     // The rig moved to fresh names and made its node-id file owner-only.
     let second = shm::current(&name).unwrap();
     assert_ne!(second.prefix, first.prefix);
-    assert_eq!(second.root, first.root);
+    assert_ne!(second.root, first.root);
+    assert!(!first.root.exists(), "the old names' root path is gone");
     let files = shm_files(me, &name);
     let fresh: Vec<PathBuf> = files
         .iter()
@@ -382,6 +410,8 @@ fn another_user_runs_a_rig_after_root_did() {
     for f in shm_files(NOBODY, &theirs) {
         std::fs::remove_file(f).unwrap();
     }
+    let token = std::fs::read_to_string(base.join(&theirs).join("token")).unwrap();
+    std::fs::remove_dir_all(base.join(format!("i.{}", token.trim()))).unwrap();
     std::fs::remove_dir_all(base.join(&theirs)).unwrap();
 }
 

@@ -54,7 +54,7 @@ static LEASES: Mutex<Vec<File>> = Mutex::new(Vec::new());
 /// A rig's iceoryx2 place: its private root path and its file prefix.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RigShm {
-    /// iceoryx2's root path for this rig (inside the user's private directory).
+    /// iceoryx2's root path for this rig: `<base>/i.<token>` in the user's private directory.
     pub root: PathBuf,
     /// The prefix of every file iceoryx2 makes for this rig, in `/dev/shm` and under `root`.
     pub prefix: String,
@@ -291,15 +291,44 @@ fn base_dir(uid: u32, create: bool) -> anyhow::Result<PathBuf> {
     ))
 }
 
+/// The longest path iceoryx2 0.10 builds for a rig (its file names must fit in 255 bytes even in
+/// `/dev/shm`): a connection segment, `<root>/<prefix><40-char service hash>_<id>_<id>.connection`
+/// with 128-bit ids of up to 39 digits. Its length is `len(base) + 12 + len(prefix) + 131`.
+pub fn longest_iceoryx2_path(base: &Path, uid: u32, rig_name: &str) -> usize {
+    const SERVICE_HASH: usize = 40;
+    const ID_DIGITS: usize = 39;
+    let root = base.as_os_str().len() + "/i.".len() + TOKEN_LEN + "/".len();
+    root + prefix(uid, rig_name, "").len() + TOKEN_LEN + SERVICE_HASH + 2 * (1 + ID_DIGITS) + ".connection".len()
+}
+
+/// The longest rig name whose iceoryx2 paths fit (255 bytes) for this user, where its rigs live
+/// now: `95 - len(base) - digits(uid)`; 0 when no private directory is usable.
+pub fn max_rig_name_len() -> usize {
+    let uid = euid();
+    base_dir(uid, false).map_or(0, |base| {
+        ICEORYX2_PATH_MAX.saturating_sub(longest_iceoryx2_path(&base, uid, ""))
+    })
+}
+
+/// The longest path iceoryx2 0.10 accepts (`iceoryx2_pal_configuration::PATH_LENGTH`).
+pub const ICEORYX2_PATH_MAX: usize = 255;
+
 /// The rig's place as it stands (its token read, nothing created), or `None` if it has none yet.
 pub fn current(rig_name: &str) -> Option<RigShm> {
     let uid = euid();
-    let root = base_dir(uid, false).ok()?.join(rig_name);
-    let token = read_token(&root)?;
-    Some(RigShm {
-        prefix: prefix(uid, rig_name, &token),
-        root,
-    })
+    let base = base_dir(uid, false).ok()?;
+    let token = read_token(&base.join(rig_name))?;
+    Some(place(&base, uid, rig_name, &token))
+}
+
+/// The place of `rig_name` under `token`: iceoryx2's root path is `<base>/i.<token>` (the rig's
+/// name is in the prefix already; in the root path too it would halve the names iceoryx2 can fit
+/// in its 255-byte paths). No rig name has a '.', so it is never a rig's own directory.
+fn place(base: &Path, uid: u32, rig_name: &str, token: &str) -> RigShm {
+    RigShm {
+        root: base.join(format!("i.{token}")),
+        prefix: prefix(uid, rig_name, token),
+    }
 }
 
 /// The iceoryx2 configuration of a rig's place.
@@ -314,32 +343,31 @@ pub fn iceoryx2_config(rig: &RigShm) -> anyhow::Result<Config> {
     Ok(config)
 }
 
-/// Makes the rig's place ready for this process and returns it: the private root path, the
-/// token (new, read, or replaced when a foreign or writable file holds one of its names and no
-/// process of the rig runs), the node-id file (owner-only). Holds a lease on the rig until the
-/// process ends. Problems found are logged as warnings with path, owner and fix.
+/// Makes the rig's place ready for this process and returns it with its iceoryx2 configuration:
+/// the rig's directory `<base>/<rig>` (token, lock, lease), the token (new, read, or replaced when
+/// a foreign or writable file holds one of its names and no process of the rig runs), the
+/// private root path, the node-id file (owner-only). Holds a lease on the rig until the process
+/// ends. Problems found are logged as warnings with path, owner and fix.
 pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
     if !is_rig_name(rig_name) {
         anyhow::bail!("rig name {rig_name:?}: only letters, digits, '_' and '-' make a file name of the rig");
     }
     let uid = euid();
     let base = base_dir(uid, true)?;
-    let root = base.join(rig_name);
-    private_dir(&root, uid, true).map_err(|p| anyhow!("rig {rig_name:?}: {p}"))?;
-    let lock = private_file(&root.join("lock"))?;
+    let dir = base.join(rig_name);
+    private_dir(&dir, uid, true).map_err(|p| anyhow!("rig {rig_name:?}: {p}"))?;
+    let lock = private_file(&dir.join("lock"))?;
     lock.lock()
-        .with_context(|| format!("cannot lock {}", root.join("lock").display()))?;
-    let lease_path = root.join("lease");
-    let mut token = match read_token(&root) {
+        .with_context(|| format!("cannot lock {}", dir.join("lock").display()))?;
+    let lease_path = dir.join("lease");
+    let mut token = match read_token(&dir) {
         Some(t) => t,
-        None => write_token(&root)?,
+        None => write_token(&dir)?,
     };
     let mut attempts = 0;
     let (rig, config) = loop {
-        let rig = RigShm {
-            prefix: prefix(uid, rig_name, &token),
-            root: root.clone(),
-        };
+        let rig = place(&base, uid, rig_name, &token);
+        private_dir(&rig.root, uid, true).map_err(|p| anyhow!("rig {rig_name:?}: {p}"))?;
         let config = iceoryx2_config(&rig)?;
         create_node_counter(&config);
         let problems = scan_shm(&rig.prefix, uid);
@@ -359,7 +387,10 @@ pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
             );
             break (rig, config);
         }
-        token = write_token(&root)?;
+        // No process of the rig runs: move it, and drop what is ours under the old names.
+        token = write_token(&dir)?;
+        remove_own_files(&rig.prefix, uid);
+        let _ = std::fs::remove_dir_all(&rig.root);
         tracing::warn!(
             "rig {rig_name:?}: moved from the iceoryx2 prefix {} to {}",
             rig.prefix,
@@ -378,8 +409,8 @@ pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
 }
 
 /// Removes what iceoryx2 leaves of a rig once all its processes are gone: this user's
-/// `/dev/shm/twip_u<uid>_<rig>.*` files (of every token) and the rig's root path with its token.
-/// A file another user owns and this process cannot remove is reported.
+/// `/dev/shm/twip_u<uid>_<rig>.*` files (of every token), the rig's root path and its directory
+/// with the token. A file another user owns that this process cannot remove is reported.
 pub fn remove(rig_name: &str) {
     let uid = euid();
     if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
@@ -394,7 +425,24 @@ pub fn remove(rig_name: &str) {
         }
     }
     if let Ok(base) = base_dir(uid, false) {
-        let _ = std::fs::remove_dir_all(base.join(rig_name));
+        let dir = base.join(rig_name);
+        if let Some(token) = read_token(&dir) {
+            let _ = std::fs::remove_dir_all(place(&base, uid, rig_name, &token).root);
+        }
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+/// Removes this user's files in `/dev/shm` whose names start with `prefix`.
+fn remove_own_files(prefix: &str, uid: u32) {
+    if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+        for entry in entries.flatten() {
+            if entry.file_name().to_string_lossy().starts_with(prefix)
+                && std::fs::symlink_metadata(entry.path()).is_ok_and(|m| m.uid() == uid)
+            {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
     }
 }
 
@@ -422,7 +470,7 @@ pub fn foreign_resources() -> Vec<Problem> {
     scan_shm(&format!("twip_u{}_", euid()), euid())
 }
 
-/// Opens (creating 0600) a file in the rig's private root, never through a symlink.
+/// Opens (creating 0600) a file in the rig's private directory, never through a symlink.
 fn private_file(path: &Path) -> anyhow::Result<File> {
     OpenOptions::new()
         .read(true)
@@ -435,22 +483,23 @@ fn private_file(path: &Path) -> anyhow::Result<File> {
         .with_context(|| format!("cannot open {}", path.display()))
 }
 
-/// The token kept in `root`, if any and well formed.
-fn read_token(root: &Path) -> Option<String> {
+/// The token kept in the rig's directory `dir`, if any and well formed.
+fn read_token(dir: &Path) -> Option<String> {
     let mut text = String::new();
-    File::open(root.join("token")).ok()?.read_to_string(&mut text).ok()?;
+    File::open(dir.join("token")).ok()?.read_to_string(&mut text).ok()?;
     let token = text.trim();
     is_token(token).then(|| token.to_owned())
 }
 
-/// Writes a new random token into `root` (atomically: a reader sees the old or the new one).
-fn write_token(root: &Path) -> anyhow::Result<String> {
+/// Writes a new random token into the rig's directory `dir` (atomically: a reader sees the old or
+/// the new one).
+fn write_token(dir: &Path) -> anyhow::Result<String> {
     let mut bytes = [0u8; 5];
     File::open("/dev/urandom")
         .and_then(|mut f| f.read_exact(&mut bytes))
         .context("cannot read /dev/urandom for a rig token")?;
     let token = token_from_bytes(bytes);
-    let tmp = root.join(format!("token.{}", std::process::id()));
+    let tmp = dir.join(format!("token.{}", std::process::id()));
     let _ = std::fs::remove_file(&tmp);
     let mut file = OpenOptions::new()
         .write(true)
@@ -459,7 +508,7 @@ fn write_token(root: &Path) -> anyhow::Result<String> {
         .open(&tmp)
         .with_context(|| format!("cannot write {}", tmp.display()))?;
     writeln!(file, "{token}").with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, root.join("token")).with_context(|| format!("cannot write {}", root.display()))?;
+    std::fs::rename(&tmp, dir.join("token")).with_context(|| format!("cannot write {}", dir.display()))?;
     Ok(token)
 }
 
@@ -525,6 +574,28 @@ mod tests {
                 17 + uid.to_string().len() + rig.len()
             );
         }
+    }
+
+    #[test]
+    fn the_longest_path_is_counted_like_iceoryx2_builds_it() {
+        // Written out by hand: root, prefix, service hash, two u128::MAX ids, suffix.
+        let id = u128::MAX.to_string();
+        let path = format!(
+            "/tmp/twip-rig-65534/i.abcdefgh/twip_u65534_rig-1.abcdefgh_{}_{id}_{id}.connection",
+            "0".repeat(40)
+        );
+        let base = Path::new("/tmp/twip-rig-65534");
+        assert_eq!(longest_iceoryx2_path(base, 65534, "rig-1"), path.len());
+        // The rig-name budget for that user and base: 95 - 19 - 5.
+        assert_eq!(ICEORYX2_PATH_MAX - longest_iceoryx2_path(base, 65534, ""), 71);
+    }
+
+    #[test]
+    fn places_keep_the_rig_name_out_of_the_root_path() {
+        let rig = place(Path::new("/tmp/twip-rig-0"), 0, "some_rig", "abcdefgh");
+        assert_eq!(rig.root, Path::new("/tmp/twip-rig-0/i.abcdefgh"));
+        assert_eq!(rig.prefix, "twip_u0_some_rig.abcdefgh_");
+        assert!(!is_rig_name("i.abcdefgh"), "a root path is never a rig's directory");
     }
 
     #[test]
