@@ -4,22 +4,27 @@
 //! What iceoryx2 0.10 does by itself, and why this module exists:
 //! - Node ids come from a counter in one POSIX shared-memory file per prefix,
 //!   `/dev/shm/<prefix><hash>_node.0_10_0.global_mgmt`. `GlobalManagementSegment::open_or_create`
-//!   (iceoryx2 `src/node/global_management_segment.rs`) builds it with
-//!   `.enable_global_access(true)`, so iceoryx2-cal's `posix_shared_memory` `init_impl` gives it
-//!   `FINAL_PERMISSIONS_GLOBAL_ACCESS` (rw for owner, group and others: 0666, set by `fchmod`, so
-//!   the umask does not help) and `has_ownership(false)` keeps it forever. Anyone may write it,
-//!   and a file of another user at that name (pre-created, or with a wrong version word) makes
-//!   every node creation fail with `UnableToGenerateUniqueNodeId`. No configuration key changes
-//!   this; everything else iceoryx2 puts in `/dev/shm` is 0600.
-//! - Every missing directory of the root path is made with iceoryx2-cal `static_storage::file`'s
-//!   `DIR_PERMISSIONS` (0750), so a `/tmp/iceoryx2` made by root locks every other user out.
+//!   (iceoryx2 `src/node/global_management_segment.rs:54`) builds it with
+//!   `.enable_global_access(true)`, so iceoryx2-cal's `posix_shared_memory::Builder::init_impl`
+//!   (`src/dynamic_storage/posix_shared_memory.rs:377-383`) `fchmod`s it to
+//!   `FINAL_PERMISSIONS_GLOBAL_ACCESS` (line 85: rw for owner, group and others, 0666; the umask
+//!   does not apply), and `has_ownership(false)` keeps it forever. Anyone may write it, and a file
+//!   of another user at that name (pre-created, or with a wrong version word) makes every node
+//!   creation fail (`unique_system_id.rs:35` → `node/mod.rs:1601`,
+//!   `UnableToGenerateUniqueNodeId`). No configuration key changes this; everything else iceoryx2
+//!   puts in `/dev/shm` is 0600.
+//! - Every missing directory of the root path is made with iceoryx2-cal
+//!   `static_storage/file.rs:73` `DIR_PERMISSIONS` (0750; `Directory::create` applies it to each
+//!   missing component), so a `/tmp/iceoryx2` made by root locks every other user out.
 //!
-//! So each user's rigs live in a private directory of their own (0700, checked to be theirs and
-//! not a symlink), their file prefix holds the uid and a random token kept in that directory (so
-//! nobody can pre-create the names of a rig not yet run), and the node-id file is made here,
-//! before iceoryx2 looks for it, through the same iceoryx2-cal builder but with owner-only access.
-//! A foreign or writable file at one of the rig's names is reported with path, owner and the
-//! command that clears it, and the rig moves to a fresh token when none of its processes runs.
+//! So each user's rigs live in a private directory of their own, `<base>` (0700, checked to be
+//! theirs and not a symlink): `<base>/<rig>/` keeps the rig's token, lock and lease files,
+//! `<base>/i.<token>/` is iceoryx2's root path, and every file name starts with
+//! `twip_u<uid>_<rig>.<token>_`. The random token means nobody can pre-create the names of a rig
+//! not yet run; the node-id file is made here, before iceoryx2 looks for it, through the same
+//! iceoryx2-cal builder with owner-only access. A foreign or writable file at one of the rig's
+//! names is reported with path, owner and the command that clears it, and the rig moves to a
+//! fresh token when none of its processes runs (each process holds a shared `flock` lease).
 
 use anyhow::{Context, anyhow};
 use iceoryx2::prelude::*;
@@ -246,7 +251,8 @@ fn private_dir(path: &Path, uid: u32, create: bool) -> Result<bool, Problem> {
     Ok(true)
 }
 
-/// True when `dir` (from the environment) is a directory only `uid` can use.
+/// True when `dir` (from the environment) is `uid`'s directory that no other user may write
+/// (`strict`: nor enter).
 fn is_private_parent(dir: &Path, uid: u32, strict: bool) -> bool {
     dir.is_absolute()
         && std::fs::symlink_metadata(dir)
