@@ -11,6 +11,7 @@ pub mod launch;
 pub mod monitor;
 pub mod plant;
 pub mod roles;
+pub mod shm;
 pub mod supervision;
 pub mod timing;
 pub mod transport;

@@ -100,17 +100,24 @@ pub struct RoleClaim {
     record: ClaimRecord,
 }
 
-/// The claim file of `role` in the rig `rig_name`.
-pub fn claim_path(rig_name: &str, role: Role) -> PathBuf {
-    private_dir(rig_name)
-        .join("roles")
-        .join(format!("{}.lock", role.name()))
+/// The claim file of `role` in the rig `rig_name` (its directory made when `create`).
+pub fn claim_path(rig_name: &str, role: Role, create: bool) -> Option<PathBuf> {
+    Some(
+        private_dir(rig_name, create)?
+            .join("roles")
+            .join(format!("{}.lock", role.name())),
+    )
 }
 
 impl RoleClaim {
     /// Takes `role` in the rig `rig_name`, or says who holds it.
     pub fn take(rig_name: &str, role: Role) -> Result<Self, ClaimError> {
-        let path = claim_path(rig_name, role);
+        let path = claim_path(rig_name, role, true).ok_or_else(|| ClaimError::Io {
+            rig: rig_name.to_owned(),
+            role,
+            path: PathBuf::from("<no private directory>"),
+            source: std::io::Error::other("this user has no private directory for rigs (see the warnings above)"),
+        })?;
         let io = |source| ClaimError::Io {
             rig: rig_name.to_owned(),
             role,
@@ -193,7 +200,7 @@ fn read_record(file: &mut File) -> Option<ClaimRecord> {
 
 /// The record of the live process holding `role` in `rig_name`; `None` when nobody holds it.
 pub fn holder(rig_name: &str, role: Role) -> Option<ClaimRecord> {
-    holder_at(&claim_path(rig_name, role))
+    holder_at(&claim_path(rig_name, role, false)?)
 }
 
 fn holder_at(path: &Path) -> Option<ClaimRecord> {
@@ -388,7 +395,7 @@ mod tests {
         drop(first);
         let again = RoleClaim::take(&name, Role::Controller).unwrap();
         drop((again, plant));
-        let _ = std::fs::remove_dir_all(private_dir(&name));
+        crate::rig::transport::remove_rig_files(&name);
     }
 
     #[test]
@@ -416,6 +423,6 @@ mod tests {
         let mut second = RoleClaim::take(&name, Role::Plant).unwrap();
         second.announce(&[("state", 43)]).unwrap();
         assert_eq!(origin.check(43), OriginCheck::Foreign { first: true });
-        let _ = std::fs::remove_dir_all(private_dir(&name));
+        crate::rig::transport::remove_rig_files(&name);
     }
 }
