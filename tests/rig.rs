@@ -115,15 +115,71 @@ fn lockstep(overrides: &[&str]) -> twip_rig::sim::SimSummary {
     twip_rig::sim::run(&scenario).unwrap().summary
 }
 
+/// Reads an MCAP file with the `mcap` crate's reader (independent of how twip-monitor writes it)
+/// and summarises it as `{"channels": {TOPIC: {"schema", "encoding", "count", "first_log_time",
+/// "last_log_time"}}, "messages": TOTAL}`, the shape `tests/mcap_check.py` prints. Fails the test
+/// when the file lacks its end magic, footer or summary, a chunk CRC is wrong, a topic is on two
+/// channels, a message is not a JSON object, or the summary's statistics disagree with the messages.
 fn mcap_check(path: &Path) -> serde_json::Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap_check.py");
-    let out = Command::new("python3").arg(script).arg(path).output().unwrap();
-    assert!(
-        out.status.success(),
-        "the independent MCAP reader failed (pip install mcap): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    use mcap::read::{MessageStream, Options, Summary};
+    use std::collections::BTreeMap;
+    let bytes = std::fs::read(path).unwrap();
+    let footer = mcap::read::footer(&bytes);
+    assert!(footer.is_ok(), "{}: no footer or end magic: {footer:?}", path.display());
+    let summary = Summary::read(&bytes)
+        .unwrap_or_else(|e| panic!("{}: bad summary: {e}", path.display()))
+        .unwrap_or_else(|| panic!("{}: the file has no summary section", path.display()));
+
+    let mut channels = serde_json::Map::new();
+    let mut ids: Vec<_> = summary.channels.keys().copied().collect();
+    ids.sort_unstable();
+    for id in &ids {
+        let c = &summary.channels[id];
+        let entry = serde_json::json!({
+            "schema": c.schema.as_ref().map(|s| s.name.clone()),
+            "encoding": c.message_encoding,
+            "count": 0,
+            "first_log_time": null,
+            "last_log_time": null,
+        });
+        assert!(
+            channels.insert(c.topic.clone(), entry).is_none(),
+            "topic {} is on more than one channel",
+            c.topic
+        );
+    }
+    let mut total = 0u64;
+    let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
+    let stream = MessageStream::new_with_options(&bytes, Options::ValidateChunkCrcs.into()).unwrap();
+    for message in stream {
+        let m = message.unwrap_or_else(|e| panic!("{}: cannot read a message: {e}", path.display()));
+        assert!(
+            summary.channels.contains_key(&m.channel.id),
+            "message on channel {}, which the summary does not list",
+            m.channel.id
+        );
+        let body: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        assert!(body.is_object(), "{}: a message is not a JSON object", m.channel.topic);
+        let e = &mut channels[&m.channel.topic];
+        e["count"] = (e["count"].as_u64().unwrap() + 1).into();
+        let first = e["first_log_time"].as_u64().map_or(m.log_time, |t| t.min(m.log_time));
+        let last = e["last_log_time"].as_u64().map_or(m.log_time, |t| t.max(m.log_time));
+        e["first_log_time"] = first.into();
+        e["last_log_time"] = last.into();
+        *counts.entry(m.channel.id).or_default() += 1;
+        total += 1;
+    }
+    if let Some(stats) = &summary.stats {
+        assert_eq!(stats.message_count, total, "statistics vs messages read");
+        let listed: BTreeMap<u16, u64> = stats
+            .channel_message_counts
+            .iter()
+            .filter(|(_, n)| **n > 0)
+            .map(|(k, n)| (*k, *n))
+            .collect();
+        assert_eq!(listed, counts, "per-channel statistics vs messages read");
+    }
+    serde_json::json!({ "channels": channels, "messages": total })
 }
 
 #[test]

@@ -193,7 +193,19 @@ const REFERENCE_COLOURS: [RGBColor; 4] = [
     RGBColor(0, 110, 0),
 ];
 
+/// The font family every text of a figure uses: [`FONT_TTF`], registered under this name.
 const FONT: &str = "sans-serif";
+
+/// DejaVu Sans, shipped in the crate (`fonts/`, licence in `fonts/LICENSE-DejaVu.txt`) and
+/// rendered by plotters' pure-Rust `ab_glyph` backend: no system font, fontconfig or FreeType.
+/// It covers the Greek letters and symbols of the rig's labels (φ, τ, x̄, ±).
+const FONT_TTF: &[u8] = include_bytes!("../fonts/DejaVuSans.ttf");
+
+/// Registers [`FONT_TTF`] as [`FONT`] once per process; false if the font did not parse.
+fn font_registered() -> bool {
+    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *REGISTERED.get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, FONT_TTF).is_ok())
+}
 
 /// Renders `panels` into one PNG at `path`, laid out row by row in a grid of
 /// `columns` columns, each cell `panel_size_px` = (width, height) pixels.
@@ -221,6 +233,13 @@ pub fn render_png(path: &Path, panels: &[Panel], columns: usize, panel_size_px: 
             path: path.to_path_buf(),
             width: pw,
             height: ph,
+        });
+    }
+    if !font_registered() {
+        return Err(PlotError::Draw {
+            path: path.to_path_buf(),
+            panel: "(font)".into(),
+            message: "the embedded DejaVu Sans font did not parse".into(),
         });
     }
     let rows = panels.len().div_ceil(columns);
