@@ -1,8 +1,9 @@
 //! Types every twip-rig process agrees on: the TWIP's physical parameters (the paper's Table 1),
 //! the layout of its state vector, the clock the rig stamps samples with, and the iceoryx2
-//! payloads and service names ([`payload`]).
+//! payloads and service names ([`payload`]), and the checks on what arrives from another process
+//! ([`check`]).
 //!
-//! This crate has no logic beyond plain accessors, so the controller, the plant and the monitor
+//! This crate has no logic beyond plain accessors and those checks, so the controller, the plant and the monitor
 //! can all depend on it without depending on each other.
 //!
 //! ```
@@ -15,6 +16,7 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod check;
 pub mod payload;
 
 /// Number of state variables: X = [φ, φ̇, x, ẋ] (Sect. 2, after eq. 3).

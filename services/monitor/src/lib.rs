@@ -10,6 +10,10 @@
 //!   stay visible and render quickly.
 //! - [`mod@mcap`]: MCAP recordings ([`McapRecorder`]) of JSON channels with
 //!   JSON Schemas ([`json_schema_for`]), which Foxglove and PlotJuggler open.
+//! - [`ingest`]: the checked [`Recording`](ingest::Recording) of a real-time run, from the
+//!   samples the monitor process receives, and the [`Lifecycle`](ingest::Lifecycle) that ends it.
+//! - [`record`]: the run's files as samples arrive (CSV and MCAP from one field list per stream).
+//! - [`live`]: the live view's text (dashboard and log line).
 //!
 //! The cores never depend on this crate. It is where the heavy
 //! dependencies (plotters and its font and image stack) live, so that the
@@ -44,8 +48,13 @@
 //! ```
 
 pub mod csv;
+#[cfg(any(test, feature = "test-fixtures"))]
+pub mod fixtures;
+pub mod ingest;
+pub mod live;
 pub mod mcap;
 pub mod plot;
+pub mod record;
 
 pub use self::mcap::{ChannelId, JsonType, McapError, McapRecorder, json_bytes, json_schema_for};
 pub use csv::{CsvWriter, RecordError, read_csv};

@@ -1,0 +1,453 @@
+//! What the monitor receives, checked: the [`Recording`] of a run and the [`Lifecycle`] that
+//! decides when it is over.
+//!
+//! Everything received is checked before it is used: sequence gaps and reordering are counted
+//! ([`SequenceTracker`]), samples with NaN or infinite values and undecodable codes are rejected
+//! and counted; nothing received can make the monitor panic. Pure: times are passed in.
+//!
+//! The run ends (see [`Lifecycle`]) when the plant says so — a state sample flagged
+//! [`STATE_FINISHED`] or [`STATE_FELL`], or a `Finished`, `Fell` or `Stopped` event — and the final
+//! timing reports of controller and plant have arrived (or [`FINAL_STATS_WAIT_NS`] passed); when
+//! the stop request is set (Ctrl-C); or when the plant falls silent for [`PLANT_SILENCE_NS`].
+
+use serde::Serialize;
+use twip_shared_types::TimeNs;
+use twip_shared_types::check::{SequenceTracker, all_finite};
+use twip_shared_types::payload::{
+    EventKind, Heartbeat, LatencySummary, Phase, PlantEvent, Role, STATE_FELL, STATE_FINISHED, StateSample,
+    TimingStats, TorqueSample,
+};
+
+/// Once the plant was heard, this long without a state sample or plant heartbeat means it is lost, ns.
+pub const PLANT_SILENCE_NS: u64 = 2_000_000_000;
+/// After the run's end, how long the monitor waits for the final timing reports, ns.
+pub const FINAL_STATS_WAIT_NS: u64 = 2_000_000_000;
+/// After `stop` is set, how long the monitor keeps recording to catch the peers' final reports, ns.
+pub const STOP_GRACE_NS: u64 = 300_000_000;
+
+/// How the monitor's run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MonitorOutcome {
+    /// The plant finished the run (its duration is over, or the pendulum fell).
+    Completed,
+    /// The run was stopped early: `stop` was set here (Ctrl-C), or the plant reported `Stopped`.
+    Interrupted,
+    /// The plant fell silent (no state sample, no heartbeat) for [`PLANT_SILENCE_NS`].
+    PlantLost,
+}
+
+impl MonitorOutcome {
+    /// Lower-case name, as in `summary.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Completed => "completed",
+            Self::Interrupted => "interrupted",
+            Self::PlantLost => "plant_lost",
+        }
+    }
+}
+
+/// What [`Lifecycle::check`] decided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// Keep recording.
+    Continue,
+    /// The run is over.
+    Done(MonitorOutcome),
+    /// Nothing came from the plant within the connect timeout.
+    PlantNeverAppeared,
+}
+
+/// Decides when the monitor's run is over, from what was heard when (times passed in, so it is
+/// testable without a clock).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Lifecycle {
+    connect_deadline_ns: TimeNs,
+    plant_heard_ns: Option<TimeNs>,
+    /// When the end was first triggered, how it ends, and until when finals are waited for.
+    end: Option<(TimeNs, MonitorOutcome, TimeNs)>,
+    stop_seen: bool,
+    controller_final: bool,
+    plant_final: bool,
+}
+
+impl Lifecycle {
+    /// A monitor started at `started_ns` that waits `connect_timeout_ns` for the plant.
+    pub fn new(started_ns: TimeNs, connect_timeout_ns: TimeNs) -> Self {
+        Self {
+            connect_deadline_ns: started_ns.saturating_add(connect_timeout_ns),
+            plant_heard_ns: None,
+            end: None,
+            stop_seen: false,
+            controller_final: false,
+            plant_final: false,
+        }
+    }
+
+    /// Something came from the plant at `now`.
+    pub fn plant_heard(&mut self, now: TimeNs) {
+        self.plant_heard_ns = Some(self.plant_heard_ns.map_or(now, |t| t.max(now)));
+    }
+
+    /// The plant said the run is over (first call wins): `Completed` for the end of the
+    /// duration or a fall, `Interrupted` for a `Stopped` event.
+    pub fn run_ended(&mut self, now: TimeNs, outcome: MonitorOutcome) {
+        if self.end.is_none() {
+            self.end = Some((now, outcome, now.saturating_add(FINAL_STATS_WAIT_NS)));
+        }
+    }
+
+    /// The final timing report of `role` arrived.
+    pub fn final_report(&mut self, role: Role) {
+        match role {
+            Role::Controller => self.controller_final = true,
+            Role::Plant => self.plant_final = true,
+            Role::Monitor | Role::Launcher => {}
+        }
+    }
+
+    /// The decision at `now`, with `stop` the state of the stop request.
+    pub fn check(&mut self, now: TimeNs, stop: bool) -> Verdict {
+        if stop && !self.stop_seen {
+            self.stop_seen = true;
+            let grace = now.saturating_add(STOP_GRACE_NS);
+            self.end = Some(match self.end {
+                // Already over: keep its outcome, wait less for the finals.
+                Some((at, outcome, until)) => (at, outcome, until.min(grace)),
+                None => (now, MonitorOutcome::Interrupted, grace),
+            });
+        }
+        if let Some((_, outcome, until)) = self.end {
+            if (self.controller_final && self.plant_final) || now >= until {
+                return Verdict::Done(outcome);
+            }
+            return Verdict::Continue;
+        }
+        match self.plant_heard_ns {
+            None if now > self.connect_deadline_ns => Verdict::PlantNeverAppeared,
+            Some(heard) if now.saturating_sub(heard) > PLANT_SILENCE_NS => Verdict::Done(MonitorOutcome::PlantLost),
+            _ => Verdict::Continue,
+        }
+    }
+}
+
+/// Counters of one received stream.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct StreamCounts {
+    /// Samples received.
+    pub received: u64,
+    /// Rejected: non-finite values or undecodable codes.
+    pub rejected: u64,
+    /// Sequence numbers skipped.
+    pub sequence_gaps: u64,
+    /// Samples not newer than one already seen (not used in the analysis).
+    pub reordered: u64,
+}
+
+/// The timing reports of one role.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RoleStats {
+    /// The newest report received (final or not).
+    pub latest: Option<TimingStats>,
+    /// The final report (`is_final` set), if it arrived.
+    pub final_report: Option<TimingStats>,
+}
+
+impl RoleStats {
+    /// The final report, or the newest one when the final did not arrive.
+    pub fn best(&self) -> Option<TimingStats> {
+        self.final_report.or(self.latest)
+    }
+}
+
+/// What one received sample meant.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Ingest {
+    /// Kept for the analysis: finite, decodable and newer than every earlier one of its stream.
+    pub accepted: bool,
+    /// The sample ends the run, and how.
+    pub ends_run: Option<MonitorOutcome>,
+    /// It came from the plant (feeds the plant watchdog).
+    pub from_plant: bool,
+    /// It is the final timing report of this role.
+    pub final_of: Option<Role>,
+}
+
+/// Everything the monitor received, checked: the input of [`summarize`] and [`run_rows`].
+#[derive(Clone, Debug, Default)]
+pub struct Recording {
+    /// Accepted state samples, in sequence order.
+    pub states: Vec<StateSample>,
+    /// Accepted torque commands, in sequence order.
+    pub torques: Vec<TorqueSample>,
+    /// Accepted plant events, in sequence order.
+    pub events: Vec<PlantEvent>,
+    /// The motion's t = 0 (from the first state sample that has it, or the MotionStarted event).
+    pub motion_start_ns: Option<TimeNs>,
+    /// The controller's timing reports.
+    pub controller_stats: RoleStats,
+    /// The plant's timing reports.
+    pub plant_stats: RoleStats,
+    /// `state` stream counters.
+    pub state_counts: StreamCounts,
+    /// `torque` stream counters.
+    pub torque_counts: StreamCounts,
+    /// `stats` stream counters (sequence checked per sender).
+    pub stats_counts: StreamCounts,
+    /// `events` stream counters.
+    pub event_counts: StreamCounts,
+    /// `heartbeat` stream counters (no sequence check: several senders).
+    pub heartbeat_counts: StreamCounts,
+    state_seq: SequenceTracker,
+    torque_seq: SequenceTracker,
+    event_seq: SequenceTracker,
+    controller_stats_seq: SequenceTracker,
+    plant_stats_seq: SequenceTracker,
+}
+
+/// Feeds `seq` to `tracker`; mirrors its counters into `counts`; true when in order.
+fn track(tracker: &mut SequenceTracker, counts: &mut StreamCounts, seq: u64) -> bool {
+    let in_order = tracker.accept(seq);
+    counts.sequence_gaps = tracker.gaps;
+    counts.reordered = tracker.reordered;
+    in_order
+}
+
+fn latency_finite(l: &LatencySummary) -> bool {
+    l.mean_ns.is_finite() && l.stddev_ns.is_finite()
+}
+
+impl Recording {
+    /// A state sample arrived.
+    pub fn on_state(&mut self, s: &StateSample) -> Ingest {
+        self.state_counts.received += 1;
+        let in_order = track(&mut self.state_seq, &mut self.state_counts, s.seq);
+        let finite = all_finite(&s.state) && s.applied_torque_nm.is_finite();
+        if !finite {
+            self.state_counts.rejected += 1;
+        }
+        let accepted = in_order && finite;
+        let mut out = Ingest {
+            accepted,
+            from_plant: true,
+            ..Ingest::default()
+        };
+        if accepted {
+            if s.motion_start_ns != 0 && self.motion_start_ns.is_none() {
+                self.motion_start_ns = Some(s.motion_start_ns);
+            }
+            if s.flags & (STATE_FELL | STATE_FINISHED) != 0 {
+                out.ends_run = Some(MonitorOutcome::Completed);
+            }
+            self.states.push(*s);
+        }
+        out
+    }
+
+    /// A torque command arrived.
+    pub fn on_torque(&mut self, t: &TorqueSample) -> Ingest {
+        self.torque_counts.received += 1;
+        let in_order = track(&mut self.torque_seq, &mut self.torque_counts, t.seq);
+        let finite = all_finite(&[t.torque_nm, t.u0_nm, t.u1_nm, t.s]);
+        if !finite {
+            self.torque_counts.rejected += 1;
+        }
+        let accepted = in_order && finite;
+        if accepted {
+            self.torques.push(*t);
+        }
+        Ingest {
+            accepted,
+            ..Ingest::default()
+        }
+    }
+
+    /// A plant event arrived. Its value may be non-finite (a rejected torque) and is kept.
+    pub fn on_event(&mut self, e: &PlantEvent) -> Ingest {
+        self.event_counts.received += 1;
+        let in_order = track(&mut self.event_seq, &mut self.event_counts, e.seq);
+        let Some(kind) = EventKind::from_code(e.kind) else {
+            self.event_counts.rejected += 1;
+            return Ingest {
+                from_plant: true,
+                ..Ingest::default()
+            };
+        };
+        let mut out = Ingest {
+            accepted: in_order,
+            from_plant: true,
+            ..Ingest::default()
+        };
+        if in_order {
+            self.events.push(*e);
+            match kind {
+                EventKind::MotionStarted if self.motion_start_ns.is_none() && e.t_ns != 0 => {
+                    self.motion_start_ns = Some(e.t_ns);
+                }
+                EventKind::Fell | EventKind::Finished => out.ends_run = Some(MonitorOutcome::Completed),
+                EventKind::Stopped => out.ends_run = Some(MonitorOutcome::Interrupted),
+                _ => {}
+            }
+        }
+        out
+    }
+
+    /// A timing report arrived.
+    pub fn on_stats(&mut self, st: &TimingStats) -> Ingest {
+        self.stats_counts.received += 1;
+        let role = Role::from_code(st.role);
+        let finite = [
+            &st.wake_lateness,
+            &st.period,
+            &st.compute,
+            &st.sample_age,
+            &st.sensor_to_actuation,
+            &st.achieved_delay,
+        ]
+        .into_iter()
+        .all(latency_finite);
+        let (tracker, slot) = match role {
+            Some(Role::Controller) if finite => (&mut self.controller_stats_seq, &mut self.controller_stats),
+            Some(Role::Plant) if finite => (&mut self.plant_stats_seq, &mut self.plant_stats),
+            _ => {
+                self.stats_counts.rejected += 1;
+                return Ingest::default();
+            }
+        };
+        // Per-sender sequence numbers: mirror the sum of both trackers.
+        let in_order = tracker.accept(st.seq);
+        self.stats_counts.sequence_gaps = self.controller_stats_seq.gaps + self.plant_stats_seq.gaps;
+        self.stats_counts.reordered = self.controller_stats_seq.reordered + self.plant_stats_seq.reordered;
+        let is_final = st.is_final != 0;
+        if in_order {
+            slot.latest = Some(*st);
+        }
+        if is_final && slot.final_report.is_none() {
+            slot.final_report = Some(*st);
+        }
+        Ingest {
+            accepted: in_order,
+            ends_run: None,
+            from_plant: role == Some(Role::Plant),
+            final_of: if is_final { role } else { None },
+        }
+    }
+
+    /// A heartbeat arrived (the monitor's own ones too).
+    pub fn on_heartbeat(&mut self, h: &Heartbeat) -> Ingest {
+        self.heartbeat_counts.received += 1;
+        match (Role::from_code(h.role), Phase::from_code(h.phase)) {
+            (Some(role), Some(_)) => Ingest {
+                accepted: true,
+                from_plant: role == Role::Plant,
+                ..Ingest::default()
+            },
+            _ => {
+                self.heartbeat_counts.rejected += 1;
+                Ingest::default()
+            }
+        }
+    }
+
+    /// All streams' counters summed.
+    pub fn totals(&self) -> StreamCounts {
+        let all = [
+            self.state_counts,
+            self.torque_counts,
+            self.stats_counts,
+            self.event_counts,
+            self.heartbeat_counts,
+        ];
+        all.iter().fold(StreamCounts::default(), |a, c| StreamCounts {
+            received: a.received + c.received,
+            rejected: a.rejected + c.rejected,
+            sequence_gaps: a.sequence_gaps + c.sequence_gaps,
+            reordered: a.reordered + c.reordered,
+        })
+    }
+}
+
+/// Seconds from `start_ns` to `t_ns` (negative before it).
+pub fn since_s(t_ns: TimeNs, start_ns: TimeNs) -> f64 {
+    (i128::from(t_ns) - i128::from(start_ns)) as f64 / 1e9
+}
+
+/// Lower-case name of an event kind (as in `summary.json`).
+pub fn event_name(kind: EventKind) -> &'static str {
+    match kind {
+        EventKind::MotionStarted => "motion_started",
+        EventKind::Fell => "fell",
+        EventKind::ControllerLost => "controller_lost",
+        EventKind::SampleRejected => "sample_rejected",
+        EventKind::Finished => "finished",
+        EventKind::Stopped => "stopped",
+    }
+}
+
+/// Lower-case name of a heartbeat phase.
+pub fn phase_name(phase: Phase) -> &'static str {
+    match phase {
+        Phase::Ready => "ready",
+        Phase::Running => "running",
+        Phase::Finished => "finished",
+        Phase::Faulted => "faulted",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lifecycle_decides_the_end() {
+        let t0 = 5_000;
+        let s = 1_000_000_000;
+        // The plant never appears.
+        let mut l = Lifecycle::new(t0, 10 * s);
+        assert_eq!(l.check(t0 + 10 * s, false), Verdict::Continue);
+        assert_eq!(l.check(t0 + 10 * s + 1, false), Verdict::PlantNeverAppeared);
+
+        // The plant appears, then falls silent.
+        let mut l = Lifecycle::new(t0, 10 * s);
+        l.plant_heard(t0 + s);
+        assert_eq!(l.check(t0 + 3 * s, false), Verdict::Continue);
+        assert_eq!(l.check(t0 + 3 * s + 1, false), Verdict::Done(MonitorOutcome::PlantLost));
+
+        // The run finishes; it waits for both finals, or 2 s.
+        let mut l = Lifecycle::new(t0, 10 * s);
+        l.plant_heard(t0 + s);
+        l.run_ended(t0 + 2 * s, MonitorOutcome::Completed);
+        l.run_ended(t0 + 2 * s, MonitorOutcome::Interrupted);
+        l.final_report(Role::Plant);
+        assert_eq!(l.check(t0 + 2 * s + 1, false), Verdict::Continue);
+        let mut waiting = l;
+        l.final_report(Role::Controller);
+        assert_eq!(l.check(t0 + 2 * s + 2, false), Verdict::Done(MonitorOutcome::Completed));
+        // Without the controller's final: done after 2 s, silence of the plant notwithstanding.
+        assert_eq!(waiting.check(t0 + 4 * s - 1, false), Verdict::Continue);
+        assert_eq!(
+            waiting.check(t0 + 4 * s, false),
+            Verdict::Done(MonitorOutcome::Completed)
+        );
+
+        // Ctrl-C: interrupted, after a short grace for the finals.
+        let mut l = Lifecycle::new(t0, 10 * s);
+        l.plant_heard(t0 + s);
+        assert_eq!(l.check(t0 + 2 * s, true), Verdict::Continue);
+        l.run_ended(t0 + 2 * s + 1, MonitorOutcome::Interrupted);
+        assert_eq!(
+            l.check(t0 + 2 * s + STOP_GRACE_NS, true),
+            Verdict::Done(MonitorOutcome::Interrupted)
+        );
+
+        // Ctrl-C after the natural end: still completed, with a shorter wait.
+        let mut l = Lifecycle::new(t0, 10 * s);
+        l.run_ended(t0 + s, MonitorOutcome::Completed);
+        assert_eq!(l.check(t0 + s + 10, true), Verdict::Continue);
+        assert_eq!(
+            l.check(t0 + s + 10 + STOP_GRACE_NS, true),
+            Verdict::Done(MonitorOutcome::Completed)
+        );
+    }
+}

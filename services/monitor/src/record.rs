@@ -1,0 +1,568 @@
+//! The run's recording files, written as samples arrive: one CSV per stream (`state.csv`,
+//! `torque.csv`, `events.csv`, `stats.csv`) and `run.mcap` with one JSON channel per service.
+//!
+//! Each stream has one field list ([`state_fields`], [`torque_fields`], ...) from which its CSV
+//! columns, its MCAP message and its JSON Schema all come, so the three cannot disagree.
+
+use crate::ingest::{event_name, phase_name, since_s};
+use crate::{ChannelId, CsvWriter, JsonType, McapError, McapRecorder, RecordError, json_schema_for};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use twip_shared_types::payload::{
+    EventKind, Heartbeat, LatencySummary, Phase, PlantEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StateSample,
+    TimingStats, TorqueSample,
+};
+use twip_shared_types::{TimeNs, state as sx};
+
+/// Writing a recording file failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    /// A CSV file could not be created or written.
+    #[error(transparent)]
+    Csv(#[from] RecordError),
+    /// The MCAP file could not be created or written.
+    #[error(transparent)]
+    Mcap(#[from] McapError),
+}
+
+/// One field value of a recorded sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Val {
+    /// An integer (ns, counters, codes): a JSON integer, a CSV number.
+    U(u64),
+    /// A real number: a JSON number (null when non-finite), a CSV number.
+    F(f64),
+    /// A name: in the MCAP message only (CSV files hold numbers).
+    S(&'static str),
+}
+
+impl Val {
+    /// The JSON type of this field in the MCAP schema.
+    pub fn json_type(self) -> JsonType {
+        match self {
+            Val::U(_) => JsonType::Integer,
+            Val::F(_) => JsonType::Number,
+            Val::S(_) => JsonType::String,
+        }
+    }
+
+    /// The CSV value (names are in the MCAP message only).
+    pub fn csv(self) -> Option<f64> {
+        match self {
+            Val::U(u) => Some(u as f64),
+            Val::F(f) => Some(f),
+            Val::S(_) => None,
+        }
+    }
+}
+
+/// The field list of one sample.
+pub type Fields<const N: usize> = [(&'static str, Val); N];
+
+fn t_since(t_ns: TimeNs, start: Option<TimeNs>) -> Val {
+    Val::F(start.map_or(f64::NAN, |s| since_s(t_ns, s)))
+}
+
+/// The fields of a state sample received at `recv_ns`.
+pub fn state_fields(s: &StateSample, recv_ns: TimeNs, accepted: bool) -> Fields<16> {
+    let start = (s.motion_start_ns != 0).then_some(s.motion_start_ns);
+    [
+        ("recv_ns", Val::U(recv_ns)),
+        ("t_s", t_since(s.sampled_ns, start)),
+        ("seq", Val::U(s.seq)),
+        ("sampled_ns", Val::U(s.sampled_ns)),
+        ("sent_ns", Val::U(s.sent_ns)),
+        ("motion_start_ns", Val::U(s.motion_start_ns)),
+        ("phi_rad", Val::F(s.state[sx::PHI])),
+        ("phi_dot_rad_s", Val::F(s.state[sx::PHI_DOT])),
+        ("x_m", Val::F(s.state[sx::X])),
+        ("x_dot_m_s", Val::F(s.state[sx::X_DOT])),
+        ("applied_torque_nm", Val::F(s.applied_torque_nm)),
+        ("flags", Val::U(u64::from(s.flags))),
+        ("fell", Val::U(u64::from(s.flags & STATE_FELL != 0))),
+        ("zero_torque", Val::U(u64::from(s.flags & STATE_ZERO_TORQUE != 0))),
+        ("recv_age_ns", Val::U(recv_ns.saturating_sub(s.sampled_ns))),
+        ("accepted", Val::U(u64::from(accepted))),
+    ]
+}
+
+/// The fields of a torque command received at `recv_ns` (t_s from the motion start `start`).
+pub fn torque_fields(t: &TorqueSample, recv_ns: TimeNs, start: Option<TimeNs>, accepted: bool) -> Fields<16> {
+    [
+        ("recv_ns", Val::U(recv_ns)),
+        ("t_s", t_since(t.issued_ns, start)),
+        ("seq", Val::U(t.seq)),
+        ("issued_ns", Val::U(t.issued_ns)),
+        ("acts_at_ns", Val::U(t.acts_at_ns)),
+        ("sent_ns", Val::U(t.sent_ns)),
+        ("state_seq", Val::U(t.state_seq)),
+        ("state_sampled_ns", Val::U(t.state_sampled_ns)),
+        ("torque_nm", Val::F(t.torque_nm)),
+        ("u0_nm", Val::F(t.u0_nm)),
+        ("u1_nm", Val::F(t.u1_nm)),
+        ("s", Val::F(t.s)),
+        ("status", Val::U(u64::from(t.status))),
+        (
+            "state_age_at_issue_ns",
+            Val::U(t.issued_ns.saturating_sub(t.state_sampled_ns)),
+        ),
+        ("recv_age_ns", Val::U(recv_ns.saturating_sub(t.state_sampled_ns))),
+        ("accepted", Val::U(u64::from(accepted))),
+    ]
+}
+
+/// The fields of a plant event received at `recv_ns`.
+pub fn event_fields(e: &PlantEvent, recv_ns: TimeNs, start: Option<TimeNs>, accepted: bool) -> Fields<8> {
+    [
+        ("recv_ns", Val::U(recv_ns)),
+        ("t_s", t_since(e.t_ns, start)),
+        ("seq", Val::U(e.seq)),
+        ("t_ns", Val::U(e.t_ns)),
+        ("kind", Val::U(u64::from(e.kind))),
+        (
+            "kind_name",
+            Val::S(EventKind::from_code(e.kind).map_or("unknown", event_name)),
+        ),
+        ("value", Val::F(e.value)),
+        ("accepted", Val::U(u64::from(accepted))),
+    ]
+}
+
+/// The fields of a heartbeat received at `recv_ns`.
+pub fn heartbeat_fields(h: &Heartbeat, recv_ns: TimeNs, accepted: bool) -> Fields<10> {
+    [
+        ("recv_ns", Val::U(recv_ns)),
+        ("seq", Val::U(h.seq)),
+        ("sent_ns", Val::U(h.sent_ns)),
+        ("role", Val::U(u64::from(h.role))),
+        (
+            "role_name",
+            Val::S(Role::from_code(h.role).map_or("unknown", Role::name)),
+        ),
+        ("pid", Val::U(u64::from(h.pid))),
+        ("phase", Val::U(u64::from(h.phase))),
+        (
+            "phase_name",
+            Val::S(Phase::from_code(h.phase).map_or("unknown", phase_name)),
+        ),
+        ("recv_age_ns", Val::U(recv_ns.saturating_sub(h.sent_ns))),
+        ("accepted", Val::U(u64::from(accepted))),
+    ]
+}
+
+macro_rules! latency_names {
+    ($p:literal) => {
+        [
+            concat!($p, "_count"),
+            concat!($p, "_min_ns"),
+            concat!($p, "_p50_ns"),
+            concat!($p, "_p90_ns"),
+            concat!($p, "_p99_ns"),
+            concat!($p, "_p999_ns"),
+            concat!($p, "_max_ns"),
+            concat!($p, "_mean_ns"),
+            concat!($p, "_stddev_ns"),
+        ]
+    };
+}
+
+/// Column names of the six latency summaries in `stats.csv`, in [`LATENCY_LABELS`] order.
+pub const LATENCY_COLUMNS: [[&str; 9]; 6] = [
+    latency_names!("wake_lateness"),
+    latency_names!("period"),
+    latency_names!("compute"),
+    latency_names!("sample_age"),
+    latency_names!("sensor_to_actuation"),
+    latency_names!("achieved_delay"),
+];
+
+/// The six latency summaries of a report, in [`LATENCY_COLUMNS`] order.
+pub fn latencies(st: &TimingStats) -> [&LatencySummary; 6] {
+    [
+        &st.wake_lateness,
+        &st.period,
+        &st.compute,
+        &st.sample_age,
+        &st.sensor_to_actuation,
+        &st.achieved_delay,
+    ]
+}
+
+/// Human names of the six latency summaries.
+pub const LATENCY_LABELS: [&str; 6] = [
+    "wake-up lateness",
+    "period",
+    "compute",
+    "sample age",
+    "sensor-to-actuation",
+    "achieved delay",
+];
+
+/// The fields of a timing report received at `recv_ns`: 15 scalars and 6 latency summaries.
+pub fn stats_fields(
+    st: &TimingStats,
+    recv_ns: TimeNs,
+    start: Option<TimeNs>,
+    accepted: bool,
+) -> Vec<(&'static str, Val)> {
+    let mut f = vec![
+        ("recv_ns", Val::U(recv_ns)),
+        ("t_s", t_since(st.sent_ns, start)),
+        ("seq", Val::U(st.seq)),
+        ("sent_ns", Val::U(st.sent_ns)),
+        ("role", Val::U(u64::from(st.role))),
+        (
+            "role_name",
+            Val::S(Role::from_code(st.role).map_or("unknown", Role::name)),
+        ),
+        ("is_final", Val::U(u64::from(st.is_final))),
+        ("cycles", Val::U(st.cycles)),
+        ("deadline_misses", Val::U(st.deadline_misses)),
+        ("skipped_cycles", Val::U(st.skipped_cycles)),
+        ("rejected_samples", Val::U(st.rejected_samples)),
+        ("sequence_gaps", Val::U(st.sequence_gaps)),
+        ("reordered_samples", Val::U(st.reordered_samples)),
+        ("stale_cycles", Val::U(st.stale_cycles)),
+        ("accepted", Val::U(u64::from(accepted))),
+    ];
+    for (names, l) in LATENCY_COLUMNS.iter().zip(latencies(st)) {
+        let values = [
+            Val::U(l.count),
+            Val::U(l.min_ns),
+            Val::U(l.p50_ns),
+            Val::U(l.p90_ns),
+            Val::U(l.p99_ns),
+            Val::U(l.p999_ns),
+            Val::U(l.max_ns),
+            Val::F(l.mean_ns),
+            Val::F(l.stddev_ns),
+        ];
+        f.extend(names.iter().copied().zip(values));
+    }
+    f
+}
+
+/// Writes `fields` as one flat JSON object into `buf` (cleared first).
+pub fn json_object(buf: &mut Vec<u8>, fields: &[(&'static str, Val)]) {
+    buf.clear();
+    buf.push(b'{');
+    for (i, (name, v)) in fields.iter().enumerate() {
+        if i > 0 {
+            buf.push(b',');
+        }
+        // Field names are plain identifiers (a test checks it): no escaping needed.
+        buf.push(b'"');
+        buf.extend_from_slice(name.as_bytes());
+        buf.extend_from_slice(b"\":");
+        // Writing into a Vec cannot fail.
+        let _ = match *v {
+            Val::U(u) => write!(buf, "{u}"),
+            Val::F(f) if f.is_finite() => serde_json::to_writer(&mut *buf, &f).map_err(std::io::Error::other),
+            Val::F(_) => buf.write_all(b"null"),
+            Val::S(s) => serde_json::to_writer(&mut *buf, s).map_err(std::io::Error::other),
+        };
+    }
+    buf.push(b'}');
+}
+
+/// The recorded streams.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stream {
+    /// `/state`, `state.csv`.
+    State,
+    /// `/torque`, `torque.csv`.
+    Torque,
+    /// `/stats`, `stats.csv`.
+    Stats,
+    /// `/events`, `events.csv`.
+    Events,
+    /// `/heartbeat` (MCAP only).
+    Heartbeat,
+}
+
+/// One stream's files: its CSV (if any) and MCAP channel.
+struct Channel {
+    csv: Option<CsvWriter>,
+    id: ChannelId,
+    row: Vec<f64>,
+    json: Vec<u8>,
+}
+
+impl Channel {
+    fn open(
+        mcap: &mut McapRecorder,
+        csv_path: Option<PathBuf>,
+        topic: &str,
+        schema_name: &str,
+        example: &[(&'static str, Val)],
+    ) -> Result<Self, RecorderError> {
+        let typed: Vec<(&str, JsonType)> = example.iter().map(|(n, v)| (*n, v.json_type())).collect();
+        let id = mcap.add_json_channel(topic, schema_name, &json_schema_for(schema_name, &typed))?;
+        let csv = match csv_path {
+            Some(path) => {
+                let columns: Vec<&str> = example
+                    .iter()
+                    .filter(|(_, v)| v.csv().is_some())
+                    .map(|(n, _)| *n)
+                    .collect();
+                Some(CsvWriter::create(&path, &columns)?)
+            }
+            None => None,
+        };
+        Ok(Self {
+            csv,
+            id,
+            row: Vec::with_capacity(example.len()),
+            json: Vec::with_capacity(512),
+        })
+    }
+}
+
+/// The run's recording files: four CSVs and `run.mcap`.
+pub struct Recorder {
+    mcap: McapRecorder,
+    state: Channel,
+    torque: Channel,
+    stats: Channel,
+    events: Channel,
+    heartbeat: Channel,
+}
+
+impl Recorder {
+    /// Creates the four CSV files and `run.mcap` in `dir`, with every channel and schema.
+    pub fn create(dir: &Path) -> Result<Self, RecorderError> {
+        let mut mcap = McapRecorder::create(&dir.join("run.mcap"))?;
+        let state = Channel::open(
+            &mut mcap,
+            Some(dir.join("state.csv")),
+            "/state",
+            "twip.StateSample",
+            &state_fields(&StateSample::default(), 0, true),
+        )?;
+        let torque = Channel::open(
+            &mut mcap,
+            Some(dir.join("torque.csv")),
+            "/torque",
+            "twip.TorqueSample",
+            &torque_fields(&TorqueSample::default(), 0, None, true),
+        )?;
+        let stats = Channel::open(
+            &mut mcap,
+            Some(dir.join("stats.csv")),
+            "/stats",
+            "twip.TimingStats",
+            &stats_fields(&TimingStats::default(), 0, None, true),
+        )?;
+        let events = Channel::open(
+            &mut mcap,
+            Some(dir.join("events.csv")),
+            "/events",
+            "twip.PlantEvent",
+            &event_fields(&PlantEvent::default(), 0, None, true),
+        )?;
+        let heartbeat = Channel::open(
+            &mut mcap,
+            None,
+            "/heartbeat",
+            "twip.Heartbeat",
+            &heartbeat_fields(&Heartbeat::default(), 0, true),
+        )?;
+        Ok(Self {
+            mcap,
+            state,
+            torque,
+            stats,
+            events,
+            heartbeat,
+        })
+    }
+
+    fn channel(&mut self, stream: Stream) -> (&mut McapRecorder, &mut Channel) {
+        let ch = match stream {
+            Stream::State => &mut self.state,
+            Stream::Torque => &mut self.torque,
+            Stream::Stats => &mut self.stats,
+            Stream::Events => &mut self.events,
+            Stream::Heartbeat => &mut self.heartbeat,
+        };
+        (&mut self.mcap, ch)
+    }
+
+    /// Records one sample: a CSV row and an MCAP message (log time = receive time).
+    pub fn write(
+        &mut self,
+        stream: Stream,
+        seq: u64,
+        recv_ns: TimeNs,
+        publish_ns: TimeNs,
+        fields: &[(&'static str, Val)],
+    ) -> Result<(), RecorderError> {
+        let (mcap, ch) = self.channel(stream);
+        if let Some(csv) = ch.csv.as_mut() {
+            ch.row.clear();
+            ch.row.extend(fields.iter().filter_map(|(_, v)| v.csv()));
+            csv.write_row(&ch.row)?;
+        }
+        json_object(&mut ch.json, fields);
+        // MCAP sequence numbers are 32-bit: the low half of the sample's.
+        mcap.write_json(ch.id, seq as u32, recv_ns, publish_ns, &ch.json)?;
+        Ok(())
+    }
+
+    /// Flushes every file (a crash then loses only what came after).
+    pub fn flush(&mut self) -> Result<(), RecorderError> {
+        for ch in [&mut self.state, &mut self.torque, &mut self.stats, &mut self.events] {
+            if let Some(csv) = ch.csv.as_mut() {
+                csv.flush()?;
+            }
+        }
+        self.mcap.flush()?;
+        Ok(())
+    }
+
+    /// Closes every file (all are attempted); returns their paths, or the first failure.
+    pub fn finish(self) -> Result<Vec<PathBuf>, RecorderError> {
+        let mut paths = Vec::new();
+        let mut first_error: Option<RecorderError> = None;
+        for ch in [self.state, self.torque, self.events, self.stats, self.heartbeat] {
+            if let Some(csv) = ch.csv {
+                match csv.finish() {
+                    Ok(p) => paths.push(p),
+                    Err(e) => {
+                        first_error.get_or_insert(e.into());
+                    }
+                }
+            }
+        }
+        match self.mcap.finish() {
+            Ok(p) => paths.push(p),
+            Err(e) => {
+                first_error.get_or_insert(e.into());
+            }
+        }
+        match first_error {
+            Some(e) => Err(e),
+            None => Ok(paths),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixtures::{MS, START, state, stats, torque};
+
+    #[test]
+    fn csv_columns_and_json_match_the_schemas() {
+        let checks: Vec<Vec<(&'static str, Val)>> = vec![
+            state_fields(
+                &state(3, MS, [0.1, f64::NAN, 0.3, 0.4], 1.0, STATE_FELL),
+                START + 2 * MS,
+                false,
+            )
+            .to_vec(),
+            torque_fields(&torque(1, 1, MS, 2.0), START + 2 * MS, Some(START), true).to_vec(),
+            stats_fields(&stats(Role::Controller, 1, true), START, None, true),
+            event_fields(&PlantEvent::default(), START, Some(START), false).to_vec(),
+            heartbeat_fields(&Heartbeat::default(), START, false).to_vec(),
+        ];
+        for fields in &checks {
+            let names: Vec<&str> = fields.iter().map(|(n, _)| *n).collect();
+            let mut unique = names.clone();
+            unique.sort_unstable();
+            unique.dedup();
+            assert_eq!(unique.len(), names.len(), "duplicate names in {names:?}");
+            assert!(
+                names
+                    .iter()
+                    .all(|n| n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
+            );
+            let mut buf = Vec::new();
+            json_object(&mut buf, fields);
+            let v: serde_json::Value = match serde_json::from_slice(&buf) {
+                Ok(v) => v,
+                Err(e) => panic!("{e}: {}", String::from_utf8_lossy(&buf)),
+            };
+            let object = v.as_object().map(|o| o.len());
+            assert_eq!(object, Some(names.len()));
+            for (name, val) in fields {
+                match *val {
+                    Val::U(u) => assert_eq!(v[*name].as_u64(), Some(u), "{name}"),
+                    Val::F(f) if f.is_finite() => assert_eq!(v[*name].as_f64(), Some(f), "{name}"),
+                    Val::F(_) => assert!(v[*name].is_null(), "{name}"),
+                    Val::S(s) => assert_eq!(v[*name].as_str(), Some(s), "{name}"),
+                }
+            }
+        }
+        // 15 scalars and 6 latency summaries of 9 values, one of them (role_name) not in the CSV.
+        assert_eq!(checks[2].len(), 15 + 54);
+        assert_eq!(checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(), 14 + 54);
+        let s = &checks[0];
+        assert!(s.contains(&("recv_age_ns", Val::U(MS))));
+        assert!(s.contains(&("fell", Val::U(1))));
+        assert!(s.contains(&("t_s", Val::F(0.001))));
+    }
+
+    #[test]
+    fn recordings_read_back_and_the_mcap_file_is_finished() {
+        let dir = match tempfile::tempdir() {
+            Ok(d) => d,
+            Err(e) => panic!("{e}"),
+        };
+        let mut r = match Recorder::create(dir.path()) {
+            Ok(r) => r,
+            Err(e) => panic!("{e:#}"),
+        };
+        let mut writes = || -> Result<(), RecorderError> {
+            for k in 0..20 {
+                let s = state(k, k * MS, [0.001 * k as f64, 0.0, 0.0, 0.0], 1.0, 0);
+                r.write(
+                    Stream::State,
+                    k,
+                    s.sampled_ns + 100,
+                    s.sent_ns,
+                    &state_fields(&s, s.sampled_ns + 100, true),
+                )?;
+            }
+            let st = stats(Role::Plant, 0, true);
+            r.write(
+                Stream::Stats,
+                0,
+                START,
+                st.sent_ns,
+                &stats_fields(&st, START, Some(START), true),
+            )?;
+            r.flush()?;
+            Ok(())
+        };
+        if let Err(e) = writes() {
+            panic!("{e:#}");
+        }
+        let files = match r.finish() {
+            Ok(f) => f,
+            Err(e) => panic!("{e:#}"),
+        };
+        assert_eq!(files.len(), 5);
+        let (columns, rows) = match crate::read_csv(&dir.path().join("state.csv")) {
+            Ok(x) => x,
+            Err(e) => panic!("{e}"),
+        };
+        assert_eq!(columns[0], "recv_ns");
+        assert_eq!(rows.len(), 20);
+        let phi = columns.iter().position(|c| c == "phi_rad").unwrap_or(usize::MAX);
+        assert_eq!(rows[7][phi], 0.007);
+        let (stats_columns, stats_rows) = match crate::read_csv(&dir.path().join("stats.csv")) {
+            Ok(x) => x,
+            Err(e) => panic!("{e}"),
+        };
+        assert_eq!(stats_rows.len(), 1);
+        let p99 = stats_columns
+            .iter()
+            .position(|c| c == "sensor_to_actuation_p99_ns")
+            .unwrap_or(usize::MAX);
+        assert_eq!(stats_rows[0][p99], 10_050_000.0);
+        let bytes = std::fs::read(dir.path().join("run.mcap")).unwrap_or_default();
+        // A finished MCAP file ends with the magic bytes after its footer.
+        assert!(bytes.ends_with(b"\x89MCAP0\r\n"), "{} bytes", bytes.len());
+    }
+}
