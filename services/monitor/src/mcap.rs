@@ -456,38 +456,58 @@ impl JsonType {
 /// );
 /// ```
 pub fn json_schema_for(title: &str, fields: &[(&str, JsonType)]) -> String {
-    let mut seen: Vec<&str> = Vec::with_capacity(fields.len());
-    let mut properties = String::new();
-    let mut required = String::new();
+    let mut distinct: Vec<(&str, JsonType)> = Vec::with_capacity(fields.len());
     for &(name, ty) in fields {
-        if seen.contains(&name) {
-            continue;
+        if !distinct.iter().any(|(n, _)| *n == name) {
+            distinct.push((name, ty));
         }
-        seen.push(name);
-        let quoted = json_string(name);
-        if !properties.is_empty() {
-            properties.push(',');
-            required.push(',');
-        }
-        properties.push_str(&format!(r#"{quoted}:{{"type":"{}"}}"#, ty.keyword()));
-        required.push_str(&quoted);
     }
-    let title = json_string(title);
-    format!(
-        concat!(
-            r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":{title},"type":"object","#,
-            r#""properties":{{{properties}}},"required":[{required}]}}"#
-        ),
-        title = title,
-        properties = properties,
-        required = required
-    )
+    let schema = ObjectSchema {
+        schema: "https://json-schema.org/draft/2020-12/schema",
+        title,
+        kind: "object",
+        properties: Properties(&distinct),
+        required: distinct.iter().map(|(n, _)| *n).collect(),
+    };
+    // Serializing strings and maps of strings cannot fail; the fallback is never taken.
+    serde_json::to_string(&schema).unwrap_or_default()
 }
 
-/// `text` as a JSON string literal, quotes included.
-fn json_string(text: &str) -> String {
-    // Serializing a `str` cannot fail; the fallback is never taken.
-    serde_json::to_string(text).unwrap_or_else(|_| String::from("\"\""))
+/// The JSON Schema of a flat object, in the key order [`json_schema_for`] documents.
+#[derive(Serialize)]
+struct ObjectSchema<'a> {
+    #[serde(rename = "$schema")]
+    schema: &'static str,
+    title: &'a str,
+    #[serde(rename = "type")]
+    kind: &'static str,
+    properties: Properties<'a>,
+    required: Vec<&'a str>,
+}
+
+/// `"properties"`: one `{"type": ...}` per field, in the fields' order.
+struct Properties<'a>(&'a [(&'a str, JsonType)]);
+
+impl Serialize for Properties<'_> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut map = serializer.serialize_map(Some(self.0.len()))?;
+        for (name, ty) in self.0 {
+            map.serialize_entry(name, &TypeKeyword(*ty))?;
+        }
+        map.end()
+    }
+}
+
+/// `{"type": "<keyword>"}`.
+#[derive(Serialize)]
+struct TypeKeyword(#[serde(serialize_with = "keyword")] JsonType);
+
+fn keyword<S: serde::Serializer>(ty: &JsonType, serializer: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeMap;
+    let mut map = serializer.serialize_map(Some(1))?;
+    map.serialize_entry("type", ty.keyword())?;
+    map.end()
 }
 
 #[cfg(test)]

@@ -6,7 +6,8 @@
 
 use crate::ingest::{event_name, phase_name, since_s};
 use crate::{ChannelId, CsvWriter, JsonType, McapError, McapRecorder, RecordError, json_schema_for};
-use std::io::Write as _;
+use serde::Serialize;
+use serde::ser::SerializeMap;
 use std::path::{Path, PathBuf};
 use twip_shared_types::payload::{
     EventKind, Heartbeat, LatencySummary, Phase, PlantEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StateSample,
@@ -242,27 +243,36 @@ pub fn stats_fields(
     f
 }
 
-/// Writes `fields` as one flat JSON object into `buf` (cleared first).
+/// Writes `fields` as one flat JSON object into `buf` (cleared first), in their order; a
+/// non-finite number becomes `null`.
 pub fn json_object(buf: &mut Vec<u8>, fields: &[(&'static str, Val)]) {
     buf.clear();
-    buf.push(b'{');
-    for (i, (name, v)) in fields.iter().enumerate() {
-        if i > 0 {
-            buf.push(b',');
+    // Writing numbers and strings into a Vec cannot fail.
+    let _ = serde_json::to_writer(buf, &FieldObject(fields));
+}
+
+/// A field list serialized as one JSON object.
+struct FieldObject<'a>(&'a [(&'static str, Val)]);
+
+impl Serialize for FieldObject<'_> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        let mut map = serializer.serialize_map(Some(self.0.len()))?;
+        for (name, value) in self.0 {
+            map.serialize_entry(name, value)?;
         }
-        // Field names are plain identifiers (a test checks it): no escaping needed.
-        buf.push(b'"');
-        buf.extend_from_slice(name.as_bytes());
-        buf.extend_from_slice(b"\":");
-        // Writing into a Vec cannot fail.
-        let _ = match *v {
-            Val::U(u) => write!(buf, "{u}"),
-            Val::F(f) if f.is_finite() => serde_json::to_writer(&mut *buf, &f).map_err(std::io::Error::other),
-            Val::F(_) => buf.write_all(b"null"),
-            Val::S(s) => serde_json::to_writer(&mut *buf, s).map_err(std::io::Error::other),
-        };
+        map.end()
     }
-    buf.push(b'}');
+}
+
+impl Serialize for Val {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match *self {
+            Val::U(u) => serializer.serialize_u64(u),
+            Val::F(f) if f.is_finite() => serializer.serialize_f64(f),
+            Val::F(_) => serializer.serialize_none(),
+            Val::S(s) => serializer.serialize_str(s),
+        }
+    }
 }
 
 /// The recorded streams.
