@@ -76,6 +76,7 @@ fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
             monitor::MonitorOutcome::Completed => 0,
             monitor::MonitorOutcome::Interrupted => 130,
             monitor::MonitorOutcome::PlantLost => 3,
+            monitor::MonitorOutcome::RecordingFailed => 6,
         },
     };
     Ok(ExitCode::from(code))

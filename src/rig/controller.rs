@@ -50,7 +50,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     let state_sub = node.subscriber::<StateSample>(&node.names.state, 16)?;
     let torque_pub = node.publisher::<TorqueSample>(&node.names.torque)?;
     let stats_pub = node.publisher::<TimingStats>(&node.names.stats)?;
-    let mut events = EventLog::new(node.publisher::<RigEvent>(&node.names.events)?, Role::Controller);
+    let events = EventLog::new(node.publisher::<RigEvent>(&node.names.events)?, Role::Controller);
     let mut beacon = Beacon::new(&node, Role::Controller)?;
     node.announce(&[
         ("torque", torque_pub.id().value()),

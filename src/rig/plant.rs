@@ -80,7 +80,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let report = twip_runtime::rt_setup::apply(&rt.plant_rt);
     tracing::info!("plant scheduling: {report}");
 
-    let mut events = EventLog::new(event_pub, Role::Plant);
+    let events = EventLog::new(event_pub, Role::Plant);
     let initial = scenario.plant.initial_state;
     let mut samples = SampleCounter::default();
 
@@ -376,7 +376,7 @@ fn stop_outcome() -> PlantOutcome {
 pub struct EventLog {
     publisher: crate::rig::transport::Pub<RigEvent>,
     source: Role,
-    seq: u64,
+    seq: std::cell::Cell<u64>,
 }
 
 impl EventLog {
@@ -385,7 +385,7 @@ impl EventLog {
         Self {
             publisher,
             source,
-            seq: 0,
+            seq: std::cell::Cell::new(0),
         }
     }
 
@@ -395,15 +395,15 @@ impl EventLog {
     }
 
     /// Publishes an event of `kind` that happened at `t_ns`.
-    pub fn send(&mut self, t_ns: u64, kind: EventKind, value: f64) {
+    pub fn send(&self, t_ns: u64, kind: EventKind, value: f64) {
         let event = RigEvent {
-            seq: self.seq,
+            seq: self.seq.get(),
             t_ns,
             kind: kind as u32,
             source: self.source as u32,
             value,
         };
-        self.seq += 1;
+        self.seq.set(self.seq.get() + 1);
         publish(&self.publisher, event);
     }
 }
