@@ -51,6 +51,14 @@ pub enum Command {
     /// writes `paper.md` with each printed value or claim beside the rig's, pass or fail.
     /// Exits non-zero when a row fails.
     Paper(PaperArgs),
+    /// Check this machine before a hardware-in-the-loop session; exits 1 on errors.
+    ///
+    /// Real-time permissions (SCHED_FIFO tried on a thread, RLIMIT_RTPRIO, RLIMIT_MEMLOCK, root or
+    /// capabilities), the kernel's preemption model, the CPU frequency governor,
+    /// /dev/cpu_dma_latency, isolated CPUs, stale or foreign rig files in /dev/shm and the
+    /// iceoryx2 root (with the command that clears them), and rig.out_dir (writable, room for the
+    /// configured run). Each line is ok, warning or error with what to do.
+    Doctor(DoctorArgs),
     /// The peer process of `bench`'s transport measurements (started by `bench`, not by hand).
     #[command(hide = true)]
     BenchPeer(BenchPeerArgs),
@@ -129,6 +137,17 @@ pub struct PaperArgs {
     /// Output folder (default: `paper` beside `rig.out_dir`).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+}
+
+/// `doctor`.
+#[derive(Debug, Args)]
+pub struct DoctorArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// Print JSON (for scripts) instead of text.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `bench-peer`.

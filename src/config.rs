@@ -41,20 +41,24 @@ pub enum ConfigError {
         reason: String,
     },
     /// A key is unknown or has the wrong type.
-    #[error("{path}: key `{key}`: {message}")]
+    #[error("{}: key `{key}`: {message}", origin(path, set.as_deref()))]
     Key {
         /// The file.
         path: PathBuf,
+        /// The `--set` argument that gave the key, if one did (it is blamed instead of the file).
+        set: Option<String>,
         /// The dotted key.
         key: String,
         /// What is wrong.
         message: String,
     },
     /// A value is outside its allowed range.
-    #[error("{path}: key `{key}` = {value} is out of range: {allowed}")]
+    #[error("{}: key `{key}` = {value} is out of range: {allowed}", origin(path, set.as_deref()))]
     Range {
         /// The file.
         path: PathBuf,
+        /// The `--set` argument that gave the value, if one did (it is blamed instead of the file).
+        set: Option<String>,
         /// The dotted key.
         key: String,
         /// The value as given.
@@ -62,7 +66,62 @@ pub enum ConfigError {
         /// The allowed range, and the fix.
         allowed: String,
     },
+    /// Two values are each in range but cannot run together (a watchdog that would fire in normal
+    /// operation, a wait longer than the period it sits in).
+    #[error(
+        "{}: keys `{}` = {} and `{}` = {} are inconsistent: {reason}",
+        origin(path, set.as_deref()), keys[0], values[0], keys[1], values[1]
+    )]
+    Inconsistent {
+        /// The file.
+        path: PathBuf,
+        /// The `--set` arguments that gave either value, if any (they are blamed instead of the file).
+        set: Option<String>,
+        /// The two dotted keys.
+        keys: [String; 2],
+        /// Their values as given.
+        values: [String; 2],
+        /// Why they do not fit, and the fix.
+        reason: String,
+    },
 }
+
+/// Who is blamed for a value: the `--set` argument(s) that gave it, else the file.
+fn origin(path: &Path, set: Option<&str>) -> String {
+    match set {
+        Some(arguments) => arguments.to_owned(),
+        None => path.display().to_string(),
+    }
+}
+
+/// iceoryx2 0.10's longest path, bytes (`iceoryx2-pal-configuration` `PATH_LENGTH`, also the
+/// capacity of its `FileName`); a longer one makes `NamedConceptConfiguration::path_for` panic.
+const ICEORYX2_PATH_MAX: usize = 255;
+/// iceoryx2 0.10's longest node name (`iceoryx2::constants::MAX_NODE_NAME_LENGTH`); a longer one
+/// is `NodeName::new`'s `ExceedsMaximumLength`.
+const ICEORYX2_NODE_NAME_MAX: usize = 128;
+/// The longest file name iceoryx2 appends to a rig's prefix: a zero-copy connection,
+/// `<service hash: 40 hex>_<sender port id>_<receiver port id>.connection`, the port ids u128s in
+/// decimal (up to 39 digits each; a process's first ids have ~30, later ones more).
+const ICEORYX2_LONGEST_NAME_AFTER_PREFIX: usize = 40 + 1 + 39 + 1 + 39 + ".connection".len();
+/// What the rig's own naming puts around the name: the root path `/tmp/iceoryx2/twip_<name>/`
+/// (20 characters) and the file prefix `twip_<name>_` (6), see `rig::transport`.
+const RIG_PATH_OVERHEAD: usize = "/tmp/iceoryx2/twip_/".len() + "twip__".len();
+/// Room for a longer prefix and root than today's (a uid, a per-run token, a per-user folder
+/// such as `/run/user/<uid>/twip-rig/`).
+const RIG_PATH_MARGIN: usize = 24;
+
+/// The longest `rig.name`. iceoryx2 checks `root path + prefix + file name + suffix` against
+/// [`ICEORYX2_PATH_MAX`], and the name occurs in both the root path and the prefix, so
+/// `2 × len + RIG_PATH_OVERHEAD + ICEORYX2_LONGEST_NAME_AFTER_PREFIX + RIG_PATH_MARGIN` must fit:
+/// (255 − 26 − 131 − 24) / 2 = 37. The node name `twip-<name>-controller` (at most 128) allows
+/// 112, so the path is the binding limit. Measured with today's naming: 58 characters run and 59
+/// panic in `path_for` (the first port ids have 30 digits, not 39); see the doctor notes.
+pub const RIG_NAME_MAX_LEN: usize = {
+    let by_path = (ICEORYX2_PATH_MAX - RIG_PATH_OVERHEAD - ICEORYX2_LONGEST_NAME_AFTER_PREFIX - RIG_PATH_MARGIN) / 2;
+    let by_node_name = ICEORYX2_NODE_NAME_MAX - "twip-".len() - "-controller".len();
+    if by_path < by_node_name { by_path } else { by_node_name }
+};
 
 /// The whole launch file. Every section and key is optional; defaults are the paper's scenario.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -433,28 +492,36 @@ impl Scenario {
             path: path.to_owned(),
             message: e.to_string().trim_end().to_owned(),
         })?;
-        for argument in overrides {
-            apply_override(&mut table, argument)?;
-        }
-        let file: LaunchFile = serde_path_to_error::deserialize(table).map_err(|e| ConfigError::Key {
-            path: path.to_owned(),
-            key: e.path().to_string(),
-            message: one_line(&e.inner().to_string()),
+        let set = apply_overrides(&mut table, overrides)?;
+        Self::deserialize_and_validate(table, path, &set)
+    }
+
+    /// Deserializes `table` (named `path` in messages; `set` lists the keys given by `--set`) and
+    /// validates it.
+    fn deserialize_and_validate(table: toml::Table, path: &Path, set: &[SetKey]) -> Result<Self, ConfigError> {
+        let file: LaunchFile = serde_path_to_error::deserialize(table).map_err(|e| {
+            let key = e.path().to_string();
+            ConfigError::Key {
+                path: path.to_owned(),
+                set: blame(set, &[key.as_str()]),
+                key,
+                message: one_line(&e.inner().to_string()),
+            }
         })?;
-        Self::validate(file, path)
+        Self::validate(file, path, set)
     }
 
     /// The paper's scenario with every default (what the shipped `launch.toml` holds).
     pub fn paper() -> Self {
-        match Self::validate(LaunchFile::default(), Path::new("<defaults>")) {
+        match Self::validate(LaunchFile::default(), Path::new("<defaults>"), &[]) {
             Ok(s) => s,
             // The defaults are the paper's values; a test checks that they validate.
             Err(e) => unreachable!("default configuration is invalid: {e}"),
         }
     }
 
-    fn validate(file: LaunchFile, path: &Path) -> Result<Self, ConfigError> {
-        let check = Checker { path };
+    fn validate(file: LaunchFile, path: &Path, set: &[SetKey]) -> Result<Self, ConfigError> {
+        let check = Checker { path, set };
         let rig = &file.rig;
         check.range(
             "rig.duration_s",
@@ -474,6 +541,16 @@ impl Scenario {
                 "rig.name",
                 &format!("{:?}", rig.name),
                 "a non-empty name of letters, digits, '_' and '-'",
+            ));
+        }
+        if rig.name.len() > RIG_NAME_MAX_LEN {
+            return Err(check.error(
+                "rig.name",
+                &format!("{:?} ({} characters)", rig.name, rig.name.len()),
+                &format!(
+                    "at most {RIG_NAME_MAX_LEN} characters: iceoryx2 builds its file paths from the name twice \
+                     (root path and prefix) and refuses paths over {ICEORYX2_PATH_MAX} bytes"
+                ),
             ));
         }
         for (name, value) in file.model.named() {
@@ -523,13 +600,7 @@ impl Scenario {
         let p = &file.plant;
         check.range("plant.step_s", p.step_s, 1e-6, true, 0.01, "[0.000001, 0.01] seconds")?;
         let step_ns = seconds_to_ns(p.step_s);
-        let period_ns = check.whole_steps(
-            "plant.step_s",
-            p.step_s,
-            c.period_s,
-            step_ns,
-            &format!("must divide controller.period_s = {} s into whole steps", c.period_s),
-        )?;
+        let period_ns = check.whole_steps(("controller.period_s", c.period_s), ("plant.step_s", p.step_s))?;
         check.range("plant.input_delay_s", p.input_delay_s, 0.0, true, 1.0, "[0, 1] seconds")?;
         check.range(
             "plant.fall_angle_rad",
@@ -598,13 +669,8 @@ impl Scenario {
             1.0,
             "[0.000001, 1] seconds",
         )?;
-        let sensor_period_ns = check.whole_steps(
-            "plant.sensor_period_s",
-            p.sensor_period_s,
-            p.sensor_period_s,
-            step_ns,
-            &format!("must be a whole number of plant.step_s = {} s", p.step_s),
-        )?;
+        let sensor_period_ns =
+            check.whole_steps(("plant.sensor_period_s", p.sensor_period_s), ("plant.step_s", p.step_s))?;
         check.range(
             "plant.controller_timeout_s",
             p.controller_timeout_s,
@@ -629,13 +695,15 @@ impl Scenario {
             1.0,
             "(0, 1] seconds",
         )?;
-        if !(c.sample_wait_s.is_finite() && c.sample_wait_s >= 0.0 && c.sample_wait_s < c.period_s) {
-            return Err(check.error(
-                "controller.sample_wait_s",
-                &c.sample_wait_s.to_string(),
-                &format!("allowed [0, controller.period_s = {}) seconds", c.period_s),
-            ));
-        }
+        check.range(
+            "controller.sample_wait_s",
+            c.sample_wait_s,
+            0.0,
+            true,
+            1.0,
+            "[0, 1] seconds",
+        )?;
+        check_watchdogs(&check, c, p, period_ns, sensor_period_ns)?;
         for (key, rt) in [("controller.rt", &c.rt), ("plant.rt", &p.rt)] {
             if rt.fifo_priority > 99 {
                 return Err(check.error(
@@ -727,16 +795,99 @@ impl Scenario {
             argument: overrides.join(" "),
             reason: e.to_string(),
         })?;
-        for argument in overrides {
-            apply_override(&mut table, argument)?;
-        }
-        let file: LaunchFile = serde_path_to_error::deserialize(table).map_err(|e| ConfigError::Key {
-            path: self.source.clone(),
-            key: e.path().to_string(),
-            message: one_line(&e.inner().to_string()),
-        })?;
-        Self::validate(file, &self.source)
+        let set = apply_overrides(&mut table, overrides)?;
+        Self::deserialize_and_validate(table, &self.source, &set)
     }
+}
+
+/// A watchdog must outlast this many periods of the stream it watches (plus its own check
+/// interval), so that one or two late or lost samples are jitter, not a lost peer.
+pub const WATCHDOG_MIN_PERIODS: u64 = 3;
+
+/// The real-time timing keys against each other: each watchdog against the stream it watches
+/// and the loop that checks it, the controller's sample wait and deadline budget against its
+/// period. All are in range on their own; together they would fail a healthy run.
+fn check_watchdogs(
+    check: &Checker<'_>,
+    c: &ControllerSection,
+    p: &PlantSection,
+    period_ns: TimeNs,
+    sensor_period_ns: TimeNs,
+) -> Result<(), ConfigError> {
+    let s = |ns: TimeNs| ns as f64 / 1e9;
+    let period = ("controller.period_s", c.period_s);
+    let sensor_period = ("plant.sensor_period_s", p.sensor_period_s);
+    // The plant hears a command every control period and looks at its watchdog once per sensor
+    // period; the larger term is named beside the timeout.
+    let need_ns = WATCHDOG_MIN_PERIODS * period_ns + sensor_period_ns;
+    if seconds_to_ns(p.controller_timeout_s) < need_ns {
+        let (partner, other) = if sensor_period_ns > WATCHDOG_MIN_PERIODS * period_ns {
+            (sensor_period, period)
+        } else {
+            (period, sensor_period)
+        };
+        return Err(check.inconsistent_with(
+            ("plant.controller_timeout_s", p.controller_timeout_s),
+            partner,
+            &[other.0],
+            &format!(
+                "the plant's command watchdog must outlast {WATCHDOG_MIN_PERIODS} control periods plus one \
+                 plant.sensor_period_s (its check interval), {} s, or it latches zero torque in a healthy run; \
+                 raise plant.controller_timeout_s or shorten {}",
+                s(need_ns),
+                partner.0
+            ),
+        ));
+    }
+    // The controller hears a state every sensor period and looks once per control period.
+    let need_ns = WATCHDOG_MIN_PERIODS * sensor_period_ns + period_ns;
+    if seconds_to_ns(c.plant_timeout_s) < need_ns {
+        let (partner, other) = if period_ns > WATCHDOG_MIN_PERIODS * sensor_period_ns {
+            (period, sensor_period)
+        } else {
+            (sensor_period, period)
+        };
+        return Err(check.inconsistent_with(
+            ("controller.plant_timeout_s", c.plant_timeout_s),
+            partner,
+            &[other.0],
+            &format!(
+                "the controller's state watchdog must outlast {WATCHDOG_MIN_PERIODS} sensor periods plus one \
+                 controller.period_s (its check interval), {} s, or it declares the plant lost in a healthy \
+                 run; raise controller.plant_timeout_s or shorten {}",
+                s(need_ns),
+                partner.0
+            ),
+        ));
+    }
+    let sample_wait_ns = seconds_to_ns(c.sample_wait_s);
+    let budget_ns = seconds_to_ns(c.lateness_budget_s);
+    if sample_wait_ns >= period_ns {
+        return Err(check.inconsistent(
+            ("controller.sample_wait_s", c.sample_wait_s),
+            ("controller.period_s", c.period_s),
+            "a cycle's wait for its state must end within its period: make controller.sample_wait_s \
+             shorter than controller.period_s",
+        ));
+    }
+    if budget_ns > period_ns {
+        return Err(check.inconsistent(
+            ("controller.lateness_budget_s", c.lateness_budget_s),
+            ("controller.period_s", c.period_s),
+            "a cycle later than its period overran the next one yet would not count as a deadline miss: \
+             make controller.lateness_budget_s at most controller.period_s",
+        ));
+    }
+    if sample_wait_ns >= budget_ns {
+        return Err(check.inconsistent(
+            ("controller.sample_wait_s", c.sample_wait_s),
+            ("controller.lateness_budget_s", c.lateness_budget_s),
+            "the budget counts the wait for the state, so every cycle that waits its full \
+             controller.sample_wait_s would be a deadline miss: make it shorter than \
+             controller.lateness_budget_s",
+        ));
+    }
+    Ok(())
 }
 
 /// A deserializer message on one line (toml appends the key on a second line; ours names it).
@@ -744,35 +895,85 @@ fn one_line(message: &str) -> String {
     message.lines().next().unwrap_or_default().trim().to_owned()
 }
 
-/// Range checks that name the file and key.
+/// A key given on the command line: the dotted key and the whole `--set` argument.
+struct SetKey {
+    key: String,
+    argument: String,
+}
+
+/// The `--set` arguments that gave any of `keys` (a key inside a section or array that an
+/// argument replaced counts too), as `--set a=1 --set b=2`; `None` when all came from the file.
+fn blame(set: &[SetKey], keys: &[&str]) -> Option<String> {
+    let covers = |given: &str, key: &str| {
+        key == given
+            || key.strip_prefix(given).is_some_and(|rest| rest.starts_with(['.', '[']))
+            || given.strip_prefix(key).is_some_and(|rest| rest.starts_with('.'))
+    };
+    let mut arguments: Vec<String> = Vec::new();
+    for key in keys {
+        // The last argument for a key is the one in effect.
+        if let Some(s) = set.iter().rev().find(|s| covers(&s.key, key)) {
+            let argument = format!("--set {}", s.argument);
+            if !arguments.contains(&argument) {
+                arguments.push(argument);
+            }
+        }
+    }
+    (!arguments.is_empty()).then(|| arguments.join(" "))
+}
+
+/// Range checks that name the key and whoever gave the value (the file or a `--set`).
 struct Checker<'a> {
     path: &'a Path,
+    set: &'a [SetKey],
 }
 
 impl Checker<'_> {
     fn error(&self, key: &str, value: &str, allowed: &str) -> ConfigError {
         ConfigError::Range {
             path: self.path.to_owned(),
+            set: blame(self.set, &[key]),
             key: key.to_owned(),
             value: value.to_owned(),
             allowed: allowed.to_owned(),
         }
     }
 
-    /// `interval_s` in ns when it is a whole number of `step_ns`; else an error on `key` = `value`.
-    fn whole_steps(
-        &self,
-        key: &str,
-        value: f64,
-        interval_s: f64,
-        step_ns: TimeNs,
-        allowed: &str,
-    ) -> Result<TimeNs, ConfigError> {
-        let interval_ns = seconds_to_ns(interval_s);
-        if interval_ns.is_multiple_of(step_ns) {
+    /// `a` and `b` cannot run together, because `reason`.
+    fn inconsistent(&self, a: (&str, f64), b: (&str, f64), reason: &str) -> ConfigError {
+        self.inconsistent_with(a, b, &[], reason)
+    }
+
+    /// `a` and `b` (and, less, the keys `also`, blamed too when given by `--set`) cannot run
+    /// together, because `reason`.
+    fn inconsistent_with(&self, a: (&str, f64), b: (&str, f64), also: &[&str], reason: &str) -> ConfigError {
+        let mut keys = vec![a.0, b.0];
+        keys.extend_from_slice(also);
+        ConfigError::Inconsistent {
+            path: self.path.to_owned(),
+            set: blame(self.set, &keys),
+            keys: [a.0.to_owned(), b.0.to_owned()],
+            values: [a.1.to_string(), b.1.to_string()],
+            reason: reason.to_owned(),
+        }
+    }
+
+    /// The `interval` in ns when it is a whole number of plant `step`s (both `(key, seconds)`,
+    /// the step already checked > 0); else an error naming both keys.
+    fn whole_steps(&self, interval: (&str, f64), step: (&str, f64)) -> Result<TimeNs, ConfigError> {
+        let interval_ns = seconds_to_ns(interval.1);
+        let step_ns = seconds_to_ns(step.1);
+        if step_ns > 0 && interval_ns.is_multiple_of(step_ns) {
             Ok(interval_ns)
         } else {
-            Err(self.error(key, &value.to_string(), allowed))
+            Err(self.inconsistent(
+                interval,
+                step,
+                &format!(
+                    "{} must be divided by {} into whole steps (the plant integrates on that grid)",
+                    interval.0, step.0
+                ),
+            ))
         }
     }
 
@@ -810,9 +1011,22 @@ impl Checker<'_> {
     }
 }
 
-/// Applies one `dotted.key=value` to `table`. The value is read as a TOML value
-/// (`0.015`, `false`, `[1, 0, 1]`, `"linear"`); a bare word is taken as a string.
-fn apply_override(table: &mut toml::Table, argument: &str) -> Result<(), ConfigError> {
+/// Applies every `dotted.key=value` of `overrides` to `table`, in order; returns the keys they set.
+fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<Vec<SetKey>, ConfigError> {
+    overrides
+        .iter()
+        .map(|argument| {
+            Ok(SetKey {
+                key: apply_override(table, argument)?,
+                argument: argument.clone(),
+            })
+        })
+        .collect()
+}
+
+/// Applies one `dotted.key=value` to `table` and returns the key. The value is read as a TOML
+/// value (`0.015`, `false`, `[1, 0, 1]`, `"linear"`); a bare word is taken as a string.
+fn apply_override(table: &mut toml::Table, argument: &str) -> Result<String, ConfigError> {
     let bad = |reason: &str| ConfigError::Override {
         argument: argument.to_owned(),
         reason: reason.to_owned(),
@@ -848,7 +1062,7 @@ fn apply_override(table: &mut toml::Table, argument: &str) -> Result<(), ConfigE
         };
     }
     node.insert(last.to_owned(), value);
-    Ok(())
+    Ok(key.to_owned())
 }
 
 #[cfg(test)]
@@ -946,7 +1160,11 @@ mod tests {
                 &["plant.input_delay_s"],
                 &["--set plant.input_delay_s", "dotted.key=value"],
             ),
-            ("", &["plant.input_delay_s=2"], &["plant.input_delay_s", "[0, 1]"]),
+            (
+                "",
+                &["plant.input_delay_s=2"],
+                &["--set plant.input_delay_s=2: key `plant.input_delay_s` = 2", "[0, 1]"],
+            ),
             (
                 "[rig]\nduration_s = 3\n",
                 &["rig.duration_s.x=2"],
@@ -957,7 +1175,7 @@ mod tests {
             (
                 "[plant]\nsensor_period_s = 0.00015\n",
                 &[],
-                &["plant.sensor_period_s", "whole number"],
+                &["plant.sensor_period_s", "plant.step_s", "whole steps"],
             ),
             (
                 "",
@@ -982,6 +1200,167 @@ mod tests {
                 assert!(message.contains(w), "{text:?} {overrides:?}: {message:?} lacks {w:?}");
             }
         }
+    }
+
+    #[test]
+    fn rig_names_are_limited_by_the_iceoryx2_paths() {
+        // By hand: (255 − 26 − 131 − 24) / 2.
+        assert_eq!(RIG_NAME_MAX_LEN, 37);
+        let longest = "n".repeat(RIG_NAME_MAX_LEN);
+        assert!(load("", &[&format!("rig.name={longest}")]).is_ok());
+        let too_long = format!("rig.name={longest}x");
+        let message = error_text("", &[&too_long]);
+        for w in [
+            &format!("--set {too_long}"),
+            "key `rig.name`",
+            "(38 characters)",
+            "at most 37",
+        ] {
+            assert!(message.contains(w), "{message:?} lacks {w:?}");
+        }
+        // From the file, the file is named.
+        let message = error_text(&format!("[rig]\nname = \"{}\"\n", "n".repeat(112)), &[]);
+        assert!(message.starts_with("test.toml: key `rig.name`"), "{message}");
+    }
+
+    #[test]
+    fn out_of_range_values_from_set_blame_the_set() {
+        let message = error_text("[controller]\nperiod_s = 0.001\n", &["controller.period_s=0.2"]);
+        assert!(
+            message.starts_with("--set controller.period_s=0.2: key `controller.period_s` = 0.2 is out of range"),
+            "{message}"
+        );
+        // The same value in the file names the file.
+        let message = error_text("[controller]\nperiod_s = 0.2\n", &["plant.step_s=0.0001"]);
+        assert!(message.starts_with("test.toml: key `controller.period_s`"), "{message}");
+        // The last --set of a key is the one in effect; an element of an array given whole.
+        let message = error_text("", &["controller.r=1", "controller.r=-1"]);
+        assert!(
+            message.starts_with("--set controller.r=-1: key `controller.r`"),
+            "{message}"
+        );
+        let message = error_text("", &["controller.q=[1, -2, 3, 4]"]);
+        assert!(
+            message.starts_with("--set controller.q=[1, -2, 3, 4]: key `controller.q[1]`"),
+            "{message}"
+        );
+        // Wrong types and unknown keys too, but an unknown key in the file is the file's.
+        let message = error_text("", &["plant.step_s=fast"]);
+        assert!(
+            message.starts_with("--set plant.step_s=fast: key `plant.step_s`: invalid type"),
+            "{message}"
+        );
+        let message = error_text("", &["plant.stepp_s=0.001"]);
+        assert!(
+            message.starts_with("--set plant.stepp_s=0.001: key `plant.stepp_s`: unknown field"),
+            "{message}"
+        );
+        let message = error_text("[plant]\nstep_z = 1\n", &["plant.step_s=0.0001"]);
+        assert!(
+            message.starts_with("test.toml: key `plant.step_z`: unknown field `step_z`"),
+            "{message}"
+        );
+        // with_overrides blames its arguments as well.
+        let message = match Scenario::paper().with_overrides(&["rig.duration_s=0".to_owned()]) {
+            Ok(_) => panic!("a zero duration is out of range"),
+            Err(e) => e.to_string(),
+        };
+        assert!(
+            message.starts_with("--set rig.duration_s=0: key `rig.duration_s`"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn timing_pairs_that_cannot_run_name_both_keys() {
+        // (overrides, both keys, the --set blamed (if any), words of the reason)
+        let cases: &[(&[&str], [&str; 2], Option<&str>, &str)] = &[
+            // The issue's cases: a 100 ms period or sensor period with the shipped 50 ms watchdogs.
+            (
+                &["controller.period_s=0.1"],
+                ["plant.controller_timeout_s", "controller.period_s"],
+                Some("--set controller.period_s=0.1"),
+                "0.301 s",
+            ),
+            // The plant looks at its watchdog once per sensor period: 3 × 1 ms + 100 ms.
+            (
+                &["plant.sensor_period_s=0.1"],
+                ["plant.controller_timeout_s", "plant.sensor_period_s"],
+                Some("--set plant.sensor_period_s=0.1"),
+                "0.103 s",
+            ),
+            (
+                &["plant.sensor_period_s=0.1", "plant.controller_timeout_s=1"],
+                ["controller.plant_timeout_s", "plant.sensor_period_s"],
+                Some("--set plant.sensor_period_s=0.1"),
+                "0.301 s",
+            ),
+            // At the edge: 3 × 15 ms + 1 ms = 46 ms fits 50 ms, 3 × 17 ms + 1 ms = 52 ms does not.
+            (
+                &["controller.period_s=0.017"],
+                ["plant.controller_timeout_s", "controller.period_s"],
+                Some("--set controller.period_s=0.017"),
+                "0.052 s",
+            ),
+            (
+                &["controller.plant_timeout_s=0.0035"],
+                ["controller.plant_timeout_s", "plant.sensor_period_s"],
+                Some("--set controller.plant_timeout_s=0.0035"),
+                "0.004 s",
+            ),
+            (
+                &["controller.sample_wait_s=0.002"],
+                ["controller.sample_wait_s", "controller.period_s"],
+                Some("--set controller.sample_wait_s=0.002"),
+                "within its period",
+            ),
+            (
+                &["controller.lateness_budget_s=0.0015"],
+                ["controller.lateness_budget_s", "controller.period_s"],
+                Some("--set controller.lateness_budget_s=0.0015"),
+                "at most controller.period_s",
+            ),
+            (
+                &["controller.sample_wait_s=0.0006"],
+                ["controller.sample_wait_s", "controller.lateness_budget_s"],
+                Some("--set controller.sample_wait_s=0.0006"),
+                "deadline miss",
+            ),
+            (
+                &["controller.period_s=0.0015", "plant.step_s=0.001"],
+                ["controller.period_s", "plant.step_s"],
+                Some("--set controller.period_s=0.0015 --set plant.step_s=0.001"),
+                "whole steps",
+            ),
+        ];
+        for (overrides, keys, blamed, reason) in cases {
+            let message = error_text("", overrides);
+            for w in [keys[0], keys[1], "inconsistent", reason] {
+                assert!(message.contains(w), "{overrides:?}: {message:?} lacks {w:?}");
+            }
+            match blamed {
+                Some(b) => assert!(message.starts_with(&format!("{b}: keys")), "{overrides:?}: {message}"),
+                None => assert!(message.starts_with("test.toml: keys"), "{overrides:?}: {message}"),
+            }
+        }
+        // From the file: the file is named.
+        let message = error_text("[plant]\nsensor_period_s = 0.1\ncontroller_timeout_s = 1\n", &[]);
+        assert!(
+            message.starts_with("test.toml: keys `controller.plant_timeout_s` = 0.05"),
+            "{message}"
+        );
+        // Consistent slow loops pass: watchdogs raised with the periods.
+        let slow = load(
+            "",
+            &[
+                "controller.period_s=0.1",
+                "plant.controller_timeout_s=0.45",
+                "plant.sensor_period_s=0.1",
+                "controller.plant_timeout_s=0.5",
+            ],
+        );
+        assert!(slow.is_ok(), "{:?}", slow.err().map(|e| e.to_string()));
+        assert!(load("", &["controller.period_s=0.015"]).is_ok());
     }
 
     #[test]

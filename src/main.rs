@@ -5,13 +5,14 @@ mod cli;
 use anyhow::Context;
 use clap::Parser;
 use cli::{
-    BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, LaunchArgs, PaperArgs, ServiceArgs, SimArgs,
+    BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, DoctorArgs, LaunchArgs, PaperArgs, ServiceArgs,
+    SimArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_rig::config::Scenario;
 use twip_rig::rig::{controller, launch, monitor, plant};
-use twip_rig::{bench, paper, report, sim};
+use twip_rig::{bench, doctor, paper, report, sim};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -44,6 +45,7 @@ fn main() -> ExitCode {
         Command::Paper(args) => run_paper(args),
         Command::Bench(args) => run_bench(args),
         Command::BenchPeer(args) => run_bench_peer(args),
+        Command::Doctor(args) => run_doctor(args),
     };
     match result {
         Ok(code) => code,
@@ -173,4 +175,23 @@ fn run_bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn run_doctor(args: DoctorArgs) -> anyhow::Result<ExitCode> {
+    // A launch file that does not load is itself a finding; the machine is checked on the defaults.
+    let (scenario, config_error) = match load(&args.config) {
+        Ok(s) => (s, None),
+        Err(e) => (Scenario::paper(), Some(format!("{e:#}"))),
+    };
+    let report = doctor::run(&scenario, &args.config.config, config_error);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", report.text());
+    }
+    Ok(if report.errors > 0 {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
 }

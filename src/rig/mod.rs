@@ -10,5 +10,6 @@ pub mod health;
 pub mod launch;
 pub mod monitor;
 pub mod plant;
+pub mod preflight;
 pub mod timing;
 pub mod transport;
