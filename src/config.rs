@@ -78,9 +78,9 @@ pub enum ConfigError {
         /// The `--set` arguments that gave either value, if any (they are blamed instead of the file).
         set: Option<String>,
         /// The two dotted keys.
-        keys: [String; 2],
+        keys: Box<[String; 2]>,
         /// Their values as given.
-        values: [String; 2],
+        values: Box<[String; 2]>,
         /// Why they do not fit, and the fix.
         reason: String,
     },
@@ -952,8 +952,8 @@ impl Checker<'_> {
         ConfigError::Inconsistent {
             path: self.path.to_owned(),
             set: blame(self.set, &keys),
-            keys: [a.0.to_owned(), b.0.to_owned()],
-            values: [a.1.to_string(), b.1.to_string()],
+            keys: Box::new([a.0.to_owned(), b.0.to_owned()]),
+            values: Box::new([a.1.to_string(), b.1.to_string()]),
             reason: reason.to_owned(),
         }
     }
@@ -1273,63 +1273,63 @@ mod tests {
 
     #[test]
     fn timing_pairs_that_cannot_run_name_both_keys() {
-        // (overrides, both keys, the --set blamed (if any), words of the reason)
-        let cases: &[(&[&str], [&str; 2], Option<&str>, &str)] = &[
+        // (overrides, both keys, the --set arguments blamed, words of the reason)
+        let cases: &[(&[&str], [&str; 2], &str, &str)] = &[
             // The cases: a 100 ms period or sensor period with the shipped 50 ms watchdogs.
             (
                 &["controller.period_s=0.1"],
                 ["plant.controller_timeout_s", "controller.period_s"],
-                Some("--set controller.period_s=0.1"),
+                "--set controller.period_s=0.1",
                 "0.301 s",
             ),
             // The plant looks at its watchdog once per sensor period: 3 × 1 ms + 100 ms.
             (
                 &["plant.sensor_period_s=0.1"],
                 ["plant.controller_timeout_s", "plant.sensor_period_s"],
-                Some("--set plant.sensor_period_s=0.1"),
+                "--set plant.sensor_period_s=0.1",
                 "0.103 s",
             ),
             (
                 &["plant.sensor_period_s=0.1", "plant.controller_timeout_s=1"],
                 ["controller.plant_timeout_s", "plant.sensor_period_s"],
-                Some("--set plant.sensor_period_s=0.1"),
+                "--set plant.sensor_period_s=0.1",
                 "0.301 s",
             ),
             // At the edge: 3 × 15 ms + 1 ms = 46 ms fits 50 ms, 3 × 17 ms + 1 ms = 52 ms does not.
             (
                 &["controller.period_s=0.017"],
                 ["plant.controller_timeout_s", "controller.period_s"],
-                Some("--set controller.period_s=0.017"),
+                "--set controller.period_s=0.017",
                 "0.052 s",
             ),
             (
                 &["controller.plant_timeout_s=0.0035"],
                 ["controller.plant_timeout_s", "plant.sensor_period_s"],
-                Some("--set controller.plant_timeout_s=0.0035"),
+                "--set controller.plant_timeout_s=0.0035",
                 "0.004 s",
             ),
             (
                 &["controller.sample_wait_s=0.002"],
                 ["controller.sample_wait_s", "controller.period_s"],
-                Some("--set controller.sample_wait_s=0.002"),
+                "--set controller.sample_wait_s=0.002",
                 "within its period",
             ),
             (
                 &["controller.lateness_budget_s=0.0015"],
                 ["controller.lateness_budget_s", "controller.period_s"],
-                Some("--set controller.lateness_budget_s=0.0015"),
+                "--set controller.lateness_budget_s=0.0015",
                 "at most controller.period_s",
             ),
             (
                 &["controller.sample_wait_s=0.0006"],
                 ["controller.sample_wait_s", "controller.lateness_budget_s"],
-                Some("--set controller.sample_wait_s=0.0006"),
+                "--set controller.sample_wait_s=0.0006",
                 "deadline miss",
             ),
             (
                 &["controller.period_s=0.0015", "plant.step_s=0.001"],
                 ["controller.period_s", "plant.step_s"],
-                Some("--set controller.period_s=0.0015 --set plant.step_s=0.001"),
+                "--set controller.period_s=0.0015 --set plant.step_s=0.001",
                 "whole steps",
             ),
         ];
@@ -1338,10 +1338,10 @@ mod tests {
             for w in [keys[0], keys[1], "inconsistent", reason] {
                 assert!(message.contains(w), "{overrides:?}: {message:?} lacks {w:?}");
             }
-            match blamed {
-                Some(b) => assert!(message.starts_with(&format!("{b}: keys")), "{overrides:?}: {message}"),
-                None => assert!(message.starts_with("test.toml: keys"), "{overrides:?}: {message}"),
-            }
+            assert!(
+                message.starts_with(&format!("{blamed}: keys")),
+                "{overrides:?}: {message}"
+            );
         }
         // From the file: the file is named.
         let message = error_text("[plant]\nsensor_period_s = 0.1\ncontroller_timeout_s = 1\n", &[]);

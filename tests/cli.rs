@@ -283,3 +283,147 @@ fn bench_quick_writes_every_group_with_sane_values() {
             .unwrap_or_default();
     assert_eq!(json["series"].as_array().map(Vec::len), Some(series.len()));
 }
+
+#[test]
+fn configurations_that_cannot_run_are_refused_before_anything_starts() {
+    let dir = temp_dir();
+    let cfg = launch_toml();
+    let cfg = cfg.to_str().unwrap_or_default();
+    let out_dir = format!("rig.out_dir={}", dir.path().join("run").display());
+    // 38 characters: one more than the iceoryx2 paths allow (59 used to panic in every child).
+    let long_name = format!("rig.name={}", "n".repeat(38));
+    let long_name_set = format!("--set {long_name}");
+    let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
+        (
+            vec![&long_name],
+            vec![&long_name_set, "key `rig.name`", "at most 37 characters"],
+        ),
+        (
+            vec!["controller.period_s=0.1"],
+            vec![
+                "--set controller.period_s=0.1",
+                "`plant.controller_timeout_s` = 0.05",
+                "`controller.period_s` = 0.1",
+                "inconsistent",
+            ],
+        ),
+        (
+            vec!["plant.sensor_period_s=0.1", "plant.controller_timeout_s=1"],
+            vec![
+                "--set plant.sensor_period_s=0.1",
+                "`controller.plant_timeout_s` = 0.05",
+                "`plant.sensor_period_s` = 0.1",
+                "inconsistent",
+            ],
+        ),
+        (
+            vec!["controller.period_s=0.2"],
+            vec!["--set controller.period_s=0.2: key `controller.period_s` = 0.2 is out of range"],
+        ),
+    ];
+    for (overrides, words) in cases {
+        let mut args = vec![
+            "launch",
+            "--config",
+            cfg,
+            "--set",
+            &out_dir,
+            "--set",
+            "rig.duration_s=1",
+        ];
+        for o in &overrides {
+            args.extend(["--set", o]);
+        }
+        let out = run(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{overrides:?}: {stderr}");
+        for w in words {
+            assert!(stderr.contains(w), "{overrides:?}: {stderr:?} lacks {w:?}");
+        }
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        // Refused before the launcher spawned anything: no run folder.
+        assert!(!dir.path().join("run").exists(), "{overrides:?}");
+    }
+}
+
+fn doctor(args: &[&str]) -> (Output, serde_json::Value) {
+    let cfg = launch_toml();
+    let mut all = vec!["doctor", "--json", "--config", cfg.to_str().unwrap_or_default()];
+    all.extend_from_slice(args);
+    let out = run(&all);
+    let v = stdout_json(&out);
+    (out, v)
+}
+
+#[test]
+fn doctor_json_lists_every_check_and_exits_non_zero_only_on_errors() {
+    let dir = temp_dir();
+    let out_dir = format!("rig.out_dir={}", dir.path().join("run").display());
+    let (out, v) = doctor(&["--set", &out_dir]);
+    let checks = v["checks"].as_array().cloned().unwrap_or_default();
+    let names: Vec<&str> = checks.iter().filter_map(|c| c["name"].as_str()).collect();
+    for name in [
+        "config",
+        "privileges",
+        "sched_fifo",
+        "memlock",
+        "preemption",
+        "cpu_governor",
+        "cpu_dma_latency",
+        "isolated_cpus",
+        "out_dir",
+    ] {
+        assert!(names.contains(&name), "no {name} in {names:?}");
+    }
+    assert!(names.iter().any(|n| n.starts_with("rig_resources")), "{names:?}");
+    let mut errors = 0;
+    for c in &checks {
+        let level = c["level"].as_str().unwrap_or_default();
+        assert!(["ok", "warning", "error"].contains(&level), "{c}");
+        assert!(!c["detail"].as_str().unwrap_or_default().is_empty(), "{c}");
+        // Every finding says what to do.
+        if level != "ok" {
+            assert!(!c["fix"].as_str().unwrap_or_default().is_empty(), "{c}");
+        }
+        errors += usize::from(level == "error");
+    }
+    assert_eq!(v["errors"].as_u64(), Some(errors as u64));
+    let out_dir_check = checks.iter().find(|c| c["name"] == "out_dir");
+    assert_eq!(out_dir_check.map(|c| c["level"].clone()), Some("ok".into()), "{v}");
+    assert_eq!(out.status.code(), Some(if errors > 0 { 1 } else { 0 }), "{v}");
+    // The probe left nothing behind and created nothing.
+    assert!(!dir.path().join("run").exists());
+}
+
+#[test]
+fn doctor_reports_an_out_dir_root_cannot_write_as_an_error() {
+    // Even root cannot create files under /proc.
+    let (out, v) = doctor(&["--set", "rig.out_dir=/proc/twip-doctor-test/run"]);
+    assert_eq!(out.status.code(), Some(1), "{v}");
+    let check = v["checks"]
+        .as_array()
+        .and_then(|cs| cs.iter().find(|c| c["name"] == "out_dir").cloned())
+        .unwrap_or_default();
+    assert_eq!(check["level"], "error", "{check}");
+    assert!(
+        check["detail"].as_str().unwrap_or_default().contains("/proc"),
+        "{check}"
+    );
+    assert!(
+        check["fix"].as_str().unwrap_or_default().contains("rig.out_dir"),
+        "{check}"
+    );
+    // A launch file that does not load is an error too, and the machine is still checked.
+    let (out, v) = doctor(&["--set", "controller.period_s=0.1"]);
+    assert_eq!(out.status.code(), Some(1), "{v}");
+    assert_eq!(v["checks"][0]["name"], "config");
+    assert_eq!(v["checks"][0]["level"], "error");
+    assert!(
+        v["checks"][0]["detail"]
+            .as_str()
+            .unwrap_or_default()
+            .contains("controller.period_s"),
+        "{v}"
+    );
+    assert!(v["checks"].as_array().map_or(0, Vec::len) > 5);
+}
