@@ -838,13 +838,13 @@ pub fn out_dir_check(out_dir: &Path, facts: &OutDirFacts, needed: u64, duration_
     } else {
         format!("{} (to be created in {})", out_dir.display(), facts.probed.display())
     };
-    let fix_dir = "choose a writable folder: --set rig.out_dir=DIR (or rig.out_dir in the launch file)";
+    let mib = |b: u64| format!("{:.1} MiB", b as f64 / 1048576.0);
     if let Err(e) = &facts.writable {
         return Check::new(
             "out_dir",
             Level::Error,
             format!("cannot write in {where_}: {e}"),
-            fix_dir,
+            "choose a writable folder: --set rig.out_dir=DIR (or rig.out_dir in the launch file)",
         );
     }
     match &facts.available {
@@ -854,17 +854,23 @@ pub fn out_dir_check(out_dir: &Path, facts: &OutDirFacts, needed: u64, duration_
             format!("{where_} is writable; its free space is unknown: {e}"),
             "check the free space by hand (df -h)",
         ),
-        Ok(available) => match preflight::check_space(&facts.probed, needed, *available, duration_ns) {
-            Ok(()) => Check::ok(
-                "out_dir",
-                format!(
-                    "{where_} is writable; {:.1} MiB free, the run needs about {:.1} MiB",
-                    *available as f64 / 1048576.0,
-                    needed as f64 / 1048576.0
+        Ok(available) => {
+            let found = format!(
+                "{where_} is writable; {} free ({available} bytes), a {} s run needs about {} ({needed} bytes)",
+                mib(*available),
+                duration_ns as f64 / 1e9,
+                mib(needed)
+            );
+            match preflight::check_space(&facts.probed, needed, *available, duration_ns) {
+                Ok(()) => Check::ok("out_dir", found),
+                Err(_) => Check::new(
+                    "out_dir",
+                    Level::Error,
+                    found,
+                    "free space there, choose another folder (--set rig.out_dir=DIR) or shorten rig.duration_s",
                 ),
-            ),
-            Err(e) => Check::new("out_dir", Level::Error, e.to_string(), fix_dir),
-        },
+            }
+        }
     }
 }
 
@@ -1004,7 +1010,10 @@ fn out_dir_facts(out_dir: &Path) -> OutDirFacts {
         .find(|p| p.is_dir())
         .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
     OutDirFacts {
-        writable: preflight::probe_writable(&probed).map_err(|e| e.to_string()),
+        writable: preflight::probe_writable(&probed).map_err(|e| match e {
+            preflight::PreflightError::NotWritable { error, .. } => error,
+            other => other.to_string(),
+        }),
         available: preflight::free_space(&probed).map_err(|e| e.to_string()),
         probed,
         exists,
