@@ -427,3 +427,38 @@ fn doctor_reports_an_out_dir_root_cannot_write_as_an_error() {
     );
     assert!(v["checks"].as_array().map_or(0, Vec::len) > 5);
 }
+
+#[test]
+#[ignore = "enable once launch.rs calls rig::preflight::preflight before it spawns the services"]
+fn launch_refuses_an_out_dir_it_cannot_write_before_it_spawns_anything() {
+    // /proc/self exists as a folder, yet nobody (root included) can create a file in it: before
+    // the preflight the launcher started the services and then failed on processes.json.
+    let rig = format!("preflight{}", std::process::id());
+    let out = run(&[
+        "launch",
+        "--config",
+        launch_toml().to_str().unwrap_or_default(),
+        "--set",
+        &format!("rig.name={rig}"),
+        "--set",
+        "rig.out_dir=/proc/self",
+        "--set",
+        "rig.duration_s=1",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("rig.out_dir") && stderr.contains("/proc/self"), "{stderr}");
+    assert!(stderr.contains("os error"), "{stderr}");
+    assert!(!stderr.contains("launched rig"), "a service was started: {stderr}");
+    // No service ran: no shared-memory file of the rig exists.
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|entries| {
+            entries
+                .flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.contains(&rig))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(left.is_empty(), "{left:?}");
+}
