@@ -376,7 +376,7 @@ pub fn fifo_check(
                 if euid == 0 {
                     "root".to_owned()
                 } else {
-                    format!("#{euid}")
+                    format!("{euid}:{euid}")
                 }
             );
             match requested {
@@ -434,7 +434,7 @@ pub fn memlock_check(requested: bool, memlock: Option<Limit>, euid: u32, cap_eff
         if euid == 0 {
             "root".to_owned()
         } else {
-            format!("#{euid}")
+            format!("{euid}:{euid}")
         }
     );
     Check::new(

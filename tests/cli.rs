@@ -447,7 +447,10 @@ fn launch_refuses_an_out_dir_it_cannot_write_before_it_spawns_anything() {
     ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
-    assert!(stderr.contains("rig.out_dir") && stderr.contains("/proc/self"), "{stderr}");
+    assert!(
+        stderr.contains("rig.out_dir") && stderr.contains("/proc/self"),
+        "{stderr}"
+    );
     assert!(stderr.contains("os error"), "{stderr}");
     assert!(!stderr.contains("launched rig"), "a service was started: {stderr}");
     // No service ran: no shared-memory file of the rig exists.
