@@ -115,7 +115,7 @@ pub fn preflight(scenario: &Scenario) -> anyhow::Result<()> {
 /// [`OTHER_BYTES_PER_S`]; then [`RESERVE_BYTES`].
 ///
 /// Calibration (release build, shipped scenario, runs of 2 s and 8 s): the folder grew by
-/// 1.20 MB per second of run with state and torque at 1 kHz, and by 0.97 MB/s with the state
+/// 1.20 MB per second of run with state and torque at 1 kHz, and by 0.89 MB/s with the state
 /// at 500 Hz; the per-sample figures above come from the differences. The estimate for the
 /// shipped scenario is 1.33 MB/s, 10 % above the measurement; 4.8 GB for an hour.
 pub fn recording_estimate(scenario: &Scenario) -> u64 {
