@@ -212,20 +212,11 @@ fn refuse_held_roles(rig_name: &str) -> anyhow::Result<()> {
     )
 }
 
-/// Checks that the run folder can be created and written before any child starts.
-fn check_out_dir(dir: &Path) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
-    let probe = dir.join(".twip-write-check");
-    std::fs::write(&probe, b"ok").with_context(|| format!("cannot write into the run folder {}", dir.display()))?;
-    let _ = std::fs::remove_file(&probe);
-    Ok(())
-}
-
 /// Launches the rig of `config_path` (with `overrides`), supervises it, returns the outcome.
 pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> anyhow::Result<LaunchOutcome> {
     let scenario = Scenario::load(config_path, overrides)?;
     let rig = scenario.realtime.rig_name.clone();
-    check_out_dir(&scenario.out_dir)?;
+    crate::rig::preflight::preflight(&scenario)?;
     refuse_held_roles(&rig)?;
     let mut watch = Watch::open(&rig)?;
     // A summary left by an earlier run in the same folder must not pass for this run's.

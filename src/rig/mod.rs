@@ -10,6 +10,7 @@ pub mod health;
 pub mod launch;
 pub mod monitor;
 pub mod plant;
+pub mod preflight;
 pub mod roles;
 pub mod shm;
 pub mod supervision;

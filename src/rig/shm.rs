@@ -360,6 +360,15 @@ pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
     }
     let uid = euid();
     let base = base_dir(uid, true)?;
+    let longest = longest_iceoryx2_path(&base, uid, rig_name);
+    if longest > ICEORYX2_PATH_MAX {
+        anyhow::bail!(
+            "rig name {rig_name:?} is too long for this user's rig directory {}: iceoryx2's paths would reach {longest} \
+             bytes (at most {ICEORYX2_PATH_MAX}); use a name of at most {} characters",
+            base.display(),
+            ICEORYX2_PATH_MAX.saturating_sub(longest_iceoryx2_path(&base, uid, ""))
+        );
+    }
     let dir = base.join(rig_name);
     private_dir(&dir, uid, true).map_err(|p| anyhow!("rig {rig_name:?}: {p}"))?;
     let lock = private_file(&dir.join("lock"))?;

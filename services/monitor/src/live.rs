@@ -199,7 +199,7 @@ mod tests {
                 seq: seq as u64,
                 t_ns: START + 1234 * MS,
                 kind: kind as u32,
-                reserved: 0,
+                source: Role::Plant as u32,
                 value: f64::NAN,
             });
         }

@@ -497,7 +497,7 @@ pub(crate) mod tests {
             seq: 0,
             t_ns: START + 39_500_000,
             kind: EventKind::Fell as u32,
-            reserved: 0,
+            source: Role::Plant as u32,
             value: 0.395,
         };
         assert_eq!(rec.on_event(&e).ends_run, Some(MonitorOutcome::Completed));
@@ -538,7 +538,7 @@ pub(crate) mod tests {
             seq: 0,
             t_ns: START,
             kind: 99,
-            reserved: 0,
+            source: Role::Plant as u32,
             value: 0.0,
         };
         assert!(!rec.on_event(&bad_event).accepted);
@@ -667,7 +667,7 @@ pub(crate) mod tests {
             seq,
             t_ns: t,
             kind: kind as u32,
-            reserved: 0,
+            source: Role::Plant as u32,
             value: f64::NAN,
         };
         assert_eq!(rec.on_event(&ev(0, EventKind::MotionStarted, START)).ends_run, None);
