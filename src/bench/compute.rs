@@ -4,13 +4,18 @@
 //! step of eq. (2), and the whole configured scenario in lockstep. Each is reported with the
 //! clock-read overhead measured in the same run and as a share of its budget: the control
 //! period, the plant step, real time, and the 50 ms target for the 25 s scenario.
+//!
+//! Then the controller step against its horizon: τ = 10 ms, 100 ms and 1 s at periods of 1 ms and
+//! 0.1 ms (10 to 10 000 buffered commands), with command stamps on the control grid (lockstep)
+//! and jittered off it (the real rig), each step timed on its own beside the same step with the
+//! predictor off, measured in the same run.
 
 use crate::config::Scenario;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::hint::black_box;
 use std::time::Instant;
-use twip_controller::{Controller, Design, Measurement};
+use twip_controller::{Controller, Design, LawOptions, Measurement};
 use twip_plant::Plant;
 use twip_shared_types::ns_to_seconds;
 
@@ -54,6 +59,8 @@ pub struct BenchResults {
     pub plant_step: Timing,
     /// The whole scenario in lockstep (one "operation" = one run).
     pub scenario: Timing,
+    /// The controller step against the prediction horizon.
+    pub horizon: Vec<HorizonCase>,
     /// Simulated seconds per wall-clock second in lockstep.
     pub real_time_factor: f64,
     /// The scenario's simulated length, s.
@@ -97,6 +104,14 @@ pub fn run(scenario: &Scenario, quick: bool) -> anyhow::Result<BenchResults> {
     let scenario_means = time_batches(scenario_runs, 1, || {
         let _ = black_box(crate::sim::run(scenario));
     });
+    let mut horizon = Vec::new();
+    for delay_s in HORIZON_DELAYS_S {
+        for period_ns in HORIZON_PERIODS_NS {
+            for jittered in [false, true] {
+                horizon.push(horizon_case(scenario, &states, delay_s, period_ns, jittered, quick)?);
+            }
+        }
+    }
     let scenario_duration_s = ns_to_seconds(scenario.duration_ns);
     let scenario_timing = summarize(
         "lockstep scenario",
@@ -111,7 +126,110 @@ pub fn run(scenario: &Scenario, quick: bool) -> anyhow::Result<BenchResults> {
         real_time_factor: scenario_duration_s / (scenario_timing.p50_ns * 1e-9),
         scenario: scenario_timing,
         scenario_duration_s,
+        horizon,
     })
+}
+
+/// The delays of the horizon cases, s.
+const HORIZON_DELAYS_S: [f64; 3] = [0.01, 0.1, 1.0];
+/// The control periods of the horizon cases, ns.
+const HORIZON_PERIODS_NS: [u64; 2] = [1_000_000, 100_000];
+
+/// One controller step at one horizon, each step timed on its own.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HorizonCase {
+    /// Design and predictor delay τ, s.
+    pub delay_s: f64,
+    /// Control period, ns.
+    pub period_ns: u64,
+    /// Command stamps off the grid (the rig: issued at the deadline plus a wake-up jitter).
+    pub jittered: bool,
+    /// The step with the predictor.
+    pub step: Timing,
+    /// The baseline: the same step with the predictor off.
+    pub predictor_off: Timing,
+}
+
+impl HorizonCase {
+    fn tag(&self) -> String {
+        format!(
+            "tau{}ms/{}us/{}",
+            self.delay_s * 1e3,
+            self.period_ns / 1_000,
+            if self.jittered { "jitter" } else { "grid" }
+        )
+    }
+}
+
+/// Times `Controller::step` at `delay_s` and `period_ns`, after a warm-up that fills the buffer.
+///
+/// The measurement is stamped on the grid (kT, as the plant samples); the step runs at kT, or
+/// with `jittered` at kT plus 5–45 % of a period, as a woken real-time loop would.
+fn horizon_case(
+    scenario: &Scenario,
+    states: &[[f64; 4]],
+    delay_s: f64,
+    period_ns: u64,
+    jittered: bool,
+    quick: bool,
+) -> anyhow::Result<HorizonCase> {
+    let mut params = scenario.design;
+    params.delay_s = delay_s;
+    let design = Design::new(params)?;
+    let window = twip_shared_types::seconds_to_ns(delay_s) / period_ns;
+    let warm_up = window + 200;
+    let (steps, limit_s) = if quick { (2_000, 0.3) } else { (20_000, 3.0) };
+    let time = |predictor: bool| {
+        let law = LawOptions {
+            predictor,
+            period_ns,
+            ..scenario.law
+        };
+        let mut controller = Controller::new(design.clone(), law, 0);
+        let mut step = |k: u64| {
+            let sampled_ns = k * period_ns;
+            let now = if jittered {
+                sampled_ns + ((0.05 + 0.4 * unit_hash(k)) * period_ns as f64) as u64
+            } else {
+                sampled_ns
+            };
+            let state = states[(k as usize) % states.len()];
+            black_box(controller.step(&Measurement { sampled_ns, state }, now));
+        };
+        for k in 0..warm_up {
+            step(k);
+        }
+        let started = Instant::now();
+        let mut times = Vec::with_capacity(steps);
+        for k in warm_up..warm_up + steps as u64 {
+            let t = Instant::now();
+            step(k);
+            times.push(t.elapsed().as_nanos() as f64);
+            if times.len() >= 200 && started.elapsed().as_secs_f64() > limit_s {
+                break;
+            }
+        }
+        times
+    };
+    let with = time(true);
+    let without = time(false);
+    let budget = period_ns as f64;
+    Ok(HorizonCase {
+        delay_s,
+        period_ns,
+        jittered,
+        step: summarize("controller step", &with, 1, budget),
+        predictor_off: summarize("controller step, predictor off", &without, 1, budget),
+    })
+}
+
+/// A number in [0, 1) from `k` (splitmix64): a repeatable jitter.
+fn unit_hash(k: u64) -> f64 {
+    let mut z = k.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
 }
 
 /// Mean ns per operation of each of `batches` batches of `batch` calls.
@@ -191,11 +309,38 @@ impl BenchResults {
             ratio_p50: f64::NAN,
             ratio_p99: f64::NAN,
         };
-        vec![
+        let mut rows = vec![
             row(&self.controller_step, "step", "controller"),
             row(&self.plant_step, "step", "plant-rk4"),
             row(&self.scenario, "run", "lockstep-scenario"),
-        ]
+        ];
+        for case in &self.horizon {
+            let conditions = |t: &Timing| {
+                format!(
+                    "per step; τ = {} s, period {} µs, stamps {}; p99 = {:.2} % of the period; clock read {:.1} ns",
+                    case.delay_s,
+                    case.period_ns as f64 / 1e3,
+                    if case.jittered {
+                        "jittered off the grid"
+                    } else {
+                        "on the grid"
+                    },
+                    100.0 * t.p99_ns / t.budget_ns,
+                    self.clock_overhead_ns
+                )
+            };
+            let mut off = row(
+                &case.predictor_off,
+                "step",
+                &format!("controller-predictor-off/{}", case.tag()),
+            );
+            off.conditions = conditions(&case.predictor_off);
+            let mut on = row(&case.step, "step", &format!("controller/{}", case.tag())).against(&off);
+            on.conditions = conditions(&case.step);
+            rows.push(off);
+            rows.push(on);
+        }
+        rows
     }
 }
 
