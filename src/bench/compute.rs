@@ -8,13 +8,15 @@
 //! Then the controller step against its horizon: τ = 10 ms, 100 ms and 1 s at periods of 1 ms and
 //! 0.1 ms (10 to 10 000 buffered commands), with command stamps on the control grid (lockstep)
 //! and jittered off it (the real rig), each step timed on its own beside the same step with the
-//! predictor off, measured in the same run.
+//! predictor off, and the prediction alone beside the per-interval recursion it replaced, on the
+//! same buffer, measured in the same run.
 
 use crate::config::Scenario;
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::hint::black_box;
 use std::time::Instant;
+use twip_controller::predictor::IssuedCommand;
 use twip_controller::{Controller, Design, LawOptions, Measurement};
 use twip_plant::Plant;
 use twip_shared_types::ns_to_seconds;
@@ -148,6 +150,10 @@ pub struct HorizonCase {
     pub step: Timing,
     /// The baseline: the same step with the predictor off.
     pub predictor_off: Timing,
+    /// The prediction alone (and the command's record), as the step does it.
+    pub predict: Timing,
+    /// The baseline: the same by one interval map per buffered command.
+    pub predict_per_interval: Timing,
 }
 
 impl HorizonCase {
@@ -179,31 +185,22 @@ fn horizon_case(
     let window = twip_shared_types::seconds_to_ns(delay_s) / period_ns;
     let warm_up = window + 200;
     let (steps, limit_s) = if quick { (2_000, 0.3) } else { (20_000, 3.0) };
-    let time = |predictor: bool| {
-        let law = LawOptions {
-            predictor,
-            period_ns,
-            ..scenario.law
+    let stamps = |k: u64| {
+        let sampled_ns = k * period_ns;
+        let jitter = if jittered {
+            ((0.05 + 0.4 * unit_hash(k)) * period_ns as f64) as u64
+        } else {
+            0
         };
-        let mut controller = Controller::new(design.clone(), law, 0);
-        let mut step = |k: u64| {
-            let sampled_ns = k * period_ns;
-            let now = if jittered {
-                sampled_ns + ((0.05 + 0.4 * unit_hash(k)) * period_ns as f64) as u64
-            } else {
-                sampled_ns
-            };
-            let state = states[(k as usize) % states.len()];
-            black_box(controller.step(&Measurement { sampled_ns, state }, now));
-        };
-        for k in 0..warm_up {
-            step(k);
-        }
+        (sampled_ns, sampled_ns + jitter)
+    };
+    // Times `op(k)` for k from the warm-up on, each call on its own, for `steps` or `limit_s`.
+    let time = |op: &mut dyn FnMut(u64)| {
         let started = Instant::now();
         let mut times = Vec::with_capacity(steps);
         for k in warm_up..warm_up + steps as u64 {
             let t = Instant::now();
-            step(k);
+            op(k);
             times.push(t.elapsed().as_nanos() as f64);
             if times.len() >= 200 && started.elapsed().as_secs_f64() > limit_s {
                 break;
@@ -211,8 +208,53 @@ fn horizon_case(
         }
         times
     };
-    let with = time(true);
-    let without = time(false);
+    let warmed = |predictor: bool| {
+        let law = LawOptions {
+            predictor,
+            period_ns,
+            ..scenario.law
+        };
+        let mut controller = Controller::new(design.clone(), law, 0);
+        for k in 0..warm_up {
+            let (sampled_ns, now) = stamps(k);
+            let state = states[(k as usize) % states.len()];
+            controller.step(&Measurement { sampled_ns, state }, now);
+        }
+        controller
+    };
+    let step_times = |mut controller: Controller| {
+        time(&mut |k| {
+            let (sampled_ns, now) = stamps(k);
+            let state = states[(k as usize) % states.len()];
+            black_box(controller.step(&Measurement { sampled_ns, state }, now));
+        })
+    };
+    let on = warmed(true);
+    let predictor = on.predictor().clone();
+    let with = step_times(on);
+    let without = step_times(warmed(false));
+    // The predictor alone, chunked and per interval, on the same buffer and the same stream.
+    let delay_ns = twip_shared_types::seconds_to_ns(delay_s);
+    let predict_times = |per_interval: bool| {
+        let mut p = predictor.clone();
+        time(&mut |k| {
+            let (sampled_ns, now) = stamps(k);
+            let x = nalgebra::Vector4::from(states[(k as usize) % states.len()]);
+            let prediction = if per_interval {
+                p.predict_per_interval(&x, sampled_ns, now + delay_ns)
+            } else {
+                p.predict(&x, sampled_ns, now + delay_ns)
+            };
+            black_box(prediction);
+            let torque_nm = if unit_hash(k ^ 1) < 0.5 { 7.0 } else { -7.0 };
+            p.record(IssuedCommand {
+                issued_ns: now,
+                torque_nm,
+            });
+        })
+    };
+    let chunked = predict_times(false);
+    let per_interval = predict_times(true);
     let budget = period_ns as f64;
     Ok(HorizonCase {
         delay_s,
@@ -220,6 +262,8 @@ fn horizon_case(
         jittered,
         step: summarize("controller step", &with, 1, budget),
         predictor_off: summarize("controller step, predictor off", &without, 1, budget),
+        predict: summarize("prediction + record", &chunked, 1, budget),
+        predict_per_interval: summarize("prediction per interval + record", &per_interval, 1, budget),
     })
 }
 
@@ -339,6 +383,16 @@ impl BenchResults {
             on.conditions = conditions(&case.step);
             rows.push(off);
             rows.push(on);
+            let mut reference = row(
+                &case.predict_per_interval,
+                "predict",
+                &format!("predictor-per-interval/{}", case.tag()),
+            );
+            reference.conditions = conditions(&case.predict_per_interval);
+            let mut chunked = row(&case.predict, "predict", &format!("predictor/{}", case.tag())).against(&reference);
+            chunked.conditions = conditions(&case.predict);
+            rows.push(reference);
+            rows.push(chunked);
         }
         rows
     }

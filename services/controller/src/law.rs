@@ -120,7 +120,9 @@ impl Controller {
         let delay_ns = twip_shared_types::seconds_to_ns(design.params.delay_s);
         let period = options.period_ns.max(1);
         let capacity = ((delay_ns + options.max_measurement_age_ns) / period) as usize + 4;
-        let predictor = Predictor::new(design.linear.a, design.linear.b, delay_ns, capacity);
+        // Chunks of a quarter of the shortest horizon (τ): a prediction spans about six.
+        let chunk_len = (delay_ns / period / 4) as usize;
+        let predictor = Predictor::new(design.linear.a, design.linear.b, delay_ns, capacity).with_chunk_len(chunk_len);
         let g = RowVector4::from(design.params.g);
         let r = design.params.r;
         let rate = design.bz.rate;
@@ -236,11 +238,18 @@ impl Controller {
         self.issue(out)
     }
 
+    /// The predictor buffer (it records commands only while the predictor is on).
+    pub fn predictor(&self) -> &Predictor {
+        &self.predictor
+    }
+
     fn issue(&mut self, out: ControlOutput) -> ControlOutput {
-        self.predictor.record(IssuedCommand {
-            issued_ns: out.issued_ns,
-            torque_nm: out.torque_nm,
-        });
+        if self.options.predictor {
+            self.predictor.record(IssuedCommand {
+                issued_ns: out.issued_ns,
+                torque_nm: out.torque_nm,
+            });
+        }
         out
     }
 

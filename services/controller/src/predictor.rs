@@ -4,84 +4,32 @@
 //! predicting the tracking error Y is the same as predicting the state X with Ẋ = A X + B u(t − τ)
 //! and subtracting X̄ at the end, which is what [`Predictor::predict`] does: no quadrature of σ.
 //! Commands are zero-order held, so each interval on which one command acts contributes
-//! e^(Aδ) x + Γ(δ) u exactly, with Γ(δ) = ∫₀^δ e^(As) ds B.
+//! x ↦ e^(Aδ) x + Γ(δ) u exactly, with Γ(δ) = ∫₀^δ e^(As) ds B.
 //!
 //! The horizon runs from the measurement's timestamp to the instant the command being computed
 //! will act, so a late measurement, or a delay that is not a whole number of periods, is still
 //! predicted exactly.
+//!
+//! The cost does not grow with τ / period. Interval maps are affine and compose, so the buffer
+//! keeps them in chunks of consecutive intervals: each closed chunk holds its composition, and
+//! each interval the composition from it to its chunk's end (built two per command after the
+//! chunk closes); the open chunk holds the composition so far. A prediction applies the partial
+//! first interval, the suffix of its chunk, the later chunks' compositions, the open chunk and
+//! the partial last interval: two interval exponentials (cached when lengths repeat, as on the
+//! grid) and a few 4 × 4 products, for any horizon. It applies the same interval maps as the
+//! per-interval recursion ([`Predictor::predict_per_interval`], kept as the reference), only
+//! grouped differently, so the two agree to rounding.
 
-use nalgebra::{Matrix4, SMatrix, Vector4};
+use nalgebra::{Matrix4, Vector4};
 use twip_shared_types::TimeNs;
 
 /// A command as issued: its time stamp and torque.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct IssuedCommand {
     /// When the command was issued (it acts from `issued_ns + τ`).
     pub issued_ns: TimeNs,
     /// Torque, N·m.
     pub torque_nm: f64,
-}
-
-/// The predictor buffer: a fixed-capacity ring of the last issued commands, oldest first.
-#[derive(Clone, Debug)]
-pub struct CommandHistory {
-    slots: Vec<IssuedCommand>,
-    start: usize,
-    len: usize,
-    dropped_any: bool,
-}
-
-impl CommandHistory {
-    /// An empty history holding at most `capacity` commands (at least 1).
-    pub fn with_capacity(capacity: usize) -> Self {
-        let capacity = capacity.max(1);
-        Self {
-            slots: vec![
-                IssuedCommand {
-                    issued_ns: 0,
-                    torque_nm: 0.0
-                };
-                capacity
-            ],
-            start: 0,
-            len: 0,
-            dropped_any: false,
-        }
-    }
-
-    /// Appends a command, dropping the oldest when full. Does not allocate.
-    pub fn push(&mut self, command: IssuedCommand) {
-        let capacity = self.slots.len();
-        if self.len == capacity {
-            self.slots[self.start] = command;
-            self.start = (self.start + 1) % capacity;
-            self.dropped_any = true;
-        } else {
-            self.slots[(self.start + self.len) % capacity] = command;
-            self.len += 1;
-        }
-    }
-
-    /// The commands, oldest first.
-    pub fn iter(&self) -> impl Iterator<Item = &IssuedCommand> {
-        let capacity = self.slots.len();
-        (0..self.len).map(move |i| &self.slots[(self.start + i) % capacity])
-    }
-
-    /// Number of commands held.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// True when no command was issued yet.
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
-    /// True once a command had to be dropped to make room.
-    pub fn has_dropped(&self) -> bool {
-        self.dropped_any
-    }
 }
 
 /// The result of one prediction.
@@ -96,7 +44,59 @@ pub struct Prediction {
     pub history_covered: bool,
 }
 
+/// An affine map x ↦ T x + o: one interval of held torque, or consecutive ones composed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Affine {
+    transition: Matrix4<f64>,
+    offset: Vector4<f64>,
+}
+
+impl Affine {
+    fn identity() -> Self {
+        Self {
+            transition: Matrix4::identity(),
+            offset: Vector4::zeros(),
+        }
+    }
+
+    fn apply(&self, x: &Vector4<f64>) -> Vector4<f64> {
+        self.transition * x + self.offset
+    }
+
+    /// `self`, then `next`.
+    fn then(&self, next: &Affine) -> Affine {
+        Affine {
+            transition: next.transition * self.transition,
+            offset: next.transition * self.offset + next.offset,
+        }
+    }
+}
+
+/// One command of the buffer and what is derived from it.
+#[derive(Clone, Copy, Debug)]
+struct Slot {
+    command: IssuedCommand,
+    /// When it acts: issued + τ, never before the command recorded before it.
+    acts_ns: TimeNs,
+    /// Its interval [acts, next command's acts): valid once the next command is recorded.
+    interval: Affine,
+    /// This interval, then the rest of its chunk: valid once built.
+    to_chunk_end: Affine,
+}
+
+/// A closed chunk of consecutive intervals.
+#[derive(Clone, Copy, Debug)]
+struct Chunk {
+    index: u64,
+    /// Its intervals composed.
+    total: Affine,
+    /// The lowest interval whose `to_chunk_end` is built (the chunk's end while none is).
+    built_from: u64,
+}
+
 const CACHE_SLOTS: usize = 8;
+/// Suffix compositions built per recorded command: twice the rate chunks close at.
+const BUILDS_PER_RECORD: usize = 2;
 
 /// e^(Aδ) and Γ(δ) for one interval length δ.
 #[derive(Clone, Copy, Debug)]
@@ -107,42 +107,122 @@ struct IntervalMap {
     input: Vector4<f64>,
 }
 
-/// Exact ZOH predictor over a [`CommandHistory`], with a small cache of interval exponentials.
+/// Exact ZOH predictor over a ring of the last issued commands, with a small cache of interval
+/// exponentials.
+///
+/// Commands are expected in the order issued (stamps non-decreasing); one stamped before its
+/// predecessor acts from its predecessor's acting instant on.
 #[derive(Clone, Debug)]
 pub struct Predictor {
     a: Matrix4<f64>,
     b: Vector4<f64>,
     delay_ns: TimeNs,
-    history: CommandHistory,
+    slots: Vec<Slot>,
+    /// Commands recorded so far; command k sits in slot k mod capacity.
+    recorded: u64,
+    chunk_len: u64,
+    chunks: Vec<Chunk>,
+    /// The open chunk's intervals composed.
+    open: Affine,
+    /// The oldest chunk that may still have suffixes to build.
+    building: u64,
     cache: [Option<IntervalMap>; CACHE_SLOTS],
     uses: u64,
 }
 
 impl Predictor {
-    /// A predictor for Ẋ = A X + B u(t − delay), remembering `capacity` commands.
+    /// A predictor for Ẋ = A X + B u(t − delay), remembering `capacity` commands (at least 2).
+    ///
+    /// Chunks hold an eighth of the capacity; [`Predictor::with_chunk_len`] sets them to the
+    /// horizon's scale.
     pub fn new(a: Matrix4<f64>, b: Vector4<f64>, delay_ns: TimeNs, capacity: usize) -> Self {
+        let capacity = capacity.max(2);
+        let empty = Slot {
+            command: IssuedCommand::default(),
+            acts_ns: 0,
+            interval: Affine::identity(),
+            to_chunk_end: Affine::identity(),
+        };
         Self {
             a,
             b,
             delay_ns,
-            history: CommandHistory::with_capacity(capacity),
+            slots: vec![empty; capacity],
+            recorded: 0,
+            chunk_len: 0,
+            chunks: Vec::new(),
+            open: Affine::identity(),
+            building: 0,
             cache: [None; CACHE_SLOTS],
             uses: 0,
         }
+        .with_chunk_len(capacity / 8)
     }
 
-    /// Records an issued command; it acts from `issued_ns + delay`.
+    /// Sets the intervals per chunk (at least 1) and forgets the recorded commands.
+    ///
+    /// A prediction costs one composition per chunk it spans, and a horizon shorter than a
+    /// chunk falls back to one step per interval, so a quarter of the shortest horizon in
+    /// intervals (τ / period) keeps it at about six compositions whatever τ is.
+    pub fn with_chunk_len(mut self, chunk_len: usize) -> Self {
+        let chunk_len = chunk_len.max(1);
+        self.chunk_len = chunk_len as u64;
+        let empty = Chunk {
+            index: u64::MAX,
+            total: Affine::identity(),
+            built_from: 0,
+        };
+        self.chunks = vec![empty; self.slots.len() / chunk_len + 3];
+        self.recorded = 0;
+        self.open = Affine::identity();
+        self.building = 0;
+        self
+    }
+
+    /// Records an issued command; it acts from `issued_ns + delay`. Does not allocate.
     pub fn record(&mut self, command: IssuedCommand) {
-        self.history.push(command);
+        let mut acts_ns = command.issued_ns.saturating_add(self.delay_ns);
+        if let Some(newest) = self.recorded.checked_sub(1) {
+            let previous = *self.slot(newest);
+            acts_ns = acts_ns.max(previous.acts_ns);
+            let interval = self.held(acts_ns - previous.acts_ns, previous.command.torque_nm);
+            self.slot_mut(newest).interval = interval;
+            self.close_interval(newest, &interval);
+        }
+        let k = self.recorded;
+        let slot = self.slot_mut(k);
+        slot.command = command;
+        slot.acts_ns = acts_ns;
+        self.recorded += 1;
+        self.build(BUILDS_PER_RECORD);
     }
 
-    /// The predictor buffer.
-    pub fn history(&self) -> &CommandHistory {
-        &self.history
+    /// Number of commands held.
+    pub fn len(&self) -> usize {
+        (self.recorded - self.oldest()) as usize
+    }
+
+    /// True when no command was recorded yet.
+    pub fn is_empty(&self) -> bool {
+        self.recorded == 0
+    }
+
+    /// True once a command had to be dropped to make room.
+    pub fn has_dropped(&self) -> bool {
+        self.oldest() > 0
+    }
+
+    /// The commands held, oldest first.
+    pub fn commands(&self) -> impl Iterator<Item = IssuedCommand> + '_ {
+        (self.oldest()..self.recorded).map(|k| self.slot(k).command)
     }
 
     /// Predicts X at `acts_at_ns` from `measured` taken at `sampled_ns`, under the recorded
     /// commands (zero before the first). A measurement at or after `acts_at_ns` is returned as is.
+    ///
+    /// At most two interval exponentials and a number of 4 × 4 products bounded by the chunks
+    /// the horizon spans. A horizon that ends before the newest command acts (not the
+    /// controller's case) steps once per interval.
     pub fn predict(&mut self, measured: &Vector4<f64>, sampled_ns: TimeNs, acts_at_ns: TimeNs) -> Prediction {
         if acts_at_ns <= sampled_ns {
             return Prediction {
@@ -151,32 +231,23 @@ impl Predictor {
                 history_covered: true,
             };
         }
-        let delay = self.delay_ns;
-        let mut history_covered = true;
-        let mut state = *measured;
-        let mut t = sampled_ns;
-        let mut torque = 0.0;
-        let mut first = true;
-        for i in 0..self.history.len() {
-            let command = self.nth_command(i);
-            let acts = command.issued_ns.saturating_add(delay);
-            if first && acts > sampled_ns && self.history.has_dropped() {
-                history_covered = false;
-                torque = command.torque_nm;
-            }
-            first = false;
-            if acts <= t {
-                torque = command.torque_nm;
-                continue;
-            }
-            if acts >= acts_at_ns {
-                break;
-            }
-            state = self.propagate(&state, acts - t, torque);
-            t = acts;
-            torque = command.torque_nm;
-        }
-        state = self.propagate(&state, acts_at_ns - t, torque);
+        let (start, held_at_start, history_covered) = self.start_of(sampled_ns);
+        // Commands [start, end) act inside the horizon.
+        let end = self.first_acting(|acts| acts < acts_at_ns);
+        let state = if start >= end {
+            self.held(acts_at_ns - sampled_ns, held_at_start).apply(measured)
+        } else {
+            let first = *self.slot(start);
+            let x = self.held(first.acts_ns - sampled_ns, held_at_start).apply(measured);
+            let last = end - 1;
+            let x = if end == self.recorded {
+                self.through_newest(x, start)
+            } else {
+                self.step_through(x, start, last)
+            };
+            let last = *self.slot(last);
+            self.held(acts_at_ns - last.acts_ns, last.command.torque_nm).apply(&x)
+        };
         Prediction {
             state,
             horizon_ns: acts_at_ns - sampled_ns,
@@ -184,18 +255,199 @@ impl Predictor {
         }
     }
 
-    fn nth_command(&self, i: usize) -> IssuedCommand {
-        let h = &self.history;
-        h.slots[(h.start + i) % h.slots.len()]
+    /// The same prediction by one interval map per buffered command: the recursion the chunks
+    /// regroup, O(τ / period). The reference for tests and the bench's baseline.
+    pub fn predict_per_interval(
+        &mut self,
+        measured: &Vector4<f64>,
+        sampled_ns: TimeNs,
+        acts_at_ns: TimeNs,
+    ) -> Prediction {
+        if acts_at_ns <= sampled_ns {
+            return Prediction {
+                state: *measured,
+                horizon_ns: 0,
+                history_covered: true,
+            };
+        }
+        let mut history_covered = true;
+        let mut state = *measured;
+        let mut t = sampled_ns;
+        let mut torque = 0.0;
+        let mut first = true;
+        for k in self.oldest()..self.recorded {
+            let Slot { command, acts_ns, .. } = *self.slot(k);
+            if first && acts_ns > sampled_ns && self.has_dropped() {
+                history_covered = false;
+                torque = command.torque_nm;
+            }
+            first = false;
+            if acts_ns <= t {
+                torque = command.torque_nm;
+                continue;
+            }
+            if acts_ns >= acts_at_ns {
+                break;
+            }
+            state = self.held(acts_ns - t, torque).apply(&state);
+            t = acts_ns;
+            torque = command.torque_nm;
+        }
+        state = self.held(acts_at_ns - t, torque).apply(&state);
+        Prediction {
+            state,
+            horizon_ns: acts_at_ns - sampled_ns,
+            history_covered,
+        }
     }
 
-    /// x ↦ e^(Aδ) x + Γ(δ) u.
-    fn propagate(&mut self, state: &Vector4<f64>, length_ns: TimeNs, torque: f64) -> Vector4<f64> {
+    /// The first command acting after `sampled_ns`, the torque held at `sampled_ns`, and
+    /// whether the buffer still holds the command that set it.
+    fn start_of(&self, sampled_ns: TimeNs) -> (u64, f64, bool) {
+        let start = self.first_acting(|acts| acts <= sampled_ns);
+        if start > self.oldest() {
+            (start, self.slot(start - 1).command.torque_nm, true)
+        } else if self.has_dropped() {
+            (start, self.slot(start).command.torque_nm, false)
+        } else {
+            (start, 0.0, true)
+        }
+    }
+
+    /// The first held command whose acting instant fails `before` (acting instants ascend).
+    fn first_acting(&self, before: impl Fn(TimeNs) -> bool) -> u64 {
+        let (mut lo, mut hi) = (self.oldest(), self.recorded);
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if before(self.slot(mid).acts_ns) {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    }
+
+    fn oldest(&self) -> u64 {
+        self.recorded.saturating_sub(self.slots.len() as u64)
+    }
+
+    /// Intervals complete so far: interval k needs command k + 1.
+    fn intervals(&self) -> u64 {
+        self.recorded.saturating_sub(1)
+    }
+
+    fn slot(&self, k: u64) -> &Slot {
+        &self.slots[(k % self.slots.len() as u64) as usize]
+    }
+
+    fn slot_mut(&mut self, k: u64) -> &mut Slot {
+        let n = self.slots.len() as u64;
+        &mut self.slots[(k % n) as usize]
+    }
+
+    fn chunk(&self, c: u64) -> &Chunk {
+        &self.chunks[(c % self.chunks.len() as u64) as usize]
+    }
+
+    fn chunk_mut(&mut self, c: u64) -> &mut Chunk {
+        let n = self.chunks.len() as u64;
+        &mut self.chunks[(c % n) as usize]
+    }
+
+    /// Adds interval `k` to the open chunk, closing it when full.
+    fn close_interval(&mut self, k: u64, interval: &Affine) {
+        self.open = self.open.then(interval);
+        if (k + 1) % self.chunk_len == 0 {
+            let c = k / self.chunk_len;
+            *self.chunk_mut(c) = Chunk {
+                index: c,
+                total: self.open,
+                built_from: k + 1,
+            };
+            self.open = Affine::identity();
+        }
+    }
+
+    /// Builds up to `budget` suffix compositions of the closed chunks, oldest chunk first.
+    fn build(&mut self, mut budget: usize) {
+        let open_chunk = self.intervals() / self.chunk_len;
+        while budget > 0 && self.building < open_chunk {
+            let c = self.building;
+            let lowest = (c * self.chunk_len).max(self.oldest());
+            let chunk = *self.chunk(c);
+            if chunk.index != c || chunk.built_from <= lowest {
+                self.building += 1;
+                continue;
+            }
+            self.build_one(c);
+            budget -= 1;
+        }
+    }
+
+    /// Builds the next suffix composition of closed chunk `c`, downwards from its end.
+    fn build_one(&mut self, c: u64) {
+        let k = self.chunk(c).built_from - 1;
+        let interval = self.slot(k).interval;
+        let to_end = if (k + 1) % self.chunk_len == 0 {
+            interval
+        } else {
+            interval.then(&self.slot(k + 1).to_chunk_end)
+        };
+        self.slot_mut(k).to_chunk_end = to_end;
+        self.chunk_mut(c).built_from = k;
+    }
+
+    /// `x` carried through intervals `from..` up to the newest complete one.
+    fn through_newest(&mut self, x: Vector4<f64>, from: u64) -> Vector4<f64> {
+        let end = self.intervals();
+        if from >= end {
+            return x;
+        }
+        let len = self.chunk_len;
+        let open_start = end / len * len;
+        if from >= open_start {
+            return if from == open_start {
+                self.open.apply(&x)
+            } else {
+                self.step_through(x, from, end)
+            };
+        }
+        let c = from / len;
+        if self.chunk(c).index != c {
+            return self.step_through(x, from, end);
+        }
+        while self.chunk(c).built_from > from {
+            self.build_one(c); // only when the horizon shrank faster than the chunks were built
+        }
+        let mut x = self.slot(from).to_chunk_end.apply(&x);
+        for later in c + 1..end / len {
+            x = self.chunk(later).total.apply(&x);
+        }
+        if open_start < end {
+            x = self.open.apply(&x);
+        }
+        x
+    }
+
+    /// `x` carried through intervals `from..to` one at a time.
+    fn step_through(&self, mut x: Vector4<f64>, from: u64, to: u64) -> Vector4<f64> {
+        for k in from..to {
+            x = self.slot(k).interval.apply(&x);
+        }
+        x
+    }
+
+    /// The map of an interval of `length_ns` holding `torque`.
+    fn held(&mut self, length_ns: TimeNs, torque: f64) -> Affine {
         if length_ns == 0 {
-            return *state;
+            return Affine::identity();
         }
         let map = self.interval_map(length_ns);
-        map.transition * state + map.input * torque
+        Affine {
+            transition: map.transition,
+            offset: map.input * torque,
+        }
     }
 
     fn interval_map(&mut self, length_ns: TimeNs) -> IntervalMap {
@@ -205,7 +457,13 @@ impl Predictor {
             hit.last_used = uses;
             return *hit;
         }
-        let map = interval_exponential(&self.a, &self.b, length_ns, uses);
+        let (transition, input) = interval_exponential(&self.a, &self.b, length_ns);
+        let map = IntervalMap {
+            length_ns,
+            last_used: uses,
+            transition,
+            input,
+        };
         let slot = self
             .cache
             .iter()
@@ -217,48 +475,49 @@ impl Predictor {
     }
 }
 
-/// e^(Aδ) and Γ(δ) from one exponential of the augmented matrix M = [[A, B], [0, 0]] δ.
+/// e^(Aδ) and Γ(δ): the exponential of M = [[A, B], [0, 0]] δ, in its 4 × 4 and 4 × 1 blocks.
 ///
-/// Scaling and squaring on a Taylor series: M / 2^k has norm ≤ 1/4, where 14 terms are exact to
-/// double precision (the remainder is below (1/4)^15 / 15! ≈ 1e-21). A few hundred flops, so an
-/// interval of any length (a measurement stamped off the grid, a delay off the period) costs
-/// well under a microsecond even when it misses the cache.
-fn interval_exponential(a: &Matrix4<f64>, b: &Vector4<f64>, length_ns: TimeNs, uses: u64) -> IntervalMap {
+/// Scaling and squaring on a Taylor series: M / 2^k has norm θ ≤ 1/4, and the series stops at
+/// the first order K whose first neglected term, θ^K / (K+1)! relative to Γ, is below 2⁻⁵⁶
+/// (12 terms at θ = 1/4, 6 at a 1 ms period of the paper's plant). The block form ([[E, g], [0, 1]] squares to [[E², E g + g], [0, 1]])
+/// costs one 4 × 4 product and one matrix-vector product per term.
+fn interval_exponential(a: &Matrix4<f64>, b: &Vector4<f64>, length_ns: TimeNs) -> (Matrix4<f64>, Vector4<f64>) {
     let delta = twip_shared_types::ns_to_seconds(length_ns);
-    let mut m = SMatrix::<f64, 5, 5>::zeros();
-    m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * delta));
-    m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * delta));
-    let e = exp_taylor(&m);
-    IntervalMap {
-        length_ns,
-        last_used: uses,
-        transition: e.fixed_view::<4, 4>(0, 0).into_owned(),
-        input: e.fixed_view::<4, 1>(0, 4).into_owned(),
-    }
-}
-
-/// e^M for a small square matrix by scaling and squaring a 14-term Taylor series.
-fn exp_taylor(m: &SMatrix<f64, 5, 5>) -> SMatrix<f64, 5, 5> {
-    let norm = m.column_iter().map(|c| c.lp_norm(1)).fold(0.0, f64::max);
+    let (x, y) = (a * delta, b * delta);
+    let norm = x.column_iter().map(|c| c.lp_norm(1)).fold(y.lp_norm(1), f64::max);
     if !norm.is_finite() {
-        return SMatrix::from_element(f64::NAN);
+        return (Matrix4::from_element(f64::NAN), Vector4::from_element(f64::NAN));
     }
     let squarings = if norm > 0.25 {
         (norm / 0.25).log2().ceil() as i32
     } else {
         0
     };
-    let scaled = m / 2f64.powi(squarings);
-    let mut result = SMatrix::<f64, 5, 5>::identity();
-    let mut term = SMatrix::<f64, 5, 5>::identity();
-    for k in 1..=14 {
-        term = term * scaled / f64::from(k);
-        result += term;
+    let scale = 2f64.powi(-squarings);
+    let (x, y, theta) = (x * scale, y * scale, norm * scale);
+    // The first neglected term of g relative to g: θ^K / (K+1)!.
+    let mut terms = 0;
+    let mut bound = 1.0;
+    while terms < 14 && bound >= f64::EPSILON / 16.0 {
+        terms += 1;
+        bound *= theta / f64::from(terms + 1);
+    }
+    // E = Σ Xᵏ/k!, g = Σ Xᵏ⁻¹ y / k!, term by term.
+    let mut e = Matrix4::identity();
+    let mut g = y;
+    let mut term = Matrix4::identity();
+    for k in 1..=terms {
+        term = term * x / f64::from(k);
+        e += term;
+        if k < terms {
+            g += term * y / f64::from(k + 1);
+        }
     }
     for _ in 0..squarings {
-        result = result * result;
+        g += e * g;
+        e *= e;
     }
-    result
+    (e, g)
 }
 
 #[cfg(test)]
@@ -283,18 +542,126 @@ mod tests {
         (x, v)
     }
 
+    /// The paper's A and B (eq. 4 with Table 1).
+    fn paper_model() -> (Matrix4<f64>, Vector4<f64>) {
+        #[rustfmt::skip]
+        let a = Matrix4::new(
+            0.0, 1.0, 0.0, 0.0,
+            140.0 / 27.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 1.0,
+            -80.0 / 27.0, 0.0, 0.0, 0.0,
+        );
+        (a, Vector4::new(0.0, -23.0 / 108.0, 0.0, 11.0 / 27.0))
+    }
+
+    /// A repeatable uniform number in [0, 1).
+    struct Lcg(u64);
+
+    impl Lcg {
+        fn unit(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// Runs a controller-like stream of predictions and commands through the chunked predictor
+    /// and through the per-interval recursion; returns the largest relative difference.
+    ///
+    /// With `jitter`, commands are issued 0–45 % of a period after their grid instant and the
+    /// measurement is up to half a period old; now and then it is not renewed for a few steps or
+    /// is three periods old. The ring wraps twice.
+    fn largest_difference(delay_ns: TimeNs, period_ns: TimeNs, jitter: bool, chunk_len: Option<usize>) -> f64 {
+        let (a, b) = paper_model();
+        let age_ns = 3 * period_ns;
+        let capacity = ((delay_ns + age_ns) / period_ns) as usize + 4;
+        let window = (delay_ns / period_ns) as usize;
+        let mut p = Predictor::new(a, b, delay_ns, capacity).with_chunk_len(chunk_len.unwrap_or(window / 4));
+        let mut rng = Lcg(delay_ns ^ period_ns.rotate_left(17) ^ u64::from(jitter));
+        let stride = if window > 1_000 { window / 4 } else { 1 };
+        let mut sampled_ns = 0;
+        let mut worst: f64 = 0.0;
+        for k in 0..(2 * capacity + 100) as u64 {
+            let grid = k * period_ns + age_ns;
+            let now = if jitter {
+                grid + (0.45 * rng.unit() * period_ns as f64) as u64
+            } else {
+                grid
+            };
+            let renew = !jitter || rng.unit() > 0.05;
+            if renew {
+                sampled_ns = if !jitter {
+                    grid
+                } else if rng.unit() < 0.02 {
+                    grid - age_ns
+                } else {
+                    grid - (0.5 * rng.unit() * period_ns as f64) as u64
+                };
+            }
+            let phase = 0.01 * k as f64;
+            let x = Vector4::new(0.1 * phase.sin(), 0.5 * phase.cos(), 2.0 * phase.sin(), -1.0);
+            let acts_at = now + delay_ns;
+            let got = p.predict(&x, sampled_ns, acts_at);
+            if k as usize % stride == 0 || k as usize + 1 == 2 * capacity + 100 {
+                let want = p.predict_per_interval(&x, sampled_ns, acts_at);
+                assert_eq!(got.horizon_ns, want.horizon_ns);
+                assert_eq!(got.history_covered, want.history_covered);
+                let error = (got.state - want.state).amax() / want.state.amax();
+                worst = worst.max(error);
+            }
+            let torque = if rng.unit() < 0.5 { 7.0 } else { -7.0 } + 2.0 * phase.sin();
+            p.record(IssuedCommand {
+                issued_ns: now,
+                torque_nm: torque,
+            });
+        }
+        worst
+    }
+
+    #[test]
+    fn chunked_prediction_equals_the_per_interval_recursion() {
+        // τ from 0 to 1 s (one off the period), periods 0.1 ms to 10 ms, on and off the grid.
+        for delay_ns in [0, 350_000, 10_000_000, 100_000_000, 1_000_000_000] {
+            for period_ns in [100_000, 1_000_000, 10_000_000] {
+                for jitter in [false, true] {
+                    if delay_ns == 1_000_000_000 && period_ns == 100_000 && !jitter {
+                        continue; // the jittered case below covers this horizon; debug builds are slow
+                    }
+                    let worst = largest_difference(delay_ns, period_ns, jitter, None);
+                    assert!(
+                        worst < 1e-12,
+                        "τ = {delay_ns} ns, period {period_ns} ns, jitter {jitter}: relative difference {worst:e}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_chunk_length_gives_the_same_prediction() {
+        // 1 (no grouping), uneven ones, and longer than the horizon (one step per interval).
+        for chunk_len in [1, 2, 7, 10, 40, 200] {
+            let worst = largest_difference(40_000_000, 1_000_000, true, Some(chunk_len));
+            assert!(worst < 1e-12, "chunks of {chunk_len}: relative difference {worst:e}");
+        }
+    }
+
     #[test]
     fn ring_keeps_the_newest_commands_in_order() {
-        let mut h = CommandHistory::with_capacity(3);
+        let (a, b) = double_integrator();
+        let mut p = Predictor::new(a, b, 0, 3);
         for k in 0..5u64 {
-            h.push(IssuedCommand {
+            p.record(IssuedCommand {
                 issued_ns: k,
                 torque_nm: k as f64,
             });
         }
-        let got: Vec<u64> = h.iter().map(|c| c.issued_ns).collect();
+        let got: Vec<u64> = p.commands().map(|c| c.issued_ns).collect();
         assert_eq!(got, vec![2, 3, 4]);
-        assert!(h.has_dropped());
+        assert_eq!(p.len(), 3);
+        assert!(p.has_dropped());
     }
 
     #[test]
@@ -302,17 +669,27 @@ mod tests {
         // Delay 2.5 ms (not a whole number of 1 ms periods), measurement 0.3 ms old.
         let (a, b) = double_integrator();
         let delay = 2_500_000;
-        let mut p = Predictor::new(a, b, delay, 16);
-        for (k, u) in [(0u64, 1.0), (1, -2.0), (2, 0.5), (3, 3.0)] {
-            p.record(IssuedCommand {
-                issued_ns: k * 1_000_000,
-                torque_nm: u,
-            });
+        for chunk_len in [1, 2, 3, 16] {
+            let mut p = Predictor::new(a, b, delay, 16).with_chunk_len(chunk_len);
+            for (k, u) in [(0u64, 1.0), (1, -2.0), (2, 0.5), (3, 3.0)] {
+                p.record(IssuedCommand {
+                    issued_ns: k * 1_000_000,
+                    torque_nm: u,
+                });
+            }
+            let sampled = 3_700_000;
+            let acts_at = 4_000_000 + delay; // the command issued at 4 ms acts at 6.5 ms
+            let x0 = Vector4::new(0.1, -0.2, 0.3, 0.4);
+            for pred in [
+                p.predict(&x0, sampled, acts_at),
+                p.predict_per_interval(&x0, sampled, acts_at),
+            ] {
+                check_exact(&pred, acts_at - sampled);
+            }
         }
-        let sampled = 3_700_000;
-        let acts_at = 4_000_000 + delay; // the command issued at 4 ms acts at 6.5 ms
-        let x0 = Vector4::new(0.1, -0.2, 0.3, 0.4);
-        let pred = p.predict(&x0, sampled, acts_at);
+    }
+
+    fn check_exact(pred: &Prediction, horizon_ns: TimeNs) {
         // Acting intervals: cmd0 [2.5,3.5), cmd1 [3.5,4.5), cmd2 [4.5,5.5), cmd3 [5.5,6.5).
         let pieces = [(0.8e-3, -2.0), (1e-3, 0.5), (1e-3, 3.0)];
         let (x1, v1) = closed_form(0.1, -0.2, &pieces);
@@ -325,7 +702,7 @@ mod tests {
             pred.state,
             expected
         );
-        assert_eq!(pred.horizon_ns, acts_at - sampled);
+        assert_eq!(pred.horizon_ns, horizon_ns);
         assert!(pred.history_covered);
     }
 
@@ -355,25 +732,22 @@ mod tests {
     }
 
     #[test]
-    fn taylor_exponential_matches_pade_over_many_scales() {
-        // nalgebra's Padé exponential as the independent reference, on the paper's (A, B).
-        #[rustfmt::skip]
-        let a = Matrix4::new(
-            0.0, 1.0, 0.0, 0.0,
-            140.0 / 27.0, 0.0, 0.0, 0.0,
-            0.0, 0.0, 0.0, 1.0,
-            -80.0 / 27.0, 0.0, 0.0, 0.0,
-        );
-        let b = Vector4::new(0.0, -23.0 / 108.0, 0.0, 11.0 / 27.0);
+    fn interval_exponential_matches_pade_over_many_scales() {
+        // nalgebra's Padé exponential of the 5 × 5 augmented matrix as the independent reference.
+        let (a, b) = paper_model();
         for length_ns in [1, 777, 100_000, 1_000_000, 10_000_000, 123_456_789, 2_000_000_000] {
             let delta = twip_shared_types::ns_to_seconds(length_ns);
-            let mut m = SMatrix::<f64, 5, 5>::zeros();
+            let mut m = nalgebra::SMatrix::<f64, 5, 5>::zeros();
             m.fixed_view_mut::<4, 4>(0, 0).copy_from(&(a * delta));
             m.fixed_view_mut::<4, 1>(0, 4).copy_from(&(b * delta));
             let reference = m.exp();
-            let got = exp_taylor(&m);
-            let error = (got - reference).norm() / reference.norm();
-            assert!(error < 1e-13, "δ = {length_ns} ns: relative error {error:e}");
+            let (e, g) = interval_exponential(&a, &b, length_ns);
+            let e_ref = reference.fixed_view::<4, 4>(0, 0).into_owned();
+            let g_ref = reference.fixed_view::<4, 1>(0, 4).into_owned();
+            let e_error = (e - e_ref).norm() / e_ref.norm();
+            let g_error = (g - g_ref).norm() / g_ref.norm();
+            assert!(e_error < 1e-13, "δ = {length_ns} ns: e^(Aδ) relative error {e_error:e}");
+            assert!(g_error < 1e-13, "δ = {length_ns} ns: Γ(δ) relative error {g_error:e}");
         }
     }
 
