@@ -81,8 +81,48 @@ fn controller_and_plant_steps_do_not_allocate() {
     let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
     assert!(plant.fall().is_none());
     assert_eq!(allocated, 0, "{allocated} allocations in 3000 control periods");
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(jittered_steps_allocations(), 0, "allocations with stamps off the grid");
+    COUNTING.with(|c| c.set(true));
     // The counter does see allocations.
     let boxed = std::hint::black_box(Box::new(1.0_f64));
     COUNTING.with(|c| c.set(false));
     assert!(ALLOCATIONS.load(Ordering::Relaxed) > before, "{boxed}");
+}
+
+/// Allocations in 3000 steps at 10 kHz with τ = 50 ms (chunks close and are built every few
+/// steps), commands stamped off the grid and the measurement sometimes not renewed.
+fn jittered_steps_allocations() -> usize {
+    let mut params = DesignParams::paper();
+    params.delay_s = 0.05;
+    let design = match Design::new(params) {
+        Ok(d) => d,
+        Err(e) => panic!("{e}"),
+    };
+    let period = 100_000;
+    let options = LawOptions {
+        switching: true,
+        predictor: true,
+        torque_limit_nm: 100.0,
+        period_ns: period,
+        max_measurement_age_ns: 1_000_000,
+    };
+    let mut controller = Controller::new(design, options, 0);
+    let mut step = |k: u64| {
+        let sampled_ns = k / 3 * 3 * period;
+        let now = k * period + (k * 7_919) % 40_000;
+        let state = [0.01 * (k as f64 * 1e-3).sin(), 0.0, 0.0, 0.0];
+        std::hint::black_box(controller.step(&Measurement { sampled_ns, state }, now));
+    };
+    for k in 0..1_000 {
+        step(k);
+    }
+    COUNTING.with(|c| c.set(true));
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for k in 1_000..4_000 {
+        step(k);
+    }
+    let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    COUNTING.with(|c| c.set(false));
+    allocated
 }

@@ -358,7 +358,7 @@ impl Predictor {
     /// Adds interval `k` to the open chunk, closing it when full.
     fn close_interval(&mut self, k: u64, interval: &Affine) {
         self.open = self.open.then(interval);
-        if (k + 1) % self.chunk_len == 0 {
+        if (k + 1).is_multiple_of(self.chunk_len) {
             let c = k / self.chunk_len;
             *self.chunk_mut(c) = Chunk {
                 index: c,
@@ -389,7 +389,7 @@ impl Predictor {
     fn build_one(&mut self, c: u64) {
         let k = self.chunk(c).built_from - 1;
         let interval = self.slot(k).interval;
-        let to_end = if (k + 1) % self.chunk_len == 0 {
+        let to_end = if (k + 1).is_multiple_of(self.chunk_len) {
             interval
         } else {
             interval.then(&self.slot(k + 1).to_chunk_end)
@@ -604,7 +604,7 @@ mod tests {
             let x = Vector4::new(0.1 * phase.sin(), 0.5 * phase.cos(), 2.0 * phase.sin(), -1.0);
             let acts_at = now + delay_ns;
             let got = p.predict(&x, sampled_ns, acts_at);
-            if k as usize % stride == 0 || k as usize + 1 == 2 * capacity + 100 {
+            if (k as usize).is_multiple_of(stride) || k as usize + 1 == 2 * capacity + 100 {
                 let want = p.predict_per_interval(&x, sampled_ns, acts_at);
                 assert_eq!(got.horizon_ns, want.horizon_ns);
                 assert_eq!(got.history_covered, want.history_covered);
