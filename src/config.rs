@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use twip_controller::{BackAndForthTarget, DesignParams, LawOptions};
+use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, SwitchingLaw};
 use twip_plant::{Disturbance, PlantConfig, PlantMode, Push};
 use twip_runtime::rt_setup::RtRequest;
 use twip_shared_types::{ModelParams, TimeNs, seconds_to_ns};
@@ -192,6 +192,12 @@ pub struct ControllerSection {
     pub switching: bool,
     /// Use the predictor state; false feeds back the raw delayed state.
     pub predictor: bool,
+    /// How u1 switches: the paper's sign law or a boundary layer.
+    pub switching_law: SwitchingLawName,
+    /// Half-width of the boundary layer in units of s (`switching_law = "saturation"`).
+    pub boundary_width: f64,
+    /// Largest change of the command per second, N·m/s; 0 = no limit.
+    pub torque_slew_limit_nm_per_s: f64,
     /// Diagonal of Q.
     pub q: [f64; 4],
     /// R.
@@ -220,6 +226,9 @@ impl Default for ControllerSection {
             design_delay_s: p.delay_s,
             switching: true,
             predictor: true,
+            switching_law: SwitchingLawName::Sign,
+            boundary_width: 0.005,
+            torque_slew_limit_nm_per_s: 0.0,
             q: p.q_diag,
             r: p.r,
             g: p.g,
@@ -288,6 +297,17 @@ impl Default for PlantSection {
             },
         }
     }
+}
+
+/// The switching law of u1, as written in the file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SwitchingLawName {
+    /// u1 = −ρ sgn(s), eq. (19).
+    #[default]
+    Sign,
+    /// u1 = −ρ sat(s / boundary_width).
+    Saturation,
 }
 
 /// The plant's equations, as written in the file.
@@ -519,6 +539,25 @@ impl Scenario {
         }
         check.positive("controller.mu", c.mu)?;
         check.range("controller.d", c.d, 0.0, true, 1e9, "[0, 1e9]")?;
+        check.range(
+            "controller.boundary_width",
+            c.boundary_width,
+            0.0,
+            true,
+            1e6,
+            "[0, 1e6]",
+        )?;
+        if c.switching_law == SwitchingLawName::Saturation {
+            check.positive("controller.boundary_width", c.boundary_width)?;
+        }
+        check.range(
+            "controller.torque_slew_limit_nm_per_s",
+            c.torque_slew_limit_nm_per_s,
+            0.0,
+            true,
+            1e9,
+            "[0, 1e9] N·m/s (0 = no limit)",
+        )?;
 
         let p = &file.plant;
         check.range("plant.step_s", p.step_s, 1e-6, true, 0.01, "[0.000001, 0.01] seconds")?;
@@ -680,6 +719,13 @@ impl Scenario {
         };
         let law = LawOptions {
             switching: c.switching,
+            switching_law: match c.switching_law {
+                SwitchingLawName::Sign => SwitchingLaw::Sign,
+                SwitchingLawName::Saturation => SwitchingLaw::Saturation {
+                    width: c.boundary_width,
+                },
+            },
+            torque_slew_limit_nm_per_s: c.torque_slew_limit_nm_per_s,
             predictor: c.predictor,
             torque_limit_nm: p.torque_limit_nm,
             period_ns,
@@ -911,6 +957,23 @@ mod tests {
         assert_eq!(s.plant.params.body_mass_kg, 9.0);
         assert_eq!(s.design.model.body_mass_kg, 8.0);
         assert_eq!(s.plant.mode, PlantMode::Linear);
+        let smooth = match load(
+            "",
+            &[
+                "controller.switching_law=saturation",
+                "controller.boundary_width=0.002",
+                "controller.torque_slew_limit_nm_per_s=3000",
+            ],
+        ) {
+            Ok(s) => s,
+            Err(e) => panic!("{e}"),
+        };
+        assert_eq!(smooth.law.switching_law, SwitchingLaw::Saturation { width: 0.002 });
+        assert_eq!(smooth.law.torque_slew_limit_nm_per_s, 3000.0);
+        assert_eq!(
+            load("", &[]).map(|s| s.law.switching_law).ok(),
+            Some(SwitchingLaw::Sign)
+        );
     }
 
     #[test]
@@ -926,6 +989,21 @@ mod tests {
                 &["plant.step_s", "whole steps"],
             ),
             ("[controller]\nr = -1\n", &[], &["controller.r", "> 0"]),
+            (
+                "[controller]\nswitching_law = \"tanh\"\n",
+                &[],
+                &["controller.switching_law", "sign", "saturation"],
+            ),
+            (
+                "[controller]\nswitching_law = \"saturation\"\nboundary_width = 0\n",
+                &[],
+                &["controller.boundary_width", "> 0"],
+            ),
+            (
+                "",
+                &["controller.torque_slew_limit_nm_per_s=-5"],
+                &["controller.torque_slew_limit_nm_per_s", "[0, 1e9]"],
+            ),
             ("[controller]\nq = [1, 2]\n", &[], &["controller.q", "length 4"]),
             ("[model]\nbody_mass_kg = 0\n", &[], &["model.body_mass_kg"]),
             (

@@ -3,7 +3,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement};
+use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement, SwitchingLaw};
 use twip_plant::{Plant, PlantConfig};
 
 struct Counting;
@@ -48,6 +48,8 @@ fn controller_and_plant_steps_do_not_allocate() {
     let design = Design::new(DesignParams::paper()).unwrap();
     let options = LawOptions {
         switching: true,
+        switching_law: SwitchingLaw::Sign,
+        torque_slew_limit_nm_per_s: 0.0,
         predictor: true,
         torque_limit_nm: 100.0,
         period_ns: 1_000_000,
@@ -102,6 +104,8 @@ fn jittered_steps_allocations() -> usize {
     let period = 100_000;
     let options = LawOptions {
         switching: true,
+        switching_law: SwitchingLaw::Sign,
+        torque_slew_limit_nm_per_s: 0.0,
         predictor: true,
         torque_limit_nm: 100.0,
         period_ns: period,

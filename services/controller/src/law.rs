@@ -10,11 +10,41 @@ use crate::predictor::{IssuedCommand, Predictor};
 use nalgebra::{RowVector4, Vector4};
 use twip_shared_types::{StateVector, TimeNs, ns_to_seconds};
 
+/// How the switched control u1 of eq. (19) follows the sliding functional s.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum SwitchingLaw {
+    /// The paper's u1 = −ρ sgn(s): switches the full ±ρ at every sign change of s.
+    #[default]
+    Sign,
+    /// A boundary layer: u1 = −ρ sat(s / width), linear inside |s| < width (width > 0, in the
+    /// units of s). Smooth on a gearbox, at the price of a tracking error inside the layer;
+    /// width → 0 gives the sign law back.
+    Saturation {
+        /// Half-width of the boundary layer.
+        width: f64,
+    },
+}
+
+impl SwitchingLaw {
+    /// The factor u1 = −ρ × factor(s): sgn(s) (sgn(0) = 0), or sat(s / width).
+    pub fn factor(&self, s: f64) -> f64 {
+        match *self {
+            SwitchingLaw::Sign => signum_or_zero(s),
+            SwitchingLaw::Saturation { width } => (s / width).clamp(-1.0, 1.0),
+        }
+    }
+}
+
 /// Choices a user of the rig compares: what the law uses and how it is clocked.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LawOptions {
     /// Add the switched control u1 of eq. (19); false gives pure optimal tracking (eq. 14).
     pub switching: bool,
+    /// How u1 switches: the paper's sign law or a boundary layer.
+    pub switching_law: SwitchingLaw,
+    /// Largest change of the command per second, N·m/s, against the previous command (zero
+    /// before the first); 0 = no limit. Applied after the torque limit.
+    pub torque_slew_limit_nm_per_s: f64,
     /// Use the predictor state Ȳ of Theorem 1; false uses the raw delayed measurement.
     pub predictor: bool,
     /// Symmetric torque limit applied to every command, N·m.
@@ -62,6 +92,8 @@ pub struct ControlOutput {
     pub torque_nm: f64,
     /// True when the limit clamped the command.
     pub saturated: bool,
+    /// True when the slew limit held the command back.
+    pub slew_limited: bool,
     /// The sliding functional s of eq. (17).
     pub s: f64,
     /// The tracking error Ȳ the law used (predicted, or raw when the predictor is off).
@@ -112,6 +144,8 @@ pub struct Controller {
     /// X̄(t).
     target: ExpPoly,
     sliding: Option<SlidingState>,
+    /// The last command issued (zero torque before the first), for the slew limit.
+    last_issued: Option<IssuedCommand>,
 }
 
 impl Controller {
@@ -151,6 +185,7 @@ impl Controller {
             delay_ns,
             predictor,
             sliding: None,
+            last_issued: None,
         }
     }
 
@@ -177,6 +212,7 @@ impl Controller {
             u1: 0.0,
             torque_nm: 0.0,
             saturated: false,
+            slew_limited: false,
             s: 0.0,
             error_used: [0.0; 4],
             horizon_ns: 0,
@@ -227,15 +263,32 @@ impl Controller {
         self.sliding = Some(sliding);
         out.s = (self.g * (z - sliding.z_star0))[0] - sliding.integral;
 
-        // u1 of eq. (19).
+        // u1 of eq. (19), or its boundary layer.
         if self.options.switching {
-            out.u1 = -self.design.switching_gain * signum_or_zero(out.s);
+            out.u1 = -self.design.switching_gain * self.options.switching_law.factor(out.s);
         }
         let total = out.u0 + out.u1;
         let limit = self.options.torque_limit_nm;
-        out.torque_nm = total.clamp(-limit, limit);
-        out.saturated = out.torque_nm != total;
+        let clamped = total.clamp(-limit, limit);
+        out.saturated = clamped != total;
+        out.torque_nm = self.slew_limited(clamped, now_ns);
+        out.slew_limited = out.torque_nm != clamped;
         self.issue(out)
+    }
+
+    /// `torque` moved at most `torque_slew_limit_nm_per_s` × elapsed from the previous command
+    /// (one control period before the first, whose predecessor is zero).
+    fn slew_limited(&self, torque: f64, now_ns: TimeNs) -> f64 {
+        let rate = self.options.torque_slew_limit_nm_per_s;
+        if rate <= 0.0 {
+            return torque;
+        }
+        let (previous, elapsed_ns) = match self.last_issued {
+            Some(c) => (c.torque_nm, now_ns.saturating_sub(c.issued_ns)),
+            None => (0.0, self.options.period_ns),
+        };
+        let step = rate * ns_to_seconds(elapsed_ns);
+        torque.clamp(previous - step, previous + step)
     }
 
     /// The predictor buffer (it records commands only while the predictor is on).
@@ -244,6 +297,10 @@ impl Controller {
     }
 
     fn issue(&mut self, out: ControlOutput) -> ControlOutput {
+        self.last_issued = Some(IssuedCommand {
+            issued_ns: out.issued_ns,
+            torque_nm: out.torque_nm,
+        });
         if self.options.predictor {
             self.predictor.record(IssuedCommand {
                 issued_ns: out.issued_ns,
@@ -282,6 +339,8 @@ mod tests {
     fn options() -> LawOptions {
         LawOptions {
             switching: true,
+            switching_law: SwitchingLaw::Sign,
+            torque_slew_limit_nm_per_s: 0.0,
             predictor: true,
             torque_limit_nm: 1000.0,
             period_ns: 1_000_000,
@@ -404,5 +463,86 @@ mod tests {
         );
         assert_eq!(out.status, StepStatus::BeforeStart);
         assert_eq!(out.torque_nm, 0.0);
+    }
+
+    /// Runs `steps` 1 ms steps from a tilted rest, each on the measurement φ = 0.05 cos(k/7);
+    /// returns the outputs.
+    fn run(options: LawOptions, steps: u64) -> Vec<ControlOutput> {
+        let mut c = controller(options);
+        (0..steps)
+            .map(|k| {
+                let state = [0.05 * (k as f64 / 7.0).cos(), 0.01, 0.0, 0.0];
+                c.step(
+                    &Measurement {
+                        sampled_ns: k * 1_000_000,
+                        state,
+                    },
+                    k * 1_000_000,
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn saturation_approaches_the_sign_law_as_the_width_shrinks() {
+        let sign = run(options(), 200);
+        let rho = controller(options()).design().switching_gain;
+        let mut gaps = Vec::new();
+        for width in [1e-2, 1e-4, 1e-9] {
+            let law = SwitchingLaw::Saturation { width };
+            let smooth = run(
+                LawOptions {
+                    switching_law: law,
+                    ..options()
+                },
+                200,
+            );
+            // u1 is −ρ sat(s/width) of the step's own s.
+            for out in &smooth {
+                assert!((out.u1 + rho * (out.s / width).clamp(-1.0, 1.0)).abs() <= 1e-12 * rho);
+            }
+            let gap = sign
+                .iter()
+                .zip(&smooth)
+                .map(|(a, b)| (a.torque_nm - b.torque_nm).abs())
+                .fold(0.0, f64::max);
+            gaps.push(gap);
+        }
+        // A wide layer changes the torques; one far below every |s| of the run gives the sign
+        // law's torques.
+        assert!(gaps[0] > 0.1 * rho, "gaps {gaps:?}");
+        assert!(gaps[2] < 1e-9 * rho, "gaps {gaps:?}");
+        assert!(sign.iter().any(|o| o.u1 != 0.0));
+    }
+
+    #[test]
+    fn slew_limit_bounds_the_change_per_period() {
+        let rate = 2_000.0; // N·m/s: 2 N·m per 1 ms period
+        let limited = run(
+            LawOptions {
+                torque_slew_limit_nm_per_s: rate,
+                ..options()
+            },
+            300,
+        );
+        let mut previous = 0.0;
+        for out in &limited {
+            assert!(
+                (out.torque_nm - previous).abs() <= 2.0 + 1e-12,
+                "{} → {}",
+                previous,
+                out.torque_nm
+            );
+            previous = out.torque_nm;
+        }
+        assert!(limited.iter().any(|o| o.slew_limited));
+        // The unlimited law jumps by far more than that (the paper's ±ρ switching).
+        let free = run(options(), 300);
+        let largest = free
+            .windows(2)
+            .map(|w| (w[1].torque_nm - w[0].torque_nm).abs())
+            .fold(0.0, f64::max);
+        assert!(largest > 4.0, "largest change {largest}");
+        assert!(free.iter().all(|o| !o.slew_limited));
     }
 }

@@ -15,10 +15,12 @@
 //! This crate never does I/O, never reads configuration files and never imports a transport.
 //!
 //! ```
-//! use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement};
+//! use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement, SwitchingLaw};
 //! let design = Design::new(DesignParams::paper()).expect("the paper's design exists");
 //! let options = LawOptions {
 //!     switching: true,
+//!     switching_law: SwitchingLaw::Sign,
+//!     torque_slew_limit_nm_per_s: 0.0,
 //!     predictor: true,
 //!     torque_limit_nm: 100.0,
 //!     period_ns: 1_000_000,
@@ -39,6 +41,6 @@ pub mod riccati;
 pub mod target;
 
 pub use design::{Design, DesignError, DesignParams};
-pub use law::{ControlOutput, Controller, LawOptions, Measurement, StepStatus};
+pub use law::{ControlOutput, Controller, LawOptions, Measurement, StepStatus, SwitchingLaw};
 pub use linearization::LinearModel;
 pub use target::BackAndForthTarget;
