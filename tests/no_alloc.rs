@@ -46,16 +46,7 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn controller_and_plant_steps_do_not_allocate() {
     let design = Design::new(DesignParams::paper()).unwrap();
-    let options = LawOptions {
-        switching: true,
-        switching_law: SwitchingLaw::Sign,
-        torque_slew_limit_nm_per_s: 0.0,
-        predictor: true,
-        torque_limit_nm: 100.0,
-        period_ns: 1_000_000,
-        max_measurement_age_ns: 1_000_000,
-    };
-    let mut controller = Controller::new(design, options, 0);
+    let mut controller = Controller::new(design, options(1_000_000), 0);
     let mut plant = Plant::new(PlantConfig::paper(), 0);
     // Warm up: the predictor's exponential cache fills on the first steps.
     let step = |k: u64, plant: &mut Plant, controller: &mut Controller| {
@@ -102,16 +93,7 @@ fn jittered_steps_allocations() -> usize {
         Err(e) => panic!("{e}"),
     };
     let period = 100_000;
-    let options = LawOptions {
-        switching: true,
-        switching_law: SwitchingLaw::Sign,
-        torque_slew_limit_nm_per_s: 0.0,
-        predictor: true,
-        torque_limit_nm: 100.0,
-        period_ns: period,
-        max_measurement_age_ns: 1_000_000,
-    };
-    let mut controller = Controller::new(design, options, 0);
+    let mut controller = Controller::new(design, options(period), 0);
     let mut step = |k: u64| {
         let sampled_ns = k / 3 * 3 * period;
         let now = k * period + (k * 7_919) % 40_000;
@@ -129,4 +111,17 @@ fn jittered_steps_allocations() -> usize {
     let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
     COUNTING.with(|c| c.set(false));
     allocated
+}
+
+/// The paper's law at `period_ns`, predictor on, measurements up to 1 ms old.
+fn options(period_ns: u64) -> LawOptions {
+    LawOptions {
+        switching: true,
+        switching_law: SwitchingLaw::Sign,
+        torque_slew_limit_nm_per_s: 0.0,
+        predictor: true,
+        torque_limit_nm: 100.0,
+        period_ns,
+        max_measurement_age_ns: 1_000_000,
+    }
 }

@@ -373,26 +373,25 @@ impl BenchResults {
                     self.clock_overhead_ns
                 )
             };
-            let mut off = row(
-                &case.predictor_off,
+            // Each measurement after its baseline, both under the case's conditions.
+            let mut pair = |baseline: (&Timing, &str), measured: (&Timing, &str), metric: &str| {
+                let mut base = row(baseline.0, metric, &format!("{}/{}", baseline.1, case.tag()));
+                base.conditions = conditions(baseline.0);
+                let mut with = row(measured.0, metric, &format!("{}/{}", measured.1, case.tag())).against(&base);
+                with.conditions = conditions(measured.0);
+                rows.push(base);
+                rows.push(with);
+            };
+            pair(
+                (&case.predictor_off, "controller-predictor-off"),
+                (&case.step, "controller"),
                 "step",
-                &format!("controller-predictor-off/{}", case.tag()),
             );
-            off.conditions = conditions(&case.predictor_off);
-            let mut on = row(&case.step, "step", &format!("controller/{}", case.tag())).against(&off);
-            on.conditions = conditions(&case.step);
-            rows.push(off);
-            rows.push(on);
-            let mut reference = row(
-                &case.predict_per_interval,
+            pair(
+                (&case.predict_per_interval, "predictor-per-interval"),
+                (&case.predict, "predictor"),
                 "predict",
-                &format!("predictor-per-interval/{}", case.tag()),
             );
-            reference.conditions = conditions(&case.predict_per_interval);
-            let mut chunked = row(&case.predict, "predict", &format!("predictor/{}", case.tag())).against(&reference);
-            chunked.conditions = conditions(&case.predict);
-            rows.push(reference);
-            rows.push(chunked);
         }
         rows
     }
