@@ -3,7 +3,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement};
+use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement, SwitchingLaw};
 use twip_plant::{Plant, PlantConfig};
 
 struct Counting;
@@ -46,14 +46,7 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn controller_and_plant_steps_do_not_allocate() {
     let design = Design::new(DesignParams::paper()).unwrap();
-    let options = LawOptions {
-        switching: true,
-        predictor: true,
-        torque_limit_nm: 100.0,
-        period_ns: 1_000_000,
-        max_measurement_age_ns: 1_000_000,
-    };
-    let mut controller = Controller::new(design, options, 0);
+    let mut controller = Controller::new(design, options(1_000_000), 0);
     let mut plant = Plant::new(PlantConfig::paper(), 0);
     // Warm up: the predictor's exponential cache fills on the first steps.
     let step = |k: u64, plant: &mut Plant, controller: &mut Controller| {
@@ -81,8 +74,54 @@ fn controller_and_plant_steps_do_not_allocate() {
     let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
     assert!(plant.fall().is_none());
     assert_eq!(allocated, 0, "{allocated} allocations in 3000 control periods");
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(jittered_steps_allocations(), 0, "allocations with stamps off the grid");
+    COUNTING.with(|c| c.set(true));
     // The counter does see allocations.
     let boxed = std::hint::black_box(Box::new(1.0_f64));
     COUNTING.with(|c| c.set(false));
     assert!(ALLOCATIONS.load(Ordering::Relaxed) > before, "{boxed}");
+}
+
+/// Allocations in 3000 steps at 10 kHz with τ = 50 ms (chunks close and are built every few
+/// steps), commands stamped off the grid and the measurement sometimes not renewed.
+fn jittered_steps_allocations() -> usize {
+    let mut params = DesignParams::paper();
+    params.delay_s = 0.05;
+    let design = match Design::new(params) {
+        Ok(d) => d,
+        Err(e) => panic!("{e}"),
+    };
+    let period = 100_000;
+    let mut controller = Controller::new(design, options(period), 0);
+    let mut step = |k: u64| {
+        let sampled_ns = k / 3 * 3 * period;
+        let now = k * period + (k * 7_919) % 40_000;
+        let state = [0.01 * (k as f64 * 1e-3).sin(), 0.0, 0.0, 0.0];
+        std::hint::black_box(controller.step(&Measurement { sampled_ns, state }, now));
+    };
+    for k in 0..1_000 {
+        step(k);
+    }
+    COUNTING.with(|c| c.set(true));
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for k in 1_000..4_000 {
+        step(k);
+    }
+    let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    COUNTING.with(|c| c.set(false));
+    allocated
+}
+
+/// The paper's law at `period_ns`, predictor on, measurements up to 1 ms old.
+fn options(period_ns: u64) -> LawOptions {
+    LawOptions {
+        switching: true,
+        switching_law: SwitchingLaw::Sign,
+        torque_slew_limit_nm_per_s: 0.0,
+        predictor: true,
+        torque_limit_nm: 100.0,
+        period_ns,
+        max_measurement_age_ns: 1_000_000,
+    }
 }
