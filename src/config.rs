@@ -6,7 +6,9 @@
 //! [`Scenario`] (out-of-range values fail naming the key and the allowed range). Every key has
 //! a default, the paper's Sect. 4 scenario, so a file needs only what it changes.
 
+use crate::faults::{Fault, FaultKind, FaultSchedule};
 use serde::{Deserialize, Serialize};
+use twip_shared_types::payload::Role;
 use std::path::{Path, PathBuf};
 use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, SwitchingLaw};
 use twip_plant::{Disturbance, PlantConfig, PlantMode, Push};
@@ -142,6 +144,40 @@ pub struct LaunchFile {
     pub controller: ControllerSection,
     /// `[plant]`: the simulated TWIP.
     pub plant: PlantSection,
+    /// `[[faults]]`: the fault schedule (none by default).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<FaultEntry>,
+}
+
+/// One `[[faults]]` entry as written; validated into a [`Fault`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultEntry {
+    /// One of [`FaultKind::NAMES`].
+    pub kind: String,
+    /// Start, s since the motion started.
+    pub at_s: f64,
+    /// Duration, s (0 for `kill`).
+    #[serde(default)]
+    pub for_s: f64,
+    /// `latency_spike`: the extra delay, s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extra_s: Option<f64>,
+    /// `sensor_bias`: the offset on [φ, φ̇, x, ẋ].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bias: Option<[f64; 4]>,
+    /// `sensor_noise`: the standard deviations on [φ, φ̇, x, ẋ].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub std: Option<[f64; 4]>,
+    /// `sensor_noise`: the generator's seed (default 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// `kill`: "plant", "controller" or "monitor".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub service: Option<String>,
+    /// `kill`: "KILL" (default), "TERM", "INT" or "STOP".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signal: Option<String>,
 }
 
 /// `[rig]`.
@@ -472,6 +508,8 @@ pub struct Scenario {
     pub out_dir: PathBuf,
     /// The real-time rig's timing and scheduling.
     pub realtime: RealTime,
+    /// The fault schedule.
+    pub faults: FaultSchedule,
 }
 
 /// What the real-time processes need beyond the cores' parameters.
@@ -827,6 +865,7 @@ impl Scenario {
             },
             initial_state: p.initial_state,
         };
+        let faults = validate_faults(&file.faults, rig.duration_s, &check)?;
         Ok(Self {
             source: path.to_owned(),
             duration_ns: seconds_to_ns(rig.duration_s),
@@ -836,6 +875,7 @@ impl Scenario {
             law,
             plant,
             realtime,
+            faults,
             file,
         })
     }
@@ -971,6 +1011,107 @@ fn blame(set: &[SetKey], keys: &[&str]) -> Option<String> {
         }
     }
     (!arguments.is_empty()).then(|| arguments.join(" "))
+}
+
+/// Validates `[[faults]]` into the schedule; errors name `faults[i].key`.
+fn validate_faults(entries: &[FaultEntry], duration_s: f64, check: &Checker<'_>) -> Result<FaultSchedule, ConfigError> {
+    let mut faults = Vec::with_capacity(entries.len());
+    for (i, e) in entries.iter().enumerate() {
+        let key = |k: &str| format!("faults[{i}].{k}");
+        check.range(&key("at_s"), e.at_s, 0.0, true, duration_s, &format!("[0, {duration_s}] s (rig.duration_s)"))?;
+        check.range(&key("for_s"), e.for_s, 0.0, true, 3600.0, "[0, 3600] s")?;
+        let required = |name: &str, present: bool| {
+            if present {
+                Ok(())
+            } else {
+                Err(check.error(&key(name), "missing", &format!("required by kind = {:?}", e.kind)))
+            }
+        };
+        let needs_duration = || {
+            if e.for_s > 0.0 {
+                Ok(())
+            } else {
+                Err(check.error(&key("for_s"), &e.for_s.to_string(), &format!("> 0 for kind = {:?}", e.kind)))
+            }
+        };
+        let kind = match e.kind.as_str() {
+            "drop_state" => FaultKind::DropState,
+            "drop_commands" => FaultKind::DropCommands,
+            "latency_spike" => {
+                required("extra_s", e.extra_s.is_some())?;
+                let extra = e.extra_s.unwrap_or_default();
+                check.range(&key("extra_s"), extra, 0.0, false, 1.0, "(0, 1] s")?;
+                FaultKind::LatencySpike {
+                    extra_ns: seconds_to_ns(extra),
+                }
+            }
+            "frozen_sensor" => FaultKind::FrozenSensor,
+            "sensor_bias" => {
+                required("bias", e.bias.is_some())?;
+                let bias = e.bias.unwrap_or_default();
+                for (j, b) in bias.iter().enumerate() {
+                    check.finite(&format!("faults[{i}].bias[{j}]"), *b)?;
+                }
+                FaultKind::SensorBias(bias)
+            }
+            "sensor_noise" => {
+                required("std", e.std.is_some())?;
+                let std = e.std.unwrap_or_default();
+                for (j, s) in std.iter().enumerate() {
+                    check.range(&format!("faults[{i}].std[{j}]"), *s, 0.0, true, 1e3, "[0, 1000]")?;
+                }
+                FaultKind::SensorNoise {
+                    std,
+                    seed: e.seed.unwrap_or(1),
+                }
+            }
+            "non_finite_state" => FaultKind::NonFiniteState,
+            "non_finite_torque" => FaultKind::NonFiniteTorque,
+            "controller_stall" => FaultKind::ControllerStall,
+            "kill" => {
+                required("service", e.service.is_some())?;
+                let name = e.service.as_deref().unwrap_or_default();
+                let service = match name {
+                    "plant" => Role::Plant,
+                    "controller" => Role::Controller,
+                    "monitor" => Role::Monitor,
+                    other => {
+                        return Err(check.error(
+                            &key("service"),
+                            &format!("{other:?}"),
+                            "one of \"plant\", \"controller\", \"monitor\"",
+                        ));
+                    }
+                };
+                let signal = match e.signal.as_deref().unwrap_or("KILL") {
+                    "KILL" => libc::SIGKILL,
+                    "TERM" => libc::SIGTERM,
+                    "INT" => libc::SIGINT,
+                    "STOP" => libc::SIGSTOP,
+                    other => {
+                        return Err(check.error(
+                            &key("signal"),
+                            &format!("{other:?}"),
+                            "one of \"KILL\", \"TERM\", \"INT\", \"STOP\"",
+                        ));
+                    }
+                };
+                FaultKind::Kill { service, signal }
+            }
+            other => {
+                return Err(check.error(&key("kind"), &format!("{other:?}"), &format!("one of {}", FaultKind::NAMES)));
+            }
+        };
+        if !matches!(kind, FaultKind::Kill { .. }) {
+            needs_duration()?;
+        }
+        faults.push(Fault {
+            at_ns: seconds_to_ns(e.at_s),
+            for_ns: seconds_to_ns(e.for_s),
+            kind,
+        });
+    }
+    Ok(FaultSchedule { faults })
 }
 
 /// Range checks that name the key and whoever gave the value (the file or a `--set`).

@@ -19,6 +19,7 @@
 pub mod bench;
 pub mod config;
 pub mod doctor;
+pub mod faults;
 pub mod paper;
 pub mod report;
 pub mod rig;
