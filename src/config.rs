@@ -8,11 +8,11 @@
 
 use crate::faults::{Fault, FaultKind, FaultSchedule};
 use serde::{Deserialize, Serialize};
-use twip_shared_types::payload::Role;
 use std::path::{Path, PathBuf};
 use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, SwitchingLaw};
 use twip_plant::{Disturbance, PlantConfig, PlantMode, Push};
 use twip_runtime::rt_setup::RtRequest;
+use twip_shared_types::payload::Role;
 use twip_shared_types::{ModelParams, TimeNs, seconds_to_ns};
 
 /// Why a configuration could not be used.
@@ -1018,7 +1018,14 @@ fn validate_faults(entries: &[FaultEntry], duration_s: f64, check: &Checker<'_>)
     let mut faults = Vec::with_capacity(entries.len());
     for (i, e) in entries.iter().enumerate() {
         let key = |k: &str| format!("faults[{i}].{k}");
-        check.range(&key("at_s"), e.at_s, 0.0, true, duration_s, &format!("[0, {duration_s}] s (rig.duration_s)"))?;
+        check.range(
+            &key("at_s"),
+            e.at_s,
+            0.0,
+            true,
+            duration_s,
+            &format!("[0, {duration_s}] s (rig.duration_s)"),
+        )?;
         check.range(&key("for_s"), e.for_s, 0.0, true, 3600.0, "[0, 3600] s")?;
         let required = |name: &str, present: bool| {
             if present {
@@ -1031,7 +1038,11 @@ fn validate_faults(entries: &[FaultEntry], duration_s: f64, check: &Checker<'_>)
             if e.for_s > 0.0 {
                 Ok(())
             } else {
-                Err(check.error(&key("for_s"), &e.for_s.to_string(), &format!("> 0 for kind = {:?}", e.kind)))
+                Err(check.error(
+                    &key("for_s"),
+                    &e.for_s.to_string(),
+                    &format!("> 0 for kind = {:?}", e.kind),
+                ))
             }
         };
         let kind = match e.kind.as_str() {
@@ -1099,7 +1110,11 @@ fn validate_faults(entries: &[FaultEntry], duration_s: f64, check: &Checker<'_>)
                 FaultKind::Kill { service, signal }
             }
             other => {
-                return Err(check.error(&key("kind"), &format!("{other:?}"), &format!("one of {}", FaultKind::NAMES)));
+                return Err(check.error(
+                    &key("kind"),
+                    &format!("{other:?}"),
+                    &format!("one of {}", FaultKind::NAMES),
+                ));
             }
         };
         if !matches!(kind, FaultKind::Kill { .. }) {

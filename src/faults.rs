@@ -119,7 +119,10 @@ pub struct FaultSchedule {
 impl FaultSchedule {
     /// The faults one `role` injects, with their indices.
     pub fn injected_by(&self, role: Role) -> impl Iterator<Item = (usize, &Fault)> {
-        self.faults.iter().enumerate().filter(move |(_, f)| f.kind.injector() == role)
+        self.faults
+            .iter()
+            .enumerate()
+            .filter(move |(_, f)| f.kind.injector() == role)
     }
 
     /// The report rows.
@@ -233,7 +236,12 @@ impl Default for SensorFaults {
 
 /// What the plant does to a command it received at `t_ns`: `None` drops it, else the stamp
 /// under which it is queued (later by a latency spike, never before the previous one).
-pub fn command_stamp(schedule: &FaultSchedule, t_ns: TimeNs, issued_ns: TimeNs, last_queued_ns: TimeNs) -> Option<TimeNs> {
+pub fn command_stamp(
+    schedule: &FaultSchedule,
+    t_ns: TimeNs,
+    issued_ns: TimeNs,
+    last_queued_ns: TimeNs,
+) -> Option<TimeNs> {
     let mut extra = 0;
     for f in schedule.faults.iter().filter(|f| f.active_at(t_ns)) {
         match f.kind {
@@ -328,10 +336,19 @@ mod tests {
 
     #[test]
     fn noise_is_seeded_and_has_the_configured_spread() {
-        let s = schedule(vec![(0, 1_000_000, FaultKind::SensorNoise { std: [0.5, 0.0, 0.0, 0.0], seed: 7 })]);
+        let s = schedule(vec![(
+            0,
+            1_000_000,
+            FaultKind::SensorNoise {
+                std: [0.5, 0.0, 0.0, 0.0],
+                seed: 7,
+            },
+        )]);
         let draw = || {
             let mut f = SensorFaults::new();
-            (0..20_000u64).map(|i| f.apply(&s, i * MS, [0.0; 4]).map_or(f64::NAN, |v| v[0])).collect::<Vec<_>>()
+            (0..20_000u64)
+                .map(|i| f.apply(&s, i * MS, [0.0; 4]).map_or(f64::NAN, |v| v[0]))
+                .collect::<Vec<_>>()
         };
         let a = draw();
         assert_eq!(a, draw(), "the same seed gives the same noise");
@@ -360,7 +377,14 @@ mod tests {
     fn the_clock_announces_each_fault_once_per_edge() {
         let s = schedule(vec![
             (10, 5, FaultKind::ControllerStall),
-            (12, 0, FaultKind::Kill { service: Role::Plant, signal: 9 }),
+            (
+                12,
+                0,
+                FaultKind::Kill {
+                    service: Role::Plant,
+                    signal: 9,
+                },
+            ),
         ]);
         let mut clock = FaultClock::default();
         let mut edges = Vec::new();

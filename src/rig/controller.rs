@@ -8,8 +8,9 @@
 //! fresh command (a skipped or late wake-up) counts against `rig.max_deadline_miss_fraction`.
 
 use crate::config::Scenario;
+use crate::faults::{FaultClock, controller_faults};
 use crate::rig::health::{Watchdog, all_finite};
-use crate::rig::plant::{EventLog, linger};
+use crate::rig::plant::{EventLog, announce_fault, linger};
 use crate::rig::roles::Origin;
 use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
@@ -36,11 +37,17 @@ pub enum ControllerOutcome {
     ForeignSamples = 5,
     /// The launcher died; commanding stopped.
     LauncherLost = 7,
+    /// The state stayed bit-for-bit the same, velocities non-zero, for
+    /// [`FROZEN_SENSOR_SAMPLES`] fresh samples: the sensor is frozen; commanding stopped.
+    SensorFrozen = 8,
     /// Stopped on request.
     Stopped = 130,
 }
 
 const STATS_PERIOD_NS: u64 = 250_000_000;
+/// This many fresh samples in a row with an identical state of non-zero velocity is a frozen
+/// sensor: a moving pendulum never repeats its state exactly.
+pub const FROZEN_SENSOR_SAMPLES: u64 = 20;
 
 /// Runs the controller process.
 pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerOutcome> {
@@ -97,6 +104,10 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     // The whole run's periods: past this many without a command, the run is out of budget.
     let allowed_without_command = rt.max_deadline_miss_fraction * (scenario.duration_ns / period) as f64;
     let mut budget_reported = false;
+    let faults = &scenario.faults;
+    let mut fault_clock = FaultClock::default();
+    let mut frozen = FrozenSensorCheck::default();
+    let mut rejecting = false;
 
     loop {
         let tick = timer.wait_next();
@@ -105,6 +116,16 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         stats.periods_without_command += tick.skipped;
         if is_stall(tick.lateness_ns, period) {
             events.send(tick.woke_ns, EventKind::Stalled, tick.lateness_ns as f64 / 1e9);
+        }
+        let since_start = tick.woke_ns.saturating_sub(start_ns);
+        fault_clock.update(faults, Role::Controller, since_start, |edge| {
+            announce_fault(&events, tick.woke_ns, edge)
+        });
+        let (stall_until, nan_torque) = controller_faults(faults, since_start);
+        if let Some(until) = stall_until {
+            // The schedule's controller stall: the loop blocks, as a real stall would.
+            sleep_until_ns(start_ns + until);
+            continue;
         }
         if stop.load(Ordering::Relaxed) {
             outcome = stop_outcome();
@@ -120,6 +141,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         // deadline, so the command is computed from a state as fresh as the transport allows.
         let mut fresh = false;
         let mut foreign_first = false;
+        let mut rejected = None;
         let wait_until = tick.deadline_ns + rt.sample_wait_ns;
         loop {
             state_origin.drain(
@@ -127,6 +149,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
                 |s| {
                     if !all_finite(&s.state) {
                         stats.rejected_samples += 1;
+                        rejected = s.state.iter().copied().find(|v| !v.is_finite());
                         return;
                     }
                     if stats.sequence.accept(s.seq) {
@@ -146,6 +169,12 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
             std::hint::spin_loop();
         }
         let now = monotonic_now_ns();
+        // One event per burst of rejected samples.
+        match rejected {
+            Some(value) if !rejecting => events.send(now, EventKind::SampleRejected, value),
+            _ => {}
+        }
+        rejecting = rejected.is_some();
         if foreign_first {
             foreign_samples = true;
             events.send(now, EventKind::ForeignSample, stats.foreign_samples as f64);
@@ -169,6 +198,15 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         if sample.flags & STATE_FINISHED != 0 {
             break;
         }
+        if fresh && frozen.note(&sample.state) {
+            tracing::error!(
+                "controller: the same state for {FROZEN_SENSOR_SAMPLES} samples in a row: the sensor is frozen; \
+                 commanding stops"
+            );
+            events.send(now, EventKind::FrozenSensor, FROZEN_SENSOR_SAMPLES as f64);
+            outcome = ControllerOutcome::SensorFrozen;
+            break;
+        }
         let out = controller.step(
             &Measurement {
                 sampled_ns: sample.sampled_ns,
@@ -183,7 +221,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
             sent_ns: monotonic_now_ns(),
             state_seq: sample.seq,
             state_sampled_ns: sample.sampled_ns,
-            torque_nm: out.torque_nm,
+            torque_nm: if nan_torque { f64::NAN } else { out.torque_nm },
             u0_nm: out.u0,
             u1_nm: out.u1,
             s: out.s,
@@ -260,6 +298,29 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     Ok(outcome)
 }
 
+/// Counts fresh samples whose state repeats the previous one bit for bit while its velocities
+/// are not zero: a moving pendulum cannot be in the same state twice, a resting one can.
+#[derive(Default)]
+struct FrozenSensorCheck {
+    last: Option<[u64; 4]>,
+    repeats: u64,
+}
+
+impl FrozenSensorCheck {
+    /// Notes a fresh sample's state; true once it repeated [`FROZEN_SENSOR_SAMPLES`] times.
+    fn note(&mut self, state: &[f64; 4]) -> bool {
+        let bits = state.map(f64::to_bits);
+        let moving = state[1] != 0.0 || state[3] != 0.0;
+        if moving && self.last == Some(bits) {
+            self.repeats += 1;
+        } else {
+            self.repeats = 0;
+            self.last = Some(bits);
+        }
+        self.repeats >= FROZEN_SENSOR_SAMPLES
+    }
+}
+
 /// True when a wake-up `lateness_ns` late on a loop of `period_ns` is a stall worth an event.
 pub fn is_stall(lateness_ns: u64, period_ns: u64) -> bool {
     lateness_ns >= STALL_MIN_NS.max(STALL_MIN_PERIODS * period_ns)
@@ -281,5 +342,27 @@ fn status_code(status: StepStatus) -> u32 {
         StepStatus::BeforeStart => 1,
         StepStatus::NonFiniteMeasurement => 2,
         StepStatus::MeasurementTooOld => 3,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_a_moving_state_that_repeats_is_a_frozen_sensor() {
+        let mut resting = FrozenSensorCheck::default();
+        assert!(
+            (0..100).all(|_| !resting.note(&[0.01, 0.0, 2.0, 0.0])),
+            "at rest a state may repeat"
+        );
+        let mut frozen = FrozenSensorCheck::default();
+        let moving = [0.01, 0.2, 2.0, -0.1];
+        let fired: Vec<bool> = (0..=FROZEN_SENSOR_SAMPLES).map(|_| frozen.note(&moving)).collect();
+        assert_eq!(fired.iter().position(|f| *f), Some(FROZEN_SENSOR_SAMPLES as usize));
+        let mut live = FrozenSensorCheck::default();
+        assert!((0..100).all(|i| !live.note(&[0.01, 0.2 + f64::from(i) * 1e-9, 2.0, -0.1])));
+        assert!(is_stall(5_000_000, 1_000_000) && !is_stall(4_999_999, 1_000_000));
+        assert!(!is_stall(9_000_000, 2_000_000), "at least five periods");
     }
 }

@@ -13,6 +13,7 @@
 //! ([`supervision`](crate::rig::supervision)).
 
 use crate::config::Scenario;
+use crate::faults::{FaultClock, FaultEdge, FaultKind};
 use crate::rig::roles::{RoleOrigins, held_roles};
 use crate::rig::supervision::LAUNCHER_PID_ENV;
 use crate::rig::transport::{RigNode, Sub, drain_with_origin};
@@ -24,7 +25,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use twip_runtime::monotonic_now_ns;
-use twip_shared_types::payload::{HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role};
+use twip_shared_types::payload::{EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role};
 
 pub use crate::rig::verdict::LaunchOutcome;
 
@@ -251,6 +252,8 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
         services: ROLES.iter().map(|r| ServiceObservation::new(*r)).collect(),
         ..Observations::default()
     };
+    obs.faults = scenario.faults.rows();
+    let mut fault_clock = FaultClock::default();
     let mut failed_at: Option<Instant> = None;
     let note_exit = |obs: &mut Observations, role: Role, status: ExitStatus| {
         let now = monotonic_now_ns();
@@ -264,6 +267,24 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
         watch.poll(now, &mut obs.events);
         for (role, status) in children.poll() {
             note_exit(&mut obs, role, status);
+        }
+        // The schedule's kills, on the motion's clock.
+        if let Some(start) = motion_start(&obs.events) {
+            fault_clock.update(&scenario.faults, Role::Launcher, now.saturating_sub(start), |edge| {
+                if let FaultEdge::Began(i) = edge
+                    && let Some(FaultKind::Kill { service, signal }) = scenario.faults.faults.get(i).map(|f| &f.kind)
+                {
+                    tracing::warn!("fault {i}: sending signal {signal} to the {} process", service.name());
+                    children.signal(*service, *signal);
+                    obs.events.push(RigEvent {
+                        seq: i as u64,
+                        t_ns: now,
+                        kind: EventKind::FaultInjected as u32,
+                        source: Role::Launcher as u32,
+                        value: i as f64,
+                    });
+                }
+            });
         }
         for s in &mut obs.services {
             if s.stall.is_none()
@@ -334,6 +355,14 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
     Ok(verdict.outcome)
 }
 
+/// The motion's start, from the plant's MotionStarted event.
+fn motion_start(events: &[RigEvent]) -> Option<u64> {
+    events
+        .iter()
+        .find(|e| e.kind == EventKind::MotionStarted as u32 && e.source == Role::Plant as u32)
+        .map(|e| e.t_ns)
+}
+
 /// The monitor's own account of a recording failure, from its summary.
 fn recording_error(out_dir: &Path) -> Option<String> {
     let text = std::fs::read_to_string(out_dir.join("summary.json")).ok()?;
@@ -386,6 +415,22 @@ pub fn verdict_markdown(verdict: &Verdict) -> String {
         md.push_str("| t (s) | service | what |\n|---:|---|---|\n");
         for m in &verdict.timeline {
             md.push_str(&format!("| {:.3} | {} | {} |\n", m.at_s, m.service, m.what));
+        }
+    }
+    if !verdict.faults.is_empty() {
+        let t = |v: Option<f64>| v.map_or("—".to_string(), |t| format!("{t:.3}"));
+        md.push_str("\n### Faults of the schedule\n\n| # | kind | injected at (s) | detected at (s) | by | safe state at (s) | outcome |\n|---:|---|---:|---:|---|---:|---|\n");
+        for f in &verdict.faults {
+            md.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {} |\n",
+                f.index,
+                f.kind,
+                t(f.injected_at_s),
+                t(f.detected_at_s),
+                f.detected_by.as_deref().unwrap_or("—"),
+                t(f.safe_state_at_s),
+                f.outcome
+            ));
         }
     }
     md

@@ -148,6 +148,11 @@ struct Reserve {
 
 /// The size of the [`Reserve`]: the summary, the report and the MCAP index with room to spare.
 const RESERVE_BYTES: usize = 4 << 20;
+/// Below this much free space the monitor stops the rig (a recording failure) while its files
+/// can still be closed: about two seconds of recording at 1 kHz.
+const LOW_SPACE_BYTES: u64 = 3 << 20;
+/// How often the free space is checked, ns.
+const SPACE_CHECK_PERIOD_NS: u64 = 50_000_000;
 
 impl Reserve {
     fn create(dir: &std::path::Path) -> anyhow::Result<Self> {
@@ -248,9 +253,24 @@ impl Session<'_> {
         let mut next_poll = t0;
         let mut next_heartbeat = t0;
         let mut next_flush = t0 + FLUSH_PERIOD_NS;
+        let mut next_space_check = t0;
         loop {
             self.drain(ports);
             let now = monotonic_now_ns();
+            // Stop while the files can still be closed cleanly, before a write fails.
+            if now >= next_space_check {
+                next_space_check = now + SPACE_CHECK_PERIOD_NS;
+                if let Ok(free) = crate::rig::preflight::free_space(&self.scenario.out_dir)
+                    && free < LOW_SPACE_BYTES
+                {
+                    self.error.get_or_insert(anyhow!(
+                        "the disk of {} is nearly full: {} bytes free (the monitor stops below {LOW_SPACE_BYTES}, \
+                         keeping room to close its files)",
+                        self.scenario.out_dir.display(),
+                        free
+                    ));
+                }
+            }
             if now >= next_flush {
                 if let Some(r) = self.recorder.as_mut()
                     && let Err(e) = r.flush()

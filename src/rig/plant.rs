@@ -16,6 +16,7 @@
 //! failure of the monitor and the loss of the launcher.
 
 use crate::config::Scenario;
+use crate::faults::{FaultClock, FaultEdge, SensorFaults, command_stamp};
 use crate::rig::health::{Watchdog, all_finite};
 use crate::rig::roles::{Origin, OriginCheck, RoleOrigins};
 use crate::rig::supervision;
@@ -136,8 +137,13 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let mut zero_torque_latched = false;
     let mut outcome = PlantOutcome::Finished;
     let mut foreign_commands = false;
-    // (stamp, sampled_ns of the state it was computed from) of recent commands.
-    let mut origins: VecDeque<(u64, u64)> = VecDeque::with_capacity(256);
+    // (stamp queued under, the command's own stamp, sampled_ns of the state it was computed
+    // from) of recent commands; a latency spike of the fault schedule queues a command later.
+    let mut origins: VecDeque<(u64, u64, u64)> = VecDeque::with_capacity(256);
+    let mut last_queued_ns = 0;
+    let faults = &scenario.faults;
+    let mut fault_clock = FaultClock::default();
+    let mut sensor_faults = SensorFaults::new();
     let mut last_acting: Option<u64> = None;
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
     events.send(start_ns, EventKind::MotionStarted, 0.0);
@@ -149,6 +155,10 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         if crate::rig::controller::is_stall(tick.lateness_ns, loop_ns) {
             events.send(now, EventKind::Stalled, tick.lateness_ns as f64 / 1e9);
         }
+        let since_start = now.saturating_sub(start_ns);
+        fault_clock.update(faults, Role::Plant, since_start, |edge| {
+            announce_fault(&events, now, edge)
+        });
         if stop.load(Ordering::Relaxed) {
             plant.zero_torque();
             outcome = stop_outcome();
@@ -196,15 +206,21 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 if !stats.sequence.accept(cmd.seq) {
                     return;
                 }
+                // A command the fault schedule drops never arrived: it feeds no watchdog.
+                let Some(queued_ns) = command_stamp(faults, since_start, cmd.issued_ns, last_queued_ns) else {
+                    return;
+                };
                 watchdog.feed(cmd.issued_ns);
                 if zero_torque_latched {
                     return;
                 }
-                plant.command(cmd.issued_ns, cmd.torque_nm);
+                if plant.command(queued_ns, cmd.torque_nm) {
+                    last_queued_ns = queued_ns;
+                }
                 if origins.len() == origins.capacity() {
                     origins.pop_front();
                 }
-                origins.push_back((cmd.issued_ns, cmd.state_sampled_ns));
+                origins.push_back((queued_ns, cmd.issued_ns, cmd.state_sampled_ns));
             },
             |_, first| {
                 stats.foreign_samples += 1;
@@ -236,12 +252,12 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
             let state = plant.state();
             let step_index = (sampled_ns - start_ns) / step_ns;
             let report = plant.advance();
-            if let (Some(issued), Some(since)) = (report.acting_issued_ns, report.acting_since_ns)
-                && Some(issued) != last_acting
+            if let (Some(queued), Some(since)) = (report.acting_issued_ns, report.acting_since_ns)
+                && Some(queued) != last_acting
             {
-                last_acting = Some(issued);
-                stats.achieved_delay.record(since.saturating_sub(issued));
-                if let Some(&(_, origin)) = origins.iter().rev().find(|(i, _)| *i == issued) {
+                last_acting = Some(queued);
+                if let Some(&(_, issued, origin)) = origins.iter().rev().find(|(q, _, _)| *q == queued) {
+                    stats.achieved_delay.record(since.saturating_sub(issued));
                     stats.sensor_to_actuation.record(since.saturating_sub(origin));
                 }
             }
@@ -258,15 +274,20 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 if ended {
                     flags |= STATE_FINISHED;
                 }
-                let sample = samples.next(
-                    sampled_ns,
-                    monotonic_now_ns(),
-                    start_ns,
-                    state,
-                    report.motor_torque_nm,
-                    flags,
-                );
-                publish(&state_pub, sample);
+                // The sensor faults of the schedule act on what is published; the last sample
+                // of the run is always sent, so the peers learn the end.
+                let sensed = sensor_faults.apply(faults, sampled_ns.saturating_sub(start_ns), state);
+                if let Some(sensed) = sensed.or((flags & STATE_FINISHED != 0).then_some(state)) {
+                    let sample = samples.next(
+                        sampled_ns,
+                        monotonic_now_ns(),
+                        start_ns,
+                        sensed,
+                        report.motor_torque_nm,
+                        flags,
+                    );
+                    publish(&state_pub, sample);
+                }
             }
             if let Some(fall) = plant.fall() {
                 tracing::warn!("plant: the pendulum fell (φ = {:.3} rad)", fall.phi_rad);
@@ -361,6 +382,16 @@ impl SampleCounter {
             reserved: 0,
         }
     }
+}
+
+/// Publishes a fault of the schedule beginning or ending.
+pub fn announce_fault(events: &EventLog, t_ns: u64, edge: FaultEdge) {
+    let (kind, index) = match edge {
+        FaultEdge::Began(i) => (EventKind::FaultInjected, i),
+        FaultEdge::Ended(i) => (EventKind::FaultCleared, i),
+    };
+    tracing::warn!("fault {index}: {}", kind.name());
+    events.send(t_ns, kind, index as f64);
 }
 
 /// Why a stop was requested: the launcher died, or Ctrl-C / SIGTERM.

@@ -5,6 +5,7 @@
 //! fall caused by a frozen controller is blamed on the controller and not on the plant that
 //! reported it. The result goes into `summary.json`, `report.md` and the launcher's last lines.
 
+use crate::faults::FaultRow;
 use serde::Serialize;
 use twip_shared_types::payload::{EventKind, RigEvent, Role};
 use twip_shared_types::{TimeNs, ns_to_seconds};
@@ -105,6 +106,8 @@ pub struct Observations {
     pub interrupted_at_ns: Option<TimeNs>,
     /// The run did not end in time and was stopped.
     pub timed_out_at_ns: Option<TimeNs>,
+    /// The scenario's fault schedule.
+    pub faults: Vec<FaultRow>,
 }
 
 /// The verdict's root cause.
@@ -143,6 +146,28 @@ pub struct Verdict {
     pub failure: Option<Failure>,
     /// The safety-relevant events of the run, in time order.
     pub timeline: Vec<Moment>,
+    /// Each fault of the schedule: injected, detected, safe state, outcome.
+    pub faults: Vec<FaultReport>,
+}
+
+/// What became of one fault of the schedule.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FaultReport {
+    /// Index in `[[faults]]`.
+    pub index: usize,
+    /// Its kind.
+    pub kind: &'static str,
+    /// When its injector announced it, s since the motion started.
+    pub injected_at_s: Option<f64>,
+    /// The first detection after it (a watchdog, a rejection, a stall or frozen-sensor report, a
+    /// process exit), s.
+    pub detected_at_s: Option<f64>,
+    /// What detected it.
+    pub detected_by: Option<String>,
+    /// The first safe state after it (zero torque latched, commanding stopped, the run stopped), s.
+    pub safe_state_at_s: Option<f64>,
+    /// `absorbed` (nothing tripped), `detected`, `safe_state`, or the run's outcome when it ended it.
+    pub outcome: String,
 }
 
 impl Verdict {
@@ -264,7 +289,7 @@ pub fn judge(obs: &Observations) -> Verdict {
                 service: "controller",
                 how: "silent",
                 detail: format!(
-                    "sent no command for {:.1} ms (plant.controller_timeout_s)",
+                    "got no command through to the plant for {:.1} ms (plant.controller_timeout_s)",
                     1e3 * e.value.max(0.0)
                 ),
                 at_s: None,
@@ -279,9 +304,21 @@ pub fn judge(obs: &Observations) -> Verdict {
                 service: "plant",
                 how: "silent",
                 detail: format!(
-                    "sent no state for {:.1} ms (controller.plant_timeout_s)",
+                    "got no state through to the controller for {:.1} ms (controller.plant_timeout_s)",
                     1e3 * e.value.max(0.0)
                 ),
+                at_s: None,
+            },
+        ));
+    }
+    if let Some((t, _)) = event_time(EventKind::FrozenSensor) {
+        candidates.push((
+            t,
+            Failure {
+                service: "plant",
+                how: "frozen_sensor",
+                detail: "sent the same state sample after sample (a frozen sensor); the controller stopped commanding"
+                    .into(),
                 at_s: None,
             },
         ));
@@ -333,6 +370,17 @@ pub fn judge(obs: &Observations) -> Verdict {
     // Prefer the earliest; a budget overrun only when nothing else failed (it is a degraded run,
     // not a broken one); at equal times a death or stall over its symptom (silence).
     candidates.sort_by_key(|(t, f)| (f.how == "deadline_budget", *t, f.how == "silent"));
+    // A silence a peer saw is a symptom: a death, stall or self-reported fault of the silent
+    // service that begins with it is the cause.
+    if let Some(first) = candidates.first()
+        && first.1.how == "silent"
+        && let Some(i) = candidates
+            .iter()
+            .position(|(t, f)| f.how != "silent" && f.how != "deadline_budget" && t.abs_diff(first.0) <= STALL_MATCH_NS)
+    {
+        let cause = candidates.remove(i);
+        candidates.insert(0, cause);
+    }
     let failure = candidates.into_iter().next().map(|(mut t, mut f)| {
         // A silence that a stall of the same service explains is that stall.
         if f.how == "silent"
@@ -403,6 +451,7 @@ pub fn judge(obs: &Observations) -> Verdict {
     }
     timeline.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
 
+    let faults = report_faults(obs, &at);
     let fell = event_time(EventKind::Fell).is_some()
         || service(Role::Plant).is_some_and(|s| matches!(s.exit, Some((Exit::Code(2), _))));
     let outcome = match &failure {
@@ -413,12 +462,118 @@ pub fn judge(obs: &Observations) -> Verdict {
         None if fell => LaunchOutcome::Fell,
         None => LaunchOutcome::Completed,
     };
+    let faults = faults
+        .into_iter()
+        .map(|mut f| {
+            if f.outcome == "safe_state" || (f.outcome == "detected" && outcome != LaunchOutcome::Completed) {
+                f.outcome = format!("{} ({})", f.outcome, outcome.name());
+            }
+            f
+        })
+        .collect();
     Verdict {
         outcome,
         exit_code: outcome as u8,
         failure,
         timeline,
+        faults,
     }
+}
+
+/// Injected, detected and safe-state instants of each scheduled fault, from the events.
+fn report_faults(obs: &Observations, at: &impl Fn(TimeNs) -> Option<f64>) -> Vec<FaultReport> {
+    const SAFE_STATES: [EventKind; 3] = [EventKind::ControllerLost, EventKind::PlantLost, EventKind::LauncherLost];
+    /// After a fault ends, how long a detection or safe state still counts as its consequence.
+    const AFTERMATH_NS: TimeNs = 1_000_000_000;
+    obs.faults
+        .iter()
+        .map(|row| {
+            // What detects each kind, and which service reports it.
+            let detections: &[(EventKind, Role)] = match row.kind {
+                "drop_state" => &[(EventKind::PlantLost, Role::Controller)],
+                "drop_commands" | "latency_spike" => &[(EventKind::ControllerLost, Role::Plant)],
+                "frozen_sensor" => &[(EventKind::FrozenSensor, Role::Controller)],
+                "non_finite_state" => &[(EventKind::SampleRejected, Role::Controller)],
+                "non_finite_torque" => &[(EventKind::SampleRejected, Role::Plant)],
+                "controller_stall" => &[
+                    (EventKind::Stalled, Role::Controller),
+                    (EventKind::ControllerLost, Role::Plant),
+                ],
+                _ => &[],
+            };
+            let injected = obs
+                .events
+                .iter()
+                .filter(|e| {
+                    EventKind::from_code(e.kind) == Some(EventKind::FaultInjected) && e.value as usize == row.index
+                })
+                .map(|e| e.t_ns)
+                .min();
+            let cleared = obs
+                .events
+                .iter()
+                .filter(|e| {
+                    EventKind::from_code(e.kind) == Some(EventKind::FaultCleared) && e.value as usize == row.index
+                })
+                .map(|e| e.t_ns)
+                .min();
+            let window = injected.map(|t0| (t0, cleared.unwrap_or(TimeNs::MAX).saturating_add(AFTERMATH_NS)));
+            let within = |e: &RigEvent| window.is_some_and(|(a, b)| e.t_ns >= a && e.t_ns <= b);
+            let mut detected = obs
+                .events
+                .iter()
+                .filter(|e| {
+                    within(e)
+                        && detections
+                            .iter()
+                            .any(|(k, r)| EventKind::from_code(e.kind) == Some(*k) && e.source == *r as u32)
+                })
+                .min_by_key(|e| e.t_ns)
+                .map(|e| {
+                    let kind = EventKind::from_code(e.kind).map_or("event", EventKind::name);
+                    (e.t_ns, format!("{} ({})", kind, source_name(e)))
+                });
+            // A killed process is detected by its exit.
+            if row.kind == "kill"
+                && let Some(t0) = injected
+                && let Some((t, role)) = obs
+                    .services
+                    .iter()
+                    .filter_map(|s| s.exit.map(|(_, t)| (t, s.role)))
+                    .filter(|(t, _)| *t >= t0)
+                    .min_by_key(|(t, _)| *t)
+                && detected.as_ref().is_none_or(|(d, _)| t < *d)
+            {
+                detected = Some((t, format!("exit of the {} (launcher)", role.name())));
+            }
+            let safe = obs
+                .events
+                .iter()
+                .filter(|e| {
+                    within(e)
+                        && EventKind::from_code(e.kind).is_some_and(|k| {
+                            SAFE_STATES.contains(&k) || (k == EventKind::Stopped && e.source == Role::Plant as u32)
+                        })
+                })
+                .map(|e| e.t_ns)
+                .min();
+            let outcome = match (&detected, safe) {
+                (_, Some(_)) => "safe_state",
+                (Some(_), None) => "detected",
+                (None, None) if injected.is_some() => "absorbed",
+                (None, None) => "not injected",
+            };
+            FaultReport {
+                index: row.index,
+                kind: row.kind,
+                injected_at_s: injected.and_then(at),
+                detected_at_s: detected.as_ref().and_then(|(t, _)| at(*t)),
+                detected_by: detected.map(|(_, by)| by),
+                safe_state_at_s: safe.and_then(at),
+                outcome: outcome.to_string(),
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -113,7 +113,7 @@ pub fn torque_fields(t: &TorqueSample, recv_ns: TimeNs, start: Option<TimeNs>, a
 }
 
 /// The fields of a plant event received at `recv_ns`.
-pub fn event_fields(e: &PlantEvent, recv_ns: TimeNs, start: Option<TimeNs>, accepted: bool) -> Fields<8> {
+pub fn event_fields(e: &PlantEvent, recv_ns: TimeNs, start: Option<TimeNs>, accepted: bool) -> Fields<9> {
     [
         ("recv_ns", Val::U(recv_ns)),
         ("t_s", t_since(e.t_ns, start)),
@@ -126,6 +126,7 @@ pub fn event_fields(e: &PlantEvent, recv_ns: TimeNs, start: Option<TimeNs>, acce
         ),
         ("value", Val::F(e.value)),
         ("accepted", Val::U(u64::from(accepted))),
+        ("source", Val::U(u64::from(e.source))),
     ]
 }
 

@@ -70,6 +70,10 @@ pub struct TimingReport {
     pub reordered_samples: u64,
     /// Cycles without a fresh sample.
     pub stale_cycles: u64,
+    /// Samples rejected as coming from a publisher other than the peer's.
+    pub foreign_samples: u64,
+    /// Controller: control periods without a fresh command (what the miss budget counts).
+    pub periods_without_command: u64,
     /// Wake-up lateness.
     pub wake_lateness: LatencySummary,
     /// Period between wake-ups.
@@ -98,6 +102,8 @@ impl TimingReport {
             sequence_gaps: st.sequence_gaps,
             reordered_samples: st.reordered_samples,
             stale_cycles: st.stale_cycles,
+            foreign_samples: st.foreign_samples,
+            periods_without_command: st.periods_without_command,
             wake_lateness: st.wake_lateness,
             period: st.period,
             compute: st.compute,
@@ -128,6 +134,8 @@ pub struct EventRecord {
     pub t_ns: u64,
     /// The event's value (null when non-finite).
     pub value: Option<f64>,
+    /// The service that reported it.
+    pub source: &'static str,
 }
 
 /// `"samples"` of `summary.json`: what the monitor received.
@@ -311,6 +319,7 @@ pub fn summarize(rec: &Recording, p: &SummaryParams, outcome: MonitorOutcome) ->
                 t_s: rec.motion_start_ns.map(|s| since_s(e.t_ns, s)),
                 t_ns: e.t_ns,
                 value: e.value.is_finite().then_some(e.value),
+                source: Role::from_code(e.source).map_or("unknown", Role::name),
             })
         })
         .collect();
