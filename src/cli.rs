@@ -51,6 +51,16 @@ pub enum Command {
     /// writes `paper.md` with each printed value or claim beside the rig's, pass or fail.
     /// Exits non-zero when a row fails.
     Paper(PaperArgs),
+    /// Sweep launch-file keys over a grid, each point a lockstep run, on all cores.
+    ///
+    /// `--param KEY=LO:HI:STEP` (once for 1-D, twice for 2-D; `KEY1,KEY2=…` sets several keys
+    /// to the same value, e.g. the plant's delay and the design's together). Each point is the
+    /// launch file with `--set` and `KEY=value` applied, run like `sim`. Writes sweep.csv,
+    /// sweep.md and sweep.png (1-D: the metrics against the key; 2-D: a heatmap of --metric
+    /// with the fall boundary). `--find-max KEY --lo A --hi B --tol T` bisects instead for the
+    /// largest value that does not fall (the delay margin for plant.input_delay_s), assuming
+    /// the run falls above it and stands below it; both brackets are checked.
+    Sweep(SweepArgs),
     /// The peer process of `bench`'s transport measurements (started by `bench`, not by hand).
     #[command(hide = true)]
     BenchPeer(BenchPeerArgs),
@@ -127,6 +137,41 @@ pub struct PaperArgs {
     #[allow(missing_docs)]
     pub config: ConfigArgs,
     /// Output folder (default: `paper` beside `rig.out_dir`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// `sweep`.
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// A sweep axis: `KEY[,KEY…]=LO:HI:STEP` (once or twice).
+    #[arg(long = "param", value_name = "KEYS=LO:HI:STEP", required_unless_present = "find_max")]
+    pub params: Vec<String>,
+    /// Bisect for the largest value of KEY[,KEY…] that does not fall, instead of a grid.
+    #[arg(long = "find-max", value_name = "KEYS", conflicts_with = "params", requires_all = ["lo", "hi"])]
+    pub find_max: Option<String>,
+    /// --find-max: the lower bracket (must not fall).
+    #[arg(long, allow_hyphen_values = true)]
+    pub lo: Option<f64>,
+    /// --find-max: the upper bracket (must fall).
+    #[arg(long, allow_hyphen_values = true)]
+    pub hi: Option<f64>,
+    /// --find-max: the bracket width to stop at.
+    #[arg(long, default_value_t = 0.001)]
+    pub tol: f64,
+    /// The metric a 2-D sweep's heatmap shows.
+    #[arg(long, value_enum, default_value = "phi-max")]
+    pub metric: twip_rig::sweep::Metric,
+    /// Threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Output folder (default: `sweep` beside `rig.out_dir`).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 }

@@ -2,7 +2,7 @@
 //!
 //! This crate is the glue behind the `twip-rig` binary: it reads `launch.toml`
 //! ([`config`]), runs the controller and plant cores in lockstep ([`sim`]), reproduces the
-//! paper's Sect. 4 ([`paper`]), times the cores ([`bench`]) and writes the files a run leaves
+//! paper's Sect. 4 ([`paper`]), times the cores ([`bench`]), sweeps keys over grids ([`sweep`]) and writes the files a run leaves
 //! behind ([`report`]). The control law, plant model and predictor live in the
 //! `twip-controller` and `twip-plant` crates, which do no I/O.
 //!
@@ -22,3 +22,4 @@ pub mod paper;
 pub mod report;
 pub mod rig;
 pub mod sim;
+pub mod sweep;

@@ -6,12 +6,13 @@ use anyhow::Context;
 use clap::Parser;
 use cli::{
     BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, LaunchArgs, PaperArgs, ServiceArgs, SimArgs,
+    SweepArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_rig::config::Scenario;
 use twip_rig::rig::{controller, launch, monitor, plant};
-use twip_rig::{bench, paper, report, sim};
+use twip_rig::{bench, paper, report, sim, sweep};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -43,6 +44,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => run_sim(args),
         Command::Paper(args) => run_paper(args),
         Command::Bench(args) => run_bench(args),
+        Command::Sweep(args) => run_sweep(args),
         Command::BenchPeer(args) => run_bench_peer(args),
     };
     match result {
@@ -168,6 +170,57 @@ fn run_bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print!("{}", bench::table(&report));
+        for f in files {
+            println!("wrote {}", f.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_sweep(args: SweepArgs) -> anyhow::Result<ExitCode> {
+    let scenario = load(&args.config)?;
+    let threads = args.threads.unwrap_or_else(sweep::default_threads).max(1);
+    if let Some(keys) = &args.find_max {
+        let (lo, hi) = (args.lo.unwrap_or(f64::NAN), args.hi.unwrap_or(f64::NAN));
+        let mut progress = sweep::terminal_progress("find-max");
+        let margin = sweep::find_max(&scenario, keys, lo, hi, args.tol, threads, &mut progress)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&margin)?);
+        } else {
+            println!(
+                "{keys}: largest value that does not fall {} (falls at {}; tolerance {}), {} runs in {:.2} s on {} threads",
+                margin.margin,
+                margin.falls_at,
+                margin.tol,
+                margin.probes.len(),
+                margin.elapsed_s,
+                margin.threads
+            );
+            if !margin.monotone {
+                println!("  warning: a run stood above one that fell; the margin is the first fall's edge");
+            }
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let axes = args
+        .params
+        .iter()
+        .map(|p| sweep::Axis::parse(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut progress = sweep::terminal_progress("sweep");
+    let result = sweep::run_grid(&scenario, &axes, threads, &mut progress)?;
+    let out_dir = args.out.unwrap_or_else(|| scenario.out_dir.with_file_name("sweep"));
+    let files = sweep::write_outputs(&result, args.metric, &out_dir)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        print!("{}", sweep::markdown(&result));
+        println!(
+            "{} points in {:.2} s on {} threads",
+            result.points.len(),
+            result.elapsed_s,
+            result.threads
+        );
         for f in files {
             println!("wrote {}", f.display());
         }

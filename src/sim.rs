@@ -113,10 +113,26 @@ pub struct SimRun {
     pub summary: SimSummary,
 }
 
-/// Runs `scenario` in lockstep from t = 0 to its duration or a fall.
+/// Runs `scenario` in lockstep from t = 0 to its duration or a fall, keeping every row.
 pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
     let design = Design::new(scenario.design)?;
-    let mut controller = Controller::new(design.clone(), scenario.law, 0);
+    let mut rows = Vec::with_capacity((scenario.duration_ns / scenario.period_ns) as usize + 1);
+    let summary = lockstep(scenario, design.clone(), |row| rows.push(*row));
+    Ok(SimRun { design, rows, summary })
+}
+
+/// Runs `scenario` in lockstep like [`run`] and returns only its summary: nothing is written
+/// and nothing allocated per step (the metrics are accumulated as the run goes), so a sweep can
+/// run many points. The summary is the one [`run`] reports, bit for bit.
+pub fn run_metrics(scenario: &Scenario) -> Result<SimSummary, DesignError> {
+    let design = Design::new(scenario.design)?;
+    Ok(lockstep(scenario, design, |_| {}))
+}
+
+/// The lockstep loop: one [`SimRow`] per control step and one at the end go to `on_row` and
+/// into the summary.
+fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)) -> SimSummary {
+    let mut controller = Controller::new(design, scenario.law, 0);
     let mut plant = Plant::new(scenario.plant, 0);
     let target = scenario.design.target;
     let target_state = target.state();
@@ -131,7 +147,8 @@ pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
     let steps_per_period = period_ns / scenario.plant.step_ns;
     let h = ns_to_seconds(scenario.plant.step_ns);
     let control_steps = scenario.duration_ns / period_ns;
-    let mut rows = Vec::with_capacity(control_steps as usize + 1);
+    let chatter_half_window = (CHATTER_HALF_WINDOW_NS / period_ns).max(1) as usize;
+    let mut metrics = Metrics::new(chatter_half_window);
     let mut cost = 0.0;
     let mut saturated_steps = 0;
     let mut rejected = 0;
@@ -146,7 +163,7 @@ pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
         saturated_steps += u64::from(out.saturated);
         rejected += u64::from(out.status == StepStatus::NonFiniteMeasurement);
         plant.command(out.issued_ns, out.torque_nm);
-        rows.push(SimRow {
+        let row = SimRow {
             t_s: ns_to_seconds(now),
             state,
             x_target_m: target.position_m(ns_to_seconds(now)),
@@ -155,7 +172,9 @@ pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
             u: out.torque_nm,
             s: out.s,
             cost_j: cost,
-        });
+        };
+        metrics.add(&row);
+        on_row(&row);
         last = Some(out);
         for _ in 0..steps_per_period {
             let report = plant.advance();
@@ -171,7 +190,7 @@ pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
     }
     let end = plant.time_ns();
     let final_out = last.map(|o| (o.u0, o.u1, o.torque_nm, o.s)).unwrap_or_default();
-    rows.push(SimRow {
+    let row = SimRow {
         t_s: ns_to_seconds(end),
         state: plant.state(),
         x_target_m: target.position_m(ns_to_seconds(end)),
@@ -180,54 +199,129 @@ pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
         u: final_out.2,
         s: final_out.3,
         cost_j: cost,
-    });
-
-    let chatter_half_window = (CHATTER_HALF_WINDOW_NS / period_ns).max(1) as usize;
-    let summary = summarize(
-        &rows,
-        &plant,
-        plant_steps,
-        saturated_steps,
-        rejected,
-        chatter_half_window,
-    );
-    Ok(SimRun { design, rows, summary })
+    };
+    metrics.add(&row);
+    on_row(&row);
+    metrics.summary(&plant, plant_steps, saturated_steps, rejected)
 }
 
 /// Half-width of the moving average the chattering indices subtract: ±25 ms, so motion slower
 /// than about 20 Hz (the whole back-and-forth manoeuvre) does not count as chattering.
 pub const CHATTER_HALF_WINDOW_NS: TimeNs = 25_000_000;
 
-fn summarize(
-    rows: &[SimRow],
-    plant: &Plant,
-    plant_steps: u64,
-    saturated_steps: u64,
-    rejected: u64,
+/// The summary's row statistics, accumulated one row at a time (no row is kept).
+struct Metrics {
+    rows: u64,
+    phi_max_rad: f64,
+    x_peak: (f64, f64),
+    u_max_abs_nm: f64,
+    last: Option<SimRow>,
+    chatter_phi_dot: Chatter,
+    chatter_x_dot: Chatter,
+}
+
+impl Metrics {
+    fn new(half_window: usize) -> Self {
+        Self {
+            rows: 0,
+            phi_max_rad: 0.0,
+            x_peak: (0.0, f64::NEG_INFINITY),
+            u_max_abs_nm: 0.0,
+            last: None,
+            chatter_phi_dot: Chatter::new(half_window),
+            chatter_x_dot: Chatter::new(half_window),
+        }
+    }
+
+    fn add(&mut self, row: &SimRow) {
+        self.rows += 1;
+        self.phi_max_rad = self.phi_max_rad.max(row.state[0].abs());
+        if row.state[2] > self.x_peak.1 {
+            self.x_peak = (row.t_s, row.state[2]);
+        }
+        self.u_max_abs_nm = self.u_max_abs_nm.max(row.u.abs());
+        self.last = Some(*row);
+        self.chatter_phi_dot.push(row.state[1]);
+        self.chatter_x_dot.push(row.state[3]);
+    }
+
+    fn summary(&self, plant: &Plant, plant_steps: u64, saturated_steps: u64, rejected: u64) -> SimSummary {
+        let last = self.last;
+        SimSummary {
+            phi_max_rad: self.phi_max_rad,
+            x_peak_m: self.x_peak.1,
+            t_x_peak_s: self.x_peak.0,
+            x_final_m: last.map_or(0.0, |r| r.state[2]),
+            cost_j: last.map_or(0.0, |r| r.cost_j),
+            fell: plant.fall().is_some(),
+            fell_at_s: plant.fall().map(|f| ns_to_seconds(f.at_ns)),
+            duration_s: last.map_or(0.0, |r| r.t_s),
+            steps: self.rows.saturating_sub(1),
+            plant_steps,
+            saturated_steps,
+            u_max_abs_nm: self.u_max_abs_nm,
+            chatter_phi_dot_rad_s: self.chatter_phi_dot.index(),
+            chatter_x_dot_m_s: self.chatter_x_dot.index(),
+            rejected_measurements: rejected,
+        }
+    }
+}
+
+/// [`chatter_index`] computed as the samples arrive, in its exact order of operations: the
+/// running prefix sums and the newest samples live in two rings sized by the window, allocated
+/// once per run.
+struct Chatter {
     half_window: usize,
-) -> SimSummary {
-    let phi_max_rad = rows.iter().map(|r| r.state[0].abs()).fold(0.0, f64::max);
-    let (t_x_peak_s, x_peak_m) = rows
-        .iter()
-        .map(|r| (r.t_s, r.state[2]))
-        .fold((0.0, f64::NEG_INFINITY), |best, p| if p.1 > best.1 { p } else { best });
-    let last = rows.last().copied();
-    SimSummary {
-        phi_max_rad,
-        x_peak_m,
-        t_x_peak_s,
-        x_final_m: last.map_or(0.0, |r| r.state[2]),
-        cost_j: last.map_or(0.0, |r| r.cost_j),
-        fell: plant.fall().is_some(),
-        fell_at_s: plant.fall().map(|f| ns_to_seconds(f.at_ns)),
-        duration_s: last.map_or(0.0, |r| r.t_s),
-        steps: rows.len().saturating_sub(1) as u64,
-        plant_steps,
-        saturated_steps,
-        u_max_abs_nm: rows.iter().map(|r| r.u.abs()).fold(0.0, f64::max),
-        chatter_phi_dot_rad_s: chatter_index(&rows.iter().map(|r| r.state[1]).collect::<Vec<_>>(), half_window),
-        chatter_x_dot_m_s: chatter_index(&rows.iter().map(|r| r.state[3]).collect::<Vec<_>>(), half_window),
-        rejected_measurements: rejected,
+    /// The prefix sums v[0] + … + v[i − 1] of the last width + 1 indices i.
+    prefix: Vec<f64>,
+    /// The last width samples.
+    values: Vec<f64>,
+    /// Where prefix[n] (n = samples so far) and v[n] go in their rings.
+    prefix_head: usize,
+    value_head: usize,
+    pushed: usize,
+    sum: f64,
+}
+
+impl Chatter {
+    fn new(half_window: usize) -> Self {
+        let width = 2 * half_window + 1;
+        Self {
+            half_window,
+            prefix: vec![0.0; width + 1],
+            values: vec![0.0; width],
+            prefix_head: 0,
+            value_head: 0,
+            pushed: 0,
+            sum: 0.0,
+        }
+    }
+
+    fn push(&mut self, v: f64) {
+        let width = self.values.len();
+        let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
+        let next = wrap(self.prefix_head + 1, width + 1);
+        self.prefix[next] = self.prefix[self.prefix_head] + v;
+        self.values[self.value_head] = v;
+        self.pushed += 1;
+        if self.pushed >= width {
+            // Centre k = n − h of the newest n: its window v[k − h ..= k + h] = v[n + 1 − width ..= n]
+            // sums to prefix[n + 1] − prefix[n + 1 − width], the ring slot after `next`.
+            let oldest = wrap(next + 1, width + 1);
+            let mean = (self.prefix[next] - self.prefix[oldest]) / width as f64;
+            let centre = wrap(self.value_head + width - self.half_window, width);
+            self.sum += (self.values[centre] - mean).powi(2);
+        }
+        self.prefix_head = next;
+        self.value_head = wrap(self.value_head + 1, width);
+    }
+
+    fn index(&self) -> f64 {
+        let width = self.values.len();
+        if self.pushed < width {
+            return 0.0;
+        }
+        (self.sum / (self.pushed + 1 - width) as f64).sqrt()
     }
 }
 
@@ -273,5 +367,43 @@ mod tests {
         let chattering = chatter_index(&square, 25);
         assert!(smooth < 1e-3, "{smooth}");
         assert!((chattering - 1.0).abs() < 0.05, "{chattering}");
+    }
+
+    #[test]
+    fn streaming_chatter_equals_the_batch_index_bit_for_bit() {
+        // A deterministic irregular signal; lengths below, at and past the window.
+        let signal: Vec<f64> = (0..400u32)
+            .map(|k| (f64::from(k) * 0.37).sin() * 3.0 + f64::from(k % 7) * 0.01 - 1e-3 * f64::from(k))
+            .collect();
+        for half in [1, 3, 25] {
+            for len in [0, 1, 2 * half, 2 * half + 1, 2 * half + 2, 101, 400] {
+                let mut online = Chatter::new(half);
+                for &v in &signal[..len] {
+                    online.push(v);
+                }
+                let batch = chatter_index(&signal[..len], half);
+                assert_eq!(online.index().to_bits(), batch.to_bits(), "half {half}, len {len}");
+            }
+        }
+    }
+
+    #[test]
+    fn run_metrics_is_the_summary_of_run() {
+        let scenario = match Scenario::paper().with_overrides(&["rig.duration_s=1.5".into()]) {
+            Ok(s) => s,
+            Err(e) => panic!("{e}"),
+        };
+        let (full, metrics) = match (run(&scenario), run_metrics(&scenario)) {
+            (Ok(f), Ok(m)) => (f, m),
+            _ => panic!("the paper's design exists"),
+        };
+        assert_eq!(full.summary, metrics);
+        // The streamed statistics against the rows, computed in batch.
+        let column = |i: usize| full.rows.iter().map(|r| r.state[i]).collect::<Vec<_>>();
+        assert_eq!(metrics.chatter_phi_dot_rad_s, chatter_index(&column(1), 25));
+        assert_eq!(metrics.chatter_x_dot_m_s, chatter_index(&column(3), 25));
+        let phi_max = full.rows.iter().map(|r| r.state[0].abs()).fold(0.0, f64::max);
+        assert_eq!(metrics.phi_max_rad, phi_max);
+        assert_eq!(metrics.steps, 1500);
     }
 }

@@ -8,6 +8,8 @@
 //! - [`plot`]: PNG line plots ([`render_png`]) of a grid of [`Panel`]s, with
 //!   a per-pixel min/max envelope so long, chattering sliding-mode signals
 //!   stay visible and render quickly.
+//! - [`heatmap`]: PNG heatmaps ([`render_heatmap`]) of a metric over a two-parameter grid,
+//!   with the boundary of a marked region (a sweep's falls) drawn.
 //! - [`mod@mcap`]: MCAP recordings ([`McapRecorder`]) of JSON channels with
 //!   JSON Schemas ([`json_schema_for`]), which Foxglove and PlotJuggler open.
 //!
@@ -44,9 +46,11 @@
 //! ```
 
 pub mod csv;
+pub mod heatmap;
 pub mod mcap;
 pub mod plot;
 
 pub use self::mcap::{ChannelId, JsonType, McapError, McapRecorder, json_bytes, json_schema_for};
 pub use csv::{CsvWriter, RecordError, read_csv};
+pub use heatmap::{Heatmap, render_heatmap};
 pub use plot::{MAX_FIGURE_SIDE_PX, MIN_PANEL_SIZE_PX, Panel, PlotError, Series, render_png};

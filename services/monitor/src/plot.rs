@@ -193,7 +193,7 @@ const REFERENCE_COLOURS: [RGBColor; 4] = [
     RGBColor(0, 110, 0),
 ];
 
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
 /// Renders `panels` into one PNG at `path`, laid out row by row in a grid of
 /// `columns` columns, each cell `panel_size_px` = (width, height) pixels.
@@ -417,7 +417,7 @@ const AXIS_LIMIT: f64 = f64::MAX / 2.5;
 /// A tick label with as many decimals as an axis of `span` with at most
 /// `ticks` ticks calls for: plotters' default prints at most 5 decimals, so a
 /// 1e-6 wide axis would read `0.0` at every tick.
-fn tick_label(v: f64, span: f64, ticks: usize) -> String {
+pub(crate) fn tick_label(v: f64, span: f64, ticks: usize) -> String {
     // Snap accumulated rounding error (e.g. -1.2e-17) at zero.
     let v = if v.abs() < span.abs() * 1e-9 { 0.0 } else { v };
     let usable = span > 0.0 && span.is_finite();

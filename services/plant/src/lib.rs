@@ -101,7 +101,16 @@ pub struct Plant {
     /// sin and cos of 2πΩ·h/2 and 2πΩ·h: the RK4 stages' disturbance phase steps.
     half_step_rotation: (f64, f64),
     full_step_rotation: (f64, f64),
+    /// sin and cos of j · 2πΩh for j < [`PHASE_BLOCK`]: a whole step's phase from its block's.
+    block_rotations: [(f64, f64); PHASE_BLOCK],
+    /// The block of [`PHASE_BLOCK`] whole steps last entered, and sin, cos of its first phase.
+    phase_anchor: Option<(TimeNs, (f64, f64))>,
 }
+
+/// Whole steps whose disturbance phase comes from one library sin_cos: each step's phase is its
+/// block's first one rotated by j steps (one rounding, no accumulation), so ω(t) costs one
+/// sin_cos per 16 steps instead of one per step.
+const PHASE_BLOCK: usize = 16;
 
 impl Plant {
     /// A plant at `config.initial_state` whose clock and motion start at `start_ns`.
@@ -111,6 +120,8 @@ impl Plant {
         Self {
             half_step_rotation: (0.5 * phase_step).sin_cos(),
             full_step_rotation: phase_step.sin_cos(),
+            block_rotations: std::array::from_fn(|j| (j as f64 * phase_step).sin_cos()),
+            phase_anchor: None,
             dynamics: Dynamics::new(&config.params, config.mode),
             delay_line: DelayLine::new(config.input_delay_ns, pending),
             state: config.initial_state,
@@ -215,12 +226,24 @@ impl Plant {
         let body = disturbance.body_torque_nm(since_start);
         let h = ns_to_seconds(length_ns);
         let t = ns_to_seconds(since_start);
-        // sin(2πΩt) at the stage times t, t + h/2, t + h; for a whole step by angle addition
-        // (one sin_cos), for a split step directly.
+        // sin(2πΩt) at the stage times t, t + h/2, t + h; for a whole step on the grid by angle
+        // addition from its block's phase, for a split step directly.
+        let step_ns = self.config.step_ns;
         let (wave, wave_half, wave_full) = if disturbance.omega_is_zero() {
             (0.0, 0.0, 0.0)
-        } else if length_ns == self.config.step_ns {
-            let (s, c) = (std::f64::consts::TAU * disturbance.omega_hz * t).sin_cos();
+        } else if length_ns == step_ns && since_start.is_multiple_of(step_ns) {
+            let block_ns = step_ns * PHASE_BLOCK as TimeNs;
+            let block_start = since_start - since_start % block_ns;
+            let (sa, ca) = match self.phase_anchor {
+                Some((start, trig)) if start == block_start => trig,
+                _ => {
+                    let trig = (std::f64::consts::TAU * disturbance.omega_hz * ns_to_seconds(block_start)).sin_cos();
+                    self.phase_anchor = Some((block_start, trig));
+                    trig
+                }
+            };
+            let (sj, cj) = self.block_rotations[((since_start - block_start) / step_ns) as usize];
+            let (s, c) = (sa * cj + ca * sj, ca * cj - sa * sj);
             let ((sh, ch), (sf, cf)) = (self.half_step_rotation, self.full_step_rotation);
             (s, s * ch + c * sh, s * cf + c * sf)
         } else {
@@ -230,16 +253,23 @@ impl Plant {
                 disturbance.wave(t + h),
             )
         };
-        let f = |x: &StateVector, wave: f64| {
-            let dx = self.dynamics.derivative(x, torque_nm, body);
+        let dynamics = &self.dynamics;
+        let f = |x: &StateVector, trig: (f64, f64), wave: f64| {
+            let dx = dynamics.derivative_with_trig(x, trig, torque_nm, body);
             let w = disturbance.state_rate_with_wave(wave, x);
             [dx[0] + w[0], dx[1] + w[1], dx[2] + w[2], dx[3] + w[3]]
         };
+        // One library sin_cos per step: the later stages' angles are within h/2 · φ̇ of φ.
         let x = self.state;
-        let k1 = f(&x, wave);
-        let k2 = f(&axpy(&x, 0.5 * h, &k1), wave_half);
-        let k3 = f(&axpy(&x, 0.5 * h, &k2), wave_half);
-        let k4 = f(&axpy(&x, h, &k3), wave_full);
+        let trig = dynamics.trig(x[0]);
+        let near = |y: &StateVector| dynamics.trig_near(y[0], x[0], trig);
+        let k1 = f(&x, trig, wave);
+        let x2 = axpy(&x, 0.5 * h, &k1);
+        let k2 = f(&x2, near(&x2), wave_half);
+        let x3 = axpy(&x, 0.5 * h, &k2);
+        let k3 = f(&x3, near(&x3), wave_half);
+        let x4 = axpy(&x, h, &k3);
+        let k4 = f(&x4, near(&x4), wave_full);
         self.state = std::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]));
     }
 }
