@@ -68,16 +68,17 @@ impl Dynamics {
 
     /// [`Self::trig`] at `phi` from the known `(sin, cos)` of a nearby angle `anchor`, by angle
     /// addition with d = φ − anchor: sin φ = sin a cos d + cos a sin d (and cos likewise), where
-    /// sin d = d − d³/6 and cos d = 1 − d²/2 are exact to double precision for |d| ≤ 1e-3 (the
-    /// next terms are below 1e-17 of the result). An RK4 stage moves φ by h/2 · φ̇, about 1e-5
-    /// rad here, so this replaces a library sin_cos by a few multiplications; farther angles
+    /// sin d = d − d³/6 + d⁵/120 and cos d = 1 − d²/2 + d⁴/24 are exact to double precision for
+    /// |d| ≤ 1e-3 (the next terms are below 2e-21). An RK4 stage moves φ by h/2 · φ̇, about
+    /// 1e-5 rad here, so this replaces a library sin_cos by a few multiplications; farther angles
     /// fall back to the library. Agrees with [`Self::trig`] to a few units in the last place.
     pub fn trig_near(&self, phi: f64, anchor: f64, anchor_trig: (f64, f64)) -> (f64, f64) {
         let d = phi - anchor;
         match self.mode {
             PlantMode::Nonlinear if d.abs() <= NEAR_ANGLE_RAD => {
                 let d2 = d * d;
-                let (sin_d, cos_d) = (d - d * d2 * (1.0 / 6.0), 1.0 - 0.5 * d2);
+                let sin_d = d - d * d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0));
+                let cos_d = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0));
                 let (sin_a, cos_a) = anchor_trig;
                 (sin_a * cos_d + cos_a * sin_d, cos_a * cos_d - sin_a * sin_d)
             }
@@ -142,6 +143,25 @@ mod tests {
         assert!((row2 - torque / r).abs() < 1e-12, "{row2}");
         assert_eq!(dx[0], phi_dot);
         assert_eq!(dx[2], 0.3);
+    }
+
+    #[test]
+    fn trig_near_agrees_with_the_library_to_a_few_ulps() {
+        let d = Dynamics::new(&ModelParams::paper(), PlantMode::Nonlinear);
+        for k in -40..=40 {
+            let anchor = f64::from(k) * 0.0393;
+            let trig = anchor.sin_cos();
+            for step in [0.0, 1e-9, -3.7e-6, 5e-5, -2.2e-4, 9.9e-4, 5e-3] {
+                let phi = anchor + step;
+                let (s, c) = d.trig_near(phi, anchor, trig);
+                let (es, ec) = phi.sin_cos();
+                assert!((s - es).abs() <= 4.0 * f64::EPSILON, "sin at {phi}: {s} vs {es}");
+                assert!((c - ec).abs() <= 4.0 * f64::EPSILON, "cos at {phi}: {c} vs {ec}");
+            }
+        }
+        // The linear model keeps sin φ → φ, cos φ → 1 wherever the anchor is.
+        let linear = Dynamics::new(&ModelParams::paper(), PlantMode::Linear);
+        assert_eq!(linear.trig_near(0.2, 0.1999, (0.0, 0.0)), (0.2, 1.0));
     }
 
     #[test]
