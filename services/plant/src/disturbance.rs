@@ -67,14 +67,25 @@ impl Disturbance {
         if self.omega_is_zero() {
             return [0.0; 4];
         }
-        let [phi, phi_dot, _, _] = *x;
+        self.state_rate_with_coefficients(&self.coefficients(wave), x)
+    }
+
+    /// The coefficients of ω₂ and ω₄ at one instant: [c₁, c₂, c₃, 2.3c₁, 1.3c₂, 1.7c₃] for
+    /// sin(2πΩt) = `wave`; RK4 stages at one instant share them.
+    pub fn coefficients(&self, wave: f64) -> [f64; 6] {
         let [c1, c2, c3] = self.f.map(|f| f * wave);
+        [c1, c2, c3, 2.3 * c1, 1.3 * c2, 1.7 * c3]
+    }
+
+    /// ω(t) from [`Self::coefficients`] (all zero when ω is off).
+    pub fn state_rate_with_coefficients(&self, c: &[f64; 6], x: &StateVector) -> StateVector {
+        let [phi, phi_dot, _, _] = *x;
         let (p2, d2, pd) = (phi * phi, phi_dot * phi_dot, phi * phi_dot);
         [
             0.0,
-            c1 * p2 + c2 * d2 + c3 * pd,
+            c[0] * p2 + c[1] * d2 + c[2] * pd,
             0.0,
-            2.3 * c1 * p2 + 1.3 * c2 * d2 + 1.7 * c3 * pd,
+            c[3] * p2 + c[4] * d2 + c[5] * pd,
         ]
     }
 

@@ -103,8 +103,19 @@ pub struct Plant {
     full_step_rotation: (f64, f64),
     /// sin and cos of j · 2πΩh for j < [`PHASE_BLOCK`]: a whole step's phase from its block's.
     block_rotations: [(f64, f64); PHASE_BLOCK],
-    /// The block of [`PHASE_BLOCK`] whole steps last entered, and sin, cos of its first phase.
-    phase_anchor: Option<(TimeNs, (f64, f64))>,
+    /// Where the next whole step's phase comes from.
+    phase_anchor: Option<PhaseAnchor>,
+}
+
+/// The disturbance phase of a block of whole steps.
+#[derive(Clone, Copy, Debug)]
+struct PhaseAnchor {
+    /// The start (ns since the motion start) of the step expected next.
+    next_ns: TimeNs,
+    /// Its place in the block.
+    index: usize,
+    /// sin and cos of the block's first phase.
+    trig: (f64, f64),
 }
 
 /// Whole steps whose disturbance phase comes from one library sin_cos: each step's phase is its
@@ -216,12 +227,39 @@ impl Plant {
         report
     }
 
+    /// sin and cos of 2πΩt for a whole step starting `since_start` ns after the start: its
+    /// block's first phase (one library sin_cos per block) rotated by the step's place in it.
+    /// Consecutive steps advance a counter, so the usual path does no division.
+    fn whole_step_phase(&mut self, since_start: TimeNs) -> (f64, f64) {
+        let step_ns = self.config.step_ns;
+        let anchor = match self.phase_anchor {
+            Some(a) if a.next_ns == since_start && a.index < PHASE_BLOCK => a,
+            _ => {
+                let index = ((since_start / step_ns) % PHASE_BLOCK as TimeNs) as usize;
+                let block_start = since_start - index as TimeNs * step_ns;
+                let omega = self.config.disturbance.omega_hz;
+                PhaseAnchor {
+                    next_ns: since_start,
+                    index,
+                    trig: (std::f64::consts::TAU * omega * ns_to_seconds(block_start)).sin_cos(),
+                }
+            }
+        };
+        self.phase_anchor = Some(PhaseAnchor {
+            next_ns: since_start + step_ns,
+            index: anchor.index + 1,
+            ..anchor
+        });
+        let ((sa, ca), (sj, cj)) = (anchor.trig, self.block_rotations[anchor.index]);
+        (sa * cj + ca * sj, ca * cj - sa * sj)
+    }
+
     /// One RK4 step of `length_ns` from `t_ns` under the total torque `torque_nm`.
     fn integrate(&mut self, t_ns: TimeNs, length_ns: TimeNs, torque_nm: f64) {
         if length_ns == 0 {
             return;
         }
-        let disturbance = &self.config.disturbance;
+        let disturbance = self.config.disturbance;
         let since_start = t_ns.saturating_sub(self.start_ns);
         let body = disturbance.body_torque_nm(since_start);
         let h = ns_to_seconds(length_ns);
@@ -231,19 +269,8 @@ impl Plant {
         let step_ns = self.config.step_ns;
         let (wave, wave_half, wave_full) = if disturbance.omega_is_zero() {
             (0.0, 0.0, 0.0)
-        } else if length_ns == step_ns && since_start.is_multiple_of(step_ns) {
-            let block_ns = step_ns * PHASE_BLOCK as TimeNs;
-            let block_start = since_start - since_start % block_ns;
-            let (sa, ca) = match self.phase_anchor {
-                Some((start, trig)) if start == block_start => trig,
-                _ => {
-                    let trig = (std::f64::consts::TAU * disturbance.omega_hz * ns_to_seconds(block_start)).sin_cos();
-                    self.phase_anchor = Some((block_start, trig));
-                    trig
-                }
-            };
-            let (sj, cj) = self.block_rotations[((since_start - block_start) / step_ns) as usize];
-            let (s, c) = (sa * cj + ca * sj, ca * cj - sa * sj);
+        } else if length_ns == step_ns {
+            let (s, c) = self.whole_step_phase(since_start);
             let ((sh, ch), (sf, cf)) = (self.half_step_rotation, self.full_step_rotation);
             (s, s * ch + c * sh, s * cf + c * sf)
         } else {
@@ -254,22 +281,27 @@ impl Plant {
             )
         };
         let dynamics = &self.dynamics;
-        let f = |x: &StateVector, trig: (f64, f64), wave: f64| {
+        let (c1, c23, c4) = (
+            disturbance.coefficients(wave),
+            disturbance.coefficients(wave_half),
+            disturbance.coefficients(wave_full),
+        );
+        let f = |x: &StateVector, trig: (f64, f64), c: &[f64; 6]| {
             let dx = dynamics.derivative_with_trig(x, trig, torque_nm, body);
-            let w = disturbance.state_rate_with_wave(wave, x);
+            let w = disturbance.state_rate_with_coefficients(c, x);
             [dx[0] + w[0], dx[1] + w[1], dx[2] + w[2], dx[3] + w[3]]
         };
         // One library sin_cos per step: the later stages' angles are within h/2 · φ̇ of φ.
         let x = self.state;
         let trig = dynamics.trig(x[0]);
         let near = |y: &StateVector| dynamics.trig_near(y[0], x[0], trig);
-        let k1 = f(&x, trig, wave);
+        let k1 = f(&x, trig, &c1);
         let x2 = axpy(&x, 0.5 * h, &k1);
-        let k2 = f(&x2, near(&x2), wave_half);
+        let k2 = f(&x2, near(&x2), &c23);
         let x3 = axpy(&x, 0.5 * h, &k2);
-        let k3 = f(&x3, near(&x3), wave_half);
+        let k3 = f(&x3, near(&x3), &c23);
         let x4 = axpy(&x, h, &k3);
-        let k4 = f(&x4, near(&x4), wave_full);
+        let k4 = f(&x4, near(&x4), &c4);
         self.state = std::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]));
     }
 }
