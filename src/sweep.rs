@@ -41,7 +41,7 @@ pub enum SweepError {
         /// The value.
         value: String,
         /// The configuration's own error.
-        source: ConfigError,
+        source: Box<ConfigError>,
     },
     /// A point's controller design has no solution.
     #[error("at {point}: no controller design: {message}")]
@@ -148,7 +148,7 @@ fn point_scenario(base: &Scenario, argument: &str, keys: &[String], value: &str)
         argument: argument.to_owned(),
         keys: keys.join(","),
         value: value.to_owned(),
-        source,
+        source: Box::new(source),
     })
 }
 

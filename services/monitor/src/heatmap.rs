@@ -149,8 +149,9 @@ pub fn render_heatmap(path: &Path, map: &Heatmap, size_px: (u32, u32)) -> Result
             .y_label_area_size((label_px * 5.0) as u32)
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(|e| draw_err(e.to_string()))?;
-        let x_fmt = |v: &f64| tick_label(*v, x1 - x0, 8);
-        let y_fmt = |v: &f64| tick_label(*v, y1 - y0, 8);
+        // Plotters may place up to twice the ticks asked for: decimals for that many.
+        let x_fmt = |v: &f64| tick_label(*v, x1 - x0, 16);
+        let y_fmt = |v: &f64| tick_label(*v, y1 - y0, 16);
         chart
             .configure_mesh()
             .disable_mesh()
@@ -234,7 +235,7 @@ pub fn render_heatmap(path: &Path, map: &Heatmap, size_px: (u32, u32)) -> Result
             .x_label_area_size((label_px * 2.8) as u32)
             .build_cartesian_2d(0.0..1.0, lo..hi)
             .map_err(|e| draw_err(e.to_string()))?;
-        let v_fmt = |v: &f64| tick_label(*v, hi - lo, 8);
+        let v_fmt = |v: &f64| tick_label(*v, hi - lo, 16);
         bar_chart
             .configure_mesh()
             .disable_mesh()
