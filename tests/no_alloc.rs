@@ -13,9 +13,12 @@ static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 thread_local! {
     /// Only the test's own thread counts: the harness allocates on its threads meanwhile.
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    /// Every allocation of this thread, counted always (tests read differences of it).
+    static THREAD_ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
 }
 
 fn count() {
+    THREAD_ALLOCATIONS.with(|n| n.set(n.get() + 1));
     if COUNTING.with(Cell::get) {
         ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
     }
@@ -85,4 +88,33 @@ fn controller_and_plant_steps_do_not_allocate() {
     let boxed = std::hint::black_box(Box::new(1.0_f64));
     COUNTING.with(|c| c.set(false));
     assert!(ALLOCATIONS.load(Ordering::Relaxed) > before, "{boxed}");
+}
+
+/// Allocations `op` makes on this thread (other tests' threads do not count).
+fn allocations_of<R>(op: impl FnOnce() -> R) -> (usize, R) {
+    let before = THREAD_ALLOCATIONS.with(Cell::get);
+    let result = op();
+    (THREAD_ALLOCATIONS.with(Cell::get) - before, result)
+}
+
+#[test]
+fn run_metrics_allocates_per_run_not_per_step() {
+    // The same scenario over 0.2 s and 2 s (200 and 2000 control steps): the allocations are the
+    // run's setup (design, buffers), the same count whatever the length.
+    let scenario = |duration: &str| match twip_rig::config::Scenario::paper()
+        .with_overrides(&[format!("rig.duration_s={duration}")])
+    {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
+    };
+    let (short, long) = (scenario("0.2"), scenario("2"));
+    let _ = twip_rig::sim::run_metrics(&short); // warm-up: lazily initialized statics
+    let (a_short, r_short) = allocations_of(|| twip_rig::sim::run_metrics(&short));
+    let (a_long, r_long) = allocations_of(|| twip_rig::sim::run_metrics(&long));
+    let steps = |r: Result<twip_rig::sim::SimSummary, _>| r.map(|s| s.steps).unwrap_or(0);
+    assert_eq!((steps(r_short), steps(r_long)), (200, 2000));
+    assert_eq!(a_short, a_long, "allocations grow with the run's length");
+    // sim::run keeps rows, so it does allocate by length: the counter would see a per-step push.
+    let (a_rows, _) = allocations_of(|| twip_rig::sim::run(&long));
+    assert!(a_rows > a_long, "{a_rows} vs {a_long}");
 }
