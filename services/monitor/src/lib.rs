@@ -8,6 +8,8 @@
 //! - [`plot`]: PNG line plots ([`render_png`]) of a grid of [`Panel`]s, with
 //!   a per-pixel min/max envelope so long, chattering sliding-mode signals
 //!   stay visible and render quickly.
+//! - [`heatmap`]: PNG heatmaps ([`render_heatmap`]) of a metric over a two-parameter grid,
+//!   with the boundary of a marked region (a sweep's falls) drawn.
 //! - [`mod@mcap`]: MCAP recordings ([`McapRecorder`]) of JSON channels with
 //!   JSON Schemas ([`json_schema_for`]), which Foxglove and PlotJuggler open.
 //! - [`ingest`]: the checked [`Recording`](ingest::Recording) of a real-time run, from the
@@ -50,6 +52,7 @@
 pub mod csv;
 #[cfg(any(test, feature = "test-fixtures"))]
 pub mod fixtures;
+pub mod heatmap;
 pub mod ingest;
 pub mod live;
 pub mod mcap;
@@ -58,4 +61,5 @@ pub mod record;
 
 pub use self::mcap::{ChannelId, JsonType, McapError, McapRecorder, json_bytes, json_schema_for};
 pub use csv::{CsvWriter, RecordError, read_csv};
+pub use heatmap::{Heatmap, render_heatmap};
 pub use plot::{MAX_FIGURE_SIDE_PX, MIN_PANEL_SIZE_PX, Panel, PlotError, Series, render_png};
