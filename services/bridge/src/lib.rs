@@ -21,7 +21,11 @@
 //! decoder.push(&wire[..n], |d| assert_eq!(d, Decoded::Frame(Message::Heartbeat { uptime_ms: 7 })));
 //! ```
 
+pub mod arming;
+pub mod clock;
 pub mod cobs;
 pub mod crc;
+pub mod estimator;
 pub mod message;
 pub mod stream;
+pub mod torque;
