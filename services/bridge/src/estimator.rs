@@ -7,7 +7,7 @@
 //! The encoders sit between body and wheel, so a wheel's angle is its encoder angle plus φ, and
 //! x = r × the mean wheel angle (ẋ likewise), from the origin set at the motion start.
 
-use crate::message::{ImuSample, WheelSample};
+use crate::message::ImuSample;
 use twip_shared_types::StateVector;
 
 /// How the IMU sits on the body.
@@ -78,9 +78,8 @@ pub struct Estimator {
     pitch: Option<f64>,
     pitch_rate: f64,
     imu_us: Option<u64>,
-    /// Counts unwrapped to i64, and the last raw values.
-    counts: [i64; 2],
-    last_raw: Option<[i32; 2]>,
+    /// The wheels' angles relative to the body, rad.
+    encoder_angle: [f64; 2],
     wheel_us: Option<u64>,
     encoder_rate: [f64; 2],
     origin_m: Option<f64>,
@@ -95,8 +94,7 @@ impl Estimator {
             pitch: None,
             pitch_rate: 0.0,
             imu_us: None,
-            counts: [0; 2],
-            last_raw: None,
+            encoder_angle: [0.0; 2],
             wheel_us: None,
             encoder_rate: [0.0; 2],
             origin_m: None,
@@ -154,8 +152,17 @@ impl Estimator {
         true
     }
 
-    /// Takes a wheel sample stamped `t_us` (device clock, unwrapped); false if rejected.
-    pub fn wheels(&mut self, t_us: u64, s: &WheelSample) -> bool {
+    /// Takes the wheels' angles relative to the body, rad (signed: forward positive), and their
+    /// rates if the device measured them, stamped `t_us` on the wheels' clock; false if rejected.
+    pub fn wheel_angles(&mut self, t_us: u64, angle_rad: [f64; 2], rate_rad_s: [Option<f64>; 2]) -> bool {
+        if angle_rad
+            .iter()
+            .chain(rate_rad_s.iter().flatten())
+            .any(|v| !v.is_finite())
+        {
+            self.rejected += 1;
+            return false;
+        }
         let dt = match self.wheel_us {
             Some(last) if t_us > last => (t_us - last) as f64 * 1e-6,
             Some(_) => {
@@ -164,27 +171,14 @@ impl Estimator {
             }
             None => 0.0,
         };
-        let mut delta = [0i64; 2];
-        if let Some(last) = self.last_raw {
-            for w in 0..2 {
-                delta[w] = i64::from(s.counts[w].wrapping_sub(last[w]));
-                self.counts[w] += delta[w];
-            }
-        } else {
-            self.counts = [i64::from(s.counts[0]), i64::from(s.counts[1])];
-        }
         for w in 0..2 {
-            let k = self.config.wheels.rad_per_count(w);
-            let device = f64::from(s.counts_per_s[w]);
-            self.encoder_rate[w] = if device.is_finite() {
-                k * device
-            } else if dt > 0.0 {
-                k * delta[w] as f64 / dt
-            } else {
-                0.0
+            self.encoder_rate[w] = match rate_rad_s[w] {
+                Some(rate) => rate,
+                None if dt > 0.0 => (angle_rad[w] - self.encoder_angle[w]) / dt,
+                None => 0.0,
             };
         }
-        self.last_raw = Some(s.counts);
+        self.encoder_angle = angle_rad;
         self.wheel_us = Some(t_us);
         true
     }
@@ -196,9 +190,8 @@ impl Estimator {
 
     /// r × the mean wheel angle (encoder angle + φ), m, without the origin.
     fn raw_position_m(&self, phi: f64) -> f64 {
-        let g = &self.config.wheels;
-        let angles = (0..2).map(|w| self.counts[w] as f64 * g.rad_per_count(w) + phi);
-        g.wheel_radius_m * angles.sum::<f64>() / 2.0
+        let angles = self.encoder_angle.iter().map(|a| a + phi);
+        self.config.wheels.wheel_radius_m * angles.sum::<f64>() / 2.0
     }
 
     /// Makes the current position x = 0.
@@ -261,14 +254,7 @@ mod tests {
                 u64::from(k) * 1000,
                 &imu(k * 1000, a * (w * t).sin(), a * w * (w * t).cos())
             ));
-            e.wheels(
-                u64::from(k) * 1000,
-                &WheelSample {
-                    t_us: k * 1000,
-                    counts: [0, 0],
-                    counts_per_s: [0.0, 0.0],
-                },
-            );
+            e.wheel_angles(u64::from(k) * 1000, [0.0; 2], [Some(0.0); 2]);
             let s = e.state().unwrap();
             worst = worst.max((s[0] - a * (w * t).sin()).abs());
         }
@@ -283,59 +269,34 @@ mod tests {
         for k in 0..20_000u32 {
             e.imu(u64::from(k) * 1000, &imu(k * 1000, 0.05, bias));
         }
-        e.wheels(
-            0,
-            &WheelSample {
-                t_us: 0,
-                counts: [0, 0],
-                counts_per_s: [0.0, 0.0],
-            },
-        );
+        e.wheel_angles(0, [0.0; 2], [Some(0.0); 2]);
         let phi = e.state().unwrap()[0];
         assert!((phi - (0.05 + bias * 0.5)).abs() < 2e-4, "{phi}");
     }
 
     #[test]
-    fn position_is_encoder_angle_plus_pitch_and_wraps() {
+    fn position_is_encoder_angle_plus_pitch() {
         // Body tilted 0.1 rad; wheels rolled one wheel turn forward relative to the ground, so the
-        // encoders (relative to the body) read one turn − 0.1 rad. Right wheel counts backwards.
-        let c = config();
-        let mut e = Estimator::new(EstimatorConfig {
-            use_fused_pitch: true,
-            ..c
-        });
+        // encoders (relative to the body) read one turn − 0.1 rad.
+        let mut e = Estimator::new(config());
         let fused = |t_us: u32, phi: f32| ImuSample {
             fused_pitch_rad: phi,
             ..imu(t_us, 0.0, 0.0)
         };
         e.imu(0, &fused(0, 0.0));
-        let start = i32::MAX - 10; // wraps on the way
-        e.wheels(
-            0,
-            &WheelSample {
-                t_us: 0,
-                counts: [start, -start],
-                counts_per_s: [0.0, 0.0],
-            },
-        );
+        e.wheel_angles(0, [3.0, 3.0], [None, None]);
         e.set_origin();
-        let per_rad = 4000.0 * 10.0 / std::f64::consts::TAU;
-        let rel = ((std::f64::consts::TAU - 0.1) * per_rad).round() as i32;
         e.imu(1000, &fused(1000, 0.1));
-        e.wheels(
-            1000,
-            &WheelSample {
-                t_us: 1000,
-                counts: [start.wrapping_add(rel), (-start).wrapping_sub(rel)],
-                counts_per_s: [f32::NAN, f32::NAN],
-            },
-        );
+        let turn = std::f64::consts::TAU;
+        e.wheel_angles(1000, [3.0 + turn - 0.1, 3.0 + turn - 0.1], [None, None]);
         let s = e.state().unwrap();
-        let expected_x = 0.25 * std::f64::consts::TAU;
-        assert!((s[2] - expected_x).abs() < 0.25 / per_rad, "{}", s[2]);
-        // ẋ from differentiated counts over 1 ms (+ r φ̇ = 0 here).
-        let expected_v = 0.25 * f64::from(rel) / per_rad / 1e-3;
-        assert!((s[3] - expected_v).abs() < 1e-9 * expected_v, "{}", s[3]);
+        assert!((s[2] - 0.25 * turn).abs() < 1e-6, "{}", s[2]);
+        // ẋ from the differentiated angles over 1 ms (+ r φ̇ = 0 here: the gyro read 0).
+        let expected_v = 0.25 * (turn - 0.1) / 1e-3;
+        assert!((s[3] - expected_v).abs() < 1e-6 * expected_v, "{}", s[3]);
+        // A device-measured rate wins over differentiation.
+        e.wheel_angles(2000, [3.0, 3.0], [Some(1.0), Some(3.0)]);
+        assert!((e.state().unwrap()[3] - 0.25 * 2.0).abs() < 1e-12);
     }
 
     #[test]
@@ -372,14 +333,7 @@ mod tests {
             fused_pitch_rad: f32::NAN,
         };
         assert!(e.imu(0, &s));
-        e.wheels(
-            0,
-            &WheelSample {
-                t_us: 0,
-                counts: [0, 0],
-                counts_per_s: [0.0, 0.0],
-            },
-        );
+        e.wheel_angles(0, [0.0; 2], [Some(0.0); 2]);
         let x = e.state().unwrap();
         assert!((x[0] - 0.1).abs() < 1e-6, "{}", x[0]);
         assert!((x[1] - 0.3).abs() < 1e-6);
