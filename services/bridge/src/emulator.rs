@@ -180,6 +180,7 @@ pub struct Emulator {
     rng: u64,
     counters: EmulatorCounters,
     rx_bad_wire: u16,
+    rx_frame_pos: usize,
 }
 
 impl Emulator {
@@ -219,6 +220,7 @@ impl Emulator {
             rng: config.seed ^ 0x9E37_79B9_7F4A_7C15,
             counters: EmulatorCounters::default(),
             rx_bad_wire: 0,
+            rx_frame_pos: 0,
             config,
         };
         e.send(now_ns, e.hello());
@@ -324,9 +326,16 @@ impl Emulator {
         let mut t = self.rx_busy_ns.max(now_ns);
         for &b in bytes {
             let mut b = b;
-            if self.corrupt_rx > 0 && b != 0 && b != 0xA5 {
-                b ^= 0xA5;
-                self.corrupt_rx -= 1;
+            // One byte flipped in each of the next `corrupt_rx` frames (the second byte, so the
+            // frame's start is still recognized).
+            if b == 0 {
+                self.rx_frame_pos = 0;
+            } else {
+                self.rx_frame_pos += 1;
+                if self.rx_frame_pos == 2 && self.corrupt_rx > 0 && b != 0xA5 {
+                    b ^= 0xA5;
+                    self.corrupt_rx -= 1;
+                }
             }
             t += self.byte_ns;
             self.rx.push_back((t, b));

@@ -91,6 +91,8 @@ pub struct Control {
     pub finished: bool,
     /// The shell hit an error: disarm.
     pub error: bool,
+    /// Send a torque command this poll (a new command acts, or the keep-alive is due).
+    pub command_due: bool,
 }
 
 impl Control {
@@ -103,6 +105,7 @@ impl Control {
             launcher_alive: true,
             finished: false,
             error: false,
+            command_due: true,
         }
     }
 }
@@ -357,8 +360,11 @@ impl<M: MotorDriver> HostLink<M> {
         if now_ns.saturating_sub(self.last_rx_ns) > c.device_timeout_ns {
             return Some(DisarmReason::DeviceSilence);
         }
-        if now_ns.saturating_sub(self.last_imu_ns) > c.stale_timeout_ns
-            || now_ns.saturating_sub(self.last_wheel_ns) > c.stale_timeout_ns
+        // A stale sensor while other frames still flow (else it is the device's silence, above).
+        let flowing = now_ns.saturating_sub(self.last_rx_ns) <= c.stale_timeout_ns / 4;
+        if flowing
+            && (now_ns.saturating_sub(self.last_imu_ns) > c.stale_timeout_ns
+                || now_ns.saturating_sub(self.last_wheel_ns) > c.stale_timeout_ns)
         {
             return Some(DisarmReason::StaleSensor);
         }
@@ -435,7 +441,7 @@ impl<M: MotorDriver> HostLink<M> {
             }
         }
 
-        if self.arming.is_armed() {
+        if self.arming.is_armed() && (control.command_due || transition == Some(Transition::Armed)) {
             let mapped = self.torque.map(now_ns, control.torque_nm);
             self.last_command = if self.arming.drives_motors() {
                 mapped

@@ -24,10 +24,12 @@
 pub mod arming;
 pub mod clock;
 pub mod cobs;
+pub mod core;
 pub mod crc;
 pub mod emulator;
 pub mod estimator;
 pub mod host;
+pub mod loopback;
 pub mod matched;
 pub mod message;
 pub mod motors;
