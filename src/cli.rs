@@ -63,6 +63,58 @@ pub enum Command {
     /// end-to-end: sensor-to-actuation beyond τ in the full rig. compute: the cores' step costs.
     /// Writes bench.csv (one row per series), bench.json and PNG plots to --out.
     Bench(BenchArgs),
+    /// Run the emulated microcontroller (the TWIP model behind the serial protocol) on a PTY.
+    ///
+    /// Creates a pseudo-terminal, links it at `emulator.link` (or --link), prints its path, and
+    /// answers on it as a real device would (docs/serial-protocol.md): IMU and wheel samples,
+    /// status, pongs, the device watchdog; faults on request (`emulator.fault`). Point
+    /// `plant.hardware.port` at it and launch with `plant.backend=hardware`.
+    Emulate(EmulateArgs),
+    /// Real hardware tools.
+    Hw(HwArgs),
+}
+
+/// `emulate`.
+#[derive(Debug, Args)]
+pub struct EmulateArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// Where to link the pseudo-terminal (default: `emulator.link`).
+    #[arg(long, value_name = "PATH")]
+    pub link: Option<PathBuf>,
+}
+
+/// `hw`.
+#[derive(Debug, Args)]
+pub struct HwArgs {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: HwCommand,
+}
+
+/// `hw` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum HwCommand {
+    /// Ask the device on a serial port who it is; print its rates and live values (never arms).
+    Probe(ProbeArgs),
+}
+
+/// `hw probe`.
+#[derive(Debug, Args)]
+pub struct ProbeArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// The serial port (default: `plant.hardware.port`).
+    #[arg(long, value_name = "PORT")]
+    pub port: Option<PathBuf>,
+    /// The baud rate (default: `plant.hardware.baud`).
+    #[arg(long)]
+    pub baud: Option<u32>,
+    /// How long to listen, s.
+    #[arg(long, default_value_t = 2.0)]
+    pub seconds: f64,
 }
 
 /// The launch file and overrides, shared by every subcommand.

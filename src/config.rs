@@ -78,6 +78,8 @@ pub struct LaunchFile {
     pub controller: ControllerSection,
     /// `[plant]`: the simulated TWIP.
     pub plant: PlantSection,
+    /// `[emulator]`: the emulated microcontroller of the hardware bridge.
+    pub emulator: crate::hw::config::EmulatorSection,
 }
 
 /// `[rig]`.
@@ -264,6 +266,10 @@ pub struct PlantSection {
     pub controller_timeout_s: f64,
     /// `[plant.rt]`.
     pub rt: RtSection,
+    /// "simulation" (the model) or "hardware" (the bridge to real motors).
+    pub backend: crate::hw::config::PlantBackend,
+    /// `[plant.hardware]`: the bridge to a microcontroller on a serial port.
+    pub hardware: crate::hw::config::HardwareSection,
 }
 
 impl Default for PlantSection {
@@ -286,6 +292,8 @@ impl Default for PlantSection {
                 lock_memory: true,
                 cpu_dma_latency_us: 0,
             },
+            backend: crate::hw::config::PlantBackend::Simulation,
+            hardware: crate::hw::config::HardwareSection::default(),
         }
     }
 }
@@ -388,6 +396,8 @@ pub struct Scenario {
     pub out_dir: PathBuf,
     /// The real-time rig's timing and scheduling.
     pub realtime: RealTime,
+    /// The hardware bridge and its emulator (`plant.backend`, `[plant.hardware]`, `[emulator]`).
+    pub hardware: crate::hw::config::Hardware,
 }
 
 /// What the real-time processes need beyond the cores' parameters.
@@ -708,8 +718,10 @@ impl Scenario {
             },
             initial_state: p.initial_state,
         };
+        let hardware = crate::hw::config::validate(p.backend, &p.hardware, &file.emulator, &plant, path)?;
         Ok(Self {
             source: path.to_owned(),
+            hardware,
             duration_ns: seconds_to_ns(rig.duration_s),
             out_dir: rig.out_dir.clone(),
             period_ns,

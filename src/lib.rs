@@ -18,6 +18,7 @@
 
 pub mod bench;
 pub mod config;
+pub mod hw;
 pub mod paper;
 pub mod report;
 pub mod rig;

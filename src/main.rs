@@ -5,12 +5,14 @@ mod cli;
 use anyhow::Context;
 use clap::Parser;
 use cli::{
-    BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, LaunchArgs, PaperArgs, ServiceArgs, SimArgs,
+    BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, EmulateArgs, HwArgs, HwCommand, LaunchArgs,
+    PaperArgs, ServiceArgs, SimArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_rig::config::Scenario;
-use twip_rig::rig::{controller, launch, monitor, plant};
+use twip_rig::hw::config::PlantBackend;
+use twip_rig::rig::{bridge, controller, launch, monitor, plant};
 use twip_rig::{bench, paper, report, sim};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
@@ -44,6 +46,8 @@ fn main() -> ExitCode {
         Command::Paper(args) => run_paper(args),
         Command::Bench(args) => run_bench(args),
         Command::BenchPeer(args) => run_bench_peer(args),
+        Command::Emulate(args) => run_emulate(args),
+        Command::Hw(args) => run_hw(args),
     };
     match result {
         Ok(code) => code,
@@ -69,6 +73,7 @@ fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
     install_stop_handler()?;
     let scenario = load(&args.config)?;
     let code = match role {
+        "plant" if scenario.hardware.backend == PlantBackend::Hardware => bridge::run(&scenario, &STOP)? as u8,
         "plant" => plant::run(&scenario, &STOP)? as u8,
         "controller" => controller::run(&scenario, &STOP)? as u8,
         _ => match monitor::run(&scenario, &STOP)? {
@@ -170,6 +175,24 @@ fn run_bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
         print!("{}", bench::table(&report));
         for f in files {
             println!("wrote {}", f.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_emulate(args: EmulateArgs) -> anyhow::Result<ExitCode> {
+    install_stop_handler()?;
+    let scenario = load(&args.config)?;
+    twip_rig::hw::emulate::run(&scenario, &STOP, args.link.as_deref())?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_hw(args: HwArgs) -> anyhow::Result<ExitCode> {
+    install_stop_handler()?;
+    match args.command {
+        HwCommand::Probe(p) => {
+            let scenario = load(&p.config)?;
+            twip_rig::hw::probe::run(&scenario, p.port.as_deref(), p.baud, p.seconds, &STOP)?;
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -219,6 +219,11 @@ pub enum EventKind {
     Finished = 5,
     /// The plant stopped on request (Ctrl-C, SIGTERM) (`value`: 0).
     Stopped = 6,
+    /// The hardware bridge disarmed the motors (`value`: the `twip_bridge` `DisarmReason` code:
+    /// 4 device fault, 5 device silence, 6 bad-frame burst, 7 stale sensor, 9 launcher lost,
+    /// 10 error; the other reasons also send their own event: fell, controller lost, stopped,
+    /// finished).
+    Disarmed = 7,
 }
 
 impl EventKind {
@@ -231,6 +236,7 @@ impl EventKind {
             4 => Some(Self::SampleRejected),
             5 => Some(Self::Finished),
             6 => Some(Self::Stopped),
+            7 => Some(Self::Disarmed),
             _ => None,
         }
     }
@@ -315,6 +321,7 @@ mod tests {
             EventKind::SampleRejected,
             EventKind::Finished,
             EventKind::Stopped,
+            EventKind::Disarmed,
         ] {
             assert_eq!(EventKind::from_code(kind as u32), Some(kind));
         }

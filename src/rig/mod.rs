@@ -5,6 +5,7 @@
 //! ([`health`]) and reports timing statistics. The control law and the plant model are the same
 //! step functions the lockstep simulation runs.
 
+pub mod bridge;
 pub mod controller;
 pub mod health;
 pub mod launch;

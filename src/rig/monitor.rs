@@ -1512,6 +1512,7 @@ pub fn event_name(kind: EventKind) -> &'static str {
         EventKind::SampleRejected => "sample_rejected",
         EventKind::Finished => "finished",
         EventKind::Stopped => "stopped",
+        EventKind::Disarmed => "disarmed",
     }
 }
 

@@ -118,6 +118,11 @@ impl<M: MotorDriver> BridgeCore<M> {
         self.delay.push(issued_ns, torque_nm)
     }
 
+    /// The stamp of the command acting since the last tick.
+    pub fn acting_issued_ns(&self) -> Option<TimeNs> {
+        self.delay.acting_issued_ns()
+    }
+
     /// When the next queued command starts to act.
     pub fn next_acting_ns(&self) -> Option<TimeNs> {
         self.delay.next_acting_ns()

@@ -1,0 +1,106 @@
+//! `twip-rig emulate`: the emulated microcontroller, in real time, on a pseudo-terminal.
+//!
+//! Creates a PTY pair (`serialport::TTYPort::pair`, openpt/grantpt/unlockpt underneath), links
+//! the slave side at `emulator.link` (so `plant.hardware.port` can name a fixed path), prints
+//! the slave's path, and runs [`twip_bridge::emulator::Emulator`] on CLOCK_MONOTONIC: bytes from
+//! the bridge are fed in as they arrive, the model advances in its RK4 steps, and each frame is
+//! written to the PTY when its last byte would have left the wire at the configured baud.
+
+use crate::config::Scenario;
+use crate::hw::serial::{read_some, write_all};
+use anyhow::Context;
+use serialport::{SerialPort, TTYPort};
+use std::io::Write;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use twip_bridge::emulator::Emulator;
+use twip_runtime::{monotonic_now_ns, sleep_until_ns};
+
+/// How often the emulator loop runs at most, ns (the plant's RK4 step by default).
+const POLL_NS: u64 = 100_000;
+
+/// Runs the emulator until `stop`; `link` overrides `emulator.link`.
+pub fn run(scenario: &Scenario, stop: &AtomicBool, link: Option<&Path>) -> anyhow::Result<()> {
+    let hw = &scenario.hardware;
+    // The slave stays open here (unlocked), so reads of the master never see EIO while the
+    // bridge is away; the bridge opens it by its path.
+    let (mut master, slave) = TTYPort::pair().context("cannot create a pseudo-terminal for the emulator")?;
+    master
+        .set_timeout(Duration::from_micros(50))
+        .context("cannot set the PTY timeout")?;
+    let slave_path = slave.name().context("the pseudo-terminal has no name")?;
+    let link = link.unwrap_or(&hw.emulator_link);
+    if std::fs::symlink_metadata(link).is_ok_and(|m| m.file_type().is_symlink()) {
+        std::fs::remove_file(link).with_context(|| format!("cannot replace {} (emulator.link)", link.display()))?;
+    }
+    std::os::unix::fs::symlink(&slave_path, link)
+        .with_context(|| format!("cannot link {} to {slave_path} (emulator.link)", link.display()))?;
+    println!("{slave_path}");
+    let _ = std::io::stdout().flush();
+    tracing::info!(
+        "emulator: a TWIP behind {slave_path} (linked at {}), {} baud, IMU {} Hz, wheels {} Hz, clock drift {} ppm",
+        link.display(),
+        hw.emulator.baud,
+        hw.emulator.imu_rate_hz,
+        hw.emulator.wheel_rate_hz,
+        hw.emulator.clock_drift_ppm
+    );
+
+    let start = monotonic_now_ns();
+    let mut device = Emulator::new(hw.emulator, start);
+    let mut fault = hw.fault;
+    let mut buf = [0u8; 4096];
+    let mut dropped_bytes = 0u64;
+    let result = loop {
+        if stop.load(Ordering::Relaxed) {
+            break Ok(());
+        }
+        let now = monotonic_now_ns();
+        match read_some(&mut master, &mut buf) {
+            Ok(n) => device.receive(now, &buf[..n]),
+            Err(e) => break Err(anyhow::Error::new(e).context("emulator: reading the pseudo-terminal failed")),
+        }
+        if let Some((at, f)) = fault
+            && now >= start + at
+        {
+            tracing::warn!("emulator: injecting {f:?}");
+            device.inject(f);
+            fault = None;
+        }
+        device.advance(now);
+        let mut write_error = None;
+        device.take_output(now, |frame| {
+            if write_error.is_none()
+                && let Err(e) = write_all(&mut master, frame)
+            {
+                // No reader draining the PTY (the bridge is not connected): the bytes are lost,
+                // as on a real UART with nobody listening.
+                if e.kind() == std::io::ErrorKind::TimedOut {
+                    dropped_bytes += frame.len() as u64;
+                } else {
+                    write_error = Some(e);
+                }
+            }
+        });
+        if let Some(e) = write_error {
+            break Err(anyhow::Error::new(e).context("emulator: writing the pseudo-terminal failed"));
+        }
+        let next = device.next_output_ns().unwrap_or(u64::MAX).min(now + POLL_NS);
+        sleep_until_ns(next.max(now + 10_000));
+    };
+    let c = device.counters();
+    tracing::info!(
+        "emulator: sent {} frames ({} overruns, {dropped_bytes} bytes without a reader), received {} good and {} bad, \
+         applied {} torque commands, refused {}, {} watchdog trips",
+        c.tx_frames,
+        c.tx_overruns,
+        c.rx_frames,
+        c.rx_bad_frames,
+        c.torque_applied,
+        c.torque_refused,
+        c.watchdog_trips
+    );
+    let _ = std::fs::remove_file(link);
+    result
+}
