@@ -1,0 +1,117 @@
+//! The hardware path without hardware: the paper's controller balancing the emulated device
+//! through the real byte protocol, in process on a simulated clock (repeatable, not timed), and
+//! the `emulate` and `hw probe` shells through a real pseudo-terminal.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+use twip_bridge::arming::DisarmReason;
+use twip_bridge::core::BridgeConfig;
+use twip_bridge::emulator::EmulatorConfig;
+use twip_bridge::loopback::{self, LoopbackConfig};
+use twip_controller::{Controller, Design, Measurement};
+use twip_rig::config::Scenario;
+
+/// The bridge and the emulator of `scenario`, driven by the paper's controller.
+fn hardware_run(scenario: &Scenario) -> loopback::LoopbackReport {
+    let hw = &scenario.hardware;
+    let config = LoopbackConfig {
+        bridge: BridgeConfig { ..hw.bridge },
+        device: EmulatorConfig { ..hw.emulator },
+        control_period_ns: scenario.period_ns,
+        duration_ns: scenario.duration_ns,
+        start_margin_ns: 50_000_000,
+        controller_timeout_ns: scenario.realtime.controller_timeout_ns,
+        faults: Vec::new(),
+        arm_timeout_ns: 5_000_000_000,
+    };
+    let design = Design::new(scenario.design).unwrap();
+    let mut controller: Option<Controller> = None;
+    loopback::run(&config, |sampled_ns, state, now| {
+        let c = controller.get_or_insert_with(|| Controller::new(design.clone(), scenario.law, now));
+        Some(c.step(&Measurement { sampled_ns, state }, now).torque_nm)
+    })
+}
+
+#[test]
+fn the_paper_scenario_balances_through_the_emulated_link_like_lockstep() {
+    let scenario = Scenario::paper();
+    let lockstep = twip_rig::sim::run(&scenario).unwrap().summary;
+    let hw = hardware_run(&scenario);
+    assert_eq!(
+        hw.disarmed.map(|d| d.0),
+        Some(DisarmReason::Finished),
+        "{:?}",
+        hw.disarmed
+    );
+    assert!(!hw.fell);
+    assert_eq!(hw.bad_frames, 0);
+    let (phi, x) = (hw.max_abs_phi(), hw.final_x());
+    assert!(
+        (phi - lockstep.phi_max_rad).abs() <= 0.1 * lockstep.phi_max_rad,
+        "max |φ| {phi} vs lockstep {}",
+        lockstep.phi_max_rad
+    );
+    assert!(
+        (x - lockstep.x_final_m).abs() <= 0.1,
+        "final x {x} vs lockstep {}",
+        lockstep.x_final_m
+    );
+}
+
+#[test]
+fn emulate_and_probe_talk_through_a_pseudo_terminal() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("tty");
+    let exe = env!("CARGO_BIN_EXE_twip-rig");
+    let mut emulator = Command::new(exe)
+        .args(["emulate", "-c", "launch.toml", "--link"])
+        .arg(&link)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !link.exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let probe = Command::new(exe)
+        .args(["hw", "probe", "-c", "launch.toml", "--seconds", "1", "--port"])
+        .arg(&link)
+        .output()
+        .unwrap();
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    let stdout = String::from_utf8_lossy(&probe.stdout);
+    assert!(
+        probe.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&probe.stderr)
+    );
+    assert!(
+        stdout.contains("protocol 1 (compatible): IMU 1000 Hz, wheels 1000 Hz"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("φ = "), "{stdout}");
+    assert!(stdout.contains(" 0 bad frames"), "{stdout}");
+}
+
+#[test]
+fn hardware_keys_are_validated_by_name() {
+    let err = |set: &str| {
+        Scenario::paper()
+            .with_overrides(&[set.to_string()])
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(err("plant.hardware.direction=[1, 0]").contains("plant.hardware.direction[1]"));
+    assert!(err("plant.hardware.watchdog_ms=0").contains("plant.hardware.watchdog_ms"));
+    assert!(err("plant.hardware.imu.up_axis=\"y\"").contains("three different axes"));
+    assert!(err("plant.backend=\"motors\"").contains("plant.backend"));
+    assert!(err("emulator.imu_rate_hz=0").contains("emulator.imu_rate_hz"));
+    let s = Scenario::paper()
+        .with_overrides(&["emulator.enabled=true".into(), "plant.backend=hardware".into()])
+        .unwrap();
+    assert_eq!(s.hardware.port, s.hardware.emulator_link);
+}
