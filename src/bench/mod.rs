@@ -3,9 +3,11 @@
 //!
 //! Groups: [`compute`] (controller step, plant step, lockstep scenario), [`transport`] (iceoryx2
 //! against Unix domain sockets and UDP between two processes), [`loops`] (the fixed-period loop
-//! against a bare absolute-deadline sleep), and end to end (sensor-to-actuation in the full rig).
+//! against a bare absolute-deadline sleep), end to end (sensor-to-actuation in the full rig), and
+//! [`bridge`] (the hardware bridge per sample against its link's wire time).
 //! Every result is a [`Series`]: one row of the CSV, one object of the JSON.
 
+pub mod bridge;
 pub mod compute;
 pub mod end_to_end;
 pub mod loops;
@@ -128,6 +130,8 @@ pub enum Group {
     Loop,
     /// Sensor-to-actuation in the full rig.
     EndToEnd,
+    /// The hardware bridge's cost per sample beside its link's wire time.
+    Bridge,
 }
 
 /// What a bench run produced.
@@ -159,6 +163,10 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
     if wanted(Group::Transport) {
         tracing::info!("bench: transport");
         series.extend(transport::run(opts)?);
+    }
+    if wanted(Group::Bridge) {
+        tracing::info!("bench: hardware bridge");
+        series.extend(bridge::run(scenario, opts.quick)?);
     }
     if wanted(Group::EndToEnd) {
         tracing::info!("bench: end to end (the full rig)");

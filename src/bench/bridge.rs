@@ -1,0 +1,115 @@
+//! What the hardware bridge costs per state sample, beside the wire-time floor of its link.
+//!
+//! The bridge core and the emulated device run together on a simulated clock (as in
+//! `twip_bridge::loopback`); per sample period the device's bytes (an IMU and a wheel frame, and
+//! now and then a status, heartbeat or pong) are handed to the bridge, and the time from there
+//! to a published-ready `StateSample` and the outgoing frames (decode, CRC, estimate, clock
+//! mapping, safety checks, arming, torque mapping, encode) is measured per sample. The baseline
+//! is the time the sample's two frames take on the wire at the configured baud: the bridge's own
+//! cost should be a small fraction of it (target: under 5 µs at p99).
+
+use super::Series;
+use std::hint::black_box;
+use std::time::Instant;
+use twip_bridge::core::{BridgeCore, Inputs};
+use twip_bridge::emulator::Emulator;
+use twip_bridge::host::{LinkEvent, wire_time_ns};
+use twip_bridge::motors::SerialMotors;
+use twip_shared_types::payload::{LatencySummary, StateSample};
+
+use crate::config::Scenario;
+
+/// Bytes on the wire per state sample: an ImuSample (38) and a WheelSample (26) frame.
+const SAMPLE_WIRE_BYTES: usize = 38 + 26;
+
+/// Runs the measurement; `quick` takes 2 simulated seconds instead of 20.
+pub fn run(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
+    let hw = &scenario.hardware;
+    let samples: u64 = if quick { 2_000 } else { 20_000 };
+    let t0 = 1_000_000_000u64;
+    let mut device = Emulator::new(hw.emulator, t0);
+    let mut bridge = BridgeCore::new(hw.bridge, SerialMotors::new(hw.bridge.link.estimator.wheels), t0);
+    let period = 1_000_000_000 / u64::from(hw.emulator.imu_rate_hz.max(1));
+    let mut from_device = Vec::with_capacity(1024);
+    let mut to_device = Vec::with_capacity(1024);
+    let mut costs = Vec::with_capacity(samples as usize);
+    let mut seq = 0u64;
+    let mut now = t0;
+    for k in 0..samples + 500 {
+        now += period;
+        device.advance(now);
+        from_device.clear();
+        device.take_output(now, |b| from_device.extend_from_slice(b));
+        to_device.clear();
+        let started = Instant::now();
+        let mut published = None;
+        bridge.receive(now, &from_device, |e| {
+            if let LinkEvent::State(s) = e {
+                published = Some(StateSample {
+                    seq,
+                    sampled_ns: s.measured_ns,
+                    sent_ns: now,
+                    motion_start_ns: 0,
+                    state: s.state,
+                    applied_torque_nm: 0.0,
+                    flags: 0,
+                    reserved: 0,
+                });
+                seq += 1;
+            }
+        });
+        bridge.tick(now, &Inputs::nominal(true), |b| to_device.extend_from_slice(b));
+        let elapsed = started.elapsed().as_nanos() as u64;
+        black_box(published);
+        device.receive(now, &to_device);
+        if k >= 500 {
+            costs.push(elapsed); // after the warm-up (the first Hello, the first pongs)
+        }
+    }
+    let cost = summary(&mut costs);
+    let floor_ns = wire_time_ns(SAMPLE_WIRE_BYTES, hw.bridge.link.baud);
+    let floor = LatencySummary {
+        count: 1,
+        min_ns: floor_ns,
+        p50_ns: floor_ns,
+        p90_ns: floor_ns,
+        p99_ns: floor_ns,
+        p999_ns: floor_ns,
+        max_ns: floor_ns,
+        mean_ns: floor_ns as f64,
+        stddev_ns: 0.0,
+    };
+    let baud = hw.bridge.link.baud;
+    let mut floor = Series::from_summary(format!("bridge/wire-floor/{baud}baud"), "bridge", "wire-time", &floor);
+    floor.payload_bytes = SAMPLE_WIRE_BYTES as u64;
+    floor.conditions = format!("{SAMPLE_WIRE_BYTES} B per sample at {baud} baud 8N1");
+    let mut per_sample = Series::from_summary("bridge/core/per-sample", "bridge", "step", &cost).against(&floor);
+    per_sample.rate_hz = f64::from(hw.emulator.imu_rate_hz);
+    per_sample.conditions = "decode + estimate + state sample + tick (simulated clock)".into();
+    Ok(vec![floor, per_sample])
+}
+
+/// Percentiles of `values`, ns.
+fn summary(values: &mut [u64]) -> LatencySummary {
+    values.sort_unstable();
+    let n = values.len();
+    let at = |q: f64| {
+        values
+            .get(((n as f64 - 1.0) * q).round() as usize)
+            .copied()
+            .unwrap_or(0)
+    };
+    let mean = values.iter().sum::<u64>() as f64 / n.max(1) as f64;
+    let var = values.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n.max(1) as f64;
+    LatencySummary {
+        count: n as u64,
+        min_ns: at(0.0),
+        p50_ns: at(0.5),
+        p90_ns: at(0.9),
+        p99_ns: at(0.99),
+        p999_ns: at(0.999),
+        max_ns: at(1.0),
+        mean_ns: mean,
+        stddev_ns: var.sqrt(),
+    }
+}
