@@ -137,7 +137,7 @@ mod tests {
                     x ^= x >> 7;
                     x ^= x << 17;
                     // Many zeros and many 0xFF runs.
-                    if x % 5 == 0 { 0 } else { (x >> 24) as u8 }
+                    if x.is_multiple_of(5) { 0 } else { (x >> 24) as u8 }
                 })
                 .collect();
             let mut buf = vec![0u8; max_encoded_len(len)];

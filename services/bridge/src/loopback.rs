@@ -117,8 +117,8 @@ pub fn run(
             && now >= start
         {
             let truth = device.state();
-            for k in 0..4 {
-                report.max_estimate_error[k] = report.max_estimate_error[k].max((s.state[k] - truth[k]).abs());
+            for ((worst, est), real) in report.max_estimate_error.iter_mut().zip(s.state).zip(truth) {
+                *worst = worst.max((est - real).abs());
             }
         }
         // The controller, on its grid from the start.
@@ -237,7 +237,7 @@ mod tests {
         // The state is stamped with the instant it was measured: its age is the wire time of an
         // IMU and a wheel frame (~0.7 ms) plus a tick, never negative, never tens of ms.
         let mean_age = r.sample_age_ns.iter().sum::<u64>() as f64 / r.sample_age_ns.len() as f64;
-        assert!(mean_age > 300_000.0 && mean_age < 1_500_000.0, "{mean_age}");
+        assert!((300_000.0..1_500_000.0).contains(&mean_age), "{mean_age}");
     }
 
     #[test]
@@ -247,7 +247,7 @@ mod tests {
         let r = run(&c, pd);
         let (reason, at) = r.disarmed.unwrap();
         assert_eq!(reason, DisarmReason::DeviceSilence);
-        assert!(at > 200 * MS && at <= 250 * MS, "{at}");
+        assert!((200 * MS + 1..=250 * MS).contains(&at), "{at}");
         // The device itself stops on its watchdog: its commands stopped with the link.
         assert!(
             r.zero_torque_after_ns.is_some_and(|z| z <= 50 * MS),
@@ -283,7 +283,7 @@ mod tests {
         let r = run(&c, pd);
         let (reason, at) = r.disarmed.unwrap();
         assert_eq!(reason, DisarmReason::DeviceFault);
-        assert!(at >= 100 * MS && at < 110 * MS, "{at}");
+        assert!((100 * MS..110 * MS).contains(&at), "{at}");
     }
 
     #[test]
@@ -296,7 +296,7 @@ mod tests {
         let (reason, at) = r.disarmed.unwrap();
         assert_eq!(reason, DisarmReason::ControllerSilence);
         // Silent after its 200th command (~199 ms); the timeout is 50 ms.
-        assert!(at > 245 * MS && at <= 255 * MS, "{at}");
+        assert!((245 * MS + 1..=255 * MS).contains(&at), "{at}");
         assert!(
             r.zero_torque_after_ns.is_some_and(|z| z <= 5 * MS),
             "{:?}",

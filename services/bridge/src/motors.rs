@@ -120,8 +120,8 @@ impl MotorDriver for SerialMotors {
                 let t_us = self.clock.extend(w.t_us);
                 match self.last_raw {
                     Some(last) => {
-                        for k in 0..2 {
-                            self.counts[k] += i64::from(w.counts[k].wrapping_sub(last[k]));
+                        for ((count, &now), &before) in self.counts.iter_mut().zip(&w.counts).zip(&last) {
+                            *count += i64::from(now.wrapping_sub(before));
                         }
                     }
                     None => self.counts = w.counts.map(i64::from),
