@@ -313,30 +313,13 @@ pub fn validate(
     if h.watchdog_ms == 0 || h.watchdog_ms > 1000 {
         return Err(range_error(path, &key("watchdog_ms"), h.watchdog_ms, "1..=1000 ms"));
     }
-    check(
-        path,
-        &key("device_timeout_s"),
-        h.device_timeout_s,
-        1e-3,
-        10.0,
-        "[0.001, 10] s",
-    )?;
-    check(
-        path,
-        &key("stale_timeout_s"),
-        h.stale_timeout_s,
-        1e-3,
-        10.0,
-        "[0.001, 10] s",
-    )?;
-    check(
-        path,
-        &key("arm_ack_timeout_s"),
-        h.arm_ack_timeout_s,
-        1e-3,
-        10.0,
-        "[0.001, 10] s",
-    )?;
+    for (k, v) in [
+        ("device_timeout_s", h.device_timeout_s),
+        ("stale_timeout_s", h.stale_timeout_s),
+        ("arm_ack_timeout_s", h.arm_ack_timeout_s),
+    ] {
+        check(path, &key(k), v, 1e-3, 10.0, "[0.001, 10] s")?;
+    }
     let imu = &h.imu;
     if imu.forward_axis == imu.up_axis || imu.gyro_axis == imu.forward_axis || imu.gyro_axis == imu.up_axis {
         return Err(range_error(

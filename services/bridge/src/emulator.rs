@@ -651,6 +651,18 @@ mod tests {
         Emulator::new(EmulatorConfig::new(PlantConfig::paper()), 0)
     }
 
+    /// A device armed at 0 with a 100 ms watchdog, advanced to 1 ms.
+    fn armed_device() -> Emulator {
+        let mut e = device();
+        let arm = Message::Arm {
+            arm: true,
+            watchdog_ms: 100,
+        };
+        e.receive(0, &wire(0, arm));
+        e.advance(MS);
+        e
+    }
+
     #[test]
     fn sends_hello_then_samples_at_their_rates_after_their_wire_time() {
         let mut e = device();
@@ -761,18 +773,7 @@ mod tests {
 
     #[test]
     fn a_driver_fault_and_a_dropped_link() {
-        let mut e = device();
-        e.receive(
-            0,
-            &wire(
-                0,
-                Message::Arm {
-                    arm: true,
-                    watchdog_ms: 100,
-                },
-            ),
-        );
-        e.advance(MS);
+        let mut e = armed_device();
         assert!(e.is_armed());
         e.inject(Fault::Driver);
         assert!(!e.is_armed() && e.faults() & FAULT_DRIVER != 0);
@@ -792,18 +793,7 @@ mod tests {
 
     #[test]
     fn corrupted_frames_are_counted_and_not_applied() {
-        let mut e = device();
-        e.receive(
-            0,
-            &wire(
-                0,
-                Message::Arm {
-                    arm: true,
-                    watchdog_ms: 100,
-                },
-            ),
-        );
-        e.advance(MS);
+        let mut e = armed_device();
         e.inject(Fault::Corrupt { frames: 1 });
         e.receive(MS, &wire(1, Message::Torque { torque_nm: [3.0, 3.0] }));
         e.advance(2 * MS);
