@@ -7,9 +7,17 @@
 //! mapping, safety checks, arming, torque mapping, encode) is measured per sample. The baseline
 //! is the time the sample's two frames take on the wire at the configured baud: the bridge's own
 //! cost should be a small fraction of it (target: under 5 µs at p99).
+//!
+//! Then the full rig runs with the bridge against `twip-rig emulate` on a pseudo-terminal:
+//! sensor-to-actuation beyond τ through the emulated link (the bridge measures it from the
+//! instant the IMU sampled, on the mapped device clock, to the instant the torque frame is
+//! through the wire), beside the link's own floor: a sample's two frames plus a torque frame on
+//! the wire.
 
-use super::Series;
+use super::{BenchOptions, Series};
+use anyhow::Context;
 use std::hint::black_box;
+use std::process::{Command, Stdio};
 use std::time::Instant;
 use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::emulator::Emulator;
@@ -22,8 +30,74 @@ use crate::config::Scenario;
 /// Bytes on the wire per state sample: an ImuSample (38) and a WheelSample (26) frame.
 const SAMPLE_WIRE_BYTES: usize = 38 + 26;
 
-/// Runs the measurement; `quick` takes 2 simulated seconds instead of 20.
-pub fn run(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
+/// Bytes on the wire per torque command frame.
+const TORQUE_WIRE_BYTES: usize = 14;
+
+/// Runs both measurements.
+pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
+    let mut series = per_sample(scenario, opts.quick)?;
+    series.extend(through_the_emulator(scenario, opts)?);
+    Ok(series)
+}
+
+/// The full rig with the bridge against the emulator.
+fn through_the_emulator(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
+    std::fs::create_dir_all(&opts.scratch)?;
+    let link = opts.scratch.join("emulator-tty");
+    let mut emulator = Command::new(&opts.exe)
+        .arg("emulate")
+        .arg("-c")
+        .arg(&scenario.source)
+        .arg("--link")
+        .arg(&link)
+        .stdout(Stdio::null())
+        .spawn()
+        .context("cannot start twip-rig emulate for the bridge benchmark")?;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while !link.exists() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let extra = [
+        "plant.backend=hardware".to_string(),
+        format!("plant.hardware.port=\"{}\"", link.display()),
+    ];
+    let result = super::end_to_end::run_variant(scenario, opts, "hardware-", &extra);
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    let mut rows = result?;
+    let baud = scenario.hardware.bridge.link.baud;
+    let floor_ns = wire_time_ns(SAMPLE_WIRE_BYTES + TORQUE_WIRE_BYTES, baud);
+    let mut floor = Series::from_summary(
+        format!("bridge/link-floor/{baud}baud"),
+        "bridge",
+        "wire-time",
+        &constant(floor_ns),
+    );
+    floor.payload_bytes = (SAMPLE_WIRE_BYTES + TORQUE_WIRE_BYTES) as u64;
+    floor.conditions = "a sample's two frames and a torque frame on the wire".into();
+    for row in rows.iter_mut().filter(|r| r.name.contains("sensor-to-actuation")) {
+        *row = row.clone().against(&floor);
+    }
+    rows.insert(0, floor);
+    Ok(rows)
+}
+
+fn constant(ns: u64) -> LatencySummary {
+    LatencySummary {
+        count: 1,
+        min_ns: ns,
+        p50_ns: ns,
+        p90_ns: ns,
+        p99_ns: ns,
+        p999_ns: ns,
+        max_ns: ns,
+        mean_ns: ns as f64,
+        stddev_ns: 0.0,
+    }
+}
+
+/// The bridge core per sample on a simulated clock; `quick` takes 2 simulated seconds, else 20.
+fn per_sample(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
     let hw = &scenario.hardware;
     let samples: u64 = if quick { 2_000 } else { 20_000 };
     let t0 = 1_000_000_000u64;
@@ -68,17 +142,7 @@ pub fn run(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
     }
     let cost = summary(&mut costs);
     let floor_ns = wire_time_ns(SAMPLE_WIRE_BYTES, hw.bridge.link.baud);
-    let floor = LatencySummary {
-        count: 1,
-        min_ns: floor_ns,
-        p50_ns: floor_ns,
-        p90_ns: floor_ns,
-        p99_ns: floor_ns,
-        p999_ns: floor_ns,
-        max_ns: floor_ns,
-        mean_ns: floor_ns as f64,
-        stddev_ns: 0.0,
-    };
+    let floor = constant(floor_ns);
     let baud = hw.bridge.link.baud;
     let mut floor = Series::from_summary(format!("bridge/wire-floor/{baud}baud"), "bridge", "wire-time", &floor);
     floor.payload_bytes = SAMPLE_WIRE_BYTES as u64;

@@ -11,14 +11,27 @@ use twip_shared_types::payload::LatencySummary;
 
 /// Runs the rig once and returns its end-to-end series.
 pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
-    let out = opts.scratch.join("end-to-end");
+    run_variant(scenario, opts, "", &[])
+}
+
+/// Runs the rig once with `extra` overrides; `variant` (e.g. `hardware-`) prefixes the series'
+/// names and the rig's scratch folder.
+pub fn run_variant(
+    scenario: &Scenario,
+    opts: &BenchOptions,
+    variant: &str,
+    extra: &[String],
+) -> anyhow::Result<Vec<Series>> {
+    let out = opts.scratch.join(format!("{variant}end-to-end"));
     let duration_s = if opts.quick { 2.0 } else { 20.0 };
-    let sets = [
-        format!("rig.name={}_e2e", opts.run_id),
+    let rig_name = format!("{}_{}e2e", opts.run_id, variant.replace('-', "_"));
+    let mut sets = vec![
+        format!("rig.name={rig_name}"),
         format!("rig.out_dir=\"{}\"", out.display()),
         format!("rig.duration_s={duration_s}"),
         "rig.max_deadline_miss_fraction=1".to_string(),
     ];
+    sets.extend_from_slice(extra);
     let mut command = Command::new(&opts.exe);
     // The rig's own report goes to stderr: stdout carries the bench's table or JSON.
     command
@@ -31,7 +44,7 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
     let status = command
         .status()
         .context("cannot run the rig for the end-to-end benchmark")?;
-    crate::rig::transport::remove_rig_files(&format!("{}_e2e", opts.run_id));
+    crate::rig::transport::remove_rig_files(&rig_name);
     if !status.success() {
         anyhow::bail!("the rig run for the end-to-end benchmark failed ({status})");
     }
@@ -51,7 +64,12 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
         out.display()
     );
     let series = |name: &str, metric: &str, s: &LatencySummary| {
-        let mut row = Series::from_summary(format!("end-to-end/{name}/{}Hz", rate.round()), "end-to-end", metric, s);
+        let mut row = Series::from_summary(
+            format!("end-to-end/{variant}{name}/{}Hz", rate.round()),
+            "end-to-end",
+            metric,
+            s,
+        );
         row.transport = "iceoryx2-poll".into();
         row.rate_hz = rate;
         row.conditions = conditions.clone();

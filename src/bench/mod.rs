@@ -166,7 +166,7 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
     }
     if wanted(Group::Bridge) {
         tracing::info!("bench: hardware bridge");
-        series.extend(bridge::run(scenario, opts.quick)?);
+        series.extend(bridge::run(scenario, opts)?);
     }
     if wanted(Group::EndToEnd) {
         tracing::info!("bench: end to end (the full rig)");
