@@ -97,6 +97,80 @@ fn emulate_and_probe_talk_through_a_pseudo_terminal() {
     assert!(stdout.contains(" 0 bad frames"), "{stdout}");
 }
 
+/// `twip-rig emulate` on a PTY in `dir`; returns the child and the link, once it exists.
+fn start_emulator(dir: &std::path::Path, sets: &[&str]) -> (std::process::Child, std::path::PathBuf) {
+    let link = dir.join("tty");
+    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
+    command.args(["emulate", "-c", "launch.toml", "--link"]).arg(&link);
+    for s in sets {
+        command.arg("--set").arg(s);
+    }
+    let child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !link.exists() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (child, link)
+}
+
+/// The full rig, the plant role played by the bridge against the emulator, for `seconds`.
+fn launch_on_emulator(tag: &str, seconds: f64, emulator_sets: &[&str]) -> (std::process::ExitStatus, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut emulator, link) = start_emulator(dir.path(), emulator_sets);
+    let rig = format!("t{}_{tag}", std::process::id());
+    let out = dir.path().join("run");
+    let sets = [
+        format!("rig.name={rig}"),
+        format!("rig.out_dir=\"{}\"", out.display()),
+        format!("rig.duration_s={seconds}"),
+        "rig.max_deadline_miss_fraction=1".into(),
+        "plant.backend=hardware".into(),
+        format!("plant.hardware.port=\"{}\"", link.display()),
+    ];
+    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
+    command.args(["launch", "launch.toml"]);
+    for s in &sets {
+        command.arg("--set").arg(s);
+    }
+    let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    twip_rig::rig::transport::remove_rig_files(&rig);
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+    (status, summary)
+}
+
+#[test]
+fn the_rig_runs_on_the_bridge_and_a_dropped_link_ends_it_with_a_fault() {
+    // Both real-time runs in one test: they take the machine in turn.
+    let (status, summary) = launch_on_emulator("hw_ok", 2.0, &[]);
+    assert!(status.success(), "{status}: {summary}");
+    let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(s["fell"], false);
+    assert!(s["phi_max_rad"].as_f64().unwrap() > 0.05); // it moved: the motors were driven
+
+    // The link drops 1.5 s after the device starts (the run is armed by then): the bridge
+    // disarms on the device's silence and the rig ends with a failure, not a completed run.
+    let (status, summary) = launch_on_emulator(
+        "hw_drop",
+        10.0,
+        &["emulator.fault=\"link-drop\"", "emulator.fault_at_s=1.5"],
+    );
+    assert!(!status.success(), "{summary}");
+    assert!(summary.contains("disarmed"), "{summary}");
+}
+
 #[test]
 fn hardware_keys_are_validated_by_name() {
     let err = |set: &str| {
