@@ -114,7 +114,12 @@ fn start_emulator(dir: &std::path::Path, sets: &[&str]) -> (std::process::Child,
 }
 
 /// The full rig, the plant role played by the bridge against the emulator, for `seconds`.
-fn launch_on_emulator(tag: &str, seconds: f64, emulator_sets: &[&str]) -> (std::process::ExitStatus, String) {
+fn launch_on_emulator(
+    tag: &str,
+    seconds: f64,
+    emulator_sets: &[&str],
+    extra: &[&str],
+) -> (std::process::ExitStatus, String) {
     let dir = tempfile::tempdir().unwrap();
     let (mut emulator, link) = start_emulator(dir.path(), emulator_sets);
     let rig = format!("t{}_{tag}", std::process::id());
@@ -126,10 +131,14 @@ fn launch_on_emulator(tag: &str, seconds: f64, emulator_sets: &[&str]) -> (std::
         "rig.max_deadline_miss_fraction=1".into(),
         "plant.backend=hardware".into(),
         format!("plant.hardware.port=\"{}\"", link.display()),
+        // Timing on a shared 2-core VM is not what this checks: watchdogs that only a dead
+        // process trips.
+        "plant.controller_timeout_s=0.5".into(),
+        "controller.plant_timeout_s=0.5".into(),
     ];
     let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
     command.args(["launch", "launch.toml"]);
-    for s in &sets {
+    for s in sets.iter().map(String::as_str).chain(extra.iter().copied()) {
         command.arg("--set").arg(s);
     }
     let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
@@ -154,7 +163,11 @@ fn launch_on_emulator(tag: &str, seconds: f64, emulator_sets: &[&str]) -> (std::
 #[test]
 fn the_rig_runs_on_the_bridge_and_a_dropped_link_ends_it_with_a_fault() {
     // Both real-time runs in one test: they take the machine in turn.
-    let (status, summary) = launch_on_emulator("hw_ok", 2.0, &[]);
+    let patient = [
+        "plant.hardware.device_timeout_s=0.5",
+        "plant.hardware.stale_timeout_s=0.5",
+    ];
+    let (status, summary) = launch_on_emulator("hw_ok", 2.0, &[], &patient);
     assert!(status.success(), "{status}: {summary}");
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
     assert_eq!(s["fell"], false);
@@ -166,6 +179,7 @@ fn the_rig_runs_on_the_bridge_and_a_dropped_link_ends_it_with_a_fault() {
         "hw_drop",
         10.0,
         &["emulator.fault=\"link-drop\"", "emulator.fault_at_s=1.5"],
+        &[],
     );
     assert!(!status.success(), "{summary}");
     assert!(summary.contains("disarmed"), "{summary}");

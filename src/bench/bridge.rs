@@ -60,6 +60,12 @@ fn through_the_emulator(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Res
     let extra = [
         "plant.backend=hardware".to_string(),
         format!("plant.hardware.port=\"{}\"", link.display()),
+        // A latency measurement, not a safety test: on a loaded machine the emulator or the
+        // bridge may stall for tens of ms, which must not end the run.
+        "plant.hardware.device_timeout_s=0.5".to_string(),
+        "plant.hardware.stale_timeout_s=0.5".to_string(),
+        "plant.controller_timeout_s=0.5".to_string(),
+        "controller.plant_timeout_s=0.5".to_string(),
     ];
     let result = super::end_to_end::run_variant(scenario, opts, "hardware-", &extra);
     let _ = emulator.kill();

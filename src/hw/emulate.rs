@@ -47,6 +47,15 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool, link: Option<&Path>) -> anyho
         hw.emulator.clock_drift_ppm
     );
 
+    // A microcontroller does not stall: below the rig's processes (plant 70, controller 80) but
+    // above everything else, so a loaded machine does not look like a silent device.
+    let rt = twip_runtime::rt_setup::RtRequest {
+        fifo_priority: Some(60),
+        cpu: None,
+        lock_memory: true,
+        cpu_dma_latency_us: None,
+    };
+    tracing::info!("emulator scheduling: {}", twip_runtime::rt_setup::apply(&rt));
     let start = monotonic_now_ns();
     let mut device = Emulator::new(hw.emulator, start);
     let mut fault = hw.fault;
