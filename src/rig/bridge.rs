@@ -141,7 +141,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
         match serial::read_some(&mut tty, &mut buf) {
             Ok(n) => {
                 let flags = if outcome.is_some() { STATE_ZERO_TORQUE } else { 0 };
-                let applied = core.link().applied_total_nm();
+                let applied = core.link().commanded_total_nm();
                 core.receive(now, &buf[..n], |e| match e {
                     LinkEvent::State(s) => {
                         publish(

@@ -231,7 +231,13 @@ impl<M: MotorDriver> HostLink<M> {
         self.last_command
     }
 
-    /// The total wheel torque the drives report applying, N·m.
+    /// The total wheel torque of the last motor command (after clamp and slew; zero in dry run
+    /// and when disarmed), N·m.
+    pub fn commanded_total_nm(&self) -> f64 {
+        self.torque.total_nm(self.last_command.nm)
+    }
+
+    /// The total wheel torque the drives report applying (from their 10 Hz status), N·m.
     pub fn applied_total_nm(&self) -> f64 {
         self.torque.total_nm(self.motors.applied_nm())
     }
