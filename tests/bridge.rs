@@ -63,19 +63,8 @@ fn the_paper_scenario_balances_through_the_emulated_link_like_lockstep() {
 #[test]
 fn emulate_and_probe_talk_through_a_pseudo_terminal() {
     let dir = tempfile::tempdir().unwrap();
-    let link = dir.path().join("tty");
+    let (mut emulator, link) = start_emulator(dir.path(), &[]);
     let exe = env!("CARGO_BIN_EXE_twip-rig");
-    let mut emulator = Command::new(exe)
-        .args(["emulate", "-c", "launch.toml", "--link"])
-        .arg(&link)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !link.exists() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(20));
-    }
     let probe = Command::new(exe)
         .args(["hw", "probe", "-c", "launch.toml", "--seconds", "1", "--port"])
         .arg(&link)
@@ -100,16 +89,9 @@ fn emulate_and_probe_talk_through_a_pseudo_terminal() {
 /// `twip-rig emulate` on a PTY in `dir`; returns the child and the link, once it exists.
 fn start_emulator(dir: &std::path::Path, sets: &[&str]) -> (std::process::Child, std::path::PathBuf) {
     let link = dir.join("tty");
-    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
-    command.args(["emulate", "-c", "launch.toml", "--link"]).arg(&link);
-    for s in sets {
-        command.arg("--set").arg(s);
-    }
-    let child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !link.exists() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let exe = std::path::Path::new(env!("CARGO_BIN_EXE_twip-rig"));
+    let child = twip_rig::hw::emulate::spawn(exe, std::path::Path::new("launch.toml"), &sets, &link).unwrap();
     (child, link)
 }
 

@@ -17,7 +17,6 @@
 use super::{BenchOptions, Series};
 use anyhow::Context;
 use std::hint::black_box;
-use std::process::{Command, Stdio};
 use std::time::Instant;
 use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::emulator::Emulator;
@@ -44,19 +43,8 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
 fn through_the_emulator(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
     std::fs::create_dir_all(&opts.scratch)?;
     let link = opts.scratch.join("emulator-tty");
-    let mut emulator = Command::new(&opts.exe)
-        .arg("emulate")
-        .arg("-c")
-        .arg(&scenario.source)
-        .arg("--link")
-        .arg(&link)
-        .stdout(Stdio::null())
-        .spawn()
-        .context("cannot start twip-rig emulate for the bridge benchmark")?;
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
-    while !link.exists() && std::time::Instant::now() < deadline {
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    let mut emulator = crate::hw::emulate::spawn(&opts.exe, &scenario.source, &[], &link)
+        .context("the bridge benchmark needs twip-rig emulate")?;
     let extra = [
         "plant.backend=hardware".to_string(),
         format!("plant.hardware.port=\"{}\"", link.display()),

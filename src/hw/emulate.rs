@@ -113,3 +113,35 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool, link: Option<&Path>) -> anyho
     let _ = std::fs::remove_file(link);
     result
 }
+
+/// Starts `exe emulate -c config [--set …] --link link` as a child process and waits until its
+/// link exists: what the launcher does with `emulator.enabled = true`, before it starts the
+/// plant role (which then opens `plant.hardware.port` = `emulator.link`). The caller stops the
+/// child (SIGINT or kill) when the rig is done.
+pub fn spawn(exe: &Path, config: &Path, overrides: &[String], link: &Path) -> anyhow::Result<std::process::Child> {
+    let _ = std::fs::remove_file(link);
+    let mut command = std::process::Command::new(exe);
+    command.arg("emulate").arg("-c").arg(config).arg("--link").arg(link);
+    for s in overrides {
+        command.arg("--set").arg(s);
+    }
+    let mut child = command
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .with_context(|| format!("cannot start {} emulate", exe.display()))?;
+    let deadline = monotonic_now_ns() + 10_000_000_000;
+    while !link.exists() {
+        if let Ok(Some(status)) = child.try_wait() {
+            anyhow::bail!("the emulator exited before it linked {} ({status})", link.display());
+        }
+        if monotonic_now_ns() > deadline {
+            let _ = child.kill();
+            anyhow::bail!(
+                "the emulator did not link {} (emulator.link) within 10 s",
+                link.display()
+            );
+        }
+        sleep_until_ns(monotonic_now_ns() + 10_000_000);
+    }
+    Ok(child)
+}
