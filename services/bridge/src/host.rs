@@ -491,3 +491,99 @@ impl<F: FnMut(&[u8])> Outgoing<'_, F> {
         (self.send)(&buf[..n]);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::BridgeConfig;
+    use crate::message::{Hello, ImuSample, WheelSample};
+    use crate::motors::SerialMotors;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn wire_times_at_921600_baud() {
+        // 8N1: 10 bits a byte; 14 bytes = 140 bits / 921 600 bit/s = 151.9 µs.
+        assert_eq!(wire_time_ns(14, 921_600), 151_910);
+        assert_eq!(wire_time_ns(64, 115_200), 5_555_556);
+    }
+
+    /// A link fed by hand: a Hello of `version`, pongs, and upright samples every ms.
+    fn fed_link(version: u16) -> (HostLink<SerialMotors>, Vec<Option<Transition>>) {
+        let config = BridgeConfig::defaults(&twip_plant::PlantConfig::paper()).link;
+        let mut link = HostLink::new(config, SerialMotors::new(config.estimator.wheels), 0);
+        let mut frame = [0u8; MAX_WIRE_FRAME];
+        let mut wire = |seq: u8, m: Message| {
+            let n = encode_frame(seq, &m, &mut frame);
+            frame[..n].to_vec()
+        };
+        let hello = Message::Hello(Hello {
+            protocol_version: version,
+            capabilities: 0,
+            imu_rate_hz: 1000,
+            wheel_rate_hz: 1000,
+            encoder_counts_per_rev: 16_384,
+            max_torque_nm: 1.0,
+            device_id: 0,
+            firmware_version: 0,
+            max_watchdog_ms: 500,
+        });
+        link.receive(0, &wire(0, hello), |_| {});
+        let mut transitions = Vec::new();
+        for k in 1..2000u32 {
+            let now = u64::from(k) * MS;
+            let t_us = k * 1000;
+            let mut bytes = wire(
+                1,
+                Message::Imu(ImuSample {
+                    t_us,
+                    gyro_rad_s: [0.0; 3],
+                    accel_m_s2: [0.0, 0.0, 9.81],
+                    fused_pitch_rad: f32::NAN,
+                }),
+            );
+            bytes.extend(wire(
+                2,
+                Message::Wheel(WheelSample {
+                    t_us,
+                    counts: [0, 0],
+                    counts_per_s: [0.0, 0.0],
+                }),
+            ));
+            if k % 50 == 0 {
+                bytes.extend(wire(
+                    3,
+                    Message::Pong {
+                        host_t0: now - 200_000,
+                        device_rx_us: t_us - 100,
+                        device_tx_us: t_us - 90,
+                    },
+                ));
+            }
+            link.receive(now, &bytes, |_| {});
+            transitions.push(link.poll(now, &Control::idle(true), |_| {}));
+        }
+        (link, transitions)
+    }
+
+    #[test]
+    fn arms_against_a_device_of_our_version_only() {
+        let (_, t) = fed_link(PROTOCOL_VERSION);
+        assert!(t.contains(&Some(Transition::Armed)));
+        let (link, t) = fed_link(PROTOCOL_VERSION + 1);
+        assert!(t.iter().all(Option::is_none), "{:?}", link.arm_state());
+    }
+
+    #[test]
+    fn a_device_that_never_confirms_arming_is_a_fault() {
+        // The hand-fed device never sends a Status: 100 ms after the arm request, a fault.
+        let (link, t) = fed_link(PROTOCOL_VERSION);
+        let armed = t.iter().position(|x| *x == Some(Transition::Armed)).unwrap();
+        let disarmed = t
+            .iter()
+            .position(|x| *x == Some(Transition::Disarmed(DisarmReason::DeviceFault)))
+            .unwrap();
+        assert!((100..=102).contains(&(disarmed - armed)), "{armed} {disarmed}");
+        assert!(matches!(link.arm_state(), ArmState::Disarmed { .. }));
+    }
+}

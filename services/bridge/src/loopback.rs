@@ -99,6 +99,7 @@ pub fn run(
     let mut faults = faults.into_iter().peekable();
     let mut now = T0_NS;
     let mut end_at: Option<TimeNs> = None;
+    let mut disarmed_at: Option<TimeNs> = None;
     let mut from_device: Vec<u8> = Vec::with_capacity(1024);
     let mut to_device: Vec<u8> = Vec::with_capacity(1024);
     loop {
@@ -160,7 +161,9 @@ pub fn run(
                 report.start_ns = Some(s);
             }
             Some(Transition::Disarmed(reason)) => {
-                report.disarmed = Some((reason, now - start.unwrap_or(now)));
+                // Before the motion start (a fault while arming) this is 0.
+                report.disarmed = Some((reason, now.saturating_sub(start.unwrap_or(now))));
+                disarmed_at = Some(now);
                 end_at = Some(now + 50_000_000);
             }
             None => {}
@@ -168,12 +171,11 @@ pub fn run(
         let applied = device.applied_nm();
         report.max_applied_nm = report.max_applied_nm.max(applied[0].abs()).max(applied[1].abs());
         report.device_ever_armed |= device.is_armed();
-        if let Some((_, at)) = report.disarmed
+        if let Some(at) = disarmed_at
             && report.zero_torque_after_ns.is_none()
             && applied == [0.0; 2]
         {
-            let disarm_ns = start.unwrap_or(now) + at;
-            report.zero_torque_after_ns = Some(now.saturating_sub(disarm_ns));
+            report.zero_torque_after_ns = Some(now - at);
         }
         if end_at.is_some_and(|e| now >= e) || (start.is_none() && now - T0_NS > config.arm_timeout_ns) {
             break;
@@ -210,9 +212,8 @@ mod tests {
         }
     }
 
-    /// A state feedback that holds the paper's TWIP upright without delay compensation: gains
-    /// from pole placement on eq. (4) are not needed for these short runs; a strong PD on φ with
-    /// a weak one on x suffices (the sign of B₂ is negative: torque tilts φ backwards).
+    /// A plain state feedback that holds the paper's TWIP upright over these short runs (B₂ < 0:
+    /// a positive torque tilts φ back), so the fault tests need no controller design.
     fn pd(_: TimeNs, x: StateVector, _: TimeNs) -> Option<f64> {
         Some(200.0 * x[0] + 60.0 * x[1] + 2.0 * x[2] + 4.0 * x[3])
     }
@@ -314,6 +315,19 @@ mod tests {
         assert_eq!(r.max_applied_nm, 0.0);
         assert_eq!(r.device_commands, 0);
         assert!(r.truth.iter().all(|(_, x)| x.iter().all(|v| v.abs() < 1e-9)));
+    }
+
+    #[test]
+    fn a_refused_arm_is_a_device_fault() {
+        // The device accepts watchdogs up to 20 ms; the bridge asks for 50 ms.
+        let mut c = config(1_000 * MS);
+        c.device.max_watchdog_ms = 20;
+        let r = run(&c, pd);
+        let (reason, at) = r.disarmed.unwrap();
+        assert_eq!(reason, DisarmReason::DeviceFault);
+        assert!(!r.device_ever_armed);
+        assert_eq!(at, 0); // before the motion started
+        assert!(r.zero_torque_after_ns.is_some());
     }
 
     #[test]
