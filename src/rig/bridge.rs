@@ -21,7 +21,7 @@ use twip_bridge::arming::{DisarmReason, Transition};
 use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::host::{LinkEvent, wire_time_ns};
 use twip_bridge::motors::SerialMotors;
-use twip_runtime::{PeriodicLoop, monotonic_now_ns};
+use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Phase, PlantEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE,
     StateSample, TimingStats, TorqueSample,
@@ -131,6 +131,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
     let mut out: Vec<u8> = Vec::with_capacity(512);
     let mut error: Option<anyhow::Error> = None;
     let torque_wire_ns = wire_time_ns(14, link.baud);
+    let mut pending: Option<Transition> = None;
 
     loop {
         let tick = timer.wait_next();
@@ -233,18 +234,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
         {
             error = Some(anyhow::Error::new(e).context("writing the serial port"));
         }
-        // A command that started to act this tick went out now; it acts at the device once its
-        // frame is through the wire.
-        if let Some(issued) = core.acting_issued_ns()
-            && Some(issued) != last_acting
-        {
-            last_acting = Some(issued);
-            let sent = now + torque_wire_ns;
-            stats.achieved_delay.record(sent.saturating_sub(issued));
-            if let Some(&(_, origin)) = origins.iter().rev().find(|(i, _)| *i == issued) {
-                stats.sensor_to_actuation.record(sent.saturating_sub(origin));
-            }
-        }
+        record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
+        let transition = pending.take().or(transition);
         match transition {
             Some(Transition::Armed) => {
                 let s = now + START_MARGIN_NS;
@@ -276,6 +267,24 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
                 outcome = Some((reason, now));
             }
             None => {}
+        }
+        // A command due to act before the next tick goes out at its own instant, not up to a
+        // tick late: τ is the injected delay, not τ plus the loop's phase.
+        if outcome.is_none()
+            && let Some(acts_at) = core.next_acting_ns()
+            && acts_at < tick.deadline_ns + LOOP_NS
+        {
+            sleep_until_ns(acts_at);
+            let now = monotonic_now_ns();
+            out.clear();
+            // A transition here (a disarm) is handled with the next tick's.
+            pending = core.tick(now, &inputs, |b| out.extend_from_slice(b));
+            if let Err(e) = serial::write_all(&mut tty, &out)
+                && error.is_none()
+            {
+                error = Some(anyhow::Error::new(e).context("writing the serial port"));
+            }
+            record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
         }
         let done = monotonic_now_ns();
         stats.done(&tick, done, LOOP_NS);
@@ -336,6 +345,25 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
         return Err(e.context(format!("bridge disarmed ({})", reason.name())));
     }
     Ok(BridgeOutcome::of(reason))
+}
+
+/// Records the delays of a command that started to act, its frame through the wire at `sent_ns`.
+fn record_acting(
+    core: &BridgeCore<SerialMotors>,
+    sent_ns: u64,
+    last_acting: &mut Option<u64>,
+    origins: &VecDeque<(u64, u64)>,
+    stats: &mut LoopStats,
+) {
+    if let Some(issued) = core.acting_issued_ns()
+        && Some(issued) != *last_acting
+    {
+        *last_acting = Some(issued);
+        stats.achieved_delay.record(sent_ns.saturating_sub(issued));
+        if let Some(&(_, origin)) = origins.iter().rev().find(|(i, _)| *i == issued) {
+            stats.sensor_to_actuation.record(sent_ns.saturating_sub(origin));
+        }
+    }
 }
 
 /// Publishes numbered plant events.
