@@ -508,8 +508,9 @@ mod tests {
         assert_eq!(wire_time_ns(64, 115_200), 5_555_556);
     }
 
-    /// A link fed by hand: a Hello of `version`, pongs, and upright samples every ms.
-    fn fed_link(version: u16) -> (HostLink<SerialMotors>, Vec<Option<Transition>>) {
+    /// A link fed by hand for 2 s: a Hello of `version`, pongs, upright samples every ms (IMU
+    /// samples only before `imu_until_ms`), and, if `confirm`, a status that confirms arming.
+    fn fed_link(version: u16, imu_until_ms: u32, confirm: bool) -> (HostLink<SerialMotors>, Vec<Option<Transition>>) {
         let config = BridgeConfig::defaults(&twip_plant::PlantConfig::paper()).link;
         let mut link = HostLink::new(config, SerialMotors::new(config.estimator.wheels), 0);
         let mut frame = [0u8; MAX_WIRE_FRAME];
@@ -533,15 +534,30 @@ mod tests {
         for k in 1..2000u32 {
             let now = u64::from(k) * MS;
             let t_us = k * 1000;
-            let mut bytes = wire(
-                1,
-                Message::Imu(ImuSample {
-                    t_us,
-                    gyro_rad_s: [0.0; 3],
-                    accel_m_s2: [0.0, 0.0, 9.81],
-                    fused_pitch_rad: f32::NAN,
-                }),
-            );
+            let mut bytes = Vec::new();
+            if k < imu_until_ms {
+                bytes.extend(wire(
+                    1,
+                    Message::Imu(ImuSample {
+                        t_us,
+                        gyro_rad_s: [0.0; 3],
+                        accel_m_s2: [0.0, 0.0, 9.81],
+                        fused_pitch_rad: f32::NAN,
+                    }),
+                ));
+            }
+            if confirm && k % 10 == 0 && matches!(link.arm_state(), ArmState::Armed { .. }) {
+                bytes.extend(wire(
+                    4,
+                    Message::Status(Status {
+                        t_us,
+                        state: crate::message::device_state::ARMED,
+                        faults: 0,
+                        rx_bad_frames: 0,
+                        applied_torque_nm: [0.0; 2],
+                    }),
+                ));
+            }
             bytes.extend(wire(
                 2,
                 Message::Wheel(WheelSample {
@@ -568,16 +584,17 @@ mod tests {
 
     #[test]
     fn arms_against_a_device_of_our_version_only() {
-        let (_, t) = fed_link(PROTOCOL_VERSION);
+        let (_, t) = fed_link(PROTOCOL_VERSION, u32::MAX, true);
         assert!(t.contains(&Some(Transition::Armed)));
-        let (link, t) = fed_link(PROTOCOL_VERSION + 1);
+        assert!(!t.iter().any(|x| matches!(x, Some(Transition::Disarmed(_)))));
+        let (link, t) = fed_link(PROTOCOL_VERSION + 1, u32::MAX, true);
         assert!(t.iter().all(Option::is_none), "{:?}", link.arm_state());
     }
 
     #[test]
     fn a_device_that_never_confirms_arming_is_a_fault() {
         // The hand-fed device never sends a Status: 100 ms after the arm request, a fault.
-        let (link, t) = fed_link(PROTOCOL_VERSION);
+        let (link, t) = fed_link(PROTOCOL_VERSION, u32::MAX, false);
         let armed = t.iter().position(|x| *x == Some(Transition::Armed)).unwrap();
         let disarmed = t
             .iter()
@@ -585,5 +602,18 @@ mod tests {
             .unwrap();
         assert!((100..=102).contains(&(disarmed - armed)), "{armed} {disarmed}");
         assert!(matches!(link.arm_state(), ArmState::Disarmed { .. }));
+    }
+
+    #[test]
+    fn an_imu_that_stops_while_the_wheels_go_on_is_a_stale_sensor() {
+        let (link, t) = fed_link(PROTOCOL_VERSION, 1200, true);
+        let armed = t.iter().position(|x| *x == Some(Transition::Armed)).unwrap();
+        assert!(armed < 1200);
+        let stale = t
+            .iter()
+            .position(|x| *x == Some(Transition::Disarmed(DisarmReason::StaleSensor)))
+            .unwrap();
+        // The last IMU sample came at 1199 ms (index 1198); 20 ms later, plus the first ms over.
+        assert_eq!(stale, 1198 + 21, "{:?}", link.arm_state());
     }
 }
