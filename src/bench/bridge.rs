@@ -35,7 +35,12 @@ const TORQUE_WIRE_BYTES: usize = 14;
 /// Runs both measurements.
 pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
     let mut series = per_sample(scenario, opts.quick)?;
-    series.extend(through_the_emulator(scenario, opts)?);
+    // The full rig on a loaded machine can fail (a stall trips a watchdog); the per-sample
+    // figures stand on their own, so that is a warning, not the end of the benchmark.
+    match through_the_emulator(scenario, opts) {
+        Ok(rows) => series.extend(rows),
+        Err(e) => tracing::warn!("bench: the rig against the emulator failed, its series are missing: {e:#}"),
+    }
     Ok(series)
 }
 
