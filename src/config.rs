@@ -147,6 +147,8 @@ pub struct LaunchFile {
     /// `[[faults]]`: the fault schedule (none by default).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<FaultEntry>,
+    /// `[emulator]`: the emulated microcontroller of the hardware bridge.
+    pub emulator: crate::hw::config::EmulatorSection,
 }
 
 /// One `[[faults]]` entry as written; validated into a [`Fault`].
@@ -373,6 +375,10 @@ pub struct PlantSection {
     pub controller_timeout_s: f64,
     /// `[plant.rt]`.
     pub rt: RtSection,
+    /// "simulation" (the model) or "hardware" (the bridge to real motors).
+    pub backend: crate::hw::config::PlantBackend,
+    /// `[plant.hardware]`: the bridge to a microcontroller on a serial port.
+    pub hardware: crate::hw::config::HardwareSection,
 }
 
 impl Default for PlantSection {
@@ -395,6 +401,8 @@ impl Default for PlantSection {
                 lock_memory: true,
                 cpu_dma_latency_us: 0,
             },
+            backend: crate::hw::config::PlantBackend::Simulation,
+            hardware: crate::hw::config::HardwareSection::default(),
         }
     }
 }
@@ -510,6 +518,8 @@ pub struct Scenario {
     pub realtime: RealTime,
     /// The fault schedule.
     pub faults: FaultSchedule,
+    /// The hardware bridge and its emulator (`plant.backend`, `[plant.hardware]`, `[emulator]`).
+    pub hardware: crate::hw::config::Hardware,
 }
 
 /// What the real-time processes need beyond the cores' parameters.
@@ -866,8 +876,10 @@ impl Scenario {
             initial_state: p.initial_state,
         };
         let faults = validate_faults(&file.faults, rig.duration_s, &check)?;
+        let hardware = crate::hw::config::validate(p.backend, &p.hardware, &file.emulator, &plant, path)?;
         Ok(Self {
             source: path.to_owned(),
+            hardware,
             duration_ns: seconds_to_ns(rig.duration_s),
             out_dir: rig.out_dir.clone(),
             period_ns,

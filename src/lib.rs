@@ -20,6 +20,7 @@ pub mod bench;
 pub mod config;
 pub mod doctor;
 pub mod faults;
+pub mod hw;
 pub mod paper;
 pub mod report;
 pub mod rig;

@@ -5,13 +5,14 @@ mod cli;
 use anyhow::Context;
 use clap::Parser;
 use cli::{
-    BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, DoctorArgs, LaunchArgs, PaperArgs, ServiceArgs,
-    SimArgs, SweepArgs,
+    BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs, HwArgs, HwCommand,
+    LaunchArgs, PaperArgs, ServiceArgs, SimArgs, SweepArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_rig::config::Scenario;
-use twip_rig::rig::{controller, launch, monitor, plant};
+use twip_rig::hw::config::PlantBackend;
+use twip_rig::rig::{bridge, controller, launch, monitor, plant};
 use twip_rig::{bench, doctor, paper, report, sim, sweep};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
@@ -47,6 +48,8 @@ fn main() -> ExitCode {
         Command::Sweep(args) => run_sweep(args),
         Command::BenchPeer(args) => run_bench_peer(args),
         Command::Doctor(args) => run_doctor(args),
+        Command::Emulate(args) => run_emulate(args),
+        Command::Hw(args) => run_hw(args),
     };
     match result {
         Ok(code) => code,
@@ -73,6 +76,7 @@ fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
     twip_rig::rig::supervision::watch_launcher()?;
     let scenario = load(&args.config)?;
     let code = match role {
+        "plant" if scenario.hardware.backend == PlantBackend::Hardware => bridge::run(&scenario, &STOP)? as u8,
         "plant" => plant::run(&scenario, &STOP)? as u8,
         "controller" => controller::run(&scenario, &STOP)? as u8,
         _ => match monitor::run(&scenario, &STOP)? {
@@ -245,6 +249,25 @@ fn run_sweep(args: SweepArgs) -> anyhow::Result<ExitCode> {
         );
         for f in files {
             println!("wrote {}", f.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_emulate(args: EmulateArgs) -> anyhow::Result<ExitCode> {
+    install_stop_handler()?;
+    twip_rig::rig::supervision::watch_launcher()?;
+    let scenario = load(&args.config)?;
+    twip_rig::hw::emulate::run(&scenario, &STOP, args.link.as_deref())?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_hw(args: HwArgs) -> anyhow::Result<ExitCode> {
+    install_stop_handler()?;
+    match args.command {
+        HwCommand::Probe(p) => {
+            let scenario = load(&p.config)?;
+            twip_rig::hw::probe::run(&scenario, p.port.as_deref(), p.baud, p.seconds, &STOP)?;
         }
     }
     Ok(ExitCode::SUCCESS)

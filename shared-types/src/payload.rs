@@ -255,11 +255,16 @@ pub enum EventKind {
     FrozenSensor = 14,
     /// Controller or plant: a wake-up came this late, its loop stalled (`value`: lateness, s).
     Stalled = 15,
+    /// The hardware bridge disarmed the motors (`value`: the `twip_bridge` `DisarmReason` code:
+    /// 4 device fault, 5 device silence, 6 bad-frame burst, 7 stale sensor, 9 launcher lost,
+    /// 10 error; the other reasons also send their own event: fell, controller lost, stopped,
+    /// finished).
+    Disarmed = 16,
 }
 
 impl EventKind {
     /// Every kind, in code order.
-    pub const ALL: [EventKind; 15] = [
+    pub const ALL: [EventKind; 16] = [
         Self::MotionStarted,
         Self::Fell,
         Self::ControllerLost,
@@ -275,6 +280,7 @@ impl EventKind {
         Self::DeadlineBudgetExceeded,
         Self::FrozenSensor,
         Self::Stalled,
+        Self::Disarmed,
     ];
 
     /// Decodes a wire code.
@@ -300,6 +306,7 @@ impl EventKind {
             Self::DeadlineBudgetExceeded => "deadline_budget_exceeded",
             Self::FrozenSensor => "frozen_sensor",
             Self::Stalled => "stalled",
+            Self::Disarmed => "disarmed",
         }
     }
 }

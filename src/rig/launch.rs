@@ -146,6 +146,24 @@ impl Drop for Children {
     }
 }
 
+/// The emulator process: stopped (SIGINT, then SIGKILL) when the launcher is done.
+struct Emulator(Child);
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        send_signal(self.0.id(), libc::SIGINT);
+        let until = Instant::now() + GRACE;
+        while Instant::now() < until {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(POLL);
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// The launcher's own view of the rig: every service's events and heartbeats.
 struct Watch {
     events: Sub<RigEvent>,
@@ -222,6 +240,15 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
     let mut watch = Watch::open(&rig)?;
     // A summary left by an earlier run in the same folder must not pass for this run's.
     let _ = std::fs::remove_file(scenario.out_dir.join("summary.json"));
+    // The emulated microcontroller of the hardware bridge, when asked for: up before the bridge.
+    let _emulator = match scenario.hardware.emulator_enabled {
+        true => {
+            let exe = std::env::current_exe().context("cannot find the twip-rig executable")?;
+            let child = crate::hw::emulate::spawn(&exe, config_path, overrides, &scenario.hardware.emulator_link)?;
+            Some(Emulator(child))
+        }
+        false => None,
+    };
     let mut children = Children::spawn(config_path, overrides)?;
     let table = ProcessTable {
         launcher: std::process::id(),

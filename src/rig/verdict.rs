@@ -311,6 +311,20 @@ pub fn judge(obs: &Observations) -> Verdict {
             },
         ));
     }
+    if let Some((t, e)) = event_time(EventKind::Disarmed) {
+        candidates.push((
+            t,
+            Failure {
+                service: "plant",
+                how: "disarmed",
+                detail: format!(
+                    "bridge disarmed the motors (reason code {}: see twip_bridge::DisarmReason)",
+                    e.value
+                ),
+                at_s: None,
+            },
+        ));
+    }
     if let Some((t, _)) = event_time(EventKind::FrozenSensor) {
         candidates.push((
             t,

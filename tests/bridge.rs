@@ -1,0 +1,187 @@
+//! The hardware path without hardware: the paper's controller balancing the emulated device
+//! through the real byte protocol, in process on a simulated clock (repeatable, not timed), and
+//! the `emulate` and `hw probe` shells through a real pseudo-terminal.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+use twip_bridge::arming::DisarmReason;
+use twip_bridge::core::BridgeConfig;
+use twip_bridge::emulator::EmulatorConfig;
+use twip_bridge::loopback::{self, LoopbackConfig};
+use twip_controller::{Controller, Design, Measurement};
+use twip_rig::config::Scenario;
+
+/// The bridge and the emulator of `scenario`, driven by the paper's controller.
+fn hardware_run(scenario: &Scenario) -> loopback::LoopbackReport {
+    let hw = &scenario.hardware;
+    let config = LoopbackConfig {
+        bridge: BridgeConfig { ..hw.bridge },
+        device: EmulatorConfig { ..hw.emulator },
+        control_period_ns: scenario.period_ns,
+        duration_ns: scenario.duration_ns,
+        start_margin_ns: 50_000_000,
+        controller_timeout_ns: scenario.realtime.controller_timeout_ns,
+        faults: Vec::new(),
+        arm_timeout_ns: 5_000_000_000,
+    };
+    let design = Design::new(scenario.design).unwrap();
+    let mut controller: Option<Controller> = None;
+    loopback::run(&config, |sampled_ns, state, now| {
+        let c = controller.get_or_insert_with(|| Controller::new(design.clone(), scenario.law, now));
+        Some(c.step(&Measurement { sampled_ns, state }, now).torque_nm)
+    })
+}
+
+#[test]
+fn the_paper_scenario_balances_through_the_emulated_link_like_lockstep() {
+    let scenario = Scenario::paper();
+    let lockstep = twip_rig::sim::run(&scenario).unwrap().summary;
+    let hw = hardware_run(&scenario);
+    assert_eq!(
+        hw.disarmed.map(|d| d.0),
+        Some(DisarmReason::Finished),
+        "{:?}",
+        hw.disarmed
+    );
+    assert!(!hw.fell);
+    assert_eq!(hw.bad_frames, 0);
+    let (phi, x) = (hw.max_abs_phi(), hw.final_x());
+    assert!(
+        (phi - lockstep.phi_max_rad).abs() <= 0.1 * lockstep.phi_max_rad,
+        "max |φ| {phi} vs lockstep {}",
+        lockstep.phi_max_rad
+    );
+    assert!(
+        (x - lockstep.x_final_m).abs() <= 0.1,
+        "final x {x} vs lockstep {}",
+        lockstep.x_final_m
+    );
+}
+
+#[test]
+fn emulate_and_probe_talk_through_a_pseudo_terminal() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut emulator, link) = start_emulator(dir.path(), &[]);
+    let exe = env!("CARGO_BIN_EXE_twip-rig");
+    let probe = Command::new(exe)
+        .args(["hw", "probe", "-c", "launch.toml", "--seconds", "1", "--port"])
+        .arg(&link)
+        .output()
+        .unwrap();
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    let stdout = String::from_utf8_lossy(&probe.stdout);
+    assert!(
+        probe.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&probe.stderr)
+    );
+    assert!(
+        stdout.contains("protocol 1 (compatible): IMU 1000 Hz, wheels 1000 Hz"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("φ = "), "{stdout}");
+    assert!(stdout.contains(" 0 bad frames"), "{stdout}");
+}
+
+/// `twip-rig emulate` on a PTY in `dir`; returns the child and the link, once it exists.
+fn start_emulator(dir: &std::path::Path, sets: &[&str]) -> (std::process::Child, std::path::PathBuf) {
+    let link = dir.join("tty");
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let exe = std::path::Path::new(env!("CARGO_BIN_EXE_twip-rig"));
+    let child = twip_rig::hw::emulate::spawn(exe, std::path::Path::new("launch.toml"), &sets, &link).unwrap();
+    (child, link)
+}
+
+/// The full rig, the plant role played by the bridge against the emulator, for `seconds`.
+fn launch_on_emulator(
+    tag: &str,
+    seconds: f64,
+    emulator_sets: &[&str],
+    extra: &[&str],
+) -> (std::process::ExitStatus, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut emulator, link) = start_emulator(dir.path(), emulator_sets);
+    let rig = format!("t{}_{tag}", std::process::id());
+    let out = dir.path().join("run");
+    let sets = [
+        format!("rig.name={rig}"),
+        format!("rig.out_dir=\"{}\"", out.display()),
+        format!("rig.duration_s={seconds}"),
+        "rig.max_deadline_miss_fraction=1".into(),
+        "plant.backend=hardware".into(),
+        format!("plant.hardware.port=\"{}\"", link.display()),
+        // Timing on a shared 2-core VM is not what this checks: watchdogs that only a dead
+        // process trips.
+        "plant.controller_timeout_s=0.5".into(),
+        "controller.plant_timeout_s=0.5".into(),
+    ];
+    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
+    command.args(["launch", "launch.toml"]);
+    for s in sets.iter().map(String::as_str).chain(extra.iter().copied()) {
+        command.arg("--set").arg(s);
+    }
+    let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    twip_rig::rig::transport::remove_rig_files(&rig);
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+    (status, summary)
+}
+
+#[test]
+fn the_rig_runs_on_the_bridge_and_a_dropped_link_ends_it_with_a_fault() {
+    // Both real-time runs in one test: they take the machine in turn.
+    let patient = [
+        "plant.hardware.device_timeout_s=0.5",
+        "plant.hardware.stale_timeout_s=0.5",
+    ];
+    let (status, summary) = launch_on_emulator("hw_ok", 2.0, &[], &patient);
+    assert!(status.success(), "{status}: {summary}");
+    let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(s["fell"], false);
+    assert!(s["phi_max_rad"].as_f64().unwrap() > 0.05); // it moved: the motors were driven
+
+    // The link drops 1.5 s after the device starts (the run is armed by then): the bridge
+    // disarms on the device's silence and the rig ends with a failure, not a completed run.
+    let (status, summary) = launch_on_emulator(
+        "hw_drop",
+        10.0,
+        &["emulator.fault=\"link-drop\"", "emulator.fault_at_s=1.5"],
+        &[],
+    );
+    assert!(!status.success(), "{summary}");
+    assert!(summary.contains("disarmed"), "{summary}");
+}
+
+#[test]
+fn hardware_keys_are_validated_by_name() {
+    let err = |set: &str| {
+        Scenario::paper()
+            .with_overrides(&[set.to_string()])
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(err("plant.hardware.direction=[1, 0]").contains("plant.hardware.direction[1]"));
+    assert!(err("plant.hardware.watchdog_ms=0").contains("plant.hardware.watchdog_ms"));
+    assert!(err("plant.hardware.imu.up_axis=\"y\"").contains("three different axes"));
+    assert!(err("plant.backend=\"motors\"").contains("plant.backend"));
+    assert!(err("emulator.imu_rate_hz=0").contains("emulator.imu_rate_hz"));
+    let s = Scenario::paper()
+        .with_overrides(&["emulator.enabled=true".into(), "plant.backend=hardware".into()])
+        .unwrap();
+    assert_eq!(s.hardware.port, s.hardware.emulator_link);
+}
