@@ -11,17 +11,17 @@
 //! The pure parts are in `twip-monitor` (`ingest`, `record`, `live`); this file is the shell:
 //! ports, the poll loop, the live view's output.
 
+mod live;
 mod report;
 pub mod summary;
 
 use crate::config::Scenario;
 use crate::rig::transport::{self, Pub, RigNode, SUBSCRIBER_BUFFER, Sub};
 use anyhow::{Context, anyhow};
-use std::fmt::Write as _;
-use std::io::{IsTerminal, Write as _};
+use live::LiveView;
+use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_monitor::ingest::{Ingest, Lifecycle, Recording, Verdict, event_name};
-use twip_monitor::live::{dashboard, log_line};
 use twip_monitor::record::{
     Recorder, Stream, Val, event_fields, heartbeat_fields, state_fields, stats_fields, torque_fields,
 };
@@ -37,10 +37,6 @@ pub use twip_monitor::ingest::MonitorOutcome;
 pub const POLL_PERIOD_NS: u64 = 1_000_000;
 /// The CSV files and the MCAP recording are flushed at least this often, ns.
 pub const FLUSH_PERIOD_NS: u64 = 1_000_000_000;
-/// Redraw period of the terminal dashboard, ns.
-const DASHBOARD_PERIOD_NS: u64 = 200_000_000;
-/// Period of the log line when stdout is not a terminal, ns.
-const LOG_PERIOD_NS: u64 = 1_000_000_000;
 
 /// Runs the monitor of `scenario` until the run ends, `stop` is set or the plant is lost; then
 /// writes `summary.json`, `report.md` and `run.png` beside the recordings in `scenario.out_dir`.
@@ -61,7 +57,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
         recorder: Some(recorder),
         rec: Recording::default(),
         life: Lifecycle::new(started_ns, scenario.realtime.connect_timeout_ns),
-        live: LiveView::new(std::io::stdout().is_terminal()),
+        live: LiveView::new(scenario, std::io::stdout().is_terminal()),
         heartbeat_seq: 0,
         phase: Phase::Ready,
         error: None,
@@ -174,14 +170,7 @@ impl Session<'_> {
                 }
                 next_flush = advance_grid(next_flush, FLUSH_PERIOD_NS, now);
             }
-            let (rec, phase) = (&self.rec, self.phase);
-            let rig_name = &self.scenario.realtime.rig_name;
-            let duration_s = ns_to_seconds(self.scenario.duration_ns);
-            self.live.tick(
-                now,
-                || dashboard(rec, rig_name, duration_s, phase, now),
-                || log_line(rec, phase, now),
-            );
+            self.live.tick(&self.rec, self.phase, now);
             match self.life.check(now, stop.load(Ordering::Relaxed)) {
                 Verdict::Continue => {}
                 Verdict::Done(outcome) => return Ok(outcome),
@@ -269,18 +258,9 @@ impl Session<'_> {
         }
     }
 
-    /// Shows the state at the end once more (the dashboard's last frame, or a last log line).
+    /// Leaves the terminal view and shows the state at the end once more.
     fn final_frame(&mut self) {
-        let now = monotonic_now_ns();
-        let (rec, phase) = (&self.rec, Phase::Finished);
-        let rig_name = &self.scenario.realtime.rig_name;
-        let duration_s = ns_to_seconds(self.scenario.duration_ns);
-        self.live.next_ns = 0;
-        self.live.tick(
-            now,
-            || dashboard(rec, rig_name, duration_s, phase, now),
-            || log_line(rec, phase, now),
-        );
+        self.live.finish(&self.rec);
     }
 
     fn send_heartbeat(&mut self, ports: &Ports, phase: Phase, now: TimeNs) {
@@ -305,49 +285,6 @@ fn advance_grid(previous: TimeNs, period: TimeNs, now: TimeNs) -> TimeNs {
     } else {
         let missed = (now - next) / period + 1;
         next.saturating_add(missed.saturating_mul(period))
-    }
-}
-
-/// The terminal dashboard, or a log line per second when stdout is not a terminal.
-struct LiveView {
-    tty: bool,
-    next_ns: TimeNs,
-    lines_drawn: usize,
-}
-
-impl LiveView {
-    fn new(tty: bool) -> Self {
-        Self {
-            tty,
-            next_ns: 0,
-            lines_drawn: 0,
-        }
-    }
-
-    /// Redraws the dashboard (terminal) or logs a line (otherwise) when it is time.
-    fn tick(&mut self, now: TimeNs, dashboard: impl FnOnce() -> Vec<String>, log_line: impl FnOnce() -> String) {
-        if now < self.next_ns {
-            return;
-        }
-        let period = if self.tty { DASHBOARD_PERIOD_NS } else { LOG_PERIOD_NS };
-        self.next_ns = now + period;
-        if !self.tty {
-            tracing::info!("{}", log_line());
-            return;
-        }
-        let lines = dashboard();
-        let mut out = String::new();
-        if self.lines_drawn > 0 {
-            // Back to the first line of the previous drawing.
-            let _ = write!(out, "\x1b[{}F", self.lines_drawn);
-        }
-        for l in &lines {
-            let _ = writeln!(out, "{l}\x1b[K");
-        }
-        self.lines_drawn = lines.len();
-        let mut stdout = std::io::stdout().lock();
-        let _ = stdout.write_all(out.as_bytes());
-        let _ = stdout.flush();
     }
 }
 

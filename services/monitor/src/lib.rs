@@ -13,7 +13,8 @@
 //! - [`ingest`]: the checked [`Recording`](ingest::Recording) of a real-time run, from the
 //!   samples the monitor process receives, and the [`Lifecycle`](ingest::Lifecycle) that ends it.
 //! - [`record`]: the run's files as samples arrive (CSV and MCAP from one field list per stream).
-//! - [`live`]: the live view's text (dashboard and log line).
+//! - [`live`]: the live view's log line (when the output is not a terminal).
+//! - [`tui`]: the live view on a terminal (ratatui): charts, timing, streams and events.
 //!
 //! The cores never depend on this crate. It is where the heavy
 //! dependencies (plotters and its font and image stack) live, so that the
@@ -55,6 +56,7 @@ pub mod live;
 pub mod mcap;
 pub mod plot;
 pub mod record;
+pub mod tui;
 
 pub use self::mcap::{ChannelId, JsonType, McapError, McapRecorder, json_bytes, json_schema_for};
 pub use csv::{CsvWriter, RecordError, read_csv};
