@@ -188,7 +188,7 @@ fn decimated<T>(items: &[T]) -> impl Iterator<Item = &T> {
 }
 
 /// The samples whose time (by `t_ns`) lies in the window ending at `end_s`.
-fn in_window<'a, T>(items: &'a [T], t_ns: impl Fn(&T) -> TimeNs, start: TimeNs, from_s: f64, end_s: f64) -> &'a [T] {
+fn in_window<T>(items: &[T], t_ns: impl Fn(&T) -> TimeNs, start: TimeNs, from_s: f64, end_s: f64) -> &[T] {
     let lo = items.partition_point(|x| since_s(t_ns(x), start) < from_s);
     let hi = items.partition_point(|x| since_s(t_ns(x), start) <= end_s);
     &items[lo..hi.max(lo)]
