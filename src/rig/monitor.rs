@@ -1,15 +1,16 @@
 //! The monitor process: records a real-time run, shows it live and reports on it.
 //!
 //! The monitor subscribes to all five services of the rig (`state`, `torque`, `stats`, `events`,
-//! `heartbeat`), polls them every [`POLL_PERIOD_NS`] on an absolute grid, checks each sample into
-//! the run's [`Recording`] and writes it, as it arrives, into the run folder
-//! ([`Recorder`]: CSV per stream and `run.mcap`). The files are flushed at least every
+//! `heartbeat`), polls them every [`POLL_PERIOD_NS`] on an absolute grid and hands each sample,
+//! with its receive time, to an [`Intake`]: checked into the run's
+//! [`Recording`](twip_monitor::ingest::Recording) and written, as it arrives, into the run folder
+//! ([`Recorder`]: a CSV per stream and `run.mcap`). The files are flushed at least every
 //! [`FLUSH_PERIOD_NS`] and closed on every exit path, so a crash loses at most a second and the
-//! MCAP file is always finished. When the [`Lifecycle`] says the run is over, [`report`] writes
+//! MCAP file is always finished. When the [`Lifecycle`] says the run is over, `report` writes
 //! `summary.json` ([`summary`]), `report.md` and `run.png`.
 //!
-//! The pure parts are in `twip-monitor` (`ingest`, `record`, `live`); this file is the shell:
-//! ports, the poll loop, the live view's output.
+//! The pure parts are in `twip-monitor` (`intake`, `ingest`, `record`, `live`, `tui`); this file
+//! is the shell: ports, the poll loop, heartbeats; `live` owns the terminal.
 
 mod live;
 mod report;
@@ -21,10 +22,9 @@ use anyhow::{Context, anyhow};
 use live::LiveView;
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
-use twip_monitor::ingest::{Ingest, Lifecycle, Recording, Verdict, event_name};
-use twip_monitor::record::{
-    Recorder, Stream, Val, event_fields, heartbeat_fields, state_fields, stats_fields, torque_fields,
-};
+use twip_monitor::ingest::{Lifecycle, Verdict, event_name};
+use twip_monitor::intake::Intake;
+use twip_monitor::record::Recorder;
 use twip_runtime::clock::{monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, PlantEvent, Role, StateSample, TimingStats, TorqueSample,
@@ -51,16 +51,12 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
     let dir = &scenario.out_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
     let recorder = Recorder::create(dir)?;
-    let started_ns = monotonic_now_ns();
+    let life = Lifecycle::new(monotonic_now_ns(), scenario.realtime.connect_timeout_ns);
     let mut session = Session {
         scenario,
-        recorder: Some(recorder),
-        rec: Recording::default(),
-        life: Lifecycle::new(started_ns, scenario.realtime.connect_timeout_ns),
+        intake: Intake::new(recorder, life),
         live: LiveView::new(scenario, std::io::stdout().is_terminal()),
         heartbeat_seq: 0,
-        phase: Phase::Ready,
-        error: None,
     };
     tracing::info!(
         "monitor of rig {rig:?} recording into {} (waiting up to {:.1} s for the plant)",
@@ -77,10 +73,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
         Phase::Faulted
     };
     session.send_heartbeat(&ports, phase, monotonic_now_ns());
-    let closed = match session.recorder.take() {
-        Some(r) => r.finish(),
-        None => Ok(Vec::new()),
-    };
+    let closed = session.intake.finish();
     let outcome = match result {
         Ok(outcome) => outcome,
         Err(e) => {
@@ -97,9 +90,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
     tracing::info!(
         "monitor: run {} ({} state samples)",
         outcome.name(),
-        session.rec.state_counts.received
+        session.intake.rec.state_counts.received
     );
-    written.extend(report::write_outputs(scenario, &session.rec, outcome)?);
+    written.extend(report::write_outputs(scenario, &session.intake.rec, outcome)?);
     for path in &written {
         tracing::info!("wrote {}", path.display());
     }
@@ -136,15 +129,9 @@ impl Ports {
 /// The state of one monitor run.
 struct Session<'a> {
     scenario: &'a Scenario,
-    /// `Some` until the run is over.
-    recorder: Option<Recorder>,
-    rec: Recording,
-    life: Lifecycle,
+    intake: Intake,
     live: LiveView,
     heartbeat_seq: u64,
-    phase: Phase,
-    /// The first recording error; it ends the loop.
-    error: Option<anyhow::Error>,
 }
 
 impl Session<'_> {
@@ -156,22 +143,20 @@ impl Session<'_> {
         let mut next_flush = t0 + FLUSH_PERIOD_NS;
         loop {
             self.drain(ports);
-            if let Some(e) = self.error.take() {
-                return Err(e);
+            if let Some(e) = self.intake.take_error() {
+                return Err(e.into());
             }
             let now = monotonic_now_ns();
             if now >= next_heartbeat {
-                self.send_heartbeat(ports, self.phase, now);
+                self.send_heartbeat(ports, self.intake.phase, now);
                 next_heartbeat = advance_grid(next_heartbeat, HEARTBEAT_PERIOD_NS, now);
             }
             if now >= next_flush {
-                if let Some(r) = self.recorder.as_mut() {
-                    r.flush()?;
-                }
+                self.intake.flush()?;
                 next_flush = advance_grid(next_flush, FLUSH_PERIOD_NS, now);
             }
-            self.live.tick(&self.rec, self.phase, now);
-            match self.life.check(now, stop.load(Ordering::Relaxed)) {
+            self.live.tick(&self.intake.rec, self.intake.phase, now);
+            match self.intake.life.check(now, stop.load(Ordering::Relaxed)) {
                 Verdict::Continue => {}
                 Verdict::Done(outcome) => return Ok(outcome),
                 Verdict::PlantNeverAppeared => {
@@ -189,78 +174,24 @@ impl Session<'_> {
         }
     }
 
-    /// Drains every subscriber once, recording each sample with its receive time.
+    /// Drains every subscriber once, each sample with its receive time.
     fn drain(&mut self, ports: &Ports) {
-        transport::drain(&ports.state, |s| {
-            let now = monotonic_now_ns();
-            let ingest = self.rec.on_state(&s);
-            if ingest.accepted && s.motion_start_ns != 0 && self.phase == Phase::Ready {
-                self.phase = Phase::Running;
-            }
-            let fields = state_fields(&s, now, ingest.accepted);
-            self.note(ingest, now);
-            self.write(Stream::State, s.seq, now, s.sent_ns, &fields);
-        });
-        transport::drain(&ports.torque, |t| {
-            let now = monotonic_now_ns();
-            let ingest = self.rec.on_torque(&t);
-            let fields = torque_fields(&t, now, self.rec.motion_start_ns, ingest.accepted);
-            self.note(ingest, now);
-            self.write(Stream::Torque, t.seq, now, t.sent_ns, &fields);
-        });
+        let intake = &mut self.intake;
+        transport::drain(&ports.state, |s| intake.state(&s, monotonic_now_ns()));
+        transport::drain(&ports.torque, |t| intake.torque(&t, monotonic_now_ns()));
         transport::drain(&ports.events, |e| {
-            let now = monotonic_now_ns();
-            let ingest = self.rec.on_event(&e);
             if let Some(kind) = EventKind::from_code(e.kind) {
                 tracing::info!("plant event: {} (value {})", event_name(kind), e.value);
             }
-            let fields = event_fields(&e, now, self.rec.motion_start_ns, ingest.accepted);
-            self.note(ingest, now);
-            self.write(Stream::Events, e.seq, now, e.t_ns, &fields);
+            intake.event(&e, monotonic_now_ns());
         });
-        transport::drain(&ports.stats, |st| {
-            let now = monotonic_now_ns();
-            let ingest = self.rec.on_stats(&st);
-            let fields = stats_fields(&st, now, self.rec.motion_start_ns, ingest.accepted);
-            self.note(ingest, now);
-            self.write(Stream::Stats, st.seq, now, st.sent_ns, &fields);
-        });
-        transport::drain(&ports.heartbeat, |h| {
-            let now = monotonic_now_ns();
-            let ingest = self.rec.on_heartbeat(&h);
-            let fields = heartbeat_fields(&h, now, ingest.accepted);
-            self.note(ingest, now);
-            self.write(Stream::Heartbeat, h.seq, now, h.sent_ns, &fields);
-        });
-    }
-
-    /// Feeds what a sample meant to the run's lifecycle.
-    fn note(&mut self, ingest: Ingest, now: TimeNs) {
-        if ingest.from_plant {
-            self.life.plant_heard(now);
-        }
-        if let Some(outcome) = ingest.ends_run {
-            self.life.run_ended(now, outcome);
-        }
-        if let Some(role) = ingest.final_of {
-            self.life.final_report(role);
-        }
-    }
-
-    fn write(&mut self, stream: Stream, seq: u64, recv_ns: TimeNs, publish_ns: TimeNs, fields: &[(&'static str, Val)]) {
-        if self.error.is_some() {
-            return;
-        }
-        if let Some(r) = self.recorder.as_mut()
-            && let Err(e) = r.write(stream, seq, recv_ns, publish_ns, fields)
-        {
-            self.error = Some(e.into());
-        }
+        transport::drain(&ports.stats, |st| intake.stats(&st, monotonic_now_ns()));
+        transport::drain(&ports.heartbeat, |h| intake.heartbeat(&h, monotonic_now_ns()));
     }
 
     /// Leaves the terminal view and shows the state at the end once more.
     fn final_frame(&mut self) {
-        self.live.finish(&self.rec);
+        self.live.finish(&self.intake.rec);
     }
 
     fn send_heartbeat(&mut self, ports: &Ports, phase: Phase, now: TimeNs) {

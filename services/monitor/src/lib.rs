@@ -12,6 +12,7 @@
 //!   JSON Schemas ([`json_schema_for`]), which Foxglove and PlotJuggler open.
 //! - [`ingest`]: the checked [`Recording`](ingest::Recording) of a real-time run, from the
 //!   samples the monitor process receives, and the [`Lifecycle`](ingest::Lifecycle) that ends it.
+//! - [`intake`]: each received sample checked, recorded and noted for the lifecycle.
 //! - [`record`]: the run's files as samples arrive (CSV and MCAP from one field list per stream).
 //! - [`live`]: the live view's log line (when the output is not a terminal).
 //! - [`tui`]: the live view on a terminal (ratatui): charts, timing, streams and events.
@@ -52,6 +53,7 @@ pub mod csv;
 #[cfg(any(test, feature = "test-fixtures"))]
 pub mod fixtures;
 pub mod ingest;
+pub mod intake;
 pub mod live;
 pub mod mcap;
 pub mod plot;
