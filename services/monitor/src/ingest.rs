@@ -174,7 +174,7 @@ pub struct Ingest {
     pub final_of: Option<Role>,
 }
 
-/// Everything the monitor received, checked: the input of [`summarize`] and [`run_rows`].
+/// Everything the monitor received, checked: the input of the run's summary, plot and live view.
 #[derive(Clone, Debug, Default)]
 pub struct Recording {
     /// Accepted state samples, in sequence order.
