@@ -6,6 +6,7 @@
 //! bit-for-bit repeatable.
 
 use crate::config::Scenario;
+use crate::faults::SensorFaults;
 use serde::Serialize;
 use twip_controller::{Controller, Design, DesignError, Measurement, StepStatus};
 use twip_plant::Plant;
@@ -155,14 +156,47 @@ fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)
     let mut plant_steps = 0;
     let mut last_weighted = weighted_error(&plant.state(), 0);
     let mut last = None;
+    // The fault schedule, where it applies in lockstep: sensor faults on the measurement,
+    // dropped and delayed commands, controller stalls, non-finite torques (kills do not apply).
+    let faults = &scenario.faults;
+    let mut sensor_faults = SensorFaults::new();
+    let mut measurement = Measurement {
+        sampled_ns: 0,
+        state: plant.state(),
+    };
+    let mut last_queued_ns = 0;
 
     for k in 0..control_steps {
         let now = k * period_ns;
         let state = plant.state();
-        let out = controller.step(&Measurement { sampled_ns: now, state }, now);
+        let out = if faults.faults.is_empty() {
+            let out = controller.step(&Measurement { sampled_ns: now, state }, now);
+            plant.command(out.issued_ns, out.torque_nm);
+            out
+        } else {
+            if let Some(sensed) = sensor_faults.apply(faults, now, state) {
+                measurement = Measurement {
+                    sampled_ns: now,
+                    state: sensed,
+                };
+            }
+            let (stalled, nan_torque) = crate::faults::controller_faults(faults, now);
+            match (stalled, last) {
+                (Some(_), Some(previous)) => previous, // no compute, nothing sent
+                _ => {
+                    let out = controller.step(&measurement, now);
+                    let torque = if nan_torque { f64::NAN } else { out.torque_nm };
+                    if let Some(stamp) = crate::faults::command_stamp(faults, now, out.issued_ns, last_queued_ns)
+                        && plant.command(stamp, torque)
+                    {
+                        last_queued_ns = stamp;
+                    }
+                    out
+                }
+            }
+        };
         saturated_steps += u64::from(out.saturated);
         rejected += u64::from(out.status == StepStatus::NonFiniteMeasurement);
-        plant.command(out.issued_ns, out.torque_nm);
         let row = SimRow {
             t_s: ns_to_seconds(now),
             state,
@@ -385,6 +419,31 @@ mod tests {
                 assert_eq!(online.index().to_bits(), batch.to_bits(), "half {half}, len {len}");
             }
         }
+    }
+
+    #[test]
+    fn the_fault_schedule_applies_in_lockstep_and_repeats_exactly() {
+        let with = |faults: &str| {
+            let text = format!("[rig]\nduration_s = 3.0\n{faults}");
+            let scenario =
+                Scenario::from_toml(&text, std::path::Path::new("t.toml"), &[]).unwrap_or_else(|e| panic!("{e}"));
+            run_metrics(&scenario).unwrap_or_else(|e| panic!("{e}"))
+        };
+        let nominal = with("");
+        let noise =
+            "[[faults]]\nkind = \"sensor_noise\"\nat_s = 0.5\nfor_s = 1.0\nstd = [0.01, 0.1, 0.01, 0.1]\nseed = 9\n";
+        let (a, b) = (with(noise), with(noise));
+        assert_eq!(a, b, "a seeded schedule repeats bit for bit");
+        assert_ne!(a.x_final_m, nominal.x_final_m, "the noise acted");
+        // 0.3 s without commands: the plant holds the last one, the pendulum drifts off.
+        let dropped = with("[[faults]]\nkind = \"drop_commands\"\nat_s = 1.0\nfor_s = 0.3\n");
+        assert!(
+            dropped.fell || (dropped.x_final_m - nominal.x_final_m).abs() > 1e-3,
+            "{dropped:?} vs {nominal:?}"
+        );
+        // A controller stall is the same as no commands: the same run as dropping them.
+        let stalled = with("[[faults]]\nkind = \"controller_stall\"\nat_s = 1.0\nfor_s = 0.3\n");
+        assert_eq!(stalled.fell, dropped.fell);
     }
 
     #[test]

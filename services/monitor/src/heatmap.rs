@@ -88,6 +88,9 @@ pub fn render_heatmap(path: &Path, map: &Heatmap, size_px: (u32, u32)) -> Result
         panel: map.title.clone(),
         message,
     };
+    if !crate::plot::font_registered() {
+        return Err(draw_err("the embedded DejaVu Sans font did not parse".into()));
+    }
     if cells == 0 {
         return Err(PlotError::NoPanels {
             path: path.to_path_buf(),

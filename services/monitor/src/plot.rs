@@ -202,7 +202,7 @@ pub(crate) const FONT: &str = "sans-serif";
 const FONT_TTF: &[u8] = include_bytes!("../fonts/DejaVuSans.ttf");
 
 /// Registers [`FONT_TTF`] as [`FONT`] once per process; false if the font did not parse.
-fn font_registered() -> bool {
+pub(crate) fn font_registered() -> bool {
     static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *REGISTERED.get_or_init(|| plotters::style::register_font(FONT, FontStyle::Normal, FONT_TTF).is_ok())
 }
