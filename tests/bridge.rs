@@ -185,3 +185,51 @@ fn hardware_keys_are_validated_by_name() {
         .unwrap();
     assert_eq!(s.hardware.port, s.hardware.emulator_link);
 }
+
+#[test]
+fn the_launcher_starts_the_emulator_when_enabled_and_stops_it_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("emulator-link");
+    let out = dir.path().join("run");
+    let rig = format!("t{}_hw_enabled", std::process::id());
+    let sets = [
+        format!("rig.name={rig}"),
+        format!("rig.out_dir=\"{}\"", out.display()),
+        "rig.duration_s=2".into(),
+        "rig.max_deadline_miss_fraction=1".into(),
+        "plant.backend=hardware".into(),
+        "emulator.enabled=true".into(),
+        format!("emulator.link=\"{}\"", link.display()),
+        "plant.controller_timeout_s=0.5".into(),
+        "controller.plant_timeout_s=0.5".into(),
+        "plant.hardware.device_timeout_s=0.5".into(),
+        "plant.hardware.stale_timeout_s=0.5".into(),
+    ];
+    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
+    command.args(["launch", "launch.toml"]);
+    for s in &sets {
+        command.arg("--set").arg(s);
+    }
+    let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    twip_rig::rig::transport::remove_rig_files(&rig);
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+    assert!(status.success(), "{status}: {summary}");
+    let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(s["fell"], false);
+    assert!(
+        s["phi_max_rad"].as_f64().unwrap() > 0.05,
+        "the emulated motors were driven"
+    );
+    assert!(!link.exists(), "the emulator was stopped and removed its link");
+}

@@ -117,7 +117,7 @@ fn lockstep(overrides: &[&str]) -> twip_rig::sim::SimSummary {
 
 /// Reads an MCAP file with the `mcap` crate's reader (independent of how twip-monitor writes it)
 /// and summarises it as `{"channels": {TOPIC: {"schema", "encoding", "count", "first_log_time",
-/// "last_log_time"}}, "messages": TOTAL}`, the shape `tests/mcap_check.py` prints. Fails the test
+/// "last_log_time"}}, "messages": TOTAL}`, the shape `.ci/mcap_check.py` prints. Fails the test
 /// when the file lacks its end magic, footer or summary, a chunk CRC is wrong, a topic is on two
 /// channels, a message is not a JSON object, or the summary's statistics disagree with the messages.
 fn mcap_check(path: &Path) -> serde_json::Value {

@@ -583,7 +583,7 @@ mod tests {
         (seen, messages, error)
     }
 
-    /// Runs tests/mcap_check.py on `path` when the Python `mcap` package is
+    /// Runs .ci/mcap_check.py on `path` when the Python `mcap` package is
     /// there; `None` (with a note) when it is not.
     fn python_check(path: &Path) -> Option<(i32, serde_json::Value, String)> {
         let have = Command::new("python3")
@@ -594,7 +594,7 @@ mod tests {
             println!("note: python3 with the `mcap` package not found; skipping the independent Python reader");
             return None;
         }
-        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/mcap_check.py");
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.ci/mcap_check.py");
         let out = Command::new("python3").arg(script).arg(path).output().unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
         let json = if out.status.success() {
