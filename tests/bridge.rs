@@ -187,7 +187,7 @@ fn hardware_keys_are_validated_by_name() {
 }
 
 #[test]
-fn the_launcher_starts_the_emulator_when_enabled_and_stops_it_after() {
+fn the_full_rig_balances_the_paper_scenario_on_the_emulator_the_launcher_starts() {
     let dir = tempfile::tempdir().unwrap();
     let link = dir.path().join("emulator-link");
     let out = dir.path().join("run");
@@ -195,7 +195,6 @@ fn the_launcher_starts_the_emulator_when_enabled_and_stops_it_after() {
     let sets = [
         format!("rig.name={rig}"),
         format!("rig.out_dir=\"{}\"", out.display()),
-        "rig.duration_s=2".into(),
         "rig.max_deadline_miss_fraction=1".into(),
         "plant.backend=hardware".into(),
         "emulator.enabled=true".into(),
