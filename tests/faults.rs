@@ -389,12 +389,16 @@ fn a_full_disk_stops_the_rig_and_leaves_readable_files_and_a_summary() {
     let _turn = turn();
     let rig = TestRig::new("diskfull");
     let mount = tempfile::tempdir().unwrap();
-    let ok = std::process::Command::new("mount")
+    let mounted = std::process::Command::new("mount")
         .args(["-t", "tmpfs", "-o", "size=48m", "tmpfs"])
         .arg(mount.path())
         .status()
-        .unwrap();
-    assert!(ok.success(), "mount tmpfs");
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        // Root without CAP_SYS_ADMIN (a container): no small filesystem to fill.
+        eprintln!("skipped: cannot mount a tmpfs here");
+        return;
+    }
     let out_dir = mount.path().join("run");
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_twip-rig"))
         .arg("launch")
