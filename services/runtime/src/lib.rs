@@ -12,6 +12,8 @@
 //! - [`rt_setup`]: SCHED_FIFO, CPU pinning and `mlockall(MCL_CURRENT)` for the calling thread,
 //!   each granted or refused on its own; a refusal is a warning in the [`RtReport`], not an error,
 //!   so the rig still runs (with larger latencies) where it is not root.
+//! - [`cpu`]: the process's CPU time and context switches (`getrusage`), and a [`CpuClock`] that
+//!   gives the [`CpuSpan`] since it started (what a process reports as its CPU per second of run).
 //! - [`stats`]: [`LatencyStats`], an HDR histogram of nanoseconds with exact extremes and moments,
 //!   coordinated-omission correction, merging, a shared-memory-safe [`StatsSummary`], and
 //!   HdrHistogram's base64 V2 text for files.
@@ -50,6 +52,7 @@ compile_error!("twip-runtime supports Linux only (clock_nanosleep, sched_setaffi
 
 mod base64;
 pub mod clock;
+pub mod cpu;
 pub mod periodic;
 pub mod rt_setup;
 pub mod stats;
@@ -59,6 +62,7 @@ pub mod stats;
 pub use hdrhistogram;
 
 pub use clock::{monotonic_now_ns, sleep_until_ns};
+pub use cpu::{CpuClock, CpuSpan, CpuUsage};
 pub use periodic::{GridPosition, PeriodicLoop, Tick, ZeroPeriodError, grid_deadline_ns, grid_position};
 pub use rt_setup::{RtOutcome, RtReport, RtRequest, RtRequestError, online_cpus};
 pub use stats::{LatencyStats, StatsError, StatsSummary, histogram_from_base64};
