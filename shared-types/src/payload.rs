@@ -212,6 +212,16 @@ pub struct TimingStats {
     pub sensor_to_actuation: LatencySummary,
     /// Plant: from a command's stamp to the instant it acted (the injected τ as achieved).
     pub achieved_delay: LatencySummary,
+    /// The process's CPU time in user mode since the motion started (all threads), ns.
+    pub cpu_user_ns: u64,
+    /// The process's CPU time in the kernel since the motion started, ns.
+    pub cpu_system_ns: u64,
+    /// The wall time the CPU figures cover, from the motion start to this report, ns.
+    pub cpu_wall_ns: u64,
+    /// Voluntary context switches since the motion started (the process slept or blocked).
+    pub voluntary_switches: u64,
+    /// Involuntary context switches since the motion started (the process was preempted).
+    pub involuntary_switches: u64,
 }
 
 /// What happened in the rig. Each event names the service that reports it ([`RigEvent::source`]).
@@ -416,5 +426,10 @@ mod tests {
         assert_eq!(std::mem::size_of::<LatencySummary>(), 9 * 8);
         assert_eq!(std::mem::size_of::<RigEvent>(), 8 + 8 + 8 + 8);
         assert_eq!(std::mem::size_of::<Heartbeat>(), 8 + 8 + 16);
+        // seq, sent_ns; role, is_final; 9 counters; 6 latency summaries; 5 CPU figures.
+        assert_eq!(
+            std::mem::size_of::<TimingStats>(),
+            2 * 8 + 2 * 4 + 9 * 8 + 6 * std::mem::size_of::<LatencySummary>() + 5 * 8
+        );
     }
 }

@@ -1,7 +1,8 @@
 //! End to end: sensor-to-actuation latency in the full three-process rig, beyond the injected τ.
 //!
 //! Runs `twip-rig launch` on the configured scenario (its own rig name, a short duration) and
-//! reads the timing the processes measured themselves from the monitor's `summary.json`.
+//! reads the timing the processes measured themselves from the monitor's `summary.json`, and
+//! each process's CPU time per second of run (its `cpu` object) against one core kept busy.
 
 use super::{BenchOptions, Series};
 use crate::config::Scenario;
@@ -75,7 +76,7 @@ pub fn run_variant(
         row.conditions = conditions.clone();
         row
     };
-    Ok(vec![
+    let mut rows = vec![
         series(
             "sensor-to-actuation-beyond-tau",
             "sensor-to-actuation - tau",
@@ -101,7 +102,62 @@ pub fn run_variant(
             "wake-lateness",
             &latency("plant", "wake_lateness")?,
         ),
-    ])
+    ];
+    rows.extend(cpu_series(&summary, variant, &conditions));
+    Ok(rows)
+}
+
+/// Each process's CPU time per second of run (ns per s, from `summary.json`'s `cpu`) against
+/// the baseline of one core busy throughout (1e9 ns per s): the ratio is the cores it used.
+/// A process without figures (its report covered no wall time) is left out, with a warning.
+fn cpu_series(summary: &serde_json::Value, variant: &str, conditions: &str) -> Vec<Series> {
+    let metric = "cpu time per s of run";
+    let constant = |name: String, value_ns: f64| {
+        let v = value_ns.round() as u64;
+        let s = LatencySummary {
+            count: 1,
+            min_ns: v,
+            p50_ns: v,
+            p90_ns: v,
+            p99_ns: v,
+            p999_ns: v,
+            max_ns: v,
+            mean_ns: value_ns,
+            stddev_ns: 0.0,
+        };
+        Series::from_summary(name, "end-to-end", metric, &s)
+    };
+    let wall_s = summary.pointer("/cpu/plant/wall_s").and_then(serde_json::Value::as_f64);
+    let mut core = constant(format!("end-to-end/{variant}cpu/one-core"), 1e9);
+    core.conditions = format!(
+        "one core busy for the whole run{}; {conditions}",
+        wall_s.map_or(String::new(), |w| format!(" of {w:.3} s"))
+    );
+    let mut rows = Vec::new();
+    for role in ["controller", "plant", "monitor"] {
+        let field = |key: &str| {
+            summary
+                .pointer(&format!("/cpu/{role}/{key}"))
+                .and_then(serde_json::Value::as_f64)
+        };
+        let Some(per_s) = field("cpu_per_s") else {
+            tracing::warn!("bench: summary.json has no cpu.{role}.cpu_per_s; no CPU series for the {role}");
+            continue;
+        };
+        let num = |key: &str| field(key).unwrap_or(f64::NAN);
+        let mut row = constant(format!("end-to-end/{variant}cpu/{role}"), per_s * 1e9).against(&core);
+        row.conditions = format!(
+            "user {:.3} s + system {:.3} s over {:.3} s of wall time; {} voluntary, {} involuntary context switches",
+            num("user_s"),
+            num("system_s"),
+            num("wall_s"),
+            num("voluntary_switches"),
+            num("involuntary_switches")
+        );
+        rows.push(row);
+    }
+    rows.insert(0, core);
+    rows
 }
 
 /// A distribution shifted down by `offset_ns` (saturating at 0).
@@ -122,6 +178,36 @@ fn minus(s: &LatencySummary, offset_ns: u64) -> LatencySummary {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cpu_series_are_ratios_to_one_core() {
+        let summary = serde_json::json!({"cpu": {
+            "controller": {"user_s": 1.5, "system_s": 0.5, "wall_s": 10.0, "cpu_per_s": 0.2,
+                           "voluntary_switches": 9000, "involuntary_switches": 12},
+            "plant": {"user_s": 0.25, "system_s": 0.25, "wall_s": 10.0, "cpu_per_s": 0.05,
+                      "voluntary_switches": 10000, "involuntary_switches": 3},
+            "monitor": null
+        }});
+        let rows = cpu_series(&summary, "", "full rig");
+        let names: Vec<&str> = rows.iter().map(|r| r.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "end-to-end/cpu/one-core",
+                "end-to-end/cpu/controller",
+                "end-to-end/cpu/plant"
+            ]
+        );
+        assert_eq!(rows[0].p50_ns, 1e9);
+        assert!((rows[1].ratio_p50 - 0.2).abs() < 1e-9, "{:?}", rows[1]);
+        assert!((rows[2].ratio_p99 - 0.05).abs() < 1e-9, "{:?}", rows[2]);
+        assert_eq!(rows[1].baseline, rows[0].name);
+        assert!(
+            rows[1]
+                .conditions
+                .contains("user 1.500 s + system 0.500 s over 10.000 s")
+        );
+    }
 
     #[test]
     fn shifting_keeps_the_order_and_saturates() {

@@ -269,7 +269,8 @@ fn write_plots(series: &[Series], dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
             let keep = match group {
                 "transport" => s.name.contains("/state-") || s.name.ends_with("/64B"),
                 "loop" => s.metric == "wake-lateness",
-                _ => true,
+                // CPU per second of run is not a latency.
+                _ => !s.name.contains("/cpu/"),
             };
             if keep {
                 panel = panel.with_series(profile(s));

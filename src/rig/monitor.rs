@@ -34,6 +34,7 @@ use twip_monitor::ingest::{Lifecycle, Verdict, event_name};
 use twip_monitor::intake::Intake;
 use twip_monitor::record::Recorder;
 use twip_runtime::clock::{monotonic_now_ns, sleep_until_ns};
+use twip_runtime::cpu::CpuClock;
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, PlantEvent, Role, StateSample, TimingStats, TorqueSample,
 };
@@ -74,6 +75,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
         origins: Origins::new(rig),
         reserve: Some(reserve),
         recording_error: None,
+        cpu: None,
     };
     tracing::info!(
         "monitor of rig {rig:?} recording into {} (waiting up to {:.1} s for the plant)",
@@ -81,6 +83,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
         ns_to_seconds(scenario.realtime.connect_timeout_ns)
     );
     let result = session.record(&ports, stop);
+    // The monitor's CPU over the run, before the closing and the report add their own.
+    let monitor_cpu = session.cpu.map(|c| c.elapsed());
     session.final_frame();
 
     // Close the recordings on every path before anything else can fail.
@@ -122,6 +126,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
         &session.intake.rec,
         outcome,
         session.recording_error.as_deref(),
+        monitor_cpu,
     )?);
     for path in &written {
         tracing::info!("wrote {}", path.display());
@@ -169,6 +174,8 @@ struct Session<'a> {
     reserve: Option<Reserve>,
     /// The recording failure, in words (file and OS error), for the summary.
     recording_error: Option<String>,
+    /// The monitor's own CPU use, from the first poll at or after the motion start.
+    cpu: Option<CpuClock>,
 }
 
 impl Session<'_> {
@@ -182,6 +189,9 @@ impl Session<'_> {
         loop {
             self.drain(ports);
             let now = monotonic_now_ns();
+            if self.cpu.is_none() && self.intake.rec.motion_start_ns.is_some_and(|start| now >= start) {
+                self.cpu = Some(CpuClock::start());
+            }
             let mut failure: Option<anyhow::Error> = self.intake.take_error().map(Into::into);
             if now >= next_flush {
                 if let Err(e) = self.intake.flush() {

@@ -1,6 +1,8 @@
-//! Timing-jitter statistics of one process's fixed-period loop, as HDR histograms.
+//! Timing-jitter statistics of one process's fixed-period loop, as HDR histograms, and the
+//! process's CPU use since the motion started.
 
 use crate::rig::health::SequenceTracker;
+use twip_runtime::cpu::CpuClock;
 use twip_runtime::periodic::Tick;
 use twip_runtime::stats::LatencyStats;
 use twip_shared_types::payload::{Role, TimingStats};
@@ -11,6 +13,8 @@ pub struct LoopStats {
     period_ns: u64,
     reports: u64,
     last_woke_ns: Option<u64>,
+    /// Started at the first wake-up (the motion start); read when a report is built.
+    cpu: Option<CpuClock>,
     /// Loop cycles run.
     pub cycles: u64,
     /// Cycles whose lateness plus compute exceeded the budget.
@@ -50,6 +54,7 @@ impl LoopStats {
             period_ns,
             reports: 0,
             last_woke_ns: None,
+            cpu: None,
             cycles: 0,
             deadline_misses: 0,
             skipped_cycles: 0,
@@ -68,7 +73,11 @@ impl LoopStats {
     }
 
     /// Notes a wake-up: lateness (with the periods a stall hid, as cyclictest would not) and period.
+    /// The first one starts the CPU clock (one `getrusage`, once per run).
     pub fn woke(&mut self, tick: &Tick) {
+        if self.cpu.is_none() {
+            self.cpu = Some(CpuClock::start());
+        }
         self.cycles += 1;
         self.skipped_cycles += tick.skipped;
         self.wake_lateness
@@ -90,9 +99,11 @@ impl LoopStats {
         missed
     }
 
-    /// The statistics as a payload sent at `now_ns`.
+    /// The statistics as a payload sent at `now_ns`, with the process's CPU use read now (zero
+    /// before the first wake-up).
     pub fn report(&mut self, now_ns: u64, is_final: bool) -> TimingStats {
         self.reports += 1;
+        let cpu = self.cpu.map(|c| c.elapsed()).unwrap_or_default();
         TimingStats {
             seq: self.reports - 1,
             sent_ns: now_ns,
@@ -113,6 +124,11 @@ impl LoopStats {
             sample_age: self.sample_age.summary(),
             sensor_to_actuation: self.sensor_to_actuation.summary(),
             achieved_delay: self.achieved_delay.summary(),
+            cpu_user_ns: cpu.usage.user_ns,
+            cpu_system_ns: cpu.usage.system_ns,
+            cpu_wall_ns: cpu.wall_ns,
+            voluntary_switches: cpu.usage.voluntary_switches,
+            involuntary_switches: cpu.usage.involuntary_switches,
         }
     }
 }

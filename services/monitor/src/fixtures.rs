@@ -45,7 +45,8 @@ pub fn torque(seq: u64, state_seq: u64, t_ns: u64, u: f64) -> TorqueSample {
 }
 
 /// A timing report of `role`: 1000 cycles + `seq`, 2 misses, 3 rejected samples, a
-/// sensor-to-actuation of 10.0005 ms p50 and a wake-up lateness of 8 µs p50, 30 µs p99.
+/// sensor-to-actuation of 10.0005 ms p50 and a wake-up lateness of 8 µs p50, 30 µs p99; CPU
+/// 0.3 s user + 0.1 s system over 2 s of wall time, 1500 voluntary and 7 involuntary switches.
 pub fn stats(role: Role, seq: u64, is_final: bool) -> TimingStats {
     let l = LatencySummary {
         count: 1000,
@@ -72,6 +73,11 @@ pub fn stats(role: Role, seq: u64, is_final: bool) -> TimingStats {
             p99_ns: 30_000,
             ..l
         },
+        cpu_user_ns: 300 * MS,
+        cpu_system_ns: 100 * MS,
+        cpu_wall_ns: 2000 * MS,
+        voluntary_switches: 1500,
+        involuntary_switches: 7,
         ..TimingStats::default()
     }
 }

@@ -1,7 +1,8 @@
 //! `report.md` (the run beside the lockstep simulation of the same scenario, the timing tables,
-//! what the monitor received, the events), and the files written when the run is over.
+//! each process's CPU, what the monitor received, the events), and the files written when the
+//! run is over.
 
-use super::summary::{RigSummary, SummaryParams, motion, run_rows, summarize};
+use super::summary::{CpuFigures, RigSummary, SummaryParams, motion, run_rows, summarize};
 use crate::config::Scenario;
 use crate::report;
 use crate::sim::{self, SimSummary};
@@ -11,20 +12,24 @@ use std::path::PathBuf;
 use twip_monitor::ingest::{MonitorOutcome, Recording, event_name};
 use twip_monitor::live::us;
 use twip_monitor::record::LATENCY_LABELS;
+use twip_runtime::cpu::CpuSpan;
 use twip_shared_types::ns_to_seconds;
 
 /// Writes `summary.json`, `report.md` and `run.png` for a finished recording; returns their paths.
+/// `monitor_cpu` is the monitor's own CPU use over the run (None when the motion never started).
 /// Every file is attempted; the first failure is returned after the others were written.
 pub fn write_outputs(
     scenario: &Scenario,
     rec: &Recording,
     outcome: MonitorOutcome,
     recording_error: Option<&str>,
+    monitor_cpu: Option<CpuSpan>,
 ) -> anyhow::Result<Vec<PathBuf>> {
     let dir = &scenario.out_dir;
     let params = SummaryParams::from_scenario(scenario);
     let mut summary = summarize(rec, &params, outcome);
     summary.recording_error = recording_error.map(str::to_owned);
+    summary.cpu.monitor = monitor_cpu.as_ref().map(CpuFigures::of_span);
     let mut written = Vec::new();
     let mut first_error: Option<anyhow::Error> = None;
     let mut keep = |r: anyhow::Result<PathBuf>| match r {
@@ -252,6 +257,8 @@ pub fn report_markdown(
         );
     }
 
+    cpu_table(&mut o, summary);
+
     let _ = writeln!(o, "## What the monitor received\n");
     let _ = writeln!(o, "| stream | received | rejected | sequence gaps | reordered |");
     let _ = writeln!(o, "|---|---:|---:|---:|---:|");
@@ -293,6 +300,47 @@ pub fn report_markdown(
     o
 }
 
+/// The "CPU" section: each process's CPU time since the motion started, per second of run.
+fn cpu_table(o: &mut String, summary: &RigSummary) {
+    let _ = writeln!(o, "## CPU\n");
+    let _ = writeln!(
+        o,
+        "Each process's CPU time (getrusage, all its threads) from the motion start to its final report (the \
+         monitor: to the end of its recording). CPU per s = (user + system) / wall: 1.00 is one core kept busy \
+         throughout.\n"
+    );
+    let _ = writeln!(
+        o,
+        "| process | user [s] | system [s] | wall [s] | CPU per s | voluntary switches | involuntary switches |"
+    );
+    let _ = writeln!(o, "|---|---:|---:|---:|---:|---:|---:|");
+    let c = &summary.cpu;
+    for (name, figures) in [
+        ("controller", &c.controller),
+        ("plant", &c.plant),
+        ("monitor", &c.monitor),
+    ] {
+        match figures {
+            Some(f) => {
+                let _ = writeln!(
+                    o,
+                    "| {name} | {:.3} | {:.3} | {:.3} | {} | {} | {} |",
+                    f.user_s,
+                    f.system_s,
+                    f.wall_s,
+                    f.cpu_per_s.map_or("—".into(), |r| format!("{r:.3}")),
+                    f.voluntary_switches,
+                    f.involuntary_switches
+                );
+            }
+            None => {
+                let _ = writeln!(o, "| {name} | — | — | — | — | — | — |");
+            }
+        }
+    }
+    let _ = writeln!(o);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -321,6 +369,8 @@ mod tests {
             "| sensor-to-actuation | 1000 | 1.0 | 10000.5 |",
             "### Plant\n\nNo timing report arrived.",
             "| state | 101 | 0 | 0 | 0 |",
+            "| controller | 0.300 | 0.100 | 2.000 | 0.200 | 1500 | 7 |",
+            "| plant | — | — | — | — | — | — |",
         ] {
             assert!(text.contains(needle), "{needle:?} not in:\n{text}");
         }

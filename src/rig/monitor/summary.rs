@@ -9,6 +9,7 @@ use crate::sim::{CHATTER_HALF_WINDOW_NS, SimRow, SimSummary, chatter_index};
 use serde::Serialize;
 use twip_controller::exp_poly::ExpPoly;
 use twip_monitor::ingest::{MonitorOutcome, Recording, since_s};
+use twip_runtime::cpu::{CpuSpan, CpuUsage};
 use twip_shared_types::payload::{
     EventKind, LatencySummary, Role, STATE_FELL, STATE_FINISHED, StateSample, TimingStats, TorqueSample,
 };
@@ -123,6 +124,65 @@ pub struct TimingPair {
     pub plant: Option<TimingReport>,
 }
 
+/// One process's CPU use since the motion started, as `summary.json` gives it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CpuFigures {
+    /// CPU time in user mode (all threads), s.
+    pub user_s: f64,
+    /// CPU time in the kernel on the process's behalf, s.
+    pub system_s: f64,
+    /// The wall time these cover, s.
+    pub wall_s: f64,
+    /// (user + system) / wall: the cores the process kept busy on average (null for no wall time).
+    pub cpu_per_s: Option<f64>,
+    /// Voluntary context switches (the process slept or blocked).
+    pub voluntary_switches: u64,
+    /// Involuntary context switches (the process was preempted).
+    pub involuntary_switches: u64,
+}
+
+impl CpuFigures {
+    /// The figures of a measured span.
+    pub fn of_span(span: &CpuSpan) -> Self {
+        let s = |ns: u64| ns as f64 / 1e9;
+        Self {
+            user_s: s(span.usage.user_ns),
+            system_s: s(span.usage.system_ns),
+            wall_s: s(span.wall_ns),
+            cpu_per_s: span.cpu_per_s(),
+            voluntary_switches: span.usage.voluntary_switches,
+            involuntary_switches: span.usage.involuntary_switches,
+        }
+    }
+
+    /// The figures a timing report carries (none when it covers no wall time: sent before the
+    /// motion started).
+    fn of_report(st: &TimingStats) -> Option<Self> {
+        (st.cpu_wall_ns > 0).then(|| {
+            Self::of_span(&CpuSpan {
+                usage: CpuUsage {
+                    user_ns: st.cpu_user_ns,
+                    system_ns: st.cpu_system_ns,
+                    voluntary_switches: st.voluntary_switches,
+                    involuntary_switches: st.involuntary_switches,
+                },
+                wall_ns: st.cpu_wall_ns,
+            })
+        })
+    }
+}
+
+/// `"cpu"` of `summary.json`: each process's CPU use since the motion started (null where unknown).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct CpuPerProcess {
+    /// From the controller's final (or newest) timing report.
+    pub controller: Option<CpuFigures>,
+    /// From the plant's final (or newest) timing report.
+    pub plant: Option<CpuFigures>,
+    /// The monitor's own, from the motion start to the end of its recording.
+    pub monitor: Option<CpuFigures>,
+}
+
 /// One plant event in `summary.json`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct EventRecord {
@@ -184,6 +244,8 @@ pub struct RigSummary {
     pub motion_start_ns: Option<TimeNs>,
     /// Final timing reports of controller and plant.
     pub timing: TimingPair,
+    /// Each process's CPU time per second of run.
+    pub cpu: CpuPerProcess,
     /// The plant's events.
     pub events: Vec<EventRecord>,
     /// How the monitor's run ended.
@@ -340,6 +402,11 @@ pub fn summarize(rec: &Recording, p: &SummaryParams, outcome: MonitorOutcome) ->
         timing: TimingPair {
             controller: controller.map(|st| TimingReport::of(Role::Controller, &st)),
             plant: plant.map(|st| TimingReport::of(Role::Plant, &st)),
+        },
+        cpu: CpuPerProcess {
+            controller: controller.as_ref().and_then(CpuFigures::of_report),
+            plant: plant.as_ref().and_then(CpuFigures::of_report),
+            monitor: None,
         },
         events,
         outcome,
@@ -637,6 +704,10 @@ pub(crate) mod tests {
                 max_ns: 200_000
             })
         );
+        // A report sent before the motion started covers no wall time: no CPU figures.
+        let mut early = stats(Role::Controller, 0, false);
+        early.cpu_wall_ns = 0;
+        assert_eq!(CpuFigures::of_report(&early), None);
         // A later non-final report does not replace the final one.
         rec.on_stats(&stats(Role::Controller, 5, false));
         assert_eq!(rec.controller_stats.best().map(|s| s.seq), Some(3));
@@ -727,6 +798,7 @@ pub(crate) mod tests {
             "samples",
             "interrupted",
             "sensor_to_actuation_beyond_tau_ns",
+            "cpu",
         ] {
             assert!(v.get(key).is_some(), "missing {key}: {v}");
         }
@@ -735,6 +807,21 @@ pub(crate) mod tests {
         assert_eq!(v["timing"]["plant"]["role"], "plant");
         assert_eq!(v["timing"]["plant"]["sensor_to_actuation"]["p99_ns"], 10_050_000);
         assert!(v["timing"]["controller"].is_null());
+        // CPU: (0.3 + 0.1) s over 2 s of the fixture's report; nothing from the others.
+        let cpu = &v["cpu"]["plant"];
+        assert_eq!(
+            (cpu["user_s"].as_f64(), cpu["system_s"].as_f64()),
+            (Some(0.3), Some(0.1))
+        );
+        assert_eq!(
+            (cpu["wall_s"].as_f64(), cpu["cpu_per_s"].as_f64()),
+            (Some(2.0), Some(0.2))
+        );
+        assert_eq!(
+            (cpu["voluntary_switches"].as_u64(), cpu["involuntary_switches"].as_u64()),
+            (Some(1500), Some(7))
+        );
+        assert!(v["cpu"]["controller"].is_null() && v["cpu"]["monitor"].is_null());
         for key in [
             "state",
             "torque",
