@@ -240,6 +240,20 @@ fn the_rig_holds_the_pendulum_up_agrees_with_lockstep_and_records_everything() {
     );
     assert!(delay["p50_ns"].as_u64().unwrap() < tau + 100_000, "{delay}");
 
+    // CPU per second of run: each process used some CPU, at most two cores (this VM's), over the
+    // 4 s of motion (the monitor: until its recording ended), and the ratio is (user + system) / wall.
+    for (role, max_wall_s) in [("controller", 4.5), ("plant", 4.5), ("monitor", 10.0)] {
+        let cpu = &s["cpu"][role];
+        let f = |k: &str| cpu[k].as_f64().unwrap_or_else(|| panic!("no cpu.{role}.{k}: {cpu}"));
+        let per_s = f("cpu_per_s");
+        assert!(per_s > 0.0 && per_s <= 2.0, "{role}: {cpu}");
+        assert!((3.9..=max_wall_s).contains(&f("wall_s")), "{role}: {cpu}");
+        let ratio = (f("user_s") + f("system_s")) / f("wall_s");
+        assert!((ratio - per_s).abs() < 1e-9, "{role}: {cpu}");
+        assert!(cpu["voluntary_switches"].as_u64().is_some(), "{role}: {cpu}");
+        assert!(cpu["involuntary_switches"].as_u64().is_some(), "{role}: {cpu}");
+    }
+
     // Files, and the MCAP file in an independent reader with the expected channels and counts.
     for f in [
         "summary.json",
