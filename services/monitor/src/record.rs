@@ -200,7 +200,8 @@ pub const LATENCY_LABELS: [&str; 6] = [
     "achieved delay",
 ];
 
-/// The fields of a timing report received at `recv_ns`: 15 scalars and 6 latency summaries.
+/// The fields of a timing report received at `recv_ns`: 20 scalars (the last five the process's
+/// CPU use since the motion start) and 6 latency summaries.
 pub fn stats_fields(
     st: &TimingStats,
     recv_ns: TimeNs,
@@ -226,6 +227,11 @@ pub fn stats_fields(
         ("reordered_samples", Val::U(st.reordered_samples)),
         ("stale_cycles", Val::U(st.stale_cycles)),
         ("accepted", Val::U(u64::from(accepted))),
+        ("cpu_user_ns", Val::U(st.cpu_user_ns)),
+        ("cpu_system_ns", Val::U(st.cpu_system_ns)),
+        ("cpu_wall_ns", Val::U(st.cpu_wall_ns)),
+        ("voluntary_switches", Val::U(st.voluntary_switches)),
+        ("involuntary_switches", Val::U(st.involuntary_switches)),
     ];
     for (names, l) in LATENCY_COLUMNS.iter().zip(latencies(st)) {
         let values = [
@@ -505,9 +511,10 @@ mod tests {
                 }
             }
         }
-        // 15 scalars and 6 latency summaries of 9 values, one of them (role_name) not in the CSV.
-        assert_eq!(checks[2].len(), 15 + 54);
-        assert_eq!(checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(), 14 + 54);
+        // 20 scalars and 6 latency summaries of 9 values, one of them (role_name) not in the CSV.
+        assert_eq!(checks[2].len(), 20 + 54);
+        assert_eq!(checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(), 19 + 54);
+        assert!(checks[2].contains(&("cpu_wall_ns", Val::U(2000 * MS))));
         let s = &checks[0];
         assert!(s.contains(&("recv_age_ns", Val::U(MS))));
         assert!(s.contains(&("fell", Val::U(1))));
