@@ -188,6 +188,7 @@ impl Emulator {
     pub fn new(config: EmulatorConfig, now_ns: TimeNs) -> Self {
         let plant_config = PlantConfig {
             input_delay_ns: 0,
+            delay: Default::default(),
             disturbance: Disturbance::none(),
             ..config.plant
         };

@@ -21,7 +21,7 @@ pub mod delay_line;
 pub mod disturbance;
 pub mod dynamics;
 
-pub use delay_line::DelayLine;
+pub use delay_line::{DelayLine, DelayVariation, Jitter};
 pub use disturbance::{Disturbance, Push};
 pub use dynamics::{Dynamics, PlantMode};
 
@@ -36,8 +36,10 @@ pub struct PlantConfig {
     pub mode: PlantMode,
     /// RK4 step, ns.
     pub step_ns: TimeNs,
-    /// Injected input delay τ, ns.
+    /// Injected input delay τ (the mean, when `delay` varies it), ns.
     pub input_delay_ns: TimeNs,
+    /// Per-command jitter and slow drift of τ; the default keeps τ constant.
+    pub delay: DelayVariation,
     /// Symmetric limit on the motor command, N·m.
     pub torque_limit_nm: f64,
     /// |φ| beyond this ends the run as fallen, rad.
@@ -56,6 +58,12 @@ impl PlantConfig {
             mode: PlantMode::Nonlinear,
             step_ns: 100_000,
             input_delay_ns: 10_000_000,
+            delay: DelayVariation {
+                jitter: Jitter::None,
+                jitter_ns: 0.0,
+                seed: 0,
+                drift_s_per_s: 0.0,
+            },
             torque_limit_nm: 100.0,
             fall_angle_rad: 0.5,
             disturbance: Disturbance::paper(),
@@ -126,7 +134,8 @@ const PHASE_BLOCK: usize = 16;
 impl Plant {
     /// A plant at `config.initial_state` whose clock and motion start at `start_ns`.
     pub fn new(config: PlantConfig, start_ns: TimeNs) -> Self {
-        let pending = (config.input_delay_ns / config.step_ns.max(1)) as usize + 16;
+        let headroom_ns = config.delay.jitter_headroom_ns().min(1e10) as TimeNs;
+        let pending = ((config.input_delay_ns + headroom_ns) / config.step_ns.max(1)) as usize + 16;
         let phase_step = std::f64::consts::TAU * config.disturbance.omega_hz * ns_to_seconds(config.step_ns);
         Self {
             half_step_rotation: (0.5 * phase_step).sin_cos(),
@@ -134,7 +143,7 @@ impl Plant {
             block_rotations: std::array::from_fn(|j| (j as f64 * phase_step).sin_cos()),
             phase_anchor: None,
             dynamics: Dynamics::new(&config.params, config.mode),
-            delay_line: DelayLine::new(config.input_delay_ns, pending),
+            delay_line: DelayLine::varying(config.input_delay_ns, config.delay, start_ns, pending),
             state: config.initial_state,
             time_ns: start_ns,
             start_ns,
@@ -163,7 +172,8 @@ impl Plant {
         self.fall
     }
 
-    /// Queues a motor command issued at `issued_ns`; it acts from `issued_ns + τ`.
+    /// Queues a motor command issued at `issued_ns`; it acts from `issued_ns + τ`, τ drawn per
+    /// command when `config.delay` varies it (in issue order, never before its stamp).
     /// Returns false for a command older than the last one queued (dropped).
     pub fn command(&mut self, issued_ns: TimeNs, torque_nm: f64) -> bool {
         if !torque_nm.is_finite() {
@@ -177,7 +187,7 @@ impl Plant {
         self.delay_line.clear();
     }
 
-    /// The injected input delay τ, ns.
+    /// The injected input delay τ (its mean τ0 when it varies), ns.
     pub fn input_delay_ns(&self) -> TimeNs {
         self.delay_line.delay_ns()
     }
