@@ -458,4 +458,60 @@ mod tests {
             energy(&plant.state())
         );
     }
+
+    /// A plant under a 1 kHz feedback u = −k φ̇ (commands on the step grid every 10 steps) and
+    /// `delay`: its final state and each command's achieved delay (acting − issued) in order.
+    fn jittered_run(delay: DelayVariation) -> (StateVector, Vec<(TimeNs, TimeNs)>) {
+        let mut plant = Plant::new(
+            PlantConfig {
+                delay,
+                initial_state: [0.001, 0.0, 0.0, 0.0],
+                fall_angle_rad: 10.0,
+                ..quiet()
+            },
+            0,
+        );
+        let mut achieved = Vec::new();
+        // 2000 commands over 2 s, then 20 ms more so the last ones act too.
+        for k in 0..20_200 {
+            if k % 10 == 0 && k < 20_000 {
+                assert!(plant.command(plant.time_ns(), -0.5 * plant.state()[1]));
+            }
+            let r = plant.advance();
+            if let (Some(issued), Some(since)) = (r.acting_issued_ns, r.acting_since_ns)
+                && achieved.last().is_none_or(|&(i, _)| i != issued)
+            {
+                achieved.push((issued, since));
+            }
+        }
+        (plant.state(), achieved)
+    }
+
+    #[test]
+    fn a_jittered_run_repeats_bit_for_bit_and_reports_the_injected_delays() {
+        let delay = DelayVariation {
+            jitter: Jitter::Normal,
+            jitter_ns: 100_000.0,
+            seed: 11,
+            drift_s_per_s: 0.0,
+        };
+        let (a, achieved) = jittered_run(delay);
+        let (b, again) = jittered_run(delay);
+        assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
+        assert_eq!(achieved, again);
+        // Every command acts (2000 of them), in order, none before its stamp; the mean of the
+        // 2000 achieved delays is within 4 σ/√2000 ≈ 9 µs of τ0 and they do vary.
+        assert_eq!(achieved.len(), 2_000);
+        assert!(achieved.windows(2).all(|w| w[1].0 > w[0].0 && w[1].1 > w[0].1));
+        assert!(achieved.iter().all(|&(i, a)| a >= i));
+        let delays: Vec<f64> = achieved.iter().map(|&(i, a)| (a - i) as f64).collect();
+        let mean = delays.iter().sum::<f64>() / delays.len() as f64;
+        assert!((mean - 1e7).abs() < 4.0 * 1e5 / 2_000f64.sqrt(), "mean {mean}");
+        assert!(delays.iter().any(|&d| d != 1e7));
+        // Another seed moves the plant differently; the constant default does not jitter.
+        let (c, _) = jittered_run(DelayVariation { seed: 12, ..delay });
+        assert_ne!(a.map(f64::to_bits), c.map(f64::to_bits));
+        let (_, constant) = jittered_run(DelayVariation::default());
+        assert!(constant.iter().all(|&(i, a)| a - i == 10_000_000));
+    }
 }
