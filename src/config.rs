@@ -10,7 +10,7 @@ use crate::faults::{Fault, FaultKind, FaultSchedule};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, SwitchingLaw};
-use twip_plant::{Disturbance, PlantConfig, PlantMode, Push};
+use twip_plant::{DelayVariation, Disturbance, Jitter, PlantConfig, PlantMode, Push};
 use twip_runtime::rt_setup::RtRequest;
 use twip_shared_types::payload::Role;
 use twip_shared_types::{ModelParams, TimeNs, seconds_to_ns};
@@ -369,6 +369,8 @@ pub struct PlantSection {
     pub params: ParamsOverride,
     /// `[plant.disturbance]`.
     pub disturbance: DisturbanceSection,
+    /// `[plant.delay]`: jitter and drift of the input delay around `input_delay_s`.
+    pub delay: DelaySection,
     /// Real-time rig: the plant publishes its state this often, s (a whole number of steps).
     pub sensor_period_s: f64,
     /// Real-time rig: no torque command for this long latches zero torque, s.
@@ -393,6 +395,7 @@ impl Default for PlantSection {
             initial_state: p.initial_state,
             params: ParamsOverride::default(),
             disturbance: DisturbanceSection::default(),
+            delay: DelaySection::default(),
             sensor_period_s: 0.001,
             controller_timeout_s: 0.05,
             rt: RtSection {
@@ -493,6 +496,36 @@ impl Default for DisturbanceSection {
             push_for_s: 0.1,
         }
     }
+}
+
+/// The distribution of the per-command delay jitter, as written in the file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum JitterName {
+    /// A constant delay (the paper's).
+    #[default]
+    None,
+    /// τ + U[−w/2, w/2], w = `jitter_s`.
+    Uniform,
+    /// τ + N(0, σ²), σ = `jitter_s`.
+    Normal,
+    /// τ + Exp(μ) − μ, μ = `jitter_s`: a tail of late commands.
+    Exponential,
+}
+
+/// `[plant.delay]`: τ_k = input_delay_s + drift_s_per_s · t + jitter_k, clamped ≥ 0, commands
+/// acting in the order issued. Spikes are `latency_spike` faults of the fault schedule.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DelaySection {
+    /// "none", "uniform", "normal" or "exponential".
+    pub jitter: JitterName,
+    /// The jitter's width (uniform), std (normal) or mean (exponential), s.
+    pub jitter_s: f64,
+    /// The jitter generator's seed.
+    pub seed: u64,
+    /// Slow drift of τ, s of delay per s of run.
+    pub drift_s_per_s: f64,
 }
 
 /// A validated configuration, in the cores' own types.
@@ -695,6 +728,22 @@ impl Scenario {
         let period_ns = check.whole_steps(("controller.period_s", c.period_s), ("plant.step_s", p.step_s))?;
         check.range("plant.input_delay_s", p.input_delay_s, 0.0, true, 1.0, "[0, 1] seconds")?;
         check.range(
+            "plant.delay.jitter_s",
+            p.delay.jitter_s,
+            0.0,
+            true,
+            1.0,
+            "[0, 1] seconds",
+        )?;
+        check.range(
+            "plant.delay.drift_s_per_s",
+            p.delay.drift_s_per_s,
+            -0.1,
+            true,
+            0.1,
+            "[-0.1, 0.1] s per s",
+        )?;
+        check.range(
             "plant.fall_angle_rad",
             p.fall_angle_rad,
             0.0,
@@ -865,6 +914,17 @@ impl Scenario {
             },
             step_ns,
             input_delay_ns: seconds_to_ns(p.input_delay_s),
+            delay: DelayVariation {
+                jitter: match p.delay.jitter {
+                    JitterName::None => Jitter::None,
+                    JitterName::Uniform => Jitter::Uniform,
+                    JitterName::Normal => Jitter::Normal,
+                    JitterName::Exponential => Jitter::Exponential,
+                },
+                jitter_ns: p.delay.jitter_s * 1e9,
+                seed: p.delay.seed,
+                drift_s_per_s: p.delay.drift_s_per_s,
+            },
             torque_limit_nm: p.torque_limit_nm,
             fall_angle_rad: p.fall_angle_rad,
             disturbance: Disturbance {
@@ -1323,6 +1383,20 @@ mod tests {
         };
         assert_eq!(s.plant.input_delay_ns, 10_000_000);
         assert_eq!(s.period_ns, 1_000_000);
+        assert!(s.plant.delay.is_constant());
+    }
+
+    #[test]
+    fn the_delay_section_reaches_the_plant() {
+        let text = "[plant.delay]\njitter = \"exponential\"\njitter_s = 0.002\nseed = 9\n";
+        let s = match load(text, &["plant.delay.drift_s_per_s=-0.0005".into()]) {
+            Ok(s) => s,
+            Err(e) => panic!("{e}"),
+        };
+        let d = s.plant.delay;
+        assert_eq!(d.jitter, Jitter::Exponential);
+        assert_eq!(d.jitter_ns, 2e6);
+        assert_eq!((d.seed, d.drift_s_per_s), (9, -0.0005));
     }
 
     #[test]
@@ -1405,6 +1479,21 @@ mod tests {
                 &["plant.initial_state[0]", "fall_angle_rad"],
             ),
             ("[rig]\nduration_s = -1\n", &[], &["rig.duration_s"]),
+            (
+                "[plant.delay]\njitter = \"normal\"\njitter_s = -0.001\n",
+                &[],
+                &["plant.delay.jitter_s", "[0, 1]"],
+            ),
+            (
+                "",
+                &["plant.delay.drift_s_per_s=1"],
+                &["plant.delay.drift_s_per_s", "[-0.1, 0.1]"],
+            ),
+            (
+                "",
+                &["plant.delay.jitter=gamma"],
+                &["plant.delay.jitter", "exponential"],
+            ),
             ("x = [", &[], &["test.toml", "not valid TOML"]),
             (
                 "",
