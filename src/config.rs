@@ -743,6 +743,15 @@ impl Scenario {
             0.1,
             "[-0.1, 0.1] s per s",
         )?;
+        if p.backend != crate::hw::config::PlantBackend::Simulation
+            && (p.delay.jitter != JitterName::None || p.delay.drift_s_per_s != 0.0)
+        {
+            return Err(check.error(
+                "plant.delay",
+                &format!("{:?}", p.delay.jitter).to_lowercase(),
+                "a varying delay applies to the simulated plant only (plant.backend = \"simulation\")",
+            ));
+        }
         check.range(
             "plant.fall_angle_rad",
             p.fall_angle_rad,
