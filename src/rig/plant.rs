@@ -144,7 +144,6 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let faults = &scenario.faults;
     let mut fault_clock = FaultClock::default();
     let mut sensor_faults = SensorFaults::new();
-    let mut last_acting: Option<u64> = None;
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
     events.send(start_ns, EventKind::MotionStarted, 0.0);
 
@@ -252,10 +251,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
             let state = plant.state();
             let step_index = (sampled_ns - start_ns) / step_ns;
             let report = plant.advance();
-            if let (Some(queued), Some(since)) = (report.acting_issued_ns, report.acting_since_ns)
-                && Some(queued) != last_acting
-            {
-                last_acting = Some(queued);
+            // Every command that started acting in this step, even one a jittered successor
+            // overtook within it: the achieved delays show what was injected.
+            while let Some((queued, since)) = plant.pop_started() {
                 if let Some(&(_, issued, origin)) = origins.iter().rev().find(|(q, _, _)| *q == queued) {
                     stats.achieved_delay.record(since.saturating_sub(issued));
                     stats.sensor_to_actuation.record(since.saturating_sub(origin));

@@ -100,7 +100,14 @@ pub struct DelayLine {
     acting_nm: f64,
     acting_issued_ns: Option<TimeNs>,
     acting_since_ns: Option<TimeNs>,
+    /// (issued at, acting since) of each command that started acting, oldest first, for a shell
+    /// to record every achieved delay (two commands may start within one plant step); the
+    /// oldest is overwritten when nobody drains it, so it never allocates.
+    started: VecDeque<(TimeNs, TimeNs)>,
 }
+
+/// How many started commands [`DelayLine::pop_started`] keeps undrained.
+const STARTED_KEPT: usize = 64;
 
 impl DelayLine {
     /// A delay line of `delay_ns`, with room for `capacity` pending commands before it allocates.
@@ -120,6 +127,7 @@ impl DelayLine {
             acting_nm: 0.0,
             acting_issued_ns: None,
             acting_since_ns: None,
+            started: VecDeque::with_capacity(STARTED_KEPT),
         }
     }
 
@@ -181,6 +189,10 @@ impl DelayLine {
             self.acting_issued_ns = Some(issued);
             self.acting_since_ns = Some(t_ns);
             self.pending.pop_front();
+            if self.started.len() == STARTED_KEPT {
+                self.started.pop_front();
+            }
+            self.started.push_back((issued, t_ns));
         }
         self.acting_nm
     }
@@ -198,6 +210,12 @@ impl DelayLine {
     /// The stamp of the command acting since the last [`Self::acting_at`], if any.
     pub fn acting_issued_ns(&self) -> Option<TimeNs> {
         self.acting_issued_ns
+    }
+
+    /// The oldest undrained (issued at, acting since) of the commands that started acting: every
+    /// command once, even one overtaken within a step (the last [`STARTED_KEPT`] are kept).
+    pub fn pop_started(&mut self) -> Option<(TimeNs, TimeNs)> {
+        self.started.pop_front()
     }
 
     /// Drops every pending command and acts with zero torque from now on (a safe state).
@@ -315,6 +333,15 @@ mod tests {
             }
             assert!(instants.iter().all(|&(i, a)| a >= i), "{jitter:?}: before its stamp");
             assert!(clamped > 0, "{jitter:?}: the order clamp should bind at this width");
+            // Every start is kept for a shell to record, overtaken ones too (the last 64).
+            let mut line = jittered(jitter, 3e7, 3);
+            for k in 0..40 {
+                line.push(k * 1_000_000, 0.0);
+            }
+            line.acting_at(TimeNs::MAX);
+            let started: Vec<_> = std::iter::from_fn(|| line.pop_started()).collect();
+            assert_eq!(started.len(), 40, "{jitter:?}");
+            assert!(started.windows(2).all(|w| w[1].0 > w[0].0), "{jitter:?}");
         }
     }
 

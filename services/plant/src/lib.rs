@@ -187,6 +187,12 @@ impl Plant {
         self.delay_line.clear();
     }
 
+    /// The oldest not yet drained (issued at, acting since) of the commands that started
+    /// acting: each command once, for recording achieved delays (see [`DelayLine::pop_started`]).
+    pub fn pop_started(&mut self) -> Option<(TimeNs, TimeNs)> {
+        self.delay_line.pop_started()
+    }
+
     /// The injected input delay τ (its mean τ0 when it varies), ns.
     pub fn input_delay_ns(&self) -> TimeNs {
         self.delay_line.delay_ns()
@@ -478,10 +484,10 @@ mod tests {
                 assert!(plant.command(plant.time_ns(), -0.5 * plant.state()[1]));
             }
             let r = plant.advance();
-            if let (Some(issued), Some(since)) = (r.acting_issued_ns, r.acting_since_ns)
-                && achieved.last().is_none_or(|&(i, _)| i != issued)
-            {
-                achieved.push((issued, since));
+            achieved.extend(std::iter::from_fn(|| plant.pop_started()));
+            // The step's report names the newest of them.
+            if let Some(&(issued, since)) = achieved.last() {
+                assert_eq!((r.acting_issued_ns, r.acting_since_ns), (Some(issued), Some(since)));
             }
         }
         (plant.state(), achieved)
