@@ -4,7 +4,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement, SwitchingLaw};
-use twip_plant::{Plant, PlantConfig};
+use twip_plant::{DelayVariation, Jitter, Plant, PlantConfig};
 
 struct Counting;
 
@@ -114,6 +114,46 @@ fn jittered_steps_allocations() -> usize {
     let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
     COUNTING.with(|c| c.set(false));
     allocated
+}
+
+/// A plant whose delay jitters (exponential, the order clamp binding often) and drifts
+/// allocates nothing per command or step: the generator is a plain u64, the queue pre-sized.
+#[test]
+fn a_varying_delay_does_not_allocate() {
+    let delay = DelayVariation {
+        jitter: Jitter::Exponential,
+        jitter_ns: 2e6,
+        seed: 5,
+        drift_s_per_s: 0.001,
+    };
+    let mut plant = Plant::new(
+        PlantConfig {
+            delay,
+            ..PlantConfig::paper()
+        },
+        0,
+    );
+    let step = |k: u64, plant: &mut Plant| {
+        plant.command(k * 1_000_000, 0.1 * (k as f64 * 0.01).sin());
+        for _ in 0..10 {
+            plant.advance();
+        }
+        while plant.pop_started().is_some() {}
+    };
+    for k in 0..100 {
+        step(k, &mut plant);
+    }
+    COUNTING.with(|c| c.set(true));
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for k in 100..3_100 {
+        step(k, &mut plant);
+    }
+    let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(
+        allocated, 0,
+        "{allocated} allocations in 3000 commands under a varying delay"
+    );
 }
 
 /// The paper's law at `period_ns`, predictor on, measurements up to 1 ms old.
