@@ -1398,7 +1398,7 @@ mod tests {
     #[test]
     fn the_delay_section_reaches_the_plant() {
         let text = "[plant.delay]\njitter = \"exponential\"\njitter_s = 0.002\nseed = 9\n";
-        let s = match load(text, &["plant.delay.drift_s_per_s=-0.0005".into()]) {
+        let s = match load(text, &["plant.delay.drift_s_per_s=-0.0005"]) {
             Ok(s) => s,
             Err(e) => panic!("{e}"),
         };
