@@ -21,7 +21,7 @@ pub mod delay_line;
 pub mod disturbance;
 pub mod dynamics;
 
-pub use delay_line::DelayLine;
+pub use delay_line::{DelayLine, DelayVariation, Jitter};
 pub use disturbance::{Disturbance, Push};
 pub use dynamics::{Dynamics, PlantMode};
 
@@ -36,8 +36,10 @@ pub struct PlantConfig {
     pub mode: PlantMode,
     /// RK4 step, ns.
     pub step_ns: TimeNs,
-    /// Injected input delay τ, ns.
+    /// Injected input delay τ (the mean, when `delay` varies it), ns.
     pub input_delay_ns: TimeNs,
+    /// Per-command jitter and slow drift of τ; the default keeps τ constant.
+    pub delay: DelayVariation,
     /// Symmetric limit on the motor command, N·m.
     pub torque_limit_nm: f64,
     /// |φ| beyond this ends the run as fallen, rad.
@@ -56,6 +58,12 @@ impl PlantConfig {
             mode: PlantMode::Nonlinear,
             step_ns: 100_000,
             input_delay_ns: 10_000_000,
+            delay: DelayVariation {
+                jitter: Jitter::None,
+                jitter_ns: 0.0,
+                seed: 0,
+                drift_s_per_s: 0.0,
+            },
             torque_limit_nm: 100.0,
             fall_angle_rad: 0.5,
             disturbance: Disturbance::paper(),
@@ -126,7 +134,8 @@ const PHASE_BLOCK: usize = 16;
 impl Plant {
     /// A plant at `config.initial_state` whose clock and motion start at `start_ns`.
     pub fn new(config: PlantConfig, start_ns: TimeNs) -> Self {
-        let pending = (config.input_delay_ns / config.step_ns.max(1)) as usize + 16;
+        let headroom_ns = config.delay.jitter_headroom_ns().min(1e10) as TimeNs;
+        let pending = ((config.input_delay_ns + headroom_ns) / config.step_ns.max(1)) as usize + 16;
         let phase_step = std::f64::consts::TAU * config.disturbance.omega_hz * ns_to_seconds(config.step_ns);
         Self {
             half_step_rotation: (0.5 * phase_step).sin_cos(),
@@ -134,7 +143,7 @@ impl Plant {
             block_rotations: std::array::from_fn(|j| (j as f64 * phase_step).sin_cos()),
             phase_anchor: None,
             dynamics: Dynamics::new(&config.params, config.mode),
-            delay_line: DelayLine::new(config.input_delay_ns, pending),
+            delay_line: DelayLine::varying(config.input_delay_ns, config.delay, start_ns, pending),
             state: config.initial_state,
             time_ns: start_ns,
             start_ns,
@@ -163,7 +172,8 @@ impl Plant {
         self.fall
     }
 
-    /// Queues a motor command issued at `issued_ns`; it acts from `issued_ns + τ`.
+    /// Queues a motor command issued at `issued_ns`; it acts from `issued_ns + τ`, τ drawn per
+    /// command when `config.delay` varies it (in issue order, never before its stamp).
     /// Returns false for a command older than the last one queued (dropped).
     pub fn command(&mut self, issued_ns: TimeNs, torque_nm: f64) -> bool {
         if !torque_nm.is_finite() {
@@ -177,7 +187,13 @@ impl Plant {
         self.delay_line.clear();
     }
 
-    /// The injected input delay τ, ns.
+    /// The oldest not yet drained (issued at, acting since) of the commands that started
+    /// acting: each command once, for recording achieved delays (see [`DelayLine::pop_started`]).
+    pub fn pop_started(&mut self) -> Option<(TimeNs, TimeNs)> {
+        self.delay_line.pop_started()
+    }
+
+    /// The injected input delay τ (its mean τ0 when it varies), ns.
     pub fn input_delay_ns(&self) -> TimeNs {
         self.delay_line.delay_ns()
     }
@@ -447,5 +463,61 @@ mod tests {
             "{} vs {e0}",
             energy(&plant.state())
         );
+    }
+
+    /// A plant under a 1 kHz feedback u = −k φ̇ (commands on the step grid every 10 steps) and
+    /// `delay`: its final state and each command's achieved delay (acting − issued) in order.
+    fn jittered_run(delay: DelayVariation) -> (StateVector, Vec<(TimeNs, TimeNs)>) {
+        let mut plant = Plant::new(
+            PlantConfig {
+                delay,
+                initial_state: [0.001, 0.0, 0.0, 0.0],
+                fall_angle_rad: 10.0,
+                ..quiet()
+            },
+            0,
+        );
+        let mut achieved = Vec::new();
+        // 2000 commands over 2 s, then 20 ms more so the last ones act too.
+        for k in 0..20_200 {
+            if k % 10 == 0 && k < 20_000 {
+                assert!(plant.command(plant.time_ns(), -0.5 * plant.state()[1]));
+            }
+            let r = plant.advance();
+            achieved.extend(std::iter::from_fn(|| plant.pop_started()));
+            // The step's report names the newest of them.
+            if let Some(&(issued, since)) = achieved.last() {
+                assert_eq!((r.acting_issued_ns, r.acting_since_ns), (Some(issued), Some(since)));
+            }
+        }
+        (plant.state(), achieved)
+    }
+
+    #[test]
+    fn a_jittered_run_repeats_bit_for_bit_and_reports_the_injected_delays() {
+        let delay = DelayVariation {
+            jitter: Jitter::Normal,
+            jitter_ns: 100_000.0,
+            seed: 11,
+            drift_s_per_s: 0.0,
+        };
+        let (a, achieved) = jittered_run(delay);
+        let (b, again) = jittered_run(delay);
+        assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
+        assert_eq!(achieved, again);
+        // Every command acts (2000 of them), in order, none before its stamp; the mean of the
+        // 2000 achieved delays is within 4 σ/√2000 ≈ 9 µs of τ0 and they do vary.
+        assert_eq!(achieved.len(), 2_000);
+        assert!(achieved.windows(2).all(|w| w[1].0 > w[0].0 && w[1].1 > w[0].1));
+        assert!(achieved.iter().all(|&(i, a)| a >= i));
+        let delays: Vec<f64> = achieved.iter().map(|&(i, a)| (a - i) as f64).collect();
+        let mean = delays.iter().sum::<f64>() / delays.len() as f64;
+        assert!((mean - 1e7).abs() < 4.0 * 1e5 / 2_000f64.sqrt(), "mean {mean}");
+        assert!(delays.iter().any(|&d| d != 1e7));
+        // Another seed moves the plant differently; the constant default does not jitter.
+        let (c, _) = jittered_run(DelayVariation { seed: 12, ..delay });
+        assert_ne!(a.map(f64::to_bits), c.map(f64::to_bits));
+        let (_, constant) = jittered_run(DelayVariation::default());
+        assert!(constant.iter().all(|&(i, a)| a - i == 10_000_000));
     }
 }
