@@ -190,6 +190,8 @@ impl Watch {
     }
 
     fn poll(&mut self, now: u64, events: &mut Vec<RigEvent>) {
+        self.event_origins.arm_pending(now);
+        self.heartbeat_origins.arm_pending(now);
         let origins = &mut self.event_origins;
         drain_with_origin(&self.events, |e: RigEvent, publisher| {
             if origins.check(e.source, publisher) == crate::rig::roles::OriginCheck::Accepted {

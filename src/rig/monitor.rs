@@ -223,7 +223,12 @@ impl Session<'_> {
             self.live.tick(&self.intake.rec, self.intake.phase, now);
             match self.intake.life.check(now, stop.load(Ordering::Relaxed)) {
                 Verdict::Continue => {}
-                Verdict::Done(outcome) => return Ok(outcome),
+                Verdict::Done(outcome) => {
+                    // What a peer sent before the report that ended the run (its last events)
+                    // may sit in a stream this pass drained earlier: one more pass.
+                    self.drain(ports);
+                    return Ok(outcome);
+                }
                 Verdict::PlantNeverAppeared => {
                     return Err(anyhow!(
                         "the plant never appeared: nothing from the plant of rig {:?} (no state sample, heartbeat, \
@@ -259,6 +264,7 @@ impl Session<'_> {
     /// Drains every subscriber once, each sample with its receive time; samples from a publisher
     /// that does not hold the sending role are counted and dropped.
     fn drain(&mut self, ports: &Ports) {
+        self.origins.arm_pending(monotonic_now_ns());
         let (intake, o) = (&mut self.intake, &mut self.origins);
         drain_with_origin(&ports.state, |s: StateSample, p| {
             if o.state.check(p) == OriginCheck::Accepted {
@@ -357,6 +363,15 @@ impl Origins {
             events: RoleOrigins::new(rig, "events"),
             heartbeat: RoleOrigins::new(rig, "heartbeat"),
         }
+    }
+
+    /// Arms every origin whose role's holder has announced, while the holders live.
+    fn arm_pending(&mut self, now_ns: u64) {
+        self.state.arm_pending(now_ns);
+        self.torque.arm_pending(now_ns);
+        self.stats.arm_pending(now_ns);
+        self.events.arm_pending(now_ns);
+        self.heartbeat.arm_pending(now_ns);
     }
 
     fn foreign(&self) -> u64 {

@@ -18,7 +18,7 @@
 use crate::config::Scenario;
 use crate::faults::{FaultClock, FaultEdge, SensorFaults, command_stamp};
 use crate::rig::health::{Watchdog, all_finite};
-use crate::rig::roles::{Origin, OriginCheck, RoleOrigins};
+use crate::rig::roles::{Origin, OriginCheck};
 use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
 use crate::rig::transport::{Beacon, Peers, RigNode, drain, drain_with_origin, publish};
@@ -77,7 +77,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         ("heartbeat", beacon.publisher_id()),
     ])?;
     let mut torque_origin = Origin::new(&rt.rig_name, Role::Controller, "torque");
-    let mut event_origins = RoleOrigins::new(&rt.rig_name, "events");
+    let mut monitor_events = Origin::new(&rt.rig_name, Role::Monitor, "events");
     let report = twip_runtime::rt_setup::apply(&rt.plant_rt);
     tracing::info!("plant scheduling: {report}");
 
@@ -171,10 +171,11 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         }
         // A recorder that cannot record stops the run: nothing unrecorded happens on a rig.
         let mut recording_failed = None;
+        monitor_events.arm_pending(now);
         drain_with_origin(&event_sub, |e: RigEvent, publisher| {
             if e.source == Role::Monitor as u32
                 && EventKind::from_code(e.kind) == Some(EventKind::RecordingFailed)
-                && event_origins.check(e.source, publisher) == OriginCheck::Accepted
+                && monitor_events.check(publisher) == OriginCheck::Accepted
             {
                 recording_failed = Some(e.value);
             }

@@ -241,7 +241,12 @@ pub struct Origin {
     pub foreign: u64,
     /// Distinct foreign publishers seen (counted when a new one shows up).
     pub foreign_publishers: u64,
+    next_arm_ns: u64,
+    arm_retry_ns: u64,
 }
+
+/// How soon a receiver not yet armed looks at the holder's claim again, ns (doubling to 1 s).
+pub const ARM_RETRY_NS: u64 = 20_000_000;
 
 /// What [`Origin::check`] decided about one sample.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -266,12 +271,26 @@ impl Origin {
             last_foreign: None,
             foreign: 0,
             foreign_publishers: 0,
+            next_arm_ns: 0,
+            arm_retry_ns: ARM_RETRY_NS / 2,
         }
     }
 
     /// True once the holder's publisher is known.
     pub fn is_armed(&self) -> bool {
         self.armed.is_some()
+    }
+
+    /// Arms now if the holder has announced its publisher, trying at most every
+    /// [`ARM_RETRY_NS`]: a receiver arms while the holder lives, so that the holder's last
+    /// samples still count after it exited (its claim is gone then).
+    pub fn arm_pending(&mut self, now_ns: u64) {
+        if self.armed.is_none() && now_ns >= self.next_arm_ns {
+            // Back off to a second for a role that does not send this stream at all.
+            self.arm_retry_ns = (self.arm_retry_ns * 2).clamp(ARM_RETRY_NS, 1_000_000_000);
+            self.next_arm_ns = now_ns + self.arm_retry_ns;
+            self.arm();
+        }
     }
 
     /// Arms now if the holder has announced its publisher; true when armed.
@@ -356,6 +375,13 @@ impl RoleOrigins {
                 self.unknown_role += 1;
                 OriginCheck::Foreign { first: false }
             }
+        }
+    }
+
+    /// Arms every role's origin whose holder has announced (see [`Origin::arm_pending`]).
+    pub fn arm_pending(&mut self, now_ns: u64) {
+        for o in &mut self.origins {
+            o.arm_pending(now_ns);
         }
     }
 

@@ -275,6 +275,7 @@ impl Peers {
     /// Reads the heartbeats that arrived, stamping them with `now_ns`. A heartbeat counts only
     /// when it comes from the publisher the holder of the role it names announced.
     pub fn update(&mut self, now_ns: u64) {
+        self.origins.arm_pending(now_ns);
         let (last, origins) = (&mut self.last, &mut self.origins);
         drain_with_origin(&self.subscriber, |beat: Heartbeat, publisher| {
             if origins.check(beat.role, publisher) == OriginCheck::Accepted
