@@ -9,6 +9,7 @@
 
 use serde::Serialize;
 use twip_shared_types::TimeNs;
+use twip_plant::SplitMix64;
 use twip_shared_types::payload::Role;
 
 /// One fault: what, from when, for how long (times since the motion started).
@@ -266,31 +267,6 @@ pub fn controller_faults(schedule: &FaultSchedule, t_ns: TimeNs) -> (Option<Time
         }
     }
     (stall_until, nan)
-}
-
-/// A small seeded generator (SplitMix64) with Box–Muller normals: reproducible noise without a
-/// dependency.
-#[derive(Clone, Debug)]
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in (0, 1].
-    fn uniform(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64
-    }
-
-    fn normal(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform(), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
 }
 
 #[cfg(test)]

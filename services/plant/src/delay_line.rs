@@ -50,13 +50,14 @@ impl DelayVariation {
     }
 }
 
-/// A small seeded generator (SplitMix64, as in the root crate's fault schedule) with
-/// Box–Muller normals: reproducible jitter without a dependency and without allocating.
+/// A small seeded generator (SplitMix64) with Box–Muller normals: reproducible jitter (and the
+/// fault schedule's sensor noise) without a dependency and without allocating.
 #[derive(Clone, Debug)]
-struct SplitMix64(u64);
+pub struct SplitMix64(pub u64);
 
 impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
+    /// The next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -65,11 +66,12 @@ impl SplitMix64 {
     }
 
     /// Uniform in (0, 1].
-    fn uniform(&mut self) -> f64 {
+    pub fn uniform(&mut self) -> f64 {
         ((self.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64
     }
 
-    fn normal(&mut self) -> f64 {
+    /// A standard normal draw (Box–Muller).
+    pub fn normal(&mut self) -> f64 {
         let (u1, u2) = (self.uniform(), self.uniform());
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }

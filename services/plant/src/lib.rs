@@ -21,7 +21,7 @@ pub mod delay_line;
 pub mod disturbance;
 pub mod dynamics;
 
-pub use delay_line::{DelayLine, DelayVariation, Jitter};
+pub use delay_line::{DelayLine, DelayVariation, Jitter, SplitMix64};
 pub use disturbance::{Disturbance, Push};
 pub use dynamics::{Dynamics, PlantMode};
 
