@@ -8,8 +8,8 @@
 //! signal). Noise is a seeded generator, so a scenario repeats exactly.
 
 use serde::Serialize;
-use twip_shared_types::TimeNs;
 use twip_plant::SplitMix64;
+use twip_shared_types::TimeNs;
 use twip_shared_types::payload::Role;
 
 /// One fault: what, from when, for how long (times since the motion started).

@@ -118,28 +118,33 @@ fn launch_on_emulator(
         "plant.controller_timeout_s=0.5".into(),
         "controller.plant_timeout_s=0.5".into(),
     ];
-    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
-    command.args(["launch", "launch.toml"]);
-    for s in sets.iter().map(String::as_str).chain(extra.iter().copied()) {
-        command.arg("--set").arg(s);
-    }
-    let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            break child.wait().unwrap();
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = launch_and_wait(sets.iter().map(String::as_str).chain(extra.iter().copied()));
     let _ = emulator.kill();
     let _ = emulator.wait();
     twip_rig::rig::transport::remove_rig_files(&rig);
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
     (status, summary)
+}
+
+/// `twip-rig launch launch.toml --set …` with a time limit (a wedged rig fails fast).
+fn launch_and_wait<'a>(sets: impl Iterator<Item = &'a str>) -> std::process::ExitStatus {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
+    command.args(["launch", "launch.toml"]);
+    for s in sets {
+        command.arg("--set").arg(s);
+    }
+    let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            return child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 #[test]
@@ -204,23 +209,7 @@ fn the_full_rig_balances_the_paper_scenario_on_the_emulator_the_launcher_starts(
         "plant.hardware.device_timeout_s=0.5".into(),
         "plant.hardware.stale_timeout_s=0.5".into(),
     ];
-    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
-    command.args(["launch", "launch.toml"]);
-    for s in &sets {
-        command.arg("--set").arg(s);
-    }
-    let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            break child.wait().unwrap();
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = launch_and_wait(sets.iter().map(String::as_str));
     twip_rig::rig::transport::remove_rig_files(&rig);
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
     assert!(status.success(), "{status}: {summary}");

@@ -6,107 +6,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus};
-use std::sync::Mutex;
-use std::time::{Duration, Instant};
+mod common;
 
-static ONE_RIG_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-/// A rig of one test: its name, folder, and cleanup.
-struct TestRig {
-    name: String,
-    dir: tempfile::TempDir,
-}
-
-impl TestRig {
-    fn new(tag: &str) -> Self {
-        Self {
-            name: format!("t{}_{tag}", std::process::id()),
-            dir: tempfile::tempdir().unwrap(),
-        }
-    }
-
-    fn out(&self) -> PathBuf {
-        self.dir.path().join("run")
-    }
-
-    /// The overrides every test uses, plus `extra`.
-    fn args(&self, extra: &[&str]) -> Vec<String> {
-        let mut sets = vec![
-            format!("rig.name={}", self.name),
-            format!("rig.out_dir=\"{}\"", self.out().display()),
-            // Timing on a shared 2-core VM is not what these tests check: no budget failures,
-            // and watchdogs that only a dead process trips.
-            "rig.max_deadline_miss_fraction=1".to_string(),
-            "plant.controller_timeout_s=0.5".to_string(),
-            "controller.plant_timeout_s=0.5".to_string(),
-        ];
-        sets.extend(extra.iter().map(|s| s.to_string()));
-        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml");
-        let mut args = vec!["launch".to_string(), config.display().to_string()];
-        for s in sets {
-            args.push("--set".into());
-            args.push(s);
-        }
-        args
-    }
-
-    fn spawn(&self, extra: &[&str]) -> Child {
-        Command::new(env!("CARGO_BIN_EXE_twip-rig"))
-            .args(self.args(extra))
-            .spawn()
-            .unwrap()
-    }
-
-    fn summary(&self) -> serde_json::Value {
-        let text = std::fs::read_to_string(self.out().join("summary.json")).unwrap();
-        serde_json::from_str(&text).unwrap()
-    }
-
-    fn pid_of(&self, role: &str) -> u32 {
-        let path = self.out().join("processes.json");
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while !path.exists() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        let children = v["children"].as_array().unwrap();
-        let entry = children.iter().find(|c| c[0] == role).unwrap();
-        entry[1].as_u64().unwrap() as u32
-    }
-}
-
-impl Drop for TestRig {
-    fn drop(&mut self) {
-        twip_rig::rig::transport::remove_rig_files(&self.name);
-    }
-}
-
-/// Waits for `child` at most `limit`, killing it past that (a wedged rig fails fast).
-fn wait_with_limit(child: &mut Child, limit: Duration) -> ExitStatus {
-    let deadline = Instant::now() + limit;
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            return status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("the rig did not end within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-fn signal(pid: u32, sig: &str) {
-    let status = Command::new("kill")
-        .arg(format!("-{sig}"))
-        .arg(pid.to_string())
-        .status()
-        .unwrap();
-    assert!(status.success(), "kill -{sig} {pid}");
-}
+use common::{TestRig, signal, turn, wait_with_limit};
+use std::path::Path;
+use std::time::Duration;
 
 fn lockstep(overrides: &[&str]) -> twip_rig::sim::SimSummary {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml");
@@ -184,7 +88,7 @@ fn mcap_check(path: &Path) -> serde_json::Value {
 
 #[test]
 fn the_rig_holds_the_pendulum_up_agrees_with_lockstep_and_records_everything() {
-    let _turn = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = turn();
     let rig = TestRig::new("nominal");
     let mut child = rig.spawn(&["rig.duration_s=4"]);
     let status = wait_with_limit(&mut child, Duration::from_secs(60));
@@ -286,7 +190,7 @@ fn the_rig_holds_the_pendulum_up_agrees_with_lockstep_and_records_everything() {
 
 #[test]
 fn ctrl_c_leaves_a_complete_run_folder() {
-    let _turn = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = turn();
     let rig = TestRig::new("sigint");
     let mut child = rig.spawn(&["rig.duration_s=30"]);
     std::thread::sleep(Duration::from_secs(3));
@@ -304,7 +208,7 @@ fn ctrl_c_leaves_a_complete_run_folder() {
 
 #[test]
 fn a_killed_controller_makes_the_plant_zero_its_torque_and_the_launcher_report_it() {
-    let _turn = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = turn();
     let rig = TestRig::new("killctl");
     let mut child = rig.spawn(&["rig.duration_s=20", "plant.controller_timeout_s=0.1"]);
     std::thread::sleep(Duration::from_secs(3));
@@ -335,7 +239,7 @@ fn a_killed_controller_makes_the_plant_zero_its_torque_and_the_launcher_report_i
 
 #[test]
 fn a_killed_plant_is_reported_and_the_next_launch_starts_cleanly() {
-    let _turn = ONE_RIG_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _turn = turn();
     let rig = TestRig::new("killplant");
     let mut child = rig.spawn(&["rig.duration_s=20"]);
     std::thread::sleep(Duration::from_secs(3));
