@@ -129,12 +129,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         }
         if stop.load(Ordering::Relaxed) {
             outcome = stop_outcome();
-            let kind = if outcome == ControllerOutcome::LauncherLost {
-                EventKind::LauncherLost
-            } else {
-                EventKind::Stopped
-            };
-            events.send(tick.woke_ns, kind, 0.0);
+            events.send(tick.woke_ns, supervision::stop_event(), 0.0);
             break;
         }
         // The plant samples on the same grid: wait (busy-polling, bounded) for the sample of this

@@ -16,7 +16,7 @@ use crate::config::Scenario;
 use crate::faults::{FaultClock, FaultEdge, FaultKind};
 use crate::rig::roles::{RoleOrigins, held_roles};
 use crate::rig::supervision::LAUNCHER_PID_ENV;
-use crate::rig::transport::{RigNode, Sub, drain_with_origin};
+use crate::rig::transport::{Peers, RigNode, Sub, drain_with_origin};
 use crate::rig::verdict::{Exit, Observations, ServiceObservation, Verdict, judge};
 use anyhow::Context;
 use serde::Serialize;
@@ -25,7 +25,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use twip_runtime::monotonic_now_ns;
-use twip_shared_types::payload::{EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role};
+use twip_shared_types::payload::{EventKind, HEARTBEAT_PERIOD_NS, Phase, RigEvent, Role};
 
 pub use crate::rig::verdict::LaunchOutcome;
 
@@ -167,11 +167,9 @@ impl Drop for Emulator {
 /// The launcher's own view of the rig: every service's events and heartbeats.
 struct Watch {
     events: Sub<RigEvent>,
-    heartbeats: Sub<Heartbeat>,
     event_origins: RoleOrigins,
-    heartbeat_origins: RoleOrigins,
-    /// Last heartbeat (launcher clock) and phase per role code.
-    last_beat: [Option<(u64, Phase)>; 5],
+    /// Every role's last heartbeat (launcher clock) and phase, from the role's holder only.
+    peers: Peers,
     /// Last, so that the ports are dropped before the node.
     _node: RigNode,
 }
@@ -181,36 +179,26 @@ impl Watch {
         let node = RigNode::create(rig_name, Role::Launcher)?;
         Ok(Self {
             events: node.subscriber::<RigEvent>(&node.names.events, 256)?,
-            heartbeats: node.subscriber::<Heartbeat>(&node.names.heartbeat, 256)?,
             event_origins: RoleOrigins::new(rig_name, "events"),
-            heartbeat_origins: RoleOrigins::new(rig_name, "heartbeat"),
-            last_beat: [None; 5],
+            peers: Peers::new(&node)?,
             _node: node,
         })
     }
 
     fn poll(&mut self, now: u64, events: &mut Vec<RigEvent>) {
         self.event_origins.arm_pending(now);
-        self.heartbeat_origins.arm_pending(now);
         let origins = &mut self.event_origins;
         drain_with_origin(&self.events, |e: RigEvent, publisher| {
             if origins.check(e.source, publisher) == crate::rig::roles::OriginCheck::Accepted {
                 events.push(e);
             }
         });
-        let (origins, last) = (&mut self.heartbeat_origins, &mut self.last_beat);
-        drain_with_origin(&self.heartbeats, |h: Heartbeat, publisher| {
-            if origins.check(h.role, publisher) == crate::rig::roles::OriginCheck::Accepted
-                && let (Some(role), Some(phase)) = (Role::from_code(h.role), Phase::from_code(h.phase))
-            {
-                last[role as usize] = Some((now, phase));
-            }
-        });
+        self.peers.update(now);
     }
 
     /// The last heartbeat of `role` if it was running and has been silent for [`STALL_AFTER_NS`].
     fn stalled_since(&self, role: Role, now: u64) -> Option<u64> {
-        match self.last_beat[role as usize] {
+        match self.peers.last(role) {
             Some((t, Phase::Running)) if now.saturating_sub(t) > STALL_AFTER_NS => Some(t),
             _ => None,
         }

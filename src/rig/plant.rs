@@ -161,12 +161,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         if stop.load(Ordering::Relaxed) {
             plant.zero_torque();
             outcome = stop_outcome();
-            let kind = if outcome == PlantOutcome::LauncherLost {
-                EventKind::LauncherLost
-            } else {
-                EventKind::Stopped
-            };
-            events.send(now, kind, 0.0);
+            events.send(now, supervision::stop_event(), 0.0);
             break;
         }
         // A recorder that cannot record stops the run: nothing unrecorded happens on a rig.

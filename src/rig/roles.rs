@@ -131,15 +131,7 @@ impl RoleClaim {
                 .create(dir)
                 .map_err(io)?;
         }
-        let mut file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .mode(0o600)
-            .custom_flags(libc::O_NOFOLLOW)
-            .open(&path)
-            .map_err(io)?;
+        let mut file = crate::rig::shm::open_private_file(&path).map_err(io)?;
         // A reader's brief shared lock (see `holder`) must not pass for a holder: retry briefly.
         let mut attempts = 0;
         loop {

@@ -501,6 +501,11 @@ pub fn foreign_resources() -> Vec<Problem> {
 
 /// Opens (creating 0600) a file in the rig's private directory, never through a symlink.
 fn private_file(path: &Path) -> anyhow::Result<File> {
+    open_private_file(path).with_context(|| format!("cannot open {}", path.display()))
+}
+
+/// Opens `path` read-write, creating it owner-only (0600), never through a symlink.
+pub fn open_private_file(path: &Path) -> std::io::Result<File> {
     OpenOptions::new()
         .read(true)
         .write(true)
@@ -509,7 +514,6 @@ fn private_file(path: &Path) -> anyhow::Result<File> {
         .mode(0o600)
         .custom_flags(libc::O_NOFOLLOW)
         .open(path)
-        .with_context(|| format!("cannot open {}", path.display()))
 }
 
 /// The token kept in the rig's directory `dir`, if any and well formed.

@@ -36,6 +36,15 @@ pub fn launcher_lost() -> bool {
     launcher_pid().is_some_and(|pid| parent_pid() != pid)
 }
 
+/// The event a stopping service reports: its launcher is gone, or it was asked to stop.
+pub fn stop_event() -> twip_shared_types::payload::EventKind {
+    if launcher_lost() {
+        twip_shared_types::payload::EventKind::LauncherLost
+    } else {
+        twip_shared_types::payload::EventKind::Stopped
+    }
+}
+
 #[allow(unsafe_code)]
 fn parent_pid() -> u32 {
     // SAFETY: getppid(2) has no preconditions and cannot fail.

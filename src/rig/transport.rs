@@ -166,20 +166,7 @@ pub fn publish<T: ZeroCopySend + Debug + Copy + 'static>(publisher: &Pub<T>, val
 
 /// Drains `subscriber`, calling `each` for every sample in arrival order; returns how many.
 pub fn drain<T: ZeroCopySend + Debug + Copy + 'static>(subscriber: &Sub<T>, mut each: impl FnMut(T)) -> usize {
-    let mut n = 0;
-    loop {
-        match subscriber.receive() {
-            Ok(Some(sample)) => {
-                each(*sample);
-                n += 1;
-            }
-            Ok(None) => return n,
-            Err(e) => {
-                tracing::debug!("receive failed: {e:?}");
-                return n;
-            }
-        }
-    }
+    drain_with_origin(subscriber, |sample, _| each(sample))
 }
 
 /// Drains `subscriber`, calling `each` with every sample and its publisher's iceoryx2 id.
