@@ -9,6 +9,7 @@
 //! - [`arming`]: when the motors may be driven and why they were stopped.
 //! - [`host`]: all of the above as the host's link to one device ([`host::HostLink`]).
 //! - [`motors`]: the motor interface CAN drivers plug into.
+//! - [`can`]: CAN frames, their wire time, and the seams of the CAN motor protocols.
 //! - [`emulator`]: the device side, driving the `twip-plant` model behind the same bytes.
 //!
 //! ```
@@ -22,6 +23,7 @@
 //! ```
 
 pub mod arming;
+pub mod can;
 pub mod clock;
 pub mod cobs;
 pub mod core;

@@ -7,6 +7,7 @@
 //! MIT mode) implements the same trait and does its own bus I/O through its shell, so a new
 //! motor protocol is a new file, not a change elsewhere.
 
+use crate::can::CanFrame;
 use crate::estimator::WheelGeometry;
 use crate::message::{FAULT_ARM_REFUSED, FAULTS_LATCHED, Message, Status, device_state};
 use twip_shared_types::TimeNs;
@@ -52,6 +53,11 @@ pub trait MotorDriver {
     fn command(&mut self, now_ns: TimeNs, torque_nm: [f64; 2]);
     /// Hands over the serial messages the driver wants sent (none for a CAN driver).
     fn flush_serial(&mut self, send: &mut dyn FnMut(&Message));
+    /// Takes a frame heard on the CAN bus at `now_ns` (the serial profile has no bus).
+    fn on_can(&mut self, _now_ns: TimeNs, _frame: &CanFrame) {}
+    /// Lets time pass to `now_ns` and hands over the frames the driver wants sent, in order
+    /// (requests, cyclic commands, stop frames).
+    fn flush_can(&mut self, _now_ns: TimeNs, _send: &mut dyn FnMut(&CanFrame)) {}
     /// The newest wheel reading, once.
     fn take_wheels(&mut self) -> Option<WheelReading>;
     /// The drives' health.
