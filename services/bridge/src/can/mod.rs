@@ -10,6 +10,10 @@
 //!
 //! [`MotorDriver`]: crate::motors::MotorDriver
 
+pub mod mit;
+pub mod odrive;
+pub mod probe;
+
 pub use embedded_can::{ExtendedId, Frame, Id, StandardId};
 use twip_shared_types::TimeNs;
 

@@ -1,0 +1,1002 @@
+//! "MIT mode": the CAN protocol of the mini-cheetah motor controller firmware, spoken by CubeMars
+//! AK actuators and many clones; a host driver for two wheels ([`MitMotors`]) and an emulated
+//! motor ([`EmulatedMit`]).
+//!
+//! Sources (cited below by short name):
+//! - `bgkatz`: bgkatz/motorcontrol (the reference firmware), Core/Src/can.c (`pack_reply`,
+//!   `unpack_cmd`), Core/Src/math_ops.c (`float_to_uint`, `uint_to_float`), Core/Src/
+//!   stm32f4xx_it.c (`CAN1_RX0_IRQHandler`: one reply per frame received, packed before the
+//!   frame is handled; the special frames), Core/Src/fsm.c (the command timeout), Core/Src/main.c
+//!   (defaults: CAN_TIMEOUT 1000 loop cycles, P ±12.5, V ±65, KP 0..500, KD 0..5, I_MAX 40),
+//!   Core/Inc/hw_config.h (DT = 25 µs: 1000 cycles = 25 ms).
+//! - `tmotor`: neurobionics/TMotorCANControl src/TMotorCANControl/mit_can.py (the CubeMars AK
+//!   ranges per model from the CubeMars datasheets, the error codes of the 8-byte reply, and the
+//!   note that the motor's position wraps at the ends of its range).
+//!
+//! A command is 8 bytes to the motor's id: position 16 bit, velocity 12, kp 12, kd 12, feed-
+//! forward torque 12, MSB first; each value maps linearly on its range:
+//! `u = (int)((x − min)·(2^bits − 1)/(max − min))` (truncated, in f32, no clamp in the firmware:
+//! the host clamps). The reply goes to the master id: motor id, position 16, velocity 12,
+//! torque 12, then (bgkatz) the bus voltage on 8 bits over 0..40 V, or (CubeMars) temperature and
+//! an error code. The position wraps (its 16 bits are the low bits of a larger integer), so the
+//! host unwraps it from reply to reply.
+
+use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
+use crate::message::Message;
+use crate::motors::{MotorDriver, MotorHealth, WheelReading};
+use twip_shared_types::TimeNs;
+
+/// Enter motor mode: seven 0xFF then 0xFC (`bgkatz` stm32f4xx_it.c l.231).
+pub const ENTER_MOTOR_MODE: [u8; 8] = [0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFC];
+/// Exit motor mode: seven 0xFF then 0xFD (l.234).
+pub const EXIT_MOTOR_MODE: [u8; 8] = [0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFD];
+/// Set the current position as zero: seven 0xFF then 0xFE (l.237).
+pub const SET_ZERO: [u8; 8] = [0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFE];
+
+/// The reference firmware's command timeout: 1000 cycles of 25 µs (`bgkatz` main.c, fsm.c).
+pub const FIRMWARE_COMMAND_TIMEOUT_NS: TimeNs = 25_000_000;
+
+/// The value ranges of one motor model (its firmware's P/V/T/KP/KD min and max).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MitRanges {
+    /// Position, rad.
+    pub p_min: f32,
+    /// Position, rad.
+    pub p_max: f32,
+    /// Velocity, rad/s.
+    pub v_min: f32,
+    /// Velocity, rad/s.
+    pub v_max: f32,
+    /// Torque, N·m (commands and replies).
+    pub t_min: f32,
+    /// Torque, N·m.
+    pub t_max: f32,
+    /// Position gain, N·m/rad.
+    pub kp_min: f32,
+    /// Position gain, N·m/rad.
+    pub kp_max: f32,
+    /// Velocity gain, N·m·s/rad.
+    pub kd_min: f32,
+    /// Velocity gain, N·m·s/rad.
+    pub kd_max: f32,
+}
+
+impl MitRanges {
+    const fn ak(v: f32, t: f32) -> Self {
+        Self {
+            p_min: -12.5,
+            p_max: 12.5,
+            v_min: -v,
+            v_max: v,
+            t_min: -t,
+            t_max: t,
+            kp_min: 0.0,
+            kp_max: 500.0,
+            kd_min: 0.0,
+            kd_max: 5.0,
+        }
+    }
+
+    /// CubeMars AK80-9 (`tmotor`: P ±12.5, V ±50, T ±18).
+    pub const AK80_9: Self = Self::ak(50.0, 18.0);
+    /// CubeMars AK80-6 (`tmotor`: V ±76, T ±12).
+    pub const AK80_6: Self = Self::ak(76.0, 12.0);
+    /// CubeMars AK10-9 (`tmotor`: V ±50, T ±65).
+    pub const AK10_9: Self = Self::ak(50.0, 65.0);
+    /// CubeMars AK60-6 (`tmotor`: V ±50, T ±15).
+    pub const AK60_6: Self = Self::ak(50.0, 15.0);
+    /// CubeMars AK70-10 (`tmotor`: V ±50, T ±25).
+    pub const AK70_10: Self = Self::ak(50.0, 25.0);
+    /// CubeMars AK80-64 (`tmotor`: V ±8, T ±144).
+    pub const AK80_64: Self = Self::ak(8.0, 144.0);
+    /// The reference firmware's defaults (`bgkatz` main.c: P ±12.5, V ±65, KP 0..500, KD 0..5,
+    /// T ±I_MAX·KT·GR = ±40 with I_MAX 40 A, KT 1, GR 1).
+    pub const BGKATZ_DEFAULT: Self = Self {
+        v_min: -65.0,
+        v_max: 65.0,
+        t_min: -40.0,
+        t_max: 40.0,
+        ..Self::ak(65.0, 40.0)
+    };
+
+    /// The presets by configuration name.
+    pub const PRESETS: [(&'static str, Self); 7] = [
+        ("AK80-9", Self::AK80_9),
+        ("AK80-6", Self::AK80_6),
+        ("AK10-9", Self::AK10_9),
+        ("AK60-6", Self::AK60_6),
+        ("AK70-10", Self::AK70_10),
+        ("AK80-64", Self::AK80_64),
+        ("bgkatz-default", Self::BGKATZ_DEFAULT),
+    ];
+
+    /// A preset by name (case-insensitive), e.g. `"AK80-9"`.
+    pub fn preset(name: &str) -> Option<Self> {
+        Self::PRESETS
+            .iter()
+            .find(|(n, _)| n.eq_ignore_ascii_case(name))
+            .map(|&(_, r)| r)
+    }
+
+    /// Checks that every range is finite and non-empty; the error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, lo, hi) in [
+            ("p", self.p_min, self.p_max),
+            ("v", self.v_min, self.v_max),
+            ("t", self.t_min, self.t_max),
+            ("kp", self.kp_min, self.kp_max),
+            ("kd", self.kd_min, self.kd_max),
+        ] {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(format!(
+                    "{name}_min = {lo}, {name}_max = {hi}: allowed finite with min < max"
+                ));
+            }
+        }
+        if !(self.t_min < 0.0 && self.t_max > 0.0) {
+            return Err(format!(
+                "t_min = {}, t_max = {}: the torque range must contain zero",
+                self.t_min, self.t_max
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `float_to_uint` exactly as the firmware computes it (`bgkatz` math_ops.c l.44-49): f32,
+/// truncation toward zero, no clamp.
+pub fn float_to_uint(x: f32, x_min: f32, x_max: f32, bits: u32) -> i32 {
+    let span = x_max - x_min;
+    ((x - x_min) * (((1u32 << bits) - 1) as f32) / span) as i32
+}
+
+/// `uint_to_float` as the firmware computes it (math_ops.c l.52-57).
+pub fn uint_to_float(x: i32, x_min: f32, x_max: f32, bits: u32) -> f32 {
+    let span = x_max - x_min;
+    (x as f32) * span / (((1u32 << bits) - 1) as f32) + x_min
+}
+
+/// One MIT command.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MitCommand {
+    /// Position setpoint, rad.
+    pub p_des: f32,
+    /// Velocity setpoint, rad/s.
+    pub v_des: f32,
+    /// Position gain.
+    pub kp: f32,
+    /// Velocity gain.
+    pub kd: f32,
+    /// Feed-forward torque, N·m.
+    pub t_ff: f32,
+}
+
+impl MitCommand {
+    /// Torque only: kp = kd = 0.
+    pub fn torque(t_ff: f32) -> Self {
+        Self {
+            t_ff,
+            ..Self::default()
+        }
+    }
+
+    /// The 8 bytes, each value clamped to its range first (the firmware does not clamp).
+    pub fn pack(&self, r: &MitRanges) -> [u8; 8] {
+        let q = |x: f32, lo: f32, hi: f32, bits| float_to_uint(x.clamp(lo, hi), lo, hi, bits) as u32;
+        let p = q(self.p_des, r.p_min, r.p_max, 16);
+        let v = q(self.v_des, r.v_min, r.v_max, 12);
+        let kp = q(self.kp, r.kp_min, r.kp_max, 12);
+        let kd = q(self.kd, r.kd_min, r.kd_max, 12);
+        let t = q(self.t_ff, r.t_min, r.t_max, 12);
+        [
+            (p >> 8) as u8,
+            p as u8,
+            (v >> 4) as u8,
+            (((v & 0xF) << 4) | (kp >> 8)) as u8,
+            kp as u8,
+            (kd >> 4) as u8,
+            (((kd & 0xF) << 4) | (t >> 8)) as u8,
+            t as u8,
+        ]
+    }
+
+    /// The firmware's `unpack_cmd` (`bgkatz` can.c l.185-195).
+    pub fn unpack(data: &[u8; 8], r: &MitRanges) -> Self {
+        let d = data.map(i32::from);
+        let p = (d[0] << 8) | d[1];
+        let v = (d[2] << 4) | (d[3] >> 4);
+        let kp = ((d[3] & 0xF) << 8) | d[4];
+        let kd = (d[5] << 4) | (d[6] >> 4);
+        let t = ((d[6] & 0xF) << 8) | d[7];
+        Self {
+            p_des: uint_to_float(p, r.p_min, r.p_max, 16),
+            v_des: uint_to_float(v, r.v_min, r.v_max, 12),
+            kp: uint_to_float(kp, r.kp_min, r.kp_max, 12),
+            kd: uint_to_float(kd, r.kd_min, r.kd_max, 12),
+            t_ff: uint_to_float(t, r.t_min, r.t_max, 12),
+        }
+    }
+}
+
+/// What a reply carries after its first 6 bytes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MitReplyExtra {
+    /// 6 bytes: nothing more.
+    None,
+    /// 7 bytes (`bgkatz`): the bus voltage, V (8 bits over 0..40 V).
+    BusVoltage(f32),
+    /// 8 bytes (CubeMars): temperature byte (°C as sent) and error code (0 = none).
+    TemperatureError {
+        /// Temperature byte.
+        temperature: u8,
+        /// Error code ([`cubemars_error_name`]).
+        error: u8,
+    },
+}
+
+/// A decoded reply.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MitReply {
+    /// The motor's id (byte 0).
+    pub motor_id: u8,
+    /// The raw 16-bit position (wraps).
+    pub p_raw: u16,
+    /// Position, rad (within the range; see `p_raw` for unwrapping).
+    pub position: f32,
+    /// Velocity, rad/s.
+    pub velocity: f32,
+    /// Torque, N·m.
+    pub torque: f32,
+    /// The rest.
+    pub extra: MitReplyExtra,
+}
+
+impl MitReply {
+    /// Decodes a reply of 6, 7 or 8 bytes.
+    pub fn decode(data: &[u8], r: &MitRanges) -> Option<Self> {
+        if !(6..=8).contains(&data.len()) {
+            return None;
+        }
+        let mut d = [0i32; 8];
+        for (x, &b) in d.iter_mut().zip(data) {
+            *x = i32::from(b);
+        }
+        let p = (d[1] << 8) | d[2];
+        let v = (d[3] << 4) | (d[4] >> 4);
+        let t = ((d[4] & 0xF) << 8) | d[5];
+        let extra = match data.len() {
+            7 => MitReplyExtra::BusVoltage(uint_to_float(d[6], 0.0, 40.0, 8)),
+            8 => MitReplyExtra::TemperatureError {
+                temperature: data[6],
+                error: data[7],
+            },
+            _ => MitReplyExtra::None,
+        };
+        Some(Self {
+            motor_id: data[0],
+            p_raw: p as u16,
+            position: uint_to_float(p, r.p_min, r.p_max, 16),
+            velocity: uint_to_float(v, r.v_min, r.v_max, 12),
+            torque: uint_to_float(t, r.t_min, r.t_max, 12),
+            extra,
+        })
+    }
+
+    /// The error code, if the reply carries one.
+    pub fn error(&self) -> u8 {
+        match self.extra {
+            MitReplyExtra::TemperatureError { error, .. } => error,
+            _ => 0,
+        }
+    }
+}
+
+/// Packs a reply the way the firmware does (`bgkatz` can.c `pack_reply`, l.155-166: no clamp,
+/// the integers' low bits kept), with the CubeMars 8-byte tail or the bgkatz 7-byte one.
+/// Returns the bytes and their count (7 or 8).
+pub fn pack_reply(
+    firmware: MitFirmware,
+    r: &MitRanges,
+    motor_id: u8,
+    pvt: [f32; 3],
+    tail: [u8; 2],
+) -> ([u8; 8], usize) {
+    let p = float_to_uint(pvt[0], r.p_min, r.p_max, 16);
+    let v = float_to_uint(pvt[1], r.v_min, r.v_max, 12);
+    let t = float_to_uint(pvt[2], r.t_min, r.t_max, 12);
+    let out = [
+        motor_id,
+        (p >> 8) as u8,
+        (p & 0xFF) as u8,
+        (v >> 4) as u8,
+        (((v & 0xF) << 4).wrapping_add(t >> 8)) as u8,
+        (t & 0xFF) as u8,
+        tail[0],
+        tail[1],
+    ];
+    match firmware {
+        MitFirmware::Bgkatz => (out, 7),
+        MitFirmware::CubeMars => (out, 8),
+    }
+}
+
+/// The CubeMars error codes of the reply's last byte (`tmotor` `ERROR_CODES`).
+pub fn cubemars_error_name(code: u8) -> &'static str {
+    match code {
+        0 => "no error",
+        1 => "over temperature",
+        2 => "over current",
+        3 => "over voltage",
+        4 => "under voltage",
+        5 => "encoder fault",
+        6 => "phase current unbalance",
+        _ => "unknown error code",
+    }
+}
+
+/// Which firmware an emulated motor runs (they differ in the reply's tail).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MitFirmware {
+    /// The reference firmware: 7-byte reply ending with the bus voltage.
+    Bgkatz,
+    /// CubeMars AK: 8-byte reply ending with temperature and error code.
+    CubeMars,
+}
+
+/// The host driver's configuration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MitConfig {
+    /// Motor CAN ids, [left, right].
+    pub motor_ids: [u8; 2],
+    /// The id the motors reply to (the firmware's CAN_MASTER, 0 by default).
+    pub master_id: u16,
+    /// +1 when the motor's positive direction drives the wheel forward, else −1.
+    pub direction: [f64; 2],
+    /// Each motor's value ranges.
+    pub ranges: [MitRanges; 2],
+    /// Motor output turns per wheel turn (1 when the wheel sits on the output shaft).
+    pub gear_ratio: f64,
+    /// A motor silent for this long is lost, ns.
+    pub reply_timeout_ns: TimeNs,
+    /// Both motors must reply within this long after the enter frames, ns.
+    pub arm_timeout_ns: TimeNs,
+    /// Commands are clamped to ±this (and to the model's torque range), N·m.
+    pub torque_limit_nm: f64,
+    /// A motor armed and commanded at least 20 % of the limit that reports under a quarter of the
+    /// command for this long is not applying torque: a fault, ns.
+    pub no_torque_timeout_ns: TimeNs,
+}
+
+impl MitConfig {
+    /// Two motors of one model with ids 1 and 2.
+    pub fn defaults(ranges: MitRanges) -> Self {
+        Self {
+            motor_ids: [1, 2],
+            master_id: 0,
+            direction: [1.0, -1.0],
+            ranges: [ranges; 2],
+            gear_ratio: 1.0,
+            reply_timeout_ns: 20_000_000,
+            arm_timeout_ns: 100_000_000,
+            torque_limit_nm: 1.0,
+            no_torque_timeout_ns: 100_000_000,
+        }
+    }
+
+    /// Checks the values; the error names the field, the value and the allowed range.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.motor_ids[0] == self.motor_ids[1] {
+            return Err(format!(
+                "motor_ids = {:?}: the two wheels need distinct ids",
+                self.motor_ids
+            ));
+        }
+        if self.master_id > 0x7FF {
+            return Err(format!("master_id = {}: allowed 0..=2047", self.master_id));
+        }
+        for (k, &id) in self.motor_ids.iter().enumerate() {
+            if u16::from(id) == self.master_id {
+                return Err(format!("motor_ids[{k}] = {id}: must differ from master_id"));
+            }
+        }
+        for (k, &d) in self.direction.iter().enumerate() {
+            if d != 1.0 && d != -1.0 {
+                return Err(format!("direction[{k}] = {d}: allowed 1 or -1"));
+            }
+        }
+        for (k, r) in self.ranges.iter().enumerate() {
+            r.validate().map_err(|e| format!("ranges[{k}]: {e}"))?;
+        }
+        if !(self.gear_ratio.is_finite() && self.gear_ratio > 0.0) {
+            return Err(format!("gear_ratio = {}: allowed > 0", self.gear_ratio));
+        }
+        if !(self.torque_limit_nm.is_finite() && self.torque_limit_nm > 0.0) {
+            return Err(format!("torque_limit_nm = {}: allowed > 0", self.torque_limit_nm));
+        }
+        for (name, v) in [
+            ("reply_timeout_ns", self.reply_timeout_ns),
+            ("arm_timeout_ns", self.arm_timeout_ns),
+            ("no_torque_timeout_ns", self.no_torque_timeout_ns),
+        ] {
+            if v == 0 {
+                return Err(format!("{name} = 0: allowed > 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why the MIT driver stopped; [`code`](Self::code) is what `MotorHealth::Fault` carries.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MitFault {
+    /// A reply carried an error code (CubeMars).
+    MotorError {
+        /// 0 left, 1 right.
+        wheel: usize,
+        /// The code.
+        code: u8,
+    },
+    /// No reply for longer than the timeout.
+    Lost {
+        /// 0 left, 1 right.
+        wheel: usize,
+        /// Silent this long, ns.
+        silent_ns: TimeNs,
+    },
+    /// No reply after the enter frames within the arm timeout.
+    ArmTimeout {
+        /// 0 left, 1 right.
+        wheel: usize,
+    },
+    /// Armed and commanded, but the reported torque stays far below the command (out of motor
+    /// mode, or a firmware fault the reply does not report).
+    NoTorque {
+        /// 0 left, 1 right.
+        wheel: usize,
+        /// The command, N·m.
+        commanded_nm: f64,
+        /// The reported torque, N·m.
+        reported_nm: f64,
+    },
+}
+
+impl MitFault {
+    /// kind × 16 + wheel (0x1_ motor error, 0x2_ lost, 0x3_ arm timeout, 0x4_ no torque).
+    pub fn code(&self) -> u16 {
+        let (kind, wheel) = match *self {
+            Self::MotorError { wheel, .. } => (1, wheel),
+            Self::Lost { wheel, .. } => (2, wheel),
+            Self::ArmTimeout { wheel } => (3, wheel),
+            Self::NoTorque { wheel, .. } => (4, wheel),
+        };
+        kind * 16 + wheel as u16
+    }
+
+    /// The wheel concerned.
+    pub fn wheel(&self) -> usize {
+        match *self {
+            Self::MotorError { wheel, .. }
+            | Self::Lost { wheel, .. }
+            | Self::ArmTimeout { wheel }
+            | Self::NoTorque { wheel, .. } => wheel,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct MotorView {
+    heard_ns: TimeNs,
+    heard: bool,
+    replied_since_arm: bool,
+    last_p_raw: Option<u16>,
+    position_rad: f64,
+    velocity_rad_s: f64,
+    torque_nm: f64,
+    fresh: bool,
+    weak_since_ns: Option<TimeNs>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phase {
+    Disarmed,
+    Arming { since_ns: TimeNs },
+    Armed,
+}
+
+/// Frame kinds in the outbox (a newer frame of the same motor and kind replaces an older one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Command,
+    Special,
+}
+
+/// Two MIT-mode motors (one per wheel): the [`MotorDriver`] of the CAN profile.
+///
+/// Arm: enter motor mode on both; armed once both replied after it. Each command is a torque-only
+/// frame (kp = kd = 0, the torque clamped to the limit and the model's range) per motor, which
+/// also feeds the firmware's 25 ms timeout. While disarmed, a zero-torque frame per motor each
+/// flush keeps the replies (the wheel angles) coming; the firmware ignores commands outside motor
+/// mode. Disarm: zero torque, exit motor mode. Every fault (an error code, a lost motor, an arm
+/// timeout, a motor not applying torque) sends zero torque and exit to both and latches until
+/// [`clear_fault`](Self::clear_fault).
+#[derive(Clone, Debug)]
+pub struct MitMotors {
+    config: MitConfig,
+    motors: [MotorView; 2],
+    phase: Phase,
+    fault: Option<MitFault>,
+    outbox: Vec<(usize, Kind, CanFrame)>,
+    pending: Option<WheelReading>,
+    commanded_nm: [f64; 2],
+}
+
+impl MitMotors {
+    /// A driver for `config` (checked with [`MitConfig::validate`]).
+    pub fn new(config: MitConfig) -> Result<Self, String> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            motors: [MotorView::default(); 2],
+            phase: Phase::Disarmed,
+            fault: None,
+            outbox: Vec::with_capacity(8),
+            pending: None,
+            commanded_nm: [0.0; 2],
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MitConfig {
+        &self.config
+    }
+
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<MitFault> {
+        self.fault
+    }
+
+    /// Forgets a latched fault.
+    pub fn clear_fault(&mut self) {
+        self.fault = None;
+    }
+
+    /// The latched fault in words: "left MIT motor (id 1): error code 2 (over current)".
+    pub fn describe_fault(&self) -> Option<String> {
+        let f = self.fault?;
+        let wheel = f.wheel();
+        let who = format!(
+            "{} MIT motor (id {})",
+            if wheel == 0 { "left" } else { "right" },
+            self.config.motor_ids[wheel]
+        );
+        let text = match f {
+            MitFault::MotorError { code, .. } => format!("error code {code} ({})", cubemars_error_name(code)),
+            MitFault::Lost { silent_ns, .. } => format!(
+                "no reply for {:.0} ms (timeout {:.0} ms)",
+                silent_ns as f64 * 1e-6,
+                self.config.reply_timeout_ns as f64 * 1e-6
+            ),
+            MitFault::ArmTimeout { .. } => format!(
+                "no reply to enter-motor-mode within {:.0} ms",
+                self.config.arm_timeout_ns as f64 * 1e-6
+            ),
+            MitFault::NoTorque {
+                commanded_nm,
+                reported_nm,
+                ..
+            } => format!(
+                "reports {reported_nm:.3} N·m for a command of {commanded_nm:.3} N·m: out of motor mode or an \
+                 unreported fault"
+            ),
+        };
+        Some(format!("{who}: {text}"))
+    }
+
+    fn frame(&self, wheel: usize, data: &[u8; 8]) -> CanFrame {
+        CanFrame::standard(u16::from(self.config.motor_ids[wheel]), data).unwrap_or_else(|| unreachable!("8-bit id"))
+    }
+
+    fn queue(&mut self, wheel: usize, kind: Kind, data: [u8; 8]) {
+        let f = self.frame(wheel, &data);
+        if let Some(slot) = self.outbox.iter_mut().find(|(w, k, _)| *w == wheel && *k == kind) {
+            slot.2 = f;
+        } else {
+            self.outbox.push((wheel, kind, f));
+        }
+    }
+
+    fn torque_frame(&self, wheel: usize, nm: f64) -> [u8; 8] {
+        MitCommand::torque(nm as f32).pack(&self.config.ranges[wheel])
+    }
+
+    fn trip(&mut self, fault: MitFault) {
+        if self.fault.is_some() {
+            return;
+        }
+        self.fault = Some(fault);
+        self.phase = Phase::Disarmed;
+        self.commanded_nm = [0.0; 2];
+        self.outbox.clear();
+        for k in 0..2 {
+            let zero = self.torque_frame(k, 0.0);
+            self.queue(k, Kind::Command, zero);
+            self.queue(k, Kind::Special, EXIT_MOTOR_MODE);
+        }
+    }
+
+    fn on_reply(&mut self, now_ns: TimeNs, wheel: usize, reply: &MitReply) {
+        let r = self.config.ranges[wheel];
+        let m = &mut self.motors[wheel];
+        m.heard = true;
+        m.heard_ns = now_ns;
+        // Unwrap: the 16 bits are the low bits of (p − p_min)·65535/span.
+        m.position_rad = match m.last_p_raw {
+            Some(last) => {
+                let delta = i32::from(reply.p_raw.wrapping_sub(last) as i16);
+                m.position_rad + f64::from(delta) * f64::from(r.p_max - r.p_min) / 65535.0
+            }
+            None => f64::from(reply.position),
+        };
+        m.last_p_raw = Some(reply.p_raw);
+        m.velocity_rad_s = f64::from(reply.velocity);
+        m.torque_nm = f64::from(reply.torque) * self.config.direction[wheel];
+        m.fresh = true;
+        if let Phase::Arming { .. } = self.phase {
+            m.replied_since_arm = true;
+            if self.motors.iter().all(|m| m.replied_since_arm) {
+                self.phase = Phase::Armed;
+            }
+        }
+        let code = reply.error();
+        if code != 0 {
+            self.trip(MitFault::MotorError { wheel, code });
+        }
+        if self.phase == Phase::Armed {
+            let c = self.config;
+            let commanded = self.commanded_nm[wheel];
+            let m = &mut self.motors[wheel];
+            let weak =
+                commanded.abs() >= 0.2 * c.torque_limit_nm && m.torque_nm * commanded.signum() < 0.25 * commanded.abs();
+            if !weak {
+                m.weak_since_ns = None;
+            } else if let Some(since) = m.weak_since_ns {
+                if now_ns.saturating_sub(since) > c.no_torque_timeout_ns {
+                    let reported_nm = m.torque_nm;
+                    self.trip(MitFault::NoTorque {
+                        wheel,
+                        commanded_nm: commanded,
+                        reported_nm,
+                    });
+                }
+            } else {
+                m.weak_since_ns = Some(now_ns);
+            }
+        }
+        if self.motors.iter().all(|m| m.fresh) {
+            for m in &mut self.motors {
+                m.fresh = false;
+            }
+            self.pending = Some(WheelReading {
+                t_us: now_ns / 1000,
+                angle_rad: [0, 1].map(|k| self.motors[k].position_rad * scale_of(&self.config, k)),
+                rate_rad_s: [0, 1].map(|k| Some(self.motors[k].velocity_rad_s * scale_of(&self.config, k))),
+            });
+        }
+    }
+}
+
+fn scale_of(c: &MitConfig, wheel: usize) -> f64 {
+    c.direction[wheel] / c.gear_ratio
+}
+
+impl MotorDriver for MitMotors {
+    fn wheels_follow_imu(&self) -> bool {
+        false
+    }
+
+    fn on_serial(&mut self, _now_ns: TimeNs, _message: &Message) {}
+
+    fn arm(&mut self, now_ns: TimeNs, _watchdog_ms: u16) {
+        if self.fault.is_some() {
+            return;
+        }
+        self.phase = Phase::Arming { since_ns: now_ns };
+        self.commanded_nm = [0.0; 2];
+        for k in 0..2 {
+            self.motors[k].replied_since_arm = false;
+            self.motors[k].weak_since_ns = None;
+            self.queue(k, Kind::Special, ENTER_MOTOR_MODE);
+        }
+    }
+
+    fn disarm(&mut self, _now_ns: TimeNs) {
+        self.phase = Phase::Disarmed;
+        self.commanded_nm = [0.0; 2];
+        for k in 0..2 {
+            let zero = self.torque_frame(k, 0.0);
+            self.queue(k, Kind::Command, zero);
+            self.queue(k, Kind::Special, EXIT_MOTOR_MODE);
+        }
+    }
+
+    fn command(&mut self, _now_ns: TimeNs, torque_nm: [f64; 2]) {
+        let live = self.fault.is_none() && self.phase != Phase::Disarmed;
+        for (k, &want) in torque_nm.iter().enumerate() {
+            let r = self.config.ranges[k];
+            let limit = self.config.torque_limit_nm;
+            let t = if live && want.is_finite() {
+                want.clamp(-limit, limit)
+            } else {
+                0.0
+            };
+            let motor_nm = (t * self.config.direction[k]).clamp(f64::from(r.t_min), f64::from(r.t_max));
+            self.commanded_nm[k] = motor_nm * self.config.direction[k];
+            let data = self.torque_frame(k, motor_nm);
+            self.queue(k, Kind::Command, data);
+        }
+    }
+
+    fn flush_serial(&mut self, _send: &mut dyn FnMut(&Message)) {}
+
+    fn on_can(&mut self, now_ns: TimeNs, frame: &CanFrame) {
+        if frame.is_extended() || frame.is_remote_frame() || frame.raw_id() != u32::from(self.config.master_id) {
+            return;
+        }
+        let data = frame.data();
+        let Some(wheel) = data
+            .first()
+            .and_then(|id| self.config.motor_ids.iter().position(|m| m == id))
+        else {
+            return;
+        };
+        if let Some(reply) = MitReply::decode(data, &self.config.ranges[wheel]) {
+            self.on_reply(now_ns, wheel, &reply);
+        }
+    }
+
+    fn flush_can(&mut self, now_ns: TimeNs, send: &mut dyn FnMut(&CanFrame)) {
+        if self.fault.is_none() {
+            for k in 0..2 {
+                let m = &self.motors[k];
+                let silent = now_ns.saturating_sub(m.heard_ns);
+                if m.heard && silent > self.config.reply_timeout_ns {
+                    self.trip(MitFault::Lost {
+                        wheel: k,
+                        silent_ns: silent,
+                    });
+                    break;
+                }
+            }
+        }
+        if let Phase::Arming { since_ns } = self.phase
+            && now_ns.saturating_sub(since_ns) > self.config.arm_timeout_ns
+        {
+            let wheel = self.motors.iter().position(|m| !m.replied_since_arm).unwrap_or(0);
+            self.trip(MitFault::ArmTimeout { wheel });
+        }
+        // Outside motor mode, a zero-torque frame per motor keeps the replies coming.
+        if self.phase == Phase::Disarmed {
+            for k in 0..2 {
+                if !self.outbox.iter().any(|(w, _, _)| *w == k) {
+                    let zero = self.torque_frame(k, 0.0);
+                    self.queue(k, Kind::Command, zero);
+                }
+            }
+        }
+        for (_, _, f) in self.outbox.drain(..) {
+            send(&f);
+        }
+    }
+
+    fn take_wheels(&mut self) -> Option<WheelReading> {
+        self.pending.take()
+    }
+
+    fn health(&self) -> MotorHealth {
+        if let Some(f) = self.fault {
+            return MotorHealth::Fault(f.code());
+        }
+        if self.motors.iter().any(|m| !m.heard) {
+            return MotorHealth::Unknown;
+        }
+        match self.phase {
+            Phase::Armed => MotorHealth::Armed,
+            _ => MotorHealth::Disarmed,
+        }
+    }
+
+    /// The torques the motors report (their replies), zero when not armed.
+    fn applied_nm(&self) -> [f64; 2] {
+        if self.phase != Phase::Armed {
+            return [0.0; 2];
+        }
+        [self.motors[0].torque_nm, self.motors[1].torque_nm]
+    }
+}
+
+/// The emulated motor's settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EmulatedMitConfig {
+    /// Which firmware (the reply's tail).
+    pub firmware: MitFirmware,
+    /// Its CAN id.
+    pub motor_id: u8,
+    /// The id it replies to.
+    pub master_id: u16,
+    /// Its value ranges.
+    pub ranges: MitRanges,
+    /// Without a command for this long in motor mode, all commands are zeroed, ns.
+    pub command_timeout_ns: TimeNs,
+    /// Bus voltage (bgkatz reply), V.
+    pub bus_voltage_v: f32,
+    /// Temperature byte (CubeMars reply).
+    pub temperature: u8,
+}
+
+impl EmulatedMitConfig {
+    /// A motor of `ranges` on `firmware` with the reference firmware's 25 ms timeout.
+    pub fn new(firmware: MitFirmware, motor_id: u8, ranges: MitRanges) -> Self {
+        Self {
+            firmware,
+            motor_id,
+            master_id: 0,
+            ranges,
+            command_timeout_ns: FIRMWARE_COMMAND_TIMEOUT_NS,
+            bus_voltage_v: 24.0,
+            temperature: 30,
+        }
+    }
+}
+
+/// One MIT-mode motor as the firmware behaves: one reply per frame received (packed before the
+/// frame is handled), enter/exit motor mode and set-zero, the commands applied only in motor mode
+/// as `kp·(p_des − p) + kd·(v_des − v) + t_ff` clamped to the torque range, all commands zeroed
+/// after the command timeout, and the fixed-point packing exactly as the firmware does it.
+#[derive(Clone, Debug)]
+pub struct EmulatedMit {
+    config: EmulatedMitConfig,
+    motor_mode: bool,
+    command: MitCommand,
+    last_command_ns: TimeNs,
+    zero_offset_rad: f64,
+    shaft: ShaftTruth,
+    replies: Vec<CanFrame>,
+    lost: bool,
+    error: u8,
+}
+
+impl EmulatedMit {
+    /// A motor at rest (out of motor mode).
+    pub fn new(config: EmulatedMitConfig) -> Self {
+        Self {
+            config,
+            motor_mode: false,
+            command: MitCommand::default(),
+            last_command_ns: 0,
+            zero_offset_rad: 0.0,
+            shaft: ShaftTruth::default(),
+            replies: Vec::with_capacity(4),
+            lost: false,
+            error: 0,
+        }
+    }
+
+    /// True in motor mode.
+    pub fn in_motor_mode(&self) -> bool {
+        self.motor_mode
+    }
+
+    /// The command in force.
+    pub fn command(&self) -> MitCommand {
+        self.command
+    }
+
+    fn position(&self) -> f64 {
+        self.shaft.angle_rad - self.zero_offset_rad
+    }
+
+    fn reply(&self) -> CanFrame {
+        let c = &self.config;
+        let tail = match c.firmware {
+            MitFirmware::Bgkatz => [float_to_uint(c.bus_voltage_v, 0.0, 40.0, 8) as u8, 0],
+            MitFirmware::CubeMars => [c.temperature, self.error],
+        };
+        let (data, n) = pack_reply(
+            c.firmware,
+            &c.ranges,
+            c.motor_id,
+            [
+                self.position() as f32,
+                self.shaft.rate_rad_s as f32,
+                self.shaft_torque_nm() as f32,
+            ],
+            tail,
+        );
+        CanFrame::standard(c.master_id, &data[..n]).unwrap_or_else(|| unreachable!("id ≤ 0x7FF, ≤ 8 bytes"))
+    }
+}
+
+impl EmulatedDrive for EmulatedMit {
+    fn on_frame(&mut self, now_ns: TimeNs, frame: &CanFrame) {
+        if self.lost
+            || frame.is_extended()
+            || frame.is_remote_frame()
+            || frame.raw_id() != u32::from(self.config.motor_id)
+            || frame.data().len() != 8
+        {
+            return;
+        }
+        // stm32f4xx_it.c: the reply is packed from the state before the frame is handled.
+        let reply = self.reply();
+        self.replies.push(reply);
+        let mut data = [0u8; 8];
+        data.copy_from_slice(frame.data());
+        match data {
+            ENTER_MOTOR_MODE => {
+                if self.error == 0 {
+                    self.motor_mode = true;
+                    self.last_command_ns = now_ns;
+                }
+            }
+            EXIT_MOTOR_MODE => {
+                // fsm.c fsm_exit_state(MOTOR_MODE): zero_commands.
+                self.motor_mode = false;
+                self.command = MitCommand::default();
+            }
+            SET_ZERO => {
+                if !self.motor_mode {
+                    self.zero_offset_rad = self.shaft.angle_rad;
+                }
+            }
+            _ => {
+                self.command = MitCommand::unpack(&data, &self.config.ranges);
+                self.last_command_ns = now_ns;
+            }
+        }
+    }
+
+    fn poll(&mut self, now_ns: TimeNs, shaft: ShaftTruth, out: &mut dyn FnMut(CanFrame)) {
+        self.shaft = shaft;
+        if self.motor_mode && now_ns.saturating_sub(self.last_command_ns) > self.config.command_timeout_ns {
+            // fsm.c MOTOR_MODE: CAN timeout → zero_commands (exact zeros, not the packed ones).
+            self.command = MitCommand::default();
+        }
+        if self.lost {
+            self.replies.clear();
+            return;
+        }
+        for f in self.replies.drain(..) {
+            out(f);
+        }
+    }
+
+    fn shaft_torque_nm(&self) -> f64 {
+        if !self.motor_mode || self.error != 0 {
+            return 0.0;
+        }
+        let c = self.command;
+        let t = f64::from(c.kp) * (f64::from(c.p_des) - self.position())
+            + f64::from(c.kd) * (f64::from(c.v_des) - self.shaft.rate_rad_s)
+            + f64::from(c.t_ff);
+        t.clamp(f64::from(self.config.ranges.t_min), f64::from(self.config.ranges.t_max))
+    }
+
+    fn inject(&mut self, fault: DriveFault) {
+        match fault {
+            DriveFault::MotorError => {
+                // CubeMars reports over current (code 2); the reference firmware has no error field
+                // and simply leaves motor mode.
+                if self.config.firmware == MitFirmware::CubeMars {
+                    self.error = 2;
+                }
+                self.motor_mode = false;
+                self.command = MitCommand::default();
+            }
+            DriveFault::Lost => self.lost = true,
+            DriveFault::Restore => {
+                self.lost = false;
+                self.error = 0;
+            }
+        }
+    }
+}

@@ -1,0 +1,1741 @@
+//! ODrive CANSimple: the protocol of ODrive v3 firmware 0.5.x and of ODrive Pro/S1/Micro firmware
+//! 0.6.x, a host driver for two wheels ([`OdriveMotors`]) and an emulated drive
+//! ([`EmulatedOdrive`]).
+//!
+//! Sources (cited below by short name):
+//! - `can_simple 0.5.6`: odriverobotics/ODrive tag fw-v0.5.6, Firmware/communication/can/
+//!   can_simple.{hpp,cpp} (command ids, payloads, heartbeat layout, the watchdog fed by every frame).
+//! - `enums 0.5.6`: same tag, tools/odrive/enums.py (generated from Firmware/odrive-interface.yaml).
+//! - `controller 0.5.6`: same tag, Firmware/MotorControl/controller.{hpp,cpp} (the velocity limit
+//!   in torque mode, its defaults).
+//! - `axis 0.5.6`: same tag, Firmware/MotorControl/axis.{hpp,cpp} (state machine, watchdog,
+//!   CAN message rate defaults).
+//! - `arduino 0.6`: odriverobotics/ODriveArduino src/can_simple_messages.hpp and src/ODriveEnums.h
+//!   (the 0.6 messages and enums).
+//!
+//! One node is one axis: the 11-bit identifier is `node_id << 5 | cmd_id`, payloads are
+//! little-endian, floats IEEE-754 f32; positions in turns, velocities in turns/s, torques in N·m.
+//! CANSimple carries no timestamps: a reading is stamped with the instant it was heard.
+//!
+//! The device watchdog (`axis.config.enable_watchdog`, `axis.config.watchdog_timeout`) cannot be
+//! read or written over CANSimple: 0.5.6 has no message for it (can_simple.hpp's command list),
+//! and 0.6 reaches configuration only through the endpoint-access messages whose endpoint ids
+//! are specific to each firmware build (its flat_endpoints.json). So the driver cannot check it:
+//! it warns at every arm with the settings to make, and relies on the command stream feeding it
+//! (0.5.6: every frame addressed to the axis feeds it, can_simple.cpp `do_command`).
+
+use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
+use crate::message::Message;
+use crate::motors::{MotorDriver, MotorHealth, WheelReading};
+use std::f64::consts::TAU;
+use std::fmt;
+use twip_shared_types::TimeNs;
+
+/// CANSimple command ids (the low 5 bits of the identifier).
+pub mod cmd {
+    /// 0.6: Get_Version (RTR). 0.5: the CANopen NMT id (unused).
+    pub const GET_VERSION: u8 = 0x00;
+    /// Heartbeat, drive → host, cyclic.
+    pub const HEARTBEAT: u8 = 0x01;
+    /// Estop: no payload; latches ESTOP_REQUESTED and disarms.
+    pub const ESTOP: u8 = 0x02;
+    /// 0.5: Get_Motor_Error (u64). 0.6: Get_Error (u32 active errors, u32 disarm reason).
+    pub const GET_ERROR: u8 = 0x03;
+    /// 0.5 only: Get_Encoder_Error (u32). (0.6: RxSdo.)
+    pub const GET_ENCODER_ERROR_05: u8 = 0x04;
+    /// 0.5 only: Get_Sensorless_Error (u32). (0.6: TxSdo.)
+    pub const GET_SENSORLESS_ERROR_05: u8 = 0x05;
+    /// Set_Axis_State (u32).
+    pub const SET_AXIS_STATE: u8 = 0x07;
+    /// Get_Encoder_Estimates: f32 position (turns), f32 velocity (turns/s); cyclic.
+    pub const GET_ENCODER_ESTIMATES: u8 = 0x09;
+    /// Set_Controller_Mode: u32 control mode, u32 input mode.
+    pub const SET_CONTROLLER_MODE: u8 = 0x0B;
+    /// Set_Input_Torque: f32 N·m.
+    pub const SET_INPUT_TORQUE: u8 = 0x0E;
+    /// Set_Limits: f32 velocity limit (turns/s), f32 current limit (A).
+    pub const SET_LIMITS: u8 = 0x0F;
+    /// Get_Iq: f32 Iq setpoint, f32 Iq measured (A).
+    pub const GET_IQ: u8 = 0x14;
+    /// Reboot.
+    pub const REBOOT: u8 = 0x16;
+    /// Get_Bus_Voltage_Current: f32 V, f32 A.
+    pub const GET_BUS_VOLTAGE_CURRENT: u8 = 0x17;
+    /// Clear_Errors (0.6: u8 identify flag; 0.5: no payload).
+    pub const CLEAR_ERRORS: u8 = 0x18;
+    /// 0.5: Get_ADC_Voltage. 0.6: Get_Torques (f32 target, f32 estimate, N·m).
+    pub const GET_TORQUES_06: u8 = 0x1C;
+    /// 0.5: Get_Controller_Error (u32). 0.6: Get_Powers.
+    pub const GET_CONTROLLER_ERROR_05: u8 = 0x1D;
+}
+
+/// Axis states (`enums 0.5.6` and `arduino 0.6` agree).
+pub mod axis_state {
+    /// Idle: PWM off.
+    pub const IDLE: u8 = 1;
+    /// Closed-loop control.
+    pub const CLOSED_LOOP_CONTROL: u8 = 8;
+}
+
+/// Control mode TORQUE_CONTROL (both generations).
+pub const CONTROL_MODE_TORQUE: u32 = 1;
+/// Input mode PASSTHROUGH (both generations).
+pub const INPUT_MODE_PASSTHROUGH: u32 = 1;
+
+/// The 11-bit identifier of `cmd` for `node` (6-bit node id).
+pub fn can_id(node: u8, cmd: u8) -> u16 {
+    (u16::from(node & 0x3F) << 5) | u16::from(cmd & 0x1F)
+}
+
+/// (node, command) of a CANSimple identifier.
+pub fn split_id(id: u16) -> (u8, u8) {
+    (((id >> 5) & 0x3F) as u8, (id & 0x1F) as u8)
+}
+
+/// The firmware generation: several messages differ, so it is configured, never guessed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OdriveGeneration {
+    /// ODrive v3.x, firmware 0.5.x.
+    Odrive05,
+    /// ODrive Pro / S1 / Micro, firmware 0.6.x.
+    Odrive06,
+}
+
+impl OdriveGeneration {
+    /// The configuration name: `"odrive-0.5"` or `"odrive-0.6"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Odrive05 => "odrive-0.5",
+            Self::Odrive06 => "odrive-0.6",
+        }
+    }
+
+    /// Parses a configuration name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "odrive-0.5" => Some(Self::Odrive05),
+            "odrive-0.6" => Some(Self::Odrive06),
+            _ => None,
+        }
+    }
+
+    /// The drive setting of the encoder-estimate period, ms.
+    pub fn encoder_rate_setting(self) -> &'static str {
+        match self {
+            Self::Odrive05 => "axis.config.can.encoder_rate_ms",
+            Self::Odrive06 => "axis.config.can.encoder_msg_rate_ms",
+        }
+    }
+
+    /// The drive setting of the heartbeat period, ms.
+    pub fn heartbeat_rate_setting(self) -> &'static str {
+        match self {
+            Self::Odrive05 => "axis.config.can.heartbeat_rate_ms",
+            Self::Odrive06 => "axis.config.can.heartbeat_msg_rate_ms",
+        }
+    }
+
+    /// The axis error table the heartbeat's first word is decoded with.
+    pub fn axis_error_table(self) -> &'static [(u64, &'static str)] {
+        match self {
+            Self::Odrive05 => AXIS_ERRORS_05,
+            Self::Odrive06 => ODRIVE_ERRORS_06,
+        }
+    }
+
+    /// WATCHDOG_TIMER_EXPIRED in the heartbeat's error word.
+    pub fn watchdog_error(self) -> u32 {
+        match self {
+            Self::Odrive05 => 0x0000_0800,
+            Self::Odrive06 => 0x0100_0000,
+        }
+    }
+
+    /// ESTOP_REQUESTED in the heartbeat's error word.
+    pub fn estop_error(self) -> u32 {
+        match self {
+            Self::Odrive05 => 0x0000_4000,
+            Self::Odrive06 => 0x0200_0000,
+        }
+    }
+}
+
+impl fmt::Display for OdriveGeneration {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// (bit, name) pairs of a firmware error enum.
+pub type FlagTable = &'static [(u64, &'static str)];
+
+/// 0.5.x `ODrive.Axis.Error` (`enums 0.5.6`, l.97-110).
+pub const AXIS_ERRORS_05: &[(u64, &str)] = &[
+    (0x0000_0001, "INVALID_STATE"),
+    (0x0000_0040, "MOTOR_FAILED"),
+    (0x0000_0080, "SENSORLESS_ESTIMATOR_FAILED"),
+    (0x0000_0100, "ENCODER_FAILED"),
+    (0x0000_0200, "CONTROLLER_FAILED"),
+    (0x0000_0800, "WATCHDOG_TIMER_EXPIRED"),
+    (0x0000_1000, "MIN_ENDSTOP_PRESSED"),
+    (0x0000_2000, "MAX_ENDSTOP_PRESSED"),
+    (0x0000_4000, "ESTOP_REQUESTED"),
+    (0x0002_0000, "HOMING_WITHOUT_ENDSTOP"),
+    (0x0004_0000, "OVER_TEMP"),
+    (0x0008_0000, "UNKNOWN_POSITION"),
+];
+
+/// 0.5.x `ODrive.Motor.Error` (u64; `enums 0.5.6`, l.112-140).
+pub const MOTOR_ERRORS_05: &[(u64, &str)] = &[
+    (0x0000_0001, "PHASE_RESISTANCE_OUT_OF_RANGE"),
+    (0x0000_0002, "PHASE_INDUCTANCE_OUT_OF_RANGE"),
+    (0x0000_0008, "DRV_FAULT"),
+    (0x0000_0010, "CONTROL_DEADLINE_MISSED"),
+    (0x0000_0080, "MODULATION_MAGNITUDE"),
+    (0x0000_0400, "CURRENT_SENSE_SATURATION"),
+    (0x0000_1000, "CURRENT_LIMIT_VIOLATION"),
+    (0x0001_0000, "MODULATION_IS_NAN"),
+    (0x0002_0000, "MOTOR_THERMISTOR_OVER_TEMP"),
+    (0x0004_0000, "FET_THERMISTOR_OVER_TEMP"),
+    (0x0008_0000, "TIMER_UPDATE_MISSED"),
+    (0x0010_0000, "CURRENT_MEASUREMENT_UNAVAILABLE"),
+    (0x0020_0000, "CONTROLLER_FAILED"),
+    (0x0040_0000, "I_BUS_OUT_OF_RANGE"),
+    (0x0080_0000, "BRAKE_RESISTOR_DISARMED"),
+    (0x0100_0000, "SYSTEM_LEVEL"),
+    (0x0200_0000, "BAD_TIMING"),
+    (0x0400_0000, "UNKNOWN_PHASE_ESTIMATE"),
+    (0x0800_0000, "UNKNOWN_PHASE_VEL"),
+    (0x1000_0000, "UNKNOWN_TORQUE"),
+    (0x2000_0000, "UNKNOWN_CURRENT_COMMAND"),
+    (0x4000_0000, "UNKNOWN_CURRENT_MEASUREMENT"),
+    (0x8000_0000, "UNKNOWN_VBUS_VOLTAGE"),
+    (0x1_0000_0000, "UNKNOWN_VOLTAGE_COMMAND"),
+    (0x2_0000_0000, "UNKNOWN_GAINS"),
+    (0x4_0000_0000, "CONTROLLER_INITIALIZING"),
+    (0x8_0000_0000, "UNBALANCED_PHASES"),
+];
+
+/// 0.5.x `ODrive.Encoder.Error` (`enums 0.5.6`, l.153-164).
+pub const ENCODER_ERRORS_05: &[(u64, &str)] = &[
+    (0x001, "UNSTABLE_GAIN"),
+    (0x002, "CPR_POLEPAIRS_MISMATCH"),
+    (0x004, "NO_RESPONSE"),
+    (0x008, "UNSUPPORTED_ENCODER_MODE"),
+    (0x010, "ILLEGAL_HALL_STATE"),
+    (0x020, "INDEX_NOT_FOUND_YET"),
+    (0x040, "ABS_SPI_TIMEOUT"),
+    (0x080, "ABS_SPI_COM_FAIL"),
+    (0x100, "ABS_SPI_NOT_READY"),
+    (0x200, "HALL_NOT_CALIBRATED_YET"),
+];
+
+/// 0.5.x `ODrive.Controller.Error` (`enums 0.5.6`, l.142-151).
+pub const CONTROLLER_ERRORS_05: &[(u64, &str)] = &[
+    (0x01, "OVERSPEED"),
+    (0x02, "INVALID_INPUT_MODE"),
+    (0x04, "UNSTABLE_GAIN"),
+    (0x08, "INVALID_MIRROR_AXIS"),
+    (0x10, "INVALID_LOAD_ENCODER"),
+    (0x20, "INVALID_ESTIMATE"),
+    (0x40, "INVALID_CIRCULAR_RANGE"),
+    (0x80, "SPINOUT_DETECTED"),
+];
+
+/// 0.5.x `ODrive.SensorlessEstimator.Error` (`enums 0.5.6`, l.166-169).
+pub const SENSORLESS_ERRORS_05: &[(u64, &str)] = &[(0x1, "UNSTABLE_GAIN"), (0x2, "UNKNOWN_CURRENT_MEASUREMENT")];
+
+/// 0.6.x `ODrive.Error` (the heartbeat's error word, active errors and disarm reason;
+/// `arduino 0.6` ODriveEnums.h l.90-114).
+pub const ODRIVE_ERRORS_06: &[(u64, &str)] = &[
+    (0x0000_0001, "INITIALIZING"),
+    (0x0000_0002, "SYSTEM_LEVEL"),
+    (0x0000_0004, "TIMING_ERROR"),
+    (0x0000_0008, "MISSING_ESTIMATE"),
+    (0x0000_0010, "BAD_CONFIG"),
+    (0x0000_0020, "DRV_FAULT"),
+    (0x0000_0040, "MISSING_INPUT"),
+    (0x0000_0100, "DC_BUS_OVER_VOLTAGE"),
+    (0x0000_0200, "DC_BUS_UNDER_VOLTAGE"),
+    (0x0000_0400, "DC_BUS_OVER_CURRENT"),
+    (0x0000_0800, "DC_BUS_OVER_REGEN_CURRENT"),
+    (0x0000_1000, "CURRENT_LIMIT_VIOLATION"),
+    (0x0000_2000, "MOTOR_OVER_TEMP"),
+    (0x0000_4000, "INVERTER_OVER_TEMP"),
+    (0x0000_8000, "VELOCITY_LIMIT_VIOLATION"),
+    (0x0001_0000, "POSITION_LIMIT_VIOLATION"),
+    (0x0100_0000, "WATCHDOG_TIMER_EXPIRED"),
+    (0x0200_0000, "ESTOP_REQUESTED"),
+    (0x0400_0000, "SPINOUT_DETECTED"),
+    (0x0800_0000, "BRAKE_RESISTOR_DISARMED"),
+    (0x1000_0000, "THERMISTOR_DISCONNECTED"),
+    (0x4000_0000, "CALIBRATION_ERROR"),
+];
+
+/// 0.6.x `ODrive.ProcedureResult` (`arduino 0.6` ODriveEnums.h l.117-134).
+pub const PROCEDURE_RESULTS_06: &[&str] = &[
+    "SUCCESS",
+    "BUSY",
+    "CANCELLED",
+    "DISARMED",
+    "NO_RESPONSE",
+    "POLE_PAIR_CPR_MISMATCH",
+    "PHASE_RESISTANCE_OUT_OF_RANGE",
+    "PHASE_INDUCTANCE_OUT_OF_RANGE",
+    "UNBALANCED_PHASES",
+    "INVALID_MOTOR_TYPE",
+    "ILLEGAL_HALL_STATE",
+    "TIMEOUT",
+    "HOMING_WITHOUT_ENDSTOP",
+    "INVALID_STATE",
+    "NOT_CALIBRATED",
+    "NOT_CONVERGING",
+];
+
+/// The name of an axis state (`enums 0.5.6` l.35-48; 0.6 adds 14-16).
+pub fn axis_state_name(state: u8) -> &'static str {
+    match state {
+        0 => "UNDEFINED",
+        1 => "IDLE",
+        2 => "STARTUP_SEQUENCE",
+        3 => "FULL_CALIBRATION_SEQUENCE",
+        4 => "MOTOR_CALIBRATION",
+        6 => "ENCODER_INDEX_SEARCH",
+        7 => "ENCODER_OFFSET_CALIBRATION",
+        8 => "CLOSED_LOOP_CONTROL",
+        9 => "LOCKIN_SPIN",
+        10 => "ENCODER_DIR_FIND",
+        11 => "HOMING",
+        12 => "ENCODER_HALL_POLARITY_CALIBRATION",
+        13 => "ENCODER_HALL_PHASE_CALIBRATION",
+        14 => "ANTICOGGING_CALIBRATION",
+        15 => "HARMONIC_CALIBRATION",
+        16 => "HARMONIC_CALIBRATION_COMMUTATION",
+        _ => "UNKNOWN_STATE",
+    }
+}
+
+/// A bit set shown by name: `MOTOR_FAILED|ENCODER_FAILED`, unknown bits in hex, `NONE` for 0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FlagNames {
+    /// The bits.
+    pub bits: u64,
+    /// (bit, name) pairs.
+    pub table: &'static [(u64, &'static str)],
+}
+
+impl FlagNames {
+    /// `bits` named through `table`.
+    pub fn new(bits: u64, table: &'static [(u64, &'static str)]) -> Self {
+        Self { bits, table }
+    }
+}
+
+impl fmt::Display for FlagNames {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.bits == 0 {
+            return f.write_str("NONE");
+        }
+        let mut rest = self.bits;
+        let mut first = true;
+        for &(bit, name) in self.table {
+            if self.bits & bit != 0 {
+                if !first {
+                    f.write_str("|")?;
+                }
+                f.write_str(name)?;
+                first = false;
+                rest &= !bit;
+            }
+        }
+        if rest != 0 {
+            if !first {
+                f.write_str("|")?;
+            }
+            write!(f, "0x{rest:X}")?;
+        }
+        Ok(())
+    }
+}
+
+/// What a heartbeat says besides the error word and the state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeartbeatDetail {
+    /// 0.5.x: byte 5 motor error flag, byte 6 encoder error flag, byte 7 bit 0 controller error
+    /// flag and bit 7 trajectory done (`can_simple 0.5.6` `send_heartbeat`, l.441-467).
+    V05 {
+        /// The motor has an error (ask Get_Motor_Error).
+        motor_error: bool,
+        /// The encoder has an error (ask Get_Encoder_Error).
+        encoder_error: bool,
+        /// The controller has an error (ask Get_Controller_Error).
+        controller_error: bool,
+        /// The trajectory is done.
+        trajectory_done: bool,
+    },
+    /// 0.6.x: byte 5 procedure result, byte 6 bit 0 trajectory done (`arduino 0.6`
+    /// `Heartbeat_msg_t`).
+    V06 {
+        /// The last procedure's result (`PROCEDURE_RESULTS_06`).
+        procedure_result: u8,
+        /// The trajectory is done.
+        trajectory_done: bool,
+    },
+}
+
+/// A decoded heartbeat.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Heartbeat {
+    /// 0.5: `axis.error`; 0.6: the axis' active errors and disarm reason, OR-ed.
+    pub axis_error: u32,
+    /// The current axis state.
+    pub axis_state: u8,
+    /// The generation-specific bytes.
+    pub detail: HeartbeatDetail,
+}
+
+impl Heartbeat {
+    /// Decodes a heartbeat's 8 bytes for `generation`.
+    pub fn decode(generation: OdriveGeneration, data: &[u8]) -> Option<Self> {
+        if data.len() < 7 {
+            return None;
+        }
+        let axis_error = u32::from_le_bytes([data[0], data[1], data[2], data[3]]);
+        let detail = match generation {
+            OdriveGeneration::Odrive05 => {
+                let flags = data.get(7).copied().unwrap_or(0);
+                HeartbeatDetail::V05 {
+                    motor_error: data[5] & 1 != 0,
+                    encoder_error: data[6] & 1 != 0,
+                    controller_error: flags & 1 != 0,
+                    trajectory_done: flags & 0x80 != 0,
+                }
+            }
+            OdriveGeneration::Odrive06 => HeartbeatDetail::V06 {
+                procedure_result: data[5],
+                trajectory_done: data[6] & 1 != 0,
+            },
+        };
+        Some(Self {
+            axis_error,
+            axis_state: data[4],
+            detail,
+        })
+    }
+
+    /// The 8 bytes a drive sends.
+    pub fn encode(&self) -> [u8; 8] {
+        let mut d = [0u8; 8];
+        d[..4].copy_from_slice(&self.axis_error.to_le_bytes());
+        d[4] = self.axis_state;
+        match self.detail {
+            HeartbeatDetail::V05 {
+                motor_error,
+                encoder_error,
+                controller_error,
+                trajectory_done,
+            } => {
+                d[5] = u8::from(motor_error);
+                d[6] = u8::from(encoder_error);
+                d[7] = u8::from(controller_error) | (u8::from(trajectory_done) << 7);
+            }
+            HeartbeatDetail::V06 {
+                procedure_result,
+                trajectory_done,
+            } => {
+                d[5] = procedure_result;
+                d[6] = u8::from(trajectory_done);
+            }
+        }
+        d
+    }
+}
+
+fn frame(node: u8, cmd: u8, data: &[u8]) -> CanFrame {
+    // Ids built by `can_id` are at most 0x7FF and payloads at most 8 bytes.
+    CanFrame::standard(can_id(node, cmd), data).unwrap_or_else(|| unreachable!("11-bit id, ≤ 8 bytes"))
+}
+
+fn two_f32(a: f32, b: f32) -> [u8; 8] {
+    let mut d = [0u8; 8];
+    d[..4].copy_from_slice(&a.to_le_bytes());
+    d[4..].copy_from_slice(&b.to_le_bytes());
+    d
+}
+
+fn two_u32(a: u32, b: u32) -> [u8; 8] {
+    let mut d = [0u8; 8];
+    d[..4].copy_from_slice(&a.to_le_bytes());
+    d[4..].copy_from_slice(&b.to_le_bytes());
+    d
+}
+
+fn f32_at(data: &[u8], at: usize) -> Option<f32> {
+    Some(f32::from_le_bytes(data.get(at..at + 4)?.try_into().ok()?))
+}
+
+fn u32_at(data: &[u8], at: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(data.get(at..at + 4)?.try_into().ok()?))
+}
+
+/// Frames the host sends.
+pub mod frames {
+    use super::*;
+
+    /// Set_Input_Torque of `nm` to `node`.
+    pub fn set_input_torque(node: u8, nm: f32) -> CanFrame {
+        frame(node, cmd::SET_INPUT_TORQUE, &nm.to_le_bytes())
+    }
+
+    /// Set_Axis_State `state` (u32, 4 bytes as in the firmware's DBC).
+    pub fn set_axis_state(node: u8, state: u8) -> CanFrame {
+        frame(node, cmd::SET_AXIS_STATE, &u32::from(state).to_le_bytes())
+    }
+
+    /// Set_Controller_Mode (control mode, input mode).
+    pub fn set_controller_mode(node: u8, control_mode: u32, input_mode: u32) -> CanFrame {
+        frame(node, cmd::SET_CONTROLLER_MODE, &two_u32(control_mode, input_mode))
+    }
+
+    /// Set_Limits (velocity limit turns/s, current limit A).
+    pub fn set_limits(node: u8, vel_limit_turn_s: f32, current_limit_a: f32) -> CanFrame {
+        frame(node, cmd::SET_LIMITS, &two_f32(vel_limit_turn_s, current_limit_a))
+    }
+
+    /// Clear_Errors: no payload on 0.5, one byte (identify = 0) on 0.6.
+    pub fn clear_errors(generation: OdriveGeneration, node: u8) -> CanFrame {
+        match generation {
+            OdriveGeneration::Odrive05 => frame(node, cmd::CLEAR_ERRORS, &[]),
+            OdriveGeneration::Odrive06 => frame(node, cmd::CLEAR_ERRORS, &[0]),
+        }
+    }
+
+    /// Estop (no payload).
+    pub fn estop(node: u8) -> CanFrame {
+        frame(node, cmd::ESTOP, &[])
+    }
+
+    /// A Get_* request: `cmd` with the RTR bit, 8 bytes asked.
+    pub fn request(node: u8, cmd: u8) -> CanFrame {
+        CanFrame::standard_remote(can_id(node, cmd), 8).unwrap_or_else(|| unreachable!("11-bit id"))
+    }
+}
+
+/// A message a drive sends, decoded for one generation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum DriveMessage {
+    /// Heartbeat.
+    Heartbeat(Heartbeat),
+    /// Encoder estimates: turns, turns/s.
+    EncoderEstimates {
+        /// Position, turns.
+        pos_turns: f32,
+        /// Velocity, turns/s.
+        vel_turns_s: f32,
+    },
+    /// 0.5 Get_Motor_Error reply.
+    MotorError05(u64),
+    /// 0.5 Get_Encoder_Error reply.
+    EncoderError05(u32),
+    /// 0.5 Get_Sensorless_Error reply.
+    SensorlessError05(u32),
+    /// 0.5 Get_Controller_Error reply.
+    ControllerError05(u32),
+    /// 0.6 Get_Error reply.
+    Error06 {
+        /// Active errors.
+        active_errors: u32,
+        /// Why the axis last disarmed.
+        disarm_reason: u32,
+    },
+    /// Get_Iq reply, A.
+    Iq {
+        /// Setpoint.
+        setpoint_a: f32,
+        /// Measured.
+        measured_a: f32,
+    },
+    /// 0.6 Get_Torques reply, N·m.
+    Torques06 {
+        /// Target.
+        target_nm: f32,
+        /// Estimate.
+        estimate_nm: f32,
+    },
+    /// Get_Bus_Voltage_Current reply.
+    BusVoltageCurrent {
+        /// V.
+        volts: f32,
+        /// A.
+        amps: f32,
+    },
+}
+
+impl DriveMessage {
+    /// Decodes a drive's data frame (`cmd`, `data`) for `generation`; `None` for host commands,
+    /// remote frames and unknown ids.
+    pub fn decode(generation: OdriveGeneration, cmd: u8, data: &[u8]) -> Option<Self> {
+        use OdriveGeneration::*;
+        if data.len() < 8 && cmd != cmd::HEARTBEAT {
+            return None;
+        }
+        Some(match (cmd, generation) {
+            (cmd::HEARTBEAT, g) => Self::Heartbeat(Heartbeat::decode(g, data)?),
+            (cmd::GET_ENCODER_ESTIMATES, _) => Self::EncoderEstimates {
+                pos_turns: f32_at(data, 0)?,
+                vel_turns_s: f32_at(data, 4)?,
+            },
+            (cmd::GET_ERROR, Odrive05) => Self::MotorError05(u64::from_le_bytes(data[..8].try_into().ok()?)),
+            (cmd::GET_ERROR, Odrive06) => Self::Error06 {
+                active_errors: u32_at(data, 0)?,
+                disarm_reason: u32_at(data, 4)?,
+            },
+            (cmd::GET_ENCODER_ERROR_05, Odrive05) => Self::EncoderError05(u32_at(data, 0)?),
+            (cmd::GET_SENSORLESS_ERROR_05, Odrive05) => Self::SensorlessError05(u32_at(data, 0)?),
+            (cmd::GET_CONTROLLER_ERROR_05, Odrive05) => Self::ControllerError05(u32_at(data, 0)?),
+            (cmd::GET_IQ, _) => Self::Iq {
+                setpoint_a: f32_at(data, 0)?,
+                measured_a: f32_at(data, 4)?,
+            },
+            (cmd::GET_TORQUES_06, Odrive06) => Self::Torques06 {
+                target_nm: f32_at(data, 0)?,
+                estimate_nm: f32_at(data, 4)?,
+            },
+            (cmd::GET_BUS_VOLTAGE_CURRENT, _) => Self::BusVoltageCurrent {
+                volts: f32_at(data, 0)?,
+                amps: f32_at(data, 4)?,
+            },
+            _ => return None,
+        })
+    }
+}
+
+/// Optional Set_Limits sent at arm (0.5's velocity limit also limits torque in torque mode).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OdriveLimits {
+    /// `controller.config.vel_limit`, turns/s (motor side).
+    pub vel_limit_turn_s: f64,
+    /// `motor.config.current_lim`, A.
+    pub current_limit_a: f64,
+}
+
+/// The host driver's configuration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OdriveConfig {
+    /// Firmware generation.
+    pub generation: OdriveGeneration,
+    /// CAN node ids, [left, right] (0..=63).
+    pub node_ids: [u8; 2],
+    /// +1 when the drive's positive direction drives the wheel forward, else −1.
+    pub direction: [f64; 2],
+    /// Drive turns per wheel turn (1 when the drive's encoder reads the wheel).
+    pub gear_ratio: f64,
+    /// The encoder-estimate period the drives are set to, ns.
+    pub encoder_period_ns: TimeNs,
+    /// The control period, ns (encoder estimates must come at least this often).
+    pub control_period_ns: TimeNs,
+    /// No heartbeat for this long: the node is lost, ns.
+    pub heartbeat_timeout_ns: TimeNs,
+    /// Both axes must report closed loop within this long after the arm request, ns.
+    pub arm_timeout_ns: TimeNs,
+    /// Commands are clamped to ±this, N·m at the motor shaft.
+    pub torque_limit_nm: f64,
+    /// The motor's torque constant, N·m/A: lets the driver check a 0.5 drive's torque setpoint
+    /// (Get_Iq) against the command. `None`: unchecked on 0.5 (0.6 has Get_Torques).
+    pub torque_constant_nm_per_a: Option<f64>,
+    /// Set_Limits sent at arm, if any.
+    pub limits: Option<OdriveLimits>,
+}
+
+impl OdriveConfig {
+    /// Defaults for a 1 kHz loop on drives set to send encoder estimates every 1 ms and
+    /// heartbeats every 100 ms (0.5.6's default heartbeat rate, `axis 0.5.6` axis.hpp l.57).
+    pub fn defaults(generation: OdriveGeneration) -> Self {
+        Self {
+            generation,
+            node_ids: [0, 1],
+            direction: [1.0, -1.0],
+            gear_ratio: 1.0,
+            encoder_period_ns: 1_000_000,
+            control_period_ns: 1_000_000,
+            heartbeat_timeout_ns: 350_000_000,
+            arm_timeout_ns: 400_000_000,
+            torque_limit_nm: 1.0,
+            torque_constant_nm_per_a: None,
+            limits: None,
+        }
+    }
+
+    /// Checks the values; the error names the field, the value and the allowed range.
+    pub fn validate(&self) -> Result<(), String> {
+        for (k, &id) in self.node_ids.iter().enumerate() {
+            if id > 63 {
+                return Err(format!(
+                    "node_ids[{k}] = {id}: allowed 0..=63 (6-bit CANSimple node id)"
+                ));
+            }
+        }
+        if self.node_ids[0] == self.node_ids[1] {
+            return Err(format!(
+                "node_ids = {:?}: the two wheels need distinct nodes",
+                self.node_ids
+            ));
+        }
+        for (k, &d) in self.direction.iter().enumerate() {
+            if d != 1.0 && d != -1.0 {
+                return Err(format!("direction[{k}] = {d}: allowed 1 or -1"));
+            }
+        }
+        if !(self.gear_ratio.is_finite() && self.gear_ratio > 0.0) {
+            return Err(format!("gear_ratio = {}: allowed > 0", self.gear_ratio));
+        }
+        if !(self.torque_limit_nm.is_finite() && self.torque_limit_nm > 0.0) {
+            return Err(format!("torque_limit_nm = {}: allowed > 0", self.torque_limit_nm));
+        }
+        for (name, v) in [
+            ("encoder_period_ns", self.encoder_period_ns),
+            ("control_period_ns", self.control_period_ns),
+            ("heartbeat_timeout_ns", self.heartbeat_timeout_ns),
+            ("arm_timeout_ns", self.arm_timeout_ns),
+        ] {
+            if v == 0 {
+                return Err(format!("{name} = 0: allowed > 0"));
+            }
+        }
+        if let Some(kt) = self.torque_constant_nm_per_a
+            && !(kt.is_finite() && kt > 0.0)
+        {
+            return Err(format!("torque_constant_nm_per_a = {kt}: allowed > 0"));
+        }
+        if let Some(l) = self.limits
+            && !(l.vel_limit_turn_s > 0.0 && l.current_limit_a.is_finite() && l.current_limit_a > 0.0)
+        {
+            return Err(format!(
+                "limits = {l:?}: vel_limit_turn_s allowed > 0 (inf disables), current_limit_a > 0"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Why the ODrive driver stopped; [`code`](Self::code) is what `MotorHealth::Fault` carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OdriveFault {
+    /// A heartbeat reported an axis error (armed, or arming).
+    AxisError {
+        /// 0 left, 1 right.
+        wheel: usize,
+        /// The heartbeat's error word.
+        axis_error: u32,
+        /// The axis state then.
+        state: u8,
+    },
+    /// An armed axis left closed-loop control with no error reported.
+    LeftClosedLoop {
+        /// 0 left, 1 right.
+        wheel: usize,
+        /// The state it went to.
+        state: u8,
+    },
+    /// No heartbeat for longer than the timeout.
+    HeartbeatLost {
+        /// 0 left, 1 right.
+        wheel: usize,
+        /// Silent this long when detected, ns.
+        silent_ns: TimeNs,
+    },
+    /// The axis did not reach closed loop within the arm timeout.
+    ArmTimeout {
+        /// 0 left, 1 right.
+        wheel: usize,
+        /// Its state then.
+        state: u8,
+    },
+}
+
+impl OdriveFault {
+    /// The fault's code: kind × 16 + wheel (0x1_ axis error, 0x2_ left closed loop, 0x3_ lost,
+    /// 0x4_ arm timeout).
+    pub fn code(&self) -> u16 {
+        let (kind, wheel) = match *self {
+            Self::AxisError { wheel, .. } => (1, wheel),
+            Self::LeftClosedLoop { wheel, .. } => (2, wheel),
+            Self::HeartbeatLost { wheel, .. } => (3, wheel),
+            Self::ArmTimeout { wheel, .. } => (4, wheel),
+        };
+        kind * 16 + wheel as u16
+    }
+
+    /// The wheel concerned.
+    pub fn wheel(&self) -> usize {
+        match *self {
+            Self::AxisError { wheel, .. }
+            | Self::LeftClosedLoop { wheel, .. }
+            | Self::HeartbeatLost { wheel, .. }
+            | Self::ArmTimeout { wheel, .. } => wheel,
+        }
+    }
+}
+
+/// Error details asked from a drive after a heartbeat reported an error.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct ErrorDetail {
+    motor_05: Option<u64>,
+    encoder_05: Option<u32>,
+    controller_05: Option<u32>,
+    sensorless_05: Option<u32>,
+    active_06: Option<u32>,
+    disarm_reason_06: Option<u32>,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct AxisView {
+    heartbeat: Option<Heartbeat>,
+    heard_ns: TimeNs,
+    heartbeat_after_arm: bool,
+    detail: ErrorDetail,
+    detail_asked: bool,
+    encoder_ns: Option<TimeNs>,
+    intervals: u32,
+    intervals_sum_ns: u64,
+    measured_period_ns: Option<TimeNs>,
+    rate_checked: bool,
+    angle_rad: f64,
+    rate_rad_s: f64,
+    fresh: bool,
+    torque_report: Option<f64>,
+    trap_strikes: u32,
+    warned_error: u32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phase {
+    Disarmed,
+    Arming { since_ns: TimeNs },
+    Armed,
+}
+
+/// Encoder intervals averaged before the rate check.
+const RATE_CHECK_SAMPLES: u32 = 50;
+/// Heartbeats within this long after the arm request may predate it.
+const ARM_GRACE_NS: TimeNs = 5_000_000;
+/// The torque setpoint is checked against the command this often while armed.
+const TRAP_CHECK_PERIOD_NS: TimeNs = 50_000_000;
+
+/// Two ODrive axes (one per wheel) over CANSimple: the [`MotorDriver`] of the CAN profile.
+///
+/// Arming: Clear_Errors, optional Set_Limits, Set_Controller_Mode(TORQUE_CONTROL, PASSTHROUGH),
+/// Set_Axis_State(CLOSED_LOOP_CONTROL); armed once both heartbeats (heard after the request)
+/// report closed loop and no error. Every command is a Set_Input_Torque per axis. Every fault
+/// (an axis error, an axis leaving closed loop, a lost heartbeat, an arm timeout) sends Estop,
+/// zero torque and IDLE to both axes and latches until [`clear_fault`](Self::clear_fault).
+#[derive(Clone, Debug)]
+pub struct OdriveMotors {
+    config: OdriveConfig,
+    axes: [AxisView; 2],
+    phase: Phase,
+    fault: Option<OdriveFault>,
+    outbox: Vec<CanFrame>,
+    pending: Option<WheelReading>,
+    warnings: Vec<String>,
+    commanded_nm: [f64; 2],
+    next_trap_check_ns: TimeNs,
+    warned_arm: bool,
+}
+
+impl OdriveMotors {
+    /// A driver for `config` (checked with [`OdriveConfig::validate`]).
+    pub fn new(config: OdriveConfig) -> Result<Self, String> {
+        config.validate()?;
+        let mut warnings = Vec::new();
+        if config.encoder_period_ns > config.control_period_ns {
+            warnings.push(format!(
+                "ODrive encoder estimates are configured every {:.1} ms, slower than the control period \
+                 ({:.1} ms): set {} = {} on both axes",
+                config.encoder_period_ns as f64 * 1e-6,
+                config.control_period_ns as f64 * 1e-6,
+                config.generation.encoder_rate_setting(),
+                (config.control_period_ns / 1_000_000).max(1)
+            ));
+        }
+        Ok(Self {
+            config,
+            axes: [AxisView::default(); 2],
+            phase: Phase::Disarmed,
+            fault: None,
+            outbox: Vec::with_capacity(24),
+            pending: None,
+            warnings,
+            commanded_nm: [0.0; 2],
+            next_trap_check_ns: 0,
+            warned_arm: false,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &OdriveConfig {
+        &self.config
+    }
+
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<OdriveFault> {
+        self.fault
+    }
+
+    /// Forgets a latched fault (the next arm clears the drives' errors).
+    pub fn clear_fault(&mut self) {
+        self.fault = None;
+    }
+
+    /// The newest heartbeat of each wheel.
+    pub fn heartbeats(&self) -> [Option<Heartbeat>; 2] {
+        [self.axes[0].heartbeat, self.axes[1].heartbeat]
+    }
+
+    /// The measured encoder-estimate period of each wheel (mean of the last 50 intervals), ns.
+    pub fn measured_encoder_period_ns(&self) -> [Option<TimeNs>; 2] {
+        [self.axes[0].measured_period_ns, self.axes[1].measured_period_ns]
+    }
+
+    /// Warnings for the log since the last call (settings to fix, errors seen while disarmed).
+    pub fn take_warnings(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.warnings)
+    }
+
+    fn side(wheel: usize) -> &'static str {
+        if wheel == 0 { "left" } else { "right" }
+    }
+
+    fn who(&self, wheel: usize) -> String {
+        format!("{} ODrive (node {})", Self::side(wheel), self.config.node_ids[wheel])
+    }
+
+    /// The heartbeat error word and the details asked, by name.
+    fn describe_errors(&self, wheel: usize, axis_error: u32) -> String {
+        let g = self.config.generation;
+        let d = &self.axes[wheel].detail;
+        let mut s = format!("{}", FlagNames::new(u64::from(axis_error), g.axis_error_table()));
+        match g {
+            OdriveGeneration::Odrive05 => {
+                let parts: [(&str, Option<u64>, FlagTable); 4] = [
+                    ("MOTOR_ERROR", d.motor_05, MOTOR_ERRORS_05),
+                    ("ENCODER_ERROR", d.encoder_05.map(u64::from), ENCODER_ERRORS_05),
+                    ("CONTROLLER_ERROR", d.controller_05.map(u64::from), CONTROLLER_ERRORS_05),
+                    ("SENSORLESS_ERROR", d.sensorless_05.map(u64::from), SENSORLESS_ERRORS_05),
+                ];
+                for (name, bits, table) in parts {
+                    if let Some(bits) = bits.filter(|&b| b != 0) {
+                        s.push_str(&format!("; {name}: {}", FlagNames::new(bits, table)));
+                    }
+                }
+                if d.controller_05.is_some_and(|c| c & 1 != 0) {
+                    s.push_str(
+                        " (OVERSPEED: |vel| > vel_limit_tolerance × controller.config.vel_limit, \
+                         checked in torque mode too: raise vel_limit or set enable_overspeed_error = False)",
+                    );
+                }
+            }
+            OdriveGeneration::Odrive06 => {
+                if let Some(a) = d.active_06 {
+                    s.push_str(&format!(
+                        "; active_errors: {}",
+                        FlagNames::new(u64::from(a), ODRIVE_ERRORS_06)
+                    ));
+                }
+                if let Some(r) = d.disarm_reason_06 {
+                    s.push_str(&format!(
+                        "; disarm_reason: {}",
+                        FlagNames::new(u64::from(r), ODRIVE_ERRORS_06)
+                    ));
+                }
+            }
+        }
+        s
+    }
+
+    /// The latched fault in words: "left ODrive (node 0): MOTOR_FAILED; MOTOR_ERROR:
+    /// PHASE_RESISTANCE_OUT_OF_RANGE".
+    pub fn describe_fault(&self) -> Option<String> {
+        let f = self.fault?;
+        let text = match f {
+            OdriveFault::AxisError {
+                wheel,
+                axis_error,
+                state,
+            } => format!(
+                "{} (state {})",
+                self.describe_errors(wheel, axis_error),
+                axis_state_name(state)
+            ),
+            OdriveFault::LeftClosedLoop { state, .. } => {
+                format!(
+                    "left closed-loop control for {} with no error reported",
+                    axis_state_name(state)
+                )
+            }
+            OdriveFault::HeartbeatLost { silent_ns, .. } => format!(
+                "heartbeat lost (silent {:.0} ms, timeout {:.0} ms)",
+                silent_ns as f64 * 1e-6,
+                self.config.heartbeat_timeout_ns as f64 * 1e-6
+            ),
+            OdriveFault::ArmTimeout { state, .. } => format!(
+                "not in CLOSED_LOOP_CONTROL {:.0} ms after the arm request (state {}): is the axis calibrated?",
+                self.config.arm_timeout_ns as f64 * 1e-6,
+                axis_state_name(state)
+            ),
+        };
+        Some(format!("{}: {text}", self.who(f.wheel())))
+    }
+
+    /// Queues `frame`, replacing a queued frame of the same identifier and kind.
+    fn queue(&mut self, frame: CanFrame) {
+        if let Some(slot) = self
+            .outbox
+            .iter_mut()
+            .find(|f| f.raw_id() == frame.raw_id() && f.is_remote_frame() == frame.is_remote_frame())
+        {
+            *slot = frame;
+        } else {
+            self.outbox.push(frame);
+        }
+    }
+
+    /// Latches `fault` and queues the stop: Estop, zero torque, IDLE on both axes.
+    fn trip(&mut self, fault: OdriveFault) {
+        if self.fault.is_some() {
+            return;
+        }
+        self.fault = Some(fault);
+        self.phase = Phase::Disarmed;
+        self.commanded_nm = [0.0; 2];
+        self.outbox.clear();
+        for node in self.config.node_ids {
+            self.queue(frames::estop(node));
+            self.queue(frames::set_input_torque(node, 0.0));
+            self.queue(frames::set_axis_state(node, axis_state::IDLE));
+        }
+    }
+
+    fn ask_error_details(&mut self, wheel: usize, hb: &Heartbeat) {
+        let node = self.config.node_ids[wheel];
+        match (self.config.generation, hb.detail) {
+            (
+                OdriveGeneration::Odrive05,
+                HeartbeatDetail::V05 {
+                    motor_error,
+                    encoder_error,
+                    controller_error,
+                    ..
+                },
+            ) => {
+                if motor_error || hb.axis_error & 0x40 != 0 {
+                    self.queue(frames::request(node, cmd::GET_ERROR));
+                }
+                if encoder_error || hb.axis_error & 0x100 != 0 {
+                    self.queue(frames::request(node, cmd::GET_ENCODER_ERROR_05));
+                }
+                if controller_error || hb.axis_error & 0x200 != 0 {
+                    self.queue(frames::request(node, cmd::GET_CONTROLLER_ERROR_05));
+                }
+                if hb.axis_error & 0x80 != 0 {
+                    self.queue(frames::request(node, cmd::GET_SENSORLESS_ERROR_05));
+                }
+            }
+            _ => self.queue(frames::request(node, cmd::GET_ERROR)),
+        }
+    }
+
+    fn on_heartbeat(&mut self, now_ns: TimeNs, wheel: usize, hb: Heartbeat) {
+        let axis = &mut self.axes[wheel];
+        axis.heartbeat = Some(hb);
+        axis.heard_ns = now_ns;
+        if hb.axis_error == 0 {
+            axis.detail_asked = false;
+            axis.detail = ErrorDetail::default();
+            axis.warned_error = 0;
+        } else if !axis.detail_asked {
+            axis.detail_asked = true;
+            self.ask_error_details(wheel, &hb);
+        }
+        match self.phase {
+            Phase::Arming { since_ns } => {
+                if now_ns.saturating_sub(since_ns) < ARM_GRACE_NS {
+                    return;
+                }
+                self.axes[wheel].heartbeat_after_arm = true;
+                if hb.axis_error != 0 {
+                    self.trip(OdriveFault::AxisError {
+                        wheel,
+                        axis_error: hb.axis_error,
+                        state: hb.axis_state,
+                    });
+                } else if self.axes.iter().all(|a| {
+                    a.heartbeat_after_arm
+                        && a.heartbeat
+                            .is_some_and(|h| h.axis_error == 0 && h.axis_state == axis_state::CLOSED_LOOP_CONTROL)
+                }) {
+                    self.phase = Phase::Armed;
+                }
+            }
+            Phase::Armed => {
+                if hb.axis_error != 0 {
+                    self.trip(OdriveFault::AxisError {
+                        wheel,
+                        axis_error: hb.axis_error,
+                        state: hb.axis_state,
+                    });
+                } else if hb.axis_state != axis_state::CLOSED_LOOP_CONTROL {
+                    self.trip(OdriveFault::LeftClosedLoop {
+                        wheel,
+                        state: hb.axis_state,
+                    });
+                }
+            }
+            Phase::Disarmed => {}
+        }
+    }
+
+    fn on_encoder(&mut self, now_ns: TimeNs, wheel: usize, pos_turns: f32, vel_turns_s: f32) {
+        let c = &self.config;
+        let scale = c.direction[wheel] * TAU / c.gear_ratio;
+        let (generation, control_ns, expected_ns) = (c.generation, c.control_period_ns, c.encoder_period_ns);
+        let axis = &mut self.axes[wheel];
+        if let Some(last) = axis.encoder_ns {
+            axis.intervals += 1;
+            axis.intervals_sum_ns += now_ns.saturating_sub(last);
+            if axis.intervals == RATE_CHECK_SAMPLES {
+                let mean = axis.intervals_sum_ns / u64::from(RATE_CHECK_SAMPLES);
+                axis.measured_period_ns = Some(mean);
+                axis.intervals = 0;
+                axis.intervals_sum_ns = 0;
+                if !axis.rate_checked {
+                    axis.rate_checked = true;
+                    let slow = mean * 2 > control_ns * 3;
+                    let off = mean * 2 > expected_ns * 3 || mean * 3 < expected_ns * 2;
+                    if slow || off {
+                        let who = format!("{} ODrive (node {})", Self::side(wheel), c.node_ids[wheel]);
+                        self.warnings.push(format!(
+                            "{who}: encoder estimates arrive every {:.2} ms (configured {:.2} ms, control period \
+                             {:.2} ms): set {} = {} on the drive",
+                            mean as f64 * 1e-6,
+                            expected_ns as f64 * 1e-6,
+                            control_ns as f64 * 1e-6,
+                            generation.encoder_rate_setting(),
+                            (control_ns / 1_000_000).max(1)
+                        ));
+                    }
+                }
+            }
+        }
+        let axis = &mut self.axes[wheel];
+        axis.encoder_ns = Some(now_ns);
+        axis.angle_rad = f64::from(pos_turns) * scale;
+        axis.rate_rad_s = f64::from(vel_turns_s) * scale;
+        axis.fresh = pos_turns.is_finite();
+        if self.axes.iter().all(|a| a.fresh) {
+            for a in &mut self.axes {
+                a.fresh = false;
+            }
+            self.pending = Some(WheelReading {
+                t_us: now_ns / 1000,
+                angle_rad: [self.axes[0].angle_rad, self.axes[1].angle_rad],
+                rate_rad_s: [0, 1].map(|k| {
+                    let v = self.axes[k].rate_rad_s;
+                    v.is_finite().then_some(v)
+                }),
+            });
+        }
+    }
+
+    /// The drive's torque setpoint against the command: 0.5.6 limits torque near the velocity
+    /// limit even in torque mode (`controller 0.5.6` controller.cpp l.137-141 and l.387-394,
+    /// `enable_torque_mode_vel_limit = true`, `vel_limit = 2` turn/s, `vel_gain = 1/6`
+    /// N·m/(turn/s) by default, controller.hpp l.28-47): at standstill that caps torque at
+    /// 0.33 N·m.
+    fn on_torque_report(&mut self, wheel: usize, drive_nm: f64) {
+        let c = self.config;
+        let commanded = self.commanded_nm[wheel] * c.direction[wheel];
+        self.axes[wheel].torque_report = Some(drive_nm * c.direction[wheel]);
+        if self.phase != Phase::Armed || commanded.abs() < 0.1 * c.torque_limit_nm {
+            return;
+        }
+        let axis = &mut self.axes[wheel];
+        if drive_nm * commanded.signum() < 0.8 * commanded.abs() {
+            axis.trap_strikes += 1;
+            if axis.trap_strikes == 3 {
+                let who = self.who(wheel);
+                let hint = match c.generation {
+                    OdriveGeneration::Odrive05 => {
+                        "ODrive 0.5 limits torque near controller.config.vel_limit even in torque mode \
+                         (enable_torque_mode_vel_limit, default True; vel_limit default 2 turn/s): set \
+                         axis.controller.config.enable_torque_mode_vel_limit = False or raise vel_limit \
+                         (Set_Limits), and check motor.config.current_lim"
+                    }
+                    OdriveGeneration::Odrive06 => {
+                        "check controller.config.enable_torque_mode_vel_limit / vel_limit, \
+                         motor.config.current_lim and motor.config.torque_lim"
+                    }
+                };
+                self.warnings.push(format!(
+                    "{who}: the drive's torque setpoint is {drive_nm:.3} N·m for a command of {commanded:.3} N·m: \
+                     {hint}"
+                ));
+            }
+        } else {
+            axis.trap_strikes = 0;
+        }
+    }
+
+    fn arm_warnings(&mut self, watchdog_ms: u16) {
+        if self.warned_arm {
+            return;
+        }
+        self.warned_arm = true;
+        let g = self.config.generation;
+        self.warnings.push(format!(
+            "ODrive ({g}): the device watchdog cannot be checked over CANSimple; make sure \
+             axis.config.watchdog_timeout = {:.3} and axis.config.enable_watchdog = True are saved on both axes \
+             (every frame to an axis feeds it)",
+            f64::from(watchdog_ms) * 1e-3
+        ));
+        if g == OdriveGeneration::Odrive05 && self.config.limits.is_none() {
+            self.warnings.push(
+                "ODrive 0.5: controller.config.vel_limit (default 2 turn/s) also limits torque in torque mode \
+                 (enable_torque_mode_vel_limit, default True) and trips OVERSPEED above vel_limit_tolerance × \
+                 vel_limit: set limits in the configuration (sent as Set_Limits) or raise vel_limit on the drives"
+                    .to_string(),
+            );
+        }
+        if g == OdriveGeneration::Odrive05 && self.config.torque_constant_nm_per_a.is_none() {
+            self.warnings.push(
+                "ODrive 0.5: no torque_constant_nm_per_a configured: the drive's torque setpoint (Get_Iq) is not \
+                 checked against the commands"
+                    .to_string(),
+            );
+        }
+    }
+}
+
+impl MotorDriver for OdriveMotors {
+    fn wheels_follow_imu(&self) -> bool {
+        false
+    }
+
+    fn on_serial(&mut self, _now_ns: TimeNs, _message: &Message) {}
+
+    fn arm(&mut self, now_ns: TimeNs, watchdog_ms: u16) {
+        if self.fault.is_some() {
+            return;
+        }
+        self.arm_warnings(watchdog_ms);
+        self.phase = Phase::Arming { since_ns: now_ns };
+        self.commanded_nm = [0.0; 2];
+        let g = self.config.generation;
+        for k in 0..2 {
+            self.axes[k].heartbeat_after_arm = false;
+            self.axes[k].trap_strikes = 0;
+            let node = self.config.node_ids[k];
+            self.queue(frames::clear_errors(g, node));
+            if let Some(l) = self.config.limits {
+                self.queue(frames::set_limits(
+                    node,
+                    l.vel_limit_turn_s as f32,
+                    l.current_limit_a as f32,
+                ));
+            }
+            self.queue(frames::set_controller_mode(
+                node,
+                CONTROL_MODE_TORQUE,
+                INPUT_MODE_PASSTHROUGH,
+            ));
+            self.queue(frames::set_input_torque(node, 0.0));
+            self.queue(frames::set_axis_state(node, axis_state::CLOSED_LOOP_CONTROL));
+        }
+        self.next_trap_check_ns = now_ns + TRAP_CHECK_PERIOD_NS;
+    }
+
+    fn disarm(&mut self, _now_ns: TimeNs) {
+        if self.phase != Phase::Disarmed || self.fault.is_none() {
+            self.phase = Phase::Disarmed;
+        }
+        self.commanded_nm = [0.0; 2];
+        for node in self.config.node_ids {
+            self.queue(frames::set_input_torque(node, 0.0));
+            self.queue(frames::set_axis_state(node, axis_state::IDLE));
+        }
+    }
+
+    fn command(&mut self, _now_ns: TimeNs, torque_nm: [f64; 2]) {
+        let live = self.fault.is_none() && self.phase != Phase::Disarmed;
+        let limit = self.config.torque_limit_nm;
+        for (k, &want) in torque_nm.iter().enumerate() {
+            let t = if live && want.is_finite() {
+                want.clamp(-limit, limit)
+            } else {
+                0.0
+            };
+            self.commanded_nm[k] = t;
+            let drive_nm = (t * self.config.direction[k]) as f32;
+            self.queue(frames::set_input_torque(self.config.node_ids[k], drive_nm));
+        }
+    }
+
+    fn flush_serial(&mut self, _send: &mut dyn FnMut(&Message)) {}
+
+    fn on_can(&mut self, now_ns: TimeNs, frame: &CanFrame) {
+        if frame.is_extended() || frame.is_remote_frame() {
+            return;
+        }
+        let (node, cmd) = split_id(frame.raw_id() as u16);
+        let Some(wheel) = self.config.node_ids.iter().position(|&n| n == node) else {
+            return;
+        };
+        let g = self.config.generation;
+        let Some(message) = DriveMessage::decode(g, cmd, frame.data()) else {
+            return;
+        };
+        match message {
+            DriveMessage::Heartbeat(hb) => {
+                if hb.axis_error != 0 && self.phase == Phase::Disarmed && self.fault.is_none() {
+                    let axis = &mut self.axes[wheel];
+                    if axis.warned_error != hb.axis_error {
+                        axis.warned_error = hb.axis_error;
+                        let text = format!(
+                            "{}: reports {} while disarmed (cleared at arm)",
+                            self.who(wheel),
+                            FlagNames::new(u64::from(hb.axis_error), g.axis_error_table())
+                        );
+                        self.warnings.push(text);
+                    }
+                }
+                self.on_heartbeat(now_ns, wheel, hb);
+            }
+            DriveMessage::EncoderEstimates { pos_turns, vel_turns_s } => {
+                self.on_encoder(now_ns, wheel, pos_turns, vel_turns_s)
+            }
+            DriveMessage::MotorError05(e) => self.axes[wheel].detail.motor_05 = Some(e),
+            DriveMessage::EncoderError05(e) => self.axes[wheel].detail.encoder_05 = Some(e),
+            DriveMessage::ControllerError05(e) => self.axes[wheel].detail.controller_05 = Some(e),
+            DriveMessage::SensorlessError05(e) => self.axes[wheel].detail.sensorless_05 = Some(e),
+            DriveMessage::Error06 {
+                active_errors,
+                disarm_reason,
+            } => {
+                let d = &mut self.axes[wheel].detail;
+                d.active_06 = Some(active_errors);
+                d.disarm_reason_06 = Some(disarm_reason);
+            }
+            DriveMessage::Iq { setpoint_a, .. } => {
+                if let Some(kt) = self.config.torque_constant_nm_per_a {
+                    self.on_torque_report(wheel, f64::from(setpoint_a) * kt);
+                }
+            }
+            DriveMessage::Torques06 { target_nm, .. } => self.on_torque_report(wheel, f64::from(target_nm)),
+            DriveMessage::BusVoltageCurrent { .. } => {}
+        }
+    }
+
+    fn flush_can(&mut self, now_ns: TimeNs, send: &mut dyn FnMut(&CanFrame)) {
+        if self.fault.is_none() {
+            for k in 0..2 {
+                let a = &self.axes[k];
+                let silent = now_ns.saturating_sub(a.heard_ns);
+                if a.heartbeat.is_some() && silent > self.config.heartbeat_timeout_ns {
+                    self.trip(OdriveFault::HeartbeatLost {
+                        wheel: k,
+                        silent_ns: silent,
+                    });
+                    break;
+                }
+            }
+        }
+        if let Phase::Arming { since_ns } = self.phase
+            && now_ns.saturating_sub(since_ns) > self.config.arm_timeout_ns
+        {
+            let wheel = self
+                .axes
+                .iter()
+                .position(|a| {
+                    !a.heartbeat_after_arm
+                        || a.heartbeat
+                            .is_none_or(|h| h.axis_state != axis_state::CLOSED_LOOP_CONTROL)
+                })
+                .unwrap_or(0);
+            let state = self.axes[wheel].heartbeat.map_or(0, |h| h.axis_state);
+            self.trip(OdriveFault::ArmTimeout { wheel, state });
+        }
+        if self.phase == Phase::Armed && now_ns >= self.next_trap_check_ns {
+            self.next_trap_check_ns = now_ns + TRAP_CHECK_PERIOD_NS;
+            let ask = match self.config.generation {
+                OdriveGeneration::Odrive05 => self.config.torque_constant_nm_per_a.map(|_| cmd::GET_IQ),
+                OdriveGeneration::Odrive06 => Some(cmd::GET_TORQUES_06),
+            };
+            if let Some(c) = ask {
+                for node in self.config.node_ids {
+                    self.queue(frames::request(node, c));
+                }
+            }
+        }
+        for f in self.outbox.drain(..) {
+            send(&f);
+        }
+    }
+
+    fn take_wheels(&mut self) -> Option<WheelReading> {
+        self.pending.take()
+    }
+
+    fn health(&self) -> MotorHealth {
+        if let Some(f) = self.fault {
+            return MotorHealth::Fault(f.code());
+        }
+        if self.axes.iter().any(|a| a.heartbeat.is_none()) {
+            return MotorHealth::Unknown;
+        }
+        match self.phase {
+            Phase::Armed => MotorHealth::Armed,
+            _ => MotorHealth::Disarmed,
+        }
+    }
+
+    /// The drives' own torque setpoints when they report them (Get_Torques on 0.6, Get_Iq × the
+    /// torque constant on 0.5), else the commanded torques while armed, zero otherwise.
+    fn applied_nm(&self) -> [f64; 2] {
+        if self.phase != Phase::Armed {
+            return [0.0; 2];
+        }
+        [0, 1].map(|k| self.axes[k].torque_report.unwrap_or(self.commanded_nm[k]))
+    }
+}
+
+/// The emulated drive's settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EmulatedOdriveConfig {
+    /// Firmware generation.
+    pub generation: OdriveGeneration,
+    /// CAN node id.
+    pub node_id: u8,
+    /// Heartbeat period, ns (0.5.6 default 100 ms).
+    pub heartbeat_period_ns: TimeNs,
+    /// Encoder-estimate period, ns (0.5.6 default 10 ms; 0 = off).
+    pub encoder_period_ns: TimeNs,
+    /// The device watchdog's timeout, ns; `None` = disabled (the firmware's default).
+    pub watchdog_timeout_ns: Option<TimeNs>,
+    /// The torque limit, N·m (`controller.config.torque_lim`/the current limit).
+    pub torque_limit_nm: f64,
+    /// 0.5's velocity limit in torque mode: (vel_limit turns/s, vel_gain N·m/(turn/s)); `None`
+    /// when `enable_torque_mode_vel_limit = False`. 0.5.6 defaults: (2.0, 1/6).
+    pub torque_mode_vel_limit: Option<(f64, f64)>,
+    /// The motor's torque constant, N·m/A (for Get_Iq).
+    pub torque_constant_nm_per_a: f64,
+    /// The DC bus voltage, V.
+    pub bus_voltage_v: f64,
+}
+
+impl EmulatedOdriveConfig {
+    /// A drive set up for a 1 kHz host: encoder estimates every 1 ms, heartbeat every 100 ms,
+    /// the watchdog on at `watchdog_ms`, no velocity limit in torque mode.
+    pub fn for_rig(generation: OdriveGeneration, node_id: u8, torque_limit_nm: f64, watchdog_ms: u16) -> Self {
+        Self {
+            generation,
+            node_id,
+            heartbeat_period_ns: 100_000_000,
+            encoder_period_ns: 1_000_000,
+            watchdog_timeout_ns: Some(u64::from(watchdog_ms) * 1_000_000),
+            torque_limit_nm,
+            torque_mode_vel_limit: None,
+            torque_constant_nm_per_a: 0.05,
+            bus_voltage_v: 24.0,
+        }
+    }
+}
+
+/// One ODrive axis as its firmware behaves on CANSimple: the axis state machine (IDLE ↔
+/// CLOSED_LOOP_CONTROL), latched errors until Clear_Errors, closed loop refused while errors
+/// are present (0.5.6 axis.cpp: `check_for_errors` drops the loop straight back to IDLE), torque
+/// applied only in closed loop with TORQUE_CONTROL, the torque limit, 0.5's velocity limit in
+/// torque mode if configured, the watchdog (fed by every frame to the node; on expiry
+/// WATCHDOG_TIMER_EXPIRED and IDLE), cyclic heartbeat and encoder estimates, and the RTR Get_*
+/// requests answered.
+#[derive(Clone, Debug)]
+pub struct EmulatedOdrive {
+    config: EmulatedOdriveConfig,
+    state: u8,
+    /// 0.5: axis.error; 0.6: active errors.
+    axis_error: u32,
+    motor_error_05: u64,
+    controller_error_05: u32,
+    disarm_reason_06: u32,
+    procedure_result_06: u8,
+    control_mode: u32,
+    input_mode: u32,
+    input_torque_nm: f64,
+    vel_limit_turn_s: f64,
+    fed_ns: TimeNs,
+    now_ns: TimeNs,
+    next_heartbeat_ns: TimeNs,
+    next_encoder_ns: TimeNs,
+    replies: Vec<CanFrame>,
+    shaft: ShaftTruth,
+    lost: bool,
+    motor_fault: bool,
+}
+
+impl EmulatedOdrive {
+    /// A drive powered up IDLE with no error at time 0.
+    pub fn new(config: EmulatedOdriveConfig) -> Self {
+        Self {
+            state: axis_state::IDLE,
+            axis_error: 0,
+            motor_error_05: 0,
+            controller_error_05: 0,
+            disarm_reason_06: 0,
+            procedure_result_06: 0,
+            control_mode: 3,
+            input_mode: 1,
+            input_torque_nm: 0.0,
+            vel_limit_turn_s: config.torque_mode_vel_limit.map_or(f64::INFINITY, |v| v.0),
+            fed_ns: 0,
+            now_ns: 0,
+            next_heartbeat_ns: 0,
+            next_encoder_ns: 0,
+            replies: Vec::with_capacity(8),
+            shaft: ShaftTruth::default(),
+            lost: false,
+            motor_fault: false,
+            config,
+        }
+    }
+
+    /// The axis state.
+    pub fn axis_state(&self) -> u8 {
+        self.state
+    }
+
+    /// The heartbeat's error word.
+    pub fn axis_error(&self) -> u32 {
+        self.axis_error | self.disarm_reason_06
+    }
+
+    /// Latches `error` (the generation's error word) and drops to IDLE.
+    fn fail(&mut self, error: u32) {
+        self.axis_error |= error;
+        if self.config.generation == OdriveGeneration::Odrive06 {
+            self.disarm_reason_06 |= error;
+        }
+        self.state = axis_state::IDLE;
+    }
+
+    fn motor_failure(&mut self) {
+        match self.config.generation {
+            OdriveGeneration::Odrive05 => {
+                // MOTOR_FAILED on the axis, CURRENT_LIMIT_VIOLATION in the motor.
+                self.motor_error_05 |= 0x1000;
+                self.fail(0x40);
+            }
+            OdriveGeneration::Odrive06 => self.fail(0x1000),
+        }
+    }
+
+    fn heartbeat(&self) -> CanFrame {
+        let detail = match self.config.generation {
+            OdriveGeneration::Odrive05 => HeartbeatDetail::V05 {
+                motor_error: self.motor_error_05 != 0,
+                encoder_error: false,
+                controller_error: self.controller_error_05 != 0,
+                trajectory_done: true,
+            },
+            OdriveGeneration::Odrive06 => HeartbeatDetail::V06 {
+                procedure_result: self.procedure_result_06,
+                trajectory_done: true,
+            },
+        };
+        let hb = Heartbeat {
+            axis_error: self.axis_error(),
+            axis_state: self.state,
+            detail,
+        };
+        frame(self.config.node_id, cmd::HEARTBEAT, &hb.encode())
+    }
+
+    fn encoder_estimates(&self) -> CanFrame {
+        let pos = (self.shaft.angle_rad / TAU) as f32;
+        let vel = (self.shaft.rate_rad_s / TAU) as f32;
+        frame(self.config.node_id, cmd::GET_ENCODER_ESTIMATES, &two_f32(pos, vel))
+    }
+
+    fn torque_setpoint_nm(&self) -> f64 {
+        if self.state != axis_state::CLOSED_LOOP_CONTROL || self.control_mode != CONTROL_MODE_TORQUE {
+            return 0.0;
+        }
+        let mut t = self.input_torque_nm;
+        if let Some((_, gain)) = self.config.torque_mode_vel_limit {
+            // controller.cpp limitVel: clamp to [(−vl − v)·g, (vl − v)·g].
+            let v = self.shaft.rate_rad_s / TAU;
+            let vl = self.vel_limit_turn_s;
+            t = t.clamp((-vl - v) * gain, (vl - v) * gain);
+        }
+        let lim = self.config.torque_limit_nm;
+        t.clamp(-lim, lim)
+    }
+
+    fn answer(&mut self, cmd: u8) {
+        let g = self.config.generation;
+        let node = self.config.node_id;
+        let data = match (cmd, g) {
+            (cmd::GET_ENCODER_ESTIMATES, _) => {
+                let f = self.encoder_estimates();
+                self.replies.push(f);
+                return;
+            }
+            (cmd::GET_ERROR, OdriveGeneration::Odrive05) => self.motor_error_05.to_le_bytes(),
+            (cmd::GET_ERROR, OdriveGeneration::Odrive06) => two_u32(self.axis_error, self.disarm_reason_06),
+            (cmd::GET_ENCODER_ERROR_05, OdriveGeneration::Odrive05) => two_u32(0, 0),
+            (cmd::GET_SENSORLESS_ERROR_05, OdriveGeneration::Odrive05) => two_u32(0, 0),
+            (cmd::GET_CONTROLLER_ERROR_05, OdriveGeneration::Odrive05) => two_u32(self.controller_error_05, 0),
+            (cmd::GET_IQ, _) => {
+                let iq = (self.torque_setpoint_nm() / self.config.torque_constant_nm_per_a) as f32;
+                two_f32(iq, iq)
+            }
+            (cmd::GET_TORQUES_06, OdriveGeneration::Odrive06) => {
+                let t = self.torque_setpoint_nm() as f32;
+                two_f32(t, t)
+            }
+            (cmd::GET_BUS_VOLTAGE_CURRENT, _) => two_f32(self.config.bus_voltage_v as f32, 0.0),
+            (cmd::GET_VERSION, OdriveGeneration::Odrive06) => [2, 4, 0, 0, 0, 6, 10, 0],
+            _ => return,
+        };
+        self.replies.push(frame(node, cmd, &data));
+    }
+}
+
+impl EmulatedDrive for EmulatedOdrive {
+    fn on_frame(&mut self, now_ns: TimeNs, f: &CanFrame) {
+        if self.lost || f.is_extended() {
+            return;
+        }
+        let (node, cmd) = split_id(f.raw_id() as u16);
+        if node != self.config.node_id {
+            return;
+        }
+        // can_simple.cpp do_command: every frame to the axis feeds the watchdog.
+        self.fed_ns = now_ns;
+        let g = self.config.generation;
+        let data = f.data();
+        if f.is_remote_frame() {
+            self.answer(cmd);
+            return;
+        }
+        match cmd {
+            cmd::ESTOP => self.fail(g.estop_error()),
+            cmd::SET_AXIS_STATE => {
+                let Some(requested) = u32_at(data, 0) else { return };
+                match requested {
+                    1 => self.state = axis_state::IDLE,
+                    8 => {
+                        if self.motor_fault && self.axis_error == 0 {
+                            self.motor_failure();
+                        }
+                        if self.axis_error() == 0 {
+                            self.state = axis_state::CLOSED_LOOP_CONTROL;
+                            self.fed_ns = now_ns;
+                            self.procedure_result_06 = 0;
+                        } else if g == OdriveGeneration::Odrive06 {
+                            self.procedure_result_06 = 3; // DISARMED
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            cmd::SET_CONTROLLER_MODE => {
+                if let (Some(c), Some(i)) = (u32_at(data, 0), u32_at(data, 4)) {
+                    self.control_mode = c;
+                    self.input_mode = i;
+                }
+            }
+            cmd::SET_INPUT_TORQUE => {
+                if let Some(t) = f32_at(data, 0) {
+                    self.input_torque_nm = f64::from(t);
+                }
+            }
+            cmd::SET_LIMITS => {
+                if let Some(v) = f32_at(data, 0) {
+                    self.vel_limit_turn_s = f64::from(v);
+                }
+            }
+            cmd::CLEAR_ERRORS => {
+                self.axis_error = 0;
+                self.motor_error_05 = 0;
+                self.controller_error_05 = 0;
+                self.disarm_reason_06 = 0;
+            }
+            cmd::GET_CONTROLLER_ERROR_05 if g == OdriveGeneration::Odrive05 => self.answer(cmd),
+            _ => {}
+        }
+    }
+
+    fn poll(&mut self, now_ns: TimeNs, shaft: ShaftTruth, out: &mut dyn FnMut(CanFrame)) {
+        self.now_ns = now_ns;
+        self.shaft = shaft;
+        if self.state == axis_state::CLOSED_LOOP_CONTROL {
+            if let Some(t) = self.config.watchdog_timeout_ns
+                && now_ns.saturating_sub(self.fed_ns) > t
+            {
+                self.fail(self.config.generation.watchdog_error());
+            }
+            if self.motor_fault {
+                self.motor_failure();
+            }
+            if self.state == axis_state::CLOSED_LOOP_CONTROL
+                && self.config.torque_mode_vel_limit.is_some()
+                && self.control_mode == CONTROL_MODE_TORQUE
+            {
+                // controller.cpp: OVERSPEED above vel_limit_tolerance (1.2) × vel_limit.
+                let v = (shaft.rate_rad_s / TAU).abs();
+                if v > 1.2 * self.vel_limit_turn_s {
+                    match self.config.generation {
+                        OdriveGeneration::Odrive05 => {
+                            self.controller_error_05 |= 0x01;
+                            self.fail(0x200);
+                        }
+                        OdriveGeneration::Odrive06 => self.fail(0x8000),
+                    }
+                }
+            }
+        }
+        if self.lost {
+            // Powered but cut off the bus: the checks above still run, nothing is heard.
+            self.replies.clear();
+            return;
+        }
+        for f in self.replies.drain(..) {
+            out(f);
+        }
+        if now_ns >= self.next_heartbeat_ns {
+            out(self.heartbeat());
+            self.next_heartbeat_ns = now_ns + self.config.heartbeat_period_ns.max(1);
+        }
+        if self.config.encoder_period_ns > 0 && now_ns >= self.next_encoder_ns {
+            out(self.encoder_estimates());
+            self.next_encoder_ns = now_ns + self.config.encoder_period_ns;
+        }
+    }
+
+    fn shaft_torque_nm(&self) -> f64 {
+        self.torque_setpoint_nm()
+    }
+
+    fn inject(&mut self, fault: DriveFault) {
+        match fault {
+            DriveFault::MotorError => {
+                self.motor_fault = true;
+                self.motor_failure();
+            }
+            DriveFault::Lost => self.lost = true,
+            DriveFault::Restore => {
+                self.lost = false;
+                self.motor_fault = false;
+            }
+        }
+    }
+}

@@ -1,0 +1,266 @@
+//! What `twip-rig hw probe --can` shows: the nodes heard on a bus, with a protocol guess, their
+//! state and their errors by name. Pure: the shell listens and pushes frames into [`Heard`].
+//!
+//! ODrive axes announce themselves (a heartbeat, command 0x01, every 100 ms by default). MIT
+//! motors speak only when spoken to: [`mit_wake_frames`] gives frames that make them reply
+//! without moving (exit motor mode, which is also their safe state).
+
+use super::mit::{EXIT_MOTOR_MODE, MitRanges, MitReply, MitReplyExtra, cubemars_error_name};
+use super::odrive::{
+    self, AXIS_ERRORS_05, FlagNames, Heartbeat, ODRIVE_ERRORS_06, OdriveGeneration, PROCEDURE_RESULTS_06,
+    axis_state_name,
+};
+use super::{CanFrame, Frame};
+use std::collections::BTreeMap;
+use std::fmt;
+use twip_shared_types::TimeNs;
+
+/// The protocol a node seems to speak.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Protocol {
+    /// ODrive CANSimple (heartbeats on `node << 5 | 0x01`).
+    OdriveCanSimple,
+    /// MIT mode (replies to the master id carrying the motor id in byte 0).
+    Mit,
+    /// Frames on an identifier neither protocol explains.
+    Unknown,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Seen {
+    frames: u64,
+    first_ns: TimeNs,
+    last_ns: TimeNs,
+    heartbeats: u64,
+    first_heartbeat_ns: TimeNs,
+    last_heartbeat_ns: TimeNs,
+    heartbeat: Option<[u8; 8]>,
+    encoder: Option<(f32, f32)>,
+    encoder_frames: u64,
+    mit_reply: Option<([u8; 8], usize)>,
+}
+
+/// Frames heard on a bus, grouped by node.
+#[derive(Clone, Debug, Default)]
+pub struct Heard {
+    generation: Option<OdriveGeneration>,
+    mit_ranges: Option<MitRanges>,
+    nodes: BTreeMap<(Protocol, u16), Seen>,
+    frames: u64,
+}
+
+/// One node heard.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NodeSummary {
+    /// The protocol guess.
+    pub protocol: Protocol,
+    /// ODrive node id, MIT motor id, or the raw identifier (unknown).
+    pub node: u16,
+    /// Frames heard from it.
+    pub frames: u64,
+    /// Heartbeats per second (ODrive), if two or more were heard.
+    pub heartbeat_hz: Option<f64>,
+    /// Encoder estimates per second (ODrive), if two or more were heard.
+    pub encoder_hz: Option<f64>,
+    /// The state, in words.
+    pub state: String,
+    /// The errors, by name ("NONE" when none).
+    pub errors: String,
+}
+
+impl fmt::Display for NodeSummary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.protocol {
+            Protocol::OdriveCanSimple => write!(f, "ODrive node {}", self.node)?,
+            Protocol::Mit => write!(f, "MIT motor id {}", self.node)?,
+            Protocol::Unknown => write!(f, "unknown id 0x{:03X}", self.node)?,
+        }
+        write!(f, ": {} frames", self.frames)?;
+        if let Some(hz) = self.heartbeat_hz {
+            write!(f, ", heartbeat {hz:.1} Hz")?;
+        }
+        if let Some(hz) = self.encoder_hz {
+            write!(f, ", encoder estimates {hz:.0} Hz")?;
+        }
+        if !self.state.is_empty() {
+            write!(f, ", {}", self.state)?;
+        }
+        if !self.errors.is_empty() {
+            write!(f, ", errors {}", self.errors)?;
+        }
+        Ok(())
+    }
+}
+
+/// Frames that make MIT motors `ids` reply without moving: exit motor mode.
+pub fn mit_wake_frames(ids: impl IntoIterator<Item = u8>) -> Vec<CanFrame> {
+    ids.into_iter()
+        .filter_map(|id| CanFrame::standard(u16::from(id), &EXIT_MOTOR_MODE))
+        .collect()
+}
+
+fn rate_hz(count: u64, first_ns: TimeNs, last_ns: TimeNs) -> Option<f64> {
+    (count >= 2 && last_ns > first_ns).then(|| (count - 1) as f64 * 1e9 / (last_ns - first_ns) as f64)
+}
+
+impl Heard {
+    /// Nothing heard; ODrive heartbeats decoded both ways unless a generation is given, MIT
+    /// replies decoded with `mit_ranges` if given (else raw).
+    pub fn new(generation: Option<OdriveGeneration>, mit_ranges: Option<MitRanges>) -> Self {
+        Self {
+            generation,
+            mit_ranges,
+            ..Self::default()
+        }
+    }
+
+    /// Frames heard in all.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    fn seen(&mut self, key: (Protocol, u16), now_ns: TimeNs) -> &mut Seen {
+        let s = self.nodes.entry(key).or_default();
+        if s.frames == 0 {
+            s.first_ns = now_ns;
+        }
+        s.frames += 1;
+        s.last_ns = now_ns;
+        s
+    }
+
+    /// A frame heard at `now_ns`.
+    pub fn push(&mut self, now_ns: TimeNs, frame: &CanFrame) {
+        self.frames += 1;
+        let data = frame.data();
+        if frame.is_extended() {
+            self.seen((Protocol::Unknown, 0x7FF), now_ns);
+            return;
+        }
+        let id = frame.raw_id() as u16;
+        let (node, cmd) = odrive::split_id(id);
+        let odrive_known = self.nodes.contains_key(&(Protocol::OdriveCanSimple, u16::from(node)));
+        if !frame.is_remote_frame() && cmd == odrive::cmd::HEARTBEAT && data.len() == 8 {
+            let s = self.seen((Protocol::OdriveCanSimple, u16::from(node)), now_ns);
+            if s.heartbeats == 0 {
+                s.first_heartbeat_ns = now_ns;
+            }
+            s.heartbeats += 1;
+            s.last_heartbeat_ns = now_ns;
+            let mut b = [0u8; 8];
+            b.copy_from_slice(data);
+            s.heartbeat = Some(b);
+        } else if odrive_known
+            && !frame.is_remote_frame()
+            && cmd == odrive::cmd::GET_ENCODER_ESTIMATES
+            && data.len() == 8
+        {
+            let s = self.seen((Protocol::OdriveCanSimple, u16::from(node)), now_ns);
+            let f = |at: usize| f32::from_le_bytes([data[at], data[at + 1], data[at + 2], data[at + 3]]);
+            s.encoder = Some((f(0), f(4)));
+            s.encoder_frames += 1;
+        } else if odrive_known {
+            self.seen((Protocol::OdriveCanSimple, u16::from(node)), now_ns);
+        } else if !frame.is_remote_frame() && (6..=8).contains(&data.len()) && data[0] != 0 && u16::from(data[0]) != id
+        {
+            let s = self.seen((Protocol::Mit, u16::from(data[0])), now_ns);
+            let mut b = [0u8; 8];
+            b[..data.len()].copy_from_slice(data);
+            s.mit_reply = Some((b, data.len()));
+        } else {
+            self.seen((Protocol::Unknown, id), now_ns);
+        }
+    }
+
+    fn odrive_state(&self, hb: &[u8; 8]) -> (String, String) {
+        let generations: &[OdriveGeneration] = match self.generation {
+            Some(ref g) => std::slice::from_ref(g),
+            None => &[OdriveGeneration::Odrive05, OdriveGeneration::Odrive06],
+        };
+        let mut state = String::new();
+        let mut errors = String::new();
+        for (i, &g) in generations.iter().enumerate() {
+            let Some(h) = Heartbeat::decode(g, hb) else { continue };
+            if i == 0 {
+                state = format!("state {}", axis_state_name(h.axis_state));
+                if let odrive::HeartbeatDetail::V06 { procedure_result, .. } = h.detail
+                    && self.generation.is_some()
+                {
+                    let name = PROCEDURE_RESULTS_06.get(usize::from(procedure_result)).unwrap_or(&"?");
+                    state.push_str(&format!(", last procedure {name}"));
+                }
+            }
+            let table = match g {
+                OdriveGeneration::Odrive05 => AXIS_ERRORS_05,
+                OdriveGeneration::Odrive06 => ODRIVE_ERRORS_06,
+            };
+            let names = FlagNames::new(u64::from(h.axis_error), table).to_string();
+            if !errors.is_empty() {
+                errors.push_str(" / ");
+            }
+            if generations.len() > 1 && h.axis_error != 0 {
+                errors.push_str(&format!("{names} (if {g})"));
+            } else if i == 0 || h.axis_error != 0 {
+                errors.push_str(&names);
+            }
+        }
+        (state, errors)
+    }
+
+    /// The nodes heard, ODrive axes first, then MIT motors, then unknown identifiers.
+    pub fn nodes(&self) -> Vec<NodeSummary> {
+        self.nodes
+            .iter()
+            .map(|(&(protocol, node), s)| {
+                let (state, errors) = match protocol {
+                    Protocol::OdriveCanSimple => {
+                        let (mut state, errors) = s.heartbeat.map(|hb| self.odrive_state(&hb)).unwrap_or_default();
+                        if let Some((p, v)) = s.encoder {
+                            state.push_str(&format!(", at {p:.3} turns, {v:.3} turns/s"));
+                        }
+                        (state, errors)
+                    }
+                    Protocol::Mit => match (s.mit_reply, self.mit_ranges) {
+                        (Some((b, n)), Some(r)) => match MitReply::decode(&b[..n], &r) {
+                            Some(reply) => {
+                                let errors = match reply.extra {
+                                    MitReplyExtra::TemperatureError { error, .. } => {
+                                        format!("{error} ({})", cubemars_error_name(error))
+                                    }
+                                    _ => String::new(),
+                                };
+                                (
+                                    format!(
+                                        "at {:.3} rad, {:.2} rad/s, {:.3} N·m ({n}-byte replies)",
+                                        reply.position, reply.velocity, reply.torque
+                                    ),
+                                    errors,
+                                )
+                            }
+                            None => (String::new(), String::new()),
+                        },
+                        (Some((b, n)), None) => (
+                            format!("{n}-byte replies"),
+                            if n == 8 {
+                                format!("{} ({})", b[7], cubemars_error_name(b[7]))
+                            } else {
+                                String::new()
+                            },
+                        ),
+                        _ => (String::new(), String::new()),
+                    },
+                    Protocol::Unknown => (String::new(), String::new()),
+                };
+                NodeSummary {
+                    protocol,
+                    node,
+                    frames: s.frames,
+                    heartbeat_hz: rate_hz(s.heartbeats, s.first_heartbeat_ns, s.last_heartbeat_ns),
+                    encoder_hz: rate_hz(s.encoder_frames, s.first_ns, s.last_ns).filter(|_| s.encoder_frames >= 2),
+                    state,
+                    errors,
+                }
+            })
+            .collect()
+    }
+}
