@@ -1008,7 +1008,8 @@ impl OdriveMotors {
         self.fault = Some(fault);
         self.phase = Phase::Disarmed;
         self.commanded_nm = [0.0; 2];
-        self.outbox.clear();
+        // Pending commands go; pending requests (error details) stay ahead of the stop.
+        self.outbox.retain(|f| f.is_remote_frame());
         for node in self.config.node_ids {
             self.queue(frames::estop(node));
             self.queue(frames::set_input_torque(node, 0.0));
@@ -1055,8 +1056,13 @@ impl OdriveMotors {
             axis.warned_error = 0;
         } else if !axis.detail_asked {
             axis.detail_asked = true;
+            // Before a trip's Estop, so that the answer shows the drive's own errors.
             self.ask_error_details(wheel, &hb);
         }
+        self.heartbeat_phase(now_ns, wheel, hb);
+    }
+
+    fn heartbeat_phase(&mut self, now_ns: TimeNs, wheel: usize, hb: Heartbeat) {
         match self.phase {
             Phase::Arming { since_ns } => {
                 if now_ns.saturating_sub(since_ns) < ARM_GRACE_NS {
@@ -1275,7 +1281,12 @@ impl MotorDriver for OdriveMotors {
                 0.0
             };
             self.commanded_nm[k] = t;
-            let drive_nm = (t * self.config.direction[k]) as f32;
+            // No negative zero on the wire.
+            let drive_nm = if t == 0.0 {
+                0.0
+            } else {
+                (t * self.config.direction[k]) as f32
+            };
             self.queue(frames::set_input_torque(self.config.node_ids[k], drive_nm));
         }
     }
@@ -1579,15 +1590,12 @@ impl EmulatedOdrive {
         t.clamp(-lim, lim)
     }
 
-    fn answer(&mut self, cmd: u8) {
+    /// The answer to a Get_* request (the firmware answers at once, from its current state).
+    fn answer(&self, cmd: u8) -> Option<CanFrame> {
         let g = self.config.generation;
         let node = self.config.node_id;
         let data = match (cmd, g) {
-            (cmd::GET_ENCODER_ESTIMATES, _) => {
-                let f = self.encoder_estimates();
-                self.replies.push(f);
-                return;
-            }
+            (cmd::GET_ENCODER_ESTIMATES, _) => return Some(self.encoder_estimates()),
             (cmd::GET_ERROR, OdriveGeneration::Odrive05) => self.motor_error_05.to_le_bytes(),
             (cmd::GET_ERROR, OdriveGeneration::Odrive06) => two_u32(self.axis_error, self.disarm_reason_06),
             (cmd::GET_ENCODER_ERROR_05, OdriveGeneration::Odrive05) => two_u32(0, 0),
@@ -1603,9 +1611,9 @@ impl EmulatedOdrive {
             }
             (cmd::GET_BUS_VOLTAGE_CURRENT, _) => two_f32(self.config.bus_voltage_v as f32, 0.0),
             (cmd::GET_VERSION, OdriveGeneration::Odrive06) => [2, 4, 0, 0, 0, 6, 10, 0],
-            _ => return,
+            _ => return None,
         };
-        self.replies.push(frame(node, cmd, &data));
+        Some(frame(node, cmd, &data))
     }
 }
 
@@ -1623,7 +1631,9 @@ impl EmulatedDrive for EmulatedOdrive {
         let g = self.config.generation;
         let data = f.data();
         if f.is_remote_frame() {
-            self.answer(cmd);
+            if let Some(reply) = self.answer(cmd) {
+                self.replies.push(reply);
+            }
             return;
         }
         match cmd {
@@ -1669,7 +1679,11 @@ impl EmulatedDrive for EmulatedOdrive {
                 self.controller_error_05 = 0;
                 self.disarm_reason_06 = 0;
             }
-            cmd::GET_CONTROLLER_ERROR_05 if g == OdriveGeneration::Odrive05 => self.answer(cmd),
+            cmd::GET_CONTROLLER_ERROR_05 if g == OdriveGeneration::Odrive05 => {
+                if let Some(reply) = self.answer(cmd) {
+                    self.replies.push(reply);
+                }
+            }
             _ => {}
         }
     }
@@ -1737,5 +1751,515 @@ impl EmulatedDrive for EmulatedOdrive {
                 self.motor_fault = false;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: TimeNs = 1_000_000;
+
+    fn bytes(f: &CanFrame) -> (u32, bool, Vec<u8>) {
+        (f.raw_id(), f.is_remote_frame(), f.data().to_vec())
+    }
+
+    #[test]
+    fn host_frames_match_the_documented_layouts() {
+        // docs/can-protocol.rst (fw-v0.5.6): id = node_id << 5 | cmd_id; Set_Input_Torque (0x00E)
+        // carries an f32 little-endian: 1.0 = 0x3F800000.
+        assert_eq!(
+            bytes(&frames::set_input_torque(0, 1.0)),
+            (0x00E, false, vec![0x00, 0x00, 0x80, 0x3F])
+        );
+        // Set_Axis_State (0x007) of CLOSED_LOOP_CONTROL (8) to node 1: id 0x027.
+        assert_eq!(
+            bytes(&frames::set_axis_state(1, axis_state::CLOSED_LOOP_CONTROL)),
+            (0x027, false, vec![8, 0, 0, 0])
+        );
+        // Set_Controller_Mode (0x00B): TORQUE_CONTROL = 1, PASSTHROUGH = 1, two u32.
+        assert_eq!(
+            bytes(&frames::set_controller_mode(0, 1, 1)),
+            (0x00B, false, vec![1, 0, 0, 0, 1, 0, 0, 0])
+        );
+        // Clear_Errors (0x018): no payload on 0.5 (can_simple.cpp ignores it), one identify byte
+        // on 0.6 (can_simple_messages.hpp Clear_Errors_msg_t, msg_length 1).
+        assert_eq!(
+            bytes(&frames::clear_errors(OdriveGeneration::Odrive05, 3)),
+            (0x078, false, vec![])
+        );
+        assert_eq!(
+            bytes(&frames::clear_errors(OdriveGeneration::Odrive06, 3)),
+            (0x078, false, vec![0])
+        );
+        assert_eq!(bytes(&frames::estop(1)), (0x022, false, vec![]));
+        // Set_Limits (0x00F): vel_limit 10 turn/s = 0x41200000, current 20 A = 0x41A00000.
+        assert_eq!(
+            bytes(&frames::set_limits(0, 10.0, 20.0)),
+            (0x00F, false, vec![0, 0, 0x20, 0x41, 0, 0, 0xA0, 0x41])
+        );
+        let rtr = frames::request(2, cmd::GET_ENCODER_ESTIMATES);
+        assert_eq!((rtr.raw_id(), rtr.is_remote_frame(), rtr.dlc()), (0x049, true, 8));
+        assert_eq!(split_id(0x7FF), (63, 31));
+    }
+
+    #[test]
+    fn one_heartbeat_two_generations() {
+        // The same 8 bytes: error word 0x40, state 8, then 01 00 01.
+        let data = [0x40, 0x00, 0x00, 0x00, 0x08, 0x01, 0x00, 0x01];
+        let h5 = Heartbeat::decode(OdriveGeneration::Odrive05, &data).unwrap();
+        let h6 = Heartbeat::decode(OdriveGeneration::Odrive06, &data).unwrap();
+        assert_eq!((h5.axis_error, h5.axis_state), (0x40, 8));
+        // 0.5 (can_simple.cpp send_heartbeat): byte 5 motor flag, 6 encoder flag, 7 controller
+        // flag | trajectory done << 7.
+        assert_eq!(
+            h5.detail,
+            HeartbeatDetail::V05 {
+                motor_error: true,
+                encoder_error: false,
+                controller_error: true,
+                trajectory_done: false
+            }
+        );
+        // 0.6 (Heartbeat_msg_t): byte 5 procedure result (1 = BUSY), byte 6 bit 0 trajectory done.
+        assert_eq!(
+            h6.detail,
+            HeartbeatDetail::V06 {
+                procedure_result: 1,
+                trajectory_done: false
+            }
+        );
+        // 0x40 is AXIS_ERROR_MOTOR_FAILED on 0.5 and ODRIVE_ERROR_MISSING_INPUT on 0.6.
+        let g5 = OdriveGeneration::Odrive05;
+        let g6 = OdriveGeneration::Odrive06;
+        assert_eq!(FlagNames::new(0x40, g5.axis_error_table()).to_string(), "MOTOR_FAILED");
+        assert_eq!(FlagNames::new(0x40, g6.axis_error_table()).to_string(), "MISSING_INPUT");
+        assert_eq!(h5.encode(), data);
+        assert_eq!(h6.encode(), [0x40, 0, 0, 0, 8, 1, 0, 0]);
+        assert_eq!(
+            FlagNames::new(0x800 | 0x4000 | 0x10_0000, AXIS_ERRORS_05).to_string(),
+            "WATCHDOG_TIMER_EXPIRED|ESTOP_REQUESTED|0x100000"
+        );
+        assert_eq!(FlagNames::new(0, AXIS_ERRORS_05).to_string(), "NONE");
+    }
+
+    #[test]
+    fn command_0x03_is_get_motor_error_on_05_and_get_error_on_06() {
+        let data = [0x00, 0x10, 0x00, 0x00, 0x01, 0x00, 0x00, 0x00];
+        // 0.5: one u64, 0x0000_0001_0000_1000 = UNKNOWN_VOLTAGE_COMMAND | CURRENT_LIMIT_VIOLATION.
+        let m = DriveMessage::decode(OdriveGeneration::Odrive05, cmd::GET_ERROR, &data).unwrap();
+        assert_eq!(m, DriveMessage::MotorError05(0x1_0000_1000));
+        assert_eq!(
+            FlagNames::new(0x1_0000_1000, MOTOR_ERRORS_05).to_string(),
+            "CURRENT_LIMIT_VIOLATION|UNKNOWN_VOLTAGE_COMMAND"
+        );
+        // 0.6: active errors 0x1000 (CURRENT_LIMIT_VIOLATION), disarm reason 1 (INITIALIZING).
+        let e = DriveMessage::decode(OdriveGeneration::Odrive06, cmd::GET_ERROR, &data).unwrap();
+        assert_eq!(
+            e,
+            DriveMessage::Error06 {
+                active_errors: 0x1000,
+                disarm_reason: 1
+            }
+        );
+        // 0x1C: Get_ADC_Voltage on 0.5 (not decoded), Get_Torques on 0.6.
+        let t = two_f32(0.5, 0.25);
+        assert_eq!(DriveMessage::decode(OdriveGeneration::Odrive05, 0x1C, &t), None);
+        assert_eq!(
+            DriveMessage::decode(OdriveGeneration::Odrive06, 0x1C, &t),
+            Some(DriveMessage::Torques06 {
+                target_nm: 0.5,
+                estimate_nm: 0.25
+            })
+        );
+    }
+
+    /// Two emulated axes and the host driver on one bus, stepped every millisecond.
+    struct Rig {
+        host: OdriveMotors,
+        drives: [EmulatedOdrive; 2],
+        shaft: [ShaftTruth; 2],
+        now: TimeNs,
+        sent: Vec<CanFrame>,
+        host_alive: bool,
+    }
+
+    impl Rig {
+        fn new(generation: OdriveGeneration, tweak: impl Fn(&mut EmulatedOdriveConfig)) -> Self {
+            let mut config = OdriveConfig::defaults(generation);
+            config.gear_ratio = 2.0;
+            config.torque_constant_nm_per_a = Some(0.05);
+            let drives = [0, 1].map(|k| {
+                let mut c = EmulatedOdriveConfig::for_rig(generation, config.node_ids[k], 2.0, 50);
+                tweak(&mut c);
+                EmulatedOdrive::new(c)
+            });
+            Self {
+                host: OdriveMotors::new(config).unwrap(),
+                drives,
+                shaft: [ShaftTruth::default(); 2],
+                now: 0,
+                sent: Vec::new(),
+                host_alive: true,
+            }
+        }
+
+        /// One millisecond: the host's frames reach the drives, the drives' reach the host.
+        fn step(&mut self, torque: Option<[f64; 2]>) {
+            self.now += MS;
+            if self.host_alive {
+                if let Some(t) = torque {
+                    self.host.command(self.now, t);
+                }
+                let mut out = Vec::new();
+                self.host.flush_can(self.now, &mut |f| out.push(*f));
+                for f in &out {
+                    for d in &mut self.drives {
+                        d.on_frame(self.now, f);
+                    }
+                }
+                self.sent.extend(out);
+            }
+            let mut heard = Vec::new();
+            for (d, s) in self.drives.iter_mut().zip(self.shaft) {
+                d.poll(self.now, s, &mut |f| heard.push(f));
+            }
+            if self.host_alive {
+                for f in &heard {
+                    self.host.on_can(self.now, f);
+                }
+            }
+        }
+
+        fn run(&mut self, ms: u32, torque: Option<[f64; 2]>) {
+            for _ in 0..ms {
+                self.step(torque);
+            }
+        }
+
+        fn arm(&mut self) {
+            self.run(150, None);
+            assert_eq!(self.host.health(), MotorHealth::Disarmed);
+            self.host.arm(self.now, 50);
+            for _ in 0..200 {
+                self.step(Some([0.0; 2]));
+                if self.host.health() == MotorHealth::Armed {
+                    return;
+                }
+            }
+            panic!("not armed: {:?} {:?}", self.host.health(), self.host.describe_fault());
+        }
+    }
+
+    #[test]
+    fn arms_commands_and_reads_the_wheels() {
+        for generation in [OdriveGeneration::Odrive05, OdriveGeneration::Odrive06] {
+            let mut rig = Rig::new(generation, |_| {});
+            assert_eq!(rig.host.health(), MotorHealth::Unknown);
+            rig.arm();
+            // The arm sequence, per node, in order.
+            let node1: Vec<u8> = rig
+                .sent
+                .iter()
+                .filter(|f| split_id(f.raw_id() as u16).0 == 1)
+                .map(|f| split_id(f.raw_id() as u16).1)
+                .take(4)
+                .collect();
+            assert_eq!(
+                node1,
+                vec![
+                    cmd::CLEAR_ERRORS,
+                    cmd::SET_CONTROLLER_MODE,
+                    cmd::SET_INPUT_TORQUE,
+                    cmd::SET_AXIS_STATE
+                ]
+            );
+            assert!(
+                rig.drives
+                    .iter()
+                    .all(|d| d.axis_state() == axis_state::CLOSED_LOOP_CONTROL)
+            );
+            // Torque reaches the shafts with the mounting direction (left +1, right −1).
+            rig.run(5, Some([0.5, 0.25]));
+            assert_eq!(rig.drives[0].shaft_torque_nm(), 0.5);
+            assert_eq!(rig.drives[1].shaft_torque_nm(), -0.25);
+            // And is clamped to the host's limit (1 N·m).
+            rig.run(2, Some([3.0, -3.0]));
+            assert_eq!(rig.drives[0].shaft_torque_nm(), 1.0);
+            assert_eq!(rig.drives[1].shaft_torque_nm(), 1.0);
+            // The shafts (motor side, gear 2) at one motor turn forward each: half a wheel turn.
+            rig.shaft = [
+                ShaftTruth {
+                    angle_rad: TAU,
+                    rate_rad_s: TAU,
+                },
+                ShaftTruth {
+                    angle_rad: -TAU,
+                    rate_rad_s: -TAU,
+                },
+            ];
+            rig.host.take_wheels();
+            rig.run(3, Some([0.0; 2]));
+            let w = rig.host.take_wheels().unwrap();
+            for k in 0..2 {
+                assert!((w.angle_rad[k] - TAU / 2.0).abs() < 1e-6, "{generation} {w:?}");
+                assert!((w.rate_rad_s[k].unwrap() - TAU / 2.0).abs() < 1e-6);
+            }
+            assert_eq!(w.t_us, rig.now / 1000);
+            // Disarm = idle, zero torque.
+            rig.host.disarm(rig.now);
+            rig.run(2, None);
+            assert!(rig.drives.iter().all(|d| d.axis_state() == axis_state::IDLE));
+            assert_eq!(rig.host.health(), MotorHealth::Disarmed);
+        }
+    }
+
+    /// After the fault: Estop, zero torque and IDLE to both nodes, in that order.
+    fn assert_stop_frames(sent: &[CanFrame], from: usize) {
+        for node in [0u8, 1] {
+            let ours: Vec<&CanFrame> = sent[from..]
+                .iter()
+                .filter(|f| split_id(f.raw_id() as u16).0 == node && !f.is_remote_frame())
+                .collect();
+            let at = ours
+                .iter()
+                .position(|f| split_id(f.raw_id() as u16).1 == cmd::ESTOP)
+                .unwrap_or_else(|| panic!("no Estop to node {node}"));
+            assert_eq!(
+                bytes(ours[at + 1]),
+                bytes(&frames::set_input_torque(node, 0.0)),
+                "node {node}"
+            );
+            assert_eq!(
+                bytes(ours[at + 2]),
+                bytes(&frames::set_axis_state(node, axis_state::IDLE))
+            );
+            // Every torque command after the stop is zero.
+            for f in &ours[at..] {
+                if split_id(f.raw_id() as u16).1 == cmd::SET_INPUT_TORQUE {
+                    assert_eq!(f.data(), &[0, 0, 0, 0]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_motor_error_is_a_named_fault_and_stops_both_axes() {
+        let mut rig = Rig::new(OdriveGeneration::Odrive05, |_| {});
+        rig.arm();
+        rig.run(10, Some([0.5, 0.5]));
+        let before = rig.sent.len();
+        rig.drives[1].inject(DriveFault::MotorError);
+        rig.run(120, Some([0.5, 0.5]));
+        assert_eq!(rig.host.health(), MotorHealth::Fault(0x11));
+        assert_eq!(
+            rig.host.describe_fault().unwrap(),
+            "right ODrive (node 1): MOTOR_FAILED; MOTOR_ERROR: CURRENT_LIMIT_VIOLATION (state IDLE)"
+        );
+        assert_stop_frames(&rig.sent, before);
+        assert!(rig.drives.iter().all(|d| d.shaft_torque_nm() == 0.0));
+        // Commands after the fault are zero, and arming is refused until the fault is cleared.
+        rig.host.arm(rig.now, 50);
+        rig.run(200, Some([0.5, 0.5]));
+        assert_eq!(rig.drives[0].shaft_torque_nm(), 0.0);
+        assert_eq!(rig.host.health(), MotorHealth::Fault(0x11));
+    }
+
+    #[test]
+    fn the_06_error_is_named_from_get_error() {
+        let mut rig = Rig::new(OdriveGeneration::Odrive06, |_| {});
+        rig.arm();
+        rig.drives[0].inject(DriveFault::MotorError);
+        rig.run(120, Some([0.2, 0.2]));
+        assert_eq!(rig.host.health(), MotorHealth::Fault(0x10));
+        assert_eq!(
+            rig.host.describe_fault().unwrap(),
+            "left ODrive (node 0): CURRENT_LIMIT_VIOLATION; active_errors: CURRENT_LIMIT_VIOLATION; \
+             disarm_reason: CURRENT_LIMIT_VIOLATION (state IDLE)"
+        );
+    }
+
+    #[test]
+    fn a_lost_heartbeat_is_a_fault_and_the_lost_drive_stops_on_its_watchdog() {
+        let mut rig = Rig::new(OdriveGeneration::Odrive05, |_| {});
+        rig.arm();
+        rig.run(5, Some([0.5, 0.5]));
+        let before = rig.sent.len();
+        rig.drives[0].inject(DriveFault::Lost);
+        // Cut off, the left drive is no longer fed: 50 ms later its watchdog idles it.
+        rig.run(60, Some([0.5, 0.5]));
+        assert_eq!(rig.drives[0].shaft_torque_nm(), 0.0);
+        assert_eq!(rig.drives[0].axis_error(), 0x800);
+        let mut detected = None;
+        for k in 0..500 {
+            rig.step(Some([0.5, 0.5]));
+            if rig.host.health() != MotorHealth::Armed {
+                detected = Some(k);
+                break;
+            }
+        }
+        assert_eq!(
+            rig.host.health(),
+            MotorHealth::Fault(0x30),
+            "{:?}",
+            rig.host.describe_fault()
+        );
+        assert!(detected.is_some());
+        assert!(
+            rig.host
+                .describe_fault()
+                .unwrap()
+                .starts_with("left ODrive (node 0): heartbeat lost")
+        );
+        assert_stop_frames(&rig.sent, before);
+        assert_eq!(rig.drives[1].shaft_torque_nm(), 0.0);
+    }
+
+    #[test]
+    fn a_silent_host_trips_the_drives_watchdog_which_the_host_then_names() {
+        let mut rig = Rig::new(OdriveGeneration::Odrive06, |_| {});
+        rig.arm();
+        rig.run(5, Some([0.5, 0.5]));
+        rig.host_alive = false;
+        rig.run(49, None);
+        assert_eq!(rig.drives[0].shaft_torque_nm(), 0.5, "fed until 49 ms ago");
+        rig.run(2, None);
+        assert!(
+            rig.drives
+                .iter()
+                .all(|d| d.shaft_torque_nm() == 0.0 && d.axis_state() == axis_state::IDLE)
+        );
+        rig.host_alive = true;
+        rig.run(120, Some([0.5, 0.5]));
+        let text = rig.host.describe_fault().unwrap();
+        assert!(text.contains("WATCHDOG_TIMER_EXPIRED"), "{text}");
+    }
+
+    #[test]
+    fn closed_loop_is_refused_while_the_cause_of_an_error_remains() {
+        let mut rig = Rig::new(OdriveGeneration::Odrive05, |_| {});
+        rig.drives[0].inject(DriveFault::MotorError);
+        rig.run(150, None);
+        let warnings = rig.host.take_warnings();
+        assert!(
+            warnings
+                .iter()
+                .any(|w| w.contains("left ODrive (node 0): reports MOTOR_FAILED while disarmed")),
+            "{warnings:?}"
+        );
+        rig.host.arm(rig.now, 50);
+        rig.run(200, Some([0.5, 0.5]));
+        assert_eq!(rig.host.health(), MotorHealth::Fault(0x10));
+        assert_eq!(rig.drives[0].axis_state(), axis_state::IDLE);
+        // The cause gone and the fault cleared, the next arm succeeds.
+        rig.drives[0].inject(DriveFault::Restore);
+        rig.host.clear_fault();
+        rig.arm();
+    }
+
+    #[test]
+    fn a_slow_encoder_rate_is_measured_and_the_setting_named() {
+        for (generation, setting) in [
+            (OdriveGeneration::Odrive05, "axis.config.can.encoder_rate_ms = 1"),
+            (OdriveGeneration::Odrive06, "axis.config.can.encoder_msg_rate_ms = 1"),
+        ] {
+            // The drives left at 0.5.6's default of 10 ms.
+            let mut rig = Rig::new(generation, |c| c.encoder_period_ns = 10 * MS);
+            rig.run(700, None);
+            let p = rig.host.measured_encoder_period_ns();
+            assert_eq!(p, [Some(10 * MS); 2]);
+            let warnings = rig.host.take_warnings();
+            assert_eq!(
+                warnings.iter().filter(|w| w.contains(setting)).count(),
+                2,
+                "{warnings:?}"
+            );
+            // At 1 ms: no warning.
+            let mut rig = Rig::new(generation, |_| {});
+            rig.run(700, None);
+            assert_eq!(rig.host.measured_encoder_period_ns(), [Some(MS); 2]);
+            assert!(rig.host.take_warnings().is_empty());
+        }
+    }
+
+    #[test]
+    fn the_05_velocity_limit_in_torque_mode_is_detected_and_set_limits_cures_it() {
+        // 0.5.6 defaults: vel_limit 2 turn/s, vel_gain 1/6: at standstill torque ≤ 1/3 N·m.
+        let trap = |c: &mut EmulatedOdriveConfig| c.torque_mode_vel_limit = Some((2.0, 1.0 / 6.0));
+        let mut rig = Rig::new(OdriveGeneration::Odrive05, trap);
+        rig.arm();
+        let arm_warnings = rig.host.take_warnings();
+        assert!(arm_warnings.iter().any(|w| w.contains("watchdog cannot be checked")));
+        assert!(arm_warnings.iter().any(|w| w.contains("vel_limit")));
+        rig.run(200, Some([0.9, 0.9]));
+        assert!((rig.drives[0].shaft_torque_nm() - 1.0 / 3.0).abs() < 1e-9);
+        let w = rig.host.take_warnings();
+        assert_eq!(
+            w.iter().filter(|w| w.contains("enable_torque_mode_vel_limit")).count(),
+            2,
+            "{w:?}"
+        );
+        assert!(w[0].contains("0.333 N·m for a command of 0.900 N·m"), "{w:?}");
+
+        let mut rig = Rig::new(OdriveGeneration::Odrive05, trap);
+        let mut config = *rig.host.config();
+        config.limits = Some(OdriveLimits {
+            vel_limit_turn_s: f64::INFINITY,
+            current_limit_a: 20.0,
+        });
+        rig.host = OdriveMotors::new(config).unwrap();
+        rig.arm();
+        rig.run(200, Some([0.9, 0.9]));
+        assert!((rig.drives[0].shaft_torque_nm() - 0.9).abs() < 1e-6);
+        assert!(!rig.host.take_warnings().iter().any(|w| w.contains("setpoint")));
+    }
+
+    #[test]
+    fn the_emulated_drive_refuses_torque_outside_closed_loop_and_answers_requests() {
+        let mut d = EmulatedOdrive::new(EmulatedOdriveConfig::for_rig(OdriveGeneration::Odrive05, 4, 2.0, 50));
+        d.on_frame(0, &frames::set_input_torque(4, 1.0));
+        assert_eq!(d.shaft_torque_nm(), 0.0);
+        d.on_frame(0, &frames::set_controller_mode(4, 3, 1)); // position control
+        d.on_frame(0, &frames::set_axis_state(4, 8));
+        assert_eq!((d.axis_state(), d.shaft_torque_nm()), (8, 0.0));
+        d.on_frame(0, &frames::set_controller_mode(4, 1, 1));
+        assert_eq!(d.shaft_torque_nm(), 1.0);
+        // Frames to another node are not for it.
+        d.on_frame(0, &frames::set_input_torque(5, -1.0));
+        assert_eq!(d.shaft_torque_nm(), 1.0);
+        let mut out = Vec::new();
+        let shaft = ShaftTruth {
+            angle_rad: 3.0 * TAU,
+            rate_rad_s: -TAU,
+        };
+        d.poll(0, shaft, &mut |_| {});
+        d.on_frame(0, &frames::request(4, cmd::GET_ENCODER_ESTIMATES));
+        d.poll(MS, shaft, &mut |f| out.push(f));
+        assert_eq!(bytes(&out[0]), (0x089, false, two_f32(3.0, -1.0).to_vec()));
+        // Estop latches ESTOP_REQUESTED and idles; Clear_Errors clears it.
+        d.on_frame(MS, &frames::estop(4));
+        assert_eq!((d.axis_state(), d.axis_error(), d.shaft_torque_nm()), (1, 0x4000, 0.0));
+        d.on_frame(MS, &frames::set_axis_state(4, 8));
+        assert_eq!(d.axis_state(), 1, "refused while the error is latched");
+        d.on_frame(MS, &frames::clear_errors(OdriveGeneration::Odrive05, 4));
+        d.on_frame(MS, &frames::set_axis_state(4, 8));
+        assert_eq!(d.axis_state(), 8);
+    }
+
+    #[test]
+    fn bad_configurations_are_refused_with_the_field_named() {
+        let mut c = OdriveConfig::defaults(OdriveGeneration::Odrive05);
+        c.node_ids = [0, 64];
+        assert!(OdriveMotors::new(c).unwrap_err().contains("node_ids[1] = 64"));
+        c.node_ids = [2, 2];
+        assert!(OdriveMotors::new(c).unwrap_err().contains("distinct"));
+        let mut c = OdriveConfig::defaults(OdriveGeneration::Odrive06);
+        c.direction[0] = 0.5;
+        assert!(OdriveMotors::new(c).unwrap_err().contains("direction[0] = 0.5"));
+        assert_eq!(
+            OdriveGeneration::from_name("odrive-0.6"),
+            Some(OdriveGeneration::Odrive06)
+        );
+        assert_eq!(OdriveGeneration::from_name("odrive-0.4"), None);
     }
 }
