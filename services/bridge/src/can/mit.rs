@@ -527,6 +527,7 @@ pub struct MitMotors {
     fault: Option<MitFault>,
     outbox: Vec<(usize, Kind, CanFrame)>,
     pending: Option<WheelReading>,
+    last_taken_us: Option<u64>,
     commanded_nm: [f64; 2],
 }
 
@@ -541,6 +542,7 @@ impl MitMotors {
             fault: None,
             outbox: Vec::with_capacity(8),
             pending: None,
+            last_taken_us: None,
             commanded_nm: [0.0; 2],
         })
     }
@@ -672,12 +674,12 @@ impl MitMotors {
                 m.weak_since_ns = Some(now_ns);
             }
         }
-        if self.motors.iter().all(|m| m.fresh) {
-            for m in &mut self.motors {
-                m.fresh = false;
-            }
+        // Every reading once both wheels were heard: the newest of each, stamped now (two
+        // readings of one instant would be one too many for the estimator).
+        let t_us = now_ns / 1000;
+        if self.motors.iter().all(|a| a.fresh) && self.last_taken_us != Some(t_us) {
             self.pending = Some(WheelReading {
-                t_us: now_ns / 1000,
+                t_us,
                 angle_rad: [0, 1].map(|k| self.motors[k].position_rad * scale_of(&self.config, k)),
                 rate_rad_s: [0, 1].map(|k| Some(self.motors[k].velocity_rad_s * scale_of(&self.config, k))),
             });
@@ -788,8 +790,13 @@ impl MotorDriver for MitMotors {
         }
     }
 
+    /// The newest reading (call it after handing over all the frames heard at one instant).
     fn take_wheels(&mut self) -> Option<WheelReading> {
-        self.pending.take()
+        let r = self.pending.take();
+        if let Some(r) = r {
+            self.last_taken_us = Some(r.t_us);
+        }
+        r
     }
 
     fn health(&self) -> MotorHealth {
@@ -998,5 +1005,318 @@ impl EmulatedDrive for EmulatedMit {
                 self.error = 0;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: TimeNs = 1_000_000;
+    const AK: MitRanges = MitRanges::AK80_9;
+
+    #[test]
+    fn special_frames() {
+        // bgkatz stm32f4xx_it.c l.231-237 and CubeMars AK manual: 0xFF×7 then FC / FD / FE.
+        assert_eq!(ENTER_MOTOR_MODE, [0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFC]);
+        assert_eq!(EXIT_MOTOR_MODE[7], 0xFD);
+        assert_eq!(SET_ZERO[7], 0xFE);
+    }
+
+    #[test]
+    fn packing_at_both_ends_of_every_range() {
+        // The minimum of every range is 0, the maximum 2^bits − 1: all bits clear / set.
+        let low = MitCommand {
+            p_des: -12.5,
+            v_des: -50.0,
+            kp: 0.0,
+            kd: 0.0,
+            t_ff: -18.0,
+        };
+        let high = MitCommand {
+            p_des: 12.5,
+            v_des: 50.0,
+            kp: 500.0,
+            kd: 5.0,
+            t_ff: 18.0,
+        };
+        assert_eq!(low.pack(&AK), [0x00; 8]);
+        assert_eq!(high.pack(&AK), [0xFF; 8]);
+        // Beyond the ranges: clamped by the host (the firmware would overflow the fields).
+        let beyond = MitCommand {
+            p_des: 100.0,
+            v_des: -100.0,
+            kp: 1e6,
+            kd: -1.0,
+            t_ff: 40.0,
+        };
+        assert_eq!(beyond.pack(&AK), [0xFF, 0xFF, 0x00, 0x0F, 0xFF, 0x00, 0x0F, 0xFF]);
+        // Unpacked by the firmware's formula, the ends come back exactly.
+        assert_eq!(MitCommand::unpack(&[0xFF; 8], &AK), high);
+        assert_eq!(MitCommand::unpack(&[0x00; 8], &AK), low);
+    }
+
+    #[test]
+    fn zero_torque_is_not_representable() {
+        // By hand: (0 + 18)·4095/36 = 2047.5, truncated to 2047 = 0x7FF; p: 12.5·65535/25 =
+        // 32767.5 → 0x7FFF; v: 50·4095/100 = 2047.5 → 0x7FF; kp = kd = 0.
+        let zero = MitCommand::torque(0.0).pack(&AK);
+        assert_eq!(zero, [0x7F, 0xFF, 0x7F, 0xF0, 0x00, 0x00, 0x07, 0xFF]);
+        // 2047·36/4095 − 18 = −0.0043956 N·m: the firmware applies a hair of negative torque.
+        let back = MitCommand::unpack(&zero, &AK);
+        assert!((back.t_ff - (2047.0 * 36.0 / 4095.0 - 18.0)).abs() < 1e-6);
+        assert!((back.t_ff + 0.004_395_6).abs() < 1e-6, "{}", back.t_ff);
+        // 1 N·m: 19·4095/36 = 2161.25 → 2161 = 0x871.
+        let one = MitCommand::torque(1.0).pack(&AK);
+        assert_eq!((one[6] & 0x0F, one[7]), (0x08, 0x71));
+    }
+
+    #[test]
+    fn replies_decode_by_length() {
+        // CubeMars 8 bytes: id 1, p 0x8000, v 0x800, t 0x800, 30 °C, error 0.
+        let r = MitReply::decode(&[0x01, 0x80, 0x00, 0x80, 0x08, 0x00, 0x1E, 0x00], &AK).unwrap();
+        assert_eq!((r.motor_id, r.p_raw), (1, 0x8000));
+        // 32768·25/65535 − 12.5, 2048·100/4095 − 50, 2048·36/4095 − 18.
+        assert!((r.position - 1.907_5e-4).abs() < 1e-6, "{}", r.position);
+        assert!((r.velocity - 0.012_21).abs() < 1e-5, "{}", r.velocity);
+        assert!((r.torque - 0.004_396).abs() < 1e-6, "{}", r.torque);
+        assert_eq!(
+            r.extra,
+            MitReplyExtra::TemperatureError {
+                temperature: 30,
+                error: 0
+            }
+        );
+        // bgkatz 7 bytes: the bus voltage over 0..40 V on 8 bits: 0x99 = 153 → 24.0 V.
+        let r = MitReply::decode(&[0x02, 0, 0, 0, 0, 0, 0x99], &AK).unwrap();
+        assert_eq!((r.position, r.velocity, r.torque), (-12.5, -50.0, -18.0));
+        assert_eq!(r.extra, MitReplyExtra::BusVoltage(24.0));
+        assert!(MitReply::decode(&[1, 2, 3, 4, 5], &AK).is_none());
+        // The firmware's pack_reply keeps the integer's low bits: 13.5 rad is past P_MAX, it
+        // wraps to (26·65535/25 = 68156.4 → 68156) mod 65536 = 2620 → −11.5005 rad.
+        let (bytes, n) = pack_reply(MitFirmware::CubeMars, &AK, 1, [13.5, 0.0, 0.0], [30, 0]);
+        let r = MitReply::decode(&bytes[..n], &AK).unwrap();
+        assert_eq!(r.p_raw, 2620);
+        assert!((r.position + 11.500_5).abs() < 1e-3, "{}", r.position);
+    }
+
+    /// Two emulated motors and the host on one bus, stepped every millisecond.
+    struct Rig {
+        host: MitMotors,
+        motors: [EmulatedMit; 2],
+        shaft: [ShaftTruth; 2],
+        now: TimeNs,
+        sent: Vec<CanFrame>,
+        host_alive: bool,
+    }
+
+    impl Rig {
+        fn new(firmware: MitFirmware) -> Self {
+            let config = MitConfig::defaults(AK);
+            Self {
+                motors: [0, 1].map(|k| EmulatedMit::new(EmulatedMitConfig::new(firmware, config.motor_ids[k], AK))),
+                host: MitMotors::new(config).unwrap(),
+                shaft: [ShaftTruth::default(); 2],
+                now: 0,
+                sent: Vec::new(),
+                host_alive: true,
+            }
+        }
+
+        fn step(&mut self, torque: Option<[f64; 2]>) {
+            self.now += MS;
+            if self.host_alive {
+                if let Some(t) = torque {
+                    self.host.command(self.now, t);
+                }
+                let mut out = Vec::new();
+                self.host.flush_can(self.now, &mut |f| out.push(*f));
+                for f in &out {
+                    for m in &mut self.motors {
+                        m.on_frame(self.now, f);
+                    }
+                }
+                self.sent.extend(out);
+            }
+            let mut heard = Vec::new();
+            for (m, s) in self.motors.iter_mut().zip(self.shaft) {
+                m.poll(self.now, s, &mut |f| heard.push(f));
+            }
+            for f in &heard {
+                self.host.on_can(self.now, f);
+            }
+        }
+
+        fn run(&mut self, ms: u32, torque: Option<[f64; 2]>) {
+            for _ in 0..ms {
+                self.step(torque);
+            }
+        }
+
+        fn arm(&mut self) {
+            self.run(5, None);
+            assert_eq!(self.host.health(), MotorHealth::Disarmed);
+            self.host.arm(self.now, 50);
+            self.run(3, Some([0.0; 2]));
+            assert_eq!(self.host.health(), MotorHealth::Armed);
+            assert!(self.motors.iter().all(EmulatedMit::in_motor_mode));
+        }
+    }
+
+    #[test]
+    fn arms_commands_torque_only_and_unwraps_the_position() {
+        let mut rig = Rig::new(MitFirmware::CubeMars);
+        assert_eq!(rig.host.health(), MotorHealth::Unknown);
+        // Disarmed: zero-torque frames keep the replies (and wheel readings) coming, unapplied.
+        rig.run(5, None);
+        assert!(rig.host.take_wheels().is_some());
+        assert!(rig.motors.iter().all(|m| m.shaft_torque_nm() == 0.0));
+        rig.arm();
+        rig.run(3, Some([1.0, 1.0]));
+        let step = 36.0 / 4095.0;
+        // Left +1 N·m, right mounted reversed: −1 N·m at its shaft; quantized down by < 1 step.
+        assert!((rig.motors[0].shaft_torque_nm() - 1.0).abs() < step);
+        assert!((rig.motors[1].shaft_torque_nm() + 1.0).abs() < step);
+        let c = rig.motors[0].command();
+        assert_eq!((c.kp, c.kd), (0.0, 0.0));
+        // The wheel turns past the ±12.5 rad range: the host's angle stays continuous.
+        rig.host.take_wheels();
+        for k in 0..400 {
+            let a = 0.05 * f64::from(k);
+            rig.shaft = [
+                ShaftTruth {
+                    angle_rad: a,
+                    rate_rad_s: 50.0,
+                },
+                ShaftTruth {
+                    angle_rad: -a,
+                    rate_rad_s: -50.0,
+                },
+            ];
+            rig.step(Some([0.0; 2]));
+        }
+        let w = rig.host.take_wheels().unwrap();
+        let expect = 0.05 * 398.0; // the replies report the previous step's shaft
+        for k in 0..2 {
+            assert!((w.angle_rad[k] - expect).abs() < 25.0 / 65535.0 * 2.0, "{w:?}");
+        }
+        // Disarm: zero torque then exit motor mode.
+        rig.host.disarm(rig.now);
+        let before = rig.sent.len();
+        rig.step(None);
+        let to_left: Vec<[u8; 8]> = rig.sent[before..]
+            .iter()
+            .filter(|f| f.raw_id() == 1)
+            .map(|f| f.data().try_into().unwrap())
+            .collect();
+        assert_eq!(to_left, vec![MitCommand::torque(0.0).pack(&AK), EXIT_MOTOR_MODE]);
+        assert!(
+            rig.motors
+                .iter()
+                .all(|m| !m.in_motor_mode() && m.shaft_torque_nm() == 0.0)
+        );
+    }
+
+    #[test]
+    fn the_firmware_timeout_zeroes_torque_after_25_ms() {
+        let mut rig = Rig::new(MitFirmware::Bgkatz);
+        rig.arm();
+        rig.run(2, Some([0.5, 0.5]));
+        rig.host_alive = false;
+        rig.run(24, None);
+        assert!(rig.motors[0].shaft_torque_nm() > 0.49);
+        rig.run(2, None);
+        assert_eq!(
+            rig.motors[0].shaft_torque_nm(),
+            0.0,
+            "exact zero, not the packed −0.0044"
+        );
+        assert!(rig.motors[0].in_motor_mode());
+    }
+
+    fn assert_stopped(rig: &Rig, from: usize) {
+        for id in [1u32, 2] {
+            let to: Vec<&[u8]> = rig.sent[from..]
+                .iter()
+                .filter(|f| f.raw_id() == id)
+                .map(|f| f.data())
+                .collect();
+            let at = to.iter().position(|d| *d == EXIT_MOTOR_MODE).expect("an exit frame");
+            assert_eq!(to[at - 1], MitCommand::torque(0.0).pack(&AK));
+        }
+        assert!(rig.motors.iter().all(|m| m.shaft_torque_nm() == 0.0));
+    }
+
+    #[test]
+    fn a_reported_error_is_a_named_fault() {
+        let mut rig = Rig::new(MitFirmware::CubeMars);
+        rig.arm();
+        rig.run(5, Some([0.5, 0.5]));
+        let before = rig.sent.len();
+        rig.motors[1].inject(DriveFault::MotorError);
+        rig.run(3, Some([0.5, 0.5]));
+        assert_eq!(rig.host.health(), MotorHealth::Fault(0x11));
+        assert_eq!(
+            rig.host.describe_fault().unwrap(),
+            "right MIT motor (id 2): error code 2 (over current)"
+        );
+        assert_stopped(&rig, before);
+    }
+
+    #[test]
+    fn a_silent_motor_is_lost() {
+        let mut rig = Rig::new(MitFirmware::CubeMars);
+        rig.arm();
+        let before = rig.sent.len();
+        rig.motors[0].inject(DriveFault::Lost);
+        rig.run(20, Some([0.5, 0.5]));
+        assert_eq!(rig.host.health(), MotorHealth::Armed);
+        rig.run(2, Some([0.5, 0.5]));
+        assert_eq!(rig.host.health(), MotorHealth::Fault(0x20));
+        assert!(
+            rig.host
+                .describe_fault()
+                .unwrap()
+                .starts_with("left MIT motor (id 1): no reply for 21 ms")
+        );
+        // The lost motor, cut off, zeroes its own torque 25 ms after its last command.
+        rig.run(10, None);
+        assert_stopped(&rig, before);
+    }
+
+    #[test]
+    fn a_motor_that_stops_applying_torque_is_a_fault() {
+        // The reference firmware has no error field: a motor that left motor mode shows only in
+        // the torque it reports.
+        let mut rig = Rig::new(MitFirmware::Bgkatz);
+        rig.arm();
+        rig.run(5, Some([0.5, 0.5]));
+        rig.motors[0].inject(DriveFault::MotorError);
+        rig.run(100, Some([0.5, 0.5]));
+        assert_eq!(rig.host.health(), MotorHealth::Armed);
+        rig.run(3, Some([0.5, 0.5]));
+        assert_eq!(rig.host.health(), MotorHealth::Fault(0x40));
+        let text = rig.host.describe_fault().unwrap();
+        assert!(text.contains("reports -0.004 N·m for a command of 0.500 N·m"), "{text}");
+    }
+
+    #[test]
+    fn presets_and_bad_configurations() {
+        assert_eq!(MitRanges::preset("ak80-9"), Some(MitRanges::AK80_9));
+        assert_eq!(MitRanges::preset("AK80-64").map(|r| r.t_max), Some(144.0));
+        assert!(MitRanges::preset("AK99-1").is_none());
+        for (_, r) in MitRanges::PRESETS {
+            r.validate().unwrap();
+        }
+        let mut c = MitConfig::defaults(AK);
+        c.motor_ids = [0, 2];
+        assert!(
+            MitMotors::new(c)
+                .unwrap_err()
+                .contains("motor_ids[0] = 0: must differ from master_id")
+        );
+        let mut c = MitConfig::defaults(AK);
+        c.ranges[1].t_min = 5.0;
+        assert!(MitMotors::new(c).unwrap_err().starts_with("ranges[1]: t_min = 5"));
     }
 }

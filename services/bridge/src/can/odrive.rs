@@ -837,6 +837,7 @@ pub struct OdriveMotors {
     fault: Option<OdriveFault>,
     outbox: Vec<CanFrame>,
     pending: Option<WheelReading>,
+    last_taken_us: Option<u64>,
     warnings: Vec<String>,
     commanded_nm: [f64; 2],
     next_trap_check_ns: TimeNs,
@@ -865,6 +866,7 @@ impl OdriveMotors {
             fault: None,
             outbox: Vec::with_capacity(24),
             pending: None,
+            last_taken_us: None,
             warnings,
             commanded_nm: [0.0; 2],
             next_trap_check_ns: 0,
@@ -1138,12 +1140,12 @@ impl OdriveMotors {
         axis.angle_rad = f64::from(pos_turns) * scale;
         axis.rate_rad_s = f64::from(vel_turns_s) * scale;
         axis.fresh = pos_turns.is_finite();
-        if self.axes.iter().all(|a| a.fresh) {
-            for a in &mut self.axes {
-                a.fresh = false;
-            }
+        // Every reading once both wheels were heard: the newest of each, stamped now (two
+        // readings of one instant would be one too many for the estimator).
+        let t_us = now_ns / 1000;
+        if self.axes.iter().all(|a| a.fresh) && self.last_taken_us != Some(t_us) {
             self.pending = Some(WheelReading {
-                t_us: now_ns / 1000,
+                t_us,
                 angle_rad: [self.axes[0].angle_rad, self.axes[1].angle_rad],
                 rate_rad_s: [0, 1].map(|k| {
                     let v = self.axes[k].rate_rad_s;
@@ -1392,8 +1394,13 @@ impl MotorDriver for OdriveMotors {
         }
     }
 
+    /// The newest reading (call it after handing over all the frames heard at one instant).
     fn take_wheels(&mut self) -> Option<WheelReading> {
-        self.pending.take()
+        let r = self.pending.take();
+        if let Some(r) = r {
+            self.last_taken_us = Some(r.t_us);
+        }
+        r
     }
 
     fn health(&self) -> MotorHealth {

@@ -264,3 +264,69 @@ impl Heard {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::can::mit::{EmulatedMit, EmulatedMitConfig, MitFirmware};
+    use crate::can::odrive::{EmulatedOdrive, EmulatedOdriveConfig};
+    use crate::can::{DriveFault, EmulatedDrive, ShaftTruth};
+
+    #[test]
+    fn lists_odrive_axes_with_state_rates_and_named_errors() {
+        let g = OdriveGeneration::Odrive05;
+        let mut drives = [0u8, 5].map(|n| EmulatedOdrive::new(EmulatedOdriveConfig::for_rig(g, n, 1.0, 50)));
+        drives[1].inject(DriveFault::MotorError);
+        let mut heard = Heard::new(Some(g), None);
+        for ms in 0..=1000u64 {
+            for d in &mut drives {
+                d.poll(ms * 1_000_000, ShaftTruth::default(), &mut |f| {
+                    heard.push(ms * 1_000_000, &f)
+                });
+            }
+        }
+        let nodes = heard.nodes();
+        assert_eq!(nodes.len(), 2, "{nodes:?}");
+        assert_eq!((nodes[0].protocol, nodes[0].node), (Protocol::OdriveCanSimple, 0));
+        // Heartbeats every 100 ms over 1 s: 11 heard, 10 Hz; encoder estimates every ms.
+        assert!((nodes[0].heartbeat_hz.unwrap() - 10.0).abs() < 1e-9);
+        assert!((nodes[0].encoder_hz.unwrap() - 1000.0).abs() < 1.0);
+        assert_eq!(nodes[1].errors, "MOTOR_FAILED");
+        assert_eq!(
+            nodes[1].to_string(),
+            "ODrive node 5: 1012 frames, heartbeat 10.0 Hz, encoder estimates 1000 Hz, state IDLE, at 0.000 turns, \
+             0.000 turns/s, errors MOTOR_FAILED"
+        );
+        // Without the generation, an error word is shown both ways.
+        let mut heard = Heard::new(None, None);
+        drives[1].poll(2_000_000_000, ShaftTruth::default(), &mut |f| heard.push(0, &f));
+        assert_eq!(
+            heard.nodes()[0].errors,
+            "MOTOR_FAILED (if odrive-0.5) / MISSING_INPUT (if odrive-0.6)"
+        );
+    }
+
+    #[test]
+    fn lists_mit_motors_woken_by_exit_frames() {
+        let r = MitRanges::AK80_9;
+        let mut motor = EmulatedMit::new(EmulatedMitConfig::new(MitFirmware::CubeMars, 3, r));
+        let wake = mit_wake_frames([3]);
+        assert_eq!(wake[0].data(), &EXIT_MOTOR_MODE);
+        let mut heard = Heard::new(None, Some(r));
+        motor.poll(0, ShaftTruth::default(), &mut |_| {});
+        motor.on_frame(0, &wake[0]);
+        motor.poll(1, ShaftTruth::default(), &mut |f| heard.push(1, &f));
+        let nodes = heard.nodes();
+        assert_eq!((nodes.len(), nodes[0].protocol, nodes[0].node), (1, Protocol::Mit, 3));
+        assert_eq!(nodes[0].errors, "0 (no error)");
+        // Zero quantized: 32767·25/65535 − 12.5, 2047·100/4095 − 50, 2047·36/4095 − 18.
+        assert_eq!(
+            nodes[0].to_string(),
+            "MIT motor id 3: 1 frames, at -0.000 rad, -0.01 rad/s, -0.004 N·m (8-byte replies), errors 0 (no error)"
+        );
+        // Anything else is listed by identifier.
+        heard.push(2, &CanFrame::standard(0x123, &[1, 2]).unwrap());
+        assert_eq!(heard.nodes()[1].to_string(), "unknown id 0x123: 1 frames");
+        assert_eq!(heard.frames(), 2);
+    }
+}
