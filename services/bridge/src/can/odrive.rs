@@ -649,7 +649,9 @@ pub struct OdriveConfig {
 
 impl OdriveConfig {
     /// Defaults for a 1 kHz loop on drives set to send encoder estimates every 1 ms and
-    /// heartbeats every 100 ms (0.5.6's default heartbeat rate, `axis 0.5.6` axis.hpp l.57).
+    /// heartbeats every 20 ms (0.5.6 defaults to 10 ms and 100 ms, `axis 0.5.6` axis.hpp
+    /// l.57-58: at 100 ms, arming takes up to 100 ms to confirm and a lost node 100 ms more to
+    /// detect; 20 ms costs 1.4 % of a 1 Mbit/s bus for two axes).
     pub fn defaults(generation: OdriveGeneration) -> Self {
         Self {
             generation,
@@ -658,8 +660,8 @@ impl OdriveConfig {
             gear_ratio: 1.0,
             encoder_period_ns: 1_000_000,
             control_period_ns: 1_000_000,
-            heartbeat_timeout_ns: 350_000_000,
-            arm_timeout_ns: 400_000_000,
+            heartbeat_timeout_ns: 100_000_000,
+            arm_timeout_ns: 200_000_000,
             torque_limit_nm: 1.0,
             torque_constant_nm_per_a: None,
             limits: None,
@@ -1263,9 +1265,7 @@ impl MotorDriver for OdriveMotors {
     }
 
     fn disarm(&mut self, _now_ns: TimeNs) {
-        if self.phase != Phase::Disarmed || self.fault.is_none() {
-            self.phase = Phase::Disarmed;
-        }
+        self.phase = Phase::Disarmed;
         self.commanded_nm = [0.0; 2];
         for node in self.config.node_ids {
             self.queue(frames::set_input_torque(node, 0.0));
@@ -1389,6 +1389,16 @@ impl MotorDriver for OdriveMotors {
                 }
             }
         }
+        // Disarmed, a zero torque per axis each flush feeds the drives' watchdogs, which 0.5.6
+        // checks in IDLE too (main.cpp l.410-420): no WATCHDOG_TIMER_EXPIRED latched while idle.
+        if self.phase == Phase::Disarmed {
+            for node in self.config.node_ids {
+                let id = u32::from(can_id(node, cmd::SET_INPUT_TORQUE));
+                if !self.outbox.iter().any(|f| f.raw_id() == id) {
+                    self.queue(frames::set_input_torque(node, 0.0));
+                }
+            }
+        }
         for f in self.outbox.drain(..) {
             send(&f);
         }
@@ -1451,13 +1461,13 @@ pub struct EmulatedOdriveConfig {
 }
 
 impl EmulatedOdriveConfig {
-    /// A drive set up for a 1 kHz host: encoder estimates every 1 ms, heartbeat every 100 ms,
+    /// A drive set up for a 1 kHz host: encoder estimates every 1 ms, heartbeat every 20 ms,
     /// the watchdog on at `watchdog_ms`, no velocity limit in torque mode.
     pub fn for_rig(generation: OdriveGeneration, node_id: u8, torque_limit_nm: f64, watchdog_ms: u16) -> Self {
         Self {
             generation,
             node_id,
-            heartbeat_period_ns: 100_000_000,
+            heartbeat_period_ns: 20_000_000,
             encoder_period_ns: 1_000_000,
             watchdog_timeout_ns: Some(u64::from(watchdog_ms) * 1_000_000),
             torque_limit_nm,
@@ -1698,12 +1708,13 @@ impl EmulatedDrive for EmulatedOdrive {
     fn poll(&mut self, now_ns: TimeNs, shaft: ShaftTruth, out: &mut dyn FnMut(CanFrame)) {
         self.now_ns = now_ns;
         self.shaft = shaft;
+        // 0.5.6 main.cpp l.410-420: the watchdog is checked every control cycle, in every state.
+        if let Some(t) = self.config.watchdog_timeout_ns
+            && now_ns.saturating_sub(self.fed_ns) > t
+        {
+            self.fail(self.config.generation.watchdog_error());
+        }
         if self.state == axis_state::CLOSED_LOOP_CONTROL {
-            if let Some(t) = self.config.watchdog_timeout_ns
-                && now_ns.saturating_sub(self.fed_ns) > t
-            {
-                self.fail(self.config.generation.watchdog_error());
-            }
             if self.motor_fault {
                 self.motor_failure();
             }
@@ -1970,6 +1981,7 @@ mod tests {
                 .iter()
                 .filter(|f| split_id(f.raw_id() as u16).0 == 1)
                 .map(|f| split_id(f.raw_id() as u16).1)
+                .skip_while(|&c| c != cmd::CLEAR_ERRORS)
                 .take(4)
                 .collect();
             assert_eq!(
@@ -2251,6 +2263,22 @@ mod tests {
         d.on_frame(MS, &frames::clear_errors(OdriveGeneration::Odrive05, 4));
         d.on_frame(MS, &frames::set_axis_state(4, 8));
         assert_eq!(d.axis_state(), 8);
+    }
+
+    #[test]
+    fn the_watchdog_runs_in_idle_too_and_a_disarmed_host_feeds_it() {
+        let config = EmulatedOdriveConfig::for_rig(OdriveGeneration::Odrive05, 0, 1.0, 50);
+        let mut d = EmulatedOdrive::new(config);
+        d.poll(50 * MS, ShaftTruth::default(), &mut |_| {});
+        assert_eq!(d.axis_error(), 0);
+        d.poll(51 * MS, ShaftTruth::default(), &mut |_| {});
+        assert_eq!((d.axis_error(), d.axis_state()), (0x800, axis_state::IDLE));
+        // Behind a live, disarmed host: no error for a second.
+        let mut rig = Rig::new(OdriveGeneration::Odrive05, |_| {});
+        rig.run(1000, None);
+        assert!(rig.drives.iter().all(|d| d.axis_error() == 0));
+        assert!(rig.host.take_warnings().is_empty());
+        assert!(rig.drives.iter().all(|d| d.shaft_torque_nm() == 0.0));
     }
 
     #[test]

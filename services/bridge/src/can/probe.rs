@@ -275,7 +275,12 @@ mod tests {
     #[test]
     fn lists_odrive_axes_with_state_rates_and_named_errors() {
         let g = OdriveGeneration::Odrive05;
-        let mut drives = [0u8, 5].map(|n| EmulatedOdrive::new(EmulatedOdriveConfig::for_rig(g, n, 1.0, 50)));
+        let mut drives = [0u8, 5].map(|n| {
+            let mut c = EmulatedOdriveConfig::for_rig(g, n, 1.0, 50);
+            c.heartbeat_period_ns = 100_000_000; // the firmware's defaults
+            c.watchdog_timeout_ns = None;
+            EmulatedOdrive::new(c)
+        });
         drives[1].inject(DriveFault::MotorError);
         let mut heard = Heard::new(Some(g), None);
         for ms in 0..=1000u64 {
