@@ -383,6 +383,15 @@ impl MitConfig {
         }
     }
 
+    /// The bus load of two motors commanded every `control_period_ns`, bit/s (worst-case
+    /// stuffing): a command and a reply of `reply_bytes` (7 bgkatz, 8 CubeMars) per motor.
+    pub fn bus_load_bits_per_s(&self, control_period_ns: TimeNs, reply_bytes: usize) -> f64 {
+        use super::frame_bits;
+        let command = CanFrame::standard(1, &[0; 8]).map_or(0, |f| frame_bits(&f));
+        let reply = CanFrame::standard(0, &[0; 8][..reply_bytes.min(8)]).map_or(0, |f| frame_bits(&f));
+        2.0 * f64::from(command + reply) * 1e9 / control_period_ns.max(1) as f64
+    }
+
     /// Checks the values; the error names the field, the value and the allowed range.
     pub fn validate(&self) -> Result<(), String> {
         if self.motor_ids[0] == self.motor_ids[1] {
@@ -1298,6 +1307,15 @@ mod tests {
         assert_eq!(rig.host.health(), MotorHealth::Fault(0x40));
         let text = rig.host.describe_fault().unwrap();
         assert!(text.contains("reports -0.004 N·m for a command of 0.500 N·m"), "{text}");
+    }
+
+    #[test]
+    fn bus_load_from_the_frame_lengths() {
+        // 8n + 47 + ⌊(34 + 8n − 1)/4⌋: 8 bytes 135 bits, 7 bytes 125 bits. At 1 kHz, two motors:
+        // 2·1000·(135 + 135) = 540 000 bit/s (CubeMars), 2·1000·(135 + 125) = 520 000 (bgkatz).
+        let c = MitConfig::defaults(AK);
+        assert_eq!(c.bus_load_bits_per_s(MS, 8), 540_000.0);
+        assert_eq!(c.bus_load_bits_per_s(MS, 7), 520_000.0);
     }
 
     #[test]

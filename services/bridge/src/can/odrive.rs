@@ -668,6 +668,28 @@ impl OdriveConfig {
         }
     }
 
+    /// The bus load of this driver and its two drives, bit/s (worst-case stuffing): per control
+    /// period a Set_Input_Torque per axis, an encoder estimate per axis every
+    /// `encoder_period_ns`, a heartbeat per axis every `heartbeat_period_ns` (the drives'
+    /// setting), and the torque-setpoint check (an RTR and its answer per axis every 50 ms).
+    pub fn bus_load_bits_per_s(&self, heartbeat_period_ns: TimeNs) -> f64 {
+        use super::frame_bits;
+        let per_s = |period_ns: TimeNs| 1e9 / period_ns.max(1) as f64;
+        let torque = f64::from(frame_bits(&frames::set_input_torque(0, 0.0)));
+        let eight = f64::from(frame_bits(&frame(0, cmd::GET_ENCODER_ESTIMATES, &[0; 8])));
+        let rtr = f64::from(frame_bits(&frames::request(0, cmd::GET_IQ)));
+        let checked = self.generation == OdriveGeneration::Odrive06 || self.torque_constant_nm_per_a.is_some();
+        let check = if checked {
+            (rtr + eight) * per_s(TRAP_CHECK_PERIOD_NS)
+        } else {
+            0.0
+        };
+        2.0 * (torque * per_s(self.control_period_ns)
+            + eight * per_s(self.encoder_period_ns)
+            + eight * per_s(heartbeat_period_ns)
+            + check)
+    }
+
     /// Checks the values; the error names the field, the value and the allowed range.
     pub fn validate(&self) -> Result<(), String> {
         for (k, &id) in self.node_ids.iter().enumerate() {
@@ -2279,6 +2301,19 @@ mod tests {
         assert!(rig.drives.iter().all(|d| d.axis_error() == 0));
         assert!(rig.host.take_warnings().is_empty());
         assert!(rig.drives.iter().all(|d| d.shaft_torque_nm() == 0.0));
+    }
+
+    #[test]
+    fn bus_load_from_the_frame_lengths() {
+        // Worst-case bits of a standard frame of n bytes, 3-bit interframe space included:
+        // 8n + 47 + ⌊(34 + 8n − 1)/4⌋ → 4 bytes: 95, 8 bytes: 135, RTR (no data field): 55.
+        // At 1 kHz, encoder estimates every 1 ms, heartbeats every 20 ms, checks every 50 ms:
+        // 2·(1000·95 + 1000·135 + 50·135 + 20·(55 + 135)) = 481 100 bit/s: 48 % of 1 Mbit/s.
+        let mut c = OdriveConfig::defaults(OdriveGeneration::Odrive06);
+        assert!((c.bus_load_bits_per_s(20 * MS) - 481_100.0).abs() < 1e-6);
+        // 0.5 without a torque constant: no check; heartbeats at the firmware's 100 ms.
+        c.generation = OdriveGeneration::Odrive05;
+        assert!((c.bus_load_bits_per_s(100 * MS) - 2.0 * (95_000.0 + 135_000.0 + 1350.0)).abs() < 1e-6);
     }
 
     #[test]
