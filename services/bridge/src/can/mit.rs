@@ -538,6 +538,8 @@ pub struct MitMotors {
     pending: Option<WheelReading>,
     last_taken_us: Option<u64>,
     commanded_nm: [f64; 2],
+    warnings: Vec<String>,
+    warned_arm: bool,
 }
 
 impl MitMotors {
@@ -553,6 +555,8 @@ impl MitMotors {
             pending: None,
             last_taken_us: None,
             commanded_nm: [0.0; 2],
+            warnings: Vec::new(),
+            warned_arm: false,
         })
     }
 
@@ -569,6 +573,11 @@ impl MitMotors {
     /// Forgets a latched fault.
     pub fn clear_fault(&mut self) {
         self.fault = None;
+    }
+
+    /// Warnings for the log since the last call.
+    pub fn take_warnings(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.warnings)
     }
 
     /// The latched fault in words: "left MIT motor (id 1): error code 2 (over current)".
@@ -707,9 +716,17 @@ impl MotorDriver for MitMotors {
 
     fn on_serial(&mut self, _now_ns: TimeNs, _message: &Message) {}
 
-    fn arm(&mut self, now_ns: TimeNs, _watchdog_ms: u16) {
+    fn arm(&mut self, now_ns: TimeNs, watchdog_ms: u16) {
         if self.fault.is_some() {
             return;
+        }
+        if !self.warned_arm {
+            self.warned_arm = true;
+            self.warnings.push(format!(
+                "MIT motors: the command timeout is the firmware's own (CAN_TIMEOUT: 25 ms in the reference \
+                 firmware, set from the motor's serial setup menu), not settable over CAN; the requested watchdog \
+                 of {watchdog_ms} ms does not change it"
+            ));
         }
         self.phase = Phase::Arming { since_ns: now_ns };
         self.commanded_nm = [0.0; 2];
@@ -1181,6 +1198,7 @@ mod tests {
         assert!(rig.host.take_wheels().is_some());
         assert!(rig.motors.iter().all(|m| m.shaft_torque_nm() == 0.0));
         rig.arm();
+        assert!(rig.host.take_warnings()[0].contains("CAN_TIMEOUT"));
         rig.run(3, Some([1.0, 1.0]));
         let step = 36.0 / 4095.0;
         // Left +1 N·m, right mounted reversed: −1 N·m at its shaft; quantized down by < 1 step.
