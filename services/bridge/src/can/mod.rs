@@ -10,12 +10,12 @@
 //!
 //! [`MotorDriver`]: crate::motors::MotorDriver
 
+pub use embedded_can::{ExtendedId, Frame, Id, StandardId};
+use twip_shared_types::TimeNs;
+
 pub mod mit;
 pub mod odrive;
 pub mod probe;
-
-pub use embedded_can::{ExtendedId, Frame, Id, StandardId};
-use twip_shared_types::TimeNs;
 
 /// One classic CAN frame (up to 8 data bytes), data or remote.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
