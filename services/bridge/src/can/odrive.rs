@@ -864,6 +864,9 @@ pub struct OdriveMotors {
     last_taken_us: Option<u64>,
     warnings: Vec<String>,
     commanded_nm: [f64; 2],
+    previous_nm: [f64; 2],
+    /// The commands (the one before and the last, drive side) when the setpoint was asked.
+    checked_nm: [Option<(f64, f64)>; 2],
     next_trap_check_ns: TimeNs,
     warned_arm: bool,
 }
@@ -893,6 +896,8 @@ impl OdriveMotors {
             last_taken_us: None,
             warnings,
             commanded_nm: [0.0; 2],
+            previous_nm: [0.0; 2],
+            checked_nm: [None; 2],
             next_trap_check_ns: 0,
             warned_arm: false,
         })
@@ -1184,11 +1189,17 @@ impl OdriveMotors {
     /// `enable_torque_mode_vel_limit = true`, `vel_limit = 2` turn/s, `vel_gain = 1/6`
     /// N·m/(turn/s) by default, controller.hpp l.28-47): at standstill that caps torque at
     /// 0.33 N·m.
+    ///
+    /// The drive answers at once while its control loop may still act on the command before:
+    /// a strike needs both commands of one sign and the setpoint under 80 % of the smaller.
     fn on_torque_report(&mut self, wheel: usize, drive_nm: f64) {
         let c = self.config;
-        let commanded = self.commanded_nm[wheel] * c.direction[wheel];
         self.axes[wheel].torque_report = Some(drive_nm * c.direction[wheel]);
-        if self.phase != Phase::Armed || commanded.abs() < 0.1 * c.torque_limit_nm {
+        let Some((before, last)) = self.checked_nm[wheel].take() else {
+            return;
+        };
+        let commanded = if before.abs() < last.abs() { before } else { last };
+        if self.phase != Phase::Armed || before * last <= 0.0 || commanded.abs() < 0.1 * c.torque_limit_nm {
             return;
         }
         let axis = &mut self.axes[wheel];
@@ -1304,6 +1315,7 @@ impl MotorDriver for OdriveMotors {
             } else {
                 0.0
             };
+            self.previous_nm[k] = self.commanded_nm[k];
             self.commanded_nm[k] = t;
             // No negative zero on the wire.
             let drive_nm = if t == 0.0 {
@@ -1406,8 +1418,10 @@ impl MotorDriver for OdriveMotors {
                 OdriveGeneration::Odrive06 => Some(cmd::GET_TORQUES_06),
             };
             if let Some(c) = ask {
-                for node in self.config.node_ids {
-                    self.queue(frames::request(node, c));
+                for k in 0..2 {
+                    let d = self.config.direction[k];
+                    self.checked_nm[k] = Some((self.previous_nm[k] * d, self.commanded_nm[k] * d));
+                    self.queue(frames::request(self.config.node_ids[k], c));
                 }
             }
         }
@@ -1977,6 +1991,10 @@ mod tests {
             }
         }
 
+        fn take_warnings_now(&mut self) {
+            self.host.take_warnings();
+        }
+
         fn arm(&mut self) {
             self.run(150, None);
             assert_eq!(self.host.health(), MotorHealth::Disarmed);
@@ -2253,6 +2271,20 @@ mod tests {
         rig.run(200, Some([0.9, 0.9]));
         assert!((rig.drives[0].shaft_torque_nm() - 0.9).abs() < 1e-6);
         assert!(!rig.host.take_warnings().iter().any(|w| w.contains("setpoint")));
+    }
+
+    #[test]
+    fn a_fast_changing_command_is_no_torque_cut() {
+        // No velocity limit: commands that flip sign every period draw no warning.
+        let mut rig = Rig::new(OdriveGeneration::Odrive06, |_| {});
+        rig.arm();
+        rig.take_warnings_now();
+        for k in 0..600 {
+            let t = if k % 2 == 0 { 0.9 } else { -0.9 };
+            rig.step(Some([t, 0.3 + 0.6 * f64::from(k % 7) / 6.0]));
+        }
+        let w = rig.host.take_warnings();
+        assert!(w.is_empty(), "{w:?}");
     }
 
     #[test]
