@@ -9,7 +9,7 @@
 use crate::faults::{Fault, FaultKind, FaultSchedule};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, SwitchingLaw};
+use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, MeasuredDelayOptions, SwitchingLaw};
 use twip_plant::{DelayVariation, Disturbance, Jitter, PlantConfig, PlantMode, Push};
 use twip_runtime::rt_setup::RtRequest;
 use twip_shared_types::payload::Role;
@@ -290,6 +290,16 @@ pub struct ControllerSection {
     pub period_s: f64,
     /// The input delay the design assumes, s.
     pub design_delay_s: f64,
+    /// Which delay the predictor bridges: the design's, or the one measured from the plant's
+    /// reports of when commands acted (the design then follows it).
+    pub delay: DelaySourceName,
+    /// `delay = "measured"`: re-solve the design when the estimate is farther than this from
+    /// the delay of the design in use, s.
+    pub redesign_tolerance_s: f64,
+    /// `delay = "measured"`: observations in the estimator's window (a median).
+    pub delay_window: usize,
+    /// `delay = "measured"`: the largest delay the predictor bridges (sizes its buffer), s.
+    pub max_delay_s: f64,
     /// Add the switched control u1 (ISMC); false is pure optimal tracking.
     pub switching: bool,
     /// Use the predictor state; false feeds back the raw delayed state.
@@ -326,6 +336,10 @@ impl Default for ControllerSection {
         Self {
             period_s: 0.001,
             design_delay_s: p.delay_s,
+            delay: DelaySourceName::Design,
+            redesign_tolerance_s: 0.001,
+            delay_window: 101,
+            max_delay_s: 1.0,
             switching: true,
             predictor: true,
             switching_law: SwitchingLawName::Sign,
@@ -419,6 +433,17 @@ pub enum SwitchingLawName {
     Sign,
     /// u1 = −ρ sat(s / boundary_width).
     Saturation,
+}
+
+/// `controller.delay`, as written in the file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DelaySourceName {
+    /// The predictor bridges `design_delay_s` (the paper's controller).
+    #[default]
+    Design,
+    /// The predictor bridges the delay estimated online; the design is re-solved as it moves.
+    Measured,
 }
 
 /// The plant's equations, as written in the file.
@@ -539,6 +564,9 @@ pub struct Scenario {
     pub design: DesignParams,
     /// The controller's run-time options.
     pub law: LawOptions,
+    /// `controller.delay = "measured"`: the estimator and re-design settings (`None`: the
+    /// design's delay, the paper's controller).
+    pub measured_delay: Option<MeasuredDelayOptions>,
     /// The plant.
     pub plant: PlantConfig,
     /// Length of the run, ns.
@@ -702,6 +730,38 @@ impl Scenario {
         }
         check.positive("controller.mu", c.mu)?;
         check.range("controller.d", c.d, 0.0, true, 1e9, "[0, 1e9]")?;
+        check.range(
+            "controller.redesign_tolerance_s",
+            c.redesign_tolerance_s,
+            0.0,
+            false,
+            1.0,
+            "(0, 1] seconds",
+        )?;
+        check.range(
+            "controller.delay_window",
+            c.delay_window as f64,
+            1.0,
+            true,
+            10_000.0,
+            "1..=10000 observations",
+        )?;
+        check.range(
+            "controller.max_delay_s",
+            c.max_delay_s,
+            0.0,
+            true,
+            1.0,
+            "[0, 1] seconds",
+        )?;
+        if c.delay == DelaySourceName::Measured && c.max_delay_s < c.design_delay_s {
+            return Err(check.inconsistent(
+                ("controller.max_delay_s", c.max_delay_s),
+                ("controller.design_delay_s", c.design_delay_s),
+                "the predictor buffer must cover the design's delay: make controller.max_delay_s at least \
+                 controller.design_delay_s",
+            ));
+        }
         check.range(
             "controller.boundary_width",
             c.boundary_width,
@@ -910,6 +970,11 @@ impl Scenario {
             period_ns,
             max_measurement_age_ns: seconds_to_ns(c.plant_timeout_s).max(period_ns) + sensor_period_ns,
         };
+        let measured_delay = (c.delay == DelaySourceName::Measured).then(|| MeasuredDelayOptions {
+            window: c.delay_window,
+            redesign_tolerance_s: c.redesign_tolerance_s,
+            max_delay_ns: seconds_to_ns(c.max_delay_s),
+        });
         let push = (d.push_nm != 0.0 && d.push_for_s > 0.0).then(|| Push {
             torque_nm: d.push_nm,
             start_ns: seconds_to_ns(d.push_at_s),
@@ -954,6 +1019,7 @@ impl Scenario {
             period_ns,
             design,
             law,
+            measured_delay,
             plant,
             realtime,
             faults,
@@ -1444,6 +1510,25 @@ mod tests {
             load("", &[]).map(|s| s.law.switching_law).ok(),
             Some(SwitchingLaw::Sign)
         );
+        // The paper's controller by default; "measured" with its settings.
+        assert_eq!(load("", &[]).map(|s| s.measured_delay).ok(), Some(None));
+        let measured = load(
+            "",
+            &[
+                "controller.delay=\"measured\"",
+                "controller.redesign_tolerance_s=0.002",
+                "controller.delay_window=31",
+                "controller.max_delay_s=0.3",
+            ],
+        );
+        assert_eq!(
+            measured.map(|s| s.measured_delay).ok(),
+            Some(Some(MeasuredDelayOptions {
+                window: 31,
+                redesign_tolerance_s: 0.002,
+                max_delay_ns: 300_000_000,
+            }))
+        );
     }
 
     #[test]
@@ -1463,6 +1548,31 @@ mod tests {
                 "[controller]\nswitching_law = \"tanh\"\n",
                 &[],
                 &["controller.switching_law", "sign", "saturation"],
+            ),
+            (
+                "[controller]\ndelay = \"guessed\"\n",
+                &[],
+                &["controller.delay", "design", "measured"],
+            ),
+            (
+                "",
+                &["controller.redesign_tolerance_s=0"],
+                &["controller.redesign_tolerance_s", "(0, 1]"],
+            ),
+            (
+                "",
+                &["controller.delay_window=0"],
+                &["controller.delay_window", "1..=10000"],
+            ),
+            (
+                "",
+                &["controller.max_delay_s=2"],
+                &["controller.max_delay_s", "[0, 1]"],
+            ),
+            (
+                "[controller]\ndelay = \"measured\"\nmax_delay_s = 0.005\n",
+                &[],
+                &["controller.max_delay_s", "controller.design_delay_s", "buffer"],
             ),
             (
                 "[controller]\nswitching_law = \"saturation\"\nboundary_width = 0\n",

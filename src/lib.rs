@@ -21,6 +21,7 @@ pub mod config;
 pub mod doctor;
 pub mod faults;
 pub mod hw;
+pub mod measured_delay;
 pub mod paper;
 pub mod report;
 pub mod rig;

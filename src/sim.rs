@@ -118,8 +118,15 @@ pub struct SimRun {
 pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
     let design = Design::new(scenario.design)?;
     let mut rows = Vec::with_capacity((scenario.duration_ns / scenario.period_ns) as usize + 1);
-    let summary = lockstep(scenario, design.clone(), |row| rows.push(*row));
+    let summary = lockstep(scenario, design.clone(), |row, _| rows.push(*row));
     Ok(SimRun { design, rows, summary })
+}
+
+/// Runs `scenario` like [`run_metrics`], showing `observe` every row with the controller that
+/// computed it (its measured delay, the design in use).
+pub fn run_observed(scenario: &Scenario, observe: impl FnMut(&SimRow, &Controller)) -> Result<SimSummary, DesignError> {
+    let design = Design::new(scenario.design)?;
+    Ok(lockstep(scenario, design, observe))
 }
 
 /// Runs `scenario` in lockstep like [`run`] and returns only its summary: nothing is written
@@ -127,13 +134,13 @@ pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
 /// run many points. The summary is the one [`run`] reports, bit for bit.
 pub fn run_metrics(scenario: &Scenario) -> Result<SimSummary, DesignError> {
     let design = Design::new(scenario.design)?;
-    Ok(lockstep(scenario, design, |_| {}))
+    Ok(lockstep(scenario, design, |_, _| {}))
 }
 
 /// The lockstep loop: one [`SimRow`] per control step and one at the end go to `on_row` and
 /// into the summary.
-fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)) -> SimSummary {
-    let mut controller = Controller::new(design, scenario.law, 0);
+fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow, &Controller)) -> SimSummary {
+    let mut controller = crate::measured_delay::controller(scenario, design, 0);
     let mut plant = Plant::new(scenario.plant, 0);
     let target = scenario.design.target;
     let target_state = target.state();
@@ -165,10 +172,15 @@ fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)
         state: plant.state(),
     };
     let mut last_queued_ns = 0;
+    // The newest command that started acting, as a state sample reports it.
+    let mut acting = None;
 
     for k in 0..control_steps {
         let now = k * period_ns;
         let state = plant.state();
+        if let Some((issued, since)) = acting {
+            controller.observe_acting(issued, since);
+        }
         let out = if faults.faults.is_empty() {
             let out = controller.step(&Measurement { sampled_ns: now, state }, now);
             plant.command(out.issued_ns, out.torque_nm);
@@ -208,11 +220,14 @@ fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)
             cost_j: cost,
         };
         metrics.add(&row);
-        on_row(&row);
+        on_row(&row, &controller);
         last = Some(out);
         for _ in 0..steps_per_period {
             let report = plant.advance();
             plant_steps += 1;
+            if let (Some(issued), Some(since)) = (report.acting_issued_ns, report.acting_since_ns) {
+                acting = Some((issued, since));
+            }
             // J of eq. (21): trapezoid on YᵀQY, exact on R u(t − τ)² (held over the step).
             let weighted = weighted_error(&plant.state(), plant.time_ns());
             cost += 0.5 * h * (0.5 * (last_weighted + weighted) + r * report.motor_torque_nm.powi(2));
@@ -221,6 +236,8 @@ fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)
         if plant.fall().is_some() {
             break;
         }
+        // At the cycle boundary: a design the measured delay asks for, solved at once.
+        crate::measured_delay::redesign_in_lockstep(&mut controller, &scenario.design);
     }
     let end = plant.time_ns();
     let final_out = last.map(|o| (o.u0, o.u1, o.torque_nm, o.s)).unwrap_or_default();
@@ -235,7 +252,7 @@ fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)
         cost_j: cost,
     };
     metrics.add(&row);
-    on_row(&row);
+    on_row(&row, &controller);
     metrics.summary(&plant, plant_steps, saturated_steps, rejected)
 }
 

@@ -69,6 +69,12 @@ pub struct StateSample {
     pub state: [f64; 4],
     /// The motor torque acting at `sampled_ns` (after the limit), N·m.
     pub applied_torque_nm: f64,
+    /// The stamp (`TorqueSample::issued_ns`) of the newest command that started acting; 0 while
+    /// none has. With `acting_since_ns` it tells the controller the delay it really has.
+    pub acting_issued_ns: u64,
+    /// When that command started acting (its torque reached the motors: exact in the simulated
+    /// plant, the frame's departure plus its wire time on hardware); 0 while none has.
+    pub acting_since_ns: u64,
     /// `STATE_*` flags.
     pub flags: u32,
     /// Padding, zero.
@@ -421,7 +427,8 @@ mod tests {
     #[test]
     fn payloads_have_no_implicit_padding() {
         // Sizes are the sums of the fields: nothing uninitialized crosses a process boundary.
-        assert_eq!(std::mem::size_of::<StateSample>(), 4 * 8 + 4 * 8 + 8 + 8);
+        // seq, sampled, sent, start; X; torque; acting issued and since; flags, reserved.
+        assert_eq!(std::mem::size_of::<StateSample>(), 4 * 8 + 4 * 8 + 8 + 2 * 8 + 8);
         assert_eq!(std::mem::size_of::<TorqueSample>(), 10 * 8 + 8);
         assert_eq!(std::mem::size_of::<LatencySummary>(), 9 * 8);
         assert_eq!(std::mem::size_of::<RigEvent>(), 8 + 8 + 8 + 8);

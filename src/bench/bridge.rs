@@ -125,6 +125,8 @@ fn per_sample(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
                     motion_start_ns: 0,
                     state: s.state,
                     applied_torque_nm: 0.0,
+                    acting_issued_ns: 0,
+                    acting_since_ns: 0,
                     flags: 0,
                     reserved: 0,
                 });

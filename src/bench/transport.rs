@@ -29,7 +29,7 @@
 //!
 //! Payloads: the rig's own samples ([`StateSample`] ping → pong, [`TorqueSample`] back, typed
 //! services for iceoryx2 and their 80 / 88 little-endian bytes for the sockets; series
-//! `.../state-80B`), and byte messages of 64 B … 64 KiB (a `[u8]` slice service for iceoryx2,
+//! `.../state-96B`), and byte messages of 64 B … 64 KiB (a `[u8]` slice service for iceoryx2,
 //! each message copied into the loan as a socket copies it into the kernel; pong copies the
 //! received bytes into its reply) with a 40-byte header in front (magic, flags, sequence number,
 //! ping's send stamp, pong's receive and send stamps). The `uds` series is the baseline of every
@@ -171,7 +171,7 @@ impl Transport {
             }
         }
         text.push_str(match payload {
-            Payload::Rig => "; StateSample 80 B out, TorqueSample 88 B back",
+            Payload::Rig => "; StateSample 96 B out, TorqueSample 88 B back",
             Payload::Bytes(_) => "; echoed",
         });
         text
@@ -209,7 +209,7 @@ impl Payload {
         }
     }
 
-    /// The last part of series names: `state-80B` or `<n>B`.
+    /// The last part of series names: `state-96B` or `<n>B`.
     fn label(self) -> String {
         match self {
             Payload::Rig => format!("state-{STATE_LEN}B"),
@@ -349,7 +349,7 @@ const STATE_STOP: u32 = 1 << 31;
 const STATE_LEN: usize = std::mem::size_of::<StateSample>();
 /// The length of a [`TorqueSample`] on the wire (its in-memory size).
 const TORQUE_LEN: usize = std::mem::size_of::<TorqueSample>();
-const _: () = assert!(STATE_LEN == 10 * 8 && TORQUE_LEN == 11 * 8);
+const _: () = assert!(STATE_LEN == 12 * 8 && TORQUE_LEN == 11 * 8);
 
 /// The front of every byte message; ping fills the first three fields, pong the last two.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -434,7 +434,7 @@ fn decode_header(message: &[u8]) -> Result<Header, WireError> {
     })
 }
 
-/// A [`StateSample`] as its 80 little-endian bytes, in field order.
+/// A [`StateSample`] as its 96 little-endian bytes, in field order.
 fn encode_state(s: &StateSample) -> [u8; STATE_LEN] {
     let words = [
         s.seq,
@@ -446,6 +446,8 @@ fn encode_state(s: &StateSample) -> [u8; STATE_LEN] {
         s.state[2].to_bits(),
         s.state[3].to_bits(),
         s.applied_torque_nm.to_bits(),
+        s.acting_issued_ns,
+        s.acting_since_ns,
         pair(s.flags, s.reserved),
     ];
     let mut out = [0u8; STATE_LEN];
@@ -454,7 +456,20 @@ fn encode_state(s: &StateSample) -> [u8; STATE_LEN] {
 }
 
 fn decode_state(bytes: &[u8]) -> Result<StateSample, WireError> {
-    let [seq, sampled_ns, sent_ns, motion_start_ns, x0, x1, x2, x3, torque, tail] = get_words::<10>(bytes)?;
+    let [
+        seq,
+        sampled_ns,
+        sent_ns,
+        motion_start_ns,
+        x0,
+        x1,
+        x2,
+        x3,
+        torque,
+        acting_issued_ns,
+        acting_since_ns,
+        tail,
+    ] = get_words::<12>(bytes)?;
     let (flags, reserved) = unpair(tail);
     Ok(StateSample {
         seq,
@@ -463,6 +478,8 @@ fn decode_state(bytes: &[u8]) -> Result<StateSample, WireError> {
         motion_start_ns,
         state: [x0, x1, x2, x3].map(f64::from_bits),
         applied_torque_nm: f64::from_bits(torque),
+        acting_issued_ns,
+        acting_since_ns,
         flags,
         reserved,
     })
@@ -530,6 +547,8 @@ fn ping_state(seq: u64, now_ns: u64, stop: bool) -> StateSample {
         motion_start_ns: 0,
         state: [0.05 * phase, -0.1 * phase, 0.2, 0.01],
         applied_torque_nm: 0.0,
+        acting_issued_ns: 0,
+        acting_since_ns: 0,
         flags: if stop { STATE_STOP } else { 0 },
         reserved: 0,
     }
@@ -1963,15 +1982,15 @@ mod tests {
         );
         assert_eq!(
             decode_state(&[0; STATE_LEN - 1]),
-            Err(WireError::Length { got: 79, want: 80 })
+            Err(WireError::Length { got: 95, want: 96 })
         );
         assert_eq!(
             decode_state(&[0; STATE_LEN + 8]),
-            Err(WireError::Length { got: 88, want: 80 })
+            Err(WireError::Length { got: 104, want: 96 })
         );
         assert_eq!(
             decode_torque(&[0; STATE_LEN]),
-            Err(WireError::Length { got: 80, want: 88 })
+            Err(WireError::Length { got: 96, want: 88 })
         );
         // Garbage of the right length decodes to some sample: no panic, and NaN is not special.
         assert!(decode_state(&[0xff; STATE_LEN]).unwrap().state[0].is_nan());
@@ -1979,7 +1998,7 @@ mod tests {
 
     #[test]
     fn the_rig_samples_round_trip_in_their_own_sizes() {
-        assert_eq!((STATE_LEN, TORQUE_LEN), (80, 88));
+        assert_eq!((STATE_LEN, TORQUE_LEN), (96, 88));
         let state = StateSample {
             seq: 42,
             sampled_ns: 11,
@@ -1987,6 +2006,8 @@ mod tests {
             motion_start_ns: 13,
             state: [0.1, -0.2, 3.5e-9, -1e300],
             applied_torque_nm: -0.75,
+            acting_issued_ns: 14,
+            acting_since_ns: 15,
             flags: STATE_STOP | 4,
             reserved: 9,
         };
@@ -1995,8 +2016,10 @@ mod tests {
         // Field order as in the struct: seq first, flags then reserved last.
         assert_eq!(u64::from_le_bytes(bytes[0..8].try_into().unwrap()), 42);
         assert_eq!(f64::from_le_bytes(bytes[32..40].try_into().unwrap()), 0.1);
-        assert_eq!(u32::from_le_bytes(bytes[72..76].try_into().unwrap()), STATE_STOP | 4);
-        assert_eq!(u32::from_le_bytes(bytes[76..80].try_into().unwrap()), 9);
+        assert_eq!(u64::from_le_bytes(bytes[72..80].try_into().unwrap()), 14);
+        assert_eq!(u64::from_le_bytes(bytes[80..88].try_into().unwrap()), 15);
+        assert_eq!(u32::from_le_bytes(bytes[88..92].try_into().unwrap()), STATE_STOP | 4);
+        assert_eq!(u32::from_le_bytes(bytes[92..96].try_into().unwrap()), 9);
 
         let torque = pong_torque(&state, 100, 101);
         let bytes = encode_torque(&torque);
@@ -2222,7 +2245,7 @@ mod tests {
         );
         assert_eq!(
             series_name(Transport::Uds, "round-trip", Payload::Rig),
-            "transport/uds/round-trip/state-80B"
+            "transport/uds/round-trip/state-96B"
         );
         let mut names = Vec::new();
         for (payload, _) in plan(false) {

@@ -129,7 +129,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
     let mut stats = LoopStats::new(Role::Plant, LOOP_NS);
     let mut watchdog = Watchdog::new(rt.controller_timeout_ns, created);
     let mut origins: VecDeque<(u64, u64)> = VecDeque::with_capacity(256);
-    let mut last_acting: Option<u64> = None;
+    // (stamp, acting instant) of the newest command that went out, for the state samples.
+    let mut last_acting: Option<(u64, u64)> = None;
     let mut next_stats_ns = created + STATS_PERIOD_NS;
     let mut outcome: Option<(DisarmReason, u64)> = None;
     let mut buf = [0u8; 4096];
@@ -148,6 +149,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
             Ok(n) => {
                 let flags = if outcome.is_some() { STATE_ZERO_TORQUE } else { 0 };
                 let applied = core.link().commanded_total_nm();
+                let (acting_issued_ns, acting_since_ns) = last_acting.unwrap_or((0, 0));
                 core.receive(now, &buf[..n], |e| match e {
                     LinkEvent::State(s) => {
                         publish(
@@ -159,6 +161,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
                                 motion_start_ns: start.unwrap_or(0),
                                 state: s.state,
                                 applied_torque_nm: applied,
+                                acting_issued_ns,
+                                acting_since_ns,
                                 flags,
                                 reserved: 0,
                             },
@@ -335,6 +339,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
             motion_start_ns: core.motion_start_ns().unwrap_or(0),
             state: core.link().state().unwrap_or_default(),
             applied_torque_nm: 0.0,
+            acting_issued_ns: last_acting.map_or(0, |(issued, _)| issued),
+            acting_since_ns: last_acting.map_or(0, |(_, since)| since),
             flags,
             reserved: 0,
         },
@@ -363,18 +369,19 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
     Ok(BridgeOutcome::of(reason))
 }
 
-/// Records the delays of a command that started to act, its frame through the wire at `sent_ns`.
+/// Records the delays of a command that started to act, its frame through the wire at `sent_ns`,
+/// and keeps it as the newest acting one (stamp, acting instant) the state samples report.
 fn record_acting(
     core: &BridgeCore<SerialMotors>,
     sent_ns: u64,
-    last_acting: &mut Option<u64>,
+    last_acting: &mut Option<(u64, u64)>,
     origins: &VecDeque<(u64, u64)>,
     stats: &mut LoopStats,
 ) {
     if let Some(issued) = core.acting_issued_ns()
-        && Some(issued) != *last_acting
+        && last_acting.is_none_or(|(last, _)| last != issued)
     {
-        *last_acting = Some(issued);
+        *last_acting = Some((issued, sent_ns));
         stats.achieved_delay.record(sent_ns.saturating_sub(issued));
         if let Some(&(_, origin)) = origins.iter().rev().find(|(i, _)| *i == issued) {
             stats.sensor_to_actuation.record(sent_ns.saturating_sub(origin));

@@ -11,12 +11,13 @@ use crate::config::Scenario;
 use crate::faults::{FaultClock, controller_faults};
 use crate::rig::health::{Watchdog, all_finite};
 use crate::rig::plant::{EventLog, announce_fault, linger};
+use crate::rig::redesign::Redesigner;
 use crate::rig::roles::Origin;
 use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
 use crate::rig::transport::{Beacon, RigNode, publish};
 use std::sync::atomic::{AtomicBool, Ordering};
-use twip_controller::{Controller, Design, Measurement, StepStatus};
+use twip_controller::{Design, Measurement, StepStatus};
 use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{
     EventKind, Phase, RigEvent, Role, STALL_MIN_NS, STALL_MIN_PERIODS, STATE_FINISHED, StateSample, TimingStats,
@@ -66,6 +67,12 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         ("heartbeat", beacon.publisher_id()),
     ])?;
     let mut state_origin = Origin::new(&rt.rig_name, Role::Plant, "state");
+    // `controller.delay = "measured"`: designs are re-solved on a worker thread, started before
+    // the scheduling below (per thread) so it never runs at the loop's priority.
+    let mut redesigner = match scenario.measured_delay {
+        Some(_) => Some(Redesigner::spawn(scenario.design)?),
+        None => None,
+    };
     let report = twip_runtime::rt_setup::apply(&rt.controller_rt);
     tracing::info!("controller scheduling: {report}");
 
@@ -92,7 +99,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     };
 
     let period = scenario.period_ns;
-    let mut controller = Controller::new(design, scenario.law, start_ns);
+    let mut controller = crate::measured_delay::controller(scenario, design, start_ns);
     let mut timer = PeriodicLoop::new(period, start_ns)?;
     let mut stats = LoopStats::new(Role::Controller, period);
     let mut watchdog = Watchdog::new(rt.plant_timeout_ns, start_ns);
@@ -202,6 +209,14 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
             outcome = ControllerOutcome::SensorFrozen;
             break;
         }
+        // When commands really acted (a measured delay learns from it), and a re-solved design
+        // swapped in here, between two steps.
+        if sample.acting_issued_ns != 0 {
+            controller.observe_acting(sample.acting_issued_ns, sample.acting_since_ns);
+        }
+        if let Some(redesigner) = redesigner.as_mut() {
+            redesigner.at_cycle_boundary(&mut controller);
+        }
         let out = controller.step(
             &Measurement {
                 sampled_ns: sample.sampled_ns,
@@ -270,6 +285,15 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
             stats.foreign_samples
         );
         outcome = ControllerOutcome::ForeignSamples;
+    }
+    if let Some(estimate) = controller.delay_estimate_ns() {
+        tracing::info!(
+            "controller: measured delay {:.3} ms at the end; {} designs re-solved, {} swapped in, design τ {:.3} ms",
+            estimate as f64 / 1e6,
+            redesigner.as_ref().map_or(0, |r| r.solved()),
+            controller.designs_installed(),
+            controller.design().params.delay_s * 1e3
+        );
     }
     let l = stats.wake_lateness.summary();
     tracing::info!(

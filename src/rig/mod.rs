@@ -12,6 +12,7 @@ pub mod launch;
 pub mod monitor;
 pub mod plant;
 pub mod preflight;
+pub mod redesign;
 pub mod roles;
 pub mod shm;
 pub mod supervision;

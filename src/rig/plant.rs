@@ -145,6 +145,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let mut fault_clock = FaultClock::default();
     let mut sensor_faults = SensorFaults::new();
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
+    // (own stamp, acting since) of the newest command that started acting: every state sample
+    // carries it, so the controller can measure its delay.
+    let mut newest_acting = (0, 0);
     events.send(start_ns, EventKind::MotionStarted, 0.0);
 
     loop {
@@ -253,6 +256,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 if let Some(&(_, issued, origin)) = origins.iter().rev().find(|(q, _, _)| *q == queued) {
                     stats.achieved_delay.record(since.saturating_sub(issued));
                     stats.sensor_to_actuation.record(since.saturating_sub(origin));
+                    newest_acting = (issued, since);
                 }
             }
             let fell = plant.fall().is_some();
@@ -272,7 +276,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 // of the run is always sent, so the peers learn the end.
                 let sensed = sensor_faults.apply(faults, sampled_ns.saturating_sub(start_ns), state);
                 if let Some(sensed) = sensed.or((flags & STATE_FINISHED != 0).then_some(state)) {
-                    let sample = samples.next(
+                    let mut sample = samples.next(
                         sampled_ns,
                         monotonic_now_ns(),
                         start_ns,
@@ -280,6 +284,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                         report.motor_torque_nm,
                         flags,
                     );
+                    (sample.acting_issued_ns, sample.acting_since_ns) = newest_acting;
                     publish(&state_pub, sample);
                 }
             }
@@ -372,6 +377,8 @@ impl SampleCounter {
             motion_start_ns: start_ns,
             state,
             applied_torque_nm: torque,
+            acting_issued_ns: 0,
+            acting_since_ns: 0,
             flags,
             reserved: 0,
         }

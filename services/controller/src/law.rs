@@ -4,6 +4,7 @@
 //! controller process both call it. It does no I/O, never allocates and cannot fail; faults in
 //! its input are answered with zero torque and a [`StepStatus`].
 
+use crate::delay_estimator::DelayEstimator;
 use crate::design::Design;
 use crate::exp_poly::ExpPoly;
 use crate::predictor::{IssuedCommand, Predictor};
@@ -53,6 +54,31 @@ pub struct LawOptions {
     pub period_ns: TimeNs,
     /// Oldest measurement age the predictor buffer must cover, ns.
     pub max_measurement_age_ns: TimeNs,
+}
+
+/// `controller.delay = "measured"`: the predictor bridges the delay estimated from when
+/// commands really acted, and the design follows the estimate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MeasuredDelayOptions {
+    /// Observations in the estimator's window (its median is the estimate).
+    pub window: usize,
+    /// A re-design is asked for when the estimate is farther than this from the delay of the
+    /// design in use, s.
+    pub redesign_tolerance_s: f64,
+    /// The largest delay the predictor bridges, ns: the estimate is clamped to it and the
+    /// predictor buffer is sized for it.
+    pub max_delay_ns: TimeNs,
+}
+
+/// The measured-delay state of a controller.
+#[derive(Clone, Debug)]
+struct MeasuredDelay {
+    options: MeasuredDelayOptions,
+    estimator: DelayEstimator,
+    /// The delay of the design last asked for and not installed yet, s.
+    requested_s: Option<f64>,
+    /// Designs installed since the start.
+    installs: u64,
 }
 
 /// A measured state and when it was sampled.
@@ -127,36 +153,19 @@ struct SlidingState {
     last_integrand: f64,
 }
 
-/// The robust delayed optimal controller of Theorem 1 with its predictor buffer.
-#[derive(Clone, Debug)]
-pub struct Controller {
-    design: Design,
-    options: LawOptions,
-    start_ns: TimeNs,
-    delay_ns: TimeNs,
-    predictor: Predictor,
+/// What the law evaluates per step from a design: eqs. (14) and (17) precomputed.
+#[derive(Clone, Copy, Debug)]
+struct DesignTerms {
     g: RowVector4<f64>,
     g_closed_loop: RowVector4<f64>,
     /// R⁻¹ B0ᵀ b_z(t).
     feedforward: ScalarExpPoly,
     /// G (−B0 R⁻¹ B0ᵀ b_z(t) + e^(−Aτ) σ(t + τ)): the exogenous part of eq. (17)'s integrand.
     exogenous: ScalarExpPoly,
-    /// X̄(t).
-    target: ExpPoly,
-    sliding: Option<SlidingState>,
-    /// The last command issued (zero torque before the first), for the slew limit.
-    last_issued: Option<IssuedCommand>,
 }
 
-impl Controller {
-    /// A controller for `design`, whose target time 0 is `start_ns`.
-    pub fn new(design: Design, options: LawOptions, start_ns: TimeNs) -> Self {
-        let delay_ns = twip_shared_types::seconds_to_ns(design.params.delay_s);
-        let period = options.period_ns.max(1);
-        let capacity = ((delay_ns + options.max_measurement_age_ns) / period) as usize + 4;
-        // Chunks of a quarter of the shortest horizon (τ): a prediction spans about six.
-        let chunk_len = (delay_ns / period / 4) as usize;
-        let predictor = Predictor::new(design.linear.a, design.linear.b, delay_ns, capacity).with_chunk_len(chunk_len);
+impl DesignTerms {
+    fn of(design: &Design) -> Self {
         let g = RowVector4::from(design.params.g);
         let r = design.params.r;
         let rate = design.bz.rate;
@@ -178,15 +187,147 @@ impl Controller {
             g,
             feedforward,
             exogenous,
+        }
+    }
+}
+
+/// The robust delayed optimal controller of Theorem 1 with its predictor buffer.
+#[derive(Clone, Debug)]
+pub struct Controller {
+    /// Boxed so a design re-solved elsewhere is swapped in by a pointer ([`Controller::install_design`]).
+    design: Box<Design>,
+    options: LawOptions,
+    start_ns: TimeNs,
+    /// The delay the predictor bridges: the design's, or the measured estimate.
+    delay_ns: TimeNs,
+    predictor: Predictor,
+    terms: DesignTerms,
+    /// X̄(t).
+    target: ExpPoly,
+    sliding: Option<SlidingState>,
+    /// The last command issued (zero torque before the first), for the slew limit.
+    last_issued: Option<IssuedCommand>,
+    /// `controller.delay = "measured"`.
+    measured: Option<MeasuredDelay>,
+}
+
+impl Controller {
+    /// A controller for `design`, whose target time 0 is `start_ns`.
+    pub fn new(design: Design, options: LawOptions, start_ns: TimeNs) -> Self {
+        let delay_ns = twip_shared_types::seconds_to_ns(design.params.delay_s);
+        let predictor = Self::predictor_for(&design, &options, delay_ns, delay_ns);
+        Self {
+            terms: DesignTerms::of(&design),
             target: design.params.target.state(),
-            design,
+            design: Box::new(design),
             options,
             start_ns,
             delay_ns,
             predictor,
             sliding: None,
             last_issued: None,
+            measured: None,
         }
+    }
+
+    /// A predictor buffer that covers horizons up to `largest_delay_ns` plus the oldest
+    /// measurement age, recording commands with `delay_ns`.
+    fn predictor_for(design: &Design, options: &LawOptions, delay_ns: TimeNs, largest_delay_ns: TimeNs) -> Predictor {
+        let period = options.period_ns.max(1);
+        let capacity = ((largest_delay_ns + options.max_measurement_age_ns) / period) as usize + 4;
+        // Chunks of a quarter of the shortest horizon (τ): a prediction spans about six.
+        let chunk_len = (delay_ns / period / 4) as usize;
+        Predictor::new(design.linear.a, design.linear.b, delay_ns, capacity).with_chunk_len(chunk_len)
+    }
+
+    /// The same controller with `controller.delay = "measured"`: the predictor bridges the
+    /// delay estimated from [`Controller::observe_acting`] (the design's until the first
+    /// report), its buffer sized for `options.max_delay_ns`, and [`Controller::redesign_wanted`]
+    /// asks for a design at the estimate when it leaves the tolerance. Call before the first step.
+    pub fn with_measured_delay(mut self, options: MeasuredDelayOptions) -> Self {
+        let largest = options.max_delay_ns.max(self.delay_ns);
+        self.predictor = Self::predictor_for(&self.design, &self.options, self.delay_ns, largest);
+        self.measured = Some(MeasuredDelay {
+            options,
+            estimator: DelayEstimator::new(options.window),
+            requested_s: None,
+            installs: 0,
+        });
+        self
+    }
+
+    /// The plant's report that the command stamped `issued_ns` started acting at `acting_ns`
+    /// (the newest one, from a state sample). With a measured delay it updates the estimate and
+    /// the delay bridged from the next command on; with the design's delay it does nothing.
+    /// Never allocates.
+    pub fn observe_acting(&mut self, issued_ns: TimeNs, acting_ns: TimeNs) {
+        let Some(m) = self.measured.as_mut() else {
+            return;
+        };
+        if m.estimator.observe(issued_ns, acting_ns)
+            && let Some(estimate) = m.estimator.estimate_ns()
+        {
+            self.delay_ns = estimate.min(m.options.max_delay_ns);
+            self.predictor.set_delay_ns(self.delay_ns);
+        }
+    }
+
+    /// The delay of the design to solve next, s, once per departure of the estimate beyond
+    /// `redesign_tolerance_s` from the design in use (and from the design last asked for).
+    /// `None` with the design's delay, before the first report, and within the tolerance.
+    pub fn redesign_wanted(&mut self) -> Option<f64> {
+        let current_s = self.design.params.delay_s;
+        let m = self.measured.as_mut()?;
+        if m.estimator.is_empty() {
+            return None;
+        }
+        let estimate_s = ns_to_seconds(self.delay_ns);
+        let tolerance = m.options.redesign_tolerance_s;
+        if (estimate_s - current_s).abs() <= tolerance
+            || m.requested_s.is_some_and(|r| (estimate_s - r).abs() <= tolerance)
+        {
+            return None;
+        }
+        m.requested_s = Some(estimate_s);
+        Some(estimate_s)
+    }
+
+    /// Swaps in `design` (the same model, weights and target, solved for another delay) and
+    /// returns the one it replaces, so that whoever built it also frees it. Call between steps:
+    /// the next step uses the new B0, P_z, b_z and switching gain, and the integral sliding
+    /// manifold of eq. (17) restarts there (s = 0 at the swap, Z*(0) the first Z under the new
+    /// design), as at the motion start. Never allocates.
+    pub fn install_design(&mut self, design: Box<Design>) -> Box<Design> {
+        self.terms = DesignTerms::of(&design);
+        let old = std::mem::replace(&mut self.design, design);
+        self.sliding = None;
+        if let Some(m) = self.measured.as_mut() {
+            m.installs += 1;
+            if m.requested_s == Some(self.design.params.delay_s) {
+                m.requested_s = None;
+            }
+        }
+        old
+    }
+
+    /// The delay the predictor bridges now, ns: the design's, or the measured estimate.
+    pub fn delay_ns(&self) -> TimeNs {
+        self.delay_ns
+    }
+
+    /// The measured delay's estimate, ns (`None` with the design's delay or before a report).
+    pub fn delay_estimate_ns(&self) -> Option<TimeNs> {
+        self.measured.as_ref().and_then(|m| m.estimator.estimate_ns())
+    }
+
+    /// Designs swapped in by [`Controller::install_design`] so far.
+    pub fn designs_installed(&self) -> u64 {
+        self.measured.as_ref().map_or(0, |m| m.installs)
+    }
+
+    /// The measured-delay options, when the delay is measured.
+    pub fn measured_delay(&self) -> Option<&MeasuredDelayOptions> {
+        self.measured.as_ref().map(|m| &m.options)
     }
 
     /// The design this controller runs.
@@ -242,10 +383,10 @@ impl Controller {
 
         // Z(t) = e^(−Aτ) Ȳ(t + τ) (eq. 11); u0 of eq. (14).
         let z = self.design.exp_neg_a_tau * error;
-        out.u0 = -(self.design.gain * z)[0] - self.feedforward.eval(t_s);
+        out.u0 = -(self.design.gain * z)[0] - self.terms.feedforward.eval(t_s);
 
         // s of eq. (17), its integral by the trapezoidal rule; Z*(0) is the first Z (s starts at 0).
-        let integrand = (self.g_closed_loop * z)[0] + self.exogenous.eval(t_s);
+        let integrand = (self.terms.g_closed_loop * z)[0] + self.terms.exogenous.eval(t_s);
         let sliding = match self.sliding {
             None => SlidingState {
                 z_star0: z,
@@ -261,7 +402,7 @@ impl Controller {
             },
         };
         self.sliding = Some(sliding);
-        out.s = (self.g * (z - sliding.z_star0))[0] - sliding.integral;
+        out.s = (self.terms.g * (z - sliding.z_star0))[0] - sliding.integral;
 
         // u1 of eq. (19), or its boundary layer.
         if self.options.switching {

@@ -8,6 +8,7 @@
 //! - [`riccati`]: a continuous-time algebraic Riccati solver (eq. 15 with t_f = ∞).
 //! - [`design`]: everything computed once: B0, Q̃, P_z, b_z, the switching gain.
 //! - [`predictor`]: the predictor buffer and the exact ZOH prediction of Theorem 1.
+//! - [`delay_estimator`]: the measured input delay, a windowed median of the plant's reports.
 //! - [`printed`]: the numbers the paper prints, to check against.
 //! - [`law`]: [`Controller::step`], the one step function the lockstep simulation and the
 //!   real-time controller process share.
@@ -31,6 +32,7 @@
 //! assert!(out.torque_nm.is_finite());
 //! ```
 
+pub mod delay_estimator;
 pub mod design;
 pub mod exp_poly;
 pub mod law;
@@ -40,7 +42,8 @@ pub mod printed;
 pub mod riccati;
 pub mod target;
 
+pub use delay_estimator::DelayEstimator;
 pub use design::{Design, DesignError, DesignParams};
-pub use law::{ControlOutput, Controller, LawOptions, Measurement, StepStatus, SwitchingLaw};
+pub use law::{ControlOutput, Controller, LawOptions, Measurement, MeasuredDelayOptions, StepStatus, SwitchingLaw};
 pub use linearization::LinearModel;
 pub use target::BackAndForthTarget;

@@ -179,6 +179,17 @@ impl Predictor {
         self
     }
 
+    /// The delay later commands are recorded with, ns.
+    pub fn delay_ns(&self) -> TimeNs {
+        self.delay_ns
+    }
+
+    /// Sets the delay of the commands recorded from now on (a measured delay that moved);
+    /// those already recorded keep their acting instants, and acting instants stay in order.
+    pub fn set_delay_ns(&mut self, delay_ns: TimeNs) {
+        self.delay_ns = delay_ns;
+    }
+
     /// Records an issued command; it acts from `issued_ns + delay`. Does not allocate.
     pub fn record(&mut self, command: IssuedCommand) {
         let mut acts_ns = command.issued_ns.saturating_add(self.delay_ns);

@@ -20,6 +20,8 @@ pub fn state(seq: u64, t_ns: u64, x: [f64; 4], u: f64, flags: u32) -> StateSampl
         motion_start_ns: START,
         state: x,
         applied_torque_nm: u,
+        acting_issued_ns: 0,
+        acting_since_ns: 0,
         flags,
         reserved: 0,
     }
