@@ -173,3 +173,48 @@ pub fn markdown_table(cases: &[StudyCase]) -> String {
     }
     md
 }
+
+/// The study as informative rows of `twip-rig paper`: one for the constant delay, one jittered.
+pub fn paper_rows(cases: &[StudyCase]) -> Vec<crate::paper::Row> {
+    [false, true]
+        .into_iter()
+        .filter_map(|jitter| {
+            let of = |controller| cases.iter().find(|c| c.jitter == jitter && c.controller == controller);
+            let (fixed, measured, exact) = (
+                of(StudyController::Fixed)?,
+                of(StudyController::Measured)?,
+                of(StudyController::Exact)?,
+            );
+            let three = |f: fn(&SimSummary) -> f64, precision: usize| {
+                let v = [fixed, measured, exact].map(|c| f(&c.summary));
+                if precision == 0 {
+                    format!("{:.2e} / {:.2e} / {:.2e}", v[0], v[1], v[2])
+                } else {
+                    format!("{:.1} / {:.1} / {:.1}", v[0], v[1], v[2])
+                }
+            };
+            Some(crate::paper::Row {
+                quantity: format!(
+                    "τ = {STUDY_PLANT_DELAY_S} s in the plant{}, design for {STUDY_DESIGN_DELAY_S} s: fixed / \
+                     measured delay / exact design",
+                    if jitter { " with normal jitter σ = 1 ms" } else { "" }
+                ),
+                paper: "(beyond the paper: issue 11)".into(),
+                rig: format!(
+                    "chattering φ̇ {} rad/s, ẋ {} m/s; J {}; measured: bridges {:.3} ms, design τ {:.3} ms, {} \
+                     design(s) swapped in",
+                    three(|s| s.chatter_phi_dot_rad_s, 0),
+                    three(|s| s.chatter_x_dot_m_s, 0),
+                    three(|s| s.cost_j, 1),
+                    measured.bridged_delay_s * 1e3,
+                    measured.design_delay_s * 1e3,
+                    measured.designs_installed,
+                ),
+                criterion: "informative: the measured delay takes the fixed design's chattering and J to the \
+                            exact design's"
+                    .into(),
+                pass: None,
+            })
+        })
+        .collect()
+}

@@ -61,7 +61,8 @@ pub fn reproduce(base: &Scenario, out_dir: &Path) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
     let design = Design::new(base.design).context("the configured design has no solution")?;
     let runs = run_all(base)?;
-    let rows = table_rows(&design, &runs, base);
+    let mut rows = table_rows(&design, &runs, base);
+    rows.extend(crate::measured_delay::paper_rows(&crate::measured_delay::study(base)?));
     let figures = write_figures(&runs, out_dir)?;
     let all_passed = rows.iter().all(|r| r.pass != Some(false));
     let markdown = markdown(&rows, base);
