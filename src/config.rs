@@ -1446,6 +1446,11 @@ mod tests {
         assert_eq!(shipped.design, defaults.design);
         assert_eq!(shipped.plant, defaults.plant);
         assert_eq!(shipped.law, defaults.law);
+        assert_eq!(
+            shipped.file.controller, defaults.file.controller,
+            "every [controller] key at its default"
+        );
+        assert_eq!(shipped.measured_delay, None);
         assert_eq!(shipped.duration_ns, 25_000_000_000);
         assert_eq!(defaults.design, DesignParams::paper());
     }
@@ -1564,11 +1569,7 @@ mod tests {
                 &["controller.delay_window=0"],
                 &["controller.delay_window", "1..=10000"],
             ),
-            (
-                "",
-                &["controller.max_delay_s=2"],
-                &["controller.max_delay_s", "[0, 1]"],
-            ),
+            ("", &["controller.max_delay_s=2"], &["controller.max_delay_s", "[0, 1]"]),
             (
                 "[controller]\ndelay = \"measured\"\nmax_delay_s = 0.005\n",
                 &[],

@@ -94,7 +94,11 @@ pub fn study(base: &Scenario) -> anyhow::Result<Vec<StudyCase>> {
     ];
     let mut cases = Vec::new();
     for jittered in [false, true] {
-        for controller in [StudyController::Fixed, StudyController::Measured, StudyController::Exact] {
+        for controller in [
+            StudyController::Fixed,
+            StudyController::Measured,
+            StudyController::Exact,
+        ] {
             let mut sets = vec![plant.clone()];
             match controller {
                 StudyController::Fixed => sets.push(format!("controller.design_delay_s={STUDY_DESIGN_DELAY_S}")),

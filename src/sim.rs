@@ -172,15 +172,10 @@ fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow,
         state: plant.state(),
     };
     let mut last_queued_ns = 0;
-    // The newest command that started acting, as a state sample reports it.
-    let mut acting = None;
 
     for k in 0..control_steps {
         let now = k * period_ns;
         let state = plant.state();
-        if let Some((issued, since)) = acting {
-            controller.observe_acting(issued, since);
-        }
         let out = if faults.faults.is_empty() {
             let out = controller.step(&Measurement { sampled_ns: now, state }, now);
             plant.command(out.issued_ns, out.torque_nm);
@@ -225,8 +220,10 @@ fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow,
         for _ in 0..steps_per_period {
             let report = plant.advance();
             plant_steps += 1;
-            if let (Some(issued), Some(since)) = (report.acting_issued_ns, report.acting_since_ns) {
-                acting = Some((issued, since));
+            // Every command that started acting, as the state samples report them, for the
+            // next step (a measured delay learns from them; the design's ignores them).
+            while let Some((issued, since)) = plant.pop_started() {
+                controller.observe_acting(issued, since);
             }
             // J of eq. (21): trapezoid on YᵀQY, exact on R u(t − τ)² (held over the step).
             let weighted = weighted_error(&plant.state(), plant.time_ns());

@@ -3,7 +3,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use twip_controller::{Controller, Design, DesignParams, LawOptions, Measurement, SwitchingLaw};
+use twip_controller::{Controller, Design, DesignParams, LawOptions, MeasuredDelayOptions, Measurement, SwitchingLaw};
 use twip_plant::{DelayVariation, Jitter, Plant, PlantConfig};
 
 struct Counting;
@@ -154,6 +154,74 @@ fn a_varying_delay_does_not_allocate() {
         allocated, 0,
         "{allocated} allocations in 3000 commands under a varying delay"
     );
+}
+
+/// `controller.delay = "measured"` on the loop's side: the plant's reports, the estimate, the
+/// predictor bridging it, and the re-design through the worker thread (request, swap at the
+/// cycle boundary, the old design handed back) allocate nothing on the control thread. The
+/// worker's own thread allocates (a Riccati solve); only this thread is counted.
+#[test]
+fn the_measured_delay_loop_side_does_not_allocate() {
+    let design = Design::new(DesignParams::paper()).unwrap();
+    let mut controller = Controller::new(design, options(1_000_000), 0).with_measured_delay(MeasuredDelayOptions {
+        window: 101,
+        redesign_tolerance_s: 0.001,
+        max_delay_ns: 1_000_000_000,
+    });
+    let mut redesigner = twip_rig::rig::redesign::Redesigner::spawn(DesignParams::paper()).unwrap();
+    // The plant's delay ramps from 10 ms by 0.01 s/s: a re-design every 100 ms of run.
+    let mut plant = Plant::new(
+        PlantConfig {
+            delay: DelayVariation {
+                drift_s_per_s: 0.01,
+                ..DelayVariation::default()
+            },
+            ..PlantConfig::paper()
+        },
+        0,
+    );
+    let mut acting = None;
+    let mut installed = 0;
+    let mut step = |k: u64, plant: &mut Plant, controller: &mut Controller, redesigner: &mut _| {
+        let now = k * 1_000_000;
+        if let Some((issued, since)) = acting {
+            controller.observe_acting(issued, since);
+        }
+        let r: &mut twip_rig::rig::redesign::Redesigner = redesigner;
+        installed += usize::from(r.at_cycle_boundary(controller));
+        let out = controller.step(
+            &Measurement {
+                sampled_ns: now,
+                state: plant.state(),
+            },
+            now,
+        );
+        plant.command(now, out.torque_nm);
+        for _ in 0..10 {
+            let report = plant.advance();
+            if let (Some(i), Some(s)) = (report.acting_issued_ns, report.acting_since_ns) {
+                acting = Some((i, s));
+            }
+        }
+        std::thread::yield_now();
+    };
+    for k in 0..200 {
+        step(k, &mut plant, &mut controller, &mut redesigner);
+    }
+    COUNTING.with(|c| c.set(true));
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for k in 200..3_200 {
+        step(k, &mut plant, &mut controller, &mut redesigner);
+    }
+    let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    COUNTING.with(|c| c.set(false));
+    assert!(plant.fall().is_none());
+    assert!(
+        controller.designs_installed() >= 10,
+        "{} designs swapped in",
+        controller.designs_installed()
+    );
+    assert_eq!(allocated, 0, "{allocated} allocations on the loop side in 3000 periods");
 }
 
 /// The paper's law at `period_ns`, predictor on, measurements up to 1 ms old.

@@ -69,8 +69,10 @@ pub struct StateSample {
     pub state: [f64; 4],
     /// The motor torque acting at `sampled_ns` (after the limit), N·m.
     pub applied_torque_nm: f64,
-    /// The stamp (`TorqueSample::issued_ns`) of the newest command that started acting; 0 while
-    /// none has. With `acting_since_ns` it tells the controller the delay it really has.
+    /// The stamp (`TorqueSample::issued_ns`) of a command that started acting: each one in turn,
+    /// oldest first (so two that start between samples are both reported), the last one again
+    /// when none is new (the hardware bridge: the newest one); 0 while none has. With
+    /// `acting_since_ns` it tells the controller the delay it really has.
     pub acting_issued_ns: u64,
     /// When that command started acting (its torque reached the motors: exact in the simulated
     /// plant, the frame's departure plus its wire time on hardware); 0 while none has.

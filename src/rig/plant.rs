@@ -145,9 +145,11 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let mut fault_clock = FaultClock::default();
     let mut sensor_faults = SensorFaults::new();
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
-    // (own stamp, acting since) of the newest command that started acting: every state sample
-    // carries it, so the controller can measure its delay.
-    let mut newest_acting = (0, 0);
+    // (own stamp, acting since) of the commands that started acting, for the state samples to
+    // report one each in turn (the controller measures its delay from them): every command is
+    // reported even when two start between samples, so jitter does not bias the estimate.
+    let mut acting_reports: VecDeque<(u64, u64)> = VecDeque::with_capacity(64);
+    let mut last_report = (0, 0);
     events.send(start_ns, EventKind::MotionStarted, 0.0);
 
     loop {
@@ -256,7 +258,10 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 if let Some(&(_, issued, origin)) = origins.iter().rev().find(|(q, _, _)| *q == queued) {
                     stats.achieved_delay.record(since.saturating_sub(issued));
                     stats.sensor_to_actuation.record(since.saturating_sub(origin));
-                    newest_acting = (issued, since);
+                    if acting_reports.len() == acting_reports.capacity() {
+                        acting_reports.pop_front();
+                    }
+                    acting_reports.push_back((issued, since));
                 }
             }
             let fell = plant.fall().is_some();
@@ -284,7 +289,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                         report.motor_torque_nm,
                         flags,
                     );
-                    (sample.acting_issued_ns, sample.acting_since_ns) = newest_acting;
+                    last_report = acting_reports.pop_front().unwrap_or(last_report);
+                    (sample.acting_issued_ns, sample.acting_since_ns) = last_report;
                     publish(&state_pub, sample);
                 }
             }

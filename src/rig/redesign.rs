@@ -226,7 +226,11 @@ mod tests {
         assert_eq!(slot.try_take().map(|b| *b), Some(2));
         assert!(slot.try_take().is_none(), "taken once");
         assert!(slot.try_retire(Box::new(1)).is_ok());
-        assert_eq!(slot.try_retire(Box::new(3)).map_err(|b| *b), Err(3), "one handed back at a time");
+        assert_eq!(
+            slot.try_retire(Box::new(3)).map_err(|b| *b),
+            Err(3),
+            "one handed back at a time"
+        );
         assert_eq!(slot.take_retired().map(|b| *b), Some(1));
     }
 

@@ -229,7 +229,8 @@ mod tests {
         // within 4.5 standard errors of τ over 5 000 commands (the sliding windows overlap, so
         // far fewer than 5 000 independent chances).
         let n = 101;
-        let cases: [(&str, f64, fn(&mut Draws) -> f64); 2] = [
+        type Draw = fn(&mut Draws) -> f64;
+        let cases: [(&str, f64, Draw); 2] = [
             ("normal", 1.2533 * 1e6 / (n as f64).sqrt(), |d| d.normal() * 1e6),
             ("uniform", 2e6 / (2.0 * (n as f64).sqrt()), |d| (d.unit() - 0.5) * 2e6),
         ];

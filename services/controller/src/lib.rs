@@ -44,6 +44,6 @@ pub mod target;
 
 pub use delay_estimator::DelayEstimator;
 pub use design::{Design, DesignError, DesignParams};
-pub use law::{ControlOutput, Controller, LawOptions, Measurement, MeasuredDelayOptions, StepStatus, SwitchingLaw};
+pub use law::{ControlOutput, Controller, LawOptions, MeasuredDelayOptions, Measurement, StepStatus, SwitchingLaw};
 pub use linearization::LinearModel;
 pub use target::BackAndForthTarget;
