@@ -236,3 +236,53 @@ fn rig_the_measured_delay_converges_to_the_plants() {
     let worst = late.iter().map(|&d| d.abs_diff(20 * MS)).max().unwrap();
     assert!(worst <= 50_000, "the bridged delay is off 20 ms by up to {worst} ns");
 }
+
+/// The study behind `paper`'s informative rows: with the design kept at 10 ms under a 20 ms
+/// plant, chattering is the Fig. 6 effect (several times the exact design's); the measured
+/// delay takes it to within 20 % of the exact design's and J to within 0.1 %; under jitter it
+/// still removes most of the mismatch.
+#[test]
+fn the_study_shows_the_measured_delay_closing_the_gap() {
+    use twip_rig::measured_delay::{StudyController, study};
+    let cases = study(&Scenario::paper()).unwrap();
+    assert_eq!(cases.len(), 6);
+    for jitter in [false, true] {
+        let of = |c| cases.iter().find(|x| x.jitter == jitter && x.controller == c).unwrap();
+        let (fixed, measured, exact) = (
+            of(StudyController::Fixed),
+            of(StudyController::Measured),
+            of(StudyController::Exact),
+        );
+        for case in [fixed, measured, exact] {
+            assert!(!case.summary.fell, "{case:?}");
+        }
+        let chatter = |c: &twip_rig::measured_delay::StudyCase| c.summary.chatter_phi_dot_rad_s;
+        let gap_fixed = chatter(fixed) - chatter(exact);
+        let gap_measured = chatter(measured) - chatter(exact);
+        assert!(gap_fixed > 0.0, "jitter {jitter}: the kept design chatters more");
+        assert!(
+            gap_measured < 0.2 * gap_fixed.max(chatter(exact)),
+            "jitter {jitter}: measured {} vs fixed {} and exact {}",
+            chatter(measured),
+            chatter(fixed),
+            chatter(exact)
+        );
+        let j_gap = (measured.summary.cost_j - exact.summary.cost_j).abs() / exact.summary.cost_j;
+        assert!(
+            j_gap < 0.001,
+            "jitter {jitter}: J {} vs {}",
+            measured.summary.cost_j,
+            exact.summary.cost_j
+        );
+        assert_eq!(measured.designs_installed, 1, "jitter {jitter}");
+    }
+    let constant = cases
+        .iter()
+        .find(|c| !c.jitter && c.controller == StudyController::Fixed)
+        .unwrap();
+    let exact = cases
+        .iter()
+        .find(|c| !c.jitter && c.controller == StudyController::Exact)
+        .unwrap();
+    assert!(constant.summary.chatter_phi_dot_rad_s > 3.0 * exact.summary.chatter_phi_dot_rad_s);
+}
