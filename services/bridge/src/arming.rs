@@ -31,11 +31,13 @@ pub enum DisarmReason {
     LauncherLost = 9,
     /// An error of the bridge process itself (I/O, protocol, configuration).
     Error = 10,
+    /// The CAN controller left the bus (bus-off): no frame reaches the drives.
+    BusOff = 11,
 }
 
 impl DisarmReason {
     /// Every reason, in code order.
-    pub const ALL: [Self; 10] = [
+    pub const ALL: [Self; 11] = [
         Self::Finished,
         Self::ControllerSilence,
         Self::FallAngle,
@@ -46,6 +48,7 @@ impl DisarmReason {
         Self::StopRequested,
         Self::LauncherLost,
         Self::Error,
+        Self::BusOff,
     ];
 
     /// Decodes a code.
@@ -66,6 +69,7 @@ impl DisarmReason {
             Self::StopRequested => "stop_requested",
             Self::LauncherLost => "launcher_lost",
             Self::Error => "error",
+            Self::BusOff => "bus_off",
         }
     }
 }

@@ -7,6 +7,7 @@
 //! and at least every `keepalive_ns` while armed, which feeds the device watchdog.
 
 use crate::arming::Transition;
+use crate::can::CanFrame;
 use crate::host::{Control, HostLink, LinkConfig, LinkEvent};
 use crate::matched::matched_torque_nm;
 use crate::motors::MotorDriver;
@@ -133,9 +134,25 @@ impl<M: MotorDriver> BridgeCore<M> {
         self.link.receive(now_ns, bytes, each);
     }
 
+    /// A CAN frame heard at `now_ns` (see [`HostLink::receive_can`]).
+    pub fn receive_can(&mut self, now_ns: TimeNs, frame: &CanFrame, each: impl FnMut(LinkEvent)) {
+        self.link.receive_can(now_ns, frame, each);
+    }
+
     /// One tick at `now_ns`: the acting command plus disturbances, the safety checks, arming,
     /// and the frames to send.
     pub fn tick(&mut self, now_ns: TimeNs, inputs: &Inputs, send: impl FnMut(&[u8])) -> Option<Transition> {
+        self.tick_can(now_ns, inputs, send, |_| {})
+    }
+
+    /// [`Self::tick`] with the motor driver's CAN frames handed to `send_can` (the CAN profile).
+    pub fn tick_can(
+        &mut self,
+        now_ns: TimeNs,
+        inputs: &Inputs,
+        send: impl FnMut(&[u8]),
+        send_can: impl FnMut(&CanFrame),
+    ) -> Option<Transition> {
         let acting = self.delay.acting_at(now_ns);
         let issued = self.delay.acting_issued_ns();
         let disturbance = match (self.motion_start_ns, self.link.state()) {
@@ -158,7 +175,7 @@ impl<M: MotorDriver> BridgeCore<M> {
             error: inputs.error,
             command_due: due,
         };
-        let transition = self.link.poll(now_ns, &control, send);
+        let transition = self.link.poll_can(now_ns, &control, send, send_can);
         if due {
             self.last_sent_issued = issued;
             self.last_sent_ns = now_ns;

@@ -70,6 +70,10 @@ pub struct EmulatorConfig {
     pub max_watchdog_ms: u16,
     /// Status messages per second (and one on every change).
     pub status_rate_hz: u32,
+    /// The CAN profile: the device is the IMU only (no wheel samples, no motors of its own);
+    /// the wheel torques come from the emulated drives ([`Emulator::set_motor_torques_nm`])
+    /// and the wheels' truth goes to them ([`Emulator::shaft_truth`]).
+    pub imu_only: bool,
 }
 
 impl EmulatorConfig {
@@ -96,6 +100,7 @@ impl EmulatorConfig {
             max_torque_nm: 60.0,
             max_watchdog_ms: 500,
             status_rate_hz: 10,
+            imu_only: false,
         }
     }
 }
@@ -248,6 +253,27 @@ impl Emulator {
         self.torque_nm
     }
 
+    /// The motor torques of the emulated CAN drives, N·m at the shafts (left, right): what the
+    /// plant is driven with from now on in the CAN profile (ignored otherwise).
+    pub fn set_motor_torques_nm(&mut self, torque_nm: [f64; 2]) {
+        if self.config.imu_only {
+            self.torque_nm = torque_nm.map(|v| if v.is_finite() { v } else { 0.0 });
+        }
+    }
+
+    /// The motor shafts as the plant has them now (left, right): the wheel's angle relative to
+    /// the body, θ_w − φ with θ_w = x / r, through the gear and the mounting direction.
+    pub fn shaft_truth(&self) -> [crate::can::ShaftTruth; 2] {
+        let c = &self.config;
+        let [phi, phi_dot, x, x_dot] = self.plant.state();
+        let r = c.plant.params.wheel_radius_m;
+        let (rel, rel_rate) = (x / r - phi, x_dot / r - phi_dot);
+        [0, 1].map(|k| crate::can::ShaftTruth {
+            angle_rad: c.direction[k] * c.gear_ratio * rel,
+            rate_rad_s: c.direction[k] * c.gear_ratio * rel_rate,
+        })
+    }
+
     /// True while armed.
     pub fn is_armed(&self) -> bool {
         self.armed
@@ -273,18 +299,21 @@ impl Emulator {
 
     fn hello(&self) -> Message {
         let c = &self.config;
-        let mut caps = CAP_GYRO | CAP_ACCEL | CAP_ENCODERS | CAP_WATCHDOG | CAP_FAULT_INJECTION;
+        let mut caps = CAP_GYRO | CAP_ACCEL | CAP_FAULT_INJECTION;
+        if !c.imu_only {
+            caps |= CAP_ENCODERS | CAP_WATCHDOG;
+        }
         if c.send_fused_pitch {
             caps |= CAP_FUSED_PITCH;
         }
-        if c.send_encoder_velocity {
+        if c.send_encoder_velocity && !c.imu_only {
             caps |= CAP_ENCODER_VELOCITY;
         }
         Message::Hello(Hello {
             protocol_version: PROTOCOL_VERSION,
             capabilities: caps,
             imu_rate_hz: c.imu_rate_hz as u16,
-            wheel_rate_hz: c.wheel_rate_hz as u16,
+            wheel_rate_hz: if c.imu_only { 0 } else { c.wheel_rate_hz as u16 },
             encoder_counts_per_rev: c.counts_per_rev,
             max_torque_nm: c.max_torque_nm,
             device_id: 0x0E_4D_00_01,
@@ -462,7 +491,7 @@ impl Emulator {
             let imu = self.imu_sample(t);
             self.send(t, Message::Imu(imu));
         }
-        if t >= self.next_wheel_ns {
+        if t >= self.next_wheel_ns && !c.imu_only {
             self.next_wheel_ns += 1_000_000_000 / u64::from(c.wheel_rate_hz.max(1));
             let wheel = self.wheel_sample(t);
             self.send(t, Message::Wheel(wheel));
@@ -514,7 +543,7 @@ impl Emulator {
                 );
             }
             Message::Torque { torque_nm } => {
-                if !self.armed {
+                if !self.armed || self.config.imu_only {
                     self.counters.torque_refused += 1;
                     if self.faults & FAULT_TORQUE_REFUSED == 0 {
                         self.faults |= FAULT_TORQUE_REFUSED;
@@ -538,8 +567,11 @@ impl Emulator {
                 self.counters.torque_applied += 1;
             }
             Message::Arm { arm: true, watchdog_ms } => {
-                let refused =
-                    self.faults & FAULTS_LATCHED != 0 || watchdog_ms == 0 || watchdog_ms > self.config.max_watchdog_ms;
+                // An IMU-only device has no motors to arm.
+                let refused = self.config.imu_only
+                    || self.faults & FAULTS_LATCHED != 0
+                    || watchdog_ms == 0
+                    || watchdog_ms > self.config.max_watchdog_ms;
                 if refused {
                     self.faults |= FAULT_ARM_REFUSED;
                 } else {
@@ -552,7 +584,9 @@ impl Emulator {
             }
             Message::Arm { arm: false, .. } => {
                 self.armed = false;
-                self.torque_nm = [0.0; 2];
+                if !self.config.imu_only {
+                    self.torque_nm = [0.0; 2];
+                }
                 self.faults &= !(FAULTS_LATCHED | FAULT_ARM_REFUSED);
                 if self.driver_fault {
                     self.faults |= FAULT_DRIVER;

@@ -8,6 +8,7 @@
 //! `now_ns` (CLOCK_MONOTONIC) and does the reading and writing.
 
 use crate::arming::{ArmConfig, ArmState, Arming, DisarmReason, Transition};
+use crate::can::CanFrame;
 use crate::clock::ClockSync;
 use crate::estimator::{Estimator, EstimatorConfig};
 use crate::message::{FrameError, Hello, MAX_WIRE_FRAME, Message, PROTOCOL_VERSION, Status, encode_frame};
@@ -396,9 +397,39 @@ impl<M: MotorDriver> HostLink<M> {
         None
     }
 
+    /// A CAN frame heard at `now_ns` (the CAN profile): to the motor driver, and its wheel
+    /// reading to the estimator; `each` gets the state if the wheels carry it.
+    pub fn receive_can(&mut self, now_ns: TimeNs, frame: &CanFrame, mut each: impl FnMut(LinkEvent)) {
+        self.motors.on_can(now_ns, frame);
+        if let Some(r) = self.motors.take_wheels()
+            && self.estimator.wheel_angles(r.t_us, r.angle_rad, r.rate_rad_s)
+        {
+            self.last_wheel_ns = now_ns;
+            if self.motors.wheels_follow_imu() {
+                self.emit_state(now_ns, &mut each);
+            }
+        }
+    }
+
     /// One control period at `now_ns`: safety checks, arming, and the frames to send, each
     /// handed to `send` as complete wire bytes. Returns the arming transition, if any.
-    pub fn poll(&mut self, now_ns: TimeNs, control: &Control, mut send: impl FnMut(&[u8])) -> Option<Transition> {
+    pub fn poll(&mut self, now_ns: TimeNs, control: &Control, send: impl FnMut(&[u8])) -> Option<Transition> {
+        self.poll_can(now_ns, control, send, |_| {})
+    }
+
+    /// [`Self::poll`] with the motor driver's CAN frames handed to `send_can`, in order, after
+    /// the serial bytes (the CAN profile).
+    pub fn poll_can(
+        &mut self,
+        now_ns: TimeNs,
+        control: &Control,
+        mut send: impl FnMut(&[u8]),
+        mut send_can: impl FnMut(&CanFrame),
+    ) -> Option<Transition> {
+        if self.motors.health() == MotorHealth::Armed {
+            // The drives confirm arming themselves (a serial device through its Status).
+            self.device_acked = true;
+        }
         let mut link_messages: [Option<Message>; 3] = [None; 3];
         if self.hello.is_none() && now_ns >= self.next_hello_ns {
             link_messages[0] = Some(Message::HelloRequest {
@@ -471,6 +502,7 @@ impl<M: MotorDriver> HostLink<M> {
             out.send(m);
         }
         self.motors.flush_serial(&mut |m| out.send(m));
+        self.motors.flush_can(now_ns, &mut |f| send_can(f));
         transition
     }
 }

@@ -10,6 +10,10 @@
 //!
 //! [`MotorDriver`]: crate::motors::MotorDriver
 
+pub mod bus;
+pub mod load;
+pub mod slcan;
+
 pub use embedded_can::{ExtendedId, Frame, Id, StandardId};
 use twip_shared_types::TimeNs;
 
