@@ -133,6 +133,12 @@ pub struct ProbeArgs {
     /// How long to listen, s.
     #[arg(long, default_value_t = 2.0)]
     pub seconds: f64,
+    /// Probe a CAN bus instead: `slcan:/dev/ttyACM0` or `socketcan:can0`; lists the nodes heard.
+    #[arg(long, value_name = "INTERFACE")]
+    pub can: Option<String>,
+    /// The CAN bit rate (default: `plant.hardware.can.bit_rate`).
+    #[arg(long)]
+    pub bit_rate: Option<u32>,
 }
 
 /// The launch file and overrides, shared by every subcommand.

@@ -945,7 +945,7 @@ impl Scenario {
             initial_state: p.initial_state,
         };
         let faults = validate_faults(&file.faults, rig.duration_s, &check)?;
-        let hardware = crate::hw::config::validate(p.backend, &p.hardware, &file.emulator, &plant, path)?;
+        let hardware = crate::hw::config::validate(p.backend, &p.hardware, &file.emulator, &plant, period_ns, path)?;
         Ok(Self {
             source: path.to_owned(),
             hardware,

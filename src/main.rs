@@ -269,7 +269,14 @@ fn run_hw(args: HwArgs) -> anyhow::Result<ExitCode> {
     match args.command {
         HwCommand::Probe(p) => {
             let scenario = load(&p.config)?;
-            twip_rig::hw::probe::run(&scenario, p.port.as_deref(), p.baud, p.seconds, &STOP)?;
+            match &p.can {
+                Some(interface) => {
+                    twip_rig::hw::probe::run_can(&scenario, interface, p.bit_rate, p.seconds, &STOP)?;
+                }
+                None => {
+                    twip_rig::hw::probe::run(&scenario, p.port.as_deref(), p.baud, p.seconds, &STOP)?;
+                }
+            }
         }
     }
     Ok(ExitCode::SUCCESS)

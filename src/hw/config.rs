@@ -5,6 +5,13 @@
 use crate::config::ConfigError;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use crate::hw::can::CanInterface;
+use twip_bridge::can::bus::{CanEmulatorConfig, CanFault};
+use twip_bridge::can::load::{CyclicMessage, MAX_SAFE_LOAD};
+use twip_bridge::can::mit::{EmulatedMit, EmulatedMitConfig, MitConfig, MitFirmware, MitRanges};
+use twip_bridge::can::odrive::{EmulatedOdrive, EmulatedOdriveConfig, OdriveConfig, OdriveGeneration, OdriveLimits};
+use twip_bridge::can::slcan::{Dialect, ReplyStyle};
+use twip_bridge::can::{DriveFault, EmulatedDrive};
 use twip_bridge::core::BridgeConfig;
 use twip_bridge::emulator::{EmulatorConfig, Fault};
 use twip_bridge::estimator::ImuMounting;
@@ -115,6 +122,10 @@ pub struct HardwareSection {
     pub arm_ack_timeout_s: f64,
     /// `[plant.hardware.imu]`.
     pub imu: ImuSection,
+    /// Where the motors are: "serial" (the microcontroller drives them) or "can".
+    pub profile: HardwareProfile,
+    /// `[plant.hardware.can]`: the motors on a CAN bus (profile = "can").
+    pub can: CanSection,
 }
 
 impl Default for HardwareSection {
@@ -140,6 +151,8 @@ impl Default for HardwareSection {
             max_bad_frames: l.max_bad_frames,
             arm_ack_timeout_s: l.arm_ack_timeout_ns as f64 * 1e-9,
             imu: ImuSection::default(),
+            profile: HardwareProfile::Serial,
+            can: CanSection::default(),
         }
     }
 }
@@ -157,6 +170,12 @@ pub enum FaultName {
     Corrupt,
     /// A motor driver faults.
     Driver,
+    /// CAN profile: drive `emulator.fault_node` reports a motor error.
+    MotorError,
+    /// CAN profile: drive `emulator.fault_node` falls silent.
+    NodeLost,
+    /// CAN profile: the adapter's controller goes bus-off.
+    BusOff,
 }
 
 /// `[emulator]`.
@@ -191,6 +210,13 @@ pub struct EmulatorSection {
     pub fault: FaultName,
     /// When, s after the device starts.
     pub fault_at_s: f64,
+    /// CAN profile: the drive (0 left, 1 right) a drive fault hits.
+    pub fault_node: usize,
+    /// CAN profile: how the emulated SLCAN adapter answers ("lawicel": CR/BEL and z; "silent":
+    /// nothing, like the CANable firmware).
+    pub can_reply_style: ReplyStyleName,
+    /// CAN profile, MIT: the emulated motors' firmware ("bgkatz" or "cubemars").
+    pub mit_firmware: MitFirmwareName,
 }
 
 impl Default for EmulatorSection {
@@ -211,6 +237,9 @@ impl Default for EmulatorSection {
             clock_drift_ppm: e.clock_drift_ppm,
             fault: FaultName::None,
             fault_at_s: 5.0,
+            fault_node: 0,
+            can_reply_style: ReplyStyleName::Lawicel,
+            mit_firmware: MitFirmwareName::Cubemars,
         }
     }
 }
@@ -232,6 +261,10 @@ pub struct Hardware {
     pub emulator_link: PathBuf,
     /// A fault for the emulator, and when (ns after its start).
     pub fault: Option<(TimeNs, Fault)>,
+    /// The CAN profile, when `plant.hardware.profile = "can"`.
+    pub can: Option<CanProfile>,
+    /// A fault for the emulated CAN robot, and when (ns after its start).
+    pub can_fault: Option<(TimeNs, CanFault)>,
 }
 
 fn range_error(path: &Path, key: &str, value: impl ToString, allowed: &str) -> ConfigError {
@@ -266,6 +299,7 @@ pub fn validate(
     h: &HardwareSection,
     e: &EmulatorSection,
     plant: &PlantConfig,
+    control_period_ns: TimeNs,
     path: &Path,
 ) -> Result<Hardware, ConfigError> {
     let key = |k: &str| format!("plant.hardware.{k}");
@@ -419,12 +453,44 @@ pub fn validate(
     emulator.baud = h.baud;
     emulator.max_torque_nm = (limit[0].max(limit[1]) * 1.5) as f32;
     let fault = match e.fault {
-        FaultName::None => None,
+        FaultName::None | FaultName::MotorError | FaultName::NodeLost | FaultName::BusOff => None,
         FaultName::LinkDrop => Some(Fault::LinkDrop),
         FaultName::Corrupt => Some(Fault::Corrupt { frames: 20 }),
         FaultName::Driver => Some(Fault::Driver),
     }
     .map(|f| (seconds_to_ns(e.fault_at_s), f));
+    let can = match h.profile {
+        HardwareProfile::Serial => None,
+        HardwareProfile::Can => {
+            // The drivers apply the mounting direction themselves: the torque map only splits
+            // and scales (N·m at the motor shafts, wheel-forward positive).
+            link.torque.direction = [1.0, 1.0];
+            emulator.imu_only = true;
+            let mut can = validate_can(h, e, &limit, control_period_ns, path)?;
+            if e.enabled {
+                can.interface = CanInterface::Slcan(crate::hw::emulate::can_link(&e.link));
+            }
+            Some(can)
+        }
+    };
+    if e.fault_node > 1 {
+        return Err(range_error(path, &ekey("fault_node"), e.fault_node, "0 (left) or 1 (right)"));
+    }
+    let can_fault = match e.fault {
+        FaultName::MotorError => Some(CanFault::Drive(e.fault_node, DriveFault::MotorError)),
+        FaultName::NodeLost => Some(CanFault::Drive(e.fault_node, DriveFault::Lost)),
+        FaultName::BusOff => Some(CanFault::BusOff),
+        _ => None,
+    }
+    .map(|f| (seconds_to_ns(e.fault_at_s), f));
+    if can_fault.is_some() && can.is_none() {
+        return Err(range_error(
+            path,
+            &ekey("fault"),
+            format!("{:?}", e.fault),
+            "motor-error, node-lost and bus-off need plant.hardware.profile = \"can\"",
+        ));
+    }
     Ok(Hardware {
         backend,
         port: if e.enabled { e.link.clone() } else { h.port.clone() },
@@ -433,5 +499,437 @@ pub fn validate(
         emulator_enabled: e.enabled,
         emulator_link: e.link.clone(),
         fault,
+        can,
+        can_fault,
     })
+}
+
+// ===== The CAN profile =====
+
+/// `plant.hardware.profile`: where the motors are.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HardwareProfile {
+    /// The microcontroller of docs/serial-protocol.md drives the motors and reads the encoders.
+    #[default]
+    Serial,
+    /// The motors are on a CAN bus (`[plant.hardware.can]`); the serial device is the IMU only.
+    Can,
+}
+
+/// `plant.hardware.can.protocol`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ProtocolName {
+    /// ODrive CANSimple of firmware 0.5.x (ODrive v3).
+    #[serde(rename = "odrive-0.5")]
+    Odrive05,
+    /// ODrive CANSimple of firmware 0.6.x (ODrive Pro, S1, Micro).
+    #[default]
+    #[serde(rename = "odrive-0.6")]
+    Odrive06,
+    /// MIT mode (mini-cheetah firmware, CubeMars AK and clones).
+    #[serde(rename = "mit")]
+    Mit,
+}
+
+/// `plant.hardware.can.dialect`: what the adapter's `S7` means.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DialectName {
+    /// CANable and candleLight-derived: S7 = 750 kbit/s.
+    #[default]
+    Canable,
+    /// Lawicel and Linux slcan: S7 = 800 kbit/s.
+    Lawicel,
+}
+
+/// `emulator.can_reply_style`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReplyStyleName {
+    /// CR/BEL to commands, `z`/`Z` to frames.
+    #[default]
+    Lawicel,
+    /// No acknowledgement at all (stock CANable firmware).
+    Silent,
+}
+
+/// `emulator.mit_firmware`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MitFirmwareName {
+    /// bgkatz/motorcontrol: the reply ends with the bus voltage.
+    Bgkatz,
+    /// CubeMars AK: temperature and an error code.
+    #[default]
+    Cubemars,
+}
+
+/// `[plant.hardware.can.mit_ranges]`: a motor model's value ranges, when it has no preset.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MitRangesSection {
+    /// Position range, rad.
+    pub p_min: f32,
+    /// Position range, rad.
+    pub p_max: f32,
+    /// Velocity range, rad/s.
+    pub v_min: f32,
+    /// Velocity range, rad/s.
+    pub v_max: f32,
+    /// Torque range, N·m.
+    pub t_min: f32,
+    /// Torque range, N·m.
+    pub t_max: f32,
+    /// Position gain range, N·m/rad.
+    pub kp_min: f32,
+    /// Position gain range.
+    pub kp_max: f32,
+    /// Velocity gain range, N·m·s/rad.
+    pub kd_min: f32,
+    /// Velocity gain range.
+    pub kd_max: f32,
+}
+
+/// `[plant.hardware.can]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CanSection {
+    /// "slcan:/dev/ttyACM0" or "socketcan:can0".
+    pub interface: String,
+    /// The bus's bit rate, bit/s (set on the drives the same).
+    pub bit_rate: u32,
+    /// The SLCAN adapter's dialect (what S7 means).
+    pub dialect: DialectName,
+    /// The SLCAN adapter's serial baud (ignored by USB CDC adapters).
+    pub slcan_baud: u32,
+    /// "odrive-0.5", "odrive-0.6" or "mit".
+    pub protocol: ProtocolName,
+    /// The wheels' node (ODrive) or motor (MIT) ids, [left, right] (default [0, 1] for ODrive,
+    /// [1, 2] for MIT).
+    pub node_ids: Option<[u8; 2]>,
+    /// ODrive: encoder estimates per second each drive is set to send
+    /// (`axis.config.can.encoder_rate_ms` on 0.5, `encoder_msg_rate_ms` on 0.6).
+    pub encoder_rate_hz: f64,
+    /// ODrive: heartbeats per second each drive is set to send.
+    pub heartbeat_rate_hz: f64,
+    /// ODrive: no heartbeat for this long is a lost node, s.
+    pub heartbeat_timeout_s: f64,
+    /// Both drives must confirm arming within this long, s.
+    pub arm_timeout_s: f64,
+    /// ODrive: the motors' torque constant, N·m/A (lets 0.5 check the applied torque).
+    pub torque_constant_nm_per_a: Option<f64>,
+    /// ODrive: velocity limit sent at arm (Set_Limits), turns/s; with `current_limit_a`.
+    pub vel_limit_turn_s: Option<f64>,
+    /// ODrive: current limit sent at arm (Set_Limits), A.
+    pub current_limit_a: Option<f64>,
+    /// MIT: the motor model's preset ("AK80-9", "AK80-6", "AK10-9", "AK60-6", "AK70-10",
+    /// "AK80-64", "bgkatz-default"), unless `mit_ranges` is given.
+    pub mit_model: String,
+    /// MIT: custom value ranges (override `mit_model`).
+    pub mit_ranges: Option<MitRangesSection>,
+    /// MIT: the id the motors reply to.
+    pub mit_master_id: u16,
+    /// MIT: a motor silent for this long is lost, s.
+    pub reply_timeout_s: f64,
+}
+
+impl Default for CanSection {
+    fn default() -> Self {
+        Self {
+            interface: "slcan:/dev/ttyACM0".into(),
+            bit_rate: 1_000_000,
+            dialect: DialectName::Canable,
+            slcan_baud: 115_200,
+            protocol: ProtocolName::Odrive06,
+            node_ids: None,
+            encoder_rate_hz: 1000.0,
+            heartbeat_rate_hz: 10.0,
+            heartbeat_timeout_s: 0.35,
+            arm_timeout_s: 0.4,
+            torque_constant_nm_per_a: None,
+            vel_limit_turn_s: None,
+            current_limit_a: None,
+            mit_model: "AK80-9".into(),
+            mit_ranges: None,
+            mit_master_id: 0,
+            reply_timeout_s: 0.02,
+        }
+    }
+}
+
+/// The motors' protocol, configured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CanMotors {
+    /// ODrive CANSimple: the host driver's and the two emulated drives' settings.
+    Odrive(OdriveConfig, [EmulatedOdriveConfig; 2]),
+    /// MIT mode.
+    Mit(MitConfig, [EmulatedMitConfig; 2]),
+}
+
+/// The validated CAN profile.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CanProfile {
+    /// Where the bus is.
+    pub interface: CanInterface,
+    /// Bit/s.
+    pub bit_rate: u32,
+    /// The SLCAN dialect.
+    pub dialect: Dialect,
+    /// The SLCAN port's baud.
+    pub slcan_baud: u32,
+    /// The protocol and its drivers.
+    pub motors: CanMotors,
+    /// The emulated adapter's reply style.
+    pub reply_style: ReplyStyle,
+    /// The configured cyclic messages' share of the bus, 0..1.
+    pub bus_load: f64,
+}
+
+impl CanProfile {
+    /// The emulated drives of this configuration (left, right).
+    pub fn emulated_drives(&self) -> Vec<Box<dyn EmulatedDrive + Send>> {
+        match self.motors {
+            CanMotors::Odrive(_, d) => d
+                .iter()
+                .map(|c| Box::new(EmulatedOdrive::new(*c)) as Box<dyn EmulatedDrive + Send>)
+                .collect(),
+            CanMotors::Mit(_, d) => d
+                .iter()
+                .map(|c| Box::new(EmulatedMit::new(*c)) as Box<dyn EmulatedDrive + Send>)
+                .collect(),
+        }
+    }
+
+    /// The robot behind the emulated adapter, around the serial `device`.
+    pub fn emulator_config(&self, device: EmulatorConfig) -> CanEmulatorConfig {
+        CanEmulatorConfig {
+            device,
+            bit_rate: self.bit_rate,
+            reply_style: self.reply_style,
+            dialect: self.dialect,
+            usb_latency_ns: 0,
+        }
+    }
+}
+
+/// The cyclic messages of `motors` at `control_hz` commands per second.
+pub fn cyclic_messages(motors: &CanMotors, control_hz: f64, encoder_hz: f64, heartbeat_hz: f64) -> Vec<CyclicMessage> {
+    let frame = |name, per_s, data_bytes| CyclicMessage {
+        name,
+        per_s,
+        data_bytes,
+        extended: false,
+    };
+    let mut m = Vec::new();
+    for _ in 0..2 {
+        match motors {
+            CanMotors::Odrive(..) => {
+                m.push(frame("Set_Input_Torque", control_hz, 4));
+                m.push(frame("Get_Encoder_Estimates", encoder_hz, 8));
+                m.push(frame("Heartbeat", heartbeat_hz, 8));
+            }
+            CanMotors::Mit(..) => {
+                m.push(frame("MIT command", control_hz, 8));
+                // One reply per command; 8 bytes is the longest (CubeMars).
+                m.push(frame("MIT reply", control_hz, 8));
+            }
+        }
+    }
+    m
+}
+
+fn validate_can(
+    h: &HardwareSection,
+    e: &EmulatorSection,
+    limit: &[f64; 2],
+    control_period_ns: TimeNs,
+    path: &Path,
+) -> Result<CanProfile, ConfigError> {
+    let c = &h.can;
+    let key = |k: &str| format!("plant.hardware.can.{k}");
+    let interface = CanInterface::parse(&c.interface).map_err(|why| range_error(path, &key("interface"), &c.interface, &why))?;
+    let dialect = match c.dialect {
+        DialectName::Canable => Dialect::Canable,
+        DialectName::Lawicel => Dialect::Lawicel,
+    };
+    if matches!(interface, CanInterface::Slcan(_)) && dialect.setup_digit(c.bit_rate).is_none() {
+        let rates = dialect.bit_rates().map(|r| r.to_string()).join(", ");
+        return Err(range_error(
+            path,
+            &key("bit_rate"),
+            c.bit_rate,
+            &format!("one of {rates} (an SLCAN adapter's S0..S8 in the {:?} dialect)", c.dialect).to_lowercase(),
+        ));
+    }
+    if !(10_000..=1_000_000).contains(&c.bit_rate) {
+        return Err(range_error(path, &key("bit_rate"), c.bit_rate, "10000..=1000000 bit/s (classic CAN)"));
+    }
+    if !(1200..=12_000_000).contains(&c.slcan_baud) {
+        return Err(range_error(path, &key("slcan_baud"), c.slcan_baud, "1200..=12000000"));
+    }
+    check(path, &key("encoder_rate_hz"), c.encoder_rate_hz, 1.0, 10_000.0, "[1, 10000] Hz")?;
+    check(path, &key("heartbeat_rate_hz"), c.heartbeat_rate_hz, 0.1, 1000.0, "[0.1, 1000] Hz")?;
+    check(path, &key("heartbeat_timeout_s"), c.heartbeat_timeout_s, 1e-3, 10.0, "[0.001, 10] s")?;
+    if c.heartbeat_timeout_s * c.heartbeat_rate_hz < 2.0 {
+        return Err(range_error(
+            path,
+            &key("heartbeat_timeout_s"),
+            c.heartbeat_timeout_s,
+            &format!("at least two heartbeat periods (2 / heartbeat_rate_hz = {} s)", 2.0 / c.heartbeat_rate_hz),
+        ));
+    }
+    check(path, &key("arm_timeout_s"), c.arm_timeout_s, 1e-3, 10.0, "[0.001, 10] s")?;
+    check(path, &key("reply_timeout_s"), c.reply_timeout_s, 1e-3, 10.0, "[0.001, 10] s")?;
+    let torque_limit_nm = limit[0].max(limit[1]);
+    let watchdog_ms = h.watchdog_ms;
+    let motors = match c.protocol {
+        ProtocolName::Odrive05 | ProtocolName::Odrive06 => {
+            let generation = if c.protocol == ProtocolName::Odrive05 {
+                OdriveGeneration::Odrive05
+            } else {
+                OdriveGeneration::Odrive06
+            };
+            let mut d = OdriveConfig::defaults(generation);
+            d.node_ids = c.node_ids.unwrap_or([0, 1]);
+            d.direction = h.direction;
+            d.gear_ratio = h.gear_ratio;
+            d.encoder_period_ns = (1e9 / c.encoder_rate_hz).round() as TimeNs;
+            d.control_period_ns = control_period_ns;
+            d.heartbeat_timeout_ns = seconds_to_ns(c.heartbeat_timeout_s);
+            d.arm_timeout_ns = seconds_to_ns(c.arm_timeout_s);
+            d.torque_limit_nm = torque_limit_nm;
+            d.torque_constant_nm_per_a = c.torque_constant_nm_per_a;
+            d.limits = match (c.vel_limit_turn_s, c.current_limit_a) {
+                (None, None) => None,
+                (Some(v), Some(a)) => Some(OdriveLimits {
+                    vel_limit_turn_s: v,
+                    current_limit_a: a,
+                }),
+                _ => {
+                    return Err(range_error(
+                        path,
+                        &key("vel_limit_turn_s"),
+                        format!("{:?} / current_limit_a {:?}", c.vel_limit_turn_s, c.current_limit_a),
+                        "both vel_limit_turn_s and current_limit_a, or neither (one Set_Limits frame)",
+                    ));
+                }
+            };
+            d.validate().map_err(|why| driver_error(path, "plant.hardware.can", &why))?;
+            let emulated = d.node_ids.map(|id| {
+                let mut x = EmulatedOdriveConfig::for_rig(generation, id, torque_limit_nm * 1.5, watchdog_ms);
+                x.encoder_period_ns = d.encoder_period_ns;
+                x.heartbeat_period_ns = (1e9 / c.heartbeat_rate_hz).round() as TimeNs;
+                if let Some(kt) = c.torque_constant_nm_per_a {
+                    x.torque_constant_nm_per_a = kt;
+                }
+                x
+            });
+            CanMotors::Odrive(d, emulated)
+        }
+        ProtocolName::Mit => {
+            let ranges = match c.mit_ranges {
+                Some(r) => MitRanges {
+                    p_min: r.p_min,
+                    p_max: r.p_max,
+                    v_min: r.v_min,
+                    v_max: r.v_max,
+                    t_min: r.t_min,
+                    t_max: r.t_max,
+                    kp_min: r.kp_min,
+                    kp_max: r.kp_max,
+                    kd_min: r.kd_min,
+                    kd_max: r.kd_max,
+                },
+                None => MitRanges::preset(&c.mit_model).ok_or_else(|| {
+                    let names: Vec<&str> = MitRanges::PRESETS.iter().map(|(n, _)| *n).collect();
+                    range_error(
+                        path,
+                        &key("mit_model"),
+                        &c.mit_model,
+                        &format!("one of {} (or give [plant.hardware.can.mit_ranges])", names.join(", ")),
+                    )
+                })?,
+            };
+            ranges
+                .validate()
+                .map_err(|why| driver_error(path, "plant.hardware.can.mit_ranges", &why))?;
+            let reach = f64::from(ranges.t_max.min(-ranges.t_min));
+            if torque_limit_nm > reach {
+                return Err(range_error(
+                    path,
+                    "plant.hardware.torque_limit_nm",
+                    torque_limit_nm,
+                    &format!(
+                        "at most {reach} N·m per motor: the torque range of plant.hardware.can.mit_model = \"{}\" \
+                         (set plant.hardware.torque_limit_nm, or another model)",
+                        c.mit_model
+                    ),
+                ));
+            }
+            let mut d = MitConfig::defaults(ranges);
+            d.motor_ids = c.node_ids.unwrap_or([1, 2]);
+            d.master_id = c.mit_master_id;
+            d.direction = h.direction;
+            d.gear_ratio = h.gear_ratio;
+            d.reply_timeout_ns = seconds_to_ns(c.reply_timeout_s);
+            d.arm_timeout_ns = seconds_to_ns(c.arm_timeout_s);
+            d.torque_limit_nm = torque_limit_nm;
+            d.validate().map_err(|why| driver_error(path, "plant.hardware.can", &why))?;
+            let firmware = match e.mit_firmware {
+                MitFirmwareName::Bgkatz => MitFirmware::Bgkatz,
+                MitFirmwareName::Cubemars => MitFirmware::Cubemars,
+            };
+            let emulated = d.motor_ids.map(|id| {
+                let mut x = EmulatedMitConfig::new(firmware, id, ranges);
+                x.master_id = d.master_id;
+                x
+            });
+            CanMotors::Mit(d, emulated)
+        }
+    };
+    let control_hz = 1e9 / control_period_ns.max(1) as f64;
+    let messages = cyclic_messages(&motors, control_hz, c.encoder_rate_hz, c.heartbeat_rate_hz);
+    let bus_load = twip_bridge::can::load::bus_load(c.bit_rate, &messages);
+    if bus_load > MAX_SAFE_LOAD {
+        return Err(range_error(
+            path,
+            &key("bit_rate"),
+            c.bit_rate,
+            &format!(
+                "a bus load of at most {:.0} %: the configured messages take {:.1} % of {} bit/s (two wheels × {}, \
+                 {control_hz:.0} commands/s from controller.period_s, plant.hardware.can.encoder_rate_hz, \
+                 plant.hardware.can.heartbeat_rate_hz): raise the bit rate or lower the rates",
+                MAX_SAFE_LOAD * 100.0,
+                bus_load * 100.0,
+                c.bit_rate,
+                messages[..messages.len() / 2].iter().map(|m| m.name).collect::<Vec<_>>().join(" + ")
+            ),
+        ));
+    }
+    Ok(CanProfile {
+        interface,
+        bit_rate: c.bit_rate,
+        dialect,
+        slcan_baud: c.slcan_baud,
+        motors,
+        reply_style: match e.can_reply_style {
+            ReplyStyleName::Lawicel => ReplyStyle::Lawicel,
+            ReplyStyleName::Silent => ReplyStyle::Silent,
+        },
+        bus_load,
+    })
+}
+
+/// A driver's own validation message ("node_ids[1] = 64: allowed 0..=63") under `section`.
+fn driver_error(path: &Path, section: &str, why: &str) -> ConfigError {
+    let (field, rest) = why.split_once(" = ").unwrap_or(("", why));
+    let field = field.split('[').next().unwrap_or(field);
+    let key = match field {
+        "node_ids" | "motor_ids" => format!("{section}.node_ids"),
+        "" => section.to_owned(),
+        f => format!("{section}.{f}"),
+    };
+    let (value, allowed) = rest.split_once(": ").unwrap_or((rest, ""));
+    range_error(path, &key, value, allowed)
 }

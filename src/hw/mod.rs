@@ -6,6 +6,7 @@
 //! asks a device who it is and shows live values. The bridge process itself, which replaces the
 //! plant in the rig, is `crate::rig::bridge`.
 
+pub mod can;
 pub mod config;
 pub mod emulate;
 pub mod probe;

@@ -1,8 +1,10 @@
 //! `twip-rig hw probe`: who is on the other end of a serial port, how fast it sends, and its live
-//! values, without ever arming it.
+//! values, without ever arming it; with `--can`, which nodes are on a CAN bus, their state and
+//! errors ([`run_can`]).
 
 use crate::config::Scenario;
 use crate::hw::serial::{open, read_some, write_all};
+use embedded_can::nb::Can as _;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_bridge::host::{Control, HostLink, LinkEvent};
@@ -137,4 +139,79 @@ pub fn run(
         );
     }
     Ok(report)
+}
+
+/// Listens on the CAN bus at `interface` for `seconds` and lists the nodes heard with their
+/// state and errors. MIT motors speak only when spoken to: the configured MIT ids (or 1..=8) get
+/// an exit-motor-mode frame (their safe state, no motion) every 100 ms. Nothing is armed.
+pub fn run_can(
+    scenario: &Scenario,
+    interface: &str,
+    bit_rate: Option<u32>,
+    seconds: f64,
+    stop: &AtomicBool,
+) -> anyhow::Result<Vec<twip_bridge::can::probe::NodeSummary>> {
+    use crate::hw::can::{CanInterface, TransportError};
+    use crate::hw::config::CanMotors;
+    use twip_bridge::can::mit::MitRanges;
+    use twip_bridge::can::odrive::OdriveGeneration;
+    use twip_bridge::can::probe::{Heard, mit_wake_frames};
+    let section = &scenario.file.plant.hardware.can;
+    let interface = CanInterface::parse(interface).map_err(|e| anyhow::anyhow!("--can: {e}"))?;
+    let bit_rate = bit_rate.unwrap_or(section.bit_rate);
+    let profile = scenario.hardware.can.as_ref();
+    let dialect = profile.map_or(twip_bridge::can::slcan::Dialect::Canable, |c| c.dialect);
+    let (generation, ranges, mit_ids): (Option<OdriveGeneration>, Option<MitRanges>, Vec<u8>) =
+        match profile.map(|c| c.motors) {
+            Some(CanMotors::Odrive(c, _)) => (Some(c.generation), None, Vec::new()),
+            Some(CanMotors::Mit(c, _)) => (None, Some(c.ranges[0]), c.motor_ids.to_vec()),
+            None => (None, None, (1..=8).collect()),
+        };
+    let mut port = crate::hw::can::open(&interface, bit_rate, dialect, section.slcan_baud)?;
+    println!("listening on {interface} at {bit_rate} bit/s for {seconds} s");
+    let mut heard = Heard::new(generation, ranges);
+    let start = monotonic_now_ns();
+    let end = start + (seconds.max(0.1) * 1e9) as u64;
+    let mut next_wake = start;
+    let mut bus_off = false;
+    while monotonic_now_ns() < end && !stop.load(Ordering::Relaxed) {
+        let now = monotonic_now_ns();
+        if now >= next_wake && !mit_ids.is_empty() {
+            next_wake = now + 100_000_000;
+            for f in mit_wake_frames(mit_ids.iter().copied()) {
+                match port.transmit(&f) {
+                    Ok(_) | Err(nb::Error::WouldBlock) => {}
+                    Err(nb::Error::Other(TransportError::BusOff)) => bus_off = true,
+                    Err(nb::Error::Other(e)) => return Err(e.into()),
+                }
+            }
+        }
+        loop {
+            match port.receive() {
+                Ok(f) => heard.push(monotonic_now_ns(), &f),
+                Err(nb::Error::WouldBlock) => break,
+                Err(nb::Error::Other(TransportError::BusOff)) => {
+                    bus_off = true;
+                    break;
+                }
+                Err(nb::Error::Other(e)) => return Err(e.into()),
+            }
+        }
+        sleep_until_ns(now + 1_000_000);
+    }
+    let nodes = heard.nodes();
+    for n in &nodes {
+        println!("{n}");
+    }
+    println!("{} nodes, {} frames heard; {}", nodes.len(), heard.frames(), port.describe());
+    if bus_off {
+        anyhow::bail!("{interface}: the CAN controller is bus-off (wrong bit rate, no termination, or no other node acknowledging)");
+    }
+    if nodes.is_empty() {
+        anyhow::bail!(
+            "no node heard on {interface} within {seconds} s: check the bit rate ({bit_rate}), the wiring \
+             (CAN_H, CAN_L, GND, 120 Ω at both ends) and that the drives send heartbeats"
+        );
+    }
+    Ok(nodes)
 }

@@ -8,6 +8,13 @@
 //! and gets the matched disturbances added before it goes out. The motion starts once the bridge
 //! has armed (controller alive, pendulum held upright, `armed = true`). Every exit path disarms:
 //! a [`DisarmReason`] becomes an event and a distinct exit code ([`BridgeOutcome`]).
+//!
+//! The CAN profile (`plant.hardware.profile = "can"`): the serial device is the IMU only; the
+//! motors are CAN drives (ODrive CANSimple or MIT mode) behind a [`CanPort`] (SLCAN adapter or
+//! SocketCAN). Each tick the frames heard go to the driver and the frames it wants sent go out;
+//! the acting instant includes the command frames' wire time; bus-off, a motor error and a lost
+//! node disarm (the driver's estop/idle or exit-motor-mode frames go out on every disarm path,
+//! and once more before the process exits).
 
 use crate::config::Scenario;
 use crate::hw::serial;
@@ -21,7 +28,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use twip_bridge::arming::{DisarmReason, Transition};
 use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::host::{LinkEvent, wire_time_ns};
-use twip_bridge::motors::SerialMotors;
+use crate::hw::can::{CanPort, TransportError};
+use crate::hw::config::CanMotors;
+use twip_bridge::can::mit::MitMotors;
+use twip_bridge::can::odrive::OdriveMotors;
+use twip_bridge::can::{CanFrame, frame_time_ns};
+use twip_bridge::motors::{MotorDriver, SerialMotors};
 use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Phase, PlantEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE,
@@ -50,6 +62,8 @@ pub enum BridgeOutcome {
     LauncherLost = 24,
     /// An error of the bridge (I/O, protocol).
     Error = 25,
+    /// The CAN controller went bus-off.
+    BusOff = 26,
     /// Stopped on request.
     Stopped = 130,
 }
@@ -68,6 +82,7 @@ impl BridgeOutcome {
             DisarmReason::StopRequested => Self::Stopped,
             DisarmReason::LauncherLost => Self::LauncherLost,
             DisarmReason::Error => Self::Error,
+            DisarmReason::BusOff => Self::BusOff,
         }
     }
 }
@@ -81,8 +96,110 @@ const STOP_FLUSH_NS: u64 = 20_000_000;
 /// How often timing statistics are published.
 const STATS_PERIOD_NS: u64 = 250_000_000;
 
-/// Runs the bridge until the end of the run, a disarm, or `stop`.
+/// What the shell needs of a motor driver beyond [`MotorDriver`]: its fault in words and its
+/// warnings (a drive's settings that do not fit the rig).
+pub trait ShellMotors: MotorDriver {
+    /// The latched fault, named ("left ODrive (node 0): MOTOR_ERROR …").
+    fn describe_fault(&self) -> Option<String> {
+        None
+    }
+    /// Warnings since the last call.
+    fn take_warnings(&mut self) -> Vec<String> {
+        Vec::new()
+    }
+}
+
+impl ShellMotors for SerialMotors {}
+
+impl ShellMotors for OdriveMotors {
+    fn describe_fault(&self) -> Option<String> {
+        OdriveMotors::describe_fault(self)
+    }
+    fn take_warnings(&mut self) -> Vec<String> {
+        OdriveMotors::take_warnings(self)
+    }
+}
+
+impl ShellMotors for MitMotors {
+    fn describe_fault(&self) -> Option<String> {
+        MitMotors::describe_fault(self)
+    }
+}
+
+/// The CAN side of a bridge run: the transport and the wire time of one period's command.
+struct CanLink {
+    port: Box<dyn CanPort>,
+    command_wire_ns: u64,
+    frames: Vec<CanFrame>,
+    dropped: u64,
+    sent: u64,
+    heard: u64,
+    bus_off: bool,
+}
+
+impl CanLink {
+    /// Sends the queued frames; a full queue drops (counted), bus-off is remembered.
+    fn flush(&mut self) -> Result<(), TransportError> {
+        for f in self.frames.drain(..) {
+            match self.port.transmit(&f) {
+                Ok(_) => self.sent += 1,
+                Err(nb::Error::WouldBlock) => self.dropped += 1,
+                Err(nb::Error::Other(TransportError::BusOff)) => self.bus_off = true,
+                Err(nb::Error::Other(e)) => return Err(e),
+            }
+        }
+        self.bus_off |= self.port.is_bus_off();
+        Ok(())
+    }
+}
+
+/// Runs the bridge until the end of the run, a disarm, or `stop`: the serial profile, or the
+/// CAN profile with the configured protocol's driver.
 pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutcome> {
+    let hw = &scenario.hardware;
+    let Some(can) = &hw.can else {
+        return run_with(scenario, stop, SerialMotors::new(hw.bridge.link.estimator.wheels), None);
+    };
+    let port = crate::hw::can::open(&can.interface, can.bit_rate, can.dialect, can.slcan_baud)?;
+    tracing::info!(
+        "bridge: motors on {} at {} bit/s, configured bus load {:.1} %",
+        can.interface,
+        can.bit_rate,
+        can.bus_load * 100.0
+    );
+    // One period's command: a torque frame per wheel, back to back.
+    let command_frame = match can.motors {
+        CanMotors::Odrive(..) => CanFrame::standard(0, &[0; 4]),
+        CanMotors::Mit(..) => CanFrame::standard(0, &[0; 8]),
+    };
+    let command_wire_ns = command_frame.map_or(0, |f| 2 * frame_time_ns(&f, can.bit_rate));
+    let link = CanLink {
+        port,
+        command_wire_ns,
+        frames: Vec::with_capacity(32),
+        dropped: 0,
+        sent: 0,
+        heard: 0,
+        bus_off: false,
+    };
+    match can.motors {
+        CanMotors::Odrive(c, _) => {
+            let motors = OdriveMotors::new(c).map_err(|e| anyhow::anyhow!("plant.hardware.can: {e}"))?;
+            run_with(scenario, stop, motors, Some(link))
+        }
+        CanMotors::Mit(c, _) => {
+            let motors = MitMotors::new(c).map_err(|e| anyhow::anyhow!("plant.hardware.can: {e}"))?;
+            run_with(scenario, stop, motors, Some(link))
+        }
+    }
+}
+
+fn run_with<M: ShellMotors>(
+    scenario: &Scenario,
+    stop: &AtomicBool,
+    motors: M,
+    mut can: Option<CanLink>,
+) -> anyhow::Result<BridgeOutcome> {
     let hw = &scenario.hardware;
     let rt = &scenario.realtime;
     let mut node = RigNode::create(&rt.rig_name, Role::Plant)?;
@@ -123,7 +240,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
 
     let parent = std::os::unix::process::parent_id();
     let created = monotonic_now_ns();
-    let mut core = BridgeCore::new(hw.bridge, SerialMotors::new(link.estimator.wheels), created);
+    let mut core = BridgeCore::new(hw.bridge, motors, created);
     let mut samples = 0u64;
     let mut timer = PeriodicLoop::new(LOOP_NS, created)?;
     let mut stats = LoopStats::new(Role::Plant, LOOP_NS);
@@ -135,7 +252,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
     let mut buf = [0u8; 4096];
     let mut out: Vec<u8> = Vec::with_capacity(512);
     let mut error: Option<anyhow::Error> = None;
-    let torque_wire_ns = wire_time_ns(14, link.baud);
+    // The acting instant is when the command's last frame has crossed the wire.
+    let torque_wire_ns = can.as_ref().map_or(wire_time_ns(14, link.baud), |c| c.command_wire_ns);
     let mut pending: Option<Transition> = None;
 
     loop {
@@ -179,6 +297,31 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
             }
             Err(e) if error.is_none() => error = Some(anyhow::Error::new(e).context("reading the serial port")),
             Err(_) => {}
+        }
+        // Frames from the drives: wheel readings and the drives' health.
+        if let Some(c) = can.as_mut() {
+            loop {
+                match c.port.receive() {
+                    Ok(f) => {
+                        c.heard += 1;
+                        core.receive_can(now, &f, |_| {});
+                    }
+                    Err(nb::Error::WouldBlock) => break,
+                    Err(nb::Error::Other(TransportError::BusOff)) => {
+                        c.bus_off = true;
+                        break;
+                    }
+                    Err(nb::Error::Other(e)) => {
+                        if error.is_none() {
+                            error = Some(anyhow::Error::new(e).context("reading the CAN bus"));
+                        }
+                        break;
+                    }
+                }
+            }
+            for w in core.link_mut().motors_mut().take_warnings() {
+                tracing::warn!("bridge: {w}");
+            }
         }
         peers.update(now);
         // Commands, under their own stamps, into the delay line.
@@ -243,15 +386,19 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
             };
             error.get_or_insert_with(|| anyhow::anyhow!("not armed within rig.connect_timeout_s: {why}"));
         }
+        // Bus-off: nothing reaches the drives (their own watchdogs stop them); disarm.
+        let bus_off = can.as_ref().is_some_and(|c| c.bus_off)
+            .then(|| core.link_mut().trip(now, DisarmReason::BusOff))
+            .flatten();
         out.clear();
-        let transition = core.tick(now, &inputs, |b| out.extend_from_slice(b));
+        let transition = tick(&mut core, now, &inputs, &mut out, &mut can, &mut error);
         if let Err(e) = serial::write_all(&mut tty, &out)
             && error.is_none()
         {
             error = Some(anyhow::Error::new(e).context("writing the serial port"));
         }
         record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
-        let transition = pending.take().or(transition);
+        let transition = bus_off.or(pending.take()).or(transition);
         match transition {
             Some(Transition::Armed) => {
                 let s = now + START_MARGIN_NS;
@@ -277,7 +424,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
                 if reason == DisarmReason::Finished {
                     tracing::info!("bridge: the run is over; motors disarmed");
                 } else {
-                    tracing::error!("bridge: disarmed: {}; zero torque sent", reason.name());
+                    let detail = core.link().motors().describe_fault().map_or(String::new(), |d| format!(" ({d})"));
+                    tracing::error!("bridge: disarmed: {}{detail}; zero torque sent", reason.name());
                 }
                 events.send(now, kind, value);
                 outcome = Some((reason, now));
@@ -294,7 +442,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
             let now = monotonic_now_ns();
             out.clear();
             // A transition here (a disarm) is handled with the next tick's.
-            pending = core.tick(now, &inputs, |b| out.extend_from_slice(b));
+            pending = tick(&mut core, now, &inputs, &mut out, &mut can, &mut error);
             if let Err(e) = serial::write_all(&mut tty, &out)
                 && error.is_none()
             {
@@ -318,6 +466,23 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
         anyhow::bail!("bridge loop ended without a disarm");
     };
     let now = monotonic_now_ns();
+    if let Some(c) = can.as_mut() {
+        // A last stop (estop/idle or exit motor mode) whatever happened before.
+        let motors = core.link_mut().motors_mut();
+        motors.command(now, [0.0; 2]);
+        motors.disarm(now);
+        let frames = &mut c.frames;
+        motors.flush_can(now, &mut |f| frames.push(*f));
+        let _ = c.flush();
+        tracing::info!(
+            "bridge: CAN {} frames out ({} dropped on a full queue), {} in{}; {}",
+            c.sent,
+            c.dropped,
+            c.heard,
+            if c.bus_off { ", BUS-OFF" } else { "" },
+            c.port.describe()
+        );
+    }
     // A last sample tells the controller and the monitor that the run is over.
     let mut flags = STATE_FINISHED;
     if reason == DisarmReason::FallAngle {
@@ -363,9 +528,40 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
     Ok(BridgeOutcome::of(reason))
 }
 
+/// One tick of the core: serial bytes into `out`, CAN frames through the transport.
+fn tick<M: ShellMotors>(
+    core: &mut BridgeCore<M>,
+    now: u64,
+    inputs: &Inputs,
+    out: &mut Vec<u8>,
+    can: &mut Option<CanLink>,
+    error: &mut Option<anyhow::Error>,
+) -> Option<Transition> {
+    let mut frames = can.as_mut().map(|c| std::mem::take(&mut c.frames));
+    let transition = core.tick_can(
+        now,
+        inputs,
+        |b| out.extend_from_slice(b),
+        |f| {
+            if let Some(v) = frames.as_mut() {
+                v.push(*f);
+            }
+        },
+    );
+    if let (Some(c), Some(v)) = (can.as_mut(), frames) {
+        c.frames = v;
+        if let Err(e) = c.flush()
+            && error.is_none()
+        {
+            *error = Some(anyhow::Error::new(e).context("writing the CAN bus"));
+        }
+    }
+    transition
+}
+
 /// Records the delays of a command that started to act, its frame through the wire at `sent_ns`.
-fn record_acting(
-    core: &BridgeCore<SerialMotors>,
+fn record_acting<M: MotorDriver>(
+    core: &BridgeCore<M>,
     sent_ns: u64,
     last_acting: &mut Option<u64>,
     origins: &VecDeque<(u64, u64)>,

@@ -217,6 +217,11 @@ impl<M: MotorDriver> HostLink<M> {
         &self.motors
     }
 
+    /// The motors, mutably (the shell's last stop on exit).
+    pub fn motors_mut(&mut self) -> &mut M {
+        &mut self.motors
+    }
+
     /// The newest estimate, without stamp.
     pub fn state(&self) -> Option<StateVector> {
         self.estimator.state()

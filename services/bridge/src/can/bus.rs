@@ -60,6 +60,8 @@ pub struct EmulatedBus {
     bus_off: bool,
     counters: BusCounters,
     emitted: Vec<CanFrame>,
+    host_delivered: u64,
+    last_host_end_ns: TimeNs,
 }
 
 impl std::fmt::Debug for EmulatedBus {
@@ -87,6 +89,8 @@ impl EmulatedBus {
             bus_off: false,
             counters: BusCounters::default(),
             emitted: Vec::with_capacity(16),
+            host_delivered: 0,
+            last_host_end_ns: 0,
         }
     }
 
@@ -210,7 +214,21 @@ impl EmulatedBus {
         }
     }
 
+    /// The host's frames that have ended on the wire.
+    pub fn host_frames_delivered(&self) -> u64 {
+        self.host_delivered
+    }
+
+    /// When the host's newest frame ended on the wire, ns.
+    pub fn last_host_frame_end_ns(&self) -> TimeNs {
+        self.last_host_end_ns
+    }
+
     fn deliver(&mut self, at_ns: TimeNs, p: &Pending) {
+        if p.from == Node::Host {
+            self.host_delivered += 1;
+            self.last_host_end_ns = at_ns;
+        }
         for (k, d) in self.drives.iter_mut().enumerate() {
             if p.from != Node::Drive(k) {
                 d.on_frame(at_ns, &p.frame);

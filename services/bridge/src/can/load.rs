@@ -3,7 +3,7 @@
 //! saturation delays the low-priority frames without bound (arbitration by id), so a
 //! configuration above [`MAX_SAFE_LOAD`] is refused.
 
-use super::{CanFrame, frame_bits};
+use super::{CanFrame, ExtendedId, Frame, StandardId, frame_bits};
 
 /// The highest load accepted: 70 % (a common design rule for CAN; it leaves room for the
 /// retransmissions of error frames and for the jitter of the cyclic senders).
@@ -16,14 +16,23 @@ pub struct CyclicMessage {
     pub name: &'static str,
     /// Frames per second.
     pub per_s: f64,
-    /// A frame of its layout (its id kind and data length give the bits).
-    pub frame: CanFrame,
+    /// Its data length, bytes (0..=8).
+    pub data_bytes: usize,
+    /// 29-bit identifier.
+    pub extended: bool,
 }
 
 impl CyclicMessage {
-    /// Bits per second this message takes.
+    /// Bits per second this message takes (worst-case stuffing).
     pub fn bits_per_s(&self) -> f64 {
-        self.per_s * f64::from(frame_bits(&self.frame))
+        let data = [0u8; 8];
+        let data = &data[..self.data_bytes.min(8)];
+        let frame = if self.extended {
+            CanFrame::new(ExtendedId::MAX, data)
+        } else {
+            CanFrame::new(StandardId::MAX, data)
+        };
+        self.per_s * frame.map_or(0.0, |f| f64::from(frame_bits(&f)))
     }
 }
 

@@ -12,6 +12,7 @@
 
 pub mod bus;
 pub mod load;
+pub mod loopback;
 pub mod slcan;
 
 pub use embedded_can::{ExtendedId, Frame, Id, StandardId};

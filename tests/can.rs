@@ -1,0 +1,228 @@
+//! The CAN profile without hardware: the paper's controller balancing the emulated robot (IMU on
+//! the serial link, two ODrives or two MIT motors on an emulated 1 Mbit/s bus behind an SLCAN
+//! adapter) in process on a simulated clock (repeatable, not timed); the faults that must
+//! disarm; and `twip-rig emulate` + `hw probe --can` through real pseudo-terminals.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
+use std::process::Command;
+use twip_bridge::arming::DisarmReason;
+use twip_bridge::can::bus::CanFault;
+use twip_bridge::can::loopback::{self, CanLoopbackConfig, CanLoopbackReport};
+use twip_bridge::can::mit::MitMotors;
+use twip_bridge::can::odrive::OdriveMotors;
+use twip_bridge::can::slcan::ReplyStyle;
+use twip_bridge::can::DriveFault;
+use twip_controller::{Controller, Design, Measurement};
+use twip_rig::config::Scenario;
+use twip_rig::hw::config::CanMotors;
+
+const MS: u64 = 1_000_000;
+
+/// The paper's scenario with its motors on CAN, `protocol` and these further overrides.
+fn can_scenario(protocol: &str, extra: &[&str]) -> Scenario {
+    let mut sets = vec![
+        "plant.hardware.profile=\"can\"".to_string(),
+        format!("plant.hardware.can.protocol=\"{protocol}\""),
+        // ±65 N·m: the paper's 50 N·m per wheel fits (AK80-9's ±18 would not).
+        "plant.hardware.can.mit_model=\"AK10-9\"".to_string(),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    Scenario::paper().with_overrides(&sets).unwrap()
+}
+
+/// The bridge and the CAN robot of `scenario`, driven by the paper's controller (silent after
+/// `silent_after` commands if given), with `faults` after the motion start.
+fn can_run(scenario: &Scenario, faults: Vec<(u64, CanFault)>, duration_ns: Option<u64>) -> CanLoopbackReport {
+    let hw = &scenario.hardware;
+    let can = hw.can.as_ref().expect("the CAN profile");
+    let mut robot = can.emulator_config(hw.emulator);
+    robot.reply_style = ReplyStyle::Lawicel;
+    let config = CanLoopbackConfig {
+        bridge: hw.bridge,
+        robot,
+        control_period_ns: scenario.period_ns,
+        duration_ns: duration_ns.unwrap_or(scenario.duration_ns),
+        start_margin_ns: 50 * MS,
+        controller_timeout_ns: scenario.realtime.controller_timeout_ns,
+        faults,
+        arm_timeout_ns: 5_000 * MS,
+    };
+    let design = Design::new(scenario.design).unwrap();
+    let mut controller: Option<Controller> = None;
+    let law = scenario.law;
+    let step = move |sampled_ns, state, now| {
+        let c = controller.get_or_insert_with(|| Controller::new(design.clone(), law, now));
+        Some(c.step(&Measurement { sampled_ns, state }, now).torque_nm)
+    };
+    match can.motors {
+        CanMotors::Odrive(c, _) => loopback::run(&config, OdriveMotors::new(c).unwrap(), can.emulated_drives(), step),
+        CanMotors::Mit(c, _) => loopback::run(&config, MitMotors::new(c).unwrap(), can.emulated_drives(), step),
+    }
+}
+
+fn balances_like_lockstep(protocol: &str) {
+    let scenario = can_scenario(protocol, &[]);
+    let lockstep = twip_rig::sim::run(&scenario).unwrap().summary;
+    let r = can_run(&scenario, Vec::new(), None);
+    assert_eq!(r.run.disarmed.map(|d| d.0), Some(DisarmReason::Finished), "{:?}", r.run.disarmed);
+    assert!(!r.run.fell);
+    assert_eq!(r.run.bad_frames, 0);
+    assert_eq!(r.adapter.bad_lines, 0);
+    assert_eq!(r.adapter.errors, 0, "the adapter refused frames");
+    let (phi, x) = (r.run.max_abs_phi(), r.run.final_x());
+    assert!(
+        (phi - lockstep.phi_max_rad).abs() <= 0.1 * lockstep.phi_max_rad,
+        "{protocol}: max |φ| {phi} vs lockstep {}",
+        lockstep.phi_max_rad
+    );
+    assert!(
+        (x - lockstep.x_final_m).abs() <= 0.1,
+        "{protocol}: final x {x} vs lockstep {}",
+        lockstep.x_final_m
+    );
+    // The drives were driven, and stopped at the end.
+    assert!(r.run.max_applied_nm > 0.1, "{}", r.run.max_applied_nm);
+    assert!(r.run.zero_torque_after_ns.is_some());
+}
+
+#[test]
+fn the_paper_scenario_balances_on_the_emulated_odrive_pair_like_lockstep() {
+    balances_like_lockstep("odrive-0.6");
+}
+
+#[test]
+fn the_paper_scenario_balances_on_the_emulated_mit_pair_like_lockstep() {
+    balances_like_lockstep("mit");
+}
+
+/// A fault 0.5 s into the motion must disarm for `reason` and leave the drives at zero torque.
+fn fault_disarms(protocol: &str, fault: CanFault, reason: DisarmReason, within_ns: u64) {
+    let scenario = can_scenario(protocol, &[]);
+    let r = can_run(&scenario, vec![(500 * MS, fault)], Some(3_000 * MS));
+    let (got, at) = r.run.disarmed.expect("disarmed");
+    assert_eq!(got, reason, "{protocol} {fault:?}");
+    assert!((500 * MS..=500 * MS + within_ns).contains(&at), "{protocol} {fault:?}: at {at}");
+    assert!(
+        r.run.zero_torque_after_ns.is_some_and(|z| z <= 100 * MS),
+        "{protocol} {fault:?}: zero torque after {:?}",
+        r.run.zero_torque_after_ns
+    );
+}
+
+#[test]
+fn a_motor_error_disarms_with_a_device_fault_and_zero_torque() {
+    for p in ["odrive-0.5", "odrive-0.6", "mit"] {
+        fault_disarms(p, CanFault::Drive(1, DriveFault::MotorError), DisarmReason::DeviceFault, 120 * MS);
+    }
+}
+
+#[test]
+fn a_lost_node_disarms_with_a_device_fault_and_zero_torque() {
+    // ODrive: no heartbeat for heartbeat_timeout_s (0.35 s); MIT: no reply for 20 ms. The lost
+    // node's own torque: zero at once (it is gone); the other one's on the disarm.
+    fault_disarms("odrive-0.6", CanFault::Drive(0, DriveFault::Lost), DisarmReason::DeviceFault, 400 * MS);
+    fault_disarms("mit", CanFault::Drive(0, DriveFault::Lost), DisarmReason::DeviceFault, 40 * MS);
+}
+
+#[test]
+fn bus_off_disarms_with_its_own_reason_and_the_drives_stop_on_their_watchdogs() {
+    // The adapter refuses every frame (BEL): the host sees three refusals and disarms; the
+    // drives hear nothing more and stop on their own timeouts (ODrive watchdog 50 ms, MIT 25 ms).
+    for p in ["odrive-0.6", "mit"] {
+        fault_disarms(p, CanFault::BusOff, DisarmReason::BusOff, 10 * MS);
+    }
+}
+
+#[test]
+fn the_can_profile_is_refused_above_70_percent_bus_load() {
+    let err = Scenario::paper()
+        .with_overrides(&[
+            "plant.hardware.profile=\"can\"".into(),
+            "plant.hardware.can.bit_rate=500000".into(),
+        ])
+        .unwrap_err()
+        .to_string();
+    // 2 × (95 + 135) bits × 1000/s + 2 × 135 × 10/s = 462 700 bit/s = 92.5 % of 500 kbit/s.
+    assert!(err.contains("plant.hardware.can.bit_rate") && err.contains("92.5 %"), "{err}");
+    let ok = can_scenario("odrive-0.6", &[]);
+    let load = ok.hardware.can.as_ref().unwrap().bus_load;
+    assert!((load - 0.4627).abs() < 1e-4, "{load}");
+}
+
+#[test]
+fn can_keys_are_validated_by_name() {
+    let err = |sets: &[&str]| {
+        let mut all = vec!["plant.hardware.profile=\"can\"".to_string()];
+        all.extend(sets.iter().map(|s| s.to_string()));
+        Scenario::paper().with_overrides(&all).unwrap_err().to_string()
+    };
+    assert!(err(&["plant.hardware.can.interface=\"can0\""]).contains("plant.hardware.can.interface"));
+    assert!(err(&["plant.hardware.can.protocol=\"canopen\""]).contains("plant.hardware.can.protocol"));
+    assert!(err(&["plant.hardware.can.bit_rate=800000"]).contains("plant.hardware.can.bit_rate"));
+    assert!(err(&["plant.hardware.can.node_ids=[3, 3]"]).contains("plant.hardware.can.node_ids"));
+    assert!(err(&["plant.hardware.can.node_ids=[0, 64]"]).contains("plant.hardware.can.node_ids"));
+    let mit = err(&["plant.hardware.can.protocol=\"mit\"", "plant.hardware.can.mit_model=\"AK99\""]);
+    assert!(mit.contains("plant.hardware.can.mit_model") && mit.contains("AK80-9"), "{mit}");
+    // The paper's 50 N·m per wheel is beyond an AK80-9's ±18 N·m.
+    let mit = err(&["plant.hardware.can.protocol=\"mit\""]);
+    assert!(mit.contains("plant.hardware.torque_limit_nm"), "{mit}");
+    assert!(err(&["emulator.fault=\"bus-off\"", "plant.hardware.profile=\"serial\""]).contains("emulator.fault"));
+    // S7 is 800 kbit/s on a Lawicel adapter.
+    let s = Scenario::paper()
+        .with_overrides(&[
+            "plant.hardware.profile=\"can\"".into(),
+            "plant.hardware.can.dialect=\"lawicel\"".into(),
+            "plant.hardware.can.bit_rate=800000".into(),
+            "plant.hardware.can.encoder_rate_hz=200".into(),
+        ])
+        .unwrap();
+    assert_eq!(s.hardware.can.unwrap().bit_rate, 800_000);
+}
+
+#[test]
+fn the_socketcan_path_says_what_the_kernel_lacks() {
+    let probe = Command::new(env!("CARGO_BIN_EXE_twip-rig"))
+        .args(["hw", "probe", "-c", "launch.toml", "--seconds", "0.2", "--can", "socketcan:can0"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&probe.stderr);
+    assert!(!probe.status.success());
+    // This machine's kernel has no AF_CAN; a kernel with it but no can0 says so instead.
+    assert!(
+        (stderr.contains("no CAN sockets") && stderr.contains("can_raw") && stderr.contains("slcan:"))
+            || stderr.contains("no such interface"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn probe_lists_both_nodes_of_an_emulated_bus() {
+    for (protocol, expect) in [("odrive-0.6", ["ODrive node 0", "ODrive node 1"]), ("mit", ["MIT motor id 1", "MIT motor id 2"])] {
+        let dir = tempfile::tempdir().unwrap();
+        let link = dir.path().join("tty");
+        let sets = vec![
+            "plant.hardware.profile=\"can\"".to_string(),
+            format!("plant.hardware.can.protocol=\"{protocol}\""),
+            "plant.hardware.can.mit_model=\"AK10-9\"".to_string(),
+        ];
+        let exe = std::path::Path::new(env!("CARGO_BIN_EXE_twip-rig"));
+        let mut emulator =
+            twip_rig::hw::emulate::spawn(exe, std::path::Path::new("launch.toml"), &sets, &link).unwrap();
+        let can_link = twip_rig::hw::emulate::can_link(&link);
+        let mut probe = Command::new(exe);
+        probe.args(["hw", "probe", "-c", "launch.toml", "--seconds", "1"]);
+        for s in &sets {
+            probe.arg("--set").arg(s);
+        }
+        let probe = probe.arg("--can").arg(format!("slcan:{}", can_link.display())).output().unwrap();
+        let _ = emulator.kill();
+        let _ = emulator.wait();
+        let stdout = String::from_utf8_lossy(&probe.stdout);
+        assert!(probe.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&probe.stderr));
+        for e in expect {
+            assert!(stdout.contains(e), "{protocol}: {e} not in\n{stdout}");
+        }
+        assert!(stdout.contains("2 nodes"), "{stdout}");
+    }
+}
