@@ -7,12 +7,12 @@
 
 use std::process::Command;
 use twip_bridge::arming::DisarmReason;
+use twip_bridge::can::DriveFault;
 use twip_bridge::can::bus::CanFault;
 use twip_bridge::can::loopback::{self, CanLoopbackConfig, CanLoopbackReport};
 use twip_bridge::can::mit::MitMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::slcan::ReplyStyle;
-use twip_bridge::can::DriveFault;
 use twip_controller::{Controller, Design, Measurement};
 use twip_rig::config::Scenario;
 use twip_rig::hw::config::CanMotors;
@@ -65,7 +65,12 @@ fn balances_like_lockstep(protocol: &str) {
     let scenario = can_scenario(protocol, &[]);
     let lockstep = twip_rig::sim::run(&scenario).unwrap().summary;
     let r = can_run(&scenario, Vec::new(), None);
-    assert_eq!(r.run.disarmed.map(|d| d.0), Some(DisarmReason::Finished), "{:?}", r.run.disarmed);
+    assert_eq!(
+        r.run.disarmed.map(|d| d.0),
+        Some(DisarmReason::Finished),
+        "{:?}",
+        r.run.disarmed
+    );
     assert!(!r.run.fell);
     assert_eq!(r.run.bad_frames, 0);
     assert_eq!(r.adapter.bad_lines, 0);
@@ -102,7 +107,10 @@ fn fault_disarms(protocol: &str, fault: CanFault, reason: DisarmReason, within_n
     let r = can_run(&scenario, vec![(500 * MS, fault)], Some(3_000 * MS));
     let (got, at) = r.run.disarmed.expect("disarmed");
     assert_eq!(got, reason, "{protocol} {fault:?}");
-    assert!((500 * MS..=500 * MS + within_ns).contains(&at), "{protocol} {fault:?}: at {at}");
+    assert!(
+        (500 * MS..=500 * MS + within_ns).contains(&at),
+        "{protocol} {fault:?}: at {at}"
+    );
     assert!(
         r.run.zero_torque_after_ns.is_some_and(|z| z <= 100 * MS),
         "{protocol} {fault:?}: zero torque after {:?}",
@@ -113,7 +121,12 @@ fn fault_disarms(protocol: &str, fault: CanFault, reason: DisarmReason, within_n
 #[test]
 fn a_motor_error_disarms_with_a_device_fault_and_zero_torque() {
     for p in ["odrive-0.5", "odrive-0.6", "mit"] {
-        fault_disarms(p, CanFault::Drive(1, DriveFault::MotorError), DisarmReason::DeviceFault, 120 * MS);
+        fault_disarms(
+            p,
+            CanFault::Drive(1, DriveFault::MotorError),
+            DisarmReason::DeviceFault,
+            120 * MS,
+        );
     }
 }
 
@@ -121,8 +134,18 @@ fn a_motor_error_disarms_with_a_device_fault_and_zero_torque() {
 fn a_lost_node_disarms_with_a_device_fault_and_zero_torque() {
     // ODrive: no heartbeat for heartbeat_timeout_s (0.35 s); MIT: no reply for 20 ms. The lost
     // node's own torque: zero at once (it is gone); the other one's on the disarm.
-    fault_disarms("odrive-0.6", CanFault::Drive(0, DriveFault::Lost), DisarmReason::DeviceFault, 400 * MS);
-    fault_disarms("mit", CanFault::Drive(0, DriveFault::Lost), DisarmReason::DeviceFault, 40 * MS);
+    fault_disarms(
+        "odrive-0.6",
+        CanFault::Drive(0, DriveFault::Lost),
+        DisarmReason::DeviceFault,
+        400 * MS,
+    );
+    fault_disarms(
+        "mit",
+        CanFault::Drive(0, DriveFault::Lost),
+        DisarmReason::DeviceFault,
+        40 * MS,
+    );
 }
 
 #[test]
@@ -144,7 +167,10 @@ fn the_can_profile_is_refused_above_70_percent_bus_load() {
         .unwrap_err()
         .to_string();
     // 2 × (95 + 135) bits × 1000/s + 2 × 135 × 10/s = 462 700 bit/s = 92.5 % of 500 kbit/s.
-    assert!(err.contains("plant.hardware.can.bit_rate") && err.contains("92.5 %"), "{err}");
+    assert!(
+        err.contains("plant.hardware.can.bit_rate") && err.contains("92.5 %"),
+        "{err}"
+    );
     let ok = can_scenario("odrive-0.6", &[]);
     let load = ok.hardware.can.as_ref().unwrap().bus_load;
     assert!((load - 0.4627).abs() < 1e-4, "{load}");
@@ -162,8 +188,14 @@ fn can_keys_are_validated_by_name() {
     assert!(err(&["plant.hardware.can.bit_rate=800000"]).contains("plant.hardware.can.bit_rate"));
     assert!(err(&["plant.hardware.can.node_ids=[3, 3]"]).contains("plant.hardware.can.node_ids"));
     assert!(err(&["plant.hardware.can.node_ids=[0, 64]"]).contains("plant.hardware.can.node_ids"));
-    let mit = err(&["plant.hardware.can.protocol=\"mit\"", "plant.hardware.can.mit_model=\"AK99\""]);
-    assert!(mit.contains("plant.hardware.can.mit_model") && mit.contains("AK80-9"), "{mit}");
+    let mit = err(&[
+        "plant.hardware.can.protocol=\"mit\"",
+        "plant.hardware.can.mit_model=\"AK99\"",
+    ]);
+    assert!(
+        mit.contains("plant.hardware.can.mit_model") && mit.contains("AK80-9"),
+        "{mit}"
+    );
     // The paper's 50 N·m per wheel is beyond an AK80-9's ±18 N·m.
     let mit = err(&["plant.hardware.can.protocol=\"mit\""]);
     assert!(mit.contains("plant.hardware.torque_limit_nm"), "{mit}");
@@ -183,7 +215,16 @@ fn can_keys_are_validated_by_name() {
 #[test]
 fn the_socketcan_path_says_what_the_kernel_lacks() {
     let probe = Command::new(env!("CARGO_BIN_EXE_twip-rig"))
-        .args(["hw", "probe", "-c", "launch.toml", "--seconds", "0.2", "--can", "socketcan:can0"])
+        .args([
+            "hw",
+            "probe",
+            "-c",
+            "launch.toml",
+            "--seconds",
+            "0.2",
+            "--can",
+            "socketcan:can0",
+        ])
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&probe.stderr);
@@ -198,7 +239,10 @@ fn the_socketcan_path_says_what_the_kernel_lacks() {
 
 #[test]
 fn probe_lists_both_nodes_of_an_emulated_bus() {
-    for (protocol, expect) in [("odrive-0.6", ["ODrive node 0", "ODrive node 1"]), ("mit", ["MIT motor id 1", "MIT motor id 2"])] {
+    for (protocol, expect) in [
+        ("odrive-0.6", ["ODrive node 0", "ODrive node 1"]),
+        ("mit", ["MIT motor id 1", "MIT motor id 2"]),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         let link = dir.path().join("tty");
         let sets = vec![
@@ -215,14 +259,30 @@ fn probe_lists_both_nodes_of_an_emulated_bus() {
         for s in &sets {
             probe.arg("--set").arg(s);
         }
-        let probe = probe.arg("--can").arg(format!("slcan:{}", can_link.display())).output().unwrap();
+        let probe = probe
+            .arg("--can")
+            .arg(format!("slcan:{}", can_link.display()))
+            .output()
+            .unwrap();
         let _ = emulator.kill();
         let _ = emulator.wait();
         let stdout = String::from_utf8_lossy(&probe.stdout);
-        assert!(probe.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&probe.stderr));
+        assert!(
+            probe.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&probe.stderr)
+        );
         for e in expect {
             assert!(stdout.contains(e), "{protocol}: {e} not in\n{stdout}");
         }
-        assert!(stdout.contains("2 nodes"), "{stdout}");
+        let named = stdout
+            .lines()
+            .filter(|l| l.starts_with("ODrive node") || l.starts_with("MIT motor id"))
+            .collect::<Vec<_>>();
+        assert_eq!(named.len(), 2, "{stdout}");
+        assert!(
+            named.iter().all(|l| l.contains("errors NONE") || !l.contains("errors")),
+            "{stdout}"
+        );
     }
 }

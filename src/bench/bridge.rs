@@ -13,6 +13,10 @@
 //! instant the IMU sampled, on the mapped device clock, to the instant the torque frame is
 //! through the wire), beside the link's own floor: a sample's two frames plus a torque frame on
 //! the wire.
+//!
+//! Last, the CAN profile: the full rig with its motors on the emulated 1 Mbit/s bus (two
+//! ODrives behind an SLCAN adapter on a PTY), sensor-to-actuation beyond τ beside the bus's
+//! floor per control period (its frames back to back).
 
 use super::{BenchOptions, Series};
 use anyhow::Context;
@@ -32,7 +36,7 @@ const SAMPLE_WIRE_BYTES: usize = 38 + 26;
 /// Bytes on the wire per torque command frame.
 const TORQUE_WIRE_BYTES: usize = 14;
 
-/// Runs both measurements.
+/// Runs both measurements, then the CAN profile's.
 pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
     let mut series = per_sample(scenario, opts.quick)?;
     // The full rig on a loaded machine can fail (a stall trips a watchdog); the per-sample
@@ -41,7 +45,58 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
         Ok(rows) => series.extend(rows),
         Err(e) => tracing::warn!("bench: the rig against the emulator failed, its series are missing: {e:#}"),
     }
+    match through_the_can_bus(scenario, opts) {
+        Ok(rows) => series.extend(rows),
+        Err(e) => tracing::warn!("bench: the rig on the emulated CAN bus failed, its series are missing: {e:#}"),
+    }
     Ok(series)
+}
+
+/// The CAN profile at 1 Mbit/s with two emulated ODrives (0.6): the full rig's
+/// sensor-to-actuation beyond τ through the emulated bus, beside the bus's own floor per
+/// control period (two Set_Input_Torque and two encoder-estimate frames back to back).
+fn through_the_can_bus(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
+    use twip_bridge::can::{CanFrame, frame_time_ns};
+    const BIT_RATE: u32 = 1_000_000;
+    let can_sets = vec![
+        "plant.hardware.profile=\"can\"".to_string(),
+        "plant.hardware.can.protocol=\"odrive-0.6\"".to_string(),
+        format!("plant.hardware.can.bit_rate={BIT_RATE}"),
+    ];
+    std::fs::create_dir_all(&opts.scratch)?;
+    let link = opts.scratch.join("emulator-can-tty");
+    let mut emulator = crate::hw::emulate::spawn(&opts.exe, &scenario.source, &can_sets, &link)
+        .context("the CAN benchmark needs twip-rig emulate")?;
+    let mut extra = can_sets.clone();
+    extra.extend([
+        "plant.backend=hardware".to_string(),
+        format!("plant.hardware.port=\"{}\"", link.display()),
+        format!(
+            "plant.hardware.can.interface=\"slcan:{}\"",
+            crate::hw::emulate::can_link(&link).display()
+        ),
+        "plant.hardware.device_timeout_s=0.5".to_string(),
+        "plant.hardware.stale_timeout_s=0.5".to_string(),
+        "plant.controller_timeout_s=0.5".to_string(),
+        "controller.plant_timeout_s=0.5".to_string(),
+    ]);
+    let result = super::end_to_end::run_variant(scenario, opts, "can-", &extra);
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    let mut rows = result?;
+    let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
+    let estimate = CanFrame::standard(0x009, &[0; 8]).context("an encoder-estimate frame")?;
+    let floor_ns = 2 * (frame_time_ns(&torque, BIT_RATE) + frame_time_ns(&estimate, BIT_RATE));
+    let mut floor = Series::from_summary("bridge/can-floor/1Mbit", "bridge", "wire-time", &constant(floor_ns));
+    floor.conditions = "per period: 2 Set_Input_Torque + 2 encoder estimates on the wire, worst-case stuffing".into();
+    for row in rows.iter_mut() {
+        row.name = row.name.replace("hardware-", "can-");
+    }
+    for row in rows.iter_mut().filter(|r| r.name.contains("sensor-to-actuation")) {
+        *row = row.clone().against(&floor);
+    }
+    rows.insert(0, floor);
+    Ok(rows)
 }
 
 /// The full rig with the bridge against the emulator.

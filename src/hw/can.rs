@@ -115,8 +115,12 @@ impl SlcanPort {
                 dialect.bit_rates().map(|r| r.to_string()).join(", ")
             )
         })?;
-        let tty = serial::open(path, baud)
-            .with_context(|| format!("the SLCAN adapter (plant.hardware.can.interface = slcan:{})", path.display()))?;
+        let tty = serial::open(path, baud).with_context(|| {
+            format!(
+                "the SLCAN adapter (plant.hardware.can.interface = slcan:{})",
+                path.display()
+            )
+        })?;
         let mut port = Self {
             tty,
             name: format!("slcan:{}", path.display()),
@@ -328,7 +332,10 @@ pub fn from_socketcan(frame: &socketcan::CanFrame) -> Received {
             } else {
                 CanFrame::new(id, f.data())
             };
-            frame.map_or_else(|| Received::Error("a frame of more than 8 bytes".into()), Received::Frame)
+            frame.map_or_else(
+                || Received::Error("a frame of more than 8 bytes".into()),
+                Received::Frame,
+            )
         }
     }
 }
@@ -397,8 +404,18 @@ mod tests {
             CanInterface::parse("slcan:/dev/ttyACM0"),
             Ok(CanInterface::Slcan("/dev/ttyACM0".into()))
         );
-        assert_eq!(CanInterface::parse("socketcan:can0"), Ok(CanInterface::SocketCan("can0".into())));
-        for bad in ["can0", "slcan:", "socketcan:", "pcan:usb1", "socketcan:a/b", "socketcan:0123456789abcdef"] {
+        assert_eq!(
+            CanInterface::parse("socketcan:can0"),
+            Ok(CanInterface::SocketCan("can0".into()))
+        );
+        for bad in [
+            "can0",
+            "slcan:",
+            "socketcan:",
+            "pcan:usb1",
+            "socketcan:a/b",
+            "socketcan:0123456789abcdef",
+        ] {
             assert!(CanInterface::parse(bad).is_err(), "{bad}");
         }
         assert_eq!(CanInterface::SocketCan("can1".into()).to_string(), "socketcan:can1");
@@ -427,7 +444,10 @@ mod tests {
         assert_eq!(from_socketcan(&socketcan::CanFrame::Error(off)), Received::BusOff);
         // CAN_ERR_ACK (0x20): no acknowledgement, not bus-off.
         let no_ack = socketcan::CanErrorFrame::new_error(0x20, &[]).unwrap();
-        assert!(matches!(from_socketcan(&socketcan::CanFrame::Error(no_ack)), Received::Error(_)));
+        assert!(matches!(
+            from_socketcan(&socketcan::CanFrame::Error(no_ack)),
+            Received::Error(_)
+        ));
     }
 
     #[test]
@@ -437,7 +457,9 @@ mod tests {
             Err(e) => {
                 let text = format!("{e:#}");
                 assert!(
-                    text.contains("no CAN sockets") || text.contains("no such interface") || text.contains("cannot open"),
+                    text.contains("no CAN sockets")
+                        || text.contains("no such interface")
+                        || text.contains("cannot open"),
                     "{text}"
                 );
                 if text.contains("no CAN sockets") {

@@ -3,9 +3,9 @@
 //! as everywhere in `launch.toml`).
 
 use crate::config::ConfigError;
+use crate::hw::can::CanInterface;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use crate::hw::can::CanInterface;
 use twip_bridge::can::bus::{CanEmulatorConfig, CanFault};
 use twip_bridge::can::load::{CyclicMessage, MAX_SAFE_LOAD};
 use twip_bridge::can::mit::{EmulatedMit, EmulatedMitConfig, MitConfig, MitFirmware, MitRanges};
@@ -474,7 +474,12 @@ pub fn validate(
         }
     };
     if e.fault_node > 1 {
-        return Err(range_error(path, &ekey("fault_node"), e.fault_node, "0 (left) or 1 (right)"));
+        return Err(range_error(
+            path,
+            &ekey("fault_node"),
+            e.fault_node,
+            "0 (left) or 1 (right)",
+        ));
     }
     let can_fault = match e.fault {
         FaultName::MotorError => Some(CanFault::Drive(e.fault_node, DriveFault::MotorError)),
@@ -748,7 +753,8 @@ fn validate_can(
 ) -> Result<CanProfile, ConfigError> {
     let c = &h.can;
     let key = |k: &str| format!("plant.hardware.can.{k}");
-    let interface = CanInterface::parse(&c.interface).map_err(|why| range_error(path, &key("interface"), &c.interface, &why))?;
+    let interface =
+        CanInterface::parse(&c.interface).map_err(|why| range_error(path, &key("interface"), &c.interface, &why))?;
     let dialect = match c.dialect {
         DialectName::Canable => Dialect::Canable,
         DialectName::Lawicel => Dialect::Lawicel,
@@ -759,28 +765,75 @@ fn validate_can(
             path,
             &key("bit_rate"),
             c.bit_rate,
-            &format!("one of {rates} (an SLCAN adapter's S0..S8 in the {:?} dialect)", c.dialect).to_lowercase(),
+            &format!(
+                "one of {rates} (an SLCAN adapter's S0..S8 in the {:?} dialect)",
+                c.dialect
+            )
+            .to_lowercase(),
         ));
     }
     if !(10_000..=1_000_000).contains(&c.bit_rate) {
-        return Err(range_error(path, &key("bit_rate"), c.bit_rate, "10000..=1000000 bit/s (classic CAN)"));
+        return Err(range_error(
+            path,
+            &key("bit_rate"),
+            c.bit_rate,
+            "10000..=1000000 bit/s (classic CAN)",
+        ));
     }
     if !(1200..=12_000_000).contains(&c.slcan_baud) {
         return Err(range_error(path, &key("slcan_baud"), c.slcan_baud, "1200..=12000000"));
     }
-    check(path, &key("encoder_rate_hz"), c.encoder_rate_hz, 1.0, 10_000.0, "[1, 10000] Hz")?;
-    check(path, &key("heartbeat_rate_hz"), c.heartbeat_rate_hz, 0.1, 1000.0, "[0.1, 1000] Hz")?;
-    check(path, &key("heartbeat_timeout_s"), c.heartbeat_timeout_s, 1e-3, 10.0, "[0.001, 10] s")?;
+    check(
+        path,
+        &key("encoder_rate_hz"),
+        c.encoder_rate_hz,
+        1.0,
+        10_000.0,
+        "[1, 10000] Hz",
+    )?;
+    check(
+        path,
+        &key("heartbeat_rate_hz"),
+        c.heartbeat_rate_hz,
+        0.1,
+        1000.0,
+        "[0.1, 1000] Hz",
+    )?;
+    check(
+        path,
+        &key("heartbeat_timeout_s"),
+        c.heartbeat_timeout_s,
+        1e-3,
+        10.0,
+        "[0.001, 10] s",
+    )?;
     if c.heartbeat_timeout_s * c.heartbeat_rate_hz < 2.0 {
         return Err(range_error(
             path,
             &key("heartbeat_timeout_s"),
             c.heartbeat_timeout_s,
-            &format!("at least two heartbeat periods (2 / heartbeat_rate_hz = {} s)", 2.0 / c.heartbeat_rate_hz),
+            &format!(
+                "at least two heartbeat periods (2 / heartbeat_rate_hz = {} s)",
+                2.0 / c.heartbeat_rate_hz
+            ),
         ));
     }
-    check(path, &key("arm_timeout_s"), c.arm_timeout_s, 1e-3, 10.0, "[0.001, 10] s")?;
-    check(path, &key("reply_timeout_s"), c.reply_timeout_s, 1e-3, 10.0, "[0.001, 10] s")?;
+    check(
+        path,
+        &key("arm_timeout_s"),
+        c.arm_timeout_s,
+        1e-3,
+        10.0,
+        "[0.001, 10] s",
+    )?;
+    check(
+        path,
+        &key("reply_timeout_s"),
+        c.reply_timeout_s,
+        1e-3,
+        10.0,
+        "[0.001, 10] s",
+    )?;
     let torque_limit_nm = limit[0].max(limit[1]);
     let watchdog_ms = h.watchdog_ms;
     let motors = match c.protocol {
@@ -815,7 +868,8 @@ fn validate_can(
                     ));
                 }
             };
-            d.validate().map_err(|why| driver_error(path, "plant.hardware.can", &why))?;
+            d.validate()
+                .map_err(|why| driver_error(path, "plant.hardware.can", &why))?;
             let emulated = d.node_ids.map(|id| {
                 let mut x = EmulatedOdriveConfig::for_rig(generation, id, torque_limit_nm * 1.5, watchdog_ms);
                 x.encoder_period_ns = d.encoder_period_ns;
@@ -875,10 +929,11 @@ fn validate_can(
             d.reply_timeout_ns = seconds_to_ns(c.reply_timeout_s);
             d.arm_timeout_ns = seconds_to_ns(c.arm_timeout_s);
             d.torque_limit_nm = torque_limit_nm;
-            d.validate().map_err(|why| driver_error(path, "plant.hardware.can", &why))?;
+            d.validate()
+                .map_err(|why| driver_error(path, "plant.hardware.can", &why))?;
             let firmware = match e.mit_firmware {
                 MitFirmwareName::Bgkatz => MitFirmware::Bgkatz,
-                MitFirmwareName::Cubemars => MitFirmware::Cubemars,
+                MitFirmwareName::Cubemars => MitFirmware::CubeMars,
             };
             let emulated = d.motor_ids.map(|id| {
                 let mut x = EmulatedMitConfig::new(firmware, id, ranges);
@@ -903,7 +958,11 @@ fn validate_can(
                 MAX_SAFE_LOAD * 100.0,
                 bus_load * 100.0,
                 c.bit_rate,
-                messages[..messages.len() / 2].iter().map(|m| m.name).collect::<Vec<_>>().join(" + ")
+                messages[..messages.len() / 2]
+                    .iter()
+                    .map(|m| m.name)
+                    .collect::<Vec<_>>()
+                    .join(" + ")
             ),
         ));
     }

@@ -11,15 +11,15 @@
 //! its bus ([`CanEmulator`]): the same plant, driven by the drives' torques.
 
 use crate::config::Scenario;
+use crate::hw::config::{CanMotors, CanProfile};
 use crate::hw::serial::{read_some, write_all};
 use anyhow::Context;
 use serialport::{SerialPort, TTYPort};
 use std::io::Write;
-use crate::hw::config::{CanMotors, CanProfile};
 use std::path::{Path, PathBuf};
-use twip_bridge::can::bus::CanEmulator;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
+use twip_bridge::can::bus::CanEmulator;
 use twip_bridge::emulator::Emulator;
 use twip_runtime::{monotonic_now_ns, sleep_until_ns};
 
@@ -77,7 +77,7 @@ fn run_can(scenario: &Scenario, can: &CanProfile, stop: &AtomicBool, link: &Path
         CanMotors::Mit(c, _) => format!("two MIT motors (ids {:?})", c.motor_ids),
     };
     tracing::info!(
-        "emulator: a TWIP with its IMU behind {slave_path} (linked at {}) and {drives} on a {} bit/s bus behind an          SLCAN adapter ({:?} replies) at {can_path} (linked at {})",
+        "emulator: a TWIP with its IMU behind {slave_path} (linked at {}) and {drives} on a {} bit/s bus behind an SLCAN adapter ({:?} replies) at {can_path} (linked at {})",
         link.display(),
         can.bit_rate,
         can.reply_style,

@@ -4,7 +4,7 @@
 
 use crate::config::Scenario;
 use crate::hw::serial::{open, read_some, write_all};
-use embedded_can::nb::Can as _;
+
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_bridge::host::{Control, HostLink, LinkEvent};
@@ -203,9 +203,16 @@ pub fn run_can(
     for n in &nodes {
         println!("{n}");
     }
-    println!("{} nodes, {} frames heard; {}", nodes.len(), heard.frames(), port.describe());
+    println!(
+        "{} nodes, {} frames heard; {}",
+        nodes.len(),
+        heard.frames(),
+        port.describe()
+    );
     if bus_off {
-        anyhow::bail!("{interface}: the CAN controller is bus-off (wrong bit rate, no termination, or no other node acknowledging)");
+        anyhow::bail!(
+            "{interface}: the CAN controller is bus-off (wrong bit rate, no termination, or no other node acknowledging)"
+        );
     }
     if nodes.is_empty() {
         anyhow::bail!(

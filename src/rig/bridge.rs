@@ -17,6 +17,8 @@
 //! and once more before the process exits).
 
 use crate::config::Scenario;
+use crate::hw::can::{CanPort, TransportError};
+use crate::hw::config::CanMotors;
 use crate::hw::serial;
 use crate::rig::health::{Watchdog, all_finite};
 use crate::rig::plant::EventLog;
@@ -26,13 +28,11 @@ use crate::rig::transport::{Beacon, Peers, RigNode, publish};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_bridge::arming::{DisarmReason, Transition};
-use twip_bridge::core::{BridgeCore, Inputs};
-use twip_bridge::host::{LinkEvent, wire_time_ns};
-use crate::hw::can::{CanPort, TransportError};
-use crate::hw::config::CanMotors;
 use twip_bridge::can::mit::MitMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::{CanFrame, frame_time_ns};
+use twip_bridge::core::{BridgeCore, Inputs};
+use twip_bridge::host::{LinkEvent, wire_time_ns};
 use twip_bridge::motors::{MotorDriver, SerialMotors};
 use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{
@@ -387,11 +387,13 @@ fn run_with<M: ShellMotors>(
             error.get_or_insert_with(|| anyhow::anyhow!("not armed within rig.connect_timeout_s: {why}"));
         }
         // Bus-off: nothing reaches the drives (their own watchdogs stop them); disarm.
-        let bus_off = can.as_ref().is_some_and(|c| c.bus_off)
+        let bus_off = can
+            .as_ref()
+            .is_some_and(|c| c.bus_off)
             .then(|| core.link_mut().trip(now, DisarmReason::BusOff))
             .flatten();
         out.clear();
-        let transition = tick(&mut core, now, &inputs, &mut out, &mut can, &mut error);
+        let transition = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error);
         if let Err(e) = serial::write_all(&mut tty, &out)
             && error.is_none()
         {
@@ -424,7 +426,11 @@ fn run_with<M: ShellMotors>(
                 if reason == DisarmReason::Finished {
                     tracing::info!("bridge: the run is over; motors disarmed");
                 } else {
-                    let detail = core.link().motors().describe_fault().map_or(String::new(), |d| format!(" ({d})"));
+                    let detail = core
+                        .link()
+                        .motors()
+                        .describe_fault()
+                        .map_or(String::new(), |d| format!(" ({d})"));
                     tracing::error!("bridge: disarmed: {}{detail}; zero torque sent", reason.name());
                 }
                 events.send(now, kind, value);
@@ -442,7 +448,7 @@ fn run_with<M: ShellMotors>(
             let now = monotonic_now_ns();
             out.clear();
             // A transition here (a disarm) is handled with the next tick's.
-            pending = tick(&mut core, now, &inputs, &mut out, &mut can, &mut error);
+            pending = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error);
             if let Err(e) = serial::write_all(&mut tty, &out)
                 && error.is_none()
             {
@@ -529,7 +535,7 @@ fn run_with<M: ShellMotors>(
 }
 
 /// One tick of the core: serial bytes into `out`, CAN frames through the transport.
-fn tick<M: ShellMotors>(
+fn tick_core<M: ShellMotors>(
     core: &mut BridgeCore<M>,
     now: u64,
     inputs: &Inputs,

@@ -68,10 +68,16 @@ pub fn run<M: MotorDriver>(
     // The adapter's start-up, as the shell does it.
     let mut line = [0u8; MAX_LINE];
     let digit = config.robot.dialect.setup_digit(config.robot.bit_rate).unwrap_or(b'8') - b'0';
-    for c in [slcan::Command::Close, slcan::Command::Setup(digit), slcan::Command::Open] {
+    for c in [
+        slcan::Command::Close,
+        slcan::Command::Setup(digit),
+        slcan::Command::Open,
+    ] {
         let n = slcan::encode_command(c, &mut line);
         robot.receive_slcan(T0_NS, &line[..n]);
     }
+    // The start-up's replies (a BEL to `C` on a closed channel is normal) are not the run's.
+    robot.take_slcan(T0_NS + config.robot.usb_latency_ns * 2, |b| decoder.push(b, |_| {}));
     let mut newest: Option<StateEstimate> = None;
     let mut last_command_ns: Option<TimeNs> = None;
     let mut faults = config.faults.clone();
@@ -91,7 +97,9 @@ pub fn run<M: MotorDriver>(
         now += TICK_NS;
         robot.advance(now);
         from_device.clear();
-        robot.serial_mut().take_output(now, |b| from_device.extend_from_slice(b));
+        robot
+            .serial_mut()
+            .take_output(now, |b| from_device.extend_from_slice(b));
         bridge.receive(now, &from_device, |e| {
             if let LinkEvent::State(s) = e {
                 report.sample_age_ns.push(now - s.measured_ns);
@@ -178,7 +186,8 @@ pub fn run<M: MotorDriver>(
         if let Some((acted, sent)) = acting_wire
             && robot.bus().host_frames_delivered() >= sent
         {
-            out.command_on_wire_ns.push(robot.bus().last_host_frame_end_ns().saturating_sub(acted));
+            out.command_on_wire_ns
+                .push(robot.bus().last_host_frame_end_ns().saturating_sub(acted));
             acting_wire = None;
         }
         match transition {
