@@ -18,6 +18,10 @@ pub mod slcan;
 pub use embedded_can::{ExtendedId, Frame, Id, StandardId};
 use twip_shared_types::TimeNs;
 
+pub mod mit;
+pub mod odrive;
+pub mod probe;
+
 /// One classic CAN frame (up to 8 data bytes), data or remote.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CanFrame {
