@@ -7,7 +7,7 @@ use crate::hw::can::CanInterface;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use twip_bridge::can::bus::{CanEmulatorConfig, CanFault};
-use twip_bridge::can::load::{CyclicMessage, MAX_SAFE_LOAD};
+use twip_bridge::can::load::MAX_SAFE_LOAD;
 use twip_bridge::can::mit::{EmulatedMit, EmulatedMitConfig, MitConfig, MitFirmware, MitRanges};
 use twip_bridge::can::odrive::{EmulatedOdrive, EmulatedOdriveConfig, OdriveConfig, OdriveGeneration, OdriveLimits};
 use twip_bridge::can::slcan::{Dialect, ReplyStyle};
@@ -467,6 +467,12 @@ pub fn validate(
             link.torque.direction = [1.0, 1.0];
             emulator.imu_only = true;
             let mut can = validate_can(h, e, &limit, control_period_ns, path)?;
+            // The driver's own arm timeout (a named fault) comes before the link's.
+            let driver_arm_ns = match can.motors {
+                CanMotors::Odrive(d, _) => d.arm_timeout_ns,
+                CanMotors::Mit(d, _) => d.arm_timeout_ns,
+            };
+            link.arm_ack_timeout_ns = link.arm_ack_timeout_ns.max(driver_arm_ns + 50_000_000);
             if e.enabled {
                 can.interface = CanInterface::Slcan(crate::hw::emulate::can_link(&e.link));
             }
@@ -620,8 +626,9 @@ pub struct CanSection {
     pub heartbeat_rate_hz: f64,
     /// ODrive: no heartbeat for this long is a lost node, s.
     pub heartbeat_timeout_s: f64,
-    /// Both drives must confirm arming within this long, s.
-    pub arm_timeout_s: f64,
+    /// Both drives must confirm arming within this long, s (default 0.2 for ODrive: a
+    /// heartbeat must report closed loop; 0.1 for MIT: a reply to the enter frame).
+    pub arm_timeout_s: Option<f64>,
     /// ODrive: the motors' torque constant, N·m/A (lets 0.5 check the applied torque).
     pub torque_constant_nm_per_a: Option<f64>,
     /// ODrive: velocity limit sent at arm (Set_Limits), turns/s; with `current_limit_a`.
@@ -649,9 +656,9 @@ impl Default for CanSection {
             protocol: ProtocolName::Odrive06,
             node_ids: None,
             encoder_rate_hz: 1000.0,
-            heartbeat_rate_hz: 10.0,
-            heartbeat_timeout_s: 0.35,
-            arm_timeout_s: 0.4,
+            heartbeat_rate_hz: 50.0,
+            heartbeat_timeout_s: 0.1,
+            arm_timeout_s: None,
             torque_constant_nm_per_a: None,
             vel_limit_turn_s: None,
             current_limit_a: None,
@@ -716,32 +723,6 @@ impl CanProfile {
             usb_latency_ns: 0,
         }
     }
-}
-
-/// The cyclic messages of `motors` at `control_hz` commands per second.
-pub fn cyclic_messages(motors: &CanMotors, control_hz: f64, encoder_hz: f64, heartbeat_hz: f64) -> Vec<CyclicMessage> {
-    let frame = |name, per_s, data_bytes| CyclicMessage {
-        name,
-        per_s,
-        data_bytes,
-        extended: false,
-    };
-    let mut m = Vec::new();
-    for _ in 0..2 {
-        match motors {
-            CanMotors::Odrive(..) => {
-                m.push(frame("Set_Input_Torque", control_hz, 4));
-                m.push(frame("Get_Encoder_Estimates", encoder_hz, 8));
-                m.push(frame("Heartbeat", heartbeat_hz, 8));
-            }
-            CanMotors::Mit(..) => {
-                m.push(frame("MIT command", control_hz, 8));
-                // One reply per command; 8 bytes is the longest (CubeMars).
-                m.push(frame("MIT reply", control_hz, 8));
-            }
-        }
-    }
-    m
 }
 
 fn validate_can(
@@ -818,14 +799,10 @@ fn validate_can(
             ),
         ));
     }
-    check(
-        path,
-        &key("arm_timeout_s"),
-        c.arm_timeout_s,
-        1e-3,
-        10.0,
-        "[0.001, 10] s",
-    )?;
+    let arm_timeout_s = c
+        .arm_timeout_s
+        .unwrap_or(if c.protocol == ProtocolName::Mit { 0.1 } else { 0.2 });
+    check(path, &key("arm_timeout_s"), arm_timeout_s, 1e-3, 10.0, "[0.001, 10] s")?;
     check(
         path,
         &key("reply_timeout_s"),
@@ -850,7 +827,7 @@ fn validate_can(
             d.encoder_period_ns = (1e9 / c.encoder_rate_hz).round() as TimeNs;
             d.control_period_ns = control_period_ns;
             d.heartbeat_timeout_ns = seconds_to_ns(c.heartbeat_timeout_s);
-            d.arm_timeout_ns = seconds_to_ns(c.arm_timeout_s);
+            d.arm_timeout_ns = seconds_to_ns(arm_timeout_s);
             d.torque_limit_nm = torque_limit_nm;
             d.torque_constant_nm_per_a = c.torque_constant_nm_per_a;
             d.limits = match (c.vel_limit_turn_s, c.current_limit_a) {
@@ -927,7 +904,7 @@ fn validate_can(
             d.direction = h.direction;
             d.gear_ratio = h.gear_ratio;
             d.reply_timeout_ns = seconds_to_ns(c.reply_timeout_s);
-            d.arm_timeout_ns = seconds_to_ns(c.arm_timeout_s);
+            d.arm_timeout_ns = seconds_to_ns(arm_timeout_s);
             d.torque_limit_nm = torque_limit_nm;
             d.validate()
                 .map_err(|why| driver_error(path, "plant.hardware.can", &why))?;
@@ -944,25 +921,30 @@ fn validate_can(
         }
     };
     let control_hz = 1e9 / control_period_ns.max(1) as f64;
-    let messages = cyclic_messages(&motors, control_hz, c.encoder_rate_hz, c.heartbeat_rate_hz);
-    let bus_load = twip_bridge::can::load::bus_load(c.bit_rate, &messages);
+    // The drivers know their own traffic (commands, cyclic messages, the checks they make).
+    let (bits_per_s, what) = match &motors {
+        CanMotors::Odrive(d, emulated) => (
+            d.bus_load_bits_per_s(emulated[0].heartbeat_period_ns),
+            "two axes × (Set_Input_Torque per command + encoder estimates at plant.hardware.can.encoder_rate_hz \
+             + heartbeats at plant.hardware.can.heartbeat_rate_hz + the torque check)",
+        ),
+        CanMotors::Mit(d, _) => (
+            d.bus_load_bits_per_s(control_period_ns, 8),
+            "two motors × (a command and its 8-byte reply per command)",
+        ),
+    };
+    let bus_load = twip_bridge::can::load::bus_load(bits_per_s, c.bit_rate);
     if bus_load > MAX_SAFE_LOAD {
         return Err(range_error(
             path,
             &key("bit_rate"),
             c.bit_rate,
             &format!(
-                "a bus load of at most {:.0} %: the configured messages take {:.1} % of {} bit/s (two wheels × {}, \
-                 {control_hz:.0} commands/s from controller.period_s, plant.hardware.can.encoder_rate_hz, \
-                 plant.hardware.can.heartbeat_rate_hz): raise the bit rate or lower the rates",
+                "a bus load of at most {:.0} %: the configured messages take {:.1} % of {} bit/s ({what}, \
+                 {control_hz:.0} commands/s from controller.period_s): raise the bit rate or lower the rates",
                 MAX_SAFE_LOAD * 100.0,
                 bus_load * 100.0,
                 c.bit_rate,
-                messages[..messages.len() / 2]
-                    .iter()
-                    .map(|m| m.name)
-                    .collect::<Vec<_>>()
-                    .join(" + ")
             ),
         ));
     }

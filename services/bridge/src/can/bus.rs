@@ -62,6 +62,7 @@ pub struct EmulatedBus {
     emitted: Vec<CanFrame>,
     host_delivered: u64,
     last_host_end_ns: TimeNs,
+    wire_log: Option<Vec<(TimeNs, u32)>>,
 }
 
 impl std::fmt::Debug for EmulatedBus {
@@ -91,6 +92,7 @@ impl EmulatedBus {
             emitted: Vec::with_capacity(16),
             host_delivered: 0,
             last_host_end_ns: 0,
+            wire_log: None,
         }
     }
 
@@ -194,16 +196,18 @@ impl EmulatedBus {
             if start > now_ns {
                 return;
             }
-            // Arbitration: the lowest identifier among the frames waiting at `start` wins
-            // (a standard id beats an extended one of the same base, as on the wire; ties by
-            // arrival: one node's frames keep their order).
-            let Some(k) = (0..self.pending.len())
-                .filter(|&k| self.pending[k].ready_ns <= start)
-                .min_by_key(|&k| {
-                    let p = &self.pending[k];
-                    (arbitration_key(&p.frame), p.seq)
-                })
-            else {
+            // Each node transmits its frames in order (a FIFO, as SLCAN adapters and SocketCAN
+            // queues do); the heads of the nodes' queues waiting at `start` arbitrate, and the
+            // lowest identifier wins (a standard id beats an extended one of the same base, a
+            // data frame a remote one, as on the wire).
+            let heads = (0..self.pending.len()).filter(|&k| {
+                let p = &self.pending[k];
+                p.ready_ns <= start && !self.pending.iter().any(|q| q.from == p.from && q.seq < p.seq)
+            });
+            let Some(k) = heads.min_by_key(|&k| {
+                let p = &self.pending[k];
+                (arbitration_key(&p.frame), p.seq)
+            }) else {
                 return;
             };
             let p = self.pending.swap_remove(k);
@@ -224,7 +228,20 @@ impl EmulatedBus {
         self.last_host_end_ns
     }
 
+    /// Keeps a log of every frame's end on the wire and identifier from now on (tests, traces).
+    pub fn record_wire(&mut self) {
+        self.wire_log = Some(Vec::new());
+    }
+
+    /// The frames on the wire since [`Self::record_wire`]: (end, id).
+    pub fn wire_log(&self) -> &[(TimeNs, u32)] {
+        self.wire_log.as_deref().unwrap_or(&[])
+    }
+
     fn deliver(&mut self, at_ns: TimeNs, p: &Pending) {
+        if let Some(log) = self.wire_log.as_mut() {
+            log.push((at_ns, p.frame.raw_id()));
+        }
         if p.from == Node::Host {
             self.host_delivered += 1;
             self.last_host_end_ns = at_ns;
@@ -498,8 +515,9 @@ mod tests {
     #[test]
     fn frames_take_their_wire_time_and_the_lowest_id_wins() {
         let mut bus = EmulatedBus::new(1_000_000, vec![echo(1, 0), echo(2, 0)]);
-        // Three frames queued at once: 0x002 (4 bytes, 95 µs), 0x001 (8 bytes, 135 µs) and
-        // 0x003: the bus sends 0x001, then 0x002, then 0x003, back to back.
+        bus.record_wire();
+        // The host queues 0x003 (8 bytes, 135 µs), 0x002 (4 bytes, 95 µs), 0x001 (135 µs): its
+        // own frames go in its order, 0..135, 135..230, 230..365 µs.
         assert!(bus.transmit(0, CanFrame::standard(0x003, &[0; 8]).unwrap()));
         assert!(bus.transmit(0, CanFrame::standard(0x002, &[0; 4]).unwrap()));
         assert!(bus.transmit(0, CanFrame::standard(0x001, &[0; 8]).unwrap()));
@@ -508,9 +526,19 @@ mod tests {
             bus.advance(t, &[]);
             bus.take_heard(|at, f| heard.push((at, f.raw_id())));
         }
-        // 0x001 takes 0..135 µs, 0x002 135..230 µs. Node 1 answers 0x001 with 0x101 (queued at
-        // 135 µs), node 2 answers 0x002 with 0x102 (queued at 230 µs). At 230 µs 0x003 (waiting
-        // since 0) beats 0x101: 230..365 µs; then 0x101 365..500 µs, 0x102 500..635 µs.
+        // Node 2 answers 0x002 with 0x102, queued at 230 µs, but the host's 0x001 (lower id)
+        // wins that arbitration. Node 1 answers 0x001 with 0x101, queued at 365 µs: then both
+        // wait and 0x101 wins although 0x102 waited longer: 0x101 365..500, 0x102 500..635 µs.
+        assert_eq!(
+            bus.wire_log(),
+            &[
+                (135_000, 0x003),
+                (230_000, 0x002),
+                (365_000, 0x001),
+                (500_000, 0x101),
+                (635_000, 0x102)
+            ]
+        );
         assert_eq!(heard, vec![(500_000, 0x101), (635_000, 0x102)]);
         assert_eq!(bus.counters().busy_ns, 135_000 + 95_000 + 135_000 + 135_000 + 135_000);
     }

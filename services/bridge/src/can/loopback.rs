@@ -49,6 +49,12 @@ pub struct CanLoopbackReport {
     pub command_on_wire_ns: Vec<TimeNs>,
     /// Bus time used per second of run, 0..1.
     pub bus_load: f64,
+    /// The drives' health at the end, as the driver saw it.
+    pub final_health: Option<crate::motors::MotorHealth>,
+    /// The arming state at the end.
+    pub final_arm_state: Option<crate::arming::ArmState>,
+    /// What the driver said about the fault, if `describe` was given one to ask.
+    pub fault_text: Option<String>,
 }
 
 /// Runs the loop with `motors` (the host driver) and `drives` (the emulated ones, left and
@@ -57,7 +63,18 @@ pub fn run<M: MotorDriver>(
     config: &CanLoopbackConfig,
     motors: M,
     drives: Vec<Box<dyn EmulatedDrive + Send>>,
+    controller: impl FnMut(TimeNs, twip_shared_types::StateVector, TimeNs) -> Option<f64>,
+) -> CanLoopbackReport {
+    run_described(config, motors, drives, controller, |_| None)
+}
+
+/// [`run`], with `describe` asked for the driver's fault text at the end.
+pub fn run_described<M: MotorDriver>(
+    config: &CanLoopbackConfig,
+    motors: M,
+    drives: Vec<Box<dyn EmulatedDrive + Send>>,
     mut controller: impl FnMut(TimeNs, twip_shared_types::StateVector, TimeNs) -> Option<f64>,
+    describe: impl Fn(&M) -> Option<String>,
 ) -> CanLoopbackReport {
     let mut out = CanLoopbackReport::default();
     let report = &mut out.run;
@@ -220,6 +237,9 @@ pub fn run<M: MotorDriver>(
     report.device_bad_frames = robot.serial().counters().rx_bad_frames;
     report.fell = robot.serial().plant().fall().is_some();
     out.adapter = health;
+    out.final_health = Some(bridge.link().motors().health());
+    out.final_arm_state = Some(bridge.link().arm_state());
+    out.fault_text = describe(bridge.link().motors());
     out.bus_load = robot.bus().counters().busy_ns as f64 / (now - T0_NS) as f64;
     out
 }

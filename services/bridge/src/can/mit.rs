@@ -540,6 +540,7 @@ pub struct MitMotors {
     commanded_nm: [f64; 2],
     warnings: Vec<String>,
     warned_arm: bool,
+    next_idle_poll_ns: TimeNs,
 }
 
 impl MitMotors {
@@ -557,6 +558,7 @@ impl MitMotors {
             commanded_nm: [0.0; 2],
             warnings: Vec::new(),
             warned_arm: false,
+            next_idle_poll_ns: 0,
         })
     }
 
@@ -803,7 +805,10 @@ impl MotorDriver for MitMotors {
             self.trip(MitFault::ArmTimeout { wheel });
         }
         // Outside motor mode, a zero-torque frame per motor keeps the replies coming.
-        if self.phase == Phase::Disarmed {
+        // A quarter of the reply timeout apart (the shell may flush far more often: it would
+        // flood the bus).
+        if self.phase == Phase::Disarmed && now_ns >= self.next_idle_poll_ns {
+            self.next_idle_poll_ns = now_ns + self.config.reply_timeout_ns / 4;
             for k in 0..2 {
                 if !self.outbox.iter().any(|(w, _, _)| *w == k) {
                     let zero = self.torque_frame(k, 0.0);

@@ -866,6 +866,7 @@ pub struct OdriveMotors {
     commanded_nm: [f64; 2],
     next_trap_check_ns: TimeNs,
     warned_arm: bool,
+    next_idle_feed_ns: TimeNs,
 }
 
 impl OdriveMotors {
@@ -894,6 +895,7 @@ impl OdriveMotors {
             warnings,
             commanded_nm: [0.0; 2],
             next_trap_check_ns: 0,
+            next_idle_feed_ns: 0,
             warned_arm: false,
         })
     }
@@ -1413,7 +1415,9 @@ impl MotorDriver for OdriveMotors {
         }
         // Disarmed, a zero torque per axis each flush feeds the drives' watchdogs, which 0.5.6
         // checks in IDLE too (main.cpp l.410-420): no WATCHDOG_TIMER_EXPIRED latched while idle.
-        if self.phase == Phase::Disarmed {
+        // Once per control period (the shell may flush far more often: it would flood the bus).
+        if self.phase == Phase::Disarmed && now_ns >= self.next_idle_feed_ns {
+            self.next_idle_feed_ns = now_ns + self.config.control_period_ns;
             for node in self.config.node_ids {
                 let id = u32::from(can_id(node, cmd::SET_INPUT_TORQUE));
                 if !self.outbox.iter().any(|f| f.raw_id() == id) {
