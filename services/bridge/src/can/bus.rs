@@ -157,7 +157,9 @@ impl EmulatedBus {
     /// drives poll (their cyclic messages queue at `now_ns`), and the arbitration starts the
     /// next frames. `shafts[k]` is drive k's shaft.
     pub fn advance(&mut self, now_ns: TimeNs, shafts: &[ShaftTruth]) {
-        self.run_wire(now_ns);
+        // Frames that end by now are seen first; none starts at `now_ns` before the drives
+        // had their say (their frames due now compete too).
+        self.run_wire(now_ns, false);
         let mut emitted = std::mem::take(&mut self.emitted);
         for (k, drive) in self.drives.iter_mut().enumerate() {
             emitted.clear();
@@ -176,11 +178,11 @@ impl EmulatedBus {
             }
         }
         self.emitted = emitted;
-        self.run_wire(now_ns);
+        self.run_wire(now_ns, true);
     }
 
-    /// Delivers and starts frames up to `now_ns`.
-    fn run_wire(&mut self, now_ns: TimeNs) {
+    /// Delivers frames that end by `now_ns` and starts those due before it (`at_now`: at it too).
+    fn run_wire(&mut self, now_ns: TimeNs, at_now: bool) {
         loop {
             if let Some((end, p)) = self.in_flight {
                 if end > now_ns {
@@ -193,7 +195,7 @@ impl EmulatedBus {
                 return;
             };
             let start = earliest.max(self.busy_until_ns);
-            if start > now_ns {
+            if start > now_ns || (start == now_ns && !at_now) {
                 return;
             }
             // Each node transmits its frames in order (a FIFO, as SLCAN adapters and SocketCAN
@@ -514,33 +516,39 @@ mod tests {
 
     #[test]
     fn frames_take_their_wire_time_and_the_lowest_id_wins() {
-        let mut bus = EmulatedBus::new(1_000_000, vec![echo(1, 0), echo(2, 0)]);
+        let mut bus = EmulatedBus::new(1_000_000, vec![echo(1, 1_000_000), echo(2, 1_000_000)]);
         bus.record_wire();
-        // The host queues 0x003 (8 bytes, 135 µs), 0x002 (4 bytes, 95 µs), 0x001 (135 µs): its
-        // own frames go in its order, 0..135, 135..230, 230..365 µs.
-        assert!(bus.transmit(0, CanFrame::standard(0x003, &[0; 8]).unwrap()));
-        assert!(bus.transmit(0, CanFrame::standard(0x002, &[0; 4]).unwrap()));
+        // At t = 0 the host queues 0x203 then 0x001 (8 bytes each: 135 µs at 1 Mbit/s) and the
+        // drives their cyclic 0x201 and 0x202. The heads of the three queues arbitrate: 0x201,
+        // then 0x202, then the host's 0x203; its 0x001, the lowest id of all, waits behind it
+        // (a node sends in order). Node 1 answers 0x001 with 0x101 as soon as it has seen it.
+        assert!(bus.transmit(0, CanFrame::standard(0x203, &[0; 8]).unwrap()));
         assert!(bus.transmit(0, CanFrame::standard(0x001, &[0; 8]).unwrap()));
         let mut heard = Vec::new();
-        for t in (0..=1_000_000).step_by(5_000) {
+        for t in (0..1_000_000).step_by(5_000) {
             bus.advance(t, &[]);
             bus.take_heard(|at, f| heard.push((at, f.raw_id())));
         }
-        // Node 2 answers 0x002 with 0x102, queued at 230 µs, but the host's 0x001 (lower id)
-        // wins that arbitration. Node 1 answers 0x001 with 0x101, queued at 365 µs: then both
-        // wait and 0x101 wins although 0x102 waited longer: 0x101 365..500, 0x102 500..635 µs.
         assert_eq!(
             bus.wire_log(),
             &[
-                (135_000, 0x003),
-                (230_000, 0x002),
-                (365_000, 0x001),
-                (500_000, 0x101),
-                (635_000, 0x102)
+                (135_000, 0x201),
+                (270_000, 0x202),
+                (405_000, 0x203),
+                (540_000, 0x001),
+                (675_000, 0x101)
             ]
         );
-        assert_eq!(heard, vec![(500_000, 0x101), (635_000, 0x102)]);
-        assert_eq!(bus.counters().busy_ns, 135_000 + 95_000 + 135_000 + 135_000 + 135_000);
+        // The host hears the drives' frames, not its own.
+        assert_eq!(heard, vec![(135_000, 0x201), (270_000, 0x202), (675_000, 0x101)]);
+        assert_eq!(bus.counters().busy_ns, 5 * 135_000);
+        // A 4-byte frame takes 95 µs.
+        let mut bus = EmulatedBus::new(1_000_000, vec![]);
+        bus.record_wire();
+        assert!(bus.transmit(0, CanFrame::standard(0x00E, &[0; 4]).unwrap()));
+        bus.advance(0, &[]);
+        bus.advance(95_000, &[]);
+        assert_eq!(bus.wire_log(), &[(95_000, 0x00E)]);
     }
 
     #[test]
