@@ -291,3 +291,76 @@ fn probe_lists_both_nodes_of_an_emulated_bus() {
         assert!(named.iter().all(|l| l.contains("errors ")), "{stdout}");
     }
 }
+
+/// `twip-rig launch` with the emulator the launcher starts, the CAN profile and `extra` keys;
+/// returns the exit status and the summary.
+fn launch_can(tag: &str, seconds: f64, extra: &[&str]) -> (std::process::ExitStatus, String) {
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().unwrap();
+    let rig = format!("t{}_{tag}", std::process::id());
+    let out = dir.path().join("run");
+    let mut sets = vec![
+        format!("rig.name={rig}"),
+        format!("rig.out_dir=\"{}\"", out.display()),
+        format!("rig.duration_s={seconds}"),
+        "rig.max_deadline_miss_fraction=1".into(),
+        "plant.backend=hardware".into(),
+        "emulator.enabled=true".into(),
+        format!("emulator.link=\"{}\"", dir.path().join("link").display()),
+        "plant.hardware.profile=\"can\"".into(),
+        "plant.hardware.can.mit_model=\"AK10-9\"".into(),
+        // Timing on a shared 2-core VM is not what this checks: watchdogs that only a dead
+        // process trips.
+        "plant.controller_timeout_s=0.5".into(),
+        "controller.plant_timeout_s=0.5".into(),
+        "plant.hardware.device_timeout_s=0.5".into(),
+        "plant.hardware.stale_timeout_s=0.5".into(),
+    ];
+    sets.extend(extra.iter().map(|s| s.to_string()));
+    let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
+    command.args(["launch", "launch.toml"]);
+    for s in &sets {
+        command.arg("--set").arg(s);
+    }
+    let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            break child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    twip_rig::rig::transport::remove_rig_files(&rig);
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+    (status, summary)
+}
+
+#[test]
+fn the_real_time_rig_balances_on_both_emulated_can_pairs_and_bus_off_ends_it() {
+    // All real-time runs in one test: they take the machine in turn.
+    for protocol in ["odrive-0.5", "mit"] {
+        let p = format!("plant.hardware.can.protocol=\"{protocol}\"");
+        let (status, summary) = launch_can(&format!("can_{}", protocol.replace(['-', '.'], "")), 2.0, &[&p]);
+        assert!(status.success(), "{protocol}: {status}: {summary}");
+        let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
+        assert_eq!(s["fell"], false, "{protocol}");
+        assert!(
+            s["phi_max_rad"].as_f64().unwrap() > 0.05,
+            "{protocol}: the emulated drives were driven"
+        );
+    }
+    // Bus-off 1.5 s after the emulator starts (armed by then): the bridge disarms with its own
+    // exit code and the rig ends with a failure.
+    let (status, summary) = launch_can(
+        "can_busoff",
+        10.0,
+        &["emulator.fault=\"bus-off\"", "emulator.fault_at_s=1.5"],
+    );
+    assert!(!status.success(), "{summary}");
+    assert!(summary.contains("disarmed"), "{summary}");
+}
