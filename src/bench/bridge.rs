@@ -45,11 +45,69 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
         Ok(rows) => series.extend(rows),
         Err(e) => tracing::warn!("bench: the rig against the emulator failed, its series are missing: {e:#}"),
     }
+    match on_the_simulated_bus(scenario, opts.quick) {
+        Ok(rows) => series.extend(rows),
+        Err(e) => tracing::warn!("bench: the CAN loopback failed, its series are missing: {e:#}"),
+    }
     match through_the_can_bus(scenario, opts) {
         Ok(rows) => series.extend(rows),
         Err(e) => tracing::warn!("bench: the rig on the emulated CAN bus failed, its series are missing: {e:#}"),
     }
     Ok(series)
+}
+
+/// The CAN profile in process on a simulated clock (two emulated ODrives 0.6 at 1 Mbit/s, the
+/// SLCAN codec both ways): from the instant a command acts to the end of its last torque frame
+/// on the wire, beside the two torque frames' own wire time. What the bus adds by itself
+/// (arbitration behind the drives' cyclic frames), without the machine's scheduling.
+fn on_the_simulated_bus(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
+    use twip_bridge::can::loopback::{self, CanLoopbackConfig};
+    use twip_bridge::can::odrive::OdriveMotors;
+    use twip_bridge::can::{CanFrame, frame_time_ns};
+    let s = scenario.with_overrides(&[
+        "plant.hardware.profile=\"can\"".to_string(),
+        "plant.hardware.can.protocol=\"odrive-0.6\"".to_string(),
+        "plant.hardware.can.bit_rate=1000000".to_string(),
+    ])?;
+    let hw = &s.hardware;
+    let can = hw.can.as_ref().context("the CAN profile")?;
+    let crate::hw::config::CanMotors::Odrive(driver, _) = can.motors else {
+        anyhow::bail!("ODrive expected");
+    };
+    let config = CanLoopbackConfig {
+        bridge: hw.bridge,
+        robot: can.emulator_config(hw.emulator),
+        control_period_ns: s.period_ns,
+        duration_ns: if quick { 2_000_000_000 } else { 20_000_000_000 },
+        start_margin_ns: 50_000_000,
+        controller_timeout_ns: 50_000_000,
+        faults: Vec::new(),
+        arm_timeout_ns: 5_000_000_000,
+    };
+    let motors = OdriveMotors::new(driver).map_err(|e| anyhow::anyhow!(e))?;
+    // A plain state feedback holds the paper's TWIP upright (B₂ < 0): the bus's timing is
+    // what is measured, not the control.
+    let mut r = loopback::run(&config, motors, can.emulated_drives(), |_, x, _| {
+        Some(200.0 * x[0] + 60.0 * x[1] + 2.0 * x[2] + 4.0 * x[3])
+    });
+    anyhow::ensure!(!r.command_on_wire_ns.is_empty(), "no command reached the bus");
+    let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
+    let floor_ns = 2 * frame_time_ns(&torque, 1_000_000);
+    let mut floor = Series::from_summary(
+        "bridge/can-torque-frames/1Mbit",
+        "bridge",
+        "wire-time",
+        &constant(floor_ns),
+    );
+    floor.conditions = "two Set_Input_Torque frames back to back, worst-case stuffing".into();
+    let on_wire = summary(&mut r.command_on_wire_ns);
+    let mut row =
+        Series::from_summary("bridge/can-command-on-wire/1Mbit", "bridge", "wire-time", &on_wire).against(&floor);
+    row.conditions = format!(
+        "acting → last torque frame through the emulated bus (simulated clock; bus {:.1} % busy)",
+        r.bus_load * 100.0
+    );
+    Ok(vec![floor, row])
 }
 
 /// The CAN profile at 1 Mbit/s with two emulated ODrives (0.6): the full rig's
