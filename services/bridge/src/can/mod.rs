@@ -10,6 +10,11 @@
 //!
 //! [`MotorDriver`]: crate::motors::MotorDriver
 
+pub mod bus;
+pub mod load;
+pub mod loopback;
+pub mod slcan;
+
 pub use embedded_can::{ExtendedId, Frame, Id, StandardId};
 use twip_shared_types::TimeNs;
 
