@@ -304,7 +304,8 @@ impl Metrics {
 /// [`chatter_index`] computed as the samples arrive, in its exact order of operations: the
 /// running prefix sums and the newest samples live in two rings sized by the window, allocated
 /// once per run.
-struct Chatter {
+#[derive(Clone, Debug)]
+pub(crate) struct Chatter {
     half_window: usize,
     /// The prefix sums v[0] + … + v[i − 1] of the last width + 1 indices i.
     prefix: Vec<f64>,
@@ -318,7 +319,7 @@ struct Chatter {
 }
 
 impl Chatter {
-    fn new(half_window: usize) -> Self {
+    pub(crate) fn new(half_window: usize) -> Self {
         let width = 2 * half_window + 1;
         Self {
             half_window,
@@ -331,7 +332,7 @@ impl Chatter {
         }
     }
 
-    fn push(&mut self, v: f64) {
+    pub(crate) fn push(&mut self, v: f64) {
         let width = self.values.len();
         let wrap = |i: usize, len: usize| if i >= len { i - len } else { i };
         let next = wrap(self.prefix_head + 1, width + 1);
@@ -350,7 +351,7 @@ impl Chatter {
         self.value_head = wrap(self.value_head + 1, width);
     }
 
-    fn index(&self) -> f64 {
+    pub(crate) fn index(&self) -> f64 {
         let width = self.values.len();
         if self.pushed < width {
             return 0.0;

@@ -30,6 +30,7 @@ use anyhow::{Context, anyhow};
 use live::LiveView;
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
+use summary::{MotionTracker, SummaryParams};
 use twip_monitor::ingest::{Lifecycle, Verdict, event_name};
 use twip_monitor::intake::Intake;
 use twip_monitor::record::Recorder;
@@ -70,6 +71,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
     let mut session = Session {
         scenario,
         intake: Intake::new(recorder, life),
+        motion: MotionTracker::new(SummaryParams::from_scenario(scenario)),
         live: LiveView::new(scenario, std::io::stdout().is_terminal()),
         heartbeat_seq: 0,
         origins: Origins::new(rig),
@@ -121,9 +123,11 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
         session.intake.rec.state_counts.received
     );
     session.intake.rec.foreign_samples = session.origins.foreign();
+    session.motion.finish(&session.intake.rec);
     written.extend(report::write_outputs(
         scenario,
         &session.intake.rec,
+        &session.motion,
         outcome,
         session.recording_error.as_deref(),
         monitor_cpu,
@@ -167,6 +171,8 @@ impl Ports {
 struct Session<'a> {
     scenario: &'a Scenario,
     intake: Intake,
+    /// The motion's summary and plot, computed as the samples arrive.
+    motion: MotionTracker,
     live: LiveView,
     heartbeat_seq: u64,
     origins: Origins,
@@ -265,15 +271,15 @@ impl Session<'_> {
     /// that does not hold the sending role are counted and dropped.
     fn drain(&mut self, ports: &Ports) {
         self.origins.arm_pending(monotonic_now_ns());
-        let (intake, o) = (&mut self.intake, &mut self.origins);
+        let (intake, motion, o) = (&mut self.intake, &mut self.motion, &mut self.origins);
         drain_with_origin(&ports.state, |s: StateSample, p| {
-            if o.state.check(p) == OriginCheck::Accepted {
-                intake.state(&s, monotonic_now_ns());
+            if o.state.check(p) == OriginCheck::Accepted && intake.state(&s, monotonic_now_ns()).accepted {
+                motion.state(&s, &intake.rec);
             }
         });
         drain_with_origin(&ports.torque, |t: TorqueSample, p| {
-            if o.torque.check(p) == OriginCheck::Accepted {
-                intake.torque(&t, monotonic_now_ns());
+            if o.torque.check(p) == OriginCheck::Accepted && intake.torque(&t, monotonic_now_ns()).accepted {
+                motion.torque(&t, &intake.rec);
             }
         });
         drain_with_origin(&ports.events, |e: PlantEvent, p| {

@@ -11,6 +11,7 @@
 //! the stop request is set (Ctrl-C); or when the plant falls silent for [`PLANT_SILENCE_NS`].
 
 use serde::Serialize;
+use std::collections::VecDeque;
 use twip_shared_types::TimeNs;
 use twip_shared_types::check::{SequenceTracker, all_finite};
 use twip_shared_types::payload::{
@@ -178,15 +179,33 @@ pub struct Ingest {
     pub final_of: Option<Role>,
 }
 
-/// Everything the monitor received, checked: the input of the run's summary, plot and live view.
+/// The newest accepted samples are kept this long (by their own time stamps), ns: the live
+/// view's longest window and a margin. Older ones live only in the files.
+pub const RECENT_SPAN_NS: TimeNs = 130_000_000_000;
+/// At most this many state samples and as many commands are kept, whatever their rate.
+pub const RECENT_MAX_SAMPLES: usize = 1 << 18;
+/// The events listed in the summary: the first this many of the run (all are in the files).
+pub const LISTED_EVENTS: usize = 10_000;
+/// The newest events kept for the live view.
+pub const RECENT_EVENTS: usize = 256;
+
+/// Everything the monitor received, checked, in memory that does not grow with the run: the
+/// counters, the newest samples (the live view's window), the first events (the summary's list)
+/// and the newest events. Every sample is in the files; the summary and plot are built online.
 #[derive(Clone, Debug, Default)]
 pub struct Recording {
-    /// Accepted state samples, in sequence order.
-    pub states: Vec<StateSample>,
-    /// Accepted torque commands, in sequence order.
-    pub torques: Vec<TorqueSample>,
-    /// Accepted events of every service, in arrival order.
+    /// The newest accepted state samples ([`RECENT_SPAN_NS`]), in sequence order.
+    pub states: VecDeque<StateSample>,
+    /// The newest accepted torque commands ([`RECENT_SPAN_NS`]), in sequence order.
+    pub torques: VecDeque<TorqueSample>,
+    /// The first [`LISTED_EVENTS`] accepted events of every service, in arrival order.
     pub events: Vec<PlantEvent>,
+    /// The newest [`RECENT_EVENTS`] accepted events, in arrival order.
+    pub recent_events: VecDeque<PlantEvent>,
+    /// Accepted events beyond [`LISTED_EVENTS`] (in the files, not in the list).
+    pub events_not_listed: u64,
+    /// The time of the plant's first `Fell` event, CLOCK_MONOTONIC ns.
+    pub fell_event_ns: Option<TimeNs>,
     /// Samples rejected because their publisher does not hold the role that sends the stream.
     pub foreign_samples: u64,
     /// The motion's t = 0 (from the first state sample that has it, or the MotionStarted event).
@@ -211,6 +230,20 @@ pub struct Recording {
     event_seq: [SequenceTracker; 5],
     controller_stats_seq: SequenceTracker,
     plant_stats_seq: SequenceTracker,
+}
+
+/// Appends `x` to `window` and drops what is older than [`RECENT_SPAN_NS`] before it (by `t_ns`)
+/// or beyond [`RECENT_MAX_SAMPLES`].
+fn push_recent<T>(window: &mut VecDeque<T>, x: T, t_ns: impl Fn(&T) -> TimeNs) {
+    let newest = t_ns(&x);
+    window.push_back(x);
+    while window.len() > RECENT_MAX_SAMPLES
+        || window
+            .front()
+            .is_some_and(|f| newest.saturating_sub(t_ns(f)) > RECENT_SPAN_NS)
+    {
+        window.pop_front();
+    }
 }
 
 /// Feeds `seq` to `tracker`; mirrors its counters into `counts`; true when in order.
@@ -247,7 +280,7 @@ impl Recording {
             if s.flags & (STATE_FELL | STATE_FINISHED) != 0 {
                 out.ends_run = Some(MonitorOutcome::Completed);
             }
-            self.states.push(*s);
+            push_recent(&mut self.states, *s, |x| x.sampled_ns);
         }
         out
     }
@@ -262,7 +295,7 @@ impl Recording {
         }
         let accepted = in_order && finite;
         if accepted {
-            self.torques.push(*t);
+            push_recent(&mut self.torques, *t, |x| x.issued_ns);
         }
         Ingest {
             accepted,
@@ -290,7 +323,15 @@ impl Recording {
             ..Ingest::default()
         };
         if in_order {
-            self.events.push(*e);
+            if self.events.len() < LISTED_EVENTS {
+                self.events.push(*e);
+            } else {
+                self.events_not_listed += 1;
+            }
+            if self.recent_events.len() == RECENT_EVENTS {
+                self.recent_events.pop_front();
+            }
+            self.recent_events.push_back(*e);
             if !from_plant {
                 return out; // only the plant's events start and end the motion
             }
@@ -298,7 +339,11 @@ impl Recording {
                 EventKind::MotionStarted if self.motion_start_ns.is_none() && e.t_ns != 0 => {
                     self.motion_start_ns = Some(e.t_ns);
                 }
-                EventKind::Fell | EventKind::Finished => out.ends_run = Some(MonitorOutcome::Completed),
+                EventKind::Fell => {
+                    self.fell_event_ns.get_or_insert(e.t_ns);
+                    out.ends_run = Some(MonitorOutcome::Completed);
+                }
+                EventKind::Finished => out.ends_run = Some(MonitorOutcome::Completed),
                 EventKind::Stopped => out.ends_run = Some(MonitorOutcome::Interrupted),
                 _ => {}
             }
@@ -363,6 +408,11 @@ impl Recording {
         }
     }
 
+    /// Events accepted so far (listed or not).
+    pub fn events_accepted(&self) -> u64 {
+        self.events.len() as u64 + self.events_not_listed
+    }
+
     /// All streams' counters summed.
     pub fn totals(&self) -> StreamCounts {
         let all = [
@@ -404,6 +454,42 @@ pub fn phase_name(phase: Phase) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_recording_keeps_only_the_newest_window_and_the_first_events() {
+        use crate::fixtures::{MS, state, torque};
+        let mut rec = Recording::default();
+        // 200 s at 1 kHz: only the newest RECENT_SPAN_NS stay in memory.
+        let n = 200_000_u64;
+        for k in 0..n {
+            assert!(rec.on_state(&state(k, k * MS, [0.0; 4], 0.0, 0)).accepted);
+            assert!(rec.on_torque(&torque(k, k, k * MS, 1.0)).accepted);
+        }
+        let kept = (RECENT_SPAN_NS / MS + 1) as usize;
+        assert_eq!(rec.states.len(), kept);
+        assert_eq!(rec.torques.len(), kept);
+        assert_eq!(rec.states.front().map(|s| s.seq), Some(n - kept as u64));
+        assert_eq!(rec.states.back().map(|s| s.seq), Some(n - 1));
+        assert_eq!(rec.state_counts.received, n);
+        for k in 0..(LISTED_EVENTS as u64 + 500) {
+            let e = PlantEvent {
+                seq: k,
+                t_ns: k,
+                kind: EventKind::SampleRejected as u32,
+                source: Role::Plant as u32,
+                value: 0.0,
+            };
+            assert!(rec.on_event(&e).accepted);
+        }
+        assert_eq!(rec.events.len(), LISTED_EVENTS);
+        assert_eq!(rec.events_not_listed, 500);
+        assert_eq!(rec.events_accepted(), LISTED_EVENTS as u64 + 500);
+        assert_eq!(rec.recent_events.len(), RECENT_EVENTS);
+        assert_eq!(
+            rec.recent_events.back().map(|e| e.seq),
+            Some(LISTED_EVENTS as u64 + 499)
+        );
+    }
 
     #[test]
     fn lifecycle_decides_the_end() {

@@ -36,8 +36,8 @@ impl Intake {
         }
     }
 
-    /// A state sample received at `now`.
-    pub fn state(&mut self, s: &StateSample, now: TimeNs) {
+    /// A state sample received at `now`; returns what it meant.
+    pub fn state(&mut self, s: &StateSample, now: TimeNs) -> Ingest {
         let ingest = self.rec.on_state(s);
         if ingest.accepted && s.motion_start_ns != 0 && self.phase == Phase::Ready {
             self.phase = Phase::Running;
@@ -50,22 +50,25 @@ impl Intake {
             s.sent_ns,
             &state_fields(s, now, ingest.accepted),
         );
+        ingest
     }
 
-    /// A torque command received at `now`.
-    pub fn torque(&mut self, t: &TorqueSample, now: TimeNs) {
+    /// A torque command received at `now`; returns what it meant.
+    pub fn torque(&mut self, t: &TorqueSample, now: TimeNs) -> Ingest {
         let ingest = self.rec.on_torque(t);
         let fields = torque_fields(t, now, self.rec.motion_start_ns, ingest.accepted);
         self.note(ingest, now);
         self.write(Stream::Torque, t.seq, now, t.sent_ns, &fields);
+        ingest
     }
 
-    /// A plant event received at `now`.
-    pub fn event(&mut self, e: &PlantEvent, now: TimeNs) {
+    /// A plant event received at `now`; returns what it meant.
+    pub fn event(&mut self, e: &PlantEvent, now: TimeNs) -> Ingest {
         let ingest = self.rec.on_event(e);
         let fields = event_fields(e, now, self.rec.motion_start_ns, ingest.accepted);
         self.note(ingest, now);
         self.write(Stream::Events, e.seq, now, e.t_ns, &fields);
+        ingest
     }
 
     /// A timing report received at `now`.

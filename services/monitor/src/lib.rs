@@ -12,6 +12,8 @@
 //!   with the boundary of a marked region (a sweep's falls) drawn.
 //! - [`mod@mcap`]: MCAP recordings ([`McapRecorder`]) of JSON channels with
 //!   JSON Schemas ([`json_schema_for`]), which Foxglove and PlotJuggler open.
+//! - [`envelope`]: a series' min/max envelope in fixed memory, re-binned as a run grows (the
+//!   run plot of a run of any length).
 //! - [`ingest`]: the checked [`Recording`](ingest::Recording) of a real-time run, from the
 //!   samples the monitor process receives, and the [`Lifecycle`](ingest::Lifecycle) that ends it.
 //! - [`intake`]: each received sample checked, recorded and noted for the lifecycle.
@@ -52,6 +54,7 @@
 //! ```
 
 pub mod csv;
+pub mod envelope;
 #[cfg(any(test, feature = "test-fixtures"))]
 pub mod fixtures;
 pub mod heatmap;

@@ -37,13 +37,13 @@ struct Snapshot {
 
 impl Snapshot {
     fn of(rec: &Recording) -> Self {
-        let last = rec.states.last();
+        let last = rec.states.back();
         Self {
             t: last
                 .zip(rec.motion_start_ns)
                 .map(|(s, start)| since_s(s.sampled_ns, start)),
             x: last.map(|s| s.state),
-            torque: rec.torques.last().copied(),
+            torque: rec.torques.back().copied(),
             controller: rec.controller_stats.latest,
             plant: rec.plant_stats.latest,
         }
@@ -82,7 +82,7 @@ pub fn log_line(rec: &Recording, phase: Phase) -> String {
         rec.torque_counts.received,
         totals.rejected,
         totals.sequence_gaps,
-        rec.events.len()
+        rec.events_accepted()
     )
 }
 

@@ -16,6 +16,7 @@ use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols::Marker;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType, Paragraph, Row, Table};
+use std::collections::VecDeque;
 use twip_shared_types::payload::{EventKind, LatencySummary, Phase, StateSample, TorqueSample};
 use twip_shared_types::{TimeNs, state as sx};
 
@@ -120,8 +121,8 @@ pub struct TuiInputs<'a> {
 /// the motion started.
 pub fn newest_s(rec: &Recording) -> Option<f64> {
     let start = rec.motion_start_ns?;
-    let state = rec.states.last().map(|s| s.sampled_ns);
-    let torque = rec.torques.last().map(|t| t.issued_ns);
+    let state = rec.states.back().map(|s| s.sampled_ns);
+    let torque = rec.torques.back().map(|t| t.issued_ns);
     state.max(torque).map(|t| since_s(t, start))
 }
 
@@ -181,17 +182,26 @@ fn signed(v: Option<f64>, precision: usize) -> String {
     }
 }
 
-/// Every k-th of `items`, k chosen so that at most [`MAX_POINTS`] remain.
-fn decimated<T>(items: &[T]) -> impl Iterator<Item = &T> {
-    let step = items.len().div_ceil(MAX_POINTS).max(1);
-    items.iter().step_by(step)
-}
-
-/// The samples whose time (by `t_ns`) lies in the window ending at `end_s`.
-fn in_window<T>(items: &[T], t_ns: impl Fn(&T) -> TimeNs, start: TimeNs, from_s: f64, end_s: f64) -> &[T] {
+/// The samples whose time (by `t_ns`) lies in the window ending at `end_s`, decimated evenly to
+/// at most [`MAX_POINTS`] (every k-th) and always ending with the window's newest one.
+fn in_window<T: Copy>(
+    items: &VecDeque<T>,
+    t_ns: impl Fn(&T) -> TimeNs,
+    start: TimeNs,
+    from_s: f64,
+    end_s: f64,
+) -> Vec<T> {
     let lo = items.partition_point(|x| since_s(t_ns(x), start) < from_s);
-    let hi = items.partition_point(|x| since_s(t_ns(x), start) <= end_s);
-    &items[lo..hi.max(lo)]
+    let hi = items.partition_point(|x| since_s(t_ns(x), start) <= end_s).max(lo);
+    let step = (hi - lo).div_ceil(MAX_POINTS).max(1);
+    let mut out: Vec<T> = items.range(lo..hi).step_by(step).copied().collect();
+    if hi > lo
+        && (hi - lo - 1) % step != 0
+        && let Some(newest) = items.get(hi - 1)
+    {
+        out.push(*newest);
+    }
+    out
 }
 
 /// One chart's lines: (name, colour, points).
@@ -208,23 +218,25 @@ fn draw_charts(frame: &mut Frame, area: Rect, state: &TuiState, inputs: &TuiInpu
         (from_s, end_s)
     };
     let start = rec.motion_start_ns.unwrap_or(0);
-    let states: &[StateSample] = if rec.motion_start_ns.is_some() {
+    let states: Vec<StateSample> = if rec.motion_start_ns.is_some() {
         in_window(&rec.states, |s| s.sampled_ns, start, from_s, end_s)
     } else {
-        &[]
+        Vec::new()
     };
-    let torques: &[TorqueSample] = if rec.motion_start_ns.is_some() {
+    let torques: Vec<TorqueSample> = if rec.motion_start_ns.is_some() {
         in_window(&rec.torques, |t| t.issued_ns, start, from_s, end_s)
     } else {
-        &[]
+        Vec::new()
     };
+    let (states, torques) = (states.as_slice(), torques.as_slice());
     let ts = |s: &StateSample| since_s(s.sampled_ns, start);
     let tu = |t: &TorqueSample| since_s(t.issued_ns, start);
-    let state_line = |i: usize| decimated(states).map(|s| (ts(s), s.state[i])).collect::<Vec<_>>();
-    let torque_line = |f: fn(&TorqueSample) -> f64| decimated(torques).map(|t| (tu(t), f(t))).collect::<Vec<_>>();
+    let state_line = |i: usize| states.iter().map(|s| (ts(s), s.state[i])).collect::<Vec<_>>();
+    let torque_line = |f: fn(&TorqueSample) -> f64| torques.iter().map(|t| (tu(t), f(t))).collect::<Vec<_>>();
     let last_state = states.last();
     let last_torque = torques.last();
-    let x_bar = decimated(states)
+    let x_bar = states
+        .iter()
         .map(|s| (ts(s), (inputs.x_target)(ts(s))))
         .collect::<Vec<_>>();
 
@@ -417,8 +429,9 @@ fn draw_streams(frame: &mut Frame, area: Rect, rec: &Recording) {
         top,
     );
     let shown = bottom.height.saturating_sub(2) as usize;
-    let lines: Vec<Line> = rec.events[rec.events.len().saturating_sub(shown)..]
-        .iter()
+    let recent = &rec.recent_events;
+    let lines: Vec<Line> = recent
+        .range(recent.len().saturating_sub(shown)..)
         .map(|e| {
             let name = EventKind::from_code(e.kind).map_or("unknown", event_name);
             let t = rec
@@ -433,7 +446,7 @@ fn draw_streams(frame: &mut Frame, area: Rect, rec: &Recording) {
         })
         .collect();
     frame.render_widget(
-        Paragraph::new(lines).block(Block::bordered().title(format!("Events ({})", rec.events.len()))),
+        Paragraph::new(lines).block(Block::bordered().title(format!("Events ({})", rec.events_accepted()))),
         bottom,
     );
 }

@@ -2,7 +2,7 @@
 //! each process's CPU, what the monitor received, the events), and the files written when the
 //! run is over.
 
-use super::summary::{CpuFigures, RigSummary, SummaryParams, motion, run_rows, summarize};
+use super::summary::{CpuFigures, MotionTracker, RigSummary, SummaryParams, summarize};
 use crate::config::Scenario;
 use crate::report;
 use crate::sim::{self, SimSummary};
@@ -15,19 +15,21 @@ use twip_monitor::record::LATENCY_LABELS;
 use twip_runtime::cpu::CpuSpan;
 use twip_shared_types::ns_to_seconds;
 
-/// Writes `summary.json`, `report.md` and `run.png` for a finished recording; returns their paths.
-/// `monitor_cpu` is the monitor's own CPU use over the run (None when the motion never started).
-/// Every file is attempted; the first failure is returned after the others were written.
+/// Writes `summary.json`, `report.md` and `run.png` for a finished recording (`motion` its
+/// online analysis); returns their paths. `monitor_cpu` is the monitor's own CPU use over the
+/// run (None when the motion never started). Every file is attempted; the first failure is
+/// returned after the others were written.
 pub fn write_outputs(
     scenario: &Scenario,
     rec: &Recording,
+    motion: &MotionTracker,
     outcome: MonitorOutcome,
     recording_error: Option<&str>,
     monitor_cpu: Option<CpuSpan>,
 ) -> anyhow::Result<Vec<PathBuf>> {
     let dir = &scenario.out_dir;
     let params = SummaryParams::from_scenario(scenario);
-    let mut summary = summarize(rec, &params, outcome);
+    let mut summary = summarize(rec, motion, &params, outcome);
     summary.recording_error = recording_error.map(str::to_owned);
     summary.cpu.monitor = monitor_cpu.as_ref().map(CpuFigures::of_span);
     let mut written = Vec::new();
@@ -48,20 +50,17 @@ pub fn write_outputs(
     })());
 
     keep((|| {
-        let lockstep = match sim::run(scenario) {
-            Ok(run) => Ok(run.summary),
-            Err(e) => Err(e.to_string()),
-        };
+        let twin = lockstep_twin(scenario, summary.motion.duration_s);
+        let lockstep = sim::run_metrics(&twin).map_err(|e| e.to_string());
         let path = dir.join("report.md");
-        std::fs::write(&path, report_markdown(scenario, &summary, rec, &lockstep))
+        std::fs::write(&path, report_markdown(scenario, &summary, rec, motion, &lockstep))
             .with_context(|| format!("cannot write {}", path.display()))?;
         Ok(path)
     })());
 
     keep((|| {
         let path = dir.join("run.png");
-        let rows = run_rows(rec, &params);
-        twip_monitor::render_png(&path, &report::run_panels(&rows), 2, report::PANEL_PX)
+        twip_monitor::render_png(&path, &motion.panels(), 2, report::PANEL_PX)
             .with_context(|| format!("cannot render {}", path.display()))?;
         Ok(path)
     })());
@@ -70,6 +69,19 @@ pub fn write_outputs(
         Some(e) => Err(e),
         None => Ok(written),
     }
+}
+
+/// The lockstep run the rig is compared with: the same scenario; when the rig ran until stopped
+/// (`rig.duration_s = 0`), for as long as the rig's motion was recorded (`recorded_s`, rounded up
+/// to a control period).
+pub fn lockstep_twin(scenario: &Scenario, recorded_s: f64) -> Scenario {
+    let mut twin = scenario.clone();
+    if scenario.duration_ns == 0 {
+        let period = scenario.period_ns.max(1);
+        let recorded_ns = twip_shared_types::seconds_to_ns(recorded_s.max(0.0));
+        twin.duration_ns = recorded_ns.div_ceil(period) * period;
+    }
+    twin
 }
 
 fn us_f(ns: f64) -> String {
@@ -97,6 +109,7 @@ pub fn report_markdown(
     scenario: &Scenario,
     summary: &RigSummary,
     rec: &Recording,
+    motion: &MotionTracker,
     lockstep: &Result<SimSummary, String>,
 ) -> String {
     let mut o = String::new();
@@ -105,11 +118,15 @@ pub fn report_markdown(
     let _ = writeln!(o, "# Real-time rig run `{}`\n", rt.rig_name);
     let _ = writeln!(
         o,
-        "Outcome: **{}**. Motion recorded for {:.3} s of the {:.3} s configured{}; τ injected = {} ms, \
+        "Outcome: **{}**. Motion recorded for {:.3} s {}{}; τ injected = {} ms, \
          controller period {} ms, state sample period {} ms. Configuration: `{}`.\n",
         summary.outcome.name(),
         m.duration_s,
-        ns_to_seconds(scenario.duration_ns),
+        if scenario.duration_ns == 0 {
+            "(rig.duration_s = 0: until stopped)".to_owned()
+        } else {
+            format!("of the {:.3} s configured", ns_to_seconds(scenario.duration_ns))
+        },
         match m.fell_at_s {
             Some(t) => format!(", **the pendulum fell at t = {t:.3} s**"),
             None if m.fell => ", **the pendulum fell**".into(),
@@ -122,6 +139,15 @@ pub fn report_markdown(
     );
 
     let _ = writeln!(o, "## Motion: rig vs lockstep simulation\n");
+    if scenario.duration_ns == 0 {
+        let twin = lockstep_twin(scenario, m.duration_s);
+        let _ = writeln!(
+            o,
+            "The rig ran until stopped: the lockstep twin runs the same scenario for the {:.3} s the rig's motion \
+             was recorded (rounded up to a control period).\n",
+            ns_to_seconds(twin.duration_ns)
+        );
+    }
     match lockstep {
         Ok(l) => {
             let _ = writeln!(o, "| quantity | rig | lockstep | relative difference |");
@@ -169,7 +195,7 @@ pub fn report_markdown(
                  The rig's values come from the {} state samples recorded from the motion start to the last sample \
                  (J: trapezoid rule on those samples with the plant's applied torque; chattering: RMS of φ̇ minus its \
                  centred ±25 ms moving average).\n",
-                motion(rec, &SummaryParams::from_scenario(scenario)).map_or(0, |m| m.states.len())
+                motion.motion_states()
             );
         }
         Err(e) => {
@@ -356,12 +382,13 @@ mod tests {
             rec.on_state(&state(k, k * MS, [0.001, 0.0, 0.01 * k as f64, 0.0], 1.0, 0));
         }
         rec.on_stats(&stats(Role::Controller, 0, true));
-        let s = summarize(&rec, &p, MonitorOutcome::Completed);
+        let tracker = MotionTracker::replay(&rec, &p);
+        let s = summarize(&rec, &tracker, &p, MonitorOutcome::Completed);
         let lockstep = SimSummary {
             x_peak_m: 2.0,
             ..s.motion.clone()
         };
-        let text = report_markdown(&scenario, &s, &rec, &Ok(lockstep));
+        let text = report_markdown(&scenario, &s, &rec, &tracker, &Ok(lockstep));
         for needle in [
             "CLOCK_MONOTONIC",
             "HDR",
@@ -374,7 +401,7 @@ mod tests {
         ] {
             assert!(text.contains(needle), "{needle:?} not in:\n{text}");
         }
-        let failed = report_markdown(&scenario, &s, &rec, &Err("no design".into()));
+        let failed = report_markdown(&scenario, &s, &rec, &tracker, &Err("no design".into()));
         assert!(failed.contains("failed: no design"));
     }
 }

@@ -1,14 +1,18 @@
-//! The summary of a real-time run (`summary.json`) and the rows of its plot (`run.png`), from the
-//! checked [`Recording`]: pure functions.
+//! The summary of a real-time run (`summary.json`) and its plot (`run.png`), computed online
+//! ([`MotionTracker`]) as the checked samples arrive, in memory that does not grow with the run:
+//! pure.
 //!
 //! The motion part carries the keys of the lockstep simulation's summary ([`SimSummary`]), so the
 //! two are compared key by key; it lives beside the lockstep code that defines them.
 
 use crate::config::Scenario;
-use crate::sim::{CHATTER_HALF_WINDOW_NS, SimRow, SimSummary, chatter_index};
+use crate::sim::{CHATTER_HALF_WINDOW_NS, Chatter, SimRow, SimSummary};
 use serde::Serialize;
+use std::collections::VecDeque;
 use twip_controller::exp_poly::ExpPoly;
+use twip_monitor::envelope::{Envelope, RUN_PLOT_BUCKETS};
 use twip_monitor::ingest::{MonitorOutcome, Recording, since_s};
+use twip_monitor::{Panel, Series};
 use twip_runtime::cpu::{CpuSpan, CpuUsage};
 use twip_shared_types::payload::{
     EventKind, LatencySummary, Role, STATE_FELL, STATE_FINISHED, StateSample, TimingStats, TorqueSample,
@@ -246,8 +250,10 @@ pub struct RigSummary {
     pub timing: TimingPair,
     /// Each process's CPU time per second of run.
     pub cpu: CpuPerProcess,
-    /// The plant's events.
+    /// The events (the first `LISTED_EVENTS` of the run; all are in `events.csv`).
     pub events: Vec<EventRecord>,
+    /// Events beyond the list (in `events.csv` and `run.mcap`).
+    pub events_not_listed: u64,
     /// How the monitor's run ended.
     pub outcome: MonitorOutcome,
     /// What the monitor received.
@@ -260,118 +266,326 @@ pub struct RigSummary {
     pub recording_error: Option<String>,
 }
 
-/// The part of a recording the motion analysis uses.
-pub(crate) struct Motion<'a> {
-    start_ns: TimeNs,
-    /// Accepted states from the start to the first one flagged fell/finished (inclusive).
-    pub(crate) states: &'a [StateSample],
-    /// J so far at each of `states`.
-    cost: Vec<f64>,
-    /// Accepted torques issued from the start up to the end sample's instant.
-    torques: Vec<&'a TorqueSample>,
+/// Commands held until the state stream has caught up with them (at most this many).
+const PENDING_COMMANDS: usize = 4096;
+/// J so far is kept for this many of the newest motion states (a command takes the J of the
+/// newest state not after its issue time).
+const RECENT_COSTS: usize = 4096;
+
+/// The motion analysis of a run, computed online as the samples arrive, in memory that does not
+/// grow with the run: `sim`'s summary keys and the run plot's min/max envelopes.
+///
+/// The motion runs from `motion_start_ns` to the first state flagged fell or finished
+/// (inclusive): J is eq. (21) by the trapezoid rule on those state samples with u the plant's
+/// applied torque; the steps are the torque commands issued in that span (a command waits until
+/// a state at or after its issue time arrived, so the span's end is known when it is counted).
+#[derive(Clone, Debug)]
+pub struct MotionTracker {
+    p: SummaryParams,
+    start_ns: Option<TimeNs>,
+    /// The end flag's sample time, once it arrived.
+    end_ns: Option<TimeNs>,
+    newest_state_ns: Option<TimeNs>,
+    /// Motion states seen.
+    states: u64,
+    phi_max_rad: f64,
+    /// (t, x) of the first largest x.
+    x_peak: Option<(f64, f64)>,
+    last: Option<(f64, StateSample)>,
+    cost_j: f64,
+    previous: Option<(f64, f64)>,
+    fell_state_s: Option<f64>,
+    chatter_phi_dot: Chatter,
+    chatter_x_dot: Chatter,
+    /// (sampled_ns, J so far) of the newest motion states.
+    costs: VecDeque<(TimeNs, f64)>,
+    /// At most this many in `costs`.
+    costs_kept: usize,
+    costs_trimmed: bool,
+    pending: VecDeque<TorqueSample>,
+    steps: u64,
+    saturated_steps: u64,
+    u_max_abs_nm: f64,
+    plot: RunPlot,
+    /// Every row, when asked for (tests; bounded runs only).
+    rows: Option<Vec<SimRow>>,
 }
 
-pub(crate) fn motion<'a>(rec: &'a Recording, p: &SummaryParams) -> Option<Motion<'a>> {
-    let start_ns = rec.motion_start_ns?;
-    let first = rec
-        .states
-        .iter()
-        .position(|s| s.sampled_ns >= start_ns)
-        .unwrap_or(rec.states.len());
-    let rest = &rec.states[first..];
-    let (states, end_ns) = match rest.iter().position(|s| s.flags & (STATE_FELL | STATE_FINISHED) != 0) {
-        Some(i) => (&rest[..=i], Some(rest[i].sampled_ns)),
-        None => (rest, None),
-    };
-    let mut cost = Vec::with_capacity(states.len());
-    let mut acc = 0.0;
-    let mut previous: Option<(f64, f64)> = None;
-    for s in states {
-        let t = since_s(s.sampled_ns, start_ns);
+impl MotionTracker {
+    /// An empty tracker for a run with `p`.
+    pub fn new(p: SummaryParams) -> Self {
+        let half_window = (CHATTER_HALF_WINDOW_NS / p.sensor_period_ns.max(1)).max(1) as usize;
+        Self {
+            p,
+            start_ns: None,
+            end_ns: None,
+            newest_state_ns: None,
+            states: 0,
+            phi_max_rad: 0.0,
+            x_peak: None,
+            last: None,
+            cost_j: 0.0,
+            previous: None,
+            fell_state_s: None,
+            chatter_phi_dot: Chatter::new(half_window),
+            chatter_x_dot: Chatter::new(half_window),
+            costs: VecDeque::with_capacity(RECENT_COSTS),
+            costs_kept: RECENT_COSTS,
+            costs_trimmed: false,
+            pending: VecDeque::with_capacity(PENDING_COMMANDS),
+            steps: 0,
+            saturated_steps: 0,
+            u_max_abs_nm: 0.0,
+            plot: RunPlot::new(),
+            rows: None,
+        }
+    }
+
+    /// Also keeps every plot row and every state's J (memory grows with the run: for tests and
+    /// replays, where commands may come long after their states).
+    pub fn keeping_rows(mut self) -> Self {
+        self.rows = Some(Vec::new());
+        self.costs_kept = usize::MAX;
+        self
+    }
+
+    /// The tracker of a whole recording held in memory: its states, then its commands.
+    pub fn replay(rec: &Recording, p: &SummaryParams) -> Self {
+        let mut m = Self::new(*p).keeping_rows();
+        for s in &rec.states {
+            m.state(s, rec);
+        }
+        for t in &rec.torques {
+            m.torque(t, rec);
+        }
+        m.finish(rec);
+        m
+    }
+
+    /// An accepted state sample (already checked into `rec`).
+    pub fn state(&mut self, s: &StateSample, rec: &Recording) {
+        let Some(start) = rec.motion_start_ns else {
+            return;
+        };
+        self.start_ns.get_or_insert(start);
+        if self.end_ns.is_some() || s.sampled_ns < start {
+            return;
+        }
+        let p = &self.p;
+        let t = since_s(s.sampled_ns, start);
         let xbar = p.target.eval(t);
         let w = (0..4)
             .map(|i| p.q_diag[i] * (s.state[i] - xbar[i]).powi(2))
             .sum::<f64>()
             + p.r * s.applied_torque_nm.powi(2);
-        if let Some((t0, w0)) = previous {
+        if let Some((t0, w0)) = self.previous {
             // J = ½∫(YᵀQY + R u²)dt, trapezoid between consecutive samples.
-            acc += 0.5 * (t - t0) * 0.5 * (w0 + w);
+            self.cost_j += 0.5 * (t - t0) * 0.5 * (w0 + w);
         }
-        cost.push(acc);
-        previous = Some((t, w));
+        self.previous = Some((t, w));
+        self.states += 1;
+        self.phi_max_rad = self.phi_max_rad.max(s.state[sx::PHI].abs());
+        if self.x_peak.is_none_or(|(_, x)| s.state[sx::X] > x) {
+            self.x_peak = Some((t, s.state[sx::X]));
+        }
+        self.last = Some((t, *s));
+        self.chatter_phi_dot.push(s.state[sx::PHI_DOT]);
+        self.chatter_x_dot.push(s.state[sx::X_DOT]);
+        if self.costs.len() >= self.costs_kept {
+            self.costs.pop_front();
+            self.costs_trimmed = true;
+        }
+        self.costs.push_back((s.sampled_ns, self.cost_j));
+        if s.flags & STATE_FELL != 0 && self.fell_state_s.is_none() {
+            self.fell_state_s = Some(t);
+        }
+        if s.flags & (STATE_FELL | STATE_FINISHED) != 0 {
+            self.end_ns = Some(s.sampled_ns);
+        }
+        self.newest_state_ns = Some(s.sampled_ns);
+        self.commit(rec, false);
     }
-    let torques = rec
-        .torques
-        .iter()
-        .filter(|t| t.issued_ns >= start_ns && end_ns.is_none_or(|e| t.issued_ns <= e))
-        .collect();
-    Some(Motion {
-        start_ns,
-        states,
-        cost,
-        torques,
-    })
+
+    /// An accepted torque command (already checked into `rec`).
+    pub fn torque(&mut self, t: &TorqueSample, rec: &Recording) {
+        if self.pending.len() == PENDING_COMMANDS {
+            // The state stream stalled: count the oldest as if the run ended now.
+            self.commit_front(rec, true);
+        }
+        self.pending.push_back(*t);
+        self.commit(rec, false);
+    }
+
+    /// The run is over: every command still held is counted or dropped.
+    pub fn finish(&mut self, rec: &Recording) {
+        self.commit(rec, true);
+    }
+
+    fn commit(&mut self, rec: &Recording, last: bool) {
+        while !self.pending.is_empty() {
+            if !self.commit_front(rec, last) {
+                break;
+            }
+        }
+    }
+
+    /// Counts or drops the oldest held command; false when it has to wait for the state stream.
+    fn commit_front(&mut self, rec: &Recording, last: bool) -> bool {
+        let Some(t) = self.pending.front().copied() else {
+            return false;
+        };
+        let Some(start) = self.start_ns.or(rec.motion_start_ns) else {
+            if last {
+                self.pending.pop_front();
+            }
+            return last;
+        };
+        let counts = match self.end_ns {
+            _ if t.issued_ns < start => false,
+            Some(end) => t.issued_ns <= end,
+            None if last || self.newest_state_ns.is_some_and(|n| n >= t.issued_ns) => true,
+            None => return false,
+        };
+        self.pending.pop_front();
+        if counts {
+            self.count(&t, start, rec);
+        }
+        true
+    }
+
+    /// A command of the motion: a step, and a row of the plot.
+    fn count(&mut self, t: &TorqueSample, start: TimeNs, rec: &Recording) {
+        self.steps += 1;
+        if t.torque_nm.abs() >= self.p.torque_limit_nm {
+            self.saturated_steps += 1;
+        }
+        self.u_max_abs_nm = self.u_max_abs_nm.max(t.torque_nm.abs());
+        let t_s = since_s(t.issued_ns, start);
+        let state = rec
+            .states
+            .binary_search_by_key(&t.state_seq, |s| s.seq)
+            .map_or([f64::NAN; 4], |i| rec.states[i].state);
+        let upto = self.costs.partition_point(|(at, _)| *at <= t.issued_ns);
+        let cost_j = match upto {
+            0 if self.costs_trimmed => self.costs.front().map_or(0.0, |c| c.1),
+            0 => 0.0,
+            n => self.costs[n - 1].1,
+        };
+        let row = SimRow {
+            t_s,
+            state,
+            x_target_m: self.p.target.eval(t_s)[sx::X],
+            u0: t.u0_nm,
+            u1: t.u1_nm,
+            u: t.torque_nm,
+            s: t.s,
+            cost_j,
+        };
+        self.plot.push(&row);
+        if let Some(rows) = self.rows.as_mut() {
+            rows.push(row);
+        }
+    }
+
+    /// Motion states analysed so far.
+    pub fn motion_states(&self) -> u64 {
+        self.states
+    }
+
+    /// The plot rows, when kept ([`Self::keeping_rows`]).
+    pub fn rows(&self) -> Option<&[SimRow]> {
+        self.rows.as_deref()
+    }
+
+    /// The run plot's panels.
+    pub fn panels(&self) -> Vec<Panel> {
+        self.plot.panels()
+    }
+
+    /// `sim`'s summary keys of the motion so far.
+    pub fn motion_summary(&self, rec: &Recording) -> SimSummary {
+        let fell_at_s = match (rec.fell_event_ns, rec.motion_start_ns) {
+            (Some(e), Some(start)) => Some(since_s(e, start)),
+            _ => self.fell_state_s,
+        };
+        let (t_x_peak_s, x_peak_m) = self.x_peak.unwrap_or((0.0, 0.0));
+        let controller = rec.controller_stats.best();
+        SimSummary {
+            phi_max_rad: self.phi_max_rad,
+            x_peak_m,
+            t_x_peak_s,
+            x_final_m: self.last.map_or(0.0, |(_, s)| s.state[sx::X]),
+            cost_j: if self.states > 0 { self.cost_j } else { 0.0 },
+            fell: rec.fell_event_ns.is_some() || self.fell_state_s.is_some(),
+            fell_at_s,
+            duration_s: self.last.map_or(0.0, |(t, _)| t),
+            steps: self.steps,
+            plant_steps: rec.plant_stats.best().map_or(0, |st| st.cycles),
+            saturated_steps: self.saturated_steps,
+            u_max_abs_nm: self.u_max_abs_nm,
+            chatter_phi_dot_rad_s: self.chatter_phi_dot.index(),
+            chatter_x_dot_m_s: self.chatter_x_dot.index(),
+            rejected_measurements: controller.map_or(rec.state_counts.rejected, |st| st.rejected_samples),
+        }
+    }
 }
 
-/// The summary of a recording: the motion (`sim`'s keys) from the accepted samples, the timing
-/// reports, the events and the counters.
-///
-/// The motion runs from `motion_start_ns` to the first state flagged fell or finished (inclusive):
-/// J is eq. (21) by the trapezoid rule on those state samples with u the plant's applied torque;
-/// `steps` counts the torque commands issued in that span, `saturated_steps` those with
-/// |u| ≥ the torque limit; `rejected_measurements` is the controller's count of rejected state
-/// samples (the monitor's own count when no controller report arrived).
-pub fn summarize(rec: &Recording, p: &SummaryParams, outcome: MonitorOutcome) -> RigSummary {
-    let m = motion(rec, p);
-    let states: &[StateSample] = m.as_ref().map_or(&[], |m| m.states);
-    let start_ns = m.as_ref().map_or(0, |m| m.start_ns);
-    let t_of = |s: &StateSample| since_s(s.sampled_ns, start_ns);
+/// The run plot's series (`report::run_panels`' six panels) as min/max envelopes.
+#[derive(Clone, Debug)]
+struct RunPlot {
+    /// φ, x, x̄, φ̇, ẋ, u, u0, s.
+    series: [Envelope; 8],
+}
 
-    let phi_max_rad = states.iter().map(|s| s.state[sx::PHI].abs()).fold(0.0, f64::max);
-    let (t_x_peak_s, x_peak_m) = states
-        .iter()
-        .map(|s| (t_of(s), s.state[sx::X]))
-        .fold(None, |best: Option<(f64, f64)>, p| match best {
-            Some(b) if b.1 >= p.1 => Some(b),
-            _ => Some(p),
-        })
-        .unwrap_or((0.0, 0.0));
-    let last = states.last();
-    let fell_event = rec
-        .events
-        .iter()
-        .find(|e| EventKind::from_code(e.kind) == Some(EventKind::Fell));
-    let fell_state = states.iter().find(|s| s.flags & STATE_FELL != 0);
-    let fell_at_s = match (fell_event, fell_state, rec.motion_start_ns) {
-        (Some(e), _, Some(start)) => Some(since_s(e.t_ns, start)),
-        (_, Some(s), _) => Some(t_of(s)),
-        _ => None,
-    };
-    let torques: &[&TorqueSample] = m.as_ref().map_or(&[], |m| &m.torques);
-    let half_window = (CHATTER_HALF_WINDOW_NS / p.sensor_period_ns.max(1)).max(1) as usize;
-    let series = |i: usize| states.iter().map(|s| s.state[i]).collect::<Vec<_>>();
+impl RunPlot {
+    fn new() -> Self {
+        Self {
+            series: std::array::from_fn(|_| Envelope::new(RUN_PLOT_BUCKETS, 1e-3)),
+        }
+    }
+
+    fn push(&mut self, r: &SimRow) {
+        let values = [
+            r.state[sx::PHI],
+            r.state[sx::X],
+            r.x_target_m,
+            r.state[sx::PHI_DOT],
+            r.state[sx::X_DOT],
+            r.u,
+            r.u0,
+            r.s,
+        ];
+        for (e, v) in self.series.iter_mut().zip(values) {
+            e.push(r.t_s, v);
+        }
+    }
+
+    fn panels(&self) -> Vec<Panel> {
+        let s = |i: usize, label: &str| Series::new(label, self.series[i].points());
+        let t = "t [s]";
+        vec![
+            Panel::new("Tilt angle φ", t, "φ [rad]").with_series(s(0, "φ")),
+            Panel::new("Displacement x and target", t, "x [m]")
+                .with_series(s(1, "x"))
+                .with_series(s(2, "target")),
+            Panel::new("Tilt rate dφ/dt", t, "dφ/dt [rad/s]").with_series(s(3, "dφ/dt")),
+            Panel::new("Velocity dx/dt", t, "dx/dt [m/s]").with_series(s(4, "dx/dt")),
+            Panel::new("Torque command", t, "u [N·m]")
+                .with_series(s(5, "u = u0 + u1"))
+                .with_series(s(6, "u0 (optimal)")),
+            Panel::new("Sliding functional s (eq. 17)", t, "s").with_series(s(7, "s")),
+        ]
+    }
+}
+
+/// The summary of a run: the motion (`sim`'s keys, from `motion`), the timing reports, the
+/// events and the counters of `rec`.
+///
+/// `rejected_measurements` is the controller's count of rejected state samples (the monitor's
+/// own count when no controller report arrived).
+pub fn summarize(rec: &Recording, motion: &MotionTracker, p: &SummaryParams, outcome: MonitorOutcome) -> RigSummary {
     let controller = rec.controller_stats.best();
     let plant = rec.plant_stats.best();
-    let motion = SimSummary {
-        phi_max_rad,
-        x_peak_m,
-        t_x_peak_s,
-        x_final_m: last.map_or(0.0, |s| s.state[sx::X]),
-        cost_j: m.as_ref().and_then(|m| m.cost.last().copied()).unwrap_or(0.0),
-        fell: fell_event.is_some() || fell_state.is_some(),
-        fell_at_s,
-        duration_s: last.map_or(0.0, t_of),
-        steps: torques.len() as u64,
-        plant_steps: plant.map_or(0, |st| st.cycles),
-        saturated_steps: torques
-            .iter()
-            .filter(|t| t.torque_nm.abs() >= p.torque_limit_nm)
-            .count() as u64,
-        u_max_abs_nm: torques.iter().map(|t| t.torque_nm.abs()).fold(0.0, f64::max),
-        chatter_phi_dot_rad_s: chatter_index(&series(sx::PHI_DOT), half_window),
-        chatter_x_dot_m_s: chatter_index(&series(sx::X_DOT), half_window),
-        rejected_measurements: controller.map_or(rec.state_counts.rejected, |st| st.rejected_samples),
-    };
     let events = rec
         .events
         .iter()
@@ -397,7 +611,7 @@ pub fn summarize(rec: &Recording, p: &SummaryParams, outcome: MonitorOutcome) ->
         }
     });
     RigSummary {
-        motion,
+        motion: motion.motion_summary(rec),
         motion_start_ns: rec.motion_start_ns,
         timing: TimingPair {
             controller: controller.map(|st| TimingReport::of(Role::Controller, &st)),
@@ -409,6 +623,7 @@ pub fn summarize(rec: &Recording, p: &SummaryParams, outcome: MonitorOutcome) ->
             monitor: None,
         },
         events,
+        events_not_listed: rec.events_not_listed,
         outcome,
         samples: SampleCounts {
             state: rec.state_counts.received,
@@ -429,34 +644,6 @@ pub fn summarize(rec: &Recording, p: &SummaryParams, outcome: MonitorOutcome) ->
 
 /// The rows of `run.png`: one per torque command of the motion, at its issue time, with the state
 /// it was computed from (looked up by `state_seq`; NaN when that sample was not received), the
-/// target x̄, u0, u1, u, s and J so far (at the newest state sample not after the command).
-pub fn run_rows(rec: &Recording, p: &SummaryParams) -> Vec<SimRow> {
-    let Some(m) = motion(rec, p) else {
-        return Vec::new();
-    };
-    m.torques
-        .iter()
-        .map(|t| {
-            let t_s = since_s(t.issued_ns, m.start_ns);
-            let state = rec
-                .states
-                .binary_search_by_key(&t.state_seq, |s| s.seq)
-                .map_or([f64::NAN; 4], |i| rec.states[i].state);
-            let upto = m.states.partition_point(|s| s.sampled_ns <= t.issued_ns);
-            SimRow {
-                t_s,
-                state,
-                x_target_m: p.target.eval(t_s)[sx::X],
-                u0: t.u0_nm,
-                u1: t.u1_nm,
-                u: t.torque_nm,
-                s: t.s,
-                cost_j: if upto == 0 { 0.0 } else { m.cost[upto - 1] },
-            }
-        })
-        .collect()
-}
-
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -464,6 +651,11 @@ pub(crate) mod tests {
     use twip_monitor::fixtures::{MS, START, state, stats, torque};
     use twip_monitor::ingest::RoleStats;
     use twip_shared_types::payload::PlantEvent;
+
+    /// The summary of a recording held whole in memory.
+    pub(crate) fn summarized(rec: &Recording, p: &SummaryParams, outcome: MonitorOutcome) -> RigSummary {
+        summarize(rec, &MotionTracker::replay(rec, p), p, outcome)
+    }
 
     pub(crate) fn params(target: ExpPoly) -> SummaryParams {
         SummaryParams {
@@ -494,7 +686,7 @@ pub(crate) mod tests {
             let flags = if k == 2000 { STATE_FINISHED } else { 0 };
             assert!(rec.on_state(&state(k, k * MS, x, u, flags)).accepted);
         }
-        let s = summarize(&rec, &p, MonitorOutcome::Completed);
+        let s = summarized(&rec, &p, MonitorOutcome::Completed);
         let quad: f64 = (0..4).map(|i| p.q_diag[i] * (x[i] - c[i]).powi(2)).sum();
         let expected = 0.5 * (quad + p.r * u * u) * 2.0;
         assert!(
@@ -515,9 +707,9 @@ pub(crate) mod tests {
         for k in 0..=1000 {
             rec0.on_state(&state(k, k * MS, x, 0.0, 0));
         }
-        let j0 = summarize(&rec0, &p, MonitorOutcome::Completed).motion.cost_j;
+        let j0 = summarized(&rec0, &p, MonitorOutcome::Completed).motion.cost_j;
         assert!((j0 - 0.5 * quad).abs() <= 1e-9 * quad, "{j0}");
-        let j_zero_target = summarize(&rec0, &params(ExpPoly::zero(1.0)), MonitorOutcome::Completed)
+        let j_zero_target = summarized(&rec0, &params(ExpPoly::zero(1.0)), MonitorOutcome::Completed)
             .motion
             .cost_j;
         let quad_x: f64 = (0..4).map(|i| p.q_diag[i] * x[i].powi(2)).sum();
@@ -543,7 +735,7 @@ pub(crate) mod tests {
         // Something after the end flag, which is not the motion.
         rec.on_state(&state(106, 101 * MS, [0.4, 0.0, 50.0, 0.0], 0.0, 0));
         assert_eq!(rec.motion_start_ns, Some(START));
-        let s = summarize(&rec, &p, MonitorOutcome::Completed);
+        let s = summarized(&rec, &p, MonitorOutcome::Completed);
         assert!((s.motion.x_peak_m - 1.0).abs() < 1e-12);
         assert!((s.motion.t_x_peak_s - 0.1).abs() < 1e-12);
         assert_eq!(s.motion.phi_max_rad, 0.0);
@@ -560,7 +752,7 @@ pub(crate) mod tests {
             let ingest = rec.on_state(&state(k, k * MS, [phi, 0.0, 0.0, 0.0], 0.0, flags));
             assert_eq!(ingest.ends_run.is_some(), k == 40);
         }
-        let s = summarize(&rec, &p, MonitorOutcome::Completed);
+        let s = summarized(&rec, &p, MonitorOutcome::Completed);
         assert!(s.motion.fell);
         assert_eq!(s.motion.fell_at_s, Some(0.04));
         assert!(
@@ -577,7 +769,7 @@ pub(crate) mod tests {
             value: 0.395,
         };
         assert_eq!(rec.on_event(&e).ends_run, Some(MonitorOutcome::Completed));
-        let s = summarize(&rec, &p, MonitorOutcome::Completed);
+        let s = summarized(&rec, &p, MonitorOutcome::Completed);
         assert_eq!(s.motion.fell_at_s, Some(0.0395));
         assert_eq!(s.events.len(), 1);
         assert_eq!(s.events[0].kind, EventKind::Fell);
@@ -585,7 +777,7 @@ pub(crate) mod tests {
 
         let mut quiet = Recording::default();
         quiet.on_state(&state(0, 0, [0.0; 4], 0.0, 0));
-        assert!(!summarize(&quiet, &p, MonitorOutcome::Interrupted).motion.fell);
+        assert!(!summarized(&quiet, &p, MonitorOutcome::Interrupted).motion.fell);
     }
 
     #[test]
@@ -622,7 +814,7 @@ pub(crate) mod tests {
         assert_eq!(rec.states.len(), 2);
         assert_eq!(rec.torques.len(), 1);
         assert_eq!(rec.plant_stats, RoleStats::default());
-        let s = summarize(&rec, &p, MonitorOutcome::Interrupted);
+        let s = summarized(&rec, &p, MonitorOutcome::Interrupted);
         assert_eq!(s.samples.rejected, 2 + 2 + 2 + 1);
         assert_eq!(s.samples.state, 4);
         assert_eq!(s.samples.torque, 3);
@@ -659,7 +851,7 @@ pub(crate) mod tests {
         assert!(rec.on_stats(&stats(Role::Controller, 0, false)).accepted);
         assert!(rec.on_stats(&stats(Role::Plant, 0, false)).accepted);
         assert!(rec.on_stats(&stats(Role::Plant, 2, false)).accepted);
-        let s = summarize(&rec, &p, MonitorOutcome::Completed);
+        let s = summarized(&rec, &p, MonitorOutcome::Completed);
         assert_eq!(s.samples.sequence_gaps, 4 + 1 + 1);
         assert_eq!(s.samples.reordered, 2 + 1);
         assert_eq!(s.samples.rejected, 0);
@@ -686,7 +878,7 @@ pub(crate) mod tests {
         assert_eq!(c.final_of, Some(Role::Controller));
         assert!(!c.from_plant);
         rec.on_stats(&stats(Role::Plant, 4, false));
-        let s = summarize(&rec, &p, MonitorOutcome::Completed);
+        let s = summarized(&rec, &p, MonitorOutcome::Completed);
         assert_eq!(s.motion.steps, 10);
         assert_eq!(s.motion.saturated_steps, 4);
         assert_eq!(s.motion.u_max_abs_nm, 50.0);
@@ -723,7 +915,8 @@ pub(crate) mod tests {
         for (seq, from) in [(0_u64, 0_u64), (1, 0), (2, 2), (3, 3), (4, 4)] {
             rec.on_torque(&torque(seq, from, seq * MS, 1.0));
         }
-        let rows = run_rows(&rec, &p);
+        let tracker = MotionTracker::replay(&rec, &p);
+        let rows = tracker.rows().unwrap_or_default();
         assert_eq!(rows.len(), 5);
         assert_eq!(rows[1].state[2], 0.0);
         assert_eq!(rows[2].state[2], 2.0);
@@ -734,11 +927,63 @@ pub(crate) mod tests {
         assert_eq!((rows[2].u, rows[2].u0, rows[2].u1, rows[2].s), (1.0, 0.75, 0.25, 0.125));
         assert_eq!(rows[0].cost_j, 0.0);
         assert!(rows[4].cost_j > rows[1].cost_j);
-        let total = summarize(&rec, &p, MonitorOutcome::Completed).motion.cost_j;
+        let total = summarized(&rec, &p, MonitorOutcome::Completed).motion.cost_j;
         assert_eq!(rows[4].cost_j, total);
     }
 
     use twip_controller::BackAndForthTarget;
+
+    #[test]
+    fn the_online_analysis_does_not_depend_on_arrival_order_and_matches_the_batch_formulas() {
+        // 20 s at 1 kHz of a chattering motion, received as the rig delivers it (each command
+        // right after its state), against the same samples replayed stream by stream.
+        let p = params(BackAndForthTarget::paper().state());
+        let mut rec = Recording::default();
+        let mut live = MotionTracker::new(p).keeping_rows();
+        let n = 20_000_u64;
+        let phi_dot = |k: u64| 0.3 * (k as f64 * 1e-3).sin() + if k % 4 < 2 { 0.05 } else { -0.05 };
+        for k in 0..=n {
+            let flags = if k == n { STATE_FINISHED } else { 0 };
+            let x = [0.01 * (k as f64 * 1e-3).cos(), phi_dot(k), 1e-4 * k as f64, 0.1];
+            let s = state(k, k * MS, x, 2.0, flags);
+            assert!(rec.on_state(&s).accepted);
+            live.state(&s, &rec);
+            let t = torque(k, k, k * MS, if k % 7 == 0 { 50.0 } else { 1.0 });
+            assert!(rec.on_torque(&t).accepted);
+            live.torque(&t, &rec);
+        }
+        // A command after the end flag is not a step.
+        let late = torque(n + 1, n, (n + 1) * MS, 1.0);
+        rec.on_torque(&late);
+        live.torque(&late, &rec);
+        live.finish(&rec);
+        let replayed = MotionTracker::replay(&rec, &p);
+        let a = live.motion_summary(&rec);
+        let b = replayed.motion_summary(&rec);
+        assert_eq!(a, b);
+        let (ra, rb) = (live.rows().unwrap_or_default(), replayed.rows().unwrap_or_default());
+        assert_eq!(ra.len(), rb.len());
+        if let Some(i) = (0..ra.len()).find(|&i| ra[i] != rb[i]) {
+            panic!("row {i}: {:?} vs {:?}", ra[i], rb[i]);
+        }
+        // Command k is issued 50 µs after state k: the one after the end flag (k = n) is no step.
+        assert_eq!(a.steps, n);
+        assert_eq!(a.saturated_steps, n / 7 + 1);
+        // The chattering index against the batch formula on the whole φ̇ series.
+        let series: Vec<f64> = (0..=n).map(phi_dot).collect();
+        assert_eq!(a.chatter_phi_dot_rad_s, crate::sim::chatter_index(&series, 25));
+        assert!((a.x_peak_m - 1e-4 * n as f64).abs() < 1e-12);
+        assert!((a.duration_s - 20.0).abs() < 1e-12);
+        // The plot: six panels, their series bounded by the envelope's buckets.
+        let panels = live.panels();
+        assert_eq!(panels.len(), 6);
+        assert!(
+            panels
+                .iter()
+                .flat_map(|p| &p.series)
+                .all(|s| !s.points.is_empty() && s.points.len() <= 2 * RUN_PLOT_BUCKETS)
+        );
+    }
 
     #[test]
     fn events_end_the_run_and_set_the_start() {
@@ -760,7 +1005,7 @@ pub(crate) mod tests {
             rec.on_event(&ev(2, EventKind::Stopped, START + 2 * MS)).ends_run,
             Some(MonitorOutcome::Interrupted)
         );
-        let s = summarize(&rec, &params(ExpPoly::zero(1.0)), MonitorOutcome::Interrupted);
+        let s = summarized(&rec, &params(ExpPoly::zero(1.0)), MonitorOutcome::Interrupted);
         assert_eq!(s.events.len(), 3);
         assert_eq!(s.events[1].value, None, "a NaN value is kept as null");
         assert_eq!(s.events[2].t_s, Some(0.002));
@@ -771,7 +1016,7 @@ pub(crate) mod tests {
         let mut rec = Recording::default();
         rec.on_state(&state(0, 0, [0.0; 4], 0.0, 0));
         rec.on_stats(&stats(Role::Plant, 0, true));
-        let s = summarize(&rec, &params(ExpPoly::zero(1.0)), MonitorOutcome::PlantLost);
+        let s = summarized(&rec, &params(ExpPoly::zero(1.0)), MonitorOutcome::PlantLost);
         let v = match serde_json::to_value(&s) {
             Ok(v) => v,
             Err(e) => panic!("{e}"),
