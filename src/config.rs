@@ -188,7 +188,7 @@ pub struct FaultEntry {
 pub struct RigSection {
     /// Name of the rig: prefixes its shared-memory services.
     pub name: String,
-    /// Length of the run, s.
+    /// Length of the run, s; 0: until stopped (Ctrl-C), real-time rig only.
     pub duration_s: f64,
     /// Folder the run writes its CSV, plots and summary to.
     pub out_dir: PathBuf,
@@ -541,7 +541,7 @@ pub struct Scenario {
     pub law: LawOptions,
     /// The plant.
     pub plant: PlantConfig,
-    /// Length of the run, ns.
+    /// Length of the run, ns; 0: until stopped ([`Scenario::until_stopped`]).
     pub duration_ns: TimeNs,
     /// Control period, ns.
     pub period_ns: TimeNs,
@@ -582,7 +582,25 @@ pub struct RealTime {
     pub plant_rt: RtRequest,
 }
 
+/// The longest bounded run, s (24 h: the monitor's memory does not grow with the run).
+pub const MAX_DURATION_S: f64 = 86_400.0;
+
 impl Scenario {
+    /// The run goes on until it is stopped (`rig.duration_s = 0`): the real-time rig only, the
+    /// lockstep simulation needs a length.
+    pub fn until_stopped(&self) -> bool {
+        self.duration_ns == 0
+    }
+
+    /// The instant a run whose motion starts at `start_ns` is over (never when until stopped).
+    pub fn run_end_ns(&self, start_ns: TimeNs) -> TimeNs {
+        if self.until_stopped() {
+            TimeNs::MAX
+        } else {
+            start_ns.saturating_add(self.duration_ns)
+        }
+    }
+
     /// Reads `path`, applies `overrides` (`dotted.key=value`) and validates.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
@@ -633,9 +651,9 @@ impl Scenario {
             "rig.duration_s",
             rig.duration_s,
             0.0,
-            false,
-            3600.0,
-            "(0, 3600] seconds",
+            true,
+            MAX_DURATION_S,
+            "0 (until stopped, real-time rig only) or (0, 86400] seconds",
         )?;
         if rig.name.is_empty()
             || !rig
@@ -944,7 +962,13 @@ impl Scenario {
             },
             initial_state: p.initial_state,
         };
-        let faults = validate_faults(&file.faults, rig.duration_s, &check)?;
+        // Until stopped: a fault may come at any time of the longest run.
+        let fault_horizon_s = if rig.duration_s == 0.0 {
+            MAX_DURATION_S
+        } else {
+            rig.duration_s
+        };
+        let faults = validate_faults(&file.faults, fault_horizon_s, &check)?;
         let hardware = crate::hw::config::validate(p.backend, &p.hardware, &file.emulator, &plant, path)?;
         Ok(Self {
             source: path.to_owned(),
@@ -1610,14 +1634,23 @@ mod tests {
             "{message}"
         );
         // with_overrides blames its arguments as well.
-        let message = match Scenario::paper().with_overrides(&["rig.duration_s=0".to_owned()]) {
-            Ok(_) => panic!("a zero duration is out of range"),
+        let message = match Scenario::paper().with_overrides(&["rig.duration_s=86401".to_owned()]) {
+            Ok(_) => panic!("a day and a second is out of range"),
             Err(e) => e.to_string(),
         };
         assert!(
-            message.starts_with("--set rig.duration_s=0: key `rig.duration_s`"),
+            message.starts_with("--set rig.duration_s=86401: key `rig.duration_s`"),
             "{message}"
         );
+        // 0 is "until stopped": valid, and the run never ends on its own.
+        match Scenario::paper().with_overrides(&["rig.duration_s=0".to_owned()]) {
+            Ok(s) => {
+                assert!(s.until_stopped());
+                assert_eq!(s.run_end_ns(5), TimeNs::MAX);
+            }
+            Err(e) => panic!("{e}"),
+        }
+        assert_eq!(Scenario::paper().run_end_ns(5), 25_000_000_005);
     }
 
     #[test]

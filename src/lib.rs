@@ -21,6 +21,7 @@ pub mod config;
 pub mod doctor;
 pub mod faults;
 pub mod hw;
+pub mod logs;
 pub mod paper;
 pub mod report;
 pub mod rig;

@@ -24,7 +24,7 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
-        .with_writer(std::io::stderr)
+        .with_writer(twip_rig::logs::writer)
         // Colours only on a terminal: piped or redirected logs carry no escape codes.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
@@ -109,6 +109,14 @@ fn run_design(args: DesignArgs) -> anyhow::Result<ExitCode> {
 
 fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     let scenario = load(&args.config)?;
+    if scenario.until_stopped() {
+        anyhow::bail!(
+            "{}: rig.duration_s = 0 (until stopped) is for the real-time rig (`twip-rig launch`); the lockstep \
+             simulation needs a length: allowed (0, {}] seconds",
+            scenario.source.display(),
+            twip_rig::config::MAX_DURATION_S
+        );
+    }
     let run = sim::run(&scenario).with_context(|| format!("no design for {}", scenario.source.display()))?;
     let out_dir = args.out.unwrap_or_else(|| scenario.out_dir.clone());
     let files = report::write_sim_outputs(&run, &out_dir, "sim")?;

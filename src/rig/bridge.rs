@@ -230,7 +230,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutco
             controller_alive,
             stop: stop.load(Ordering::Relaxed),
             launcher_alive: std::os::unix::process::parent_id() == parent,
-            finished: start.is_some_and(|s| now >= s + scenario.duration_ns),
+            finished: start.is_some_and(|s| now >= scenario.run_end_ns(s)),
             error: error.is_some(),
         };
         if start.is_none() && now.saturating_sub(created) > rt.connect_timeout_ns && outcome.is_none() {

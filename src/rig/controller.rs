@@ -101,8 +101,15 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
     let mut outcome = ControllerOutcome::Finished;
     let mut foreign_samples = false;
-    // The whole run's periods: past this many without a command, the run is out of budget.
-    let allowed_without_command = rt.max_deadline_miss_fraction * (scenario.duration_ns / period) as f64;
+    // The periods the miss budget is a fraction of: the whole run's; until stopped, those so far
+    // (at least a minute's, so that one early miss is not a blown budget).
+    let budget_periods = |now: u64| {
+        if scenario.until_stopped() {
+            (now.saturating_sub(start_ns) / period).max(60_000_000_000 / period)
+        } else {
+            scenario.duration_ns / period
+        }
+    };
     let mut budget_reported = false;
     let faults = &scenario.faults;
     let mut fault_clock = FaultClock::default();
@@ -230,9 +237,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         if stats.done(&tick, done, rt.lateness_budget_ns) {
             stats.periods_without_command += 1; // the command came too late for its period
         }
-        if !budget_reported && stats.periods_without_command as f64 > allowed_without_command {
+        let fraction = stats.periods_without_command as f64 / budget_periods(done).max(1) as f64;
+        if !budget_reported && fraction > rt.max_deadline_miss_fraction {
             budget_reported = true;
-            let fraction = stats.periods_without_command as f64 * period as f64 / scenario.duration_ns as f64;
             tracing::error!(
                 "controller: {} control periods without a fresh command ({:.2} % of the run) exceed \
                  rig.max_deadline_miss_fraction = {}",

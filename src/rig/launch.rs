@@ -20,6 +20,7 @@ use crate::rig::transport::{Peers, RigNode, Sub, drain_with_origin};
 use crate::rig::verdict::{Exit, Observations, ServiceObservation, Verdict, judge};
 use anyhow::Context;
 use serde::Serialize;
+use std::io::IsTerminal;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -52,7 +53,9 @@ struct Children {
 }
 
 impl Children {
-    fn spawn(config_path: &Path, overrides: &[String]) -> anyhow::Result<Self> {
+    /// Starts every service; with `log`, the plant's and the controller's stderr go into it (the
+    /// monitor's terminal view owns the terminal; the monitor diverts its own lines itself).
+    fn spawn(config_path: &Path, overrides: &[String], log: Option<&std::fs::File>) -> anyhow::Result<Self> {
         let exe = std::env::current_exe().context("cannot find the twip-rig executable")?;
         let mut children = Self { list: Vec::new() };
         for role in ROLES {
@@ -65,6 +68,12 @@ impl Children {
                 .env(LAUNCHER_PID_ENV, std::process::id().to_string());
             for o in overrides {
                 command.arg("--set").arg(o);
+            }
+            if let Some(file) = log
+                && role != Role::Monitor
+            {
+                let clone = file.try_clone().context("cannot share the rig's log file")?;
+                command.stderr(Stdio::from(clone));
             }
             let child = command
                 .spawn()
@@ -239,7 +248,15 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
         }
         false => None,
     };
-    let mut children = Children::spawn(config_path, overrides)?;
+    // With a terminal the monitor shows its view there: every other process logs into rig.log.
+    let log = match std::io::stdout().is_terminal() {
+        true => Some(
+            crate::logs::open_log(&scenario.out_dir)
+                .with_context(|| format!("cannot open {}", crate::logs::log_path(&scenario.out_dir).display()))?,
+        ),
+        false => None,
+    };
+    let mut children = Children::spawn(config_path, overrides, log.as_ref())?;
     let table = ProcessTable {
         launcher: std::process::id(),
         children: ROLES
@@ -260,11 +277,23 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
             .join(", "),
         scenario.out_dir.display()
     );
+    if let Some(file) = &log {
+        tracing::info!(
+            "the monitor's terminal view is up: the services' log lines go to {} until the run is over",
+            crate::logs::log_path(&scenario.out_dir).display()
+        );
+        if let Ok(clone) = file.try_clone() {
+            crate::logs::divert(clone);
+        }
+    }
 
     // Generous: connecting, the run, and finishing the records.
-    let deadline = Instant::now()
-        + Duration::from_nanos(scenario.realtime.connect_timeout_ns + scenario.duration_ns)
-        + Duration::from_secs(30);
+    // Until stopped (rig.duration_s = 0): no deadline, only Ctrl-C or a fault ends the run.
+    let deadline = (!scenario.until_stopped()).then(|| {
+        Instant::now()
+            + Duration::from_nanos(scenario.realtime.connect_timeout_ns + scenario.duration_ns)
+            + Duration::from_secs(30)
+    });
     let mut obs = Observations {
         services: ROLES.iter().map(|r| ServiceObservation::new(*r)).collect(),
         ..Observations::default()
@@ -348,12 +377,19 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
             children.stop(&mut |role, status| note_exit(&mut obs, role, status));
             break;
         }
-        if Instant::now() > deadline {
+        if deadline.is_some_and(|d| Instant::now() > d) {
             obs.timed_out_at_ns = Some(monotonic_now_ns());
             children.stop(&mut |role, status| note_exit(&mut obs, role, status));
             break;
         }
         std::thread::sleep(POLL);
+    }
+    if log.is_some() {
+        crate::logs::restore();
+        tracing::info!(
+            "the services' log lines of this run: {}",
+            crate::logs::log_path(&scenario.out_dir).display()
+        );
     }
     watch.poll(monotonic_now_ns(), &mut obs.events);
     if let Some(m) = obs.services.iter_mut().find(|s| s.role == Role::Monitor) {

@@ -127,7 +127,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let mut plant = Plant::new(scenario.plant, start_ns);
     let step_ns = scenario.plant.step_ns;
     let steps_per_sample = (rt.sensor_period_ns / step_ns).max(1);
-    let end_ns = start_ns + scenario.duration_ns;
+    let end_ns = scenario.run_end_ns(start_ns);
     let tau = plant.input_delay_ns();
     let loop_ns = rt.sensor_period_ns;
     let mut timer = PeriodicLoop::new(loop_ns, start_ns)?;

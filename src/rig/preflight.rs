@@ -123,7 +123,12 @@ pub fn recording_estimate(scenario: &Scenario) -> u64 {
     let bytes_per_s = STATE_SAMPLE_BYTES * per_s(scenario.realtime.sensor_period_ns)
         + TORQUE_SAMPLE_BYTES * per_s(scenario.period_ns)
         + OTHER_BYTES_PER_S;
-    let seconds = scenario.duration_ns.div_ceil(1_000_000_000);
+    // Until stopped: room for the first minute (the monitor stops the rig before the disk fills).
+    let seconds = if scenario.until_stopped() {
+        60
+    } else {
+        scenario.duration_ns.div_ceil(1_000_000_000)
+    };
     bytes_per_s.saturating_mul(seconds).saturating_add(RESERVE_BYTES)
 }
 

@@ -105,7 +105,7 @@ pub struct TuiInputs<'a> {
     pub rec: &'a Recording,
     /// `rig.name`.
     pub rig_name: &'a str,
-    /// The configured run length, s.
+    /// The configured run length, s (0: until stopped).
     pub duration_s: f64,
     /// The monitor's phase.
     pub phase: Phase,
@@ -156,6 +156,7 @@ pub fn draw(frame: &mut Frame, state: &TuiState, inputs: &TuiInputs) {
 
 fn header_line(state: &TuiState, inputs: &TuiInputs) -> Line<'static> {
     let t = match newest_s(inputs.rec) {
+        Some(t) if inputs.duration_s == 0.0 => format!("t = {t:7.3} s (until stopped)"),
         Some(t) => format!("t = {t:7.3} s of {:.1} s", inputs.duration_s),
         None => "waiting for the motion".into(),
     };

@@ -23,7 +23,8 @@ const TUI_FULL_REDRAW_NS: u64 = 2_000_000_000;
 /// Period of the log line when the output is not a terminal, ns.
 const LOG_PERIOD_NS: u64 = 1_000_000_000;
 
-/// The terminal view, while it is shown.
+/// The terminal view, while it is shown; the monitor's own log lines go to the run's log file
+/// meanwhile (see [`crate::logs`]).
 struct Tui {
     terminal: ratatui::DefaultTerminal,
     state: TuiState,
@@ -33,6 +34,7 @@ struct Tui {
 impl Drop for Tui {
     fn drop(&mut self) {
         ratatui::restore();
+        crate::logs::restore();
     }
 }
 
@@ -50,7 +52,18 @@ pub(super) struct LiveView {
 impl LiveView {
     /// The terminal view when `terminal` (stdout is one) and it can be set up, else log lines.
     pub(super) fn new(scenario: &Scenario, terminal: bool) -> Self {
-        let tui = if terminal {
+        let log = match terminal {
+            true => match crate::logs::open_log(&scenario.out_dir) {
+                Ok(file) => Some(file),
+                Err(e) => {
+                    tracing::warn!("cannot open the run's log file ({e}); logging instead of the terminal view");
+                    None
+                }
+            },
+            false => None,
+        };
+        let tui = if let Some(log) = log {
+            crate::logs::divert(log);
             match ratatui::try_init() {
                 Ok(terminal) => Some(Tui {
                     terminal,
@@ -59,6 +72,7 @@ impl LiveView {
                 }),
                 Err(e) => {
                     ratatui::restore();
+                    crate::logs::restore();
                     tracing::warn!("cannot set up the terminal view ({e}); logging instead");
                     None
                 }
