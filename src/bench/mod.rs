@@ -4,13 +4,16 @@
 //! Groups: [`compute`] (controller step, plant step, lockstep scenario), [`transport`] (iceoryx2
 //! against Unix domain sockets and UDP between two processes), [`loops`] (the fixed-period loop
 //! against a bare absolute-deadline sleep), end to end (sensor-to-actuation in the full rig), and
-//! [`bridge`] (the hardware bridge per sample against its link's wire time).
+//! [`bridge`] (the hardware bridge per sample against its link's wire time), and [`monitor`] (the
+//! monitor's resident memory over a long run against keeping every sample, and its CPU per
+//! second of run).
 //! Every result is a [`Series`]: one row of the CSV, one object of the JSON.
 
 pub mod bridge;
 pub mod compute;
 pub mod end_to_end;
 pub mod loops;
+pub mod monitor;
 pub mod transport;
 
 use crate::config::Scenario;
@@ -132,6 +135,8 @@ pub enum Group {
     EndToEnd,
     /// The hardware bridge's cost per sample beside its link's wire time.
     Bridge,
+    /// The monitor's memory over a long run and its CPU per second of run.
+    Monitor,
 }
 
 /// What a bench run produced.
@@ -143,6 +148,8 @@ pub struct BenchReport {
     pub quick: bool,
     /// Every series measured.
     pub series: Vec<Series>,
+    /// The monitor's memory and CPU over a long run (null when not run).
+    pub monitor: Option<monitor::MonitorBench>,
 }
 
 /// Runs `groups` (all when empty) and returns every series.
@@ -183,10 +190,22 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
         }
         series.extend(e2e);
     }
+    let monitor = match wanted(Group::Monitor) {
+        true => {
+            tracing::info!("bench: the monitor over a long run");
+            Some(monitor::run(
+                scenario,
+                &opts.scratch,
+                if opts.quick { 120 } else { 600 },
+            )?)
+        }
+        false => None,
+    };
     Ok(BenchReport {
         machine: machine_description(),
         quick: opts.quick,
         series,
+        monitor,
     })
 }
 
@@ -355,6 +374,9 @@ pub fn table(report: &BenchReport) -> String {
             },
             s.conditions
         );
+    }
+    if let Some(m) = &report.monitor {
+        out.push_str(&monitor::text(m));
     }
     out
 }
