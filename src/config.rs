@@ -149,6 +149,24 @@ pub struct LaunchFile {
     pub faults: Vec<FaultEntry>,
     /// `[emulator]`: the emulated microcontroller of the hardware bridge.
     pub emulator: crate::hw::config::EmulatorSection,
+    /// `[monitor]`: the monitor's live outputs.
+    pub monitor: MonitorSection,
+}
+
+/// `[monitor]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MonitorSection {
+    /// `host:port` the monitor serves the Foxglove WebSocket protocol on (e.g.
+    /// `"127.0.0.1:8765"`); empty: off.
+    pub foxglove: String,
+}
+
+/// The monitor's validated options.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct MonitorConfig {
+    /// Where the live Foxglove server listens (None: off).
+    pub foxglove: Option<std::net::SocketAddr>,
 }
 
 /// One `[[faults]]` entry as written; validated into a [`Fault`].
@@ -553,6 +571,8 @@ pub struct Scenario {
     pub faults: FaultSchedule,
     /// The hardware bridge and its emulator (`plant.backend`, `[plant.hardware]`, `[emulator]`).
     pub hardware: crate::hw::config::Hardware,
+    /// The monitor's live outputs (`[monitor]`).
+    pub monitor: MonitorConfig,
 }
 
 /// What the real-time processes need beyond the cores' parameters.
@@ -970,9 +990,23 @@ impl Scenario {
         };
         let faults = validate_faults(&file.faults, fault_horizon_s, &check)?;
         let hardware = crate::hw::config::validate(p.backend, &p.hardware, &file.emulator, &plant, path)?;
+        let foxglove = &file.monitor.foxglove;
+        let monitor = MonitorConfig {
+            foxglove: match foxglove.trim() {
+                "" => None,
+                text => Some(text.parse().map_err(|_| {
+                    check.error(
+                        "monitor.foxglove",
+                        &format!("{foxglove:?}"),
+                        "an IP address and port such as \"127.0.0.1:8765\", or \"\" for off",
+                    )
+                })?),
+            },
+        };
         Ok(Self {
             source: path.to_owned(),
             hardware,
+            monitor,
             duration_ns: seconds_to_ns(rig.duration_s),
             out_dir: rig.out_dir.clone(),
             period_ns,

@@ -18,6 +18,7 @@
 //! The pure parts are in `twip-monitor` (`intake`, `ingest`, `record`, `live`, `tui`); this file
 //! is the shell: ports, the poll loop, heartbeats; `live` owns the terminal.
 
+pub mod foxglove;
 mod live;
 mod report;
 pub mod summary;
@@ -66,7 +67,27 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
     let dir = &scenario.out_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
     let reserve = Reserve::create(dir)?;
-    let recorder = Recorder::create(dir)?;
+    let mut recorder = Recorder::create(dir)?;
+    // Live in Foxglove: the recorder hands each message to the server's queue as well.
+    let foxglove = match scenario.monitor.foxglove {
+        Some(addr) => match foxglove::FoxgloveServer::start(addr, &recorder.channels()) {
+            Ok(server) => {
+                tracing::info!(
+                    "monitor: Foxglove live at ws://{} (open a connection to it in Foxglove)",
+                    server.addr()
+                );
+                if let Some(sink) = server.sink() {
+                    recorder.set_live(sink);
+                }
+                Some(server)
+            }
+            Err(e) => {
+                tracing::warn!("monitor: no Foxglove live view: {e:#}");
+                None
+            }
+        },
+        None => None,
+    };
     let life = Lifecycle::new(monotonic_now_ns(), scenario.realtime.connect_timeout_ns);
     let mut session = Session {
         scenario,
@@ -97,6 +118,15 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
     };
     session.send_heartbeat(&ports, phase, monotonic_now_ns());
     let closed = session.intake.finish();
+    if let Some(server) = foxglove {
+        let c = server.counts();
+        tracing::info!(
+            "monitor: Foxglove served {} client(s) {} messages, dropped {} (a full queue or a slow client)",
+            c.clients.load(Ordering::Relaxed),
+            c.sent.load(Ordering::Relaxed),
+            c.dropped.load(Ordering::Relaxed)
+        );
+    }
     let outcome = match result {
         Ok(outcome) => outcome,
         Err(e) => {

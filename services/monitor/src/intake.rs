@@ -92,6 +92,18 @@ impl Intake {
         );
     }
 
+    /// The channels recorded (none after [`Self::finish`]).
+    pub fn channels(&self) -> Vec<crate::record::ChannelInfo> {
+        self.recorder.as_ref().map_or_else(Vec::new, Recorder::channels)
+    }
+
+    /// Hands every recorded message to `sink` as well (see [`Recorder::set_live`]).
+    pub fn set_live(&mut self, sink: crate::record::LiveSink) {
+        if let Some(r) = self.recorder.as_mut() {
+            r.set_live(sink);
+        }
+    }
+
     /// The first recording error since the last call, if any.
     pub fn take_error(&mut self) -> Option<RecorderError> {
         self.error.take()

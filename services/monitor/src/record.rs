@@ -303,18 +303,38 @@ struct Channel {
     id: ChannelId,
     row: Vec<f64>,
     json: Vec<u8>,
+    info: ChannelInfo,
 }
+
+/// A recorded channel as the MCAP file declares it: what a live viewer is to be told too.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ChannelInfo {
+    /// The stream.
+    pub stream: Stream,
+    /// Topic, e.g. `/state`.
+    pub topic: String,
+    /// Schema name, e.g. `twip.StateSample`.
+    pub schema_name: String,
+    /// The JSON Schema of the messages.
+    pub schema: String,
+}
+
+/// Receives every recorded message as it is written: the stream, its log time (the receive
+/// time, ns) and its JSON (the MCAP message's bytes).
+pub type LiveSink = Box<dyn FnMut(Stream, TimeNs, &[u8]) + Send>;
 
 impl Channel {
     fn open(
         mcap: &mut McapRecorder,
+        stream: Stream,
         csv_path: Option<PathBuf>,
         topic: &str,
         schema_name: &str,
         example: &[(&'static str, Val)],
     ) -> Result<Self, RecorderError> {
         let typed: Vec<(&str, JsonType)> = example.iter().map(|(n, v)| (*n, v.json_type())).collect();
-        let id = mcap.add_json_channel(topic, schema_name, &json_schema_for(schema_name, &typed))?;
+        let schema = json_schema_for(schema_name, &typed);
+        let id = mcap.add_json_channel(topic, schema_name, &schema)?;
         let csv = match csv_path {
             Some(path) => {
                 let columns: Vec<&str> = example
@@ -331,6 +351,12 @@ impl Channel {
             id,
             row: Vec::with_capacity(example.len()),
             json: Vec::with_capacity(512),
+            info: ChannelInfo {
+                stream,
+                topic: topic.to_owned(),
+                schema_name: schema_name.to_owned(),
+                schema,
+            },
         })
     }
 }
@@ -343,14 +369,29 @@ pub struct Recorder {
     stats: Channel,
     events: Channel,
     heartbeat: Channel,
+    live: Option<LiveSink>,
 }
 
 impl Recorder {
+    /// Every channel, in stream order (as `run.mcap` declares them).
+    pub fn channels(&self) -> Vec<ChannelInfo> {
+        [&self.state, &self.torque, &self.stats, &self.events, &self.heartbeat]
+            .iter()
+            .map(|c| c.info.clone())
+            .collect()
+    }
+
+    /// Hands every message written from now on to `sink` as well (a live viewer).
+    pub fn set_live(&mut self, sink: LiveSink) {
+        self.live = Some(sink);
+    }
+
     /// Creates the four CSV files and `run.mcap` in `dir`, with every channel and schema.
     pub fn create(dir: &Path) -> Result<Self, RecorderError> {
         let mut mcap = McapRecorder::create(&dir.join("run.mcap"))?;
         let state = Channel::open(
             &mut mcap,
+            Stream::State,
             Some(dir.join("state.csv")),
             "/state",
             "twip.StateSample",
@@ -358,6 +399,7 @@ impl Recorder {
         )?;
         let torque = Channel::open(
             &mut mcap,
+            Stream::Torque,
             Some(dir.join("torque.csv")),
             "/torque",
             "twip.TorqueSample",
@@ -365,6 +407,7 @@ impl Recorder {
         )?;
         let stats = Channel::open(
             &mut mcap,
+            Stream::Stats,
             Some(dir.join("stats.csv")),
             "/stats",
             "twip.TimingStats",
@@ -372,6 +415,7 @@ impl Recorder {
         )?;
         let events = Channel::open(
             &mut mcap,
+            Stream::Events,
             Some(dir.join("events.csv")),
             "/events",
             "twip.PlantEvent",
@@ -379,6 +423,7 @@ impl Recorder {
         )?;
         let heartbeat = Channel::open(
             &mut mcap,
+            Stream::Heartbeat,
             None,
             "/heartbeat",
             "twip.Heartbeat",
@@ -391,10 +436,11 @@ impl Recorder {
             stats,
             events,
             heartbeat,
+            live: None,
         })
     }
 
-    fn channel(&mut self, stream: Stream) -> (&mut McapRecorder, &mut Channel) {
+    fn channel(&mut self, stream: Stream) -> (&mut McapRecorder, &mut Channel, Option<&mut LiveSink>) {
         let ch = match stream {
             Stream::State => &mut self.state,
             Stream::Torque => &mut self.torque,
@@ -402,7 +448,7 @@ impl Recorder {
             Stream::Events => &mut self.events,
             Stream::Heartbeat => &mut self.heartbeat,
         };
-        (&mut self.mcap, ch)
+        (&mut self.mcap, ch, self.live.as_mut())
     }
 
     /// Records one sample: a CSV row and an MCAP message (log time = receive time).
@@ -414,13 +460,16 @@ impl Recorder {
         publish_ns: TimeNs,
         fields: &[(&'static str, Val)],
     ) -> Result<(), RecorderError> {
-        let (mcap, ch) = self.channel(stream);
+        let (mcap, ch, live) = self.channel(stream);
         if let Some(csv) = ch.csv.as_mut() {
             ch.row.clear();
             ch.row.extend(fields.iter().filter_map(|(_, v)| v.csv()));
             csv.write_row(&ch.row)?;
         }
         json_object(&mut ch.json, fields);
+        if let Some(live) = live {
+            live(stream, recv_ns, &ch.json);
+        }
         // MCAP sequence numbers are 32-bit: the low half of the sample's.
         mcap.write_json(ch.id, seq as u32, recv_ns, publish_ns, &ch.json)?;
         Ok(())
