@@ -1688,6 +1688,24 @@ mod tests {
     }
 
     #[test]
+    fn monitor_foxglove_is_an_address_or_off() {
+        use std::net::SocketAddr;
+        assert_eq!(Scenario::paper().monitor.foxglove, None);
+        let on = Scenario::paper().with_overrides(&["monitor.foxglove=\"127.0.0.1:8765\"".to_owned()]);
+        match on {
+            Ok(s) => assert_eq!(s.monitor.foxglove, Some(SocketAddr::from(([127, 0, 0, 1], 8765)))),
+            Err(e) => panic!("{e}"),
+        }
+        let message = match Scenario::paper().with_overrides(&["monitor.foxglove=\"localhost\"".to_owned()]) {
+            Ok(_) => panic!("a host without a port is refused"),
+            Err(e) => e.to_string(),
+        };
+        for needle in ["monitor.foxglove", "\"localhost\"", "127.0.0.1:8765"] {
+            assert!(message.contains(needle), "{needle:?} not in {message}");
+        }
+    }
+
+    #[test]
     fn timing_pairs_that_cannot_run_name_both_keys() {
         // (overrides, both keys, the --set arguments blamed, words of the reason)
         let cases: &[(&[&str], [&str; 2], &str, &str)] = &[

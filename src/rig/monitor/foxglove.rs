@@ -365,6 +365,39 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_layout_plots_only_recorded_fields() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/foxglove-layout.json");
+        let layout: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_default()).unwrap_or_default();
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let channels = Recorder::create(dir.path())
+            .unwrap_or_else(|e| panic!("{e}"))
+            .channels();
+        let mut plotted = 0;
+        for (id, config) in layout["configById"].as_object().cloned().unwrap_or_default() {
+            for p in config["paths"].as_array().cloned().unwrap_or_default() {
+                let value = p["value"].as_str().unwrap_or("");
+                // "/topic{filter}.field" or "/topic.field"
+                let (topic, field) = match value.split_once('{') {
+                    Some((topic, rest)) => (topic, rest.rsplit_once("}.").map_or("", |(_, f)| f)),
+                    None => value.split_once('.').unwrap_or((value, "")),
+                };
+                let channel = channels.iter().find(|c| c.topic == topic);
+                let schema: serde_json::Value = channel
+                    .and_then(|c| serde_json::from_str(&c.schema).ok())
+                    .unwrap_or_default();
+                assert!(
+                    schema["properties"].get(field).is_some(),
+                    "{id}: {value} is not a recorded field"
+                );
+                plotted += 1;
+            }
+        }
+        // φ, x, φ̇, ẋ, u with u0 and u1, s (the run plot of report.md) and two timing lines.
+        assert_eq!(plotted, 4 + 3 + 1 + 2);
+    }
+
+    #[test]
     fn a_client_subscribes_to_the_state_channel_and_receives_the_recorded_samples() {
         let dir = match tempfile::tempdir() {
             Ok(d) => d,
