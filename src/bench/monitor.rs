@@ -98,7 +98,7 @@ fn state_at(k: u64, end: u64) -> StateSample {
 
 fn torque_at(k: u64) -> TorqueSample {
     let t = k as f64 * 1e-3;
-    let u = 0.3 * (0.5 * t).sin() + if k % 2 == 0 { 0.05 } else { -0.05 };
+    let u = 0.3 * (0.5 * t).sin() + if k.is_multiple_of(2) { 0.05 } else { -0.05 };
     TorqueSample {
         seq: k,
         issued_ns: T0 + k * MS + 50_000,
@@ -172,12 +172,12 @@ pub fn run(scenario: &Scenario, scratch: &Path, run_s: u64) -> anyhow::Result<Mo
             if intake.torque(&t, now + 10_000).accepted {
                 motion.torque(&t, &intake.rec);
             }
-            if k % 250 == 0 {
+            if k.is_multiple_of(250) {
                 intake.stats(&stats_at(Role::Controller, stats_seq, now), now);
                 intake.stats(&stats_at(Role::Plant, stats_seq, now), now);
                 stats_seq += 1;
             }
-            if k % 100 == 0 {
+            if k.is_multiple_of(100) {
                 for role in [Role::Plant, Role::Controller, Role::Monitor] {
                     let beat = Heartbeat {
                         seq: beat_seq,
@@ -191,7 +191,7 @@ pub fn run(scenario: &Scenario, scratch: &Path, run_s: u64) -> anyhow::Result<Mo
                 }
                 beat_seq += 1;
             }
-            if k % 1000 == 0 {
+            if k.is_multiple_of(1000) {
                 intake.flush()?;
             }
             if let Some(i) = marks.iter().position(|&m| m == k) {

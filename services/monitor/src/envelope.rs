@@ -105,7 +105,7 @@ mod tests {
         // One hour at 1 kHz of a slow sine with a ±1 square wave at 250 Hz on top.
         let signal = |k: u64| {
             let t = k as f64 * 1e-3;
-            (t * 1e-3).sin() + if (k / 2) % 2 == 0 { 1.0 } else { -1.0 }
+            (t * 1e-3).sin() + if (k / 2).is_multiple_of(2) { 1.0 } else { -1.0 }
         };
         let n = 3_600_000_u64;
         let mut e = Envelope::new(RUN_PLOT_BUCKETS, 1e-3);

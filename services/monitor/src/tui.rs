@@ -197,7 +197,7 @@ fn in_window<T: Copy>(
     let step = (hi - lo).div_ceil(MAX_POINTS).max(1);
     let mut out: Vec<T> = items.range(lo..hi).step_by(step).copied().collect();
     if hi > lo
-        && (hi - lo - 1) % step != 0
+        && !(hi - lo - 1).is_multiple_of(step)
         && let Some(newest) = items.get(hi - 1)
     {
         out.push(*newest);

@@ -948,7 +948,7 @@ pub(crate) mod tests {
             let s = state(k, k * MS, x, 2.0, flags);
             assert!(rec.on_state(&s).accepted);
             live.state(&s, &rec);
-            let t = torque(k, k, k * MS, if k % 7 == 0 { 50.0 } else { 1.0 });
+            let t = torque(k, k, k * MS, if k.is_multiple_of(7) { 50.0 } else { 1.0 });
             assert!(rec.on_torque(&t).accepted);
             live.torque(&t, &rec);
         }
