@@ -253,3 +253,91 @@ fn a_killed_plant_is_reported_and_the_next_launch_starts_cleanly() {
     assert_eq!(status.code(), Some(0));
     assert_eq!(rig.summary()["fell"], false);
 }
+
+/// Reads the next text message of a Foxglove client as JSON.
+fn foxglove_text(
+    ws: &mut tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>,
+) -> serde_json::Value {
+    match ws.read().unwrap() {
+        tungstenite::Message::Text(t) => serde_json::from_str(&t).unwrap(),
+        other => panic!("expected a text message, got {other:?}"),
+    }
+}
+
+#[test]
+fn an_until_stopped_run_serves_foxglove_live_and_ends_on_ctrl_c() {
+    let _turn = turn();
+    let rig = TestRig::new("foxglove");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let address = format!("monitor.foxglove=\"127.0.0.1:{port}\"");
+    let mut child = rig.spawn(&["rig.duration_s=0", &address]);
+    rig.wait_for_motion(Duration::from_secs(30));
+
+    let mut request =
+        tungstenite::client::IntoClientRequest::into_client_request(format!("ws://127.0.0.1:{port}/")).unwrap();
+    request
+        .headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, _) = tungstenite::connect(request).unwrap();
+    assert_eq!(foxglove_text(&mut ws)["op"], "serverInfo");
+    let advertise = foxglove_text(&mut ws);
+    let state = advertise["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["topic"] == "/state")
+        .cloned()
+        .unwrap();
+    let subscribe = serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": state["id"]}]});
+    ws.send(tungstenite::Message::Text(subscribe.to_string())).unwrap();
+    // 500 live samples: (seq, φ, x) as the client received them.
+    let mut received = Vec::new();
+    while received.len() < 500 {
+        if let tungstenite::Message::Binary(frame) = ws.read().unwrap() {
+            assert_eq!(frame[0], 1);
+            assert_eq!(frame[1..5], 3_u32.to_le_bytes());
+            let v: serde_json::Value = serde_json::from_slice(&frame[13..]).unwrap();
+            received.push((
+                v["seq"].as_u64().unwrap(),
+                v["phi_rad"].as_f64().unwrap(),
+                v["x_m"].as_f64().unwrap(),
+            ));
+        }
+    }
+    drop(ws);
+    // Until stopped: still running well past the shipped 25 s would take too long to wait for;
+    // it runs on until Ctrl-C, which ends it as interrupted.
+    signal(child.id(), "INT");
+    let status = wait_with_limit(&mut child, Duration::from_secs(30));
+    assert_eq!(status.code(), Some(130));
+    assert_eq!(rig.summary()["interrupted"], true);
+    let report = std::fs::read_to_string(rig.out().join("report.md")).unwrap();
+    assert!(report.contains("until stopped"), "{report}");
+
+    // Every live sample is the recorded one, in order, none missing between the first and last.
+    let (columns, rows) = twip_monitor::read_csv(&rig.out().join("state.csv")).unwrap();
+    let col = |name: &str| columns.iter().position(|c| c == name).unwrap();
+    let (seq, phi, x) = (col("seq"), col("phi_rad"), col("x_m"));
+    let by_seq: std::collections::HashMap<u64, &Vec<f64>> = rows.iter().map(|r| (r[seq] as u64, r)).collect();
+    for w in received.windows(2) {
+        assert_eq!(w[1].0, w[0].0 + 1, "consecutive live samples");
+    }
+    for (s, p, xm) in &received {
+        let row = by_seq[s];
+        // serde_json's default reader may round the last bit.
+        assert!(
+            (row[phi] - p).abs() <= 2.0 * f64::EPSILON * p.abs().max(1e-300),
+            "seq {s}: φ {p} vs {}",
+            row[phi]
+        );
+        assert!(
+            (row[x] - xm).abs() <= 2.0 * f64::EPSILON * xm.abs().max(1e-300),
+            "seq {s}: x {xm} vs {}",
+            row[x]
+        );
+    }
+}
