@@ -107,16 +107,22 @@ fn run_design(args: DesignArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
-    let scenario = load(&args.config)?;
+/// Refuses `rig.duration_s = 0` for the lockstep commands: until stopped has no end there.
+fn needs_a_length(scenario: &Scenario, command: &str) -> anyhow::Result<()> {
     if scenario.until_stopped() {
         anyhow::bail!(
-            "{}: rig.duration_s = 0 (until stopped) is for the real-time rig (`twip-rig launch`); the lockstep \
-             simulation needs a length: allowed (0, {}] seconds",
+            "{}: rig.duration_s = 0 (until stopped) is for the real-time rig (`twip-rig launch`); `{command}` runs \
+             the lockstep simulation, which needs a length: allowed (0, {}] seconds",
             scenario.source.display(),
             twip_rig::config::MAX_DURATION_S
         );
     }
+    Ok(())
+}
+
+fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
+    let scenario = load(&args.config)?;
+    needs_a_length(&scenario, "sim")?;
     let run = sim::run(&scenario).with_context(|| format!("no design for {}", scenario.source.display()))?;
     let out_dir = args.out.unwrap_or_else(|| scenario.out_dir.clone());
     let files = report::write_sim_outputs(&run, &out_dir, "sim")?;
@@ -215,6 +221,7 @@ fn run_doctor(args: DoctorArgs) -> anyhow::Result<ExitCode> {
 
 fn run_sweep(args: SweepArgs) -> anyhow::Result<ExitCode> {
     let scenario = load(&args.config)?;
+    needs_a_length(&scenario, "sweep")?;
     let threads = args.threads.unwrap_or_else(sweep::default_threads).max(1);
     if let Some(keys) = &args.find_max {
         let (lo, hi) = (args.lo.unwrap_or(f64::NAN), args.hi.unwrap_or(f64::NAN));
