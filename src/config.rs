@@ -149,6 +149,24 @@ pub struct LaunchFile {
     pub faults: Vec<FaultEntry>,
     /// `[emulator]`: the emulated microcontroller of the hardware bridge.
     pub emulator: crate::hw::config::EmulatorSection,
+    /// `[monitor]`: the monitor's live outputs.
+    pub monitor: MonitorSection,
+}
+
+/// `[monitor]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MonitorSection {
+    /// `host:port` the monitor serves the Foxglove WebSocket protocol on (e.g.
+    /// `"127.0.0.1:8765"`); empty: off.
+    pub foxglove: String,
+}
+
+/// The monitor's validated options.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct MonitorConfig {
+    /// Where the live Foxglove server listens (None: off).
+    pub foxglove: Option<std::net::SocketAddr>,
 }
 
 /// One `[[faults]]` entry as written; validated into a [`Fault`].
@@ -188,7 +206,7 @@ pub struct FaultEntry {
 pub struct RigSection {
     /// Name of the rig: prefixes its shared-memory services.
     pub name: String,
-    /// Length of the run, s.
+    /// Length of the run, s; 0: until stopped (Ctrl-C), real-time rig only.
     pub duration_s: f64,
     /// Folder the run writes its CSV, plots and summary to.
     pub out_dir: PathBuf,
@@ -569,7 +587,7 @@ pub struct Scenario {
     pub measured_delay: Option<MeasuredDelayOptions>,
     /// The plant.
     pub plant: PlantConfig,
-    /// Length of the run, ns.
+    /// Length of the run, ns; 0: until stopped ([`Scenario::until_stopped`]).
     pub duration_ns: TimeNs,
     /// Control period, ns.
     pub period_ns: TimeNs,
@@ -581,6 +599,8 @@ pub struct Scenario {
     pub faults: FaultSchedule,
     /// The hardware bridge and its emulator (`plant.backend`, `[plant.hardware]`, `[emulator]`).
     pub hardware: crate::hw::config::Hardware,
+    /// The monitor's live outputs (`[monitor]`).
+    pub monitor: MonitorConfig,
 }
 
 /// What the real-time processes need beyond the cores' parameters.
@@ -610,7 +630,25 @@ pub struct RealTime {
     pub plant_rt: RtRequest,
 }
 
+/// The longest bounded run, s (24 h: the monitor's memory does not grow with the run).
+pub const MAX_DURATION_S: f64 = 86_400.0;
+
 impl Scenario {
+    /// The run goes on until it is stopped (`rig.duration_s = 0`): the real-time rig only, the
+    /// lockstep simulation needs a length.
+    pub fn until_stopped(&self) -> bool {
+        self.duration_ns == 0
+    }
+
+    /// The instant a run whose motion starts at `start_ns` is over (never when until stopped).
+    pub fn run_end_ns(&self, start_ns: TimeNs) -> TimeNs {
+        if self.until_stopped() {
+            TimeNs::MAX
+        } else {
+            start_ns.saturating_add(self.duration_ns)
+        }
+    }
+
     /// Reads `path`, applies `overrides` (`dotted.key=value`) and validates.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
@@ -661,9 +699,9 @@ impl Scenario {
             "rig.duration_s",
             rig.duration_s,
             0.0,
-            false,
-            3600.0,
-            "(0, 3600] seconds",
+            true,
+            MAX_DURATION_S,
+            "0 (until stopped, real-time rig only) or (0, 86400] seconds",
         )?;
         if rig.name.is_empty()
             || !rig
@@ -1009,11 +1047,31 @@ impl Scenario {
             },
             initial_state: p.initial_state,
         };
-        let faults = validate_faults(&file.faults, rig.duration_s, &check)?;
+        // Until stopped: a fault may come at any time of the longest run.
+        let fault_horizon_s = if rig.duration_s == 0.0 {
+            MAX_DURATION_S
+        } else {
+            rig.duration_s
+        };
+        let faults = validate_faults(&file.faults, fault_horizon_s, &check)?;
         let hardware = crate::hw::config::validate(p.backend, &p.hardware, &file.emulator, &plant, period_ns, path)?;
+        let foxglove = &file.monitor.foxglove;
+        let monitor = MonitorConfig {
+            foxglove: match foxglove.trim() {
+                "" => None,
+                text => Some(text.parse().map_err(|_| {
+                    check.error(
+                        "monitor.foxglove",
+                        &format!("{foxglove:?}"),
+                        "an IP address and port such as \"127.0.0.1:8765\", or \"\" for off",
+                    )
+                })?),
+            },
+        };
         Ok(Self {
             source: path.to_owned(),
             hardware,
+            monitor,
             duration_ns: seconds_to_ns(rig.duration_s),
             out_dir: rig.out_dir.clone(),
             period_ns,
@@ -1721,14 +1779,41 @@ mod tests {
             "{message}"
         );
         // with_overrides blames its arguments as well.
-        let message = match Scenario::paper().with_overrides(&["rig.duration_s=0".to_owned()]) {
-            Ok(_) => panic!("a zero duration is out of range"),
+        let message = match Scenario::paper().with_overrides(&["rig.duration_s=86401".to_owned()]) {
+            Ok(_) => panic!("a day and a second is out of range"),
             Err(e) => e.to_string(),
         };
         assert!(
-            message.starts_with("--set rig.duration_s=0: key `rig.duration_s`"),
+            message.starts_with("--set rig.duration_s=86401: key `rig.duration_s`"),
             "{message}"
         );
+        // 0 is "until stopped": valid, and the run never ends on its own.
+        match Scenario::paper().with_overrides(&["rig.duration_s=0".to_owned()]) {
+            Ok(s) => {
+                assert!(s.until_stopped());
+                assert_eq!(s.run_end_ns(5), TimeNs::MAX);
+            }
+            Err(e) => panic!("{e}"),
+        }
+        assert_eq!(Scenario::paper().run_end_ns(5), 25_000_000_005);
+    }
+
+    #[test]
+    fn monitor_foxglove_is_an_address_or_off() {
+        use std::net::SocketAddr;
+        assert_eq!(Scenario::paper().monitor.foxglove, None);
+        let on = Scenario::paper().with_overrides(&["monitor.foxglove=\"127.0.0.1:8765\"".to_owned()]);
+        match on {
+            Ok(s) => assert_eq!(s.monitor.foxglove, Some(SocketAddr::from(([127, 0, 0, 1], 8765)))),
+            Err(e) => panic!("{e}"),
+        }
+        let message = match Scenario::paper().with_overrides(&["monitor.foxglove=\"localhost\"".to_owned()]) {
+            Ok(_) => panic!("a host without a port is refused"),
+            Err(e) => e.to_string(),
+        };
+        for needle in ["monitor.foxglove", "\"localhost\"", "127.0.0.1:8765"] {
+            assert!(message.contains(needle), "{needle:?} not in {message}");
+        }
     }
 
     #[test]

@@ -18,6 +18,7 @@
 //! The pure parts are in `twip-monitor` (`intake`, `ingest`, `record`, `live`, `tui`); this file
 //! is the shell: ports, the poll loop, heartbeats; `live` owns the terminal.
 
+pub mod foxglove;
 mod live;
 mod report;
 pub mod summary;
@@ -30,6 +31,7 @@ use anyhow::{Context, anyhow};
 use live::LiveView;
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
+use summary::{MotionTracker, SummaryParams};
 use twip_monitor::ingest::{Lifecycle, Verdict, event_name};
 use twip_monitor::intake::Intake;
 use twip_monitor::record::Recorder;
@@ -65,11 +67,32 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
     let dir = &scenario.out_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
     let reserve = Reserve::create(dir)?;
-    let recorder = Recorder::create(dir)?;
+    let mut recorder = Recorder::create(dir)?;
+    // Live in Foxglove: the recorder hands each message to the server's queue as well.
+    let foxglove = match scenario.monitor.foxglove {
+        Some(addr) => match foxglove::FoxgloveServer::start(addr, &recorder.channels()) {
+            Ok(server) => {
+                tracing::info!(
+                    "monitor: Foxglove live at ws://{} (open a connection to it in Foxglove)",
+                    server.addr()
+                );
+                if let Some(sink) = server.sink() {
+                    recorder.set_live(sink);
+                }
+                Some(server)
+            }
+            Err(e) => {
+                tracing::warn!("monitor: no Foxglove live view: {e:#}");
+                None
+            }
+        },
+        None => None,
+    };
     let life = Lifecycle::new(monotonic_now_ns(), scenario.realtime.connect_timeout_ns);
     let mut session = Session {
         scenario,
         intake: Intake::new(recorder, life),
+        motion: MotionTracker::new(SummaryParams::from_scenario(scenario)),
         live: LiveView::new(scenario, std::io::stdout().is_terminal()),
         heartbeat_seq: 0,
         origins: Origins::new(rig),
@@ -95,6 +118,15 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
     };
     session.send_heartbeat(&ports, phase, monotonic_now_ns());
     let closed = session.intake.finish();
+    if let Some(server) = foxglove {
+        let c = server.counts();
+        tracing::info!(
+            "monitor: Foxglove served {} client(s) {} messages, dropped {} (a full queue or a slow client)",
+            c.clients.load(Ordering::Relaxed),
+            c.sent.load(Ordering::Relaxed),
+            c.dropped.load(Ordering::Relaxed)
+        );
+    }
     let outcome = match result {
         Ok(outcome) => outcome,
         Err(e) => {
@@ -121,9 +153,11 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutc
         session.intake.rec.state_counts.received
     );
     session.intake.rec.foreign_samples = session.origins.foreign();
+    session.motion.finish(&session.intake.rec);
     written.extend(report::write_outputs(
         scenario,
         &session.intake.rec,
+        &session.motion,
         outcome,
         session.recording_error.as_deref(),
         monitor_cpu,
@@ -167,6 +201,8 @@ impl Ports {
 struct Session<'a> {
     scenario: &'a Scenario,
     intake: Intake,
+    /// The motion's summary and plot, computed as the samples arrive.
+    motion: MotionTracker,
     live: LiveView,
     heartbeat_seq: u64,
     origins: Origins,
@@ -265,15 +301,15 @@ impl Session<'_> {
     /// that does not hold the sending role are counted and dropped.
     fn drain(&mut self, ports: &Ports) {
         self.origins.arm_pending(monotonic_now_ns());
-        let (intake, o) = (&mut self.intake, &mut self.origins);
+        let (intake, motion, o) = (&mut self.intake, &mut self.motion, &mut self.origins);
         drain_with_origin(&ports.state, |s: StateSample, p| {
-            if o.state.check(p) == OriginCheck::Accepted {
-                intake.state(&s, monotonic_now_ns());
+            if o.state.check(p) == OriginCheck::Accepted && intake.state(&s, monotonic_now_ns()).accepted {
+                motion.state(&s, &intake.rec);
             }
         });
         drain_with_origin(&ports.torque, |t: TorqueSample, p| {
-            if o.torque.check(p) == OriginCheck::Accepted {
-                intake.torque(&t, monotonic_now_ns());
+            if o.torque.check(p) == OriginCheck::Accepted && intake.torque(&t, monotonic_now_ns()).accepted {
+                motion.torque(&t, &intake.rec);
             }
         });
         drain_with_origin(&ports.events, |e: PlantEvent, p| {
