@@ -8,6 +8,7 @@
 use crate::config::Scenario;
 use crate::faults::SensorFaults;
 use serde::Serialize;
+use twip_controller::exp_poly::GridSampler;
 use twip_controller::{Controller, Design, DesignError, Measurement, StepStatus};
 use twip_plant::Plant;
 use twip_shared_types::{TimeNs, ns_to_seconds};
@@ -122,6 +123,24 @@ pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
     Ok(SimRun { design, rows, summary })
 }
 
+/// [`run`] by the plain computation: the plant by [`Plant::advance_plain`] (library sin and cos
+/// at every RK4 stage) and X̄ of the cost by [`ExpPoly::eval`](twip_controller::exp_poly::ExpPoly::eval)
+/// at every plant step. The reference [`run`] is tested against (to 1e-12 relative: the fast
+/// path rounds differently, never more than a few ulp per step) and the bench's baseline.
+pub fn run_plain(scenario: &Scenario) -> Result<SimRun, DesignError> {
+    let design = Design::new(scenario.design)?;
+    let mut rows = Vec::with_capacity((scenario.duration_ns / scenario.period_ns) as usize + 1);
+    let summary = lockstep_by(scenario, design.clone(), |row| rows.push(*row), Computation::Plain);
+    Ok(SimRun { design, rows, summary })
+}
+
+/// How [`lockstep_by`] computes the plant and the cost: the fast path or the plain reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Computation {
+    Fast,
+    Plain,
+}
+
 /// Runs `scenario` in lockstep like [`run`] and returns only its summary: nothing is written
 /// and nothing allocated per step (the metrics are accumulated as the run goes), so a sweep can
 /// run many points. The summary is the one [`run`] reports, bit for bit.
@@ -132,15 +151,32 @@ pub fn run_metrics(scenario: &Scenario) -> Result<SimSummary, DesignError> {
 
 /// The lockstep loop: one [`SimRow`] per control step and one at the end go to `on_row` and
 /// into the summary.
-fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)) -> SimSummary {
+fn lockstep(scenario: &Scenario, design: Design, on_row: impl FnMut(&SimRow)) -> SimSummary {
+    lockstep_by(scenario, design, on_row, Computation::Fast)
+}
+
+/// [`lockstep`] by `computation`.
+fn lockstep_by(
+    scenario: &Scenario,
+    design: Design,
+    mut on_row: impl FnMut(&SimRow),
+    computation: Computation,
+) -> SimSummary {
+    let plain = computation == Computation::Plain;
     let mut controller = Controller::new(design, scenario.law, 0);
     let mut plant = Plant::new(scenario.plant, 0);
     let target = scenario.design.target;
     let target_state = target.state();
     let q = scenario.design.q_diag;
     let r = scenario.design.r;
-    let weighted_error = |x: &[f64; 4], t_ns: TimeNs| {
-        let xbar = target_state.eval(ns_to_seconds(t_ns));
+    // X̄ on the plant's step grid, one exp per block of steps (GridSampler).
+    let mut target_samples = GridSampler::new(target_state, scenario.plant.step_ns);
+    let mut weighted_error = |x: &[f64; 4], t_ns: TimeNs| {
+        let xbar = if plain {
+            target_state.eval(ns_to_seconds(t_ns))
+        } else {
+            target_samples.at(t_ns)
+        };
         (0..4).map(|i| q[i] * (x[i] - xbar[i]).powi(2)).sum::<f64>()
     };
 
@@ -211,7 +247,7 @@ fn lockstep(scenario: &Scenario, design: Design, mut on_row: impl FnMut(&SimRow)
         on_row(&row);
         last = Some(out);
         for _ in 0..steps_per_period {
-            let report = plant.advance();
+            let report = if plain { plant.advance_plain() } else { plant.advance() };
             plant_steps += 1;
             // J of eq. (21): trapezoid on YᵀQY, exact on R u(t − τ)² (held over the step).
             let weighted = weighted_error(&plant.state(), plant.time_ns());
@@ -444,6 +480,45 @@ mod tests {
         // A controller stall is the same as no commands: the same run as dropping them.
         let stalled = with("[[faults]]\nkind = \"controller_stall\"\nat_s = 1.0\nfor_s = 0.3\n");
         assert_eq!(stalled.fell, dropped.fell);
+    }
+
+    #[test]
+    fn the_fast_lockstep_agrees_with_the_plain_computation_to_1e_12() {
+        // The paper's 25 s scenario: every value of every row within 1e-12 of its column's
+        // largest magnitude (u and the state cross zero), and the summary likewise. The sliding
+        // variable s of eq. (17) is g(z − z₀) minus an integral, terms some 10³ times s itself,
+        // so it carries their rounding: 1e-10 of its own scale; its sign, u1, is the same.
+        let scenario = Scenario::paper();
+        let (fast, plain) = match (run(&scenario), run_plain(&scenario)) {
+            (Ok(f), Ok(p)) => (f, p),
+            _ => panic!("the paper's design exists"),
+        };
+        assert_eq!(fast.rows.len(), plain.rows.len());
+        assert_eq!(fast.rows.len(), 25_001);
+        for (column, name) in CSV_COLUMNS.iter().enumerate() {
+            let tolerance = if *name == "s" { 1e-10 } else { 1e-12 };
+            let scale = plain.rows.iter().map(|r| r.values()[column].abs()).fold(0.0, f64::max);
+            for (a, b) in fast.rows.iter().zip(&plain.rows) {
+                let t_s = b.t_s;
+                let (a, b) = (a.values()[column], b.values()[column]);
+                assert!((a - b).abs() <= tolerance * scale, "{name} at t = {t_s} s: {a} vs {b}");
+            }
+        }
+        let (f, p) = (&fast.summary, &plain.summary);
+        for (name, a, b) in [
+            ("cost_j", f.cost_j, p.cost_j),
+            ("x_peak_m", f.x_peak_m, p.x_peak_m),
+            ("phi_max_rad", f.phi_max_rad, p.phi_max_rad),
+            ("chatter_phi_dot", f.chatter_phi_dot_rad_s, p.chatter_phi_dot_rad_s),
+            ("chatter_x_dot", f.chatter_x_dot_m_s, p.chatter_x_dot_m_s),
+        ] {
+            assert!((a - b).abs() <= 1e-12 * b.abs(), "{name}: {a} vs {b}");
+        }
+        assert_eq!(
+            (f.steps, f.saturated_steps, f.fell),
+            (p.steps, p.saturated_steps, p.fell)
+        );
+        assert!(fast.rows.iter().zip(&plain.rows).all(|(a, b)| a.u1 == b.u1));
     }
 
     #[test]

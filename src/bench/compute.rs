@@ -3,7 +3,8 @@
 //! Three figures: one controller step (the predictor over τ, the law of eq. 20), one plant RK4
 //! step of eq. (2), and the whole configured scenario in lockstep. Each is reported with the
 //! clock-read overhead measured in the same run and as a share of its budget: the control
-//! period, the plant step, real time, and the 50 ms target for the 25 s scenario.
+//! period, the plant step, real time, and the 25 ms target for the 25 s scenario; the plant step
+//! and the scenario beside the plain computation they are tested against, in the same run.
 //!
 //! Then the controller step against its horizon: τ = 10 ms, 100 ms and 1 s at periods of 1 ms and
 //! 0.1 ms (10 to 10 000 buffered commands), with command stamps on the control grid (lockstep)
@@ -61,6 +62,10 @@ pub struct BenchResults {
     pub plant_step: Timing,
     /// The whole scenario in lockstep (one "operation" = one run).
     pub scenario: Timing,
+    /// The baseline: the same run by the plain computation ([`crate::sim::run_plain`]).
+    pub scenario_plain: Timing,
+    /// The baseline: one plant step by the plain RK4 ([`Plant::advance_plain`]).
+    pub plant_step_plain: Timing,
     /// The controller step against the prediction horizon.
     pub horizon: Vec<HorizonCase>,
     /// Simulated seconds per wall-clock second in lockstep.
@@ -103,9 +108,32 @@ pub fn run(scenario: &Scenario, quick: bool) -> anyhow::Result<BenchResults> {
         }
     });
 
-    let scenario_means = time_batches(scenario_runs, 1, || {
-        let _ = black_box(crate::sim::run(scenario));
+    let mut plant = Plant::new(scenario.plant, 0);
+    let mut issued = 0u64;
+    let plant_plain_means = time_batches(batches, batch, || {
+        if plant.time_ns() >= issued * period {
+            plant.command(issued * period, 0.5);
+            issued += 1;
+        }
+        black_box(plant.advance_plain());
+        if plant.fall().is_some() {
+            plant = Plant::new(scenario.plant, 0);
+            issued = 0;
+        }
     });
+
+    // The fast run and its plain baseline alternate, so both see the same machine.
+    let timed = |op: &dyn Fn(&Scenario) -> Result<crate::sim::SimRun, twip_controller::DesignError>| {
+        let started = Instant::now();
+        let _ = black_box(op(black_box(scenario)));
+        started.elapsed().as_nanos() as f64
+    };
+    timed(&crate::sim::run); // warm-up, discarded
+    let (mut scenario_means, mut scenario_plain_means) = (Vec::new(), Vec::new());
+    for _ in 0..scenario_runs {
+        scenario_means.push(timed(&crate::sim::run));
+        scenario_plain_means.push(timed(&crate::sim::run_plain));
+    }
     let mut horizon = Vec::new();
     for delay_s in HORIZON_DELAYS_S {
         for period_ns in HORIZON_PERIODS_NS {
@@ -115,18 +143,22 @@ pub fn run(scenario: &Scenario, quick: bool) -> anyhow::Result<BenchResults> {
         }
     }
     let scenario_duration_s = ns_to_seconds(scenario.duration_ns);
-    let scenario_timing = summarize(
-        "lockstep scenario",
-        &scenario_means,
-        1,
-        50e6 * scenario_duration_s / 25.0,
-    );
+    // The target: 25 ms for the paper's 25 s scenario (issue 12), in proportion for others.
+    let scenario_budget_ns = 25e6 * scenario_duration_s / 25.0;
+    let scenario_timing = summarize("lockstep scenario", &scenario_means, 1, scenario_budget_ns);
     Ok(BenchResults {
         clock_overhead_ns,
         controller_step: summarize("controller step", &controller_means, batch, period as f64),
         plant_step: summarize("plant RK4 step", &plant_means, batch, scenario.plant.step_ns as f64),
         real_time_factor: scenario_duration_s / (scenario_timing.p50_ns * 1e-9),
         scenario: scenario_timing,
+        scenario_plain: summarize("lockstep plain", &scenario_plain_means, 1, scenario_budget_ns),
+        plant_step_plain: summarize(
+            "plant plain RK4 step",
+            &plant_plain_means,
+            batch,
+            scenario.plant.step_ns as f64,
+        ),
         scenario_duration_s,
         horizon,
     })
@@ -353,10 +385,14 @@ impl BenchResults {
             ratio_p50: f64::NAN,
             ratio_p99: f64::NAN,
         };
+        let plant_plain = row(&self.plant_step_plain, "step", "plant-rk4-plain");
+        let scenario_plain = row(&self.scenario_plain, "run", "lockstep-scenario-plain");
         let mut rows = vec![
             row(&self.controller_step, "step", "controller"),
-            row(&self.plant_step, "step", "plant-rk4"),
-            row(&self.scenario, "run", "lockstep-scenario"),
+            plant_plain.clone(),
+            row(&self.plant_step, "step", "plant-rk4").against(&plant_plain),
+            scenario_plain.clone(),
+            row(&self.scenario, "run", "lockstep-scenario").against(&scenario_plain),
         ];
         for case in &self.horizon {
             let conditions = |t: &Timing| {
@@ -410,7 +446,13 @@ pub fn table(r: &BenchResults) -> String {
         "{:<20} {:>10} {:>12} {:>12} {:>12} {:>12} {:>14} {:>10}",
         "operation", "count", "mean", "p50", "p99", "max", "budget", "share"
     );
-    for t in [&r.controller_step, &r.plant_step, &r.scenario] {
+    for t in [
+        &r.controller_step,
+        &r.plant_step,
+        &r.plant_step_plain,
+        &r.scenario,
+        &r.scenario_plain,
+    ] {
         let _ = writeln!(
             out,
             "{:<20} {:>10} {:>12} {:>12} {:>12} {:>12} {:>14} {:>9.4}%",
@@ -426,7 +468,7 @@ pub fn table(r: &BenchResults) -> String {
     }
     let _ = writeln!(
         out,
-        "budgets: controller = one control period, plant = one RK4 step of simulated time, scenario = 50 ms per 25 s simulated"
+        "budgets: controller = one control period, plant = one RK4 step of simulated time, scenario = 25 ms per 25 s simulated; \"plain\" = the reference computation (library trig at every RK4 stage)"
     );
     let _ = writeln!(
         out,

@@ -5,6 +5,7 @@
 //! design works on their coefficients and evaluates them in closed form at run time.
 
 use nalgebra::{Matrix4, Vector4};
+use twip_shared_types::{TimeNs, ns_to_seconds};
 
 /// e^(−rate·t) (c₀ + c₁t + c₂t²) with 4-vector coefficients `coeffs = [c₀, c₁, c₂]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -82,6 +83,65 @@ impl ExpPoly {
     }
 }
 
+/// An [`ExpPoly`] sampled on a fixed time grid t = k · step, as an integrator's cost quadrature
+/// visits it: one library exp per [`GRID_BLOCK`] grid points instead of one per point.
+///
+/// e^(−αt) at grid point k = b + j (b the first point of its block) is e^(−α t_b) · e^(−α j step),
+/// the second factor from a table: one rounding more than [`ExpPoly::eval`] and none
+/// accumulating (within a few ulp of it). Off-grid instants fall back to [`ExpPoly::eval`].
+#[derive(Clone, Debug)]
+pub struct GridSampler {
+    poly: ExpPoly,
+    step_ns: TimeNs,
+    /// e^(−α j step) for j < [`GRID_BLOCK`].
+    decay_steps: [f64; GRID_BLOCK],
+    /// The block of the last grid point sampled and its e^(−α t_b).
+    block: Option<(u64, f64)>,
+    /// The last grid point sampled: (its instant, its index).
+    last: Option<(TimeNs, u64)>,
+}
+
+/// Grid points per library exp in [`GridSampler`].
+pub const GRID_BLOCK: usize = 16;
+
+impl GridSampler {
+    /// Samples `poly` at multiples of `step_ns` (> 0).
+    pub fn new(poly: ExpPoly, step_ns: TimeNs) -> Self {
+        let step_s = ns_to_seconds(step_ns);
+        Self {
+            poly,
+            step_ns: step_ns.max(1),
+            decay_steps: std::array::from_fn(|j| (-poly.rate * (j as f64 * step_s)).exp()),
+            block: None,
+            last: None,
+        }
+    }
+
+    /// The signal at `t_ns` (seconds `ns_to_seconds(t_ns)`), as [`ExpPoly::eval`] to a few ulp.
+    pub fn at(&mut self, t_ns: TimeNs) -> Vector4<f64> {
+        let k = match self.last {
+            Some((last, k)) if t_ns == last + self.step_ns => k + 1,
+            _ if t_ns.is_multiple_of(self.step_ns) => t_ns / self.step_ns,
+            _ => return self.poly.eval(ns_to_seconds(t_ns)),
+        };
+        self.last = Some((t_ns, k));
+        let block = k / GRID_BLOCK as u64;
+        let block_decay = match self.block {
+            Some((b, decay)) if b == block => decay,
+            _ => {
+                let start_ns = block * GRID_BLOCK as u64 * self.step_ns;
+                let decay = (-self.poly.rate * ns_to_seconds(start_ns)).exp();
+                self.block = Some((block, decay));
+                decay
+            }
+        };
+        let decay = block_decay * self.decay_steps[(k % GRID_BLOCK as u64) as usize];
+        let t_s = ns_to_seconds(t_ns);
+        let [c0, c1, c2] = &self.poly.coeffs;
+        (c0 + (c1 + c2 * t_s) * t_s) * decay
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -127,5 +187,28 @@ mod tests {
         let [q0, q1, q2] = p.project(&row);
         let direct = row.dot(&p.eval(t));
         assert!(((q0 + q1 * t + q2 * t * t) * (-0.5 * t).exp() - direct).abs() < 1e-12);
+    }
+
+    #[test]
+    fn grid_sampler_is_eval_to_a_few_ulp_on_and_off_the_grid() {
+        let p = sample();
+        let mut grid = GridSampler::new(p, 100_000);
+        // In order, with a skip, backwards and off the grid.
+        let instants =
+            (0..5_000u64)
+                .map(|k| k * 100_000)
+                .chain([7_000_000_000, 123_400_000, 123_456_789, 250_000_000_000]);
+        for t_ns in instants {
+            let (fast, direct) = (grid.at(t_ns), p.eval(ns_to_seconds(t_ns)));
+            for i in 0..4 {
+                let tolerance = 4.0 * f64::EPSILON * direct[i].abs();
+                assert!(
+                    (fast[i] - direct[i]).abs() <= tolerance,
+                    "t {t_ns} ns, {i}: {} vs {}",
+                    fast[i],
+                    direct[i]
+                );
+            }
+        }
     }
 }

@@ -182,7 +182,18 @@ impl DelayLine {
     }
 
     /// The torque acting at `t_ns`: the newest command whose acting instant has come.
+    ///
+    /// Inlined: the plant asks every step and a command starts on few of them.
+    #[inline]
     pub fn acting_at(&mut self, t_ns: TimeNs) -> f64 {
+        match self.pending.front() {
+            Some(&(acts_at, _, _)) if acts_at <= t_ns => self.start_due(t_ns),
+            _ => self.acting_nm,
+        }
+    }
+
+    /// Starts the commands due at `t_ns` ([`Self::acting_at`]'s rarer half).
+    fn start_due(&mut self, t_ns: TimeNs) -> f64 {
         while let Some(&(acts_at, torque, issued)) = self.pending.front() {
             if acts_at > t_ns {
                 break;

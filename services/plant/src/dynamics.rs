@@ -29,6 +29,17 @@ pub struct Dynamics {
     inv_radius: f64,
 }
 
+/// [`Dynamics`]'s derived constants (see its fields).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Constants {
+    pub m11: f64,
+    pub m12: f64,
+    pub m22: f64,
+    pub m11_m22: f64,
+    pub gravity_torque_nm: f64,
+    pub inv_radius: f64,
+}
+
 impl Dynamics {
     /// The model of `params` integrated in `mode`.
     pub fn new(params: &ModelParams, mode: PlantMode) -> Self {
@@ -47,6 +58,18 @@ impl Dynamics {
     /// The mode this model integrates.
     pub fn mode(&self) -> PlantMode {
         self.mode
+    }
+
+    /// The derived constants, for the specialized RK4 step.
+    pub(crate) fn constants(&self) -> Constants {
+        Constants {
+            m11: self.m11,
+            m12: self.m12,
+            m22: self.m22,
+            m11_m22: self.m11_m22,
+            gravity_torque_nm: self.gravity_torque_nm,
+            inv_radius: self.inv_radius,
+        }
     }
 
     /// Ẋ for state X = [φ, φ̇, x, ẋ] under the motor torque T and an external pitch torque on
@@ -110,7 +133,7 @@ impl Dynamics {
 }
 
 /// Largest angle step [`Dynamics::trig_near`] bridges by its series, rad.
-const NEAR_ANGLE_RAD: f64 = 1e-3;
+pub(crate) const NEAR_ANGLE_RAD: f64 = 1e-3;
 
 #[cfg(test)]
 mod tests {

@@ -20,6 +20,7 @@
 pub mod delay_line;
 pub mod disturbance;
 pub mod dynamics;
+pub mod rk4;
 
 pub use delay_line::{DelayLine, DelayVariation, Jitter, SplitMix64};
 pub use disturbance::{Disturbance, Push};
@@ -113,6 +114,10 @@ pub struct Plant {
     block_rotations: [(f64, f64); PHASE_BLOCK],
     /// Where the next whole step's phase comes from.
     phase_anchor: Option<PhaseAnchor>,
+    /// An angle and its library (sin, cos): a step starting within the reach of
+    /// [`Dynamics::trig_near`] of it
+    /// takes its own by angle addition instead of a library call.
+    trig_anchor: (f64, (f64, f64)),
 }
 
 /// The disturbance phase of a block of whole steps.
@@ -142,6 +147,10 @@ impl Plant {
             full_step_rotation: phase_step.sin_cos(),
             block_rotations: std::array::from_fn(|j| (j as f64 * phase_step).sin_cos()),
             phase_anchor: None,
+            trig_anchor: {
+                let phi = config.initial_state[0];
+                (phi, Dynamics::new(&config.params, config.mode).trig(phi))
+            },
             dynamics: Dynamics::new(&config.params, config.mode),
             delay_line: DelayLine::varying(config.input_delay_ns, config.delay, start_ns, pending),
             state: config.initial_state,
@@ -205,6 +214,16 @@ impl Plant {
     /// step grid (the real-time rig) acts exactly τ after its stamp. After a fall the plant no
     /// longer moves.
     pub fn advance(&mut self) -> StepReport {
+        self.advance_with(Self::integrate)
+    }
+
+    /// [`Self::advance`] by the plain RK4 step ([`rk4::plain_step`]: library sin and cos at every
+    /// stage): the straightforward computation the fast step is tested and benchmarked against.
+    pub fn advance_plain(&mut self) -> StepReport {
+        self.advance_with(Self::integrate_plain)
+    }
+
+    fn advance_with(&mut self, integrate: impl Fn(&mut Self, TimeNs, TimeNs, f64)) -> StepReport {
         let t0 = self.time_ns;
         let t1 = t0 + self.config.step_ns;
         let limit = self.config.torque_limit_nm;
@@ -222,7 +241,7 @@ impl Plant {
             let mut t = t0;
             loop {
                 let until = self.delay_line.next_acting_ns().filter(|&a| a < t1).unwrap_or(t1);
-                self.integrate(t, until - t, delayed.clamp(-limit, limit) + bias);
+                integrate(self, t, until - t, delayed.clamp(-limit, limit) + bias);
                 t = until;
                 if t >= t1 {
                     break;
@@ -296,34 +315,48 @@ impl Plant {
                 disturbance.wave(t + h),
             )
         };
-        let dynamics = &self.dynamics;
-        let (c1, c23, c4) = (
-            disturbance.coefficients(wave),
-            disturbance.coefficients(wave_half),
-            disturbance.coefficients(wave_full),
-        );
-        let f = |x: &StateVector, trig: (f64, f64), c: &[f64; 6]| {
-            let dx = dynamics.derivative_with_trig(x, trig, torque_nm, body);
-            let w = disturbance.state_rate_with_coefficients(c, x);
-            [dx[0] + w[0], dx[1] + w[1], dx[2] + w[2], dx[3] + w[3]]
+        let inputs = rk4::StepInputs {
+            torque_nm,
+            body_torque_nm: body,
+            start: disturbance.coefficients(wave),
+            middle: disturbance.coefficients(wave_half),
+            end: disturbance.coefficients(wave_full),
         };
-        // One library sin_cos per step: the later stages' angles are within h/2 · φ̇ of φ.
         let x = self.state;
-        let trig = dynamics.trig(x[0]);
-        let near = |y: &StateVector| dynamics.trig_near(y[0], x[0], trig);
-        let k1 = f(&x, trig, &c1);
-        let x2 = axpy(&x, 0.5 * h, &k1);
-        let k2 = f(&x2, near(&x2), &c23);
-        let x3 = axpy(&x, 0.5 * h, &k2);
-        let k3 = f(&x3, near(&x3), &c23);
-        let x4 = axpy(&x, h, &k3);
-        let k4 = f(&x4, near(&x4), &c4);
-        self.state = std::array::from_fn(|i| x[i] + h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]));
+        let trig = self.anchored_trig(x[0]);
+        self.state = rk4::step(&self.dynamics, &x, h, trig, &inputs);
     }
-}
 
-fn axpy(x: &StateVector, h: f64, k: &StateVector) -> StateVector {
-    std::array::from_fn(|i| x[i] + h * k[i])
+    /// (sin φ, cos φ) for a step's start: by angle addition from the anchor when near it,
+    /// else from the library (which becomes the anchor).
+    fn anchored_trig(&mut self, phi: f64) -> (f64, f64) {
+        let (anchor, anchor_trig) = self.trig_anchor;
+        if (phi - anchor).abs() <= dynamics::NEAR_ANGLE_RAD {
+            self.dynamics.trig_near(phi, anchor, anchor_trig)
+        } else {
+            let trig = self.dynamics.trig(phi);
+            self.trig_anchor = (phi, trig);
+            trig
+        }
+    }
+
+    /// One plain RK4 step of `length_ns` from `t_ns` ([`rk4::plain_step`]).
+    fn integrate_plain(&mut self, t_ns: TimeNs, length_ns: TimeNs, torque_nm: f64) {
+        if length_ns == 0 {
+            return;
+        }
+        let since_start = t_ns.saturating_sub(self.start_ns);
+        let disturbance = self.config.disturbance;
+        self.state = rk4::plain_step(
+            &self.dynamics,
+            &disturbance,
+            &self.state,
+            ns_to_seconds(since_start),
+            ns_to_seconds(length_ns),
+            torque_nm,
+            disturbance.body_torque_nm(since_start),
+        );
+    }
 }
 
 #[cfg(test)]
