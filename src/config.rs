@@ -316,6 +316,9 @@ pub struct ControllerSection {
     pub lateness_budget_s: f64,
     /// Real-time rig: how long a cycle waits for the state sampled at its deadline, s.
     pub sample_wait_s: f64,
+    /// Real-time rig: how a cycle waits for that state: busy polling, or asleep until the
+    /// plant's notification (`sample_wait_s` stays the fallback timeout).
+    pub wake: WakeName,
     /// `[controller.rt]`.
     pub rt: RtSection,
 }
@@ -339,6 +342,7 @@ impl Default for ControllerSection {
             plant_timeout_s: 0.05,
             lateness_budget_s: 0.0005,
             sample_wait_s: 0.0003,
+            wake: WakeName::Poll,
             rt: RtSection {
                 fifo_priority: 80,
                 cpu: 1,
@@ -408,6 +412,18 @@ impl Default for PlantSection {
             hardware: crate::hw::config::HardwareSection::default(),
         }
     }
+}
+
+/// How the controller waits for the state of its deadline (`controller.wake`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WakeName {
+    /// Busy-poll the state subscriber for up to `sample_wait_s` (lowest latency, a core busy).
+    #[default]
+    Poll,
+    /// Sleep on an iceoryx2 event the plant notifies after each state sample, for up to
+    /// `sample_wait_s` (a wake-up's latency more, the core free).
+    Event,
 }
 
 /// The switching law of u1, as written in the file.
@@ -570,6 +586,8 @@ pub struct RealTime {
     pub lateness_budget_ns: TimeNs,
     /// How long a controller cycle waits for the state of its deadline, ns.
     pub sample_wait_ns: TimeNs,
+    /// How the controller waits for it.
+    pub wake: WakeName,
     /// How long processes wait for their peers, ns.
     pub connect_timeout_ns: TimeNs,
     /// A larger fraction of missed cycles fails the run.
@@ -877,6 +895,7 @@ impl Scenario {
             plant_timeout_ns: seconds_to_ns(c.plant_timeout_s),
             lateness_budget_ns: seconds_to_ns(c.lateness_budget_s),
             sample_wait_ns: seconds_to_ns(c.sample_wait_s),
+            wake: c.wake,
             connect_timeout_ns: seconds_to_ns(rig.connect_timeout_s),
             max_deadline_miss_fraction: rig.max_deadline_miss_fraction,
             wait_for_monitor: rig.wait_for_monitor,
@@ -1463,6 +1482,11 @@ mod tests {
                 "[controller]\nswitching_law = \"tanh\"\n",
                 &[],
                 &["controller.switching_law", "sign", "saturation"],
+            ),
+            (
+                "[controller]\nwake = \"sleep\"\n",
+                &[],
+                &["controller.wake", "poll", "event"],
             ),
             (
                 "[controller]\nswitching_law = \"saturation\"\nboundary_width = 0\n",

@@ -20,6 +20,8 @@ pub struct ServiceNames {
     pub events: String,
     /// Every process → all: [`Heartbeat`] every [`HEARTBEAT_PERIOD_NS`].
     pub heartbeat: String,
+    /// Plant → controller: an event after each state sample (`controller.wake = "event"`).
+    pub state_ready: String,
 }
 
 impl ServiceNames {
@@ -32,6 +34,7 @@ impl ServiceNames {
             stats: name("stats"),
             events: name("events"),
             heartbeat: name("heartbeat"),
+            state_ready: name("state-ready"),
         }
     }
 }

@@ -10,10 +10,25 @@ use anyhow::Context;
 use std::process::{Command, Stdio};
 use twip_shared_types::payload::LatencySummary;
 
-/// Runs the rig once and returns its end-to-end series.
+/// Runs the rig twice, the controller busy-polling for its state and then asleep on the plant's
+/// event (`controller.wake`), and returns both runs' series, the event run's against the poll
+/// run's: the wake-up's latency cost beside the CPU time it saves.
 pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
-    run_variant(scenario, opts, "", &[])
+    let mut rows = run_variant(scenario, opts, "", &["controller.wake=poll".to_string()])?;
+    let event = run_variant(scenario, opts, EVENT_VARIANT, &["controller.wake=event".to_string()])?;
+    for row in event {
+        let poll_name = row.name.replacen(EVENT_VARIANT, "", 1);
+        let row = match rows.iter().find(|r| r.name == poll_name) {
+            Some(poll) => row.clone().against(poll),
+            None => row,
+        };
+        rows.push(row);
+    }
+    Ok(rows)
 }
+
+/// The prefix of the event-wake run's series.
+const EVENT_VARIANT: &str = "wake-event-";
 
 /// Runs the rig once with `extra` overrides; `variant` (e.g. `hardware-`) prefixes the series'
 /// names and the rig's scratch folder.
@@ -58,6 +73,11 @@ pub fn run_variant(
         Ok(serde_json::from_value(value.clone())?)
     };
     let tau = scenario.plant.input_delay_ns;
+    let transport = if extra.iter().any(|s| s == "controller.wake=event") {
+        "iceoryx2-event"
+    } else {
+        "iceoryx2-poll"
+    };
     let rate = 1e9 / scenario.period_ns as f64;
     let conditions = format!(
         "full rig, {duration_s} s, τ = {} ms, rig.out_dir {}",
@@ -71,7 +91,7 @@ pub fn run_variant(
             metric,
             s,
         );
-        row.transport = "iceoryx2-poll".into();
+        row.transport = transport.into();
         row.rate_hz = rate;
         row.conditions = conditions.clone();
         row

@@ -177,7 +177,10 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
             .find(|s| s.name == "loop/bare/wake-lateness/1000Hz/fifo")
             .cloned();
         if let Some(floor) = floor {
-            for s in e2e.iter_mut().filter(|s| s.name.contains("sensor-to-actuation")) {
+            for s in e2e
+                .iter_mut()
+                .filter(|s| s.name.contains("sensor-to-actuation") && s.baseline.is_empty())
+            {
                 *s = s.clone().against(&floor);
             }
         }

@@ -8,13 +8,14 @@
 //! fresh command (a skipped or late wake-up) counts against `rig.max_deadline_miss_fraction`.
 
 use crate::config::Scenario;
+use crate::config::WakeName;
 use crate::faults::{FaultClock, controller_faults};
 use crate::rig::health::{Watchdog, all_finite};
 use crate::rig::plant::{EventLog, announce_fault, linger};
 use crate::rig::roles::Origin;
 use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
-use crate::rig::transport::{Beacon, RigNode, publish};
+use crate::rig::transport::{Beacon, RigNode, publish, wait_notified};
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_controller::{Controller, Design, Measurement, StepStatus};
 use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
@@ -59,6 +60,12 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     let stats_pub = node.publisher::<TimingStats>(&node.names.stats)?;
     let events = EventLog::new(node.publisher::<RigEvent>(&node.names.events)?, Role::Controller);
     let mut beacon = Beacon::new(&node, Role::Controller)?;
+    // controller.wake = "event": sleep until the plant says a state sample is out (anyone may
+    // notify: a wake-up only leads to a drain, which checks each sample's origin).
+    let state_ready = match rt.wake {
+        WakeName::Event => Some(node.listener(&node.names.state_ready)?),
+        WakeName::Poll => None,
+    };
     node.announce(&[
         ("torque", torque_pub.id().value()),
         ("stats", stats_pub.id().value()),
@@ -132,8 +139,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
             events.send(tick.woke_ns, supervision::stop_event(), 0.0);
             break;
         }
-        // The plant samples on the same grid: wait (busy-polling, bounded) for the sample of this
-        // deadline, so the command is computed from a state as fresh as the transport allows.
+        // The plant samples on the same grid: wait (busy-polling or asleep on the plant's event,
+        // bounded by sample_wait_s either way) for the sample of this deadline, so the command is
+        // computed from a state as fresh as the transport allows.
         let mut fresh = false;
         let mut foreign_first = false;
         let mut rejected = None;
@@ -158,10 +166,14 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
                 },
             );
             let current = newest.is_some_and(|s| s.sampled_ns >= tick.deadline_ns || s.flags & STATE_FINISHED != 0);
-            if current || monotonic_now_ns() >= wait_until {
+            let now = monotonic_now_ns();
+            if current || now >= wait_until {
                 break;
             }
-            std::hint::spin_loop();
+            match &state_ready {
+                Some(listener) if wait_notified(listener, wait_until - now) => {}
+                _ => std::hint::spin_loop(),
+            }
         }
         let now = monotonic_now_ns();
         // One event per burst of rejected samples.

@@ -16,12 +16,13 @@
 //! failure of the monitor and the loss of the launcher.
 
 use crate::config::Scenario;
+use crate::config::WakeName;
 use crate::faults::{FaultClock, FaultEdge, SensorFaults, command_stamp};
 use crate::rig::health::{Watchdog, all_finite};
 use crate::rig::roles::{Origin, OriginCheck};
 use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
-use crate::rig::transport::{Beacon, Peers, RigNode, drain, drain_with_origin, publish};
+use crate::rig::transport::{Beacon, Peers, RigNode, drain, drain_with_origin, notify, publish};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_plant::Plant;
@@ -70,6 +71,11 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let event_sub = node.subscriber::<RigEvent>(&node.names.events, 64)?;
     let mut beacon = Beacon::new(&node, Role::Plant)?;
     let mut peers = Peers::new(&node)?;
+    // controller.wake = "event": the controller sleeps until told a state sample is out.
+    let state_ready = match rt.wake {
+        WakeName::Event => Some(node.notifier(&node.names.state_ready)?),
+        WakeName::Poll => None,
+    };
     node.announce(&[
         ("state", state_pub.id().value()),
         ("events", event_pub.id().value()),
@@ -281,6 +287,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                         flags,
                     );
                     publish(&state_pub, sample);
+                    if let Some(notifier) = &state_ready {
+                        notify(notifier);
+                    }
                 }
             }
             if let Some(fall) = plant.fall() {

@@ -8,6 +8,8 @@
 use crate::rig::roles::{OriginCheck, RoleClaim, RoleOrigins};
 use crate::rig::shm;
 use anyhow::{Context, anyhow};
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -147,6 +149,37 @@ impl RigNode {
             .map_err(|e| anyhow!("cannot create a subscriber on {service:?}: {e:?}"))
     }
 
+    fn event_service(
+        &self,
+        name: &str,
+    ) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
+        let service_name = ServiceName::new(name).map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
+        self.node
+            .service_builder(&service_name)
+            .event()
+            .max_notifiers(4)
+            .max_listeners(4)
+            .max_nodes(16)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open or create event service {name:?}: {e:?}"))
+    }
+
+    /// A notifier on the event service `service`.
+    pub fn notifier(&self, service: &str) -> anyhow::Result<Notifier<ipc::Service>> {
+        self.event_service(service)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create a notifier on {service:?}: {e:?}"))
+    }
+
+    /// A listener on the event service `service`.
+    pub fn listener(&self, service: &str) -> anyhow::Result<Listener<ipc::Service>> {
+        self.event_service(service)?
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create a listener on {service:?}: {e:?}"))
+    }
+
     /// Cleans up dead nodes now (a peer was found silent).
     pub fn cleanup_dead_nodes(&self) {
         let _ = self.node.try_cleanup_dead_nodes();
@@ -159,6 +192,25 @@ pub fn publish<T: ZeroCopySend + Debug + Copy + 'static>(publisher: &Pub<T>, val
         Ok(_) => true,
         Err(e) => {
             tracing::debug!("send failed: {e:?}");
+            false
+        }
+    }
+}
+
+/// Tells a listener that something was sent; a failure is logged, never fatal (as [`publish`]).
+pub fn notify(notifier: &Notifier<ipc::Service>) {
+    if let Err(e) = notifier.notify() {
+        tracing::debug!("notify failed: {e:?}");
+    }
+}
+
+/// Sleeps on `listener` until a notification or `timeout_ns`, consuming what arrived; false on a
+/// failed wait (the caller falls back to polling).
+pub fn wait_notified(listener: &Listener<ipc::Service>, timeout_ns: u64) -> bool {
+    match listener.timed_wait(|_| {}, std::time::Duration::from_nanos(timeout_ns)) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => true,
+        Err(e) => {
+            tracing::debug!("listener wait failed: {e:?}");
             false
         }
     }
