@@ -18,7 +18,11 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
     let event = run_variant(scenario, opts, EVENT_VARIANT, &["controller.wake=event".to_string()])?;
     for row in event {
         let poll_name = row.name.replacen(EVENT_VARIANT, "", 1);
-        let row = match rows.iter().find(|r| r.name == poll_name) {
+        // A ratio needs a baseline above zero (the achieved delay beyond τ is 0 in both).
+        let row = match rows
+            .iter()
+            .find(|r| r.name == poll_name && r.p50_ns > 0.0 && r.p99_ns > 0.0)
+        {
             Some(poll) => row.clone().against(poll),
             None => row,
         };
