@@ -363,4 +363,5 @@ fn the_real_time_rig_balances_on_both_emulated_can_pairs_and_bus_off_ends_it() {
     );
     assert!(!status.success(), "{summary}");
     assert!(summary.contains("disarmed"), "{summary}");
+    assert!(summary.contains("bus_off"), "the verdict names the reason: {summary}");
 }

@@ -317,10 +317,10 @@ pub fn judge(obs: &Observations) -> Verdict {
             Failure {
                 service: "plant",
                 how: "disarmed",
-                detail: format!(
-                    "bridge disarmed the motors (reason code {}: see twip_bridge::DisarmReason)",
-                    e.value
-                ),
+                detail: match twip_bridge::arming::DisarmReason::from_code(e.value as u32) {
+                    Some(reason) => format!("bridge disarmed the motors: {}", reason.name()),
+                    None => format!("bridge disarmed the motors (unknown reason code {})", e.value),
+                },
                 at_s: None,
             },
         ));
@@ -625,6 +625,18 @@ mod tests {
         if let Some(s) = obs.services.iter_mut().find(|s| s.role == role) {
             s.exit = Some((exit, t));
         }
+    }
+
+    #[test]
+    fn a_bridge_disarm_is_reported_by_its_reasons_name() {
+        let mut obs = healthy();
+        let code = f64::from(twip_bridge::arming::DisarmReason::BusOff as u32);
+        obs.events
+            .push(event(Role::Plant, EventKind::Disarmed, START + 1_500 * MS, code));
+        set_exit(&mut obs, Role::Plant, Exit::Code(26), START + 1_600 * MS);
+        let f = judge(&obs).failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("plant", "disarmed"));
+        assert!(f.detail.ends_with("bus_off"), "{}", f.detail);
     }
 
     #[test]
