@@ -33,7 +33,19 @@ pub enum Command {
     /// The controller process alone (the launcher starts it; run it by hand in its own terminal).
     Controller(ServiceArgs),
     /// The monitor process alone (the launcher starts it; run it by hand in its own terminal).
-    Monitor(ServiceArgs),
+    ///
+    /// With `--remote`: a monitor of a rig on another host, reached through `twip-rig tunnel
+    /// --remote` on this one. It records and reports like the rig's own monitor but holds no
+    /// role and publishes nothing, so the rig never waits for it.
+    Monitor(MonitorArgs),
+    /// Join this host's rig services to another host's through iceoryx2's link over Zenoh.
+    ///
+    /// On the robot, beside the rig: `twip-rig tunnel --listen tcp/0.0.0.0:7447`. On the laptop:
+    /// `twip-rig tunnel --connect tcp/ROBOT:7447 --remote`, then `twip-rig monitor --remote`
+    /// with the same rig.name. Every service `twip/<rig.name>/*` is bridged, 1 kHz streams
+    /// without loss; the rig's publishers never wait for the tunnel. Needs a build with
+    /// `--features remote`. Runs until Ctrl-C.
+    Tunnel(TunnelArgs),
     /// Print the controller design: A, B, B0, P_z, the gain K, b_z(t), the switching gain.
     ///
     /// The design of Sect. 3 of the paper for the configured model, delay and weights: B0 =
@@ -157,7 +169,50 @@ pub struct LaunchArgs {
     pub config: ConfigArgs,
 }
 
-/// `plant`, `controller`, `monitor`.
+/// `monitor`.
+#[derive(Debug, Args)]
+pub struct MonitorArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// Monitor a rig on another host through `twip-rig tunnel --remote` (no role, publishes
+    /// nothing).
+    #[arg(long)]
+    pub remote: bool,
+}
+
+/// `tunnel`.
+#[derive(Debug, Args)]
+pub struct TunnelArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// A Zenoh endpoint to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// A Zenoh endpoint to connect to, e.g. `tcp/192.168.1.20:7447` (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// This host is the remote end (the laptop): the tunnel holds the rig's roles here for the
+    /// samples it brings in, for `twip-rig monitor --remote`.
+    #[arg(long)]
+    pub remote: bool,
+    /// Zenoh multicast scouting (default: off when an endpoint or a Zenoh config is given, on
+    /// otherwise: then every tunnel on the network finds every other).
+    #[arg(long, value_name = "true|false")]
+    pub multicast_scouting: Option<bool>,
+    /// A Zenoh configuration file (JSON5); the flags above are applied on top of it.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Propagation period, µs (the tunnel also wakes at once on every arrival from the peers).
+    #[arg(long, default_value_t = 1000)]
+    pub poll_us: u64,
+    /// Discovery period (the domain's services and the peers' offers), ms.
+    #[arg(long, default_value_t = 100)]
+    pub discovery_ms: u64,
+}
+
+/// `plant`, `controller`.
 #[derive(Debug, Args)]
 pub struct ServiceArgs {
     #[command(flatten)]

@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::Parser;
 use cli::{
     BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs, HwArgs, HwCommand,
-    LaunchArgs, PaperArgs, ServiceArgs, SimArgs, SweepArgs,
+    LaunchArgs, MonitorArgs, PaperArgs, ServiceArgs, SimArgs, SweepArgs, TunnelArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -22,7 +22,8 @@ fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                // Zenoh (the tunnel's carrier) reports its sessions and links at info level.
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
         )
         .with_writer(std::io::stderr)
         // Colours only on a terminal: piped or redirected logs carry no escape codes.
@@ -42,7 +43,8 @@ fn main() -> ExitCode {
         Command::Launch(args) => run_launch(args),
         Command::Plant(args) => run_service(args, "plant"),
         Command::Controller(args) => run_service(args, "controller"),
-        Command::Monitor(args) => run_service(args, "monitor"),
+        Command::Monitor(args) => run_monitor(args),
+        Command::Tunnel(args) => run_tunnel(args),
         Command::Design(args) => run_design(args),
         Command::Sim(args) => run_sim(args),
         Command::Paper(args) => run_paper(args),
@@ -80,15 +82,52 @@ fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
     let code = match role {
         "plant" if scenario.hardware.backend == PlantBackend::Hardware => bridge::run(&scenario, &STOP)? as u8,
         "plant" => plant::run(&scenario, &STOP)? as u8,
-        "controller" => controller::run(&scenario, &STOP)? as u8,
-        _ => match monitor::run(&scenario, &STOP)? {
-            monitor::MonitorOutcome::Completed => 0,
-            monitor::MonitorOutcome::Interrupted => 130,
-            monitor::MonitorOutcome::PlantLost => 3,
-            monitor::MonitorOutcome::RecordingFailed => 6,
-        },
+        _ => controller::run(&scenario, &STOP)? as u8,
     };
     Ok(ExitCode::from(code))
+}
+
+fn run_monitor(args: MonitorArgs) -> anyhow::Result<ExitCode> {
+    install_stop_handler()?;
+    twip_rig::rig::supervision::watch_launcher()?;
+    let scenario = load(&args.config)?;
+    let outcome = if args.remote {
+        monitor::run_remote(&scenario, &STOP)?
+    } else {
+        monitor::run(&scenario, &STOP)?
+    };
+    Ok(ExitCode::from(match outcome {
+        monitor::MonitorOutcome::Completed => 0,
+        monitor::MonitorOutcome::Interrupted => 130,
+        monitor::MonitorOutcome::PlantLost => 3,
+        monitor::MonitorOutcome::RecordingFailed => 6,
+    }))
+}
+
+#[cfg(feature = "remote")]
+fn run_tunnel(args: TunnelArgs) -> anyhow::Result<ExitCode> {
+    use twip_rig::rig::tunnel;
+    install_stop_handler()?;
+    let scenario = load(&args.config)?;
+    let options = tunnel::TunnelOptions {
+        listen: args.listen,
+        connect: args.connect,
+        multicast_scouting: args.multicast_scouting,
+        zenoh_config: args.zenoh_config,
+        remote: args.remote,
+        poll_ns: args.poll_us.saturating_mul(1000),
+        discovery_ns: args.discovery_ms.saturating_mul(1_000_000),
+    };
+    tunnel::run(&scenario.realtime.rig_name, &options, &STOP)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(not(feature = "remote"))]
+fn run_tunnel(_: TunnelArgs) -> anyhow::Result<ExitCode> {
+    anyhow::bail!(
+        "this twip-rig was built without the tunnel: build it with `cargo build --release --features remote` \
+         (iceoryx2's link and Zenoh, about 160 more crates)"
+    )
 }
 
 fn load(args: &ConfigArgs) -> anyhow::Result<Scenario> {

@@ -17,4 +17,6 @@ pub mod shm;
 pub mod supervision;
 pub mod timing;
 pub mod transport;
+#[cfg(feature = "remote")]
+pub mod tunnel;
 pub mod verdict;

@@ -15,6 +15,11 @@
 //! torque and ends the run), frees its [`Reserve`] so the files can still be closed, and writes
 //! a summary that names the error and the file.
 //!
+//! A monitor of a rig on another host ([`run_remote`], `twip-rig monitor --remote`, behind a
+//! `twip-rig tunnel --remote`) records the same way but holds no role and publishes nothing: it
+//! neither contends with the rig's own monitor nor sends anything back through the tunnel, and
+//! accepts each stream from the tunnel, which holds the rig's roles on that host.
+//!
 //! The pure parts are in `twip-monitor` (`intake`, `ingest`, `record`, `live`, `tui`); this file
 //! is the shell: ports, the poll loop, heartbeats; `live` owns the terminal.
 
@@ -54,14 +59,31 @@ pub const FLUSH_PERIOD_NS: u64 = 1_000_000_000;
 /// written, or the plant never appeared within `rig.connect_timeout_s`. The recordings are closed
 /// (CSV flushed, MCAP finished) on every path.
 pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutcome> {
-    let rig = &scenario.realtime.rig_name;
-    let node = RigNode::create(rig, Role::Monitor)?;
-    let mut ports = Ports::open(node)?;
-    let announced = [
-        ("heartbeat", ports.heartbeat_pub.id().value()),
-        ("events", ports.events_pub.publisher_id()),
-    ];
+    let node = RigNode::create(&scenario.realtime.rig_name, Role::Monitor)?;
+    let mut ports = Ports::open(node, true)?;
+    let announced: Vec<(&str, u128)> = [
+        ports.heartbeat_pub.as_ref().map(|p| ("heartbeat", p.id().value())),
+        ports.events_pub.as_ref().map(|e| ("events", e.publisher_id())),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
     ports.node.announce(&announced)?;
+    record_run(scenario, stop, ports)
+}
+
+/// Runs a monitor of the rig of `scenario` that runs on another host and reaches this one
+/// through `twip-rig tunnel --remote`: like [`run`], but it holds no role and publishes nothing
+/// (no heartbeat, no events), so the rig never waits for it and a recording failure here ends
+/// this recording only.
+pub fn run_remote(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutcome> {
+    let node = RigNode::observer(&scenario.realtime.rig_name, "remote-monitor")?;
+    let ports = Ports::open(node, false)?;
+    record_run(scenario, stop, ports)
+}
+
+fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::Result<MonitorOutcome> {
+    let rig = &scenario.realtime.rig_name;
     let dir = &scenario.out_dir;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
     let reserve = Reserve::create(dir)?;
@@ -141,14 +163,17 @@ struct Ports {
     stats: Sub<TimingStats>,
     events: Sub<PlantEvent>,
     heartbeat: Sub<Heartbeat>,
-    heartbeat_pub: Pub<Heartbeat>,
-    events_pub: EventLog,
+    /// `None` for a remote monitor, which publishes nothing.
+    heartbeat_pub: Option<Pub<Heartbeat>>,
+    /// `None` for a remote monitor.
+    events_pub: Option<EventLog>,
     /// Last, so that the ports are dropped before the node.
     node: RigNode,
 }
 
 impl Ports {
-    fn open(node: RigNode) -> anyhow::Result<Self> {
+    /// The subscribers, and the publishers when `publishing` (a monitor holding its role).
+    fn open(node: RigNode, publishing: bool) -> anyhow::Result<Self> {
         let n = node.names.clone();
         Ok(Self {
             state: node.subscriber(&n.state, SUBSCRIBER_BUFFER)?,
@@ -156,8 +181,16 @@ impl Ports {
             stats: node.subscriber(&n.stats, SUBSCRIBER_BUFFER)?,
             events: node.subscriber(&n.events, SUBSCRIBER_BUFFER)?,
             heartbeat: node.subscriber(&n.heartbeat, SUBSCRIBER_BUFFER)?,
-            heartbeat_pub: node.publisher(&n.heartbeat)?,
-            events_pub: EventLog::new(node.publisher(&n.events)?, Role::Monitor),
+            heartbeat_pub: if publishing {
+                Some(node.publisher(&n.heartbeat)?)
+            } else {
+                None
+            },
+            events_pub: if publishing {
+                Some(EventLog::new(node.publisher(&n.events)?, Role::Monitor))
+            } else {
+                None
+            },
             node,
         })
     }
@@ -251,12 +284,16 @@ impl Session<'_> {
             .chain()
             .find_map(|c| c.downcast_ref::<std::io::Error>())
             .and_then(std::io::Error::raw_os_error);
-        ports
-            .events_pub
-            .send(now, EventKind::RecordingFailed, f64::from(os_error.unwrap_or(0)));
+        if let Some(events) = &ports.events_pub {
+            events.send(now, EventKind::RecordingFailed, f64::from(os_error.unwrap_or(0)));
+        }
         self.reserve = None;
         let message = format!("{error}");
-        tracing::error!("monitor: {message}; the rig stops");
+        if ports.events_pub.is_some() {
+            tracing::error!("monitor: {message}; the rig stops");
+        } else {
+            tracing::error!("remote monitor: {message}; this recording ends (the rig goes on)");
+        }
         self.recording_error = Some(message);
         MonitorOutcome::RecordingFailed
     }
@@ -303,6 +340,9 @@ impl Session<'_> {
     }
 
     fn send_heartbeat(&mut self, ports: &Ports, phase: Phase, now: TimeNs) {
+        let Some(publisher) = &ports.heartbeat_pub else {
+            return;
+        };
         let beat = Heartbeat {
             seq: self.heartbeat_seq,
             sent_ns: now,
@@ -312,7 +352,7 @@ impl Session<'_> {
             reserved: 0,
         };
         self.heartbeat_seq += 1;
-        transport::publish(&ports.heartbeat_pub, beat);
+        transport::publish(publisher, beat);
     }
 }
 

@@ -19,8 +19,31 @@ pub type Pub<T> = Publisher<ipc::Service, T, ()>;
 /// iceoryx2 subscriber of `T` between processes.
 pub type Sub<T> = Subscriber<ipc::Service, T, ()>;
 
-/// Samples a subscriber may hold before the oldest is dropped (safe overflow).
+/// Samples a subscriber may hold before the oldest is dropped (safe overflow). It is also the
+/// buffer of the subscriber `twip-rig tunnel` holds on each service (iceoryx2 gives a subscriber
+/// the service's maximum unless asked otherwise): 256 ms of a 1 kHz stream between two polls.
 pub const SUBSCRIBER_BUFFER: usize = 256;
+/// Publishers per service: the four roles on `heartbeat` and `events`, a `twip-rig tunnel`, and
+/// room for a foreign publisher to be seen and rejected rather than refused by iceoryx2.
+pub const MAX_PUBLISHERS: usize = 8;
+/// Subscribers per service (the four roles, a tunnel, observers).
+pub const MAX_SUBSCRIBERS: usize = 8;
+/// Nodes per service.
+pub const MAX_NODES: usize = 16;
+
+/// Makes the rig's QoS `config`'s defaults for publish–subscribe services, so that a service
+/// created by a party that does not name QoS (the link tunnel's mirrors of another host's
+/// services) can still be opened by the rig's processes, which require it.
+pub fn set_rig_qos_defaults(config: &mut Config) {
+    let ps = &mut config.defaults.publish_subscribe;
+    ps.max_publishers = MAX_PUBLISHERS;
+    ps.max_subscribers = MAX_SUBSCRIBERS;
+    ps.max_nodes = MAX_NODES;
+    ps.publisher_history_size = 0;
+    ps.subscriber_max_buffer_size = SUBSCRIBER_BUFFER;
+    // A full subscriber loses its oldest sample; a publisher never waits for a reader.
+    ps.enable_safe_overflow = true;
+}
 
 /// The iceoryx2 configuration of the rig called `rig_name`: this user's private root path and
 /// prefix for it, made ready and checked by [`shm::prepare`].
@@ -63,7 +86,8 @@ pub fn remove_dead_nodes(config: &Config) -> usize {
 /// A process's iceoryx2 node, its claim on its role, and the rig's service names.
 pub struct RigNode {
     node: Node<ipc::Service>,
-    claim: RoleClaim,
+    /// `None` for an observer, which holds no role.
+    claim: Option<RoleClaim>,
     rig_name: String,
     /// The rig's service names.
     pub names: ServiceNames,
@@ -74,19 +98,28 @@ impl RigNode {
     /// its node, after cleaning up dead nodes.
     pub fn create(rig_name: &str, role: Role) -> anyhow::Result<Self> {
         let claim = RoleClaim::take(rig_name, role)?;
+        Self::with_claim(rig_name, Some(claim), role.name())
+    }
+
+    /// A node in the rig `rig_name` that holds no role (a remote monitor): it may read every
+    /// service but none of its samples counts for a role, so it must publish nothing.
+    pub fn observer(rig_name: &str, what: &str) -> anyhow::Result<Self> {
+        Self::with_claim(rig_name, None, what)
+    }
+
+    fn with_claim(rig_name: &str, claim: Option<RoleClaim>, what: &str) -> anyhow::Result<Self> {
         let config = rig_config(rig_name)?;
         let cleaned = remove_dead_nodes(&config);
         if cleaned > 0 {
             tracing::info!("removed the stale resources of {cleaned} dead iceoryx2 node(s) of rig {rig_name:?}");
         }
-        let name =
-            NodeName::new(&format!("twip-{rig_name}-{}", role.name())).map_err(|e| anyhow!("node name: {e:?}"))?;
+        let name = NodeName::new(&format!("twip-{rig_name}-{what}")).map_err(|e| anyhow!("node name: {e:?}"))?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| anyhow!("cannot create the iceoryx2 node of the {}: {e:?}", role.name()))?;
+            .map_err(|e| anyhow!("cannot create the iceoryx2 node of the {what}: {e:?}"))?;
         Ok(Self {
             node,
             claim,
@@ -103,7 +136,13 @@ impl RigNode {
     /// Announces this process's publishers (stream name, publisher id) in its role claim, once,
     /// before the first send: receivers accept each stream only from them.
     pub fn announce(&mut self, publishers: &[(&str, u128)]) -> anyhow::Result<()> {
-        self.claim
+        let Some(claim) = self.claim.as_mut() else {
+            anyhow::bail!(
+                "rig {:?}: an observer holds no role and announces no publisher",
+                self.rig_name
+            );
+        };
+        claim
             .announce(publishers)
             .with_context(|| format!("cannot write the role claim of rig {:?}", self.rig_name))
     }
@@ -116,9 +155,9 @@ impl RigNode {
         self.node
             .service_builder(&service_name)
             .publish_subscribe::<T>()
-            .max_publishers(4)
-            .max_subscribers(8)
-            .max_nodes(16)
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
             .history_size(0)
             .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
             .enable_safe_overflow(true)
