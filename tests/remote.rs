@@ -101,7 +101,23 @@ fn wait_for_remote_bridges(home: &Path, rig: &str, tunnel: &mut Child, limit: Du
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    panic!("the remote tunnel did not bridge the rig's five services within {limit:?}");
+    panic!(
+        "the remote tunnel did not bridge the rig's five services within {limit:?}: {} holds {:?}",
+        claim.display(),
+        std::fs::read_to_string(&claim)
+    );
+}
+
+/// A child killed and reaped when the test ends, also when it fails.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
 }
 
 /// Stops a process started here with SIGINT and waits for it.
@@ -115,24 +131,22 @@ fn stop(child: &mut Child, what: &str) {
 fn a_monitor_on_another_host_receives_every_state_sample_of_the_run() {
     let _turn = turn();
     let rig = TestRig::new("remote");
-    // Domain B's private directory: 0700, short (iceoryx2's paths are limited).
+    // Domain B's private directory: 0700 (else twip-rig does not take it), short (iceoryx2's
+    // paths are limited).
     let home = tempfile::Builder::new().prefix("tw").tempdir_in("/tmp").unwrap();
+    std::fs::set_permissions(home.path(), std::os::unix::fs::PermissionsExt::from_mode(0o700)).unwrap();
     let remote_out: PathBuf = home.path().join("run");
     let remote_out_set = format!("rig.out_dir=\"{}\"", remote_out.display());
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
 
-    let mut tunnel_a = twip(&rig, None, &["tunnel", "--listen", &endpoint], &[])
-        .spawn()
-        .unwrap();
-    let mut tunnel_b = twip(
-        &rig,
-        Some(home.path()),
-        &["tunnel", "--connect", &endpoint, "--remote"],
-        &[],
-    )
-    .spawn()
-    .unwrap();
-    wait_for_remote_bridges(home.path(), &rig.name, &mut tunnel_b, Duration::from_secs(20));
+    let mut tunnel_a = Reaped(
+        twip(&rig, None, &["tunnel", "--listen", &endpoint], &[])
+            .spawn()
+            .unwrap(),
+    );
+    let remote_tunnel = ["tunnel", "--connect", &endpoint, "--remote"];
+    let mut tunnel_b = Reaped(twip(&rig, Some(home.path()), &remote_tunnel, &[]).spawn().unwrap());
+    wait_for_remote_bridges(home.path(), &rig.name, &mut tunnel_b.0, Duration::from_secs(20));
 
     // In domain B the tunnel holds the rig's roles: an ordinary monitor is refused its role there.
     let refused = twip(&rig, Some(home.path()), &["monitor"], &[&remote_out_set])
@@ -143,22 +157,24 @@ fn a_monitor_on_another_host_receives_every_state_sample_of_the_run() {
     assert!(!refused.status.success(), "a second monitor role in domain B");
     assert!(stderr.contains("monitor role"), "{stderr}");
 
-    let mut remote_monitor = twip(&rig, Some(home.path()), &["monitor", "--remote"], &[&remote_out_set])
-        .spawn()
-        .unwrap();
+    let mut remote_monitor = Reaped(
+        twip(&rig, Some(home.path()), &["monitor", "--remote"], &[&remote_out_set])
+            .spawn()
+            .unwrap(),
+    );
     // Let Zenoh's routes settle before the rig starts.
     std::thread::sleep(Duration::from_millis(500));
     let mut launch = rig.spawn(&["rig.duration_s=2"]);
     let status = wait_with_limit(&mut launch, Duration::from_secs(60));
     assert_eq!(status.code(), Some(0), "the rig's run in domain A");
-    let remote_status = wait_with_limit(&mut remote_monitor, Duration::from_secs(30));
+    let remote_status = wait_with_limit(&mut remote_monitor.0, Duration::from_secs(30));
     assert_eq!(
         remote_status.code(),
         Some(0),
         "the remote monitor ends with the run it watched"
     );
-    stop(&mut tunnel_b, "the remote tunnel");
-    stop(&mut tunnel_a, "the rig's tunnel");
+    stop(&mut tunnel_b.0, "the remote tunnel");
+    stop(&mut tunnel_a.0, "the rig's tunnel");
 
     let at_rig = state_rows(&rig.out().join("state.csv"));
     let at_remote = state_rows(&remote_out.join("state.csv"));
