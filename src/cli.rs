@@ -183,6 +183,8 @@ pub struct MonitorArgs {
 
 /// `tunnel`.
 #[derive(Debug, Args)]
+// Without the `remote` feature the command only says how to build it.
+#[cfg_attr(not(feature = "remote"), allow(dead_code))]
 pub struct TunnelArgs {
     #[command(flatten)]
     #[allow(missing_docs)]
