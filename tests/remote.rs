@@ -7,6 +7,8 @@
 //! `twip-rig monitor --remote`. Both hosts share CLOCK_MONOTONIC here, so the latency the tunnel
 //! adds is B's receive time minus A's, sample by sample.
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code
+
 mod common;
 
 use common::{TestRig, signal, turn, wait_with_limit};
