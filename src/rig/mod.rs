@@ -18,4 +18,6 @@ pub mod shm;
 pub mod supervision;
 pub mod timing;
 pub mod transport;
+#[cfg(feature = "remote")]
+pub mod tunnel;
 pub mod verdict;
