@@ -123,7 +123,9 @@ fn lockstep_a_jittered_delay_is_estimated_within_the_median_standard_error() {
 }
 
 /// The default (`controller.delay = "design"`) is the lockstep loop without the feature: the
-/// cores stepped exactly as before it existed (no reports fed, no re-design), bit for bit.
+/// cores stepped exactly as before it existed (no reports fed, no re-design), bit for bit. Both
+/// sides take the plain computation (library trig in every RK4 stage, X̄ by `eval`); the fast
+/// path's agreement with it, to 1e-12, is `sim`'s own test.
 #[test]
 fn the_designs_delay_is_the_pre_feature_lockstep_bit_for_bit() {
     for sets in [
@@ -138,7 +140,7 @@ fn the_designs_delay_is_the_pre_feature_lockstep_bit_for_bit() {
         ],
     ] {
         let s = scenario(sets);
-        let got = sim::run_metrics(&s).unwrap();
+        let got = sim::run_plain(&s).unwrap().summary;
         let (j, phi_max, x_final, u_max, phi_dot, x_dot) = without_the_feature(&s);
         assert_eq!(got.cost_j.to_bits(), j.to_bits(), "{sets:?}: J");
         assert_eq!(got.phi_max_rad.to_bits(), phi_max.to_bits(), "{sets:?}");
@@ -179,7 +181,7 @@ fn without_the_feature(s: &Scenario) -> (f64, f64, f64, f64, Vec<f64>, Vec<f64>)
         phi_dot.push(state[1]);
         x_dot.push(state[3]);
         for _ in 0..s.period_ns / s.plant.step_ns {
-            let report = plant.advance();
+            let report = plant.advance_plain();
             let w = weighted(&plant.state(), plant.time_ns());
             cost += 0.5 * h * (0.5 * (last_weighted + w) + r * report.motor_torque_nm.powi(2));
             last_weighted = w;
