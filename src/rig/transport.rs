@@ -16,6 +16,28 @@ use iceoryx2::prelude::*;
 use std::fmt::Debug;
 use twip_shared_types::payload::{HEARTBEAT_PERIOD_NS, Heartbeat, Phase, Role, ServiceNames};
 
+/// A publish-subscribe service's factory, as every rig service is opened.
+pub type PubSubFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
+/// Opens (or creates) the rig service `name` with the rig's QoS: safe overflow (a publisher never
+/// waits for a slow subscriber), no history, the rig's port and buffer limits.
+pub fn open_service<T: ZeroCopySend + Debug + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> anyhow::Result<PubSubFactory<T>> {
+    let service_name = ServiceName::new(name).map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
+    node.service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .history_size(0)
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| anyhow!("cannot open or create service {name:?}: {e:?}"))
+}
+
 /// iceoryx2 publisher of `T` between processes.
 pub type Pub<T> = Publisher<ipc::Service, T, ()>;
 /// iceoryx2 subscriber of `T` between processes.
@@ -149,22 +171,8 @@ impl RigNode {
             .with_context(|| format!("cannot write the role claim of rig {:?}", self.rig_name))
     }
 
-    fn service<T: ZeroCopySend + Debug + Copy + 'static>(
-        &self,
-        name: &str,
-    ) -> anyhow::Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>> {
-        let service_name = ServiceName::new(name).map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
-        self.node
-            .service_builder(&service_name)
-            .publish_subscribe::<T>()
-            .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .history_size(0)
-            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
-            .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| anyhow!("cannot open or create service {name:?}: {e:?}"))
+    fn service<T: ZeroCopySend + Debug + Copy + 'static>(&self, name: &str) -> anyhow::Result<PubSubFactory<T>> {
+        open_service(&self.node, name)
     }
 
     /// A publisher on `service`.

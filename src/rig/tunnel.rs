@@ -29,7 +29,7 @@
 //! content); the link calls itself a prototype.
 
 use crate::rig::roles::RoleClaim;
-use crate::rig::transport::{self, MAX_NODES, MAX_PUBLISHERS, MAX_SUBSCRIBERS, SUBSCRIBER_BUFFER};
+use crate::rig::transport::{self, PubSubFactory, SUBSCRIBER_BUFFER, open_service};
 use anyhow::{Context, anyhow};
 use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::prelude::*;
@@ -42,9 +42,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 use twip_runtime::clock::monotonic_now_ns;
 use twip_shared_types::payload::{Heartbeat, PlantEvent, Role, ServiceNames, StateSample, TimingStats, TorqueSample};
-
-/// A publish–subscribe service of the rig, opened.
-type PubSubFactory<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
 /// The link over Zenoh between this domain's services and the peers'.
 type ZenohLink = Link<ipc::Service, Tunnel<ZenohCarrier>>;
@@ -185,23 +182,6 @@ struct RigServices {
     stats: PubSubFactory<TimingStats>,
     events: PubSubFactory<PlantEvent>,
     heartbeat: PubSubFactory<Heartbeat>,
-}
-
-fn open_service<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
-    node: &Node<ipc::Service>,
-    name: &str,
-) -> anyhow::Result<PubSubFactory<T>> {
-    let service_name = ServiceName::new(name).map_err(|e| anyhow!("service name {name:?}: {e:?}"))?;
-    node.service_builder(&service_name)
-        .publish_subscribe::<T>()
-        .max_publishers(MAX_PUBLISHERS)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_nodes(MAX_NODES)
-        .history_size(0)
-        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| anyhow!("cannot open or create service {name:?}: {e:?}"))
 }
 
 /// The id of the publisher `node` holds on the service of `factory`, if any.
