@@ -4,6 +4,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
+mod common;
+
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use twip_bridge::arming::DisarmReason;
@@ -47,17 +49,7 @@ fn the_paper_scenario_balances_through_the_emulated_link_like_lockstep() {
     );
     assert!(!hw.fell);
     assert_eq!(hw.bad_frames, 0);
-    let (phi, x) = (hw.max_abs_phi(), hw.final_x());
-    assert!(
-        (phi - lockstep.phi_max_rad).abs() <= 0.1 * lockstep.phi_max_rad,
-        "max |φ| {phi} vs lockstep {}",
-        lockstep.phi_max_rad
-    );
-    assert!(
-        (x - lockstep.x_final_m).abs() <= 0.1,
-        "final x {x} vs lockstep {}",
-        lockstep.x_final_m
-    );
+    common::assert_agrees_with_lockstep("serial", hw.max_abs_phi(), hw.final_x(), &lockstep);
 }
 
 #[test]

@@ -5,6 +5,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
 
+mod common;
+
 use std::process::Command;
 use twip_bridge::arming::DisarmReason;
 use twip_bridge::can::DriveFault;
@@ -75,17 +77,7 @@ fn balances_like_lockstep(protocol: &str) {
     assert_eq!(r.run.bad_frames, 0);
     assert_eq!(r.adapter.bad_lines, 0);
     assert_eq!(r.adapter.errors, 0, "the adapter refused frames");
-    let (phi, x) = (r.run.max_abs_phi(), r.run.final_x());
-    assert!(
-        (phi - lockstep.phi_max_rad).abs() <= 0.1 * lockstep.phi_max_rad,
-        "{protocol}: max |φ| {phi} vs lockstep {}",
-        lockstep.phi_max_rad
-    );
-    assert!(
-        (x - lockstep.x_final_m).abs() <= 0.1,
-        "{protocol}: final x {x} vs lockstep {}",
-        lockstep.x_final_m
-    );
+    common::assert_agrees_with_lockstep(protocol, r.run.max_abs_phi(), r.run.final_x(), &lockstep);
     // The drives were driven, and stopped at the end.
     assert!(r.run.max_applied_nm > 0.1, "{}", r.run.max_applied_nm);
     assert!(r.run.zero_torque_after_ns.is_some());
@@ -296,7 +288,7 @@ fn probe_lists_both_nodes_of_an_emulated_bus() {
 /// returns the exit status and the summary.
 fn launch_can(tag: &str, seconds: f64, extra: &[&str]) -> (std::process::ExitStatus, String) {
     use std::process::Stdio;
-    use std::time::{Duration, Instant};
+    use std::time::Duration;
     let dir = tempfile::tempdir().unwrap();
     let rig = format!("t{}_{tag}", std::process::id());
     let out = dir.path().join("run");
@@ -324,17 +316,7 @@ fn launch_can(tag: &str, seconds: f64, extra: &[&str]) -> (std::process::ExitSta
         command.arg("--set").arg(s);
     }
     let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            break child.wait().unwrap();
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = common::wait_with_limit(&mut child, Duration::from_secs(60));
     twip_rig::rig::transport::remove_rig_files(&rig);
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
     (status, summary)

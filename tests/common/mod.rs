@@ -180,3 +180,18 @@ pub fn alive(pid: u32) -> bool {
         })
         .is_some_and(|zombie| !zombie)
 }
+
+/// The hardware paths' acceptance against lockstep of the same scenario: max |φ| within 10 %,
+/// final x within 0.1 m.
+pub fn assert_agrees_with_lockstep(label: &str, phi_max: f64, x_final: f64, lockstep: &twip_rig::sim::SimSummary) {
+    assert!(
+        (phi_max - lockstep.phi_max_rad).abs() <= 0.1 * lockstep.phi_max_rad,
+        "{label}: max |φ| {phi_max} vs lockstep {}",
+        lockstep.phi_max_rad
+    );
+    assert!(
+        (x_final - lockstep.x_final_m).abs() <= 0.1,
+        "{label}: final x {x_final} vs lockstep {}",
+        lockstep.x_final_m
+    );
+}
