@@ -105,6 +105,8 @@ pub struct Plant {
     delay_line: DelayLine,
     state: StateVector,
     time_ns: TimeNs,
+    /// The end of the grid step the clock is in: `start_ns` plus a whole number of steps.
+    grid_end_ns: TimeNs,
     start_ns: TimeNs,
     fall: Option<Fall>,
     /// sin and cos of 2πΩ·h/2 and 2πΩ·h: the RK4 stages' disturbance phase steps.
@@ -155,6 +157,7 @@ impl Plant {
             delay_line: DelayLine::varying(config.input_delay_ns, config.delay, start_ns, pending),
             state: config.initial_state,
             time_ns: start_ns,
+            grid_end_ns: start_ns + config.step_ns.max(1),
             start_ns,
             fall: None,
             config,
@@ -214,18 +217,31 @@ impl Plant {
     /// step grid (the real-time rig) acts exactly τ after its stamp. After a fall the plant no
     /// longer moves.
     pub fn advance(&mut self) -> StepReport {
-        self.advance_with(Self::integrate)
+        self.advance_with(self.next_grid_ns(), Self::integrate)
+    }
+
+    /// [`Self::advance`], but the step ends at `limit_ns` when that comes before the step's end
+    /// on the grid: the real-time plant samples its state at the instant it wakes, off the grid,
+    /// and the next step resumes the grid. On the grid, `advance_until(time_ns() + step_ns)` is
+    /// [`Self::advance`] bit for bit.
+    pub fn advance_until(&mut self, limit_ns: TimeNs) -> StepReport {
+        let t1 = self.next_grid_ns().min(limit_ns.max(self.time_ns));
+        self.advance_with(t1, Self::integrate)
     }
 
     /// [`Self::advance`] by the plain RK4 step ([`rk4::plain_step`]: library sin and cos at every
     /// stage): the straightforward computation the fast step is tested and benchmarked against.
     pub fn advance_plain(&mut self) -> StepReport {
-        self.advance_with(Self::integrate_plain)
+        self.advance_with(self.next_grid_ns(), Self::integrate_plain)
     }
 
-    fn advance_with(&mut self, integrate: impl Fn(&mut Self, TimeNs, TimeNs, f64)) -> StepReport {
+    /// The end of the grid step (`step_ns` from the start) that contains the plant clock.
+    fn next_grid_ns(&self) -> TimeNs {
+        self.grid_end_ns
+    }
+
+    fn advance_with(&mut self, t1: TimeNs, integrate: impl Fn(&mut Self, TimeNs, TimeNs, f64)) -> StepReport {
         let t0 = self.time_ns;
-        let t1 = t0 + self.config.step_ns;
         let limit = self.config.torque_limit_nm;
         let bias = self.config.disturbance.torque_bias_nm;
         let mut delayed = self.delay_line.acting_at(t0);
@@ -259,6 +275,9 @@ impl Plant {
             }
         }
         self.time_ns = t1;
+        if t1 == self.grid_end_ns {
+            self.grid_end_ns += self.config.step_ns.max(1);
+        }
         report
     }
 
@@ -552,5 +571,47 @@ mod tests {
         assert_ne!(a.map(f64::to_bits), c.map(f64::to_bits));
         let (_, constant) = jittered_run(DelayVariation::default());
         assert!(constant.iter().all(|&(i, a)| a - i == 10_000_000));
+    }
+
+    #[test]
+    fn a_step_ending_off_the_grid_is_a_split_and_the_grid_resumes() {
+        // The paper's plant from a tilt under a torque acting from 0: stepping 35 µs + 65 µs
+        // (a sample instant mid-step) lands where a whole step does, to RK4's local error, and
+        // the following steps stay on the 100 µs grid.
+        let config = PlantConfig {
+            initial_state: [0.05, -0.2, 0.0, 0.1],
+            input_delay_ns: 0,
+            ..PlantConfig::paper()
+        };
+        let (mut whole, mut split) = (Plant::new(config, 7), Plant::new(config, 7));
+        for plant in [&mut whole, &mut split] {
+            assert!(plant.command(7, 1.5));
+        }
+        // On the grid, advance_until(next grid instant or later) is advance, bit for bit.
+        whole.advance();
+        split.advance_until(7 + 250_000);
+        assert_eq!(whole.state().map(f64::to_bits), split.state().map(f64::to_bits));
+        assert_eq!(split.time_ns(), 100_007);
+        // A limit before the grid instant ends the step there; one at or before the clock
+        // does not move it.
+        split.advance_until(135_007);
+        assert_eq!(split.time_ns(), 135_007);
+        split.advance_until(100_000);
+        assert_eq!(split.time_ns(), 135_007);
+        split.advance();
+        assert_eq!(split.time_ns(), 200_007);
+        whole.advance();
+        for _ in 0..10 {
+            whole.advance();
+            split.advance();
+        }
+        assert_eq!(split.time_ns(), whole.time_ns());
+        // The split changes one step's truncation error only: RK4's local error over 100 µs of
+        // ω(t) at 200 Hz (Ωh ≈ 0.13 rad) is of order 1e-13 of the state, far below 1e-11.
+        for i in 0..4 {
+            let (a, b) = (whole.state()[i], split.state()[i]);
+            assert!((a - b).abs() <= 1e-11 * a.abs().max(1e-3), "component {i}: {a} vs {b}");
+            assert_ne!(a, 0.0);
+        }
     }
 }
