@@ -347,6 +347,9 @@ pub struct ControllerSection {
     /// Real-time rig: how a cycle waits for that state: busy polling, or asleep until the
     /// plant's notification (`sample_wait_s` stays the fallback timeout).
     pub wake: WakeName,
+    /// Real-time rig: how long before each sample instant a cycle wakes to wait for it, s: the
+    /// controller's own wake-up lateness then stays out of the sample's age.
+    pub wake_lead_s: f64,
     /// `[controller.rt]`.
     pub rt: RtSection,
 }
@@ -375,6 +378,7 @@ impl Default for ControllerSection {
             lateness_budget_s: 0.0005,
             sample_wait_s: 0.0003,
             wake: WakeName::Poll,
+            wake_lead_s: 0.0001,
             rt: RtSection {
                 fifo_priority: 80,
                 cpu: 1,
@@ -636,6 +640,8 @@ pub struct RealTime {
     pub sample_wait_ns: TimeNs,
     /// How the controller waits for it.
     pub wake: WakeName,
+    /// How long before the sample instant a controller cycle wakes, ns.
+    pub wake_lead_ns: TimeNs,
     /// How long processes wait for their peers, ns.
     pub connect_timeout_ns: TimeNs,
     /// A larger fraction of missed cycles fails the run.
@@ -969,6 +975,14 @@ impl Scenario {
             1.0,
             "[0, 1] seconds",
         )?;
+        check.range(
+            "controller.wake_lead_s",
+            c.wake_lead_s,
+            0.0,
+            true,
+            1.0,
+            "[0, 1] seconds",
+        )?;
         check_watchdogs(&check, c, p, period_ns, sensor_period_ns)?;
         for (key, rt) in [("controller.rt", &c.rt), ("plant.rt", &p.rt)] {
             if rt.fifo_priority > 99 {
@@ -994,6 +1008,7 @@ impl Scenario {
             lateness_budget_ns: seconds_to_ns(c.lateness_budget_s),
             sample_wait_ns: seconds_to_ns(c.sample_wait_s),
             wake: c.wake,
+            wake_lead_ns: seconds_to_ns(c.wake_lead_s),
             connect_timeout_ns: seconds_to_ns(rig.connect_timeout_s),
             max_deadline_miss_fraction: rig.max_deadline_miss_fraction,
             wait_for_monitor: rig.wait_for_monitor,
@@ -1185,6 +1200,15 @@ fn check_watchdogs(
              shorter than controller.period_s",
         ));
     }
+    if sample_wait_ns + seconds_to_ns(c.wake_lead_s) >= period_ns {
+        return Err(check.inconsistent_with(
+            ("controller.wake_lead_s", c.wake_lead_s),
+            ("controller.sample_wait_s", c.sample_wait_s),
+            &["controller.period_s"],
+            "a cycle wakes controller.wake_lead_s before its sample and waits up to controller.sample_wait_s \
+             after it, which must end within controller.period_s: shorten one of them",
+        ));
+    }
     if budget_ns > period_ns {
         return Err(check.inconsistent(
             ("controller.lateness_budget_s", c.lateness_budget_s),
@@ -1200,6 +1224,16 @@ fn check_watchdogs(
             "the budget counts the wait for the state, so every cycle that waits its full \
              controller.sample_wait_s would be a deadline miss: make it shorter than \
              controller.lateness_budget_s",
+        ));
+    }
+    if sample_wait_ns + seconds_to_ns(c.wake_lead_s) >= budget_ns {
+        return Err(check.inconsistent_with(
+            ("controller.wake_lead_s", c.wake_lead_s),
+            ("controller.lateness_budget_s", c.lateness_budget_s),
+            &["controller.sample_wait_s"],
+            "the budget counts a cycle from its wake-up, controller.wake_lead_s before its sample, so one \
+             that waits its full controller.sample_wait_s would be a deadline miss: make the two together \
+             shorter than controller.lateness_budget_s",
         ));
     }
     Ok(())
@@ -1894,6 +1928,18 @@ mod tests {
                 ["controller.sample_wait_s", "controller.lateness_budget_s"],
                 "--set controller.sample_wait_s=0.0006",
                 "deadline miss",
+            ),
+            (
+                &["controller.wake_lead_s=0.0008"],
+                ["controller.wake_lead_s", "controller.sample_wait_s"],
+                "--set controller.wake_lead_s=0.0008",
+                "must end within controller.period_s",
+            ),
+            (
+                &["controller.wake_lead_s=0.00025"],
+                ["controller.wake_lead_s", "controller.lateness_budget_s"],
+                "--set controller.wake_lead_s=0.00025",
+                "would be a deadline miss",
             ),
             (
                 &["controller.period_s=0.0015", "plant.step_s=0.001"],

@@ -189,6 +189,48 @@ fn the_rig_holds_the_pendulum_up_agrees_with_lockstep_and_records_everything() {
 }
 
 #[test]
+fn a_delay_shorter_than_the_sensor_period_acts_exactly_and_agrees_with_lockstep() {
+    // τ = 0 and τ = 0.4 ms (under the 1 ms sensor period, so a command acts within the period
+    // it was computed in): the plant integrates only up to its wake-up, so every command acts
+    // exactly τ after its stamp (a command still in flight at a plant wake-up is the only
+    // exception: at most 1 % of them on a machine that stalls), and the motion is lockstep's.
+    let _turn = turn();
+    for (label, tau_ns) in [("tau0", 0u64), ("tau400us", 400_000)] {
+        let tau_s = format!("{}", tau_ns as f64 / 1e9);
+        let sets = [
+            "rig.duration_s=3".to_string(),
+            format!("plant.input_delay_s={tau_s}"),
+            format!("controller.design_delay_s={tau_s}"),
+        ];
+        let rig = TestRig::new(label);
+        let set_refs: Vec<&str> = sets.iter().map(String::as_str).collect();
+        let mut child = rig.spawn(&set_refs);
+        let status = wait_with_limit(&mut child, Duration::from_secs(60));
+        assert_eq!(status.code(), Some(0), "{label}");
+        let s = rig.summary();
+        let delay = &s["timing"]["plant"]["achieved_delay"];
+        let count = delay["count"].as_u64().unwrap();
+        assert!(count > 2_900, "{label}: every command acted: {delay}");
+        assert_eq!(delay["min_ns"].as_u64(), Some(tau_ns), "{label}: {delay}");
+        assert_eq!(delay["p50_ns"].as_u64(), Some(tau_ns), "{label}: {delay}");
+        assert_eq!(delay["p99_ns"].as_u64(), Some(tau_ns), "{label}: {delay}");
+        let reference = lockstep(&set_refs);
+        let phi = s["phi_max_rad"].as_f64().unwrap();
+        let x_end = s["x_final_m"].as_f64().unwrap();
+        assert!(
+            (phi - reference.phi_max_rad).abs() < 0.05 * reference.phi_max_rad,
+            "{label}: φ_max {phi} vs lockstep {}",
+            reference.phi_max_rad
+        );
+        assert!(
+            (x_end - reference.x_final_m).abs() < 0.05 * reference.x_final_m.abs(),
+            "{label}: x(3 s) {x_end} vs lockstep {}",
+            reference.x_final_m
+        );
+    }
+}
+
+#[test]
 fn ctrl_c_leaves_a_complete_run_folder() {
     let _turn = turn();
     let rig = TestRig::new("sigint");

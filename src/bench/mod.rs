@@ -178,16 +178,19 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
     if wanted(Group::EndToEnd) {
         tracing::info!("bench: end to end (the full rig)");
         let mut e2e = end_to_end::run(scenario, opts)?;
-        // The floor under sensor-to-actuation beyond τ: one bare SCHED_FIFO wake-up at 1 kHz.
-        let floor = series
-            .iter()
-            .find(|s| s.name == "loop/bare/wake-lateness/1000Hz/fifo")
-            .cloned();
+        // Both runs' sensor-to-actuation beyond τ against its floor (the event run's cost over
+        // the poll run's shows in the sample-age rows): one transport hop of the rig's state
+        // sample plus the wake-up it causes (iceoryx2 with an event, one way), else one bare
+        // SCHED_FIFO wake-up at 1 kHz.
+        let floor = [
+            "transport/iceoryx2-event/one-way/state-96B",
+            "loop/bare/wake-lateness/1000Hz/fifo",
+        ]
+        .iter()
+        .find_map(|name| series.iter().find(|s| s.name == *name))
+        .cloned();
         if let Some(floor) = floor {
-            for s in e2e
-                .iter_mut()
-                .filter(|s| s.name.contains("sensor-to-actuation") && s.baseline.is_empty())
-            {
+            for s in e2e.iter_mut().filter(|s| s.name.contains("sensor-to-actuation")) {
                 *s = s.clone().against(&floor);
             }
         }

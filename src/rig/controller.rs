@@ -107,7 +107,10 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
 
     let period = scenario.period_ns;
     let mut controller = crate::measured_delay::controller(scenario, design, start_ns);
-    let mut timer = PeriodicLoop::new(period, start_ns)?;
+    // Each cycle wakes `wake_lead_ns` before its sample instant (the plant's, on the same grid)
+    // and waits for the sample there, so only the transport and the wait separate the two.
+    let lead = rt.wake_lead_ns;
+    let mut timer = PeriodicLoop::new(period, start_ns.saturating_sub(lead))?;
     let mut stats = LoopStats::new(Role::Controller, period);
     let mut watchdog = Watchdog::new(rt.plant_timeout_ns, start_ns);
     let mut newest: Option<StateSample> = None;
@@ -159,7 +162,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         let mut fresh = false;
         let mut foreign_first = false;
         let mut rejected = None;
-        let wait_until = tick.deadline_ns + rt.sample_wait_ns;
+        let sample_due_ns = tick.deadline_ns + lead;
+        let wait_until = sample_due_ns + rt.sample_wait_ns;
         loop {
             state_origin.drain(
                 &state_sub,
@@ -179,7 +183,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
                     foreign_first |= first;
                 },
             );
-            let current = newest.is_some_and(|s| s.sampled_ns >= tick.deadline_ns || s.flags & STATE_FINISHED != 0);
+            let current = newest.is_some_and(|s| s.sampled_ns >= sample_due_ns || s.flags & STATE_FINISHED != 0);
             let now = monotonic_now_ns();
             if current || now >= wait_until {
                 break;

@@ -1,13 +1,15 @@
 //! The plant process: the TWIP model advanced in real time, with the injected delay and disturbances.
 //!
 //! The model's time is the wall clock. The loop wakes every sensor period on absolute deadlines
-//! (a late wake-up catches up, never drifts); at the deadline D it takes the torque commands that
-//! arrived, queues them in the core's delay line under their own stamps (a command stamped t acts
-//! exactly from t + τ: the RK4 step containing that instant is split), publishes the state at D,
-//! and integrates the period [D, D + period) in RK4 steps of `plant.step_s`. Integrating the
-//! period at its start is exact whenever τ exceeds one sensor period plus the transport latency:
-//! every command that acts within it was stamped before D. A shorter τ makes commands act late,
-//! and the achieved-delay statistics show by how much.
+//! (a late wake-up catches up, never drifts). At each wake-up it takes the torque commands that
+//! arrived and queues them in the core's delay line under their own stamps (a command stamped t
+//! acts exactly from t + τ: the RK4 step containing that instant is split), integrates up to the
+//! wake-up instant itself and publishes the state sampled there, so the plant's own wake-up
+//! lateness is never part of a sample's age. Then it integrates ahead, but only as far as no
+//! command still unsent could act: τ − [`IN_FLIGHT_GUARD_NS`] past the wake-up for a constant τ,
+//! not at all for a varying one. Every command that reaches the plant within that guard of its
+//! stamp therefore acts exactly τ after it, for every τ ≥ 0, τ = 0 included; one in flight
+//! longer acts late, and the achieved-delay statistics show by how much.
 //!
 //! Safety: torque commands are accepted only from the controller that holds the rig's
 //! controller role ([`Origin`]); anything else is rejected, counted and reported. A watchdog
@@ -76,8 +78,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         WakeName::Event => Some(node.notifier(&node.names.state_ready)?),
         WakeName::Poll => None,
     };
+    let mut states = StateOut::new(state_pub, state_ready);
     node.announce(&[
-        ("state", state_pub.id().value()),
+        ("state", states.publisher.id().value()),
         ("events", event_pub.id().value()),
         ("stats", stats_pub.id().value()),
         ("heartbeat", beacon.publisher_id()),
@@ -89,7 +92,6 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
 
     let events = EventLog::new(event_pub, Role::Plant);
     let initial = scenario.plant.initial_state;
-    let mut samples = SampleCounter::default();
 
     // Arming: publish the resting state until the controller (and the monitor) are up.
     let armed_at = monotonic_now_ns();
@@ -102,7 +104,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         peers.update(now);
         drain(&event_sub, |_| {});
         drain(&torque_sub, |_| {}); // commands before the start are meaningless
-        publish(&state_pub, samples.next(now, now, 0, initial, 0.0, 0));
+        states.send(now, initial, 0.0, 0);
         let fresh = 3 * twip_shared_types::payload::HEARTBEAT_PERIOD_NS;
         let controller = peers.is_up(Role::Controller, now, fresh);
         let monitor = !rt.wait_for_monitor || peers.is_up(Role::Monitor, now, fresh);
@@ -123,21 +125,29 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         START_MARGIN_NS / 1_000_000
     );
     // Keep announcing the resting state, now with the start instant, until it comes.
+    states.motion_start_ns = start_ns;
     while monotonic_now_ns() < start_ns {
         let now = monotonic_now_ns();
-        publish(&state_pub, samples.next(now, now, start_ns, initial, 0.0, 0));
+        states.send(now, initial, 0.0, 0);
         beacon.poll(now, Phase::Ready);
         sleep_until_ns((now + rt.sensor_period_ns).min(start_ns));
     }
 
     let mut plant = Plant::new(scenario.plant, start_ns);
-    let step_ns = scenario.plant.step_ns;
-    let steps_per_sample = (rt.sensor_period_ns / step_ns).max(1);
     let end_ns = scenario.run_end_ns(start_ns);
     let tau = plant.input_delay_ns();
+    let lookahead_ns = safe_lookahead_ns(&scenario.plant);
+    // The motor torque that acted over the last step, for the state samples.
+    let mut applied_nm = 0.0;
     let loop_ns = rt.sensor_period_ns;
     let mut timer = PeriodicLoop::new(loop_ns, start_ns)?;
     let mut stats = LoopStats::new(Role::Plant, loop_ns);
+    // Both include a constant τ, which they never undercut: recorded above it, their percentiles
+    // resolve what lies beyond τ to 0.1 % of that, not of τ (8 µs buckets at 10 ms).
+    if scenario.plant.delay.is_constant() {
+        stats.achieved_delay = twip_runtime::LatencyStats::above(tau);
+        stats.sensor_to_actuation = twip_runtime::LatencyStats::above(tau);
+    }
     // Fed with each accepted command's own stamp: torque stops timeout after the last stamp.
     let mut watchdog = Watchdog::new(rt.controller_timeout_ns, start_ns);
     let mut zero_torque_latched = false;
@@ -151,11 +161,6 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let mut fault_clock = FaultClock::default();
     let mut sensor_faults = SensorFaults::new();
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
-    // (own stamp, acting since) of the commands that started acting, for the state samples to
-    // report one each in turn (the controller measures its delay from them): every command is
-    // reported even when two start between samples, so jitter does not bias the estimate.
-    let mut acting_reports: VecDeque<(u64, u64)> = VecDeque::with_capacity(64);
-    let mut last_report = (0, 0);
     events.send(start_ns, EventKind::MotionStarted, 0.0);
 
     loop {
@@ -191,10 +196,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
             tracing::error!("plant: the monitor cannot record (OS error {code}): zero torque, the run stops");
             events.send(now, EventKind::Stopped, code);
             outcome = PlantOutcome::RecordingFailed;
-            publish(
-                &state_pub,
-                samples.next(now, now, start_ns, plant.state(), 0.0, STATE_FINISHED),
-            );
+            states.send(now, plant.state(), 0.0, STATE_FINISHED);
             break;
         }
         // Commands that arrived, under their own stamps, from the armed controller only.
@@ -241,79 +243,70 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
             events.send(now, EventKind::ForeignSample, stats.foreign_samples as f64);
         }
 
-        // This period (and any a late wake-up skipped), step by step; the state is sampled at each
-        // step's own instant, before the step.
+        // The state is sampled now, at the wake-up: integrated up to this instant (with every
+        // command that acts before it already queued, so exact for any τ ≥ 0), published, and
+        // then integrated ahead only as far as no command still unsent could act.
+        let next_deadline = tick.deadline_ns + (tick.skipped + 1) * loop_ns;
+        let sample_ns = monotonic_now_ns().min(end_ns).max(plant.time_ns());
+        let horizon_ns = (sample_ns + lookahead_ns).min(next_deadline).min(end_ns);
         let mut finished = false;
-        let until = tick.deadline_ns + (tick.skipped + 1) * loop_ns;
-        while plant.time_ns() < until {
-            let sampled_ns = plant.time_ns();
-            if !zero_torque_latched && watchdog.expired(sampled_ns) {
+        let mut published = false;
+        loop {
+            let target = if published { horizon_ns } else { sample_ns };
+            if plant.time_ns() >= target {
+                if published {
+                    break;
+                }
+                published = true;
+                let ended = sample_ns >= end_ns;
+                let mut flags = if zero_torque_latched { STATE_ZERO_TORQUE } else { 0 };
+                if ended {
+                    flags |= STATE_FINISHED;
+                }
+                // The sensor faults of the schedule act on what is published; the last sample
+                // of the run is always sent, so the peers learn the end.
+                let state = plant.state();
+                let sensed = sensor_faults.apply(faults, sample_ns.saturating_sub(start_ns), state);
+                if let Some(sensed) = sensed.or(ended.then_some(state)) {
+                    states.send(sample_ns, sensed, applied_nm, flags);
+                }
+                if ended {
+                    events.send(sample_ns, EventKind::Finished, scenario.duration_ns as f64 / 1e9);
+                    finished = true;
+                    break;
+                }
+                continue;
+            }
+            let step_start = plant.time_ns();
+            if !zero_torque_latched && watchdog.expired(step_start) {
                 zero_torque_latched = true;
                 plant.zero_torque();
-                let age = watchdog.silence_ns(sampled_ns) as f64 / 1e9;
+                let age = watchdog.silence_ns(step_start) as f64 / 1e9;
                 tracing::error!("plant: no torque command stamped within {age:.4} s: zero torque latched");
-                events.send(sampled_ns, EventKind::ControllerLost, age);
+                events.send(step_start, EventKind::ControllerLost, age);
                 outcome = PlantOutcome::ControllerLost;
             }
-            let state = plant.state();
-            let step_index = (sampled_ns - start_ns) / step_ns;
-            let report = plant.advance();
+            applied_nm = plant.advance_until(target).motor_torque_nm;
             // Every command that started acting in this step, even one a jittered successor
             // overtook within it: the achieved delays show what was injected.
             while let Some((queued, since)) = plant.pop_started() {
                 if let Some(&(_, issued, origin)) = origins.iter().rev().find(|(q, _, _)| *q == queued) {
                     stats.achieved_delay.record(since.saturating_sub(issued));
                     stats.sensor_to_actuation.record(since.saturating_sub(origin));
-                    if acting_reports.len() == acting_reports.capacity() {
-                        acting_reports.pop_front();
-                    }
-                    acting_reports.push_back((issued, since));
-                }
-            }
-            let fell = plant.fall().is_some();
-            let ended = sampled_ns >= end_ns;
-            if step_index.is_multiple_of(steps_per_sample) || fell || ended {
-                let mut flags = 0;
-                if zero_torque_latched {
-                    flags |= STATE_ZERO_TORQUE;
-                }
-                if fell {
-                    flags |= STATE_FELL | STATE_FINISHED;
-                }
-                if ended {
-                    flags |= STATE_FINISHED;
-                }
-                // The sensor faults of the schedule act on what is published; the last sample
-                // of the run is always sent, so the peers learn the end.
-                let sensed = sensor_faults.apply(faults, sampled_ns.saturating_sub(start_ns), state);
-                if let Some(sensed) = sensed.or((flags & STATE_FINISHED != 0).then_some(state)) {
-                    let mut sample = samples.next(
-                        sampled_ns,
-                        monotonic_now_ns(),
-                        start_ns,
-                        sensed,
-                        report.motor_torque_nm,
-                        flags,
-                    );
-                    last_report = acting_reports.pop_front().unwrap_or(last_report);
-                    (sample.acting_issued_ns, sample.acting_since_ns) = last_report;
-                    publish(&state_pub, sample);
-                    if let Some(notifier) = &state_ready {
-                        notify(notifier);
-                    }
+                    states.started(issued, since);
                 }
             }
             if let Some(fall) = plant.fall() {
+                let mut flags = STATE_FELL | STATE_FINISHED;
+                if zero_torque_latched {
+                    flags |= STATE_ZERO_TORQUE;
+                }
+                states.send(fall.at_ns, plant.state(), applied_nm, flags);
                 tracing::warn!("plant: the pendulum fell (φ = {:.3} rad)", fall.phi_rad);
                 events.send(fall.at_ns, EventKind::Fell, fall.phi_rad);
                 if outcome == PlantOutcome::Finished {
                     outcome = PlantOutcome::Fell;
                 }
-                finished = true;
-                break;
-            }
-            if ended {
-                events.send(sampled_ns, EventKind::Finished, scenario.duration_ns as f64 / 1e9);
                 finished = true;
                 break;
             }
@@ -359,6 +352,22 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     Ok(outcome)
 }
 
+/// How long a command may be in flight (stamped by the controller, not yet drained here) and
+/// still act exactly τ after its stamp: the plant integrates ahead of its wake-up by at most
+/// τ minus this. One that takes longer acts late, and the achieved delays show by how much.
+pub const IN_FLIGHT_GUARD_NS: u64 = 200_000;
+
+/// How far past its wake-up the plant may integrate, ns: τ − [`IN_FLIGHT_GUARD_NS`] for a
+/// constant τ (a command still unsent is stamped after the wake-up, so it acts after that);
+/// zero when τ varies, since a draw may be any delay ≥ 0.
+pub fn safe_lookahead_ns(plant: &twip_plant::PlantConfig) -> u64 {
+    if plant.delay.is_constant() {
+        plant.input_delay_ns.saturating_sub(IN_FLIGHT_GUARD_NS)
+    } else {
+        0
+    }
+}
+
 /// Keeps the node alive for [`LINGER_NS`] so that readers drain what was sent.
 pub fn linger(beacon: &mut Beacon, phase: Phase, stop: &AtomicBool) {
     let until = monotonic_now_ns() + LINGER_NS;
@@ -368,34 +377,64 @@ pub fn linger(beacon: &mut Beacon, phase: Phase, stop: &AtomicBool) {
     }
 }
 
-/// Numbers the state samples.
-#[derive(Default)]
-struct SampleCounter {
+/// The state samples going out: numbered, each carrying a command that started acting (the
+/// oldest not yet reported: the controller measures its delay from them, every command in
+/// turn, so jitter does not bias the estimate), an event-woken controller told of each.
+struct StateOut {
+    publisher: crate::rig::transport::Pub<StateSample>,
+    ready: Option<iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>>,
     seq: u64,
+    motion_start_ns: u64,
+    /// (own stamp, acting since) of the commands that started acting, not yet reported.
+    started: VecDeque<(u64, u64)>,
+    last_reported: (u64, u64),
 }
 
-impl SampleCounter {
-    fn next(
-        &mut self,
-        sampled_ns: u64,
-        sent_ns: u64,
-        start_ns: u64,
-        state: [f64; 4],
-        torque: f64,
-        flags: u32,
-    ) -> StateSample {
+impl StateOut {
+    fn new(
+        publisher: crate::rig::transport::Pub<StateSample>,
+        ready: Option<iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>>,
+    ) -> Self {
+        Self {
+            publisher,
+            ready,
+            seq: 0,
+            motion_start_ns: 0,
+            started: VecDeque::with_capacity(64),
+            last_reported: (0, 0),
+        }
+    }
+
+    /// Notes a command (its own stamp) that started acting at `since_ns`.
+    fn started(&mut self, issued_ns: u64, since_ns: u64) {
+        if self.started.len() == self.started.capacity() {
+            self.started.pop_front();
+        }
+        self.started.push_back((issued_ns, since_ns));
+    }
+
+    /// Publishes the state sampled at `sampled_ns` under the motor torque `torque_nm`.
+    fn send(&mut self, sampled_ns: u64, state: [f64; 4], torque_nm: f64, flags: u32) {
+        self.last_reported = self.started.pop_front().unwrap_or(self.last_reported);
+        let (acting_issued_ns, acting_since_ns) = self.last_reported;
         self.seq += 1;
-        StateSample {
-            seq: self.seq - 1,
-            sampled_ns,
-            sent_ns,
-            motion_start_ns: start_ns,
-            state,
-            applied_torque_nm: torque,
-            acting_issued_ns: 0,
-            acting_since_ns: 0,
-            flags,
-            reserved: 0,
+        publish(
+            &self.publisher,
+            StateSample {
+                seq: self.seq - 1,
+                sampled_ns,
+                sent_ns: monotonic_now_ns(),
+                motion_start_ns: self.motion_start_ns,
+                state,
+                applied_torque_nm: torque_nm,
+                acting_issued_ns,
+                acting_since_ns,
+                flags,
+                reserved: 0,
+            },
+        );
+        if let Some(notifier) = &self.ready {
+            notify(notifier);
         }
     }
 }

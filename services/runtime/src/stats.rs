@@ -56,6 +56,8 @@ pub enum StatsError {
 #[derive(Clone, Debug)]
 pub struct LatencyStats {
     histogram: Histogram<u64>,
+    /// The histogram holds each value's excess over this (see [`LatencyStats::above`]).
+    floor_ns: u64,
     overflows: u64,
     /// `u64::MAX` while empty.
     min_ns: u64,
@@ -80,11 +82,24 @@ impl LatencyStats {
             .expect("constant histogram bounds are valid");
         LatencyStats {
             histogram,
+            floor_ns: 0,
             overflows: 0,
             min_ns: u64::MAX,
             max_ns: 0,
             sum_ns: 0,
             sum_sq_ns: 0,
+        }
+    }
+
+    /// An empty recording of values that are at least `floor_ns`, its histogram holding each
+    /// value's excess over the floor: the percentiles then carry 0.1 % of the excess, not of the
+    /// value. A command's achieved delay of τ = 10 ms + 3 µs comes out as such, where a plain
+    /// recording's bucket would be 8 µs wide. A value below the floor counts as the floor in the
+    /// percentiles (min, max and mean stay exact).
+    pub fn above(floor_ns: u64) -> Self {
+        Self {
+            floor_ns: floor_ns.min(HIGHEST_TRACKABLE_NS),
+            ..Self::new()
         }
     }
 
@@ -128,7 +143,7 @@ impl LatencyStats {
 
     fn record_in_range(&mut self, value: u64) {
         // In range by construction, so the histogram's own clamping never acts.
-        self.histogram.saturating_record(value);
+        self.histogram.saturating_record(value.saturating_sub(self.floor_ns));
         self.min_ns = self.min_ns.min(value);
         self.max_ns = self.max_ns.max(value);
         let wide = u128::from(value);
@@ -146,7 +161,8 @@ impl LatencyStats {
         self.overflows
     }
 
-    /// The underlying histogram, for percentiles beyond the summary's.
+    /// The underlying histogram, for percentiles beyond the summary's: of the values' excess
+    /// over the floor ([`Self::above`]; 0 unless set).
     pub fn histogram(&self) -> &Histogram<u64> {
         &self.histogram
     }
@@ -160,7 +176,7 @@ impl LatencyStats {
         let (min_ns, max_ns) = (self.min_ns, self.max_ns);
         // The histogram reports the top of the percentile's bucket, which for the top samples can
         // lie above the exact maximum: keep every percentile within the exact extremes.
-        let quantile = |q: f64| self.histogram.value_at_quantile(q).clamp(min_ns, max_ns);
+        let quantile = |q: f64| (self.floor_ns + self.histogram.value_at_quantile(q)).clamp(min_ns, max_ns);
         let (mean_ns, stddev_ns) = mean_and_stddev(count, self.sum_ns, self.sum_sq_ns);
         StatsSummary {
             count,
@@ -177,7 +193,9 @@ impl LatencyStats {
 
     /// Add every sample of `other` to this recording (e.g. per-interval recordings into a
     /// run's total).
+    /// Both must have the same floor ([`Self::above`]).
     pub fn merge(&mut self, other: &LatencyStats) {
+        debug_assert_eq!(self.floor_ns, other.floor_ns, "recordings above different floors");
         // Both histograms have the same constant bounds, so `add` cannot run out of range.
         let added = self.histogram.add(&other.histogram);
         debug_assert!(added.is_ok(), "histograms with equal bounds always add");
@@ -267,6 +285,35 @@ mod tests {
             actual.abs_diff(expected) <= tolerance,
             "{actual} is not within {tolerance} of {expected}"
         );
+    }
+
+    #[test]
+    fn a_floor_keeps_small_excesses_over_a_large_delay_apart() {
+        // 10 ms + 1..=1000 µs·k/1000: the p50 is 10 ms + 500 µs (to 0.1 % of the 500 µs excess,
+        // ±0.5 µs) above the floor; without it, within 0.1 % of 10.5 ms (±10.5 µs).
+        let (mut floored, mut plain) = (LatencyStats::above(10 * MS), LatencyStats::new());
+        for k in 1..=1000 {
+            floored.record(10 * MS + k * 1000);
+            plain.record(10 * MS + k * 1000);
+        }
+        let (f, p) = (floored.summary(), plain.summary());
+        assert!(f.p50_ns.abs_diff(10 * MS + 500_000) <= 501, "{}", f.p50_ns);
+        assert!(p.p50_ns.abs_diff(10 * MS + 500_000) <= 10_501, "{}", p.p50_ns);
+        // Exact figures do not depend on the floor.
+        assert_eq!((f.min_ns, f.max_ns, f.count), (p.min_ns, p.max_ns, p.count));
+        assert_eq!(f.mean_ns, p.mean_ns);
+        // A value below the floor counts as the floor, and percentiles stay within the exact
+        // extremes: 9 ms and 12 ms read as a p50 of 10 ms.
+        let mut low = LatencyStats::above(10 * MS);
+        low.record(9 * MS);
+        low.record(12 * MS);
+        assert_eq!((low.summary().min_ns, low.summary().p50_ns), (9 * MS, 10 * MS));
+        // 3 µs beyond a 10 ms floor reads as 3 µs beyond, not as a bucket 8 µs wide.
+        let mut beyond = LatencyStats::above(10 * MS);
+        for _ in 0..100 {
+            beyond.record(10 * MS + 3_000);
+        }
+        assert_eq!(beyond.summary().p99_ns, 10 * MS + 3_000);
     }
 
     #[test]
