@@ -180,8 +180,9 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
         let mut e2e = end_to_end::run(scenario, opts)?;
         // Both runs' sensor-to-actuation beyond τ against its floor (the event run's cost over
         // the poll run's shows in the sample-age rows): one transport hop of the rig's state
-        // sample plus the wake-up it causes (iceoryx2 with an event, one way), else one bare
-        // SCHED_FIFO wake-up at 1 kHz.
+        // sample plus the wake-up it causes (iceoryx2 with an event, one way, back to back: the
+        // lowest such figure; the same at 1 kHz, `one-way-1kHz`, wakes from a longer sleep and is
+        // slower), else one bare SCHED_FIFO wake-up at 1 kHz.
         let floor = [
             "transport/iceoryx2-event/one-way/state-96B",
             "loop/bare/wake-lateness/1000Hz/fifo",

@@ -1478,6 +1478,7 @@ fn measure(
     opts: &BenchOptions,
     session: Session,
     count: u64,
+    pace_ns: u64,
 ) -> anyhow::Result<(LatencyStats, LatencyStats)> {
     let mut _socket_file = None;
     let mut side: Box<dyn PingSide> = match (session.transport, session.payload) {
@@ -1546,7 +1547,11 @@ fn measure(
     };
     let mut one_way = LatencyStats::new();
     let mut round_trip = LatencyStats::new();
+    let paced_from = monotonic_now_ns();
     for seq in 0..WARMUP + count {
+        if pace_ns > 0 {
+            twip_runtime::sleep_until_ns(paced_from + (seq + 1) * pace_ns);
+        }
         let (ow, rt) = side.exchange(seq)?.latencies()?;
         if seq >= WARMUP {
             one_way.record(ow);
@@ -1614,7 +1619,7 @@ fn ping_main(opts: &BenchOptions, mut peer: Peer, plan: &[(Payload, u64)]) -> an
                     payload,
                     ping_port: None,
                 };
-                let (ow, rt) = measure(&mut peer, &ice, opts, session, share)
+                let (ow, rt) = measure(&mut peer, &ice, opts, session, share, 0)
                     .with_context(|| format!("transport benchmark {} with {}", transport.name(), payload.label()))?;
                 one_way.merge(&ow);
                 round_trip.merge(&rt);
@@ -1626,10 +1631,57 @@ fn ping_main(opts: &BenchOptions, mut peer: Peer, plan: &[(Payload, u64)]) -> an
             .collect();
         series.extend(assemble(&conditions, payload, &measured));
     }
+    series.extend(paced_event_series(&mut peer, &ice, opts, &conditions, &series)?);
     peer.finish()?;
     drop(ice);
     Ok(series)
 }
+
+/// The rig's sample over iceoryx2 with an event wake-up, one exchange per millisecond as the
+/// rig sends them, against the same exchanges back to back: what a wake-up costs a receiver
+/// asleep for most of a millisecond (on a VM, its halted vCPU is woken through the host). The
+/// rig's event-woken controller sleeps only `controller.wake_lead_s` before each sample, which
+/// keeps it nearer the back-to-back figure.
+fn paced_event_series(
+    peer: &mut Peer,
+    ice: &Ice,
+    opts: &BenchOptions,
+    conditions: &str,
+    back_to_back: &[Series],
+) -> anyhow::Result<Vec<Series>> {
+    let count = if opts.quick { 200 } else { 5_000 };
+    let session = Session {
+        transport: Transport::IceoryxEvent,
+        payload: Payload::Rig,
+        ping_port: None,
+    };
+    let (one_way, _) = measure(peer, ice, opts, session, count, PACED_PERIOD_NS)
+        .context("transport benchmark iceoryx2-event paced at 1 kHz")?;
+    let mut s = Series::from_summary(
+        series_name(Transport::IceoryxEvent, PACED_METRIC, Payload::Rig),
+        "transport",
+        PACED_METRIC,
+        &one_way.summary(),
+    );
+    s.transport = Transport::IceoryxEvent.name().to_owned();
+    s.payload_bytes = Payload::Rig.request_len() as u64;
+    s.rate_hz = 1e9 / PACED_PERIOD_NS as f64;
+    s.conditions = format!(
+        "{conditions}; {}; one exchange per {} ms",
+        Transport::IceoryxEvent.describe(Payload::Rig),
+        PACED_PERIOD_NS / 1_000_000
+    );
+    let unpaced = series_name(Transport::IceoryxEvent, "one-way", Payload::Rig);
+    Ok(vec![match back_to_back.iter().find(|b| b.name == unpaced) {
+        Some(b) => s.against(b),
+        None => s,
+    }])
+}
+
+/// The pace of [`paced_event_series`]: the rig's 1 kHz.
+const PACED_PERIOD_NS: u64 = 1_000_000;
+/// Its metric in the series name: `transport/iceoryx2-event/one-way-1kHz/state-96B`.
+pub const PACED_METRIC: &str = "one-way-1kHz";
 
 /// Removes what this group left: iceoryx2's shared memory and root path, the socket files.
 fn cleanup(run_id: &str, scratch: &Path) {
