@@ -195,6 +195,7 @@ fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
 
 fn run_paper(args: PaperArgs) -> anyhow::Result<ExitCode> {
     let scenario = load(&args.config)?;
+    needs_a_length(&scenario, "paper")?;
     let out_dir = args.out.unwrap_or_else(|| scenario.out_dir.with_file_name("paper"));
     let outcome = paper::reproduce(&scenario, &out_dir)?;
     print!("{}", outcome.markdown);

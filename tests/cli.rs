@@ -464,3 +464,37 @@ fn launch_refuses_an_out_dir_it_cannot_write_before_it_spawns_anything() {
         .unwrap_or_default();
     assert!(left.is_empty(), "{left:?}");
 }
+
+#[test]
+fn the_lockstep_commands_refuse_a_run_until_stopped() {
+    // rig.duration_s = 0 runs the real-time rig until Ctrl-C; sim, paper and sweep have no
+    // stop to wait for and would report an empty run (paper: failed rows for a reason not named).
+    let dir = temp_dir();
+    let cfg = launch_toml();
+    let cfg = cfg.to_str().unwrap_or_default();
+    let out = dir.path().to_str().unwrap_or_default();
+    for command in [
+        vec!["sim", "--config", cfg, "--out", out],
+        vec!["paper", "--config", cfg, "--out", out],
+        vec![
+            "sweep",
+            "--config",
+            cfg,
+            "--find-max",
+            "plant.input_delay_s",
+            "--lo",
+            "0",
+            "--hi",
+            "0.1",
+        ],
+    ] {
+        let mut args = command.clone();
+        args.extend(["--set", "rig.duration_s=0"]);
+        let result = run(&args);
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert!(!result.status.success(), "{command:?} ran: {stderr}");
+        for word in ["rig.duration_s = 0", "until stopped", command[0], "(0, 86400] seconds"] {
+            assert!(stderr.contains(word), "{command:?}: {stderr:?} lacks {word:?}");
+        }
+    }
+}

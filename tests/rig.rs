@@ -214,6 +214,23 @@ fn a_delay_shorter_than_the_sensor_period_acts_exactly_and_agrees_with_lockstep(
         assert_eq!(delay["min_ns"].as_u64(), Some(tau_ns), "{label}: {delay}");
         assert_eq!(delay["p50_ns"].as_u64(), Some(tau_ns), "{label}: {delay}");
         assert_eq!(delay["p99_ns"].as_u64(), Some(tau_ns), "{label}: {delay}");
+        // The recorded state samples report the commands that started acting (what a measured
+        // delay learns from), each τ after its stamp.
+        let (columns, rows) = twip_monitor::read_csv(&rig.out().join("state.csv")).unwrap();
+        let col = |name: &str| columns.iter().position(|c| c == name).unwrap();
+        let (issued, since) = (col("acting_issued_ns"), col("acting_since_ns"));
+        let reported: Vec<f64> = rows
+            .iter()
+            .filter(|r| r[issued] > 0.0)
+            .map(|r| r[since] - r[issued])
+            .collect();
+        assert!(reported.len() > 2_900, "{label}: {} reports", reported.len());
+        let exact = reported.iter().filter(|&&d| d == tau_ns as f64).count();
+        assert!(
+            exact * 100 >= reported.len() * 99,
+            "{label}: {exact} of {} exact",
+            reported.len()
+        );
         let reference = lockstep(&set_refs);
         let phi = s["phi_max_rad"].as_f64().unwrap();
         let x_end = s["x_final_m"].as_f64().unwrap();

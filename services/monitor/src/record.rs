@@ -65,7 +65,7 @@ fn t_since(t_ns: TimeNs, start: Option<TimeNs>) -> Val {
 }
 
 /// The fields of a state sample received at `recv_ns`.
-pub fn state_fields(s: &StateSample, recv_ns: TimeNs, accepted: bool) -> Fields<16> {
+pub fn state_fields(s: &StateSample, recv_ns: TimeNs, accepted: bool) -> Fields<18> {
     let start = (s.motion_start_ns != 0).then_some(s.motion_start_ns);
     [
         ("recv_ns", Val::U(recv_ns)),
@@ -79,6 +79,10 @@ pub fn state_fields(s: &StateSample, recv_ns: TimeNs, accepted: bool) -> Fields<
         ("x_m", Val::F(s.state[sx::X])),
         ("x_dot_m_s", Val::F(s.state[sx::X_DOT])),
         ("applied_torque_nm", Val::F(s.applied_torque_nm)),
+        // A command that started acting: its stamp and since when (0 before the first), the
+        // observations a measured delay (`controller.delay = "measured"`) learns from.
+        ("acting_issued_ns", Val::U(s.acting_issued_ns)),
+        ("acting_since_ns", Val::U(s.acting_since_ns)),
         ("flags", Val::U(u64::from(s.flags))),
         ("fell", Val::U(u64::from(s.flags & STATE_FELL != 0))),
         ("zero_torque", Val::U(u64::from(s.flags & STATE_ZERO_TORQUE != 0))),
