@@ -820,8 +820,9 @@ struct AxisView {
     detail: ErrorDetail,
     detail_asked: bool,
     encoder_ns: Option<TimeNs>,
+    /// Encoder frames since `window_start_ns` (the rate is measured over a span of wall time).
     intervals: u32,
-    intervals_sum_ns: u64,
+    window_start_ns: TimeNs,
     measured_period_ns: Option<TimeNs>,
     rate_checked: bool,
     angle_rad: f64,
@@ -839,8 +840,11 @@ enum Phase {
     Armed,
 }
 
-/// Encoder intervals averaged before the rate check.
+/// Encoder intervals averaged before the rate check, at least.
 const RATE_CHECK_SAMPLES: u32 = 50;
+/// The wall time the rate is measured over, at least: an adapter that hands over frames in
+/// batches (USB transfers) stamps a batch's frames alike, so intervals alone could read 0 ms.
+const RATE_WINDOW_NS: TimeNs = 200_000_000;
 /// Heartbeats within this long after the arm request may predate it.
 const ARM_GRACE_NS: TimeNs = 5_000_000;
 /// The torque setpoint is checked against the command this often while armed.
@@ -925,7 +929,8 @@ impl OdriveMotors {
         [self.axes[0].heartbeat, self.axes[1].heartbeat]
     }
 
-    /// The measured encoder-estimate period of each wheel (mean of the last 50 intervals), ns.
+    /// The measured encoder-estimate period of each wheel (the mean over the last window of at
+    /// least 50 intervals and 200 ms), ns.
     pub fn measured_encoder_period_ns(&self) -> [Option<TimeNs>; 2] {
         [self.axes[0].measured_period_ns, self.axes[1].measured_period_ns]
     }
@@ -1139,14 +1144,18 @@ impl OdriveMotors {
         let scale = c.direction[wheel] * TAU / c.gear_ratio;
         let (generation, control_ns, expected_ns) = (c.generation, c.control_period_ns, c.encoder_period_ns);
         let axis = &mut self.axes[wheel];
-        if let Some(last) = axis.encoder_ns {
+        if axis.encoder_ns.is_none() {
+            axis.window_start_ns = now_ns;
+        } else if axis.intervals == 0 && now_ns == axis.window_start_ns {
+            // The rest of a batch stamped like the window's start: produced before it.
+        } else {
             axis.intervals += 1;
-            axis.intervals_sum_ns += now_ns.saturating_sub(last);
-            if axis.intervals == RATE_CHECK_SAMPLES {
-                let mean = axis.intervals_sum_ns / u64::from(RATE_CHECK_SAMPLES);
+            let span = now_ns.saturating_sub(axis.window_start_ns);
+            if axis.intervals >= RATE_CHECK_SAMPLES && span >= RATE_WINDOW_NS {
+                let mean = span / u64::from(axis.intervals);
                 axis.measured_period_ns = Some(mean);
                 axis.intervals = 0;
-                axis.intervals_sum_ns = 0;
+                axis.window_start_ns = now_ns;
                 if !axis.rate_checked {
                     axis.rate_checked = true;
                     let slow = mean * 2 > control_ns * 3;
@@ -2243,6 +2252,33 @@ mod tests {
             assert_eq!(rig.host.measured_encoder_period_ns(), [Some(MS); 2]);
             assert!(rig.host.take_warnings().is_empty());
         }
+    }
+
+    #[test]
+    fn encoder_frames_handed_over_in_batches_read_their_true_rate() {
+        // An adapter on USB may hand over a backlog at once, every frame stamped alike (here
+        // the first 100 ms, then 10 ms at a time): the rate is measured over wall time, so 1 ms
+        // frames read 1 ms and nothing is warned (intervals alone read 0.00 ms).
+        let mut rig = Rig::new(OdriveGeneration::Odrive06, |_| {});
+        let mut batch = Vec::new();
+        for _ in 0..700 {
+            rig.now += MS;
+            for (d, s) in rig.drives.iter_mut().zip(rig.shaft) {
+                d.poll(rig.now, s, &mut |f| batch.push(f));
+            }
+            if rig.now >= 100 * MS && rig.now % (10 * MS) == 0 {
+                for f in batch.drain(..) {
+                    rig.host.on_can(rig.now, &f);
+                }
+            }
+        }
+        let periods = rig.host.measured_encoder_period_ns();
+        for p in periods {
+            let p = p.unwrap_or_default();
+            assert!(p.abs_diff(MS) <= MS / 20, "{periods:?}");
+        }
+        let warnings = rig.host.take_warnings();
+        assert!(!warnings.iter().any(|w| w.contains("encoder")), "{warnings:?}");
     }
 
     #[test]
