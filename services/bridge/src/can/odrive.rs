@@ -2266,7 +2266,7 @@ mod tests {
             for (d, s) in rig.drives.iter_mut().zip(rig.shaft) {
                 d.poll(rig.now, s, &mut |f| batch.push(f));
             }
-            if rig.now >= 100 * MS && rig.now % (10 * MS) == 0 {
+            if rig.now >= 100 * MS && rig.now.is_multiple_of(10 * MS) {
                 for f in batch.drain(..) {
                     rig.host.on_can(rig.now, &f);
                 }
