@@ -13,8 +13,24 @@ use twip_shared_types::payload::LatencySummary;
 /// Runs the rig twice, the controller busy-polling for its state and then asleep on the plant's
 /// event (`controller.wake`), and returns both runs' series, the event run's against the poll
 /// run's: the wake-up's latency cost beside the CPU time it saves.
+///
+/// A third run polls without waking early (`controller.wake_lead_s = 0`): the poll run's sample
+/// age against it shows what the lead takes out (the controller's own wake-up lateness).
 pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
     let mut rows = run_variant(scenario, opts, "", &["controller.wake=poll".to_string()])?;
+    let no_lead = run_variant(
+        scenario,
+        opts,
+        NO_LEAD_VARIANT,
+        &["controller.wake=poll".to_string(), "controller.wake_lead_s=0".to_string()],
+    )?;
+    for row in rows.iter_mut().filter(|r| r.name.contains("controller-sample-age")) {
+        let name = row.name.replacen("end-to-end/", &format!("end-to-end/{NO_LEAD_VARIANT}"), 1);
+        if let Some(baseline) = no_lead.iter().find(|b| b.name == name && b.p50_ns > 0.0 && b.p99_ns > 0.0) {
+            *row = row.clone().against(baseline);
+        }
+    }
+    rows.extend(no_lead);
     let event = run_variant(scenario, opts, EVENT_VARIANT, &["controller.wake=event".to_string()])?;
     for row in event {
         let poll_name = row.name.replacen(EVENT_VARIANT, "", 1);
@@ -33,6 +49,8 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
 
 /// The prefix of the event-wake run's series.
 const EVENT_VARIANT: &str = "wake-event-";
+/// The prefix of the run polling without a wake lead.
+const NO_LEAD_VARIANT: &str = "no-lead-";
 
 /// Runs the rig once with `extra` overrides; `variant` (e.g. `hardware-`) prefixes the series'
 /// names and the rig's scratch folder.
@@ -84,8 +102,9 @@ pub fn run_variant(
     };
     let rate = 1e9 / scenario.period_ns as f64;
     let conditions = format!(
-        "full rig, {duration_s} s, τ = {} ms, rig.out_dir {}",
+        "full rig, {duration_s} s, τ = {} ms, controller.wake_lead_s = {} µs, rig.out_dir {}",
         tau / 1_000_000,
+        scenario.realtime.wake_lead_ns / 1_000,
         out.display()
     );
     let series = |name: &str, metric: &str, s: &LatencySummary| {
