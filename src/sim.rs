@@ -253,18 +253,25 @@ fn lockstep_by(
         metrics.add(&row);
         on_row(&row, &controller);
         last = Some(out);
-        for _ in 0..steps_per_period {
-            let report = if plain { plant.advance_plain() } else { plant.advance() };
-            plant_steps += 1;
-            // Every command that started acting, as the state samples report them, for the
-            // next step (a measured delay learns from them; the design's ignores them).
-            while let Some((issued, since)) = plant.pop_started() {
-                controller.observe_acting(issued, since);
-            }
-            // J of eq. (21): trapezoid on YᵀQY, exact on R u(t − τ)² (held over the step).
-            let weighted = weighted_error(&plant.state(), plant.time_ns());
-            cost += 0.5 * h * (0.5 * (last_weighted + weighted) + r * report.motor_torque_nm.powi(2));
+        // J of eq. (21): trapezoid on YᵀQY, exact on R u(t − τ)² (held over the step).
+        let mut add_cost = |state: &[f64; 4], t_ns: TimeNs, motor_torque_nm: f64| {
+            let weighted = weighted_error(state, t_ns);
+            cost += 0.5 * h * (0.5 * (last_weighted + weighted) + r * motor_torque_nm.powi(2));
             last_weighted = weighted;
+        };
+        if plain {
+            for _ in 0..steps_per_period {
+                let report = plant.advance_plain();
+                add_cost(&plant.state(), plant.time_ns(), report.motor_torque_nm);
+            }
+        } else {
+            plant.advance_steps(steps_per_period, add_cost);
+        }
+        plant_steps += steps_per_period;
+        // Every command that started acting, as the state samples report them, for the next
+        // step (a measured delay learns from them; the design's ignores them).
+        while let Some((issued, since)) = plant.pop_started() {
+            controller.observe_acting(issued, since);
         }
         if plant.fall().is_some() {
             break;

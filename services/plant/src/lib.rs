@@ -120,6 +120,8 @@ pub struct Plant {
     /// [`Dynamics::trig_near`] of it
     /// takes its own by angle addition instead of a library call.
     trig_anchor: (f64, (f64, f64)),
+    /// ω(t)'s factors for [`rk4::step_nonlinear`].
+    wave_factors: rk4::WaveFactors,
 }
 
 /// The disturbance phase of a block of whole steps.
@@ -154,6 +156,7 @@ impl Plant {
                 (phi, Dynamics::new(&config.params, config.mode).trig(phi))
             },
             dynamics: Dynamics::new(&config.params, config.mode),
+            wave_factors: rk4::WaveFactors::of(&config.disturbance),
             delay_line: DelayLine::varying(config.input_delay_ns, config.delay, start_ns, pending),
             state: config.initial_state,
             time_ns: start_ns,
@@ -227,6 +230,49 @@ impl Plant {
     pub fn advance_until(&mut self, limit_ns: TimeNs) -> StepReport {
         let t1 = self.next_grid_ns().min(limit_ns.max(self.time_ns));
         self.advance_with(t1, Self::integrate)
+    }
+
+    /// `steps` of [`Self::advance`], bit for bit, calling `each` after every step with the state,
+    /// the clock and the motor torque that acted over the step ([`StepReport::motor_torque_nm`]).
+    ///
+    /// The lockstep loop's form of [`Self::advance`]: a run of whole grid steps in which no
+    /// command starts acting looks the torque, its limit and the bias up once, not per step.
+    pub fn advance_steps(&mut self, steps: u64, mut each: impl FnMut(&StateVector, TimeNs, f64)) {
+        let step_ns = self.config.step_ns.max(1);
+        let mut left = steps;
+        while left > 0 {
+            let t0 = self.time_ns;
+            let quiet_until = self.delay_line.next_acting_ns().unwrap_or(TimeNs::MAX);
+            if self.fall.is_some() || self.grid_end_ns - t0 != step_ns || quiet_until < self.grid_end_ns {
+                let report = self.advance();
+                each(&self.state, self.time_ns, report.motor_torque_nm);
+                left -= 1;
+                continue;
+            }
+            // Steps [t0 + k·step, t0 + (k + 1)·step] for k < run all end by `quiet_until`.
+            let run = left.min((quiet_until - t0) / step_ns);
+            let limit = self.config.torque_limit_nm;
+            let motor = self.delay_line.acting_at(t0).clamp(-limit, limit);
+            let total = motor + self.config.disturbance.torque_bias_nm;
+            for _ in 0..run {
+                let t = self.time_ns;
+                self.integrate(t, step_ns, total);
+                left -= 1;
+                let t1 = t + step_ns;
+                self.time_ns = t1;
+                self.grid_end_ns = t1 + step_ns;
+                let phi = self.state[0];
+                if phi.is_nan() || phi.abs() > self.config.fall_angle_rad {
+                    self.fall = Some(Fall {
+                        at_ns: t1,
+                        phi_rad: phi,
+                    });
+                    each(&self.state, t1, motor);
+                    break;
+                }
+                each(&self.state, t1, motor);
+            }
+        }
     }
 
     /// [`Self::advance`] by the plain RK4 step ([`rk4::plain_step`]: library sin and cos at every
@@ -334,6 +380,17 @@ impl Plant {
                 disturbance.wave(t + h),
             )
         };
+        let x = self.state;
+        if self.dynamics.mode() == PlantMode::Nonlinear {
+            let trig = self.anchored_trig(x[0]);
+            let inputs = rk4::WaveStepInputs {
+                torque_nm,
+                body_torque_nm: body,
+                waves: [wave, wave_half, wave_full],
+            };
+            self.state = rk4::step_nonlinear(&self.dynamics, &self.wave_factors, &x, h, trig, &inputs);
+            return;
+        }
         let inputs = rk4::StepInputs {
             torque_nm,
             body_torque_nm: body,
@@ -341,7 +398,6 @@ impl Plant {
             middle: disturbance.coefficients(wave_half),
             end: disturbance.coefficients(wave_full),
         };
-        let x = self.state;
         let trig = self.anchored_trig(x[0]);
         self.state = rk4::step(&self.dynamics, &x, h, trig, &inputs);
     }
@@ -571,6 +627,56 @@ mod tests {
         assert_ne!(a.map(f64::to_bits), c.map(f64::to_bits));
         let (_, constant) = jittered_run(DelayVariation::default());
         assert!(constant.iter().all(|&(i, a)| a - i == 10_000_000));
+    }
+
+    #[test]
+    fn advance_steps_is_advance_bit_for_bit() {
+        // Commands on and off the step grid (steps split, several start in one period), a push,
+        // then a constant torque until the pendulum falls: the batched steps report what advance does.
+        let config = PlantConfig {
+            initial_state: [0.05, -0.2, 0.0, 0.1],
+            disturbance: Disturbance {
+                torque_bias_nm: 0.2,
+                push: Some(Push {
+                    torque_nm: 3.0,
+                    start_ns: 40_000_000,
+                    duration_ns: 10_000_000,
+                }),
+                ..Disturbance::paper()
+            },
+            ..PlantConfig::paper()
+        };
+        let (mut single, mut batched) = (Plant::new(config, 5), Plant::new(config, 5));
+        let mut seen = Vec::new();
+        for period in 0..1_000u64 {
+            if period <= 100 {
+                let stamp = single.time_ns() + (period * 37_123) % 150_000;
+                let u = if period < 100 {
+                    -40.0 * single.state()[0] - 5.0 * single.state()[1]
+                } else {
+                    20.0
+                };
+                assert_eq!(single.command(stamp, u), batched.command(stamp, u));
+            }
+            let mut expected = Vec::new();
+            for _ in 0..10 {
+                let r = single.advance();
+                expected.push((
+                    single.state().map(f64::to_bits),
+                    single.time_ns(),
+                    r.motor_torque_nm.to_bits(),
+                ));
+            }
+            seen.clear();
+            batched.advance_steps(10, |x, t, motor| seen.push((x.map(f64::to_bits), t, motor.to_bits())));
+            assert_eq!(seen, expected, "period {period}");
+            assert_eq!(single.fall(), batched.fall());
+            while let Some(started) = single.pop_started() {
+                assert_eq!(batched.pop_started(), Some(started));
+            }
+            assert_eq!(batched.pop_started(), None);
+        }
+        assert!(single.fall().is_some(), "the constant torque tips it over");
     }
 
     #[test]

@@ -13,6 +13,47 @@ use crate::disturbance::Disturbance;
 use crate::dynamics::{Dynamics, PlantMode};
 use twip_shared_types::StateVector;
 
+/// Two f64 lanes operated on together: written so the compiler can keep them in one SSE2
+/// register (packed arithmetic is x86-64's baseline, so nothing depends on the CPU); each lane's
+/// result is the IEEE operation's either way (Rust never contracts to FMA).
+#[derive(Clone, Copy, Debug)]
+struct F2([f64; 2]);
+
+impl F2 {
+    #[inline(always)]
+    fn new(lo: f64, hi: f64) -> Self {
+        Self([lo, hi])
+    }
+    #[inline(always)]
+    fn splat(v: f64) -> Self {
+        Self([v, v])
+    }
+    #[inline(always)]
+    fn lo(self) -> f64 {
+        self.0[0]
+    }
+    #[inline(always)]
+    fn hi(self) -> f64 {
+        self.0[1]
+    }
+    #[inline(always)]
+    fn swap(self) -> Self {
+        Self([self.0[1], self.0[0]])
+    }
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        Self([self.0[0] + o.0[0], self.0[1] + o.0[1]])
+    }
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        Self([self.0[0] - o.0[0], self.0[1] - o.0[1]])
+    }
+    #[inline(always)]
+    fn mul(self, o: Self) -> Self {
+        Self([self.0[0] * o.0[0], self.0[1] * o.0[1]])
+    }
+}
+
 /// What is constant over one step: the total torque, the push and ω(t)'s coefficients at the
 /// step's start, middle and end ([`Disturbance::coefficients`]).
 #[derive(Clone, Copy, Debug)]
@@ -81,6 +122,95 @@ fn step_in<const NONLINEAR: bool>(
     let k4 = f(&x4, near(&x4), &inputs.end);
     let sixth = h / 6.0;
     std::array::from_fn(|i| x[i] + sixth * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]))
+}
+
+/// ω(t)'s factors by lane: ([f₁, 2.3 f₁], [f₂, 1.3 f₂], [f₃, 1.7 f₃]), so that ω₂ and ω₄ of one
+/// stage are sin(2πΩt) · (F₁ φ² + F₂ φ̇² + F₃ φ φ̇) in one pass ([`Disturbance::state_rate`]).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct WaveFactors([F2; 3]);
+
+impl WaveFactors {
+    pub(crate) fn of(disturbance: &Disturbance) -> Self {
+        let [f1, f2, f3] = disturbance.f;
+        Self([F2::new(f1, 2.3 * f1), F2::new(f2, 1.3 * f2), F2::new(f3, 1.7 * f3)])
+    }
+}
+
+/// What [`step_nonlinear`] holds over one step: the total torque, the push, and sin(2πΩt) at
+/// the step's start, middle and end.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct WaveStepInputs {
+    pub torque_nm: f64,
+    pub body_torque_nm: f64,
+    pub waves: [f64; 3],
+}
+
+/// Largest angle change between RK4 stages 2 and 3 that [`step_nonlinear`] bridges by a
+/// second-order step (the dropped e³/6 is below 2e-22), rad: the two differ by h²/4 · φ̈.
+const NUDGE_ANGLE_RAD: f64 = 1e-7;
+
+/// One RK4 step of eq. (2) plus ω(t), as [`step`] computes it but with the two rows
+/// (φ, x) of each stage in the two lanes of [`F2`], ω(t) as sin(2πΩt) times its factors, and the
+/// third stage's sin φ and cos φ from the second's by a second-order step in their tiny
+/// difference (h²/4 · φ̈). Each of these changes a result by a few units in the last place,
+/// never accumulating; tested against [`plain_step`] like [`step`].
+#[inline(always)]
+pub(crate) fn step_nonlinear(
+    d: &Dynamics,
+    factors: &WaveFactors,
+    x: &StateVector,
+    h: f64,
+    trig: (f64, f64),
+    inputs: &WaveStepInputs,
+) -> StateVector {
+    let k = d.constants();
+    let WaveFactors([f1, f2, f3]) = *factors;
+    let rows = F2::new(k.m22, k.m11);
+    let offset = F2::new(
+        inputs.body_torque_nm - inputs.torque_nm,
+        inputs.torque_nm * k.inv_radius,
+    );
+    // [φ̈, ẍ] at positions p = [φ, x] and rates v = [φ̇, ẋ].
+    let acceleration = |p: F2, v: F2, (sin_phi, cos_phi): (f64, f64), wave: f64| {
+        let (phi, phi_dot) = (p.lo(), v.lo());
+        let coupling = k.m12 * cos_phi;
+        let inv_det = 1.0 / (k.m11_m22 - coupling * coupling);
+        let rhs = F2::new(k.gravity_torque_nm, k.m12 * phi_dot * phi_dot)
+            .mul(F2::splat(sin_phi))
+            .add(offset);
+        let solved = rows
+            .mul(rhs)
+            .sub(F2::splat(coupling).mul(rhs.swap()))
+            .mul(F2::splat(inv_det));
+        let omega = f1
+            .mul(F2::splat(phi * phi))
+            .add(f2.mul(F2::splat(phi_dot * phi_dot)))
+            .add(f3.mul(F2::splat(phi * phi_dot)));
+        solved.add(omega.mul(F2::splat(wave)))
+    };
+    let [w_start, w_middle, w_end] = inputs.waves;
+    let (p, v) = (F2::new(x[0], x[2]), F2::new(x[1], x[3]));
+    let (half, whole) = (F2::splat(0.5 * h), F2::splat(h));
+    let a1 = acceleration(p, v, trig, w_start);
+    let (p2, v2) = (p.add(half.mul(v)), v.add(half.mul(a1)));
+    let trig2 = d.trig_near(p2.lo(), x[0], trig);
+    let a2 = acceleration(p2, v2, trig2, w_middle);
+    let (p3, v3) = (p.add(half.mul(v2)), v.add(half.mul(a2)));
+    let e = p3.lo() - p2.lo();
+    let trig3 = if e.abs() <= NUDGE_ANGLE_RAD {
+        let (s, c) = trig2;
+        let half_e = 0.5 * e;
+        (s + e * (c - half_e * s), c - e * (s + half_e * c))
+    } else {
+        d.trig_near(p3.lo(), x[0], trig)
+    };
+    let a3 = acceleration(p3, v3, trig3, w_middle);
+    let (p4, v4) = (p.add(whole.mul(v3)), v.add(whole.mul(a3)));
+    let a4 = acceleration(p4, v4, d.trig_near(p4.lo(), x[0], trig), w_end);
+    let (two, sixth) = (F2::splat(2.0), F2::splat(h / 6.0));
+    let p_new = p.add(sixth.mul(v.add(two.mul(v2.add(v3))).add(v4)));
+    let v_new = v.add(sixth.mul(a1.add(two.mul(a2.add(a3))).add(a4)));
+    [p_new.lo(), v_new.lo(), p_new.hi(), v_new.hi()]
 }
 
 #[inline(always)]
