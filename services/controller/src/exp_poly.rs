@@ -118,6 +118,9 @@ impl GridSampler {
     }
 
     /// The signal at `t_ns` (seconds `ns_to_seconds(t_ns)`), as [`ExpPoly::eval`] to a few ulp.
+    ///
+    /// Inlined: the lockstep cost samples it at every plant step.
+    #[inline]
     pub fn at(&mut self, t_ns: TimeNs) -> Vector4<f64> {
         let k = match self.last {
             Some((last, k)) if t_ns == last + self.step_ns => k + 1,

@@ -139,8 +139,13 @@ struct ScalarExpPoly {
 
 impl ScalarExpPoly {
     fn eval(&self, t_s: f64) -> f64 {
+        self.eval_with_decay(t_s, (-self.rate * t_s).exp())
+    }
+
+    /// [`Self::eval`] with e^(−rate·t) given: signals of one rate at one instant share it.
+    fn eval_with_decay(&self, t_s: f64, decay: f64) -> f64 {
         let [c0, c1, c2] = self.coeffs;
-        (c0 + (c1 + c2 * t_s) * t_s) * (-self.rate * t_s).exp()
+        (c0 + (c1 + c2 * t_s) * t_s) * decay
     }
 }
 
@@ -381,12 +386,20 @@ impl Controller {
         };
         out.error_used = error.into();
 
-        // Z(t) = e^(−Aτ) Ȳ(t + τ) (eq. 11); u0 of eq. (14).
+        // Z(t) = e^(−Aτ) Ȳ(t + τ) (eq. 11); u0 of eq. (14). The feed-forward and the exogenous
+        // part of eq. (17) share b_z's rate, so one exponential serves both.
         let z = self.design.exp_neg_a_tau * error;
-        out.u0 = -(self.design.gain * z)[0] - self.terms.feedforward.eval(t_s);
+        let (feedforward, exogenous) = (self.terms.feedforward, self.terms.exogenous);
+        let decay = (-feedforward.rate * t_s).exp();
+        out.u0 = -(self.design.gain * z)[0] - feedforward.eval_with_decay(t_s, decay);
 
         // s of eq. (17), its integral by the trapezoidal rule; Z*(0) is the first Z (s starts at 0).
-        let integrand = (self.terms.g_closed_loop * z)[0] + self.terms.exogenous.eval(t_s);
+        let exogenous_now = if exogenous.rate == feedforward.rate {
+            exogenous.eval_with_decay(t_s, decay)
+        } else {
+            exogenous.eval(t_s)
+        };
+        let integrand = (self.terms.g_closed_loop * z)[0] + exogenous_now;
         let sliding = match self.sliding {
             None => SlidingState {
                 z_star0: z,

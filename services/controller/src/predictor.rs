@@ -117,10 +117,14 @@ pub struct Predictor {
     a: Matrix4<f64>,
     b: Vector4<f64>,
     delay_ns: TimeNs,
+    /// A ring of a power of two slots (indexed by a mask, not a division), at least `capacity`.
     slots: Vec<Slot>,
+    /// How many commands are held: the newest `capacity` recorded.
+    capacity: u64,
     /// Commands recorded so far; command k sits in slot k mod capacity.
     recorded: u64,
     chunk_len: u64,
+    /// A ring of a power of two chunks.
     chunks: Vec<Chunk>,
     /// The open chunk's intervals composed.
     open: Affine,
@@ -147,7 +151,8 @@ impl Predictor {
             a,
             b,
             delay_ns,
-            slots: vec![empty; capacity],
+            slots: vec![empty; capacity.next_power_of_two()],
+            capacity: capacity as u64,
             recorded: 0,
             chunk_len: 0,
             chunks: Vec::new(),
@@ -172,7 +177,7 @@ impl Predictor {
             total: Affine::identity(),
             built_from: 0,
         };
-        self.chunks = vec![empty; self.slots.len() / chunk_len + 3];
+        self.chunks = vec![empty; (self.capacity as usize / chunk_len + 3).next_power_of_two()];
         self.recorded = 0;
         self.open = Affine::identity();
         self.building = 0;
@@ -340,7 +345,7 @@ impl Predictor {
     }
 
     fn oldest(&self) -> u64 {
-        self.recorded.saturating_sub(self.slots.len() as u64)
+        self.recorded.saturating_sub(self.capacity)
     }
 
     /// Intervals complete so far: interval k needs command k + 1.
@@ -349,21 +354,21 @@ impl Predictor {
     }
 
     fn slot(&self, k: u64) -> &Slot {
-        &self.slots[(k % self.slots.len() as u64) as usize]
+        &self.slots[(k & (self.slots.len() as u64 - 1)) as usize]
     }
 
     fn slot_mut(&mut self, k: u64) -> &mut Slot {
-        let n = self.slots.len() as u64;
-        &mut self.slots[(k % n) as usize]
+        let mask = self.slots.len() as u64 - 1;
+        &mut self.slots[(k & mask) as usize]
     }
 
     fn chunk(&self, c: u64) -> &Chunk {
-        &self.chunks[(c % self.chunks.len() as u64) as usize]
+        &self.chunks[(c & (self.chunks.len() as u64 - 1)) as usize]
     }
 
     fn chunk_mut(&mut self, c: u64) -> &mut Chunk {
-        let n = self.chunks.len() as u64;
-        &mut self.chunks[(c % n) as usize]
+        let mask = self.chunks.len() as u64 - 1;
+        &mut self.chunks[(c & mask) as usize]
     }
 
     /// Adds interval `k` to the open chunk, closing it when full.

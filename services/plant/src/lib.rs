@@ -122,6 +122,9 @@ pub struct Plant {
     trig_anchor: (f64, (f64, f64)),
     /// ω(t)'s factors for [`rk4::step_nonlinear`].
     wave_factors: rk4::WaveFactors,
+    /// The angle the last nonlinear step ended at and its (sin, cos), from that step: the
+    /// next step's start when the state still has that angle.
+    start_trig: Option<rk4::AngleTrig>,
 }
 
 /// The disturbance phase of a block of whole steps.
@@ -157,6 +160,7 @@ impl Plant {
             },
             dynamics: Dynamics::new(&config.params, config.mode),
             wave_factors: rk4::WaveFactors::of(&config.disturbance),
+            start_trig: None,
             delay_line: DelayLine::varying(config.input_delay_ns, config.delay, start_ns, pending),
             state: config.initial_state,
             time_ns: start_ns,
@@ -382,13 +386,20 @@ impl Plant {
         };
         let x = self.state;
         if self.dynamics.mode() == PlantMode::Nonlinear {
-            let trig = self.anchored_trig(x[0]);
+            let trig = match self.start_trig {
+                Some((phi, trig)) if phi.to_bits() == x[0].to_bits() => trig,
+                _ => self.anchored_trig(x[0]),
+            };
+            let phi_linear = x[0] + h * x[1];
+            let linear = (phi_linear, self.anchored_trig(phi_linear));
             let inputs = rk4::WaveStepInputs {
                 torque_nm,
                 body_torque_nm: body,
                 waves: [wave, wave_half, wave_full],
             };
-            self.state = rk4::step_nonlinear(&self.dynamics, &self.wave_factors, &x, h, trig, &inputs);
+            let (state, next) = rk4::step_nonlinear(&self.dynamics, &self.wave_factors, &x, h, trig, linear, &inputs);
+            self.state = state;
+            self.start_trig = next;
             return;
         }
         let inputs = rk4::StepInputs {

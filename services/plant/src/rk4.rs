@@ -145,15 +145,33 @@ pub(crate) struct WaveStepInputs {
     pub waves: [f64; 3],
 }
 
-/// Largest angle change between RK4 stages 2 and 3 that [`step_nonlinear`] bridges by a
-/// second-order step (the dropped e³/6 is below 2e-22), rad: the two differ by h²/4 · φ̈.
+/// Largest angle change [`step_nonlinear`] bridges by a second-order step (the dropped e³/6 is
+/// below 2e-22), rad: its nudged angles are h²/4 · φ̈ to h²/2 · φ̈ from their references.
 const NUDGE_ANGLE_RAD: f64 = 1e-7;
 
-/// One RK4 step of eq. (2) plus ω(t), as [`step`] computes it but with the two rows
-/// (φ, x) of each stage in the two lanes of [`F2`], ω(t) as sin(2πΩt) times its factors, and the
-/// third stage's sin φ and cos φ from the second's by a second-order step in their tiny
-/// difference (h²/4 · φ̈). Each of these changes a result by a few units in the last place,
-/// never accumulating; tested against [`plain_step`] like [`step`].
+/// (sin, cos) of a + e from those of a, for |e| ≤ [`NUDGE_ANGLE_RAD`]: to second order in e,
+/// exact to rounding there.
+#[inline(always)]
+fn nudged((s, c): (f64, f64), e: f64) -> (f64, f64) {
+    let half_e = 0.5 * e;
+    (s + e * (c - half_e * s), c - e * (s + half_e * c))
+}
+
+/// An angle and its (sin, cos).
+pub(crate) type AngleTrig = (f64, (f64, f64));
+
+/// One RK4 step of eq. (2) plus ω(t), as [`step`] computes it, arranged for fewer operations
+/// and a shorter chain of dependent ones from stage to stage.
+///
+/// The two rows (φ, x) of each stage share the two lanes of [`F2`], and ω(t) is sin(2πΩt)
+/// times its factors. sin φ and cos φ: the start's is `trig`; the second stage's by the series
+/// from it ([`Dynamics::trig_near`]); the third's from the second's, the fourth's and the next
+/// step's start from `linear` (the angle φ + h φ̇ and its trig, known before any stage ends),
+/// each by a second-order step ([`nudged`]) in their tiny difference (h²/4 · φ̈ to h²/2 · φ̈).
+/// Returns the new state and, when it was near enough to nudge, the new angle's trig. Each of
+/// these changes a result by a few units in the last place, and every trig value is a bounded
+/// number of such steps from a library value, so nothing accumulates; tested against
+/// [`plain_step`] like [`step`].
 #[inline(always)]
 pub(crate) fn step_nonlinear(
     d: &Dynamics,
@@ -161,8 +179,9 @@ pub(crate) fn step_nonlinear(
     x: &StateVector,
     h: f64,
     trig: (f64, f64),
+    linear: AngleTrig,
     inputs: &WaveStepInputs,
-) -> StateVector {
+) -> (StateVector, Option<AngleTrig>) {
     let k = d.constants();
     let WaveFactors([f1, f2, f3]) = *factors;
     let rows = F2::new(k.m22, k.m11);
@@ -175,9 +194,7 @@ pub(crate) fn step_nonlinear(
         let (phi, phi_dot) = (p.lo(), v.lo());
         let coupling = k.m12 * cos_phi;
         let inv_det = 1.0 / (k.m11_m22 - coupling * coupling);
-        let rhs = F2::new(k.gravity_torque_nm, k.m12 * phi_dot * phi_dot)
-            .mul(F2::splat(sin_phi))
-            .add(offset);
+        let rhs = F2::new(k.gravity_torque_nm * sin_phi, k.m12 * sin_phi * phi_dot * phi_dot).add(offset);
         let solved = rows
             .mul(rhs)
             .sub(F2::splat(coupling).mul(rhs.swap()))
@@ -188,6 +205,15 @@ pub(crate) fn step_nonlinear(
             .add(f3.mul(F2::splat(phi * phi_dot)));
         solved.add(omega.mul(F2::splat(wave)))
     };
+    let (phi_linear, trig_linear) = linear;
+    let nudge_or_series = |phi: f64, from: AngleTrig| {
+        let e = phi - from.0;
+        if e.abs() <= NUDGE_ANGLE_RAD {
+            nudged(from.1, e)
+        } else {
+            d.trig_near(phi, x[0], trig)
+        }
+    };
     let [w_start, w_middle, w_end] = inputs.waves;
     let (p, v) = (F2::new(x[0], x[2]), F2::new(x[1], x[3]));
     let (half, whole) = (F2::splat(0.5 * h), F2::splat(h));
@@ -196,21 +222,15 @@ pub(crate) fn step_nonlinear(
     let trig2 = d.trig_near(p2.lo(), x[0], trig);
     let a2 = acceleration(p2, v2, trig2, w_middle);
     let (p3, v3) = (p.add(half.mul(v2)), v.add(half.mul(a2)));
-    let e = p3.lo() - p2.lo();
-    let trig3 = if e.abs() <= NUDGE_ANGLE_RAD {
-        let (s, c) = trig2;
-        let half_e = 0.5 * e;
-        (s + e * (c - half_e * s), c - e * (s + half_e * c))
-    } else {
-        d.trig_near(p3.lo(), x[0], trig)
-    };
-    let a3 = acceleration(p3, v3, trig3, w_middle);
+    let a3 = acceleration(p3, v3, nudge_or_series(p3.lo(), (p2.lo(), trig2)), w_middle);
     let (p4, v4) = (p.add(whole.mul(v3)), v.add(whole.mul(a3)));
-    let a4 = acceleration(p4, v4, d.trig_near(p4.lo(), x[0], trig), w_end);
+    let a4 = acceleration(p4, v4, nudge_or_series(p4.lo(), linear), w_end);
     let (two, sixth) = (F2::splat(2.0), F2::splat(h / 6.0));
     let p_new = p.add(sixth.mul(v.add(two.mul(v2.add(v3))).add(v4)));
     let v_new = v.add(sixth.mul(a1.add(two.mul(a2.add(a3))).add(a4)));
-    [p_new.lo(), v_new.lo(), p_new.hi(), v_new.hi()]
+    let e = p_new.lo() - phi_linear;
+    let next = (e.abs() <= NUDGE_ANGLE_RAD).then(|| (p_new.lo(), nudged(trig_linear, e)));
+    ([p_new.lo(), v_new.lo(), p_new.hi(), v_new.hi()], next)
 }
 
 #[inline(always)]
