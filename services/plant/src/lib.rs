@@ -246,8 +246,11 @@ impl Plant {
         let mut left = steps;
         while left > 0 {
             let t0 = self.time_ns;
+            let on_grid = self.fall.is_none() && self.grid_end_ns - t0 == step_ns;
+            // The torque from t0 on (starting the commands due at t0, as advance does first).
+            let delayed = self.delay_line.acting_at(t0);
             let quiet_until = self.delay_line.next_acting_ns().unwrap_or(TimeNs::MAX);
-            if self.fall.is_some() || self.grid_end_ns - t0 != step_ns || quiet_until < self.grid_end_ns {
+            if !on_grid || quiet_until < self.grid_end_ns {
                 let report = self.advance();
                 each(&self.state, self.time_ns, report.motor_torque_nm);
                 left -= 1;
@@ -256,7 +259,7 @@ impl Plant {
             // Steps [t0 + k·step, t0 + (k + 1)·step] for k < run all end by `quiet_until`.
             let run = left.min((quiet_until - t0) / step_ns);
             let limit = self.config.torque_limit_nm;
-            let motor = self.delay_line.acting_at(t0).clamp(-limit, limit);
+            let motor = delayed.clamp(-limit, limit);
             let total = motor + self.config.disturbance.torque_bias_nm;
             for _ in 0..run {
                 let t = self.time_ns;
@@ -661,7 +664,8 @@ mod tests {
         let mut seen = Vec::new();
         for period in 0..1_000u64 {
             if period <= 100 {
-                let stamp = single.time_ns() + (period * 37_123) % 150_000;
+                // Every other stamp on the grid (the command starts at a step's start).
+                let stamp = single.time_ns() + (period % 2) * ((period * 37_123) % 150_000);
                 let u = if period < 100 {
                     -40.0 * single.state()[0] - 5.0 * single.state()[1]
                 } else {

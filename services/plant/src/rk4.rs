@@ -8,6 +8,10 @@
 //! these changes a result by a few units in the last place at most, never accumulating (every
 //! trig value is one series step from a library value), so a run agrees with [`plain_step`] to
 //! rounding (tested to 1e-12 relative over the paper's 25 s scenario).
+//!
+//! [`step_nonlinear`] is the same step for eq. (2) as the plant runs it (the linear eq. 4 keeps
+//! [`step`]): the (φ, x) rows of each stage in two lanes, and the later stages' sin φ and cos φ
+//! nudged from values known early, so that fewer operations wait on each other; see its doc.
 
 use crate::disturbance::Disturbance;
 use crate::dynamics::{Dynamics, PlantMode};
