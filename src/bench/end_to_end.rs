@@ -22,11 +22,19 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
         scenario,
         opts,
         NO_LEAD_VARIANT,
-        &["controller.wake=poll".to_string(), "controller.wake_lead_s=0".to_string()],
+        &[
+            "controller.wake=poll".to_string(),
+            "controller.wake_lead_s=0".to_string(),
+        ],
     )?;
     for row in rows.iter_mut().filter(|r| r.name.contains("controller-sample-age")) {
-        let name = row.name.replacen("end-to-end/", &format!("end-to-end/{NO_LEAD_VARIANT}"), 1);
-        if let Some(baseline) = no_lead.iter().find(|b| b.name == name && b.p50_ns > 0.0 && b.p99_ns > 0.0) {
+        let name = row
+            .name
+            .replacen("end-to-end/", &format!("end-to-end/{NO_LEAD_VARIANT}"), 1);
+        if let Some(baseline) = no_lead
+            .iter()
+            .find(|b| b.name == name && b.p50_ns > 0.0 && b.p99_ns > 0.0)
+        {
             *row = row.clone().against(baseline);
         }
     }

@@ -137,8 +137,6 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     let end_ns = scenario.run_end_ns(start_ns);
     let tau = plant.input_delay_ns();
     let lookahead_ns = safe_lookahead_ns(&scenario.plant);
-    // The motor torque that acted over the last step, for the state samples.
-    let mut applied_nm = 0.0;
     let loop_ns = rt.sensor_period_ns;
     let mut timer = PeriodicLoop::new(loop_ns, start_ns)?;
     let mut stats = LoopStats::new(Role::Plant, loop_ns);
@@ -252,8 +250,19 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         let mut finished = false;
         let mut published = false;
         loop {
+            // At every step's start and at the sample instant: the torque must not outlast the
+            // last command's stamp by more than the timeout.
+            let model_ns = plant.time_ns();
+            if !zero_torque_latched && watchdog.expired(model_ns) {
+                zero_torque_latched = true;
+                plant.zero_torque();
+                let age = watchdog.silence_ns(model_ns) as f64 / 1e9;
+                tracing::error!("plant: no torque command stamped within {age:.4} s: zero torque latched");
+                events.send(model_ns, EventKind::ControllerLost, age);
+                outcome = PlantOutcome::ControllerLost;
+            }
             let target = if published { horizon_ns } else { sample_ns };
-            if plant.time_ns() >= target {
+            if model_ns >= target {
                 if published {
                     break;
                 }
@@ -268,7 +277,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 let state = plant.state();
                 let sensed = sensor_faults.apply(faults, sample_ns.saturating_sub(start_ns), state);
                 if let Some(sensed) = sensed.or(ended.then_some(state)) {
-                    states.send(sample_ns, sensed, applied_nm, flags);
+                    states.send(sample_ns, sensed, plant.motor_torque_nm(), flags);
                 }
                 if ended {
                     events.send(sample_ns, EventKind::Finished, scenario.duration_ns as f64 / 1e9);
@@ -277,16 +286,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 }
                 continue;
             }
-            let step_start = plant.time_ns();
-            if !zero_torque_latched && watchdog.expired(step_start) {
-                zero_torque_latched = true;
-                plant.zero_torque();
-                let age = watchdog.silence_ns(step_start) as f64 / 1e9;
-                tracing::error!("plant: no torque command stamped within {age:.4} s: zero torque latched");
-                events.send(step_start, EventKind::ControllerLost, age);
-                outcome = PlantOutcome::ControllerLost;
-            }
-            applied_nm = plant.advance_until(target).motor_torque_nm;
+            plant.advance_until(target);
             // Every command that started acting in this step, even one a jittered successor
             // overtook within it: the achieved delays show what was injected.
             while let Some((queued, since)) = plant.pop_started() {
@@ -301,7 +301,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 if zero_torque_latched {
                     flags |= STATE_ZERO_TORQUE;
                 }
-                states.send(fall.at_ns, plant.state(), applied_nm, flags);
+                states.send(fall.at_ns, plant.state(), plant.motor_torque_nm(), flags);
                 tracing::warn!("plant: the pendulum fell (φ = {:.3} rad)", fall.phi_rad);
                 events.send(fall.at_ns, EventKind::Fell, fall.phi_rad);
                 if outcome == PlantOutcome::Finished {

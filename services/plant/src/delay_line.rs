@@ -210,6 +210,16 @@ impl DelayLine {
         self.acting_nm
     }
 
+    /// The torque that acts at `t_ns` under the commands queued so far, starting none (a query;
+    /// [`Self::acting_at`] starts them).
+    pub fn torque_at(&self, t_ns: TimeNs) -> f64 {
+        self.pending
+            .iter()
+            .take_while(|&&(acts_at, _, _)| acts_at <= t_ns)
+            .last()
+            .map_or(self.acting_nm, |&(_, torque, _)| torque)
+    }
+
     /// When the next queued command starts acting, if any is queued.
     pub fn next_acting_ns(&self) -> Option<TimeNs> {
         self.pending.front().map(|&(acts_at, _, _)| acts_at)
@@ -256,6 +266,24 @@ mod tests {
         assert_eq!(line.acting_at(14), 1.0);
         assert_eq!(line.acting_at(15), 2.0);
         assert_eq!(line.acting_at(1_000), 2.0);
+    }
+
+    #[test]
+    fn torque_at_looks_ahead_without_starting_anything() {
+        let mut line = DelayLine::new(10, 4);
+        assert!(line.push(0, 1.0));
+        assert!(line.push(5, 2.0));
+        assert_eq!(
+            (line.torque_at(9), line.torque_at(10), line.torque_at(99)),
+            (0.0, 1.0, 2.0)
+        );
+        // Nothing started: the first acting_at still starts the first command at its instant.
+        assert_eq!(line.pop_started(), None);
+        assert_eq!(line.acting_at(12), 1.0);
+        assert_eq!(line.pop_started(), Some((0, 12)));
+        assert_eq!(line.torque_at(12), 1.0);
+        line.clear();
+        assert_eq!(line.torque_at(99), 0.0);
     }
 
     #[test]

@@ -212,6 +212,13 @@ impl Plant {
         self.delay_line.pop_started()
     }
 
+    /// The motor torque acting from the plant clock on, after the limit (without the bias),
+    /// under the commands queued so far: what a state sample taken now reports as applied.
+    pub fn motor_torque_nm(&self) -> f64 {
+        let limit = self.config.torque_limit_nm;
+        self.delay_line.torque_at(self.time_ns).clamp(-limit, limit)
+    }
+
     /// The injected input delay τ (its mean τ0 when it varies), ns.
     pub fn input_delay_ns(&self) -> TimeNs {
         self.delay_line.delay_ns()
