@@ -348,7 +348,8 @@ pub struct ControllerSection {
     /// plant's notification (`sample_wait_s` stays the fallback timeout).
     pub wake: WakeName,
     /// Real-time rig: how long before each sample instant a cycle wakes to wait for it, s: the
-    /// controller's own wake-up lateness then stays out of the sample's age.
+    /// controller's own wake-up lateness then stays out of the sample's age. The simulated
+    /// plant's only: a hardware bridge's samples come at the device's phase.
     pub wake_lead_s: f64,
     /// `[controller.rt]`.
     pub rt: RtSection,

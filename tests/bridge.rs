@@ -38,6 +38,7 @@ fn hardware_run(scenario: &Scenario) -> loopback::LoopbackReport {
 
 #[test]
 fn the_paper_scenario_balances_through_the_emulated_link_like_lockstep() {
+    let _turn = common::turn();
     let scenario = Scenario::paper();
     let lockstep = twip_rig::sim::run(&scenario).unwrap().summary;
     let hw = hardware_run(&scenario);
@@ -141,6 +142,7 @@ fn launch_and_wait<'a>(sets: impl Iterator<Item = &'a str>) -> std::process::Exi
 
 #[test]
 fn the_rig_runs_on_the_bridge_and_a_dropped_link_ends_it_with_a_fault() {
+    let _turn = common::turn();
     // Both real-time runs in one test: they take the machine in turn.
     let patient = [
         "plant.hardware.device_timeout_s=0.5",
@@ -185,6 +187,7 @@ fn hardware_keys_are_validated_by_name() {
 
 #[test]
 fn the_full_rig_balances_the_paper_scenario_on_the_emulator_the_launcher_starts() {
+    let _turn = common::turn();
     let dir = tempfile::tempdir().unwrap();
     let link = dir.path().join("emulator-link");
     let out = dir.path().join("run");

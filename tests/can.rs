@@ -85,11 +85,13 @@ fn balances_like_lockstep(protocol: &str) {
 
 #[test]
 fn the_paper_scenario_balances_on_the_emulated_odrive_pair_like_lockstep() {
+    let _turn = common::turn();
     balances_like_lockstep("odrive-0.6");
 }
 
 #[test]
 fn the_paper_scenario_balances_on_the_emulated_mit_pair_like_lockstep() {
+    let _turn = common::turn();
     balances_like_lockstep("mit");
 }
 
@@ -112,6 +114,7 @@ fn fault_disarms(protocol: &str, fault: CanFault, reason: DisarmReason, within_n
 
 #[test]
 fn a_motor_error_disarms_with_a_device_fault_and_zero_torque() {
+    let _turn = common::turn();
     for p in ["odrive-0.5", "odrive-0.6", "mit"] {
         fault_disarms(
             p,
@@ -124,6 +127,7 @@ fn a_motor_error_disarms_with_a_device_fault_and_zero_torque() {
 
 #[test]
 fn a_lost_node_disarms_with_a_device_fault_and_zero_torque() {
+    let _turn = common::turn();
     // ODrive: no heartbeat for heartbeat_timeout_s (0.35 s); MIT: no reply for 20 ms. The lost
     // node's own torque: zero at once (it is gone); the other one's on the disarm.
     fault_disarms(
@@ -142,6 +146,7 @@ fn a_lost_node_disarms_with_a_device_fault_and_zero_torque() {
 
 #[test]
 fn bus_off_disarms_with_its_own_reason_and_the_drives_stop_on_their_watchdogs() {
+    let _turn = common::turn();
     // The adapter refuses every frame (BEL): the host sees three refusals and disarms; the
     // drives hear nothing more and stop on their own timeouts (ODrive watchdog 50 ms, MIT 25 ms).
     for p in ["odrive-0.6", "mit"] {
@@ -324,6 +329,7 @@ fn launch_can(tag: &str, seconds: f64, extra: &[&str]) -> (std::process::ExitSta
 
 #[test]
 fn the_real_time_rig_balances_on_both_emulated_can_pairs_and_bus_off_ends_it() {
+    let _turn = common::turn();
     // All real-time runs in one test: they take the machine in turn.
     for protocol in ["odrive-0.5", "mit"] {
         let p = format!("plant.hardware.can.protocol=\"{protocol}\"");
