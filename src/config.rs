@@ -665,6 +665,16 @@ impl Scenario {
         self.duration_ns == 0
     }
 
+    /// How long before each sample instant a controller cycle wakes, ns: `controller.wake_lead_s`
+    /// with the simulated plant, whose samples are on the controller's grid; 0 with a hardware
+    /// bridge, whose samples come at the device's phase (waking early would only spin longer).
+    pub fn controller_wake_lead_ns(&self) -> TimeNs {
+        match self.hardware.backend {
+            crate::hw::config::PlantBackend::Simulation => self.realtime.wake_lead_ns,
+            crate::hw::config::PlantBackend::Hardware => 0,
+        }
+    }
+
     /// The instant a run whose motion starts at `start_ns` is over (never when until stopped).
     pub fn run_end_ns(&self, start_ns: TimeNs) -> TimeNs {
         if self.until_stopped() {

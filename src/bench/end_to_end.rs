@@ -109,10 +109,14 @@ pub fn run_variant(
         "iceoryx2-poll"
     };
     let rate = 1e9 / scenario.period_ns as f64;
+    // The lead this run's controller used: its overrides (and its backend) decide it.
+    let wake_lead_ns = scenario
+        .with_overrides(extra)
+        .map_or(scenario.controller_wake_lead_ns(), |s| s.controller_wake_lead_ns());
     let conditions = format!(
         "full rig, {duration_s} s, τ = {} ms, controller.wake_lead_s = {} µs, rig.out_dir {}",
         tau / 1_000_000,
-        scenario.realtime.wake_lead_ns / 1_000,
+        wake_lead_ns / 1_000,
         out.display()
     );
     let series = |name: &str, metric: &str, s: &LatencySummary| {

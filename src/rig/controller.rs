@@ -107,14 +107,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
 
     let period = scenario.period_ns;
     let mut controller = crate::measured_delay::controller(scenario, design, start_ns);
-    // Each cycle wakes `wake_lead_ns` before its sample instant (the plant's, on the same grid)
-    // and waits for the sample there, so only the transport and the wait separate the two. A
-    // hardware bridge's samples come at the device's own phase, not on the grid: waking early
-    // would only spin longer.
-    let lead = match scenario.hardware.backend {
-        crate::hw::config::PlantBackend::Simulation => rt.wake_lead_ns,
-        crate::hw::config::PlantBackend::Hardware => 0,
-    };
+    // Each cycle wakes `lead` before its sample instant (the plant's, on the same grid) and
+    // waits for the sample there, so only the transport and the wait separate the two.
+    let lead = scenario.controller_wake_lead_ns();
     let mut timer = PeriodicLoop::new(period, start_ns.saturating_sub(lead))?;
     let mut stats = LoopStats::new(Role::Controller, period);
     let mut watchdog = Watchdog::new(rt.plant_timeout_ns, start_ns);
