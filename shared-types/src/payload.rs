@@ -3,7 +3,9 @@
 //! Every payload is `#[repr(C)]`, `Copy`, fixed-size, heap-free and named by `#[type_name]`, so
 //! processes built from different crates agree on it. Times are CLOCK_MONOTONIC nanoseconds.
 //! Enumerations travel as `u32` codes; a receiver decodes them with a fallible `from_code`, so a
-//! corrupt or newer peer can never make it panic.
+//! corrupt or newer peer can never make it panic. [`StateSample`] and [`TorqueSample`] are also
+//! plain old data (`bytemuck::Pod`: no padding, every bit pattern valid), so their bytes are
+//! their layout wherever they travel outside iceoryx2 (the transport benchmark's sockets).
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -57,7 +59,7 @@ pub const STATE_FINISHED: u32 = 4;
 
 /// The plant's state, as sampled.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("twip::StateSample")]
 pub struct StateSample {
     /// Sequence number, from 0, +1 per sample.
@@ -88,7 +90,7 @@ pub struct StateSample {
 
 /// A torque command.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("twip::TorqueSample")]
 pub struct TorqueSample {
     /// Sequence number, from 0, +1 per command.
