@@ -22,7 +22,6 @@ pub mod doctor;
 pub mod faults;
 pub mod hw;
 pub mod logs;
-pub mod measured_delay;
 pub mod paper;
 pub mod report;
 pub mod rig;

@@ -9,9 +9,33 @@ use crate::config::Scenario;
 use crate::faults::SensorFaults;
 use serde::Serialize;
 use twip_controller::exp_poly::GridSampler;
-use twip_controller::{Controller, Design, DesignError, Measurement, StepStatus};
+use twip_controller::{Controller, Design, DesignError, DesignParams, Measurement, StepStatus};
 use twip_plant::Plant;
 use twip_shared_types::{TimeNs, ns_to_seconds};
+
+/// The controller of `scenario` whose target time 0 is `start_ns`: with the measured delay
+/// when `controller.delay = "measured"`.
+pub fn controller(scenario: &Scenario, design: Design, start_ns: TimeNs) -> Controller {
+    let controller = Controller::new(design, scenario.law, start_ns);
+    match scenario.measured_delay {
+        Some(options) => controller.with_measured_delay(options),
+        None => controller,
+    }
+}
+
+/// Solves and installs the design `controller` asks for, if it asks (`controller.delay =
+/// "measured"`: the core estimates the delay from the plant's reports and asks for a design at
+/// the estimate beyond `controller.redesign_tolerance_s`). Lockstep solves it at once, at the
+/// cycle boundary after the step that asked, so a run repeats bit for bit; the real-time
+/// controller solves it on a worker thread instead ([`crate::rig::redesign`]). A delay without a design keeps the design in use; the controller does not
+/// ask again until its estimate moves on by the tolerance.
+pub fn redesign_in_lockstep(controller: &mut Controller, base: &DesignParams) {
+    if let Some(delay_s) = controller.redesign_wanted()
+        && let Ok(design) = Design::new(DesignParams { delay_s, ..*base })
+    {
+        drop(controller.install_design(Box::new(design)));
+    }
+}
 
 /// One control step's record.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -170,7 +194,7 @@ fn lockstep_by(
     computation: Computation,
 ) -> SimSummary {
     let plain = computation == Computation::Plain;
-    let mut controller = crate::measured_delay::controller(scenario, design, 0);
+    let mut controller = controller(scenario, design, 0);
     let mut plant = Plant::new(scenario.plant, 0);
     let target = scenario.design.target;
     let target_state = target.state();
@@ -277,7 +301,7 @@ fn lockstep_by(
             break;
         }
         // At the cycle boundary: a design the measured delay asks for, solved at once.
-        crate::measured_delay::redesign_in_lockstep(&mut controller, &scenario.design);
+        redesign_in_lockstep(&mut controller, &scenario.design);
     }
     let end = plant.time_ns();
     let final_out = last.map(|o| (o.u0, o.u1, o.torque_nm, o.s)).unwrap_or_default();

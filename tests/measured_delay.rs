@@ -245,7 +245,7 @@ fn rig_the_measured_delay_converges_to_the_plants() {
 /// still removes most of the mismatch.
 #[test]
 fn the_study_shows_the_measured_delay_closing_the_gap() {
-    use twip_rig::measured_delay::{StudyController, study};
+    use twip_rig::paper::delay_study::{StudyController, study};
     let cases = study(&Scenario::paper()).unwrap();
     assert_eq!(cases.len(), 6);
     for jitter in [false, true] {
@@ -258,7 +258,7 @@ fn the_study_shows_the_measured_delay_closing_the_gap() {
         for case in [fixed, measured, exact] {
             assert!(!case.summary.fell, "{case:?}");
         }
-        let chatter = |c: &twip_rig::measured_delay::StudyCase| c.summary.chatter_phi_dot_rad_s;
+        let chatter = |c: &twip_rig::paper::delay_study::StudyCase| c.summary.chatter_phi_dot_rad_s;
         let gap_fixed = chatter(fixed) - chatter(exact);
         let gap_measured = chatter(measured) - chatter(exact);
         assert!(gap_fixed > 0.0, "jitter {jitter}: the kept design chatters more");

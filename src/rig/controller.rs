@@ -106,7 +106,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     };
 
     let period = scenario.period_ns;
-    let mut controller = crate::measured_delay::controller(scenario, design, start_ns);
+    let mut controller = crate::sim::controller(scenario, design, start_ns);
     // Each cycle wakes `lead` before its sample instant (the plant's, on the same grid) and
     // waits for the sample there, so only the transport and the wait separate the two.
     let lead = scenario.controller_wake_lead_ns();

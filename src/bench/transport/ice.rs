@@ -3,8 +3,7 @@
 //! and root path from the run id, in the scratch folder).
 
 use super::peer::{Session, Watch};
-use super::ping::PingSide;
-use super::pong::PongSide;
+use super::sides::{PingSide, PongSide};
 use super::wire::{Header, STATE_STOP, Times, WireError, ping_state, pong_torque};
 use super::{Payload, RECEIVE_TIMEOUT_NS, Transport, WAIT_SLICE, sanitize};
 use anyhow::{anyhow, bail};

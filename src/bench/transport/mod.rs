@@ -46,14 +46,15 @@
 //! sockets itself). Bad data from either side is an error, never a panic.
 //!
 //! The modules: [`wire`] (the bytes: the samples in their own layout, the byte messages'
-//! header), [`peer`] (the peer's command line, its line protocol and its process), [`sockets`]
-//! and [`ice`] (each transport's two ends), [`ping`] (the measuring side) and [`pong`] (the
+//! header), [`peer`] (the peer's command line, its line protocol and its process), [`sides`]
+//! (the two ends of a session), [`sockets`] and [`ice`] (each transport's two ends), [`ping`] (the measuring side) and [`pong`] (the
 //! echoing side).
 
 mod ice;
 mod peer;
 mod ping;
 mod pong;
+mod sides;
 mod sockets;
 mod wire;
 

@@ -3,8 +3,9 @@
 
 use super::ice::{Ice, IceBytesPing, IceRigPing};
 use super::peer::{CONTROL_TIMEOUT, Peer, PeerCommand, PeerReply, Session, apply_rt, shared_conditions};
+use super::sides::PingSide;
 use super::sockets::{Socket, SocketLink, bind_unix, socket_path};
-use super::wire::{Times, filler};
+use super::wire::filler;
 use super::{BenchOptions, Series};
 use super::{
     PACED_METRIC, PACED_PERIOD_NS, PING_CPU, PING_FIFO, Payload, Transport, assemble, rounds, series_name, split,
@@ -16,14 +17,6 @@ use twip_shared_types::payload::{StateSample, TorqueSample};
 
 /// Exchanges run and discarded before every series.
 pub(super) const WARMUP: u64 = 1_000;
-
-/// Ping's end of a session.
-pub(super) trait PingSide {
-    /// Sends exchange `seq` and waits for its echo.
-    fn exchange(&mut self, seq: u64) -> anyhow::Result<Times>;
-    /// Sends the stop message.
-    fn stop(&mut self) -> anyhow::Result<()>;
-}
 
 /// Runs one session on ping's side: opens it, `WARMUP + count` exchanges, stops it.
 pub(super) fn measure(

@@ -3,18 +3,13 @@
 
 use super::ice::{Ice, IceBytesPong, IceRigPong};
 use super::peer::{PeerArgs, PeerCommand, PeerReply, Session, Watch, apply_rt, write_reply};
+use super::sides::PongSide;
 use super::sockets::{Socket, SocketLink, bind_unix, socket_path};
 use super::{Payload, Transport, cleanup};
 use anyhow::{Context, anyhow};
 use std::io::{BufRead, Write};
 use std::net::UdpSocket;
 use twip_shared_types::payload::{StateSample, TorqueSample};
-
-/// Pong's end of a session.
-pub(super) trait PongSide {
-    /// Waits for one message and echoes it; false for the stop message.
-    fn echo(&mut self, watch: Watch) -> anyhow::Result<bool>;
-}
 
 /// Runs one session on pong's side; returns the messages echoed.
 pub(super) fn pong_session(

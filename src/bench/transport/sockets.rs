@@ -2,8 +2,7 @@
 //! the datagram limit in fragments.
 
 use super::peer::Watch;
-use super::ping::PingSide;
-use super::pong::PongSide;
+use super::sides::{PingSide, PongSide};
 use super::wire::{
     Header, STATE_LEN, STATE_STOP, TORQUE_LEN, Times, WireError, decode, filler, ping_state, pong_torque,
 };

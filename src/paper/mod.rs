@@ -5,6 +5,8 @@
 //! no disturbance (nominal), τ = 0.015 s in the plant with the design kept at its delay, and
 //! τ = 0.015 s with the design redone for it. Each becomes a row with a stated criterion.
 
+pub mod delay_study;
+
 use crate::config::Scenario;
 use crate::report::{PANEL_PX, series};
 use crate::sim::{self, SimRow, SimRun};
@@ -62,13 +64,13 @@ pub fn reproduce(base: &Scenario, out_dir: &Path) -> anyhow::Result<Outcome> {
     let design = Design::new(base.design).context("the configured design has no solution")?;
     let runs = run_all(base)?;
     let mut rows = table_rows(&design, &runs, base);
-    let study = crate::measured_delay::study(base)?;
-    rows.extend(crate::measured_delay::paper_rows(&study));
+    let study = delay_study::study(base)?;
+    rows.extend(delay_study::paper_rows(&study));
     let figures = write_figures(&runs, out_dir)?;
     let all_passed = rows.iter().all(|r| r.pass != Some(false));
     let mut markdown = markdown(&rows, base);
     markdown.push_str("\n## Measured delay (the rows beyond the paper, in full)\n\n");
-    markdown.push_str(&crate::measured_delay::markdown_table(&study));
+    markdown.push_str(&delay_study::markdown_table(&study));
     let table_path = out_dir.join("paper.md");
     std::fs::write(&table_path, &markdown).with_context(|| format!("cannot write {}", table_path.display()))?;
     Ok(Outcome {

@@ -1,40 +1,13 @@
-//! `controller.delay = "measured"` in lockstep, and the study of what it buys.
-//!
-//! The controller core estimates the delay from the plant's reports
-//! ([`twip_controller::delay_estimator`]) and asks for a design at the estimate when it leaves
-//! `controller.redesign_tolerance_s`. Lockstep solves that design at once, at the cycle
-//! boundary after the step that asked ([`redesign_in_lockstep`]), so a run repeats bit for bit;
-//! the real-time controller solves it on a worker thread instead ([`crate::rig::redesign`]).
-//!
-//! [`study`]: the plant's delay 0.02 s under a design for 0.01 s, with the design kept (the
-//! paper's controller), with the measured delay, and with the exact design, each with and
-//! without jitter: the informative rows of `twip-rig paper` and the README's "Measured delay".
+//! What `controller.delay = "measured"` buys, in lockstep: the plant's delay 0.02 s under a
+//! design for 0.01 s, with the design kept (the paper's controller), with the measured delay
+//! (the estimate and its re-design: [`crate::sim::redesign_in_lockstep`]), and with the exact
+//! design, each with and without jitter. The informative rows of `twip-rig paper` and the
+//! README's "Measured delay".
 
+use super::Row;
 use crate::config::Scenario;
 use crate::sim::{self, SimSummary};
-use twip_controller::{Controller, Design, DesignParams};
 use twip_shared_types::TimeNs;
-
-/// The controller of `scenario` whose target time 0 is `start_ns`: with the measured delay
-/// when `controller.delay = "measured"`.
-pub fn controller(scenario: &Scenario, design: Design, start_ns: TimeNs) -> Controller {
-    let controller = Controller::new(design, scenario.law, start_ns);
-    match scenario.measured_delay {
-        Some(options) => controller.with_measured_delay(options),
-        None => controller,
-    }
-}
-
-/// Solves and installs the design `controller` asks for, if it asks (lockstep: at once, at the
-/// cycle boundary). A delay without a design keeps the design in use; the controller does not
-/// ask again until its estimate moves on by the tolerance.
-pub fn redesign_in_lockstep(controller: &mut Controller, base: &DesignParams) {
-    if let Some(delay_s) = controller.redesign_wanted()
-        && let Ok(design) = Design::new(DesignParams { delay_s, ..*base })
-    {
-        drop(controller.install_design(Box::new(design)));
-    }
-}
 
 /// The plant's delay in the study, s.
 pub const STUDY_PLANT_DELAY_S: f64 = 0.02;
@@ -179,7 +152,7 @@ pub fn markdown_table(cases: &[StudyCase]) -> String {
 }
 
 /// The study as informative rows of `twip-rig paper`: one for the constant delay, one jittered.
-pub fn paper_rows(cases: &[StudyCase]) -> Vec<crate::paper::Row> {
+pub fn paper_rows(cases: &[StudyCase]) -> Vec<Row> {
     [false, true]
         .into_iter()
         .filter_map(|jitter| {
@@ -197,7 +170,7 @@ pub fn paper_rows(cases: &[StudyCase]) -> Vec<crate::paper::Row> {
                     format!("{:.1} / {:.1} / {:.1}", v[0], v[1], v[2])
                 }
             };
-            Some(crate::paper::Row {
+            Some(Row {
                 quantity: format!(
                     "τ = {STUDY_PLANT_DELAY_S} s in the plant{}, design for {STUDY_DESIGN_DELAY_S} s: fixed / \
                      measured delay / exact design",
