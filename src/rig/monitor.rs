@@ -140,15 +140,6 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
     };
     session.send_heartbeat(&ports, phase, monotonic_now_ns());
     let closed = session.intake.finish();
-    if let Some(server) = foxglove {
-        let c = server.counts();
-        tracing::info!(
-            "monitor: Foxglove served {} client(s) {} messages, dropped {} (a full queue or a slow client)",
-            c.clients.load(Ordering::Relaxed),
-            c.sent.load(Ordering::Relaxed),
-            c.dropped.load(Ordering::Relaxed)
-        );
-    }
     let outcome = match result {
         Ok(outcome) => outcome,
         Err(e) => {
@@ -187,7 +178,35 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
     for path in &written {
         tracing::info!("wrote {}", path.display());
     }
+    // Only with the summary and report written is the live server stopped, and waited for a
+    // bounded time (on the other paths, its drop does the same).
+    if let Some(server) = foxglove {
+        stop_live(server);
+    }
     Ok(outcome)
+}
+
+/// How long the end of a run waits for the live server's thread.
+const LIVE_STOP_DEADLINE: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Stops the live server within [`LIVE_STOP_DEADLINE`], then logs what it did.
+fn stop_live(server: foxglove::FoxgloveServer) {
+    use foxglove::FoxgloveCounts as C;
+    let counts = std::sync::Arc::clone(server.counts_arc());
+    let stopped = server.stop(LIVE_STOP_DEADLINE);
+    tracing::info!(
+        "monitor: Foxglove served {} client(s) {} messages, dropped {} (a full queue or a client's full share), \
+         refused {} connection(s), closed {} client(s){}",
+        C::get(&counts.clients),
+        C::get(&counts.sent),
+        C::get(&counts.dropped),
+        C::get(&counts.refused),
+        C::get(&counts.closed),
+        match stopped {
+            foxglove::Stopped::Ended => "",
+            foxglove::Stopped::Detached => "; its thread did not end in time and was left behind",
+        }
+    );
 }
 
 /// The monitor's iceoryx2 ports.

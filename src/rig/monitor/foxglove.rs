@@ -1,40 +1,108 @@
 //! The monitor's live Foxglove server: the Foxglove WebSocket protocol (foxglove/ws-protocol,
 //! subprotocol `foxglove.sdk.v1` as the Foxglove SDK speaks it, or the older
-//! `foxglove.websocket.v1`) serving the run's channels with the topics, schema names and JSON
-//! Schemas of `run.mcap` (`[monitor] foxglove = "host:port"`).
+//! `foxglove.websocket.v1` of PlotJuggler and older apps) serving the run's channels with the
+//! topics, schema names and JSON Schemas of `run.mcap` (`[monitor] foxglove = "host:port"`).
 //!
-//! The server side of the spec only: `serverInfo` and `advertise` on connect, `subscribe` and
-//! `unsubscribe` from the client, each message a binary `messageData` frame (opcode 1, the
-//! subscription id as u32 LE, the log time as u64 LE ns, the message's JSON). It runs on a
-//! thread of its own; the monitor hands it each recorded message through a bounded queue and
-//! never waits: a full queue, or a client whose socket buffer is full, drops the message for it,
-//! and the drops are counted.
+//! View-only: `serverInfo` (no capabilities) and `advertise` on connect, `subscribe` and
+//! `unsubscribe` from the client, each recorded message a binary `messageData` frame; anything
+//! else a client sends is refused with a `status` error ([`protocol`]). The handshake
+//! ([`http`]) and the framing ([`ws`]) are our own pure codecs, so that every limit is the
+//! server's to enforce and to count.
+//!
+//! One thread, all sockets non-blocking, every client served in turn with bounded work per turn:
+//! no client can delay another by more than a turn's work, or the monitor at all. The monitor
+//! hands each message over through a bounded queue and never waits ([`FoxgloveServer::sink`]);
+//! [`FoxgloveServer::stop`] waits a bounded time and then leaves the thread behind. The limits
+//! ([`Limits`]) hold for the whole server: clients, handshakes in progress, each with a total
+//! deadline, a client's bytes and messages per second, the longest message, a message's total
+//! deadline, the bytes buffered for each client and for all, and how long a client may accept
+//! nothing before it is closed. A client gets at most one subscription per advertised channel.
+
+mod http;
+mod protocol;
+mod ws;
+
+pub use http::{DEFAULT_ORIGINS, OriginPolicy, SUBPROTOCOLS};
 
 use anyhow::Context;
-use serde::Deserialize;
-use std::collections::HashMap;
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use http::Handshake;
+use protocol::{ClientOp, Status, Subscriptions};
+use std::collections::VecDeque;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::thread::JoinHandle;
-use std::time::Duration;
-use tungstenite::handshake::server::{ErrorResponse, Request, Response};
-use tungstenite::protocol::WebSocketConfig;
-use tungstenite::{Message, WebSocket};
+use std::time::{Duration, Instant};
 use twip_monitor::record::{ChannelInfo, LiveSink, Stream};
 use twip_shared_types::TimeNs;
+use ws::{Decoder, Incoming, Kind};
 
-/// The subprotocols the server speaks, in order of preference.
-pub const SUBPROTOCOLS: [&str; 2] = ["foxglove.sdk.v1", "foxglove.websocket.v1"];
 /// Messages waiting for the server thread; beyond, new ones are dropped (and counted).
 const QUEUE: usize = 8192;
-/// A client's unsent bytes beyond this: its messages are dropped (and counted).
-const CLIENT_BUFFER_BYTES: usize = 8 << 20;
-/// How long the server waits for a message before it looks at its sockets again.
-const POLL: Duration = Duration::from_millis(5);
-/// A client has this long to finish its WebSocket handshake.
-const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(2);
+/// The server thread's pause when a turn made no progress; messages wait at most this long.
+const TICK: Duration = Duration::from_millis(2);
+/// Connections accepted per turn.
+const ACCEPT_PER_TURN: usize = 16;
+/// Bytes read from one client in one turn.
+const READ_PER_TURN: usize = 16 << 10;
+/// Messages and control frames taken from one client in one turn.
+const MESSAGES_PER_TURN: usize = 64;
+/// How long [`FoxgloveServer`]'s drop waits for the thread.
+const DROP_DEADLINE: Duration = Duration::from_secs(1);
+/// How long a closing client has to take its close frame.
+const CLOSE_GRACE: Duration = Duration::from_secs(1);
+
+/// The server's limits; [`Limits::default`] is what the monitor uses.
+#[derive(Debug, Clone)]
+pub struct Limits {
+    /// Clients connected at once; one more is answered 503.
+    pub max_clients: usize,
+    /// Handshakes in progress at once; one more closes the oldest.
+    pub max_pending: usize,
+    /// A connection's whole handshake (request and response) must end within this.
+    pub handshake_deadline: Duration,
+    /// A frame or message begun must be complete within this.
+    pub message_deadline: Duration,
+    /// A client whose buffered bytes find no room in its socket for this long is closed.
+    pub send_stall: Duration,
+    /// The longest message a client may send, all fragments together.
+    pub max_message: usize,
+    /// Bytes buffered for one client; beyond, its messages are dropped (and counted).
+    pub client_out_bytes: usize,
+    /// Bytes buffered for all clients together; each client's share is this over the clients.
+    pub server_out_bytes: usize,
+    /// Bytes per second a client may send (the burst is a turn's read).
+    pub client_bytes_per_s: usize,
+    /// Messages and control frames per second a client may send.
+    pub client_messages_per_s: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_clients: 32,
+            max_pending: 64,
+            handshake_deadline: Duration::from_secs(2),
+            message_deadline: Duration::from_secs(5),
+            send_stall: Duration::from_secs(10),
+            max_message: 64 << 10,
+            client_out_bytes: 1 << 20,
+            server_out_bytes: 8 << 20,
+            client_bytes_per_s: 4 << 20,
+            client_messages_per_s: 1000,
+        }
+    }
+}
+
+impl Limits {
+    /// The most bytes the server can hold from clients: each pending handshake's request head
+    /// and each client's one frame, one message and one read.
+    pub fn max_in_bytes(&self) -> usize {
+        self.max_pending * http::MAX_REQUEST_BYTES + self.max_clients * (ws::MAX_HEADER + 2 * self.max_message)
+    }
+}
 
 /// One recorded message on its way to the clients.
 struct Outgoing {
@@ -43,24 +111,75 @@ struct Outgoing {
     json: Vec<u8>,
 }
 
-/// What the server did, for the monitor's log and summary.
+/// What the server did and holds, kept by the server thread (read at any time).
 #[derive(Debug, Default)]
 pub struct FoxgloveCounts {
     /// Clients that completed the handshake.
     pub clients: AtomicU64,
     /// `messageData` frames queued to clients.
     pub sent: AtomicU64,
-    /// Messages dropped: the queue was full, or a client's buffer was.
+    /// Messages dropped: the queue was full, or a client's share of the buffer was.
     pub dropped: AtomicU64,
+    /// Connections refused (bad request, origin, full) or closed in their handshake (deadline,
+    /// evicted).
+    pub refused: AtomicU64,
+    /// Clients closed by the server: a protocol violation, a deadline, a stalled socket.
+    pub closed: AtomicU64,
+    /// `status` messages sent for refused client messages.
+    pub statuses: AtomicU64,
+    /// Clients connected now.
+    pub clients_now: AtomicU64,
+    /// Handshakes in progress now.
+    pub pending_now: AtomicU64,
+    /// Subscriptions held now, all clients.
+    pub subscriptions_now: AtomicU64,
+    /// Bytes buffered for clients now, all clients.
+    pub out_bytes_now: AtomicU64,
+    /// Bytes held from clients now (request heads, frames, unfinished messages).
+    pub in_bytes_now: AtomicU64,
+    /// The most subscriptions ever held at once.
+    pub peak_subscriptions: AtomicU64,
+    /// The most bytes ever buffered for clients at once.
+    pub peak_out_bytes: AtomicU64,
+    /// The most bytes ever held from clients at once.
+    pub peak_in_bytes: AtomicU64,
 }
 
-/// The running server; stopped and joined on drop.
+impl FoxgloveCounts {
+    fn add(counter: &AtomicU64, n: u64) {
+        counter.fetch_add(n, Ordering::Relaxed);
+    }
+
+    fn level(now: &AtomicU64, peak: Option<&AtomicU64>, value: usize) {
+        now.store(value as u64, Ordering::Relaxed);
+        if let Some(peak) = peak {
+            peak.fetch_max(value as u64, Ordering::Relaxed);
+        }
+    }
+
+    /// A counter's value.
+    pub fn get(counter: &AtomicU64) -> u64 {
+        counter.load(Ordering::Relaxed)
+    }
+}
+
+/// How [`FoxgloveServer::stop`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stopped {
+    /// The thread closed its clients and ended.
+    Ended,
+    /// The thread did not end in time and was left behind (it ends with the process).
+    Detached,
+}
+
+/// The running server; stopped with a bounded wait on drop.
 pub struct FoxgloveServer {
     addr: SocketAddr,
     queue: Option<SyncSender<Outgoing>>,
     counts: Arc<FoxgloveCounts>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
+    ended: Receiver<()>,
 }
 
 /// The channel id of a stream (ids are 1-based, in [`ChannelInfo`] order).
@@ -75,27 +194,50 @@ fn channel_id(stream: Stream) -> u32 {
 }
 
 impl FoxgloveServer {
-    /// Listens on `addr` (port 0: any free port) and serves `channels`.
+    /// Listens on `addr` (port 0: any free port) and serves `channels` with the default limits
+    /// and origins.
     pub fn start(addr: SocketAddr, channels: &[ChannelInfo]) -> anyhow::Result<Self> {
+        Self::start_with(addr, channels, Limits::default(), OriginPolicy::default())
+    }
+
+    /// Listens on `addr` and serves `channels` within `limits` to clients of `origins`.
+    pub fn start_with(
+        addr: SocketAddr,
+        channels: &[ChannelInfo],
+        limits: Limits,
+        origins: OriginPolicy,
+    ) -> anyhow::Result<Self> {
         let listener = TcpListener::bind(addr)
             .with_context(|| format!("cannot listen on {addr} for Foxglove (monitor.foxglove)"))?;
         listener.set_nonblocking(true)?;
         let addr = listener.local_addr()?;
         let (queue, rx) = std::sync::mpsc::sync_channel(QUEUE);
+        let (ended_tx, ended) = std::sync::mpsc::sync_channel(1);
         let counts = Arc::new(FoxgloveCounts::default());
         let stop = Arc::new(AtomicBool::new(false));
-        let advertise = advertise_json(channels);
+        let mut welcome = Vec::new();
+        for text in [server_info_json(), advertise_json(channels)] {
+            ws::encode(Kind::Text, text.as_bytes(), &mut welcome);
+        }
         let server = Server {
             listener,
             rx,
+            limits,
+            origins,
+            welcome,
+            advertised: channels.iter().map(|c| channel_id(c.stream)).collect(),
+            pending: VecDeque::new(),
             clients: Vec::new(),
-            advertise,
+            first: 0,
             counts: Arc::clone(&counts),
         };
         let stop_flag = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
             .name("foxglove".into())
-            .spawn(move || server.run(&stop_flag))
+            .spawn(move || {
+                server.run(&stop_flag);
+                let _ = ended_tx.send(());
+            })
             .context("cannot start the Foxglove server thread")?;
         Ok(Self {
             addr,
@@ -103,6 +245,7 @@ impl FoxgloveServer {
             counts,
             stop,
             thread: Some(thread),
+            ended,
         })
     }
 
@@ -111,8 +254,13 @@ impl FoxgloveServer {
         self.addr
     }
 
-    /// What it did so far.
+    /// What it did so far and holds now.
     pub fn counts(&self) -> &FoxgloveCounts {
+        &self.counts
+    }
+
+    /// The counts, to read after [`stop`](Self::stop).
+    pub fn counts_arc(&self) -> &Arc<FoxgloveCounts> {
         &self.counts
     }
 
@@ -129,21 +277,54 @@ impl FoxgloveServer {
             match queue.try_send(message) {
                 Ok(()) => {}
                 Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                    counts.dropped.fetch_add(1, Ordering::Relaxed);
+                    FoxgloveCounts::add(&counts.dropped, 1);
                 }
             }
         }))
+    }
+
+    /// Asks the thread to close its clients and end, and waits at most `within` for it; a
+    /// thread still running then is left behind, never joined.
+    pub fn stop(mut self, within: Duration) -> Stopped {
+        self.shutdown(within)
+    }
+
+    fn shutdown(&mut self, within: Duration) -> Stopped {
+        self.stop.store(true, Ordering::Relaxed);
+        self.queue = None;
+        let Some(thread) = self.thread.take() else {
+            return Stopped::Ended;
+        };
+        match self.ended.recv_timeout(within) {
+            Ok(()) | Err(RecvTimeoutError::Disconnected) => {
+                let _ = thread.join();
+                Stopped::Ended
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                tracing::warn!("foxglove: the server thread did not end within {within:?}; left behind");
+                Stopped::Detached
+            }
+        }
     }
 }
 
 impl Drop for FoxgloveServer {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        self.queue = None;
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        self.shutdown(DROP_DEADLINE);
     }
+}
+
+/// The `serverInfo` message: no capabilities (view-only).
+fn server_info_json() -> String {
+    serde_json::json!({
+        "op": "serverInfo",
+        "name": "twip-rig monitor",
+        "capabilities": [],
+        "supportedEncodings": [],
+        "metadata": {},
+        "sessionId": format!("{}", std::process::id()),
+    })
+    .to_string()
 }
 
 /// The `advertise` message of `channels`.
@@ -164,194 +345,538 @@ fn advertise_json(channels: &[ChannelInfo]) -> String {
     serde_json::json!({ "op": "advertise", "channels": list }).to_string()
 }
 
-/// A `messageData` frame: opcode 1, subscription id (u32 LE), log time (u64 LE ns), payload.
-fn message_data(subscription: u32, log_time_ns: TimeNs, payload: &[u8]) -> Vec<u8> {
-    let mut frame = Vec::with_capacity(13 + payload.len());
-    frame.push(1);
-    frame.extend_from_slice(&subscription.to_le_bytes());
-    frame.extend_from_slice(&log_time_ns.to_le_bytes());
-    frame.extend_from_slice(payload);
-    frame
+/// Bytes waiting for a socket: `data[sent..]`.
+#[derive(Default)]
+struct OutBuf {
+    data: Vec<u8>,
+    sent: usize,
 }
 
-/// What a client may send (other operations are ignored).
-#[derive(Deserialize)]
-#[serde(tag = "op", rename_all = "camelCase")]
-enum ClientOp {
-    Subscribe {
-        subscriptions: Vec<Subscription>,
-    },
-    Unsubscribe {
-        #[serde(rename = "subscriptionIds")]
-        subscription_ids: Vec<u32>,
-    },
+impl OutBuf {
+    fn len(&self) -> usize {
+        self.data.len() - self.sent
+    }
+
+    /// Writes what the socket takes now: Ok(bytes written), or the socket failed.
+    fn write_to(&mut self, stream: &mut TcpStream) -> std::io::Result<usize> {
+        let mut written = 0;
+        while self.sent < self.data.len() {
+            match stream.write(&self.data[self.sent..]) {
+                Ok(0) => return Err(ErrorKind::WriteZero.into()),
+                Ok(n) => {
+                    self.sent += n;
+                    written += n;
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) => return Err(e),
+            }
+        }
+        if self.sent == self.data.len() {
+            self.data.clear();
+            self.sent = 0;
+        } else if self.sent > self.data.len() / 2 {
+            self.data.drain(..self.sent);
+            self.sent = 0;
+        }
+        Ok(written)
+    }
 }
 
-#[derive(Deserialize)]
-struct Subscription {
-    id: u32,
-    #[serde(rename = "channelId")]
-    channel_id: u32,
+/// A token bucket: `rate` per second, at most `burst` saved.
+struct Bucket {
+    tokens: f64,
+    burst: f64,
+    rate: f64,
+    last: Instant,
 }
 
+impl Bucket {
+    fn new(rate: usize, burst: usize, now: Instant) -> Self {
+        Self {
+            tokens: burst as f64,
+            burst: burst as f64,
+            rate: rate as f64,
+            last: now,
+        }
+    }
+
+    fn available(&mut self, now: Instant) -> usize {
+        let dt = now.saturating_duration_since(self.last).as_secs_f64();
+        self.last = now;
+        self.tokens = (self.tokens + dt * self.rate).min(self.burst);
+        self.tokens as usize
+    }
+
+    fn take(&mut self, n: usize) {
+        self.tokens -= n as f64;
+    }
+}
+
+/// A connection in its handshake.
+struct Pending {
+    stream: TcpStream,
+    peer: SocketAddr,
+    received: Vec<u8>,
+    deadline: Instant,
+    /// The response being written, and whether the connection is served after it.
+    reply: Option<(OutBuf, Option<usize>)>,
+}
+
+/// A connected client.
 struct Client {
-    ws: WebSocket<TcpStream>,
-    /// Subscription id by channel id.
-    subscriptions: HashMap<u32, u32>,
+    stream: TcpStream,
+    peer: SocketAddr,
+    decoder: Decoder,
+    subscriptions: Subscriptions,
+    out: OutBuf,
+    bytes: Bucket,
+    messages: Bucket,
+    /// Since when a frame or message has been waiting for its remaining bytes.
+    partial_since: Option<Instant>,
+    /// Since when its buffered bytes have found no room in its socket.
+    stalled_since: Option<Instant>,
+    /// Set when its close frame is queued: it is dropped once that is written or by then.
+    closing: Option<Instant>,
+}
+
+impl Client {
+    /// Queues `frame_len` bytes written by `write` if they fit in `share`; false if dropped.
+    fn queue(&mut self, share: usize, frame_len: usize, write: impl FnOnce(&mut Vec<u8>)) -> bool {
+        if self.closing.is_some() || self.out.len() + frame_len > share {
+            return false;
+        }
+        write(&mut self.out.data);
+        true
+    }
+
+    fn queue_text(&mut self, share: usize, text: &str) -> bool {
+        self.queue(share, ws::encoded_len(text.len()), |out| {
+            ws::encode(Kind::Text, text.as_bytes(), out)
+        })
+    }
+
+    /// Queues a close frame (past every limit: it is small and the last) and stops reading.
+    fn close(&mut self, code: u16, reason: &str, now: Instant) {
+        if self.closing.is_none() {
+            ws::close_frame(code, reason, &mut self.out.data);
+            self.closing = Some(now + CLOSE_GRACE);
+        }
+    }
 }
 
 struct Server {
     listener: TcpListener,
     rx: Receiver<Outgoing>,
+    limits: Limits,
+    origins: OriginPolicy,
+    /// `serverInfo` and `advertise`, framed: the first bytes every client gets.
+    welcome: Vec<u8>,
+    advertised: Vec<u32>,
+    pending: VecDeque<Pending>,
     clients: Vec<Client>,
-    advertise: String,
+    /// The client served first in the next turn (round robin).
+    first: usize,
     counts: Arc<FoxgloveCounts>,
 }
 
 impl Server {
     fn run(mut self, stop: &AtomicBool) {
         while !stop.load(Ordering::Relaxed) {
-            self.accept();
-            match self.rx.recv_timeout(POLL) {
-                Ok(first) => {
-                    self.send(&first);
-                    while let Ok(next) = self.rx.try_recv() {
-                        self.send(&next);
-                    }
-                }
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
+            let now = Instant::now();
+            let mut progress = self.accept(now);
+            progress |= self.handshakes(now);
+            if !self.forward() {
+                break;
             }
-            self.serve_clients();
+            progress |= self.serve(now);
+            self.publish_levels();
+            if !progress {
+                std::thread::sleep(TICK);
+            }
         }
+        let now = Instant::now();
         for c in &mut self.clients {
-            let _ = c.ws.close(None);
-            let _ = c.ws.flush();
+            c.close(1001, "the run ended", now);
+            let _ = c.out.write_to(&mut c.stream);
         }
+        self.clients.clear();
+        self.pending.clear();
+        self.publish_levels();
     }
 
-    fn accept(&mut self) {
-        while let Ok((stream, peer)) = self.listener.accept() {
-            match self.handshake(stream) {
-                Ok(client) => {
-                    self.counts.clients.fetch_add(1, Ordering::Relaxed);
-                    tracing::info!("foxglove: client {peer} connected");
-                    self.clients.push(client);
-                }
-                Err(e) => tracing::warn!("foxglove: client {peer} refused: {e:#}"),
-            }
-        }
+    /// Each client's share of the server's buffer.
+    fn share(&self) -> usize {
+        let n = self.clients.len().max(1);
+        self.limits.client_out_bytes.min(self.limits.server_out_bytes / n)
     }
 
-    fn handshake(&self, stream: TcpStream) -> anyhow::Result<Client> {
-        stream.set_nonblocking(false)?;
-        stream.set_read_timeout(Some(HANDSHAKE_TIMEOUT))?;
-        stream.set_write_timeout(Some(HANDSHAKE_TIMEOUT))?;
-        let _ = stream.set_nodelay(true);
-        let choose = |request: &Request, mut response: Response| -> Result<Response, ErrorResponse> {
-            let offered: Vec<String> = request
-                .headers()
-                .get_all("Sec-WebSocket-Protocol")
-                .iter()
-                .filter_map(|v| v.to_str().ok())
-                .flat_map(|v| v.split(',').map(|p| p.trim().to_owned()))
-                .collect();
-            match SUBPROTOCOLS.iter().find(|p| offered.iter().any(|o| o == *p)) {
-                Some(p) => {
-                    if let Ok(value) = p.parse() {
-                        response.headers_mut().insert("Sec-WebSocket-Protocol", value);
-                    }
-                    Ok(response)
-                }
-                None => {
-                    let mut refusal = ErrorResponse::new(Some(format!(
-                        "offer one of the subprotocols {SUBPROTOCOLS:?} (Sec-WebSocket-Protocol)"
-                    )));
-                    *refusal.status_mut() = tungstenite::http::StatusCode::BAD_REQUEST;
-                    Err(refusal)
-                }
-            }
-        };
-        let config = WebSocketConfig {
-            max_write_buffer_size: CLIENT_BUFFER_BYTES,
-            ..WebSocketConfig::default()
-        };
-        let mut ws = tungstenite::accept_hdr_with_config(stream, choose, Some(config))
-            .map_err(|e| anyhow::anyhow!("WebSocket handshake: {e}"))?;
-        let info = serde_json::json!({
-            "op": "serverInfo",
-            "name": "twip-rig monitor",
-            "capabilities": [],
-            "supportedEncodings": [],
-            "metadata": {},
-            "sessionId": format!("{}", std::process::id()),
-        });
-        ws.send(Message::Text(info.to_string()))?;
-        ws.send(Message::Text(self.advertise.clone()))?;
-        ws.get_mut().set_nonblocking(true)?;
-        Ok(Client {
-            ws,
-            subscriptions: HashMap::new(),
-        })
+    fn out_bytes(&self) -> usize {
+        self.clients.iter().map(|c| c.out.len()).sum()
     }
 
-    /// Queues `m` to every client subscribed to its channel.
-    fn send(&mut self, m: &Outgoing) {
-        for c in &mut self.clients {
-            let Some(&subscription) = c.subscriptions.get(&m.channel) else {
-                continue;
+    fn accept(&mut self, now: Instant) -> bool {
+        let mut accepted = false;
+        for _ in 0..ACCEPT_PER_TURN {
+            let Ok((stream, peer)) = self.listener.accept() else {
+                break;
             };
-            match c
-                .ws
-                .write(Message::Binary(message_data(subscription, m.log_time_ns, &m.json)))
+            accepted = true;
+            if stream.set_nonblocking(true).is_err() {
+                continue;
+            }
+            let _ = stream.set_nodelay(true);
+            if self.pending.len() >= self.limits.max_pending
+                && let Some(mut oldest) = self.pending.pop_front()
             {
-                Ok(()) => {
-                    self.counts.sent.fetch_add(1, Ordering::Relaxed);
+                let busy = http::Refusal::busy(&format!("{} handshakes in progress", self.limits.max_pending));
+                tracing::warn!("foxglove: {} closed in its handshake: {}", oldest.peer, busy.reason);
+                FoxgloveCounts::add(&self.counts.refused, 1);
+                // Best effort, never a wait: what it sent is read first so that the close is
+                // not a reset that loses the answer.
+                let _ = oldest.stream.read(&mut [0u8; http::MAX_REQUEST_BYTES]);
+                let _ = oldest.stream.write(&http::refusal(&busy));
+                let _ = oldest.stream.shutdown(Shutdown::Write);
+            }
+            self.pending.push_back(Pending {
+                stream,
+                peer,
+                received: Vec::new(),
+                deadline: now + self.limits.handshake_deadline,
+                reply: None,
+            });
+        }
+        accepted
+    }
+
+    /// Reads request heads, answers them, and turns the accepted ones into clients.
+    fn handshakes(&mut self, now: Instant) -> bool {
+        let mut progress = false;
+        let mut still = VecDeque::with_capacity(self.pending.len());
+        while let Some(mut p) = self.pending.pop_front() {
+            if now >= p.deadline {
+                tracing::warn!(
+                    "foxglove: {} closed: no handshake within {:?}",
+                    p.peer,
+                    self.limits.handshake_deadline
+                );
+                FoxgloveCounts::add(&self.counts.refused, 1);
+                continue;
+            }
+            if p.reply.is_none() {
+                let mut buf = [0u8; 2048];
+                let room = http::MAX_REQUEST_BYTES
+                    .saturating_sub(p.received.len())
+                    .clamp(1, buf.len());
+                match p.stream.read(&mut buf[..room]) {
+                    Ok(0) => continue, // gone
+                    Ok(n) => {
+                        progress = true;
+                        p.received.extend_from_slice(&buf[..n]);
+                        self.decide(&mut p);
+                    }
+                    Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) => {}
+                    Err(_) => continue,
                 }
-                Err(tungstenite::Error::Io(e)) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    self.counts.sent.fetch_add(1, Ordering::Relaxed);
+            }
+            if let Some((reply, serve)) = &mut p.reply {
+                match reply.write_to(&mut p.stream) {
+                    Ok(n) => progress |= n > 0,
+                    Err(_) => continue,
                 }
-                Err(_) => {
-                    self.counts.dropped.fetch_add(1, Ordering::Relaxed);
+                if reply.len() == 0 {
+                    match *serve {
+                        Some(head_len) => self.admit(p, head_len, now),
+                        None => {
+                            let _ = p.stream.shutdown(Shutdown::Write);
+                        }
+                    }
+                    continue;
+                }
+            }
+            still.push_back(p);
+        }
+        self.pending = still;
+        progress
+    }
+
+    /// Decides on a pending connection's request head once it is complete.
+    fn decide(&self, p: &mut Pending) {
+        let refusal = match http::decide(&p.received, &self.origins) {
+            Handshake::Incomplete => return,
+            Handshake::Accept(_) if self.clients.len() >= self.limits.max_clients => {
+                http::Refusal::busy(&format!("{} clients", self.limits.max_clients))
+            }
+            Handshake::Accept(a) => {
+                let reply = OutBuf {
+                    data: http::switching(&a),
+                    sent: 0,
+                };
+                p.reply = Some((reply, Some(a.head_len)));
+                return;
+            }
+            Handshake::Refuse(r) => r,
+        };
+        tracing::warn!("foxglove: {} refused ({}): {}", p.peer, refusal.status, refusal.reason);
+        FoxgloveCounts::add(&self.counts.refused, 1);
+        let reply = OutBuf {
+            data: http::refusal(&refusal),
+            sent: 0,
+        };
+        p.reply = Some((reply, None));
+    }
+
+    fn admit(&mut self, p: Pending, head_len: usize, now: Instant) {
+        let mut decoder = Decoder::new(self.limits.max_message);
+        // The client's first frames may have come with its request.
+        decoder.push(p.received.get(head_len..).unwrap_or(&[]));
+        let burst = READ_PER_TURN.min(self.limits.client_bytes_per_s.max(1));
+        let message_burst = MESSAGES_PER_TURN.min(self.limits.client_messages_per_s.max(1));
+        let client = Client {
+            stream: p.stream,
+            peer: p.peer,
+            decoder,
+            subscriptions: Subscriptions::default(),
+            out: OutBuf {
+                data: self.welcome.clone(),
+                sent: 0,
+            },
+            bytes: Bucket::new(self.limits.client_bytes_per_s, burst, now),
+            messages: Bucket::new(self.limits.client_messages_per_s, message_burst, now),
+            partial_since: None,
+            stalled_since: None,
+            closing: None,
+        };
+        tracing::info!("foxglove: client {} connected", client.peer);
+        FoxgloveCounts::add(&self.counts.clients, 1);
+        self.clients.push(client);
+    }
+
+    /// Queues every waiting message to its subscribers; false once the monitor is gone.
+    fn forward(&mut self) -> bool {
+        let share = self.share();
+        let room = self.limits.server_out_bytes;
+        let mut total = self.out_bytes();
+        for _ in 0..QUEUE {
+            let m = match self.rx.try_recv() {
+                Ok(m) => m,
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => return false,
+            };
+            let payload = protocol::MESSAGE_DATA_HEADER + m.json.len();
+            let frame = ws::encoded_len(payload);
+            let (mut sent, mut dropped) = (0, 0);
+            for c in &mut self.clients {
+                let Some(subscription) = c.subscriptions.id_of(m.channel) else {
+                    continue;
+                };
+                let queued = total + frame <= room
+                    && c.queue(share, frame, |out| {
+                        ws::encode_header(Kind::Binary, payload, out);
+                        protocol::message_data(subscription, m.log_time_ns, &m.json, out);
+                    });
+                if queued {
+                    total += frame;
+                    sent += 1;
+                } else {
+                    dropped += 1;
+                }
+            }
+            FoxgloveCounts::add(&self.counts.sent, sent);
+            FoxgloveCounts::add(&self.counts.dropped, dropped);
+        }
+        true
+    }
+
+    /// One turn of every client, starting with a different one each turn.
+    fn serve(&mut self, now: Instant) -> bool {
+        let mut progress = false;
+        let n = self.clients.len();
+        let share = self.share();
+        let mut gone = vec![false; n];
+        for k in 0..n {
+            let i = (self.first + k) % n;
+            match self.serve_one(i, share, now) {
+                Ok(p) => progress |= p,
+                Err(why) => {
+                    let c = &self.clients[i];
+                    if !why.is_empty() {
+                        tracing::warn!("foxglove: client {} closed: {why}", c.peer);
+                        FoxgloveCounts::add(&self.counts.closed, 1);
+                    } else {
+                        tracing::info!("foxglove: client {} left", c.peer);
+                    }
+                    gone[i] = true;
                 }
             }
         }
+        if gone.iter().any(|g| *g) {
+            let mut i = 0;
+            self.clients.retain(|_| {
+                i += 1;
+                !gone[i - 1]
+            });
+        }
+        self.first = if self.clients.is_empty() {
+            0
+        } else {
+            (self.first + 1) % self.clients.len()
+        };
+        progress
     }
 
-    /// Flushes each client and reads what it sent; drops the clients that are gone.
-    fn serve_clients(&mut self) {
-        self.clients.retain_mut(|c| {
-            match c.ws.flush() {
-                Ok(()) => {}
-                Err(tungstenite::Error::Io(e)) if e.kind() == std::io::ErrorKind::WouldBlock => {}
-                Err(_) => return false,
+    /// Writes, reads and handles a bounded amount for client `i`; Err: drop it (why, empty when
+    /// it left by itself).
+    fn serve_one(&mut self, i: usize, share: usize, now: Instant) -> Result<bool, String> {
+        let limits = self.limits.clone();
+        let c = &mut self.clients[i];
+        let mut progress = false;
+        if c.out.len() > 0 {
+            match c.out.write_to(&mut c.stream) {
+                Ok(0) => {
+                    let since = *c.stalled_since.get_or_insert(now);
+                    if now.duration_since(since) >= limits.send_stall && c.closing.is_none() {
+                        return Err(format!(
+                            "took nothing of its {} buffered bytes for {:?}",
+                            c.out.len(),
+                            limits.send_stall
+                        ));
+                    }
+                }
+                Ok(_) => {
+                    c.stalled_since = None;
+                    progress = true;
+                }
+                Err(_) => return Err(String::new()),
             }
-            loop {
-                match c.ws.read() {
-                    Ok(Message::Text(text)) => match serde_json::from_str::<ClientOp>(&text) {
-                        Ok(ClientOp::Subscribe { subscriptions }) => {
-                            for s in subscriptions {
-                                c.subscriptions.insert(s.channel_id, s.id);
-                            }
+        } else {
+            c.stalled_since = None;
+        }
+        if let Some(by) = c.closing {
+            return if c.out.len() == 0 || now >= by {
+                Err(String::new())
+            } else {
+                Ok(progress)
+            };
+        }
+        // Read what the client's byte budget, message budget and decoder take this turn.
+        let budget = c.bytes.available(now).min(c.decoder.space()).min(READ_PER_TURN);
+        let messages = c.messages.available(now).min(MESSAGES_PER_TURN);
+        if budget > 0 && messages > 0 {
+            let mut buf = [0u8; READ_PER_TURN];
+            match c.stream.read(&mut buf[..budget]) {
+                Ok(0) => return Err(String::new()),
+                Ok(n) => {
+                    c.bytes.take(n);
+                    c.decoder.push(&buf[..n]);
+                    progress = true;
+                }
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) => {}
+                Err(_) => return Err(String::new()),
+            }
+        }
+        let mut handled = 0;
+        while handled < messages {
+            match c.decoder.next() {
+                Ok(Some(m)) => {
+                    handled += 1;
+                    c.partial_since = None;
+                    let statuses = handle(c, m, &self.advertised, share, now);
+                    FoxgloveCounts::add(&self.counts.statuses, statuses);
+                }
+                Ok(None) => {
+                    if c.decoder.in_progress() {
+                        let since = *c.partial_since.get_or_insert(now);
+                        if now.duration_since(since) >= limits.message_deadline {
+                            c.close(1008, "a message not completed in time", now);
+                            FoxgloveCounts::add(&self.counts.closed, 1);
+                            tracing::warn!(
+                                "foxglove: client {} closed: a message not completed within {:?}",
+                                c.peer,
+                                limits.message_deadline
+                            );
                         }
-                        Ok(ClientOp::Unsubscribe { subscription_ids }) => {
-                            c.subscriptions.retain(|_, id| !subscription_ids.contains(id));
-                        }
-                        Err(_) => {} // an operation this server does not offer
-                    },
-                    Ok(Message::Close(_)) => return false,
-                    Ok(_) => {}
-                    Err(tungstenite::Error::Io(e)) if e.kind() == std::io::ErrorKind::WouldBlock => return true,
-                    Err(_) => return false,
+                    } else {
+                        c.partial_since = None;
+                    }
+                    break;
+                }
+                Err(v) => {
+                    tracing::warn!("foxglove: client {} closed ({}): {}", c.peer, v.code, v.reason);
+                    FoxgloveCounts::add(&self.counts.closed, 1);
+                    c.close(v.code, v.reason, now);
+                    break;
                 }
             }
-        });
+        }
+        c.messages.take(handled);
+        Ok(progress)
     }
+
+    fn publish_levels(&self) {
+        let counts = &self.counts;
+        let subscriptions: usize = self.clients.iter().map(|c| c.subscriptions.count()).sum();
+        let held: usize = self.clients.iter().map(|c| c.decoder.buffered()).sum::<usize>()
+            + self.pending.iter().map(|p| p.received.len()).sum::<usize>();
+        FoxgloveCounts::level(&counts.clients_now, None, self.clients.len());
+        FoxgloveCounts::level(&counts.pending_now, None, self.pending.len());
+        FoxgloveCounts::level(
+            &counts.subscriptions_now,
+            Some(&counts.peak_subscriptions),
+            subscriptions,
+        );
+        FoxgloveCounts::level(&counts.out_bytes_now, Some(&counts.peak_out_bytes), self.out_bytes());
+        FoxgloveCounts::level(&counts.in_bytes_now, Some(&counts.peak_in_bytes), held);
+    }
+}
+
+/// Handles one message or control frame of client `c`; returns the status messages sent.
+fn handle(c: &mut Client, m: Incoming, advertised: &[u32], share: usize, now: Instant) -> u64 {
+    let statuses: Vec<Status> = match m {
+        Incoming::Text(text) => match protocol::decode(&text) {
+            Ok(op) => {
+                let refused = matches!(op, ClientOp::Unsupported(_));
+                let s = c.subscriptions.apply(op, |id| advertised.contains(&id));
+                if refused {
+                    tracing::warn!("foxglove: client {}: {}", c.peer, s.first().map_or("", |s| &s.message));
+                }
+                s
+            }
+            Err(e) => vec![protocol::refused(&format!("a text message that does not decode ({e})"))],
+        },
+        Incoming::Binary(b) => {
+            let what = match b.first() {
+                Some(1) => "a client publish (binary opcode 1)".to_owned(),
+                Some(2) => "a service call (binary opcode 2)".to_owned(),
+                Some(op) => format!("a binary message of opcode {op}"),
+                None => "an empty binary message".to_owned(),
+            };
+            tracing::warn!("foxglove: client {}: {what} refused", c.peer);
+            vec![protocol::refused(&what)]
+        }
+        Incoming::Ping(payload) => {
+            c.queue(share, ws::encoded_len(payload.len()), |out| {
+                ws::encode(Kind::Pong, &payload, out)
+            });
+            Vec::new()
+        }
+        Incoming::Pong => Vec::new(),
+        Incoming::Close(_) => {
+            c.close(1000, "", now);
+            Vec::new()
+        }
+    };
+    let mut sent = 0;
+    for s in statuses {
+        sent += u64::from(c.queue_text(share, &s.to_json()));
+    }
+    sent
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tungstenite::{Message, WebSocket};
     use twip_monitor::fixtures::{MS, state};
     use twip_monitor::ingest::Lifecycle;
     use twip_monitor::intake::Intake;
@@ -363,7 +888,6 @@ mod tests {
             other => panic!("expected a text message, got {other:?}"),
         }
     }
-
     #[test]
     fn the_shipped_layout_plots_only_recorded_fields() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/foxglove-layout.json");

@@ -1,0 +1,339 @@
+//! The Foxglove WebSocket protocol's messages (foxglove/ws-protocol `docs/spec.md`), pure: the
+//! client's messages decoded and applied to one client's [`Subscriptions`], the server's
+//! messages encoded.
+//!
+//! The server advertises no capability, so of the client's messages only `subscribe` and
+//! `unsubscribe` are accepted; everything else (client publish, `advertise`, parameters,
+//! services, binary messages) is refused with a `status` error: nothing a client sends reaches
+//! the rig. A subscription must name an advertised channel, use an id not in use and a channel
+//! not already subscribed; an unsubscribe must name a subscription of this client. One client
+//! holds at most one subscription per advertised channel, and each operation is a map lookup.
+
+use serde::Deserialize;
+use std::collections::HashMap;
+use twip_shared_types::TimeNs;
+
+/// `status` levels (spec: `status`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Level {
+    /// 1 (0 is info, which this server does not send).
+    Warning = 1,
+    /// 2.
+    Error = 2,
+}
+
+/// A `status` message for one client.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Status {
+    /// How bad.
+    pub level: Level,
+    /// What happened and what was refused.
+    pub message: String,
+}
+
+impl Status {
+    fn error(message: String) -> Self {
+        Self {
+            level: Level::Error,
+            message,
+        }
+    }
+
+    /// The JSON text of the message.
+    pub fn to_json(&self) -> String {
+        serde_json::json!({ "op": "status", "level": self.level as u8, "message": self.message }).to_string()
+    }
+}
+
+/// What a text message from the client asks for.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ClientOp {
+    /// `subscribe`: (subscription id, channel id) pairs.
+    Subscribe(Vec<(u32, u32)>),
+    /// `unsubscribe`: subscription ids.
+    Unsubscribe(Vec<u32>),
+    /// An operation this server does not offer (named).
+    Unsupported(String),
+}
+
+#[derive(Deserialize)]
+struct RawOp {
+    op: String,
+}
+
+#[derive(Deserialize)]
+struct RawSubscribe {
+    subscriptions: Vec<RawSubscription>,
+}
+
+#[derive(Deserialize)]
+struct RawSubscription {
+    id: u32,
+    #[serde(rename = "channelId")]
+    channel_id: u32,
+}
+
+#[derive(Deserialize)]
+struct RawUnsubscribe {
+    #[serde(rename = "subscriptionIds")]
+    subscription_ids: Vec<u32>,
+}
+
+/// Decodes a text message; the error says which field is wrong and why.
+pub fn decode(text: &str) -> Result<ClientOp, String> {
+    let head: RawOp = serde_json::from_str(text).map_err(|e| format!("not a Foxglove client message: {e}"))?;
+    match head.op.as_str() {
+        "subscribe" => serde_json::from_str::<RawSubscribe>(text)
+            .map(|s| ClientOp::Subscribe(s.subscriptions.into_iter().map(|s| (s.id, s.channel_id)).collect()))
+            .map_err(|e| format!("subscribe: expected subscriptions [{{id, channelId}}] of u32: {e}")),
+        "unsubscribe" => serde_json::from_str::<RawUnsubscribe>(text)
+            .map(|u| ClientOp::Unsubscribe(u.subscription_ids))
+            .map_err(|e| format!("unsubscribe: expected subscriptionIds [u32]: {e}")),
+        other => Ok(ClientOp::Unsupported(other.chars().take(64).collect())),
+    }
+}
+
+/// One client's subscriptions: by channel and by id, never more than one per channel.
+#[derive(Debug, Default)]
+pub struct Subscriptions {
+    by_channel: HashMap<u32, u32>,
+    by_id: HashMap<u32, u32>,
+}
+
+/// Refusals of one kind in one message: the count and the first value, so a message of many
+/// refusals answers with one status line each kind.
+#[derive(Default)]
+struct Tally {
+    count: usize,
+    first: Option<u32>,
+}
+
+impl Tally {
+    fn add(&mut self, value: u32) {
+        self.count += 1;
+        self.first.get_or_insert(value);
+    }
+
+    fn status(&self, level: Level, what: &str, hint: &str) -> Option<Status> {
+        let first = self.first?;
+        let more = match self.count {
+            1 => String::new(),
+            n => format!(" (and {} more)", n - 1),
+        };
+        Some(Status {
+            level,
+            message: format!("{what} {first}{more} refused: {hint}"),
+        })
+    }
+}
+
+impl Subscriptions {
+    /// The subscription id of `channel`, if this client subscribed it.
+    pub fn id_of(&self, channel: u32) -> Option<u32> {
+        self.by_channel.get(&channel).copied()
+    }
+
+    /// How many subscriptions.
+    pub fn count(&self) -> usize {
+        self.by_channel.len()
+    }
+
+    /// Applies a client message; `advertised` says whether a channel id exists. Returns the
+    /// status messages to send back (none when all was accepted).
+    pub fn apply(&mut self, op: ClientOp, advertised: impl Fn(u32) -> bool) -> Vec<Status> {
+        match op {
+            ClientOp::Subscribe(list) => {
+                let (mut unknown, mut taken_id, mut again) = (Tally::default(), Tally::default(), Tally::default());
+                for (id, channel) in list {
+                    if !advertised(channel) {
+                        unknown.add(channel);
+                    } else if self.by_id.contains_key(&id) {
+                        taken_id.add(id);
+                    } else if self.by_channel.contains_key(&channel) {
+                        again.add(channel);
+                    } else {
+                        self.by_channel.insert(channel, id);
+                        self.by_id.insert(id, channel);
+                    }
+                }
+                [
+                    unknown.status(
+                        Level::Error,
+                        "subscription to channel",
+                        "no such channel was advertised",
+                    ),
+                    taken_id.status(
+                        Level::Error,
+                        "subscription id",
+                        "the id is in use; unsubscribe it first or choose another",
+                    ),
+                    again.status(
+                        Level::Warning,
+                        "second subscription to channel",
+                        "it is subscribed already",
+                    ),
+                ]
+                .into_iter()
+                .flatten()
+                .collect()
+            }
+            ClientOp::Unsubscribe(ids) => {
+                let mut unknown = Tally::default();
+                for id in ids {
+                    match self.by_id.remove(&id) {
+                        Some(channel) => {
+                            self.by_channel.remove(&channel);
+                        }
+                        None => unknown.add(id),
+                    }
+                }
+                unknown
+                    .status(Level::Warning, "unsubscribe of id", "no such subscription")
+                    .into_iter()
+                    .collect()
+            }
+            ClientOp::Unsupported(op) => vec![Status::error(format!(
+                "operation {op:?} refused: this server is view-only (no capabilities: no client publish, \
+                 parameters or services)"
+            ))],
+        }
+    }
+}
+
+/// The answer to a message the client may not send: a binary message (client publish, service
+/// call) or one that does not decode.
+pub fn refused(what: &str) -> Status {
+    Status::error(format!(
+        "{what} refused: this server is view-only and takes subscribe and unsubscribe only"
+    ))
+}
+
+/// A `messageData` payload (spec, binary messages): opcode 1, subscription id (u32 LE), log time
+/// (u64 LE ns), the message.
+pub fn message_data(subscription: u32, log_time_ns: TimeNs, message: &[u8], out: &mut Vec<u8>) {
+    out.push(1);
+    out.extend_from_slice(&subscription.to_le_bytes());
+    out.extend_from_slice(&log_time_ns.to_le_bytes());
+    out.extend_from_slice(message);
+}
+
+/// Bytes of `messageData` before the message.
+pub const MESSAGE_DATA_HEADER: usize = 13;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn advertised(c: u32) -> bool {
+        (1..=5).contains(&c)
+    }
+
+    #[test]
+    fn decode_reads_the_spec_examples_and_names_what_is_wrong() {
+        // spec.md, subscribe and unsubscribe examples.
+        assert_eq!(
+            decode(r#"{"op":"subscribe","subscriptions":[{"id":0,"channelId":3},{"id":1,"channelId":5}]}"#),
+            Ok(ClientOp::Subscribe(vec![(0, 3), (1, 5)]))
+        );
+        assert_eq!(
+            decode(r#"{"op":"unsubscribe","subscriptionIds":[0,1]}"#),
+            Ok(ClientOp::Unsubscribe(vec![0, 1]))
+        );
+        assert_eq!(
+            decode(r#"{"op":"advertise","channels":[]}"#),
+            Ok(ClientOp::Unsupported("advertise".into()))
+        );
+        for bad in [
+            r#"{"op":"subscribe","subscriptions":[{"id":-1,"channelId":3}]}"#,
+            r#"{"op":"subscribe","subscriptions":[{"id":4294967296,"channelId":3}]}"#,
+            r#"{"op":"subscribe","subscriptions":[{"id":1.5,"channelId":3}]}"#,
+            r#"{"op":"unsubscribe","subscriptionIds":"1"}"#,
+            r#"{"subscriptions":[]}"#,
+            "[1,2",
+        ] {
+            assert!(decode(bad).is_err(), "{bad}");
+        }
+        let e = decode(r#"{"op":"subscribe","subscriptions":[{"id":1}]}"#)
+            .err()
+            .unwrap_or_default();
+        assert!(e.contains("channelId"), "{e}");
+    }
+
+    #[test]
+    fn a_repeated_id_an_unknown_channel_and_a_second_subscription_are_refused() {
+        let mut s = Subscriptions::default();
+        assert!(s.apply(ClientOp::Subscribe(vec![(7, 1)]), advertised).is_empty());
+        let status = s.apply(ClientOp::Subscribe(vec![(7, 2), (8, 9), (9, 10), (10, 1)]), advertised);
+        let levels: Vec<Level> = status.iter().map(|s| s.level).collect();
+        assert_eq!(levels, [Level::Error, Level::Error, Level::Warning]);
+        assert!(status[0].message.contains("channel 9 (and 1 more)"), "{:?}", status[0]);
+        assert!(status[1].message.contains("subscription id 7 "), "{:?}", status[1]);
+        assert_eq!((s.id_of(1), s.id_of(2), s.count()), (Some(7), None, 1));
+        let status = s.apply(ClientOp::Unsubscribe(vec![7, 7]), advertised);
+        assert_eq!(status.len(), 1, "the second 7 is no longer a subscription");
+        assert_eq!(s.count(), 0);
+        assert_eq!(
+            s.apply(ClientOp::Unsupported("setParameters".into()), advertised)[0].level,
+            Level::Error
+        );
+        let json: serde_json::Value = serde_json::from_str(&refused("x").to_json()).unwrap_or_default();
+        assert_eq!((json["op"].as_str(), json["level"].as_u64()), (Some("status"), Some(2)));
+    }
+
+    fn arb_op() -> impl Strategy<Value = String> {
+        let id = prop_oneof![0u64..12, Just(u64::from(u32::MAX)), Just(1u64 << 32)];
+        let sub = (id.clone(), 0u64..8).prop_map(|(i, c)| format!(r#"{{"id":{i},"channelId":{c}}}"#));
+        prop_oneof![
+            proptest::collection::vec(sub, 0..6)
+                .prop_map(|v| format!(r#"{{"op":"subscribe","subscriptions":[{}]}}"#, v.join(","))),
+            proptest::collection::vec(id, 0..6).prop_map(|v| format!(
+                r#"{{"op":"unsubscribe","subscriptionIds":[{}]}}"#,
+                v.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")
+            )),
+            "[a-zA-Z]{0,12}".prop_map(|op| format!(r#"{{"op":"{op}"}}"#)),
+            "\\PC{0,40}",
+        ]
+    }
+
+    proptest! {
+        /// Any text: no panic. A sequence of generated messages, well-formed and not: the table
+        /// never holds an unadvertised channel, two subscriptions of one channel or one id twice,
+        /// and what it holds is exactly what was accepted and not unsubscribed.
+        #[test]
+        fn any_client_messages_keep_the_subscriptions_valid(ops in proptest::collection::vec(arb_op(), 0..20)) {
+            let mut s = Subscriptions::default();
+            let mut model: HashMap<u32, u32> = HashMap::new(); // id -> channel
+            for text in ops {
+                let Ok(op) = decode(&text) else { continue };
+                match &op {
+                    ClientOp::Subscribe(list) => for &(id, c) in list {
+                        if advertised(c) && !model.contains_key(&id) && !model.values().any(|&m| m == c) {
+                            model.insert(id, c);
+                        }
+                    },
+                    ClientOp::Unsubscribe(ids) => for id in ids { model.remove(id); },
+                    ClientOp::Unsupported(_) => {}
+                }
+                let accepted_all = match &op {
+                    ClientOp::Unsupported(_) => false,
+                    _ => true,
+                };
+                let status = s.apply(op, advertised);
+                prop_assert!(accepted_all || !status.is_empty(), "a refusal without a status");
+                prop_assert!(status.len() <= 3);
+                prop_assert!(s.count() <= 5);
+                prop_assert_eq!(s.by_id.len(), s.by_channel.len());
+                for (&id, &c) in &model {
+                    prop_assert_eq!(s.id_of(c), Some(id));
+                }
+                prop_assert_eq!(s.count(), model.len());
+            }
+        }
+
+        #[test]
+        fn any_text_decodes_without_panic(text in "\\PC{0,200}") {
+            let _ = decode(&text);
+        }
+    }
+}
