@@ -378,12 +378,11 @@ fn half_requests_and_a_trickler_do_not_hold_up_a_subscribed_client() {
     end(slowloris);
     result.unwrap();
     let c = h.counts();
-    // accounting
     assert!(
         FoxgloveCounts::get(&c.refused) >= 50,
         "the half requests were closed at their deadline"
-    ); // accounting
-    assert_eq!(FoxgloveCounts::get(&c.dropped), 0); // accounting
+    );
+    assert_eq!(FoxgloveCounts::get(&c.dropped), 0);
 }
 
 #[test]
@@ -393,14 +392,17 @@ fn a_flood_of_small_frames_does_not_hold_up_another_client() {
     let good = GoodClient::connect(addr);
     let flooded = Arc::new(AtomicU64::new(0));
     let count = Arc::clone(&flooded);
+    // 8-byte frames (a masked text frame of two bytes), 8 192 to a write.
     let flood = attack(1, move |_, stop| {
         let Some(mut s) = raw_client(addr) else { return };
         let _ = s.set_write_timeout(Some(Duration::from_millis(100)));
-        // 8-byte frames: a masked text frame of two bytes, 512 to a write.
-        let burst: Vec<u8> = (0..512).flat_map(|_| frame(true, 1, b"{}")).collect();
+        let burst: Vec<u8> = (0..8192).flat_map(|_| frame(true, 1, b"{}")).collect();
+        let mut at = 0;
         while !stop.load(Ordering::Relaxed) {
-            if let Ok(n) = s.write(&burst) {
-                count.fetch_add(n as u64 / 8, Ordering::Relaxed);
+            // Whole frames only: a partial write goes on where it stopped.
+            if let Ok(n) = s.write(&burst[at..]) {
+                count.fetch_add(((at + n) / 8 - at / 8) as u64, Ordering::Relaxed);
+                at = (at + n) % burst.len();
             }
         }
     });
@@ -462,7 +464,7 @@ fn many_subscribes_and_unsubscribes_cost_each_one_lookup() {
         "subscriptions to unknown channels answered with an error"
     );
     // The good client's one subscription and none of the 600 000.
-    assert!(FoxgloveCounts::get(&h.counts().peak_subscriptions) <= 1); // accounting
+    assert!(FoxgloveCounts::get(&h.counts().peak_subscriptions) <= 1);
 }
 
 #[test]
@@ -492,16 +494,16 @@ fn slow_consumers_and_too_many_clients_stay_within_the_server_limits() {
     // Messages of 1 KiB: the slow consumers' shares fill up within the run.
     h.feed_in_step(&good, 20_000, 1000).unwrap();
     let c = h.counts();
-    let peak = FoxgloveCounts::get(&c.peak_out_bytes) as usize; // accounting
+    let peak = FoxgloveCounts::get(&c.peak_out_bytes) as usize;
     println!(
         "slow consumers: peak buffered {peak} bytes, dropped {}",
         FoxgloveCounts::get(&c.dropped)
-    ); // accounting
-    assert!(peak <= limits.server_out_bytes, "{peak} buffered"); // accounting
+    );
+    assert!(peak <= limits.server_out_bytes, "{peak} buffered");
     assert!(
         FoxgloveCounts::get(&c.dropped) > 0,
         "the slow consumers' messages were dropped"
-    ); // accounting
+    );
     drop(slow);
 }
 
@@ -543,9 +545,9 @@ fn unfinished_fragmented_messages_are_closed_at_the_message_limit() {
     end(fragments);
     result.unwrap();
     assert_eq!(closed.load(Ordering::Relaxed), 4, "each was closed with 1009");
-    let peak = FoxgloveCounts::get(&h.counts().peak_in_bytes) as usize; // accounting
-    println!("unfinished messages: peak held from clients {peak} bytes"); // accounting
-    assert!(peak <= limits.max_in_bytes(), "{peak} held"); // accounting
+    let peak = FoxgloveCounts::get(&h.counts().peak_in_bytes) as usize;
+    println!("unfinished messages: peak held from clients {peak} bytes");
+    assert!(peak <= limits.max_in_bytes(), "{peak} held");
 }
 
 #[test]
