@@ -160,6 +160,9 @@ pub struct MonitorSection {
     /// `host:port` the monitor serves the Foxglove WebSocket protocol on (e.g.
     /// `"127.0.0.1:8765"`); empty: off.
     pub foxglove: String,
+    /// Web origins allowed to open the live stream besides `https://app.foxglove.dev` and pages
+    /// on this machine (e.g. `["https://lichtblick.example:8443"]`); native apps send none.
+    pub foxglove_origins: Vec<String>,
 }
 
 /// The monitor's validated options.
@@ -167,6 +170,27 @@ pub struct MonitorSection {
 pub struct MonitorConfig {
     /// Where the live Foxglove server listens (None: off).
     pub foxglove: Option<std::net::SocketAddr>,
+    /// The extra web origins allowed (lower case, as a browser writes them).
+    pub foxglove_origins: Vec<String>,
+}
+
+/// `text` as a browser writes an origin (`scheme://host[:port]`, http or https, lower case),
+/// or None.
+fn web_origin(text: &str) -> Option<String> {
+    let origin = text.trim().to_ascii_lowercase();
+    let rest = origin
+        .strip_prefix("https://")
+        .or_else(|| origin.strip_prefix("http://"))?;
+    let (host, port) = match rest.rsplit_once(':') {
+        Some((host, port)) if !port.contains(']') => (host, Some(port)),
+        _ => (rest, None),
+    };
+    let host_ok = !host.is_empty()
+        && host
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'-' | b'[' | b']' | b':'));
+    let port_ok = port.is_none_or(|p| !p.is_empty() && p.len() <= 5 && p.bytes().all(|b| b.is_ascii_digit()));
+    (host_ok && port_ok).then_some(origin)
 }
 
 /// One `[[faults]]` entry as written; validated into a [`Fault`].
@@ -1112,6 +1136,20 @@ impl Scenario {
                     )
                 })?),
             },
+            foxglove_origins: file
+                .monitor
+                .foxglove_origins
+                .iter()
+                .map(|o| {
+                    web_origin(o).ok_or_else(|| {
+                        check.error(
+                            "monitor.foxglove_origins",
+                            &format!("{o:?}"),
+                            "origins as a browser sends them: \"https://host\" or \"http://host:port\" (no path)",
+                        )
+                    })
+                })
+                .collect::<Result<_, _>>()?,
         };
         Ok(Self {
             source: path.to_owned(),
@@ -1882,6 +1920,29 @@ mod tests {
         };
         for needle in ["monitor.foxglove", "\"localhost\"", "127.0.0.1:8765"] {
             assert!(message.contains(needle), "{needle:?} not in {message}");
+        }
+    }
+
+    #[test]
+    fn monitor_foxglove_origins_are_web_origins() {
+        let set = |v: &str| Scenario::paper().with_overrides(&[format!("monitor.foxglove_origins={v}")]);
+        match set(r#"["https://Lichtblick.example:8443", "http://[fd00::1]:80"]"#) {
+            Ok(s) => assert_eq!(
+                s.monitor.foxglove_origins,
+                ["https://lichtblick.example:8443", "http://[fd00::1]:80"]
+            ),
+            Err(e) => panic!("{e}"),
+        }
+        for bad in [
+            r#"["lichtblick.example"]"#,
+            r#"["https://a.example/path"]"#,
+            r#"["https://a:port"]"#,
+        ] {
+            let message = match set(bad) {
+                Ok(_) => panic!("{bad} is not an origin"),
+                Err(e) => e.to_string(),
+            };
+            assert!(message.contains("monitor.foxglove_origins"), "{message}");
         }
     }
 

@@ -92,7 +92,12 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
     let mut recorder = Recorder::create(dir)?;
     // Live in Foxglove: the recorder hands each message to the server's queue as well.
     let foxglove = match scenario.monitor.foxglove {
-        Some(addr) => match foxglove::FoxgloveServer::start(addr, &recorder.channels()) {
+        Some(addr) => match foxglove::FoxgloveServer::start_with(
+            addr,
+            &recorder.channels(),
+            foxglove::Limits::default(),
+            foxglove::OriginPolicy::with_extra(&scenario.monitor.foxglove_origins),
+        ) {
             Ok(server) => {
                 tracing::info!(
                     "monitor: Foxglove live at ws://{} (open a connection to it in Foxglove)",

@@ -49,7 +49,7 @@ impl OriginPolicy {
             return true;
         };
         let origin = origin.trim().to_ascii_lowercase();
-        if self.allowed.iter().any(|a| *a == origin) {
+        if self.allowed.contains(&origin) {
             return true;
         }
         let Some(rest) = origin

@@ -11,6 +11,7 @@
 
 use serde::Deserialize;
 use std::collections::HashMap;
+use std::collections::hash_map::Entry;
 use twip_shared_types::TimeNs;
 
 /// `status` levels (spec: `status`).
@@ -149,11 +150,11 @@ impl Subscriptions {
                         unknown.add(channel);
                     } else if self.by_id.contains_key(&id) {
                         taken_id.add(id);
-                    } else if self.by_channel.contains_key(&channel) {
-                        again.add(channel);
-                    } else {
-                        self.by_channel.insert(channel, id);
+                    } else if let Entry::Vacant(slot) = self.by_channel.entry(channel) {
+                        slot.insert(id);
                         self.by_id.insert(id, channel);
+                    } else {
+                        again.add(channel);
                     }
                 }
                 [
@@ -315,12 +316,9 @@ mod tests {
                     ClientOp::Unsubscribe(ids) => for id in ids { model.remove(id); },
                     ClientOp::Unsupported(_) => {}
                 }
-                let accepted_all = match &op {
-                    ClientOp::Unsupported(_) => false,
-                    _ => true,
-                };
+                let may_be_silent = !matches!(&op, ClientOp::Unsupported(_));
                 let status = s.apply(op, advertised);
-                prop_assert!(accepted_all || !status.is_empty(), "a refusal without a status");
+                prop_assert!(may_be_silent || !status.is_empty(), "a refusal without a status");
                 prop_assert!(status.len() <= 3);
                 prop_assert!(s.count() <= 5);
                 prop_assert_eq!(s.by_id.len(), s.by_channel.len());
