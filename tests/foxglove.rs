@@ -775,3 +775,96 @@ fn a_rig_under_attack_ends_on_time_with_its_summary_and_report() {
     );
     assert!(seqs.len() * 10 >= recorded * 9, "{} of {recorded}", seqs.len());
 }
+
+/// This process's resident memory, KiB.
+fn rss_kib() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+/// Not a check: prints how much this process (server and attackers) grows under the issue's
+/// memory attacks. `cargo test --test foxglove memory -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn memory_under_the_memory_attacks() {
+    let mut h = Harness::start();
+    let addr = h.addr();
+    let good = GoodClient::connect(addr);
+    h.feed_in_step(&good, 100, 0).unwrap();
+
+    // 1 000 000 subscriptions to channels never advertised, then a real one as a marker: when
+    // its first message comes, the server has read everything before it.
+    let before = rss_kib();
+    let (mut ws, ids) = open(addr);
+    let n = 1_000_000u64;
+    let mut id = 0;
+    while id < n {
+        let pairs: Vec<(u64, u64)> = (id..(id + 1800).min(n)).map(|k| (k, 1000 + k)).collect();
+        id += pairs.len() as u64;
+        subscribe(&mut ws, &pairs);
+    }
+    subscribe(&mut ws, &[(n + 1, ids["/state"])]);
+    set_timeout(&mut ws, Some(Duration::from_millis(50)));
+    let deadline = Instant::now() + Duration::from_secs(120);
+    'marker: while Instant::now() < deadline {
+        h.feed_in_step(&good, 2, 0).unwrap();
+        loop {
+            match ws.read() {
+                Ok(Message::Binary(_)) => break 'marker,
+                Ok(_) => {}
+                Err(_) => break,
+            }
+        }
+    }
+    println!(
+        "1 000 000 subscriptions to unknown channels: +{} MiB",
+        rss_kib().saturating_sub(before) / 1024
+    );
+    drop(ws);
+
+    // 64 slow consumers of every channel, 20 000 messages of 1 KiB.
+    let before = rss_kib();
+    let slow: Vec<Ws> = (0..64)
+        .filter_map(|_| connect(addr, None).ok())
+        .map(|mut ws| {
+            subscribe(&mut ws, &[(1, 1), (2, 2), (3, 3), (4, 4), (5, 5)]);
+            ws
+        })
+        .collect();
+    h.feed_in_step(&good, 20_000, 1000).unwrap();
+    println!(
+        "{} slow consumers: +{} MiB",
+        slow.len(),
+        rss_kib().saturating_sub(before) / 1024
+    );
+    drop(slow);
+
+    // 4 unfinished messages of 60 MiB in 1 MiB fragments.
+    let before = rss_kib();
+    let writers: Vec<_> = (0..4)
+        .map(|_| {
+            std::thread::spawn(move || {
+                let mut s = raw_client(addr)?;
+                let chunk = vec![b'a'; 1 << 20];
+                s.set_write_timeout(Some(Duration::from_secs(2))).ok()?;
+                for k in 0..60 {
+                    s.write_all(&frame(false, if k == 0 { 1 } else { 0 }, &chunk)).ok()?;
+                }
+                Some(s)
+            })
+        })
+        .collect();
+    let held: Vec<_> = writers.into_iter().filter_map(|w| w.join().ok().flatten()).collect();
+    h.feed_in_step(&good, 100, 0).unwrap();
+    println!(
+        "4 unfinished 60 MiB messages ({} written whole): +{} MiB",
+        held.len(),
+        rss_kib().saturating_sub(before) / 1024
+    );
+}
