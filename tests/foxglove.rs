@@ -551,6 +551,35 @@ fn unfinished_fragmented_messages_are_closed_at_the_message_limit() {
 }
 
 #[test]
+fn a_message_trickled_a_byte_a_second_is_closed_at_its_deadline() {
+    let h = Harness::start();
+    let mut s = raw_client(h.addr()).unwrap();
+    // A 100-byte text frame, one byte a second: never complete within the server's deadline.
+    let whole = frame(true, 1, &[b' '; 100]);
+    s.set_read_timeout(Some(Duration::from_millis(900))).unwrap();
+    let start = Instant::now();
+    let mut got = Vec::new();
+    for b in &whole {
+        if s.write_all(std::slice::from_ref(b)).is_err() {
+            break;
+        }
+        let mut buf = [0u8; 4096];
+        match s.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+            Err(_) => {}
+        }
+        if got.windows(4).any(|w| w[0] == 0x88 && w[2..4] == 1008u16.to_be_bytes()) || start.elapsed() > GUARD {
+            break;
+        }
+    }
+    assert!(
+        got.windows(4).any(|w| w[0] == 0x88 && w[2..4] == 1008u16.to_be_bytes()),
+        "no close 1008 (policy) before the frame was complete"
+    );
+}
+
+#[test]
 fn many_clients_and_churn_do_not_hold_up_a_subscribed_client() {
     let mut h = Harness::start();
     let addr = h.addr();

@@ -419,8 +419,8 @@ struct Pending {
     peer: SocketAddr,
     received: Vec<u8>,
     deadline: Instant,
-    /// The response being written, and whether the connection is served after it.
-    reply: Option<(OutBuf, Option<usize>)>,
+    /// The refusal being written; the connection closes after it.
+    refusal: Option<OutBuf>,
 }
 
 /// A connected client.
@@ -543,13 +543,13 @@ impl Server {
                 peer,
                 received: Vec::new(),
                 deadline: now + self.limits.handshake_deadline,
-                reply: None,
+                refusal: None,
             });
         }
         accepted
     }
 
-    /// Reads request heads, answers them, and turns the accepted ones into clients.
+    /// Reads request heads, admits the accepted ones as clients and answers the others.
     fn handshakes(&mut self, now: Instant) -> bool {
         let mut progress = false;
         let mut still = VecDeque::with_capacity(self.pending.len());
@@ -563,7 +563,7 @@ impl Server {
                 FoxgloveCounts::add(&self.counts.refused, 1);
                 continue;
             }
-            if p.reply.is_none() {
+            if p.refusal.is_none() {
                 let mut buf = [0u8; 2048];
                 let room = http::MAX_REQUEST_BYTES
                     .saturating_sub(p.received.len())
@@ -573,24 +573,26 @@ impl Server {
                     Ok(n) => {
                         progress = true;
                         p.received.extend_from_slice(&buf[..n]);
-                        self.decide(&mut p);
+                        match self.decide(&p) {
+                            Ok(None) => {}
+                            Ok(Some(accepted)) => {
+                                self.admit(p, &accepted, now);
+                                continue;
+                            }
+                            Err(refusal) => p.refusal = Some(refusal),
+                        }
                     }
                     Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) => {}
                     Err(_) => continue,
                 }
             }
-            if let Some((reply, serve)) = &mut p.reply {
+            if let Some(reply) = &mut p.refusal {
                 match reply.write_to(&mut p.stream) {
                     Ok(n) => progress |= n > 0,
                     Err(_) => continue,
                 }
                 if reply.len() == 0 {
-                    match *serve {
-                        Some(head_len) => self.admit(p, head_len, now),
-                        None => {
-                            let _ = p.stream.shutdown(Shutdown::Write);
-                        }
-                    }
+                    let _ = p.stream.shutdown(Shutdown::Write);
                     continue;
                 }
             }
@@ -600,47 +602,41 @@ impl Server {
         progress
     }
 
-    /// Decides on a pending connection's request head once it is complete.
-    fn decide(&self, p: &mut Pending) {
+    /// Decides on a pending connection's request head: Ok(None) until it is complete, the
+    /// accepted handshake, or the refusal to write.
+    fn decide(&self, p: &Pending) -> Result<Option<http::Accepted>, OutBuf> {
         let refusal = match http::decide(&p.received, &self.origins) {
-            Handshake::Incomplete => return,
+            Handshake::Incomplete => return Ok(None),
             Handshake::Accept(_) if self.clients.len() >= self.limits.max_clients => {
                 http::Refusal::busy(&format!("{} clients", self.limits.max_clients))
             }
-            Handshake::Accept(a) => {
-                let reply = OutBuf {
-                    data: http::switching(&a),
-                    sent: 0,
-                };
-                p.reply = Some((reply, Some(a.head_len)));
-                return;
-            }
+            Handshake::Accept(a) => return Ok(Some(a)),
             Handshake::Refuse(r) => r,
         };
         tracing::warn!("foxglove: {} refused ({}): {}", p.peer, refusal.status, refusal.reason);
         FoxgloveCounts::add(&self.counts.refused, 1);
-        let reply = OutBuf {
+        Err(OutBuf {
             data: http::refusal(&refusal),
             sent: 0,
-        };
-        p.reply = Some((reply, None));
+        })
     }
 
-    fn admit(&mut self, p: Pending, head_len: usize, now: Instant) {
+    /// A client from an accepted handshake: its buffer starts with the 101 response, then
+    /// `serverInfo` and `advertise`.
+    fn admit(&mut self, p: Pending, accepted: &http::Accepted, now: Instant) {
         let mut decoder = Decoder::new(self.limits.max_message);
         // The client's first frames may have come with its request.
-        decoder.push(p.received.get(head_len..).unwrap_or(&[]));
+        decoder.push(p.received.get(accepted.head_len..).unwrap_or(&[]));
         let burst = READ_PER_TURN.min(self.limits.client_bytes_per_s.max(1));
         let message_burst = MESSAGES_PER_TURN.min(self.limits.client_messages_per_s.max(1));
+        let mut out = http::switching(accepted);
+        out.extend_from_slice(&self.welcome);
         let client = Client {
             stream: p.stream,
             peer: p.peer,
             decoder,
             subscriptions: Subscriptions::default(),
-            out: OutBuf {
-                data: self.welcome.clone(),
-                sent: 0,
-            },
+            out: OutBuf { data: out, sent: 0 },
             bytes: Bucket::new(self.limits.client_bytes_per_s, burst, now),
             messages: Bucket::new(self.limits.client_messages_per_s, message_burst, now),
             partial_since: None,
@@ -728,7 +724,7 @@ impl Server {
     /// Writes, reads and handles a bounded amount for client `i`; Err: drop it (why, empty when
     /// it left by itself).
     fn serve_one(&mut self, i: usize, share: usize, now: Instant) -> Result<bool, String> {
-        let limits = self.limits.clone();
+        let limits = &self.limits;
         let c = &mut self.clients[i];
         let mut progress = false;
         if c.out.len() > 0 {
