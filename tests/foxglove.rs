@@ -244,24 +244,19 @@ impl Drop for GoodClient {
     }
 }
 
-/// A masked client frame (RFC 6455 §5.2).
+/// A masked client frame (RFC 6455 §5.2), by tungstenite's encoder.
 fn frame(fin: bool, opcode: u8, payload: &[u8]) -> Vec<u8> {
-    let mask = [0x5a, 0xa5, 0x3c, 0xc3];
-    let mut f = vec![if fin { 0x80 } else { 0 } | opcode];
-    match payload.len() {
-        n @ 0..=125 => f.push(0x80 | n as u8),
-        n @ 126..=0xFFFF => {
-            f.push(0x80 | 126);
-            f.extend_from_slice(&(n as u16).to_be_bytes());
-        }
-        n => {
-            f.push(0x80 | 127);
-            f.extend_from_slice(&(n as u64).to_be_bytes());
-        }
-    }
-    f.extend_from_slice(&mask);
-    f.extend(payload.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
-    f
+    use tungstenite::protocol::frame::{Frame, FrameHeader};
+    let header = FrameHeader {
+        is_final: fin,
+        opcode: opcode.into(),
+        ..FrameHeader::default()
+    };
+    let mut frame = Frame::from_payload(header, payload.to_vec());
+    frame.header_mut().mask = Some([0x5a, 0xa5, 0x3c, 0xc3]);
+    let mut out = Vec::new();
+    frame.format(&mut out).unwrap();
+    out
 }
 
 /// A raw WebSocket handshake request with the SDK's subprotocol and `extra` header lines.
@@ -326,6 +321,36 @@ fn end(attack: (Arc<AtomicBool>, Vec<std::thread::JoinHandle<()>>)) {
     }
 }
 
+/// 50 connections that send half a request and wait, and one that trickles a header line every
+/// 1.5 s; each reconnects when closed, until the attack ends.
+fn slowloris(addr: SocketAddr) -> (Arc<AtomicBool>, Vec<std::thread::JoinHandle<()>>) {
+    attack(51, move |i, stop| {
+        while !stop.load(Ordering::Relaxed) {
+            let Ok(mut s) = TcpStream::connect(addr) else {
+                std::thread::sleep(Duration::from_millis(50));
+                continue;
+            };
+            let _ = s.write_all(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n");
+            let _ = s.set_read_timeout(Some(Duration::from_millis(100)));
+            let mut last = Instant::now();
+            while !stop.load(Ordering::Relaxed) {
+                let mut b = [0u8; 256];
+                match s.read(&mut b) {
+                    Ok(_) => break, // closed or answered: reconnect
+                    Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                    Err(_) => break,
+                }
+                if i == 50 && last.elapsed() >= Duration::from_millis(1500) {
+                    last = Instant::now();
+                    if s.write_all(b"X-Trickle: a\r\n").is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+    })
+}
+
 /// The CPU time of this process's thread named `name`, in clock ticks.
 fn thread_cpu_ticks(name: &str) -> Option<u64> {
     for task in std::fs::read_dir("/proc/self/task").ok()? {
@@ -344,35 +369,7 @@ fn half_requests_and_a_trickler_do_not_hold_up_a_subscribed_client() {
     let mut h = Harness::start();
     let addr = h.addr();
     let good = GoodClient::connect(addr);
-    // 50 connections that send half a request and wait (reopened when closed), and one that
-    // trickles a header line every 1.5 s.
-    let slowloris = attack(51, move |i, stop| {
-        while !stop.load(Ordering::Relaxed) {
-            let Ok(mut s) = TcpStream::connect(addr) else { return };
-            let _ = s.write_all(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n");
-            let _ = s.set_read_timeout(Some(Duration::from_millis(100)));
-            let mut lines = 0;
-            let mut last = Instant::now();
-            loop {
-                if stop.load(Ordering::Relaxed) {
-                    return;
-                }
-                let mut b = [0u8; 256];
-                match s.read(&mut b) {
-                    Ok(_) => break, // closed (or answered): reconnect
-                    Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
-                    Err(_) => break,
-                }
-                if i == 50 && last.elapsed() >= Duration::from_millis(1500) {
-                    lines += 1;
-                    last = Instant::now();
-                    if s.write_all(format!("X-Trickle-{lines}: a\r\n").as_bytes()).is_err() {
-                        break;
-                    }
-                }
-            }
-        }
-    });
+    let slowloris = slowloris(addr);
     std::thread::sleep(Duration::from_millis(300));
     let result = h.feed_in_step(&good, 6000, 0);
     end(slowloris);
@@ -746,31 +743,7 @@ fn a_rig_under_attack_ends_on_time_with_its_summary_and_report() {
         std::thread::sleep(Duration::from_millis(20));
     };
     subscribe(&mut ws, &[(9, ids["/state"])]);
-    let slowloris = attack(51, move |i, stop| {
-        while !stop.load(Ordering::Relaxed) {
-            let Ok(mut s) = TcpStream::connect(addr) else {
-                std::thread::sleep(Duration::from_millis(50));
-                continue;
-            };
-            let _ = s.write_all(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n");
-            let _ = s.set_read_timeout(Some(Duration::from_millis(100)));
-            let mut last = Instant::now();
-            while !stop.load(Ordering::Relaxed) {
-                let mut b = [0u8; 64];
-                match s.read(&mut b) {
-                    Ok(_) => break,
-                    Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
-                    Err(_) => break,
-                }
-                if i == 50 && last.elapsed() >= Duration::from_millis(1500) {
-                    last = Instant::now();
-                    if s.write_all(b"X-Trickle: a\r\n").is_err() {
-                        break;
-                    }
-                }
-            }
-        }
-    });
+    let slowloris = slowloris(addr);
     // The good client reads until the server closes at the end of the run.
     set_timeout(&mut ws, Some(Duration::from_secs(20)));
     let mut seqs = Vec::new();

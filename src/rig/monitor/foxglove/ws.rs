@@ -319,23 +319,18 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// A client frame as RFC 6455 §5.2 lays it out: masked with `mask`.
+    /// A client frame masked with `mask`, by tungstenite's encoder (independent of ours).
     fn client_frame(fin: bool, opcode: u8, payload: &[u8], mask: [u8; 4]) -> Vec<u8> {
-        let mut f = vec![if fin { 0x80 } else { 0 } | opcode];
-        match payload.len() {
-            n @ 0..=125 => f.push(0x80 | n as u8),
-            n @ 126..=0xFFFF => {
-                f.push(0x80 | 126);
-                f.extend_from_slice(&(n as u16).to_be_bytes());
-            }
-            n => {
-                f.push(0x80 | 127);
-                f.extend_from_slice(&(n as u64).to_be_bytes());
-            }
-        }
-        f.extend_from_slice(&mask);
-        f.extend(payload.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
-        f
+        use tungstenite::protocol::frame::{Frame, FrameHeader};
+        let header = FrameHeader {
+            is_final: fin,
+            opcode: opcode.into(),
+            ..FrameHeader::default()
+        };
+        let mut frame = Frame::from_payload(header, payload.to_vec());
+        frame.header_mut().mask = Some(mask);
+        let mut out = Vec::new();
+        frame.format(&mut out).map(|()| out).unwrap_or_default()
     }
 
     fn decode_all(bytes: &[u8], max: usize) -> (Vec<Incoming>, Option<Violation>) {
