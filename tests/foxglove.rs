@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tungstenite::Message;
 use twip_monitor::record::{LiveSink, Recorder, Stream};
-use twip_rig::rig::monitor::foxglove::{FoxgloveCounts, FoxgloveServer, Limits};
+use twip_rig::rig::monitor::foxglove::{FoxgloveCounts, FoxgloveServer, Limits, OriginPolicy};
 
 /// How far the feeder may run ahead of the good client, messages.
 const WINDOW: u64 = 200;
@@ -36,9 +36,14 @@ struct Harness {
 
 impl Harness {
     fn start() -> Self {
+        Self::start_with(Limits::default())
+    }
+
+    fn start_with(limits: Limits) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let channels = Recorder::create(dir.path()).unwrap().channels();
-        let server = FoxgloveServer::start(SocketAddr::from(([127, 0, 0, 1], 0)), &channels).unwrap();
+        let any_port = SocketAddr::from(([127, 0, 0, 1], 0));
+        let server = FoxgloveServer::start_with(any_port, &channels, limits, OriginPolicy::default()).unwrap();
         let sink = server.sink().unwrap();
         Self {
             server,
@@ -634,6 +639,57 @@ fn many_clients_and_churn_do_not_hold_up_a_subscribed_client() {
     let busy = answers.get("HTTP/1.1 503 Service Unavailable").copied().unwrap_or(0);
     assert_eq!(busy + answers.get("").copied().unwrap_or(0), 169, "{answers:?}");
     assert!(busy > 0, "{answers:?}");
+}
+
+#[test]
+fn a_consumer_that_cannot_keep_up_is_closed() {
+    let limits = Limits {
+        send_stall: Duration::from_millis(500),
+        ..Limits::default()
+    };
+    let mut h = Harness::start_with(limits);
+    let good = GoodClient::connect(h.addr());
+    let (mut slow, ids) = open(h.addr());
+    subscribe(&mut slow, &[(1, ids["/state"])]);
+    // Messages of 1 KiB until the slow consumer's share has been half full for 500 ms.
+    let mut rounds = 0;
+    while FoxgloveCounts::get(&h.counts().closed) == 0 {
+        h.feed_in_step(&good, 1000, 1000).unwrap();
+        rounds += 1;
+        assert!(rounds < 100, "the slow consumer was never closed");
+    }
+    assert_eq!(FoxgloveCounts::get(&h.counts().clients_now), 1, "the good client stays");
+    drop(slow);
+}
+
+#[test]
+fn an_idle_client_gives_its_place_to_a_newcomer_when_the_server_is_full() {
+    let limits = Limits {
+        max_clients: 2,
+        idle_yield: Duration::from_millis(300),
+        ..Limits::default()
+    };
+    let h = Harness::start_with(limits);
+    let _good = GoodClient::connect(h.addr());
+    let (mut idle, _) = open(h.addr());
+    std::thread::sleep(Duration::from_millis(400));
+    // Full, and the idle client has held nothing for longer than 300 ms: it yields.
+    let newcomer = connect(h.addr(), None).expect("the idle client's place");
+    set_timeout(&mut idle, Some(Duration::from_secs(5)));
+    let end = loop {
+        match idle.read() {
+            Ok(Message::Close(frame)) => break frame.map(|f| u16::from(f.code)),
+            Ok(_) => {}
+            Err(e) => panic!("the idle client was not closed with a close frame: {e}"),
+        }
+    };
+    assert_eq!(end, Some(1008));
+    // Full again, and the newcomer has been idle for less than 300 ms: the next one waits.
+    match connect(h.addr(), None) {
+        Err(tungstenite::Error::Http(response)) => assert_eq!(response.status(), 503),
+        other => panic!("expected 503, got {:?}", other.map(|_| ())),
+    }
+    drop(newcomer);
 }
 
 #[test]

@@ -65,8 +65,12 @@ pub struct Limits {
     pub handshake_deadline: Duration,
     /// A frame or message begun must be complete within this.
     pub message_deadline: Duration,
-    /// A client whose buffered bytes find no room in its socket for this long is closed.
+    /// A client whose buffer stays at least half its share for this long is closed: it cannot
+    /// keep up with the stream (or takes nothing).
     pub send_stall: Duration,
+    /// When the server is full, a client that has held no subscription for this long gives its
+    /// place to a newcomer.
+    pub idle_yield: Duration,
     /// The longest message a client may send, all fragments together.
     pub max_message: usize,
     /// Bytes buffered for one client; beyond, its messages are dropped (and counted).
@@ -87,6 +91,7 @@ impl Default for Limits {
             handshake_deadline: Duration::from_secs(2),
             message_deadline: Duration::from_secs(5),
             send_stall: Duration::from_secs(10),
+            idle_yield: Duration::from_secs(10),
             max_message: 64 << 10,
             client_out_bytes: 1 << 20,
             server_out_bytes: 8 << 20,
@@ -434,8 +439,10 @@ struct Client {
     messages: Bucket,
     /// Since when a frame or message has been waiting for its remaining bytes.
     partial_since: Option<Instant>,
-    /// Since when its buffered bytes have found no room in its socket.
+    /// Since when its buffer has been at least half its share.
     stalled_since: Option<Instant>,
+    /// Since when it has held no subscription (None while it holds one).
+    idle_since: Option<Instant>,
     /// Set when its close frame is queued: it is dropped once that is written or by then.
     closing: Option<Instant>,
 }
@@ -573,7 +580,7 @@ impl Server {
                     Ok(n) => {
                         progress = true;
                         p.received.extend_from_slice(&buf[..n]);
-                        match self.decide(&p) {
+                        match self.decide(&p, now) {
                             Ok(None) => {}
                             Ok(Some(accepted)) => {
                                 self.admit(p, &accepted, now);
@@ -604,10 +611,10 @@ impl Server {
 
     /// Decides on a pending connection's request head: Ok(None) until it is complete, the
     /// accepted handshake, or the refusal to write.
-    fn decide(&self, p: &Pending) -> Result<Option<http::Accepted>, OutBuf> {
+    fn decide(&mut self, p: &Pending, now: Instant) -> Result<Option<http::Accepted>, OutBuf> {
         let refusal = match http::decide(&p.received, &self.origins) {
             Handshake::Incomplete => return Ok(None),
-            Handshake::Accept(_) if self.clients.len() >= self.limits.max_clients => {
+            Handshake::Accept(_) if self.clients.len() >= self.limits.max_clients && !self.yield_idle(now) => {
                 http::Refusal::busy(&format!("{} clients", self.limits.max_clients))
             }
             Handshake::Accept(a) => return Ok(Some(a)),
@@ -619,6 +626,37 @@ impl Server {
             data: http::refusal(&refusal),
             sent: 0,
         })
+    }
+
+    /// Frees the place of the client idle longest, if one has held no subscription for
+    /// `idle_yield`: it is dropped (after a best-effort close frame). False if none may yield.
+    fn yield_idle(&mut self, now: Instant) -> bool {
+        let oldest = self
+            .clients
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| c.closing.is_none())
+            .filter_map(|(i, c)| c.idle_since.map(|t| (i, t)))
+            .filter(|(_, t)| now.duration_since(*t) >= self.limits.idle_yield)
+            .min_by_key(|(_, t)| *t);
+        let Some((i, _)) = oldest else {
+            return false;
+        };
+        let mut c = self.clients.swap_remove(i);
+        tracing::warn!(
+            "foxglove: client {} closed: the server is full and it held no subscription for {:?}",
+            c.peer,
+            self.limits.idle_yield
+        );
+        FoxgloveCounts::add(&self.counts.closed, 1);
+        ws::close_frame(
+            1008,
+            "the server is full and this client subscribed to nothing",
+            &mut c.out.data,
+        );
+        let _ = c.out.write_to(&mut c.stream);
+        self.first = 0;
+        true
     }
 
     /// A client from an accepted handshake: its buffer starts with the 101 response, then
@@ -641,6 +679,7 @@ impl Server {
             messages: Bucket::new(self.limits.client_messages_per_s, message_burst, now),
             partial_since: None,
             stalled_since: None,
+            idle_since: Some(now),
             closing: None,
         };
         tracing::info!("foxglove: client {} connected", client.peer);
@@ -729,24 +768,17 @@ impl Server {
         let mut progress = false;
         if c.out.len() > 0 {
             match c.out.write_to(&mut c.stream) {
-                Ok(0) => {
-                    let since = *c.stalled_since.get_or_insert(now);
-                    if now.duration_since(since) >= limits.send_stall && c.closing.is_none() {
-                        return Err(format!(
-                            "took nothing of its {} buffered bytes for {:?}",
-                            c.out.len(),
-                            limits.send_stall
-                        ));
-                    }
-                }
-                Ok(_) => {
-                    c.stalled_since = None;
-                    progress = true;
-                }
+                Ok(n) => progress |= n > 0,
                 Err(_) => return Err(String::new()),
             }
-        } else {
+        }
+        if c.out.len() < share / 2 {
             c.stalled_since = None;
+        } else if now.duration_since(*c.stalled_since.get_or_insert(now)) >= limits.send_stall && c.closing.is_none() {
+            return Err(format!(
+                "too slow: its buffer stayed at least half its share of {share} bytes for {:?}",
+                limits.send_stall
+            ));
         }
         if let Some(by) = c.closing {
             return if c.out.len() == 0 || now >= by {
@@ -806,6 +838,11 @@ impl Server {
             }
         }
         c.messages.take(handled);
+        if c.subscriptions.count() > 0 {
+            c.idle_since = None;
+        } else {
+            c.idle_since.get_or_insert(now);
+        }
         Ok(progress)
     }
 
