@@ -53,6 +53,56 @@ const MESSAGES_PER_TURN: usize = 64;
 const DROP_DEADLINE: Duration = Duration::from_secs(1);
 /// How long a closing client has to take its close frame.
 const CLOSE_GRACE: Duration = Duration::from_secs(1);
+/// The server logs at most this many lines about connections each [`LOG_WINDOW`].
+const LOG_BURST: u32 = 20;
+/// See [`LOG_BURST`].
+const LOG_WINDOW: Duration = Duration::from_secs(10);
+
+/// The server's lines about connections, at most [`LOG_BURST`] each [`LOG_WINDOW`] (the rest
+/// counted in one line): hostile clients cannot fill the run's log or its disk.
+struct Log {
+    since: Instant,
+    lines: u32,
+    held_back: u64,
+}
+
+impl Log {
+    fn new() -> Self {
+        Self {
+            since: Instant::now(),
+            lines: 0,
+            held_back: 0,
+        }
+    }
+
+    fn line(&mut self, warn: bool, text: std::fmt::Arguments<'_>) {
+        let now = Instant::now();
+        if now.duration_since(self.since) >= LOG_WINDOW {
+            self.flush();
+            self.since = now;
+            self.lines = 0;
+        }
+        if self.lines >= LOG_BURST {
+            self.held_back += 1;
+        } else if warn {
+            self.lines += 1;
+            tracing::warn!("foxglove: {text}");
+        } else {
+            self.lines += 1;
+            tracing::info!("foxglove: {text}");
+        }
+    }
+
+    fn flush(&mut self) {
+        if self.held_back > 0 {
+            tracing::warn!(
+                "foxglove: {} more lines about connections not logged ({LOG_BURST} each {LOG_WINDOW:?} at the most)",
+                self.held_back
+            );
+            self.held_back = 0;
+        }
+    }
+}
 
 /// The server's limits; [`Limits::default`] is what the monitor uses.
 #[derive(Debug, Clone)]
@@ -235,6 +285,7 @@ impl FoxgloveServer {
             clients: Vec::new(),
             first: 0,
             counts: Arc::clone(&counts),
+            log: Log::new(),
         };
         let stop_flag = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
@@ -485,6 +536,7 @@ struct Server {
     /// The client served first in the next turn (round robin).
     first: usize,
     counts: Arc<FoxgloveCounts>,
+    log: Log,
 }
 
 impl Server {
@@ -510,6 +562,7 @@ impl Server {
         self.clients.clear();
         self.pending.clear();
         self.publish_levels();
+        self.log.flush();
     }
 
     /// Each client's share of the server's buffer.
@@ -537,7 +590,10 @@ impl Server {
                 && let Some(mut oldest) = self.pending.pop_front()
             {
                 let busy = http::Refusal::busy(&format!("{} handshakes in progress", self.limits.max_pending));
-                tracing::warn!("foxglove: {} closed in its handshake: {}", oldest.peer, busy.reason);
+                self.log.line(
+                    true,
+                    format_args!("{} closed in its handshake: {}", oldest.peer, busy.reason),
+                );
                 FoxgloveCounts::add(&self.counts.refused, 1);
                 // Best effort, never a wait: what it sent is read first so that the close is
                 // not a reset that loses the answer.
@@ -562,10 +618,10 @@ impl Server {
         let mut still = VecDeque::with_capacity(self.pending.len());
         while let Some(mut p) = self.pending.pop_front() {
             if now >= p.deadline {
-                tracing::warn!(
-                    "foxglove: {} closed: no handshake within {:?}",
-                    p.peer,
-                    self.limits.handshake_deadline
+                let deadline = self.limits.handshake_deadline;
+                self.log.line(
+                    true,
+                    format_args!("{} closed: no handshake within {deadline:?}", p.peer),
                 );
                 FoxgloveCounts::add(&self.counts.refused, 1);
                 continue;
@@ -620,7 +676,10 @@ impl Server {
             Handshake::Accept(a) => return Ok(Some(a)),
             Handshake::Refuse(r) => r,
         };
-        tracing::warn!("foxglove: {} refused ({}): {}", p.peer, refusal.status, refusal.reason);
+        self.log.line(
+            true,
+            format_args!("{} refused ({}): {}", p.peer, refusal.status, refusal.reason),
+        );
         FoxgloveCounts::add(&self.counts.refused, 1);
         Err(OutBuf {
             data: http::refusal(&refusal),
@@ -643,10 +702,13 @@ impl Server {
             return false;
         };
         let mut c = self.clients.swap_remove(i);
-        tracing::warn!(
-            "foxglove: client {} closed: the server is full and it held no subscription for {:?}",
-            c.peer,
-            self.limits.idle_yield
+        let idle = self.limits.idle_yield;
+        self.log.line(
+            true,
+            format_args!(
+                "client {} closed: the server is full and it held no subscription for {idle:?}",
+                c.peer
+            ),
         );
         FoxgloveCounts::add(&self.counts.closed, 1);
         ws::close_frame(
@@ -682,7 +744,7 @@ impl Server {
             idle_since: Some(now),
             closing: None,
         };
-        tracing::info!("foxglove: client {} connected", client.peer);
+        self.log.line(false, format_args!("client {} connected", client.peer));
         FoxgloveCounts::add(&self.counts.clients, 1);
         self.clients.push(client);
     }
@@ -736,10 +798,10 @@ impl Server {
                 Err(why) => {
                     let c = &self.clients[i];
                     if !why.is_empty() {
-                        tracing::warn!("foxglove: client {} closed: {why}", c.peer);
+                        self.log.line(true, format_args!("client {} closed: {why}", c.peer));
                         FoxgloveCounts::add(&self.counts.closed, 1);
                     } else {
-                        tracing::info!("foxglove: client {} left", c.peer);
+                        self.log.line(false, format_args!("client {} left", c.peer));
                     }
                     gone[i] = true;
                 }
@@ -809,7 +871,7 @@ impl Server {
                 Ok(Some(m)) => {
                     handled += 1;
                     c.partial_since = None;
-                    let statuses = handle(c, m, &self.advertised, share, now);
+                    let statuses = handle(c, m, &self.advertised, share, now, &mut self.log);
                     FoxgloveCounts::add(&self.counts.statuses, statuses);
                 }
                 Ok(None) => {
@@ -818,10 +880,10 @@ impl Server {
                         if now.duration_since(since) >= limits.message_deadline {
                             c.close(1008, "a message not completed in time", now);
                             FoxgloveCounts::add(&self.counts.closed, 1);
-                            tracing::warn!(
-                                "foxglove: client {} closed: a message not completed within {:?}",
-                                c.peer,
-                                limits.message_deadline
+                            let deadline = limits.message_deadline;
+                            self.log.line(
+                                true,
+                                format_args!("client {} closed: a message not completed within {deadline:?}", c.peer),
                             );
                         }
                     } else {
@@ -830,7 +892,10 @@ impl Server {
                     break;
                 }
                 Err(v) => {
-                    tracing::warn!("foxglove: client {} closed ({}): {}", c.peer, v.code, v.reason);
+                    self.log.line(
+                        true,
+                        format_args!("client {} closed ({}): {}", c.peer, v.code, v.reason),
+                    );
                     FoxgloveCounts::add(&self.counts.closed, 1);
                     c.close(v.code, v.reason, now);
                     break;
@@ -864,14 +929,15 @@ impl Server {
 }
 
 /// Handles one message or control frame of client `c`; returns the status messages sent.
-fn handle(c: &mut Client, m: Incoming, advertised: &[u32], share: usize, now: Instant) -> u64 {
+fn handle(c: &mut Client, m: Incoming, advertised: &[u32], share: usize, now: Instant, log: &mut Log) -> u64 {
     let statuses: Vec<Status> = match m {
         Incoming::Text(text) => match protocol::decode(&text) {
             Ok(op) => {
                 let refused = matches!(op, ClientOp::Unsupported(_));
                 let s = c.subscriptions.apply(op, |id| advertised.contains(&id));
                 if refused {
-                    tracing::warn!("foxglove: client {}: {}", c.peer, s.first().map_or("", |s| &s.message));
+                    let why = s.first().map_or("", |s| &s.message);
+                    log.line(true, format_args!("client {}: {why}", c.peer));
                 }
                 s
             }
@@ -884,7 +950,7 @@ fn handle(c: &mut Client, m: Incoming, advertised: &[u32], share: usize, now: In
                 Some(op) => format!("a binary message of opcode {op}"),
                 None => "an empty binary message".to_owned(),
             };
-            tracing::warn!("foxglove: client {}: {what} refused", c.peer);
+            log.line(true, format_args!("client {}: {what} refused", c.peer));
             vec![protocol::refused(&what)]
         }
         Incoming::Ping(payload) => {
