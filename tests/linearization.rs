@@ -55,21 +55,19 @@ fn the_plants_linear_mode_is_the_controllers_eq_3_linearization() {
         let plant = Dynamics::new(&params, PlantMode::Linear);
         for j in 0..4 {
             let column = plant.derivative(&unit(j), 0.0, 0.0);
-            for i in 0..4 {
+            for (i, &value) in column.iter().enumerate() {
                 assert!(
-                    close(column[i], lin.a[(i, j)], 1e-12),
-                    "A[{i}][{j}]: plant {} vs eq. (3) {} ({params:?})",
-                    column[i],
+                    close(value, lin.a[(i, j)], 1e-12),
+                    "A[{i}][{j}]: plant {value} vs eq. (3) {} ({params:?})",
                     lin.a[(i, j)]
                 );
             }
         }
         let b = plant.derivative(&[0.0; 4], 1.0, 0.0);
-        for i in 0..4 {
+        for (i, &value) in b.iter().enumerate() {
             assert!(
-                close(b[i], lin.b[i], 1e-12),
-                "B[{i}]: plant {} vs eq. (3) {} ({params:?})",
-                b[i],
+                close(value, lin.b[i], 1e-12),
+                "B[{i}]: plant {value} vs eq. (3) {} ({params:?})",
                 lin.b[i]
             );
         }
