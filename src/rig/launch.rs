@@ -118,31 +118,41 @@ impl Children {
         }
     }
 
-    /// SIGINT to every child still running, then up to [`GRACE`] for them to finish, then SIGKILL.
-    fn stop(&mut self, on_exit: &mut impl FnMut(Role, ExitStatus)) {
+    /// SIGINT to every child still running, then up to [`GRACE`] for them to finish (the monitor
+    /// `report_time` more, for its report), then SIGKILL.
+    fn stop(&mut self, report_time: Duration, on_exit: &mut impl FnMut(Role, ExitStatus)) {
         for role in ROLES {
             self.signal(role, libc::SIGINT);
         }
-        let until = Instant::now() + GRACE;
-        while Instant::now() < until && !self.all_exited() {
+        let begun = Instant::now();
+        let grace = |role: Role| match role {
+            Role::Monitor => GRACE + report_time,
+            _ => GRACE,
+        };
+        loop {
             for (role, status) in self.poll() {
                 on_exit(role, status);
             }
-            std::thread::sleep(POLL);
-        }
-        for (role, child, status) in &mut self.list {
-            if status.is_none() {
-                tracing::warn!(
-                    "the {} process did not stop within {} s: killing it",
-                    role.name(),
-                    GRACE.as_secs()
-                );
-                let _ = child.kill();
-                *status = child.wait().ok();
-                if let Some(s) = *status {
-                    on_exit(*role, s);
+            if self.all_exited() {
+                return;
+            }
+            for (role, child, status) in &mut self.list {
+                if status.is_none() && begun.elapsed() >= grace(*role) {
+                    tracing::warn!(
+                        "the {} process did not stop within {:.1} s: killing it",
+                        role.name(),
+                        grace(*role).as_secs_f64()
+                    );
+                    let _ = child.kill();
+                    // Reaped elsewhere if the wait fails: it is gone, by our SIGKILL.
+                    let killed = child
+                        .wait()
+                        .unwrap_or_else(|_| std::os::unix::process::ExitStatusExt::from_raw(libc::SIGKILL));
+                    *status = Some(killed);
+                    on_exit(*role, killed);
                 }
             }
+            std::thread::sleep(POLL);
         }
     }
 }
@@ -150,7 +160,7 @@ impl Children {
 impl Drop for Children {
     fn drop(&mut self) {
         if !self.all_exited() {
-            self.stop(&mut |_, _| {});
+            self.stop(Duration::ZERO, &mut |_, _| {});
         }
     }
 }
@@ -322,6 +332,7 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
                 {
                     tracing::warn!("fault {i}: sending signal {signal} to the {} process", service.name());
                     children.signal(*service, *signal);
+                    obs.signalled.push((*service, *signal, now));
                     obs.events.push(RigEvent {
                         seq: i as u64,
                         t_ns: now,
@@ -356,7 +367,8 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
             break;
         }
         // A service that failed stops the rig; a budget overrun only fails the verdict.
-        let failing = judge(&obs).failure.is_some_and(|f| f.how != "deadline_budget");
+        let verdict = judge(&obs);
+        let failing = verdict.failure.as_ref().is_some_and(|f| f.how != "deadline_budget");
         if failing {
             let since = *failed_at.get_or_insert_with(|| {
                 tracing::error!(
@@ -367,19 +379,30 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
                 Instant::now()
             });
             if since.elapsed() >= FAULT_SETTLE {
-                children.stop(&mut |role, status| note_exit(&mut obs, role, status));
+                children.stop(report_time(&obs.events), &mut |role, status| {
+                    note_exit(&mut obs, role, status)
+                });
                 break;
             }
         }
-        if stop.load(Ordering::Relaxed) {
-            obs.interrupted_at_ns = Some(monotonic_now_ns());
+        // Ctrl-C: to the launcher, or (a terminal's, to the whole process group) seen first as a
+        // service that stopped on request. Either way the rest are stopped the same way.
+        let interrupted = stop.load(Ordering::Relaxed);
+        if interrupted || verdict.outcome == LaunchOutcome::Interrupted {
+            if interrupted {
+                obs.interrupted_at_ns = Some(monotonic_now_ns());
+            }
             tracing::warn!("interrupted: stopping the services");
-            children.stop(&mut |role, status| note_exit(&mut obs, role, status));
+            children.stop(report_time(&obs.events), &mut |role, status| {
+                note_exit(&mut obs, role, status)
+            });
             break;
         }
         if deadline.is_some_and(|d| Instant::now() > d) {
             obs.timed_out_at_ns = Some(monotonic_now_ns());
-            children.stop(&mut |role, status| note_exit(&mut obs, role, status));
+            children.stop(report_time(&obs.events), &mut |role, status| {
+                note_exit(&mut obs, role, status)
+            });
             break;
         }
         std::thread::sleep(POLL);
@@ -392,6 +415,10 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
         );
     }
     watch.poll(monotonic_now_ns(), &mut obs.events);
+    // A Ctrl-C that reached the launcher while it stopped the rest is the user's all the same.
+    if stop.load(Ordering::Relaxed) && obs.interrupted_at_ns.is_none() && obs.timed_out_at_ns.is_none() {
+        obs.interrupted_at_ns = Some(monotonic_now_ns());
+    }
     if let Some(m) = obs.services.iter_mut().find(|s| s.role == Role::Monitor) {
         m.error = recording_error(&scenario.out_dir);
     }
@@ -406,6 +433,13 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
         tracing::info!("verdict: {}", verdict.sentence());
     }
     Ok(verdict.outcome)
+}
+
+/// How much longer than [`GRACE`] the monitor may take to finish after a stop: its report runs
+/// the lockstep twin over the span it recorded, at well over 50 times real time.
+fn report_time(events: &[RigEvent]) -> Duration {
+    let recorded_ns = motion_start(events).map_or(0, |start| monotonic_now_ns().saturating_sub(start));
+    Duration::from_nanos(recorded_ns / 50)
 }
 
 /// The motion's start, from the plant's MotionStarted event.

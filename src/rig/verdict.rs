@@ -4,6 +4,11 @@
 //! every service published, a Ctrl-C) and names the root cause as the earliest fault, so that a
 //! fall caused by a frozen controller is blamed on the controller and not on the plant that
 //! reported it. The result goes into `summary.json`, `report.md` and the launcher's last lines.
+//!
+//! A service that exits with [`STOPPED_EXIT_CODE`] was asked to stop (SIGINT or SIGTERM). Ctrl-C
+//! in a terminal sends SIGINT to the whole foreground process group, so the children often exit
+//! before the launcher's own handler has run: such an exit is the user's stop, whichever the
+//! launcher sees first, not a failure (unless the fault schedule sent that signal).
 
 use crate::faults::FaultRow;
 use serde::Serialize;
@@ -15,6 +20,10 @@ const TIMELINE_STALL_S: f64 = 0.025;
 
 /// How far apart a service's stall and the silence a peer saw may begin and still be one fault.
 const STALL_MATCH_NS: TimeNs = 100_000_000;
+
+/// The exit code of every service that stopped on request (SIGINT or SIGTERM): the plant's,
+/// the bridge's and the controller's `Stopped`, the monitor's `Interrupted`, as the launcher's.
+pub const STOPPED_EXIT_CODE: i32 = 130;
 
 /// The launcher's exit codes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -83,6 +92,14 @@ impl ServiceObservation {
         }
     }
 
+    /// When it exited with [`STOPPED_EXIT_CODE`]: it was asked to stop.
+    pub fn stopped_on_request(&self) -> Option<TimeNs> {
+        match self.exit {
+            Some((Exit::Code(STOPPED_EXIT_CODE), t)) => Some(t),
+            _ => None,
+        }
+    }
+
     /// True when its exit is a normal end (a fall is a result, not a failure).
     pub fn exited_normally(&self) -> bool {
         matches!(
@@ -104,6 +121,9 @@ pub struct Observations {
     pub events: Vec<RigEvent>,
     /// When the user interrupted (Ctrl-C / SIGTERM to the launcher).
     pub interrupted_at_ns: Option<TimeNs>,
+    /// The signals the fault schedule's `kill` faults sent: (service, signal, when). A service
+    /// stopped by one of them failed by the schedule's design; it was not the user's stop.
+    pub signalled: Vec<(Role, i32, TimeNs)>,
     /// The run did not end in time and was stopped.
     pub timed_out_at_ns: Option<TimeNs>,
     /// The scenario's fault schedule.
@@ -190,8 +210,14 @@ impl Verdict {
     }
 }
 
+/// The timeline's entry for the stop request an interrupted run ended by.
+const STOP_REQUESTED: &str = "stop requested (SIGINT or SIGTERM)";
+
 fn is_consequence(what: &str) -> bool {
-    what.starts_with("safe state") || what.starts_with("the pendulum fell") || what.starts_with("stopped")
+    what.starts_with("safe state")
+        || what.starts_with("the pendulum fell")
+        || what.starts_with("stopped")
+        || what == STOP_REQUESTED
 }
 
 fn signal_name(signal: i32) -> String {
@@ -227,6 +253,38 @@ pub fn judge(obs: &Observations) -> Verdict {
             .min_by_key(|(t, _)| *t)
     };
     let service = |role: Role| obs.services.iter().find(|s| s.role == role);
+    // A stop on request that the fault schedule's signal did not cause: the user's (or the
+    // launcher's own stop of the rest after a failure, which the failure precedes anyway).
+    let schedule_signal = |s: &ServiceObservation, t: TimeNs| {
+        obs.signalled
+            .iter()
+            .find(|(r, _, at)| *r == s.role && *at <= t)
+            .map(|(_, signal, _)| *signal)
+    };
+    let user_stop = |s: &ServiceObservation| s.stopped_on_request().filter(|&t| schedule_signal(s, t).is_none());
+    // When a service stopped on request: its own `stopped` event, else its exit.
+    let stopped_at = |role: Role| {
+        let s = service(role)?;
+        let exit = user_stop(s)?;
+        let event = obs
+            .events
+            .iter()
+            .filter(|e| EventKind::from_code(e.kind) == Some(EventKind::Stopped) && e.source == role as u32)
+            .map(|e| e.t_ns)
+            .min();
+        Some(event.map_or(exit, |t| t.min(exit)))
+    };
+    // The stop request the run ended by: whoever acted on it first, the launcher or a service.
+    let stop_request = obs
+        .interrupted_at_ns
+        .map(|t| (t, "launcher"))
+        .into_iter()
+        .chain(
+            obs.services
+                .iter()
+                .filter_map(|s| stopped_at(s.role).map(|t| (t, s.role.name()))),
+        )
+        .min_by_key(|(t, _)| *t);
 
     // Candidates for the root cause: (when the fault began, failure).
     let mut candidates: Vec<(TimeNs, Failure)> = Vec::new();
@@ -263,11 +321,18 @@ pub fn judge(obs: &Observations) -> Verdict {
             ));
         }
         if !s.exited_normally()
+            && user_stop(s).is_none()
             && let Some((exit, t)) = s.exit
         {
-            let detail = match exit {
-                Exit::Signal(sig) => format!("process was killed by {}", signal_name(sig)),
-                Exit::Code(c) => format!("process exited with code {c}"),
+            let detail = match (exit, schedule_signal(s, t)) {
+                (Exit::Signal(sig), _) => format!("process was killed by {}", signal_name(sig)),
+                (Exit::Code(c), Some(sig)) => {
+                    format!(
+                        "process stopped (exit code {c}) on the fault schedule's {}",
+                        signal_name(sig)
+                    )
+                }
+                (Exit::Code(c), None) => format!("process exited with code {c}"),
             };
             candidates.push((
                 t,
@@ -377,10 +442,20 @@ pub fn judge(obs: &Observations) -> Verdict {
             },
         ));
     }
-    // A fault that began after the user's Ctrl-C is a consequence of the stop.
-    if let Some(stop) = obs.interrupted_at_ns {
+    // A fault that began after the stop request is a consequence of the stop, and so is the
+    // silence of a service that stopped on request, which begins with its stop.
+    if let Some((stop, _)) = stop_request {
         candidates.retain(|(t, _)| *t < stop);
     }
+    candidates.retain(|(t, f)| {
+        f.how != "silent"
+            || obs
+                .services
+                .iter()
+                .filter(|s| s.role.name() == f.service)
+                .filter_map(|s| stopped_at(s.role))
+                .all(|stopped| t.saturating_add(STALL_MATCH_NS) < stopped)
+    });
     // Prefer the earliest; a budget overrun only when nothing else failed (it is a degraded run,
     // not a broken one); at equal times a death or stall over its symptom (silence).
     candidates.sort_by_key(|(t, f)| (f.how == "deadline_budget", *t, f.how == "silent"));
@@ -450,6 +525,7 @@ pub fn judge(obs: &Observations) -> Verdict {
     for s in &obs.services {
         if let Some((exit, t)) = s.exit
             && !s.exited_normally()
+            && user_stop(s).is_none()
             && let Some(at_s) = at(t)
         {
             let what = match exit {
@@ -463,6 +539,20 @@ pub fn judge(obs: &Observations) -> Verdict {
             });
         }
     }
+    if failure.is_none()
+        && let Some((t, by)) = stop_request
+        && let Some(at_s) = at(t)
+    {
+        // First among equals: what it caused happened at the same instant.
+        timeline.insert(
+            0,
+            Moment {
+                at_s,
+                service: by,
+                what: STOP_REQUESTED.to_string(),
+            },
+        );
+    }
     timeline.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
 
     let faults = report_faults(obs, &at);
@@ -472,7 +562,7 @@ pub fn judge(obs: &Observations) -> Verdict {
         Some(f) if f.how == "foreign_publisher" => LaunchOutcome::ForeignPublisher,
         Some(f) if f.how == "deadline_budget" => LaunchOutcome::DeadlineBudgetExceeded,
         Some(_) => LaunchOutcome::ServiceFailed,
-        None if obs.interrupted_at_ns.is_some() => LaunchOutcome::Interrupted,
+        None if stop_request.is_some() => LaunchOutcome::Interrupted,
         None if fell => LaunchOutcome::Fell,
         None => LaunchOutcome::Completed,
     };
@@ -780,6 +870,73 @@ mod tests {
             v.failure.is_none(),
             "exits after the user's stop are not failures: {v:?}"
         );
+    }
+
+    #[test]
+    fn a_terminals_ctrl_c_is_an_interrupt_whichever_exit_the_launcher_sees_first() {
+        // SIGINT to the whole process group at 0.700 s: the plant and the controller exit with
+        // their stopped code before the launcher notes its own Ctrl-C (or without it at all).
+        for launcher_saw in [Some(START + 720 * MS), Some(START + 2_000 * MS), None] {
+            let mut obs = healthy();
+            obs.events
+                .push(event(Role::Plant, EventKind::Stopped, START + 701 * MS, 0.0));
+            set_exit(&mut obs, Role::Plant, Exit::Code(130), START + 703 * MS);
+            set_exit(&mut obs, Role::Controller, Exit::Code(130), START + 705 * MS);
+            set_exit(&mut obs, Role::Monitor, Exit::Code(130), START + 950 * MS);
+            obs.interrupted_at_ns = launcher_saw;
+            let v = judge(&obs);
+            assert_eq!(v.outcome, LaunchOutcome::Interrupted, "{launcher_saw:?}: {v:?}");
+            assert_eq!(v.exit_code, 130);
+            assert!(v.failure.is_none(), "{v:?}");
+            let sentence = v.sentence();
+            assert!(
+                sentence.contains("stop requested (SIGINT or SIGTERM) at t = 0.70"),
+                "{sentence}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_silence_of_a_service_stopped_on_request_is_not_a_failure() {
+        // SIGINT to the plant alone at 2.000 s: it stops; the controller loses it 55 ms later
+        // and exits 3 before the launcher has stopped it.
+        let mut obs = healthy();
+        obs.events
+            .push(event(Role::Plant, EventKind::Stopped, START + 2_000 * MS, 0.0));
+        set_exit(&mut obs, Role::Plant, Exit::Code(130), START + 2_002 * MS);
+        obs.events
+            .push(event(Role::Controller, EventKind::PlantLost, START + 2_054 * MS, 0.055));
+        set_exit(&mut obs, Role::Controller, Exit::Code(3), START + 2_060 * MS);
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::Interrupted, "{v:?}");
+        // The same silence without the plant's stop is a failure.
+        let mut obs = healthy();
+        obs.events
+            .push(event(Role::Controller, EventKind::PlantLost, START + 2_054 * MS, 0.055));
+        assert_eq!(
+            judge(&obs).failure.map(|f| (f.service, f.how)),
+            Some(("plant", "silent"))
+        );
+    }
+
+    #[test]
+    fn a_stop_by_the_schedules_signal_or_after_a_failure_stays_a_failure() {
+        // kill service = "plant", signal = "INT" at 1.000 s: the schedule stopped it.
+        let mut obs = healthy();
+        obs.signalled.push((Role::Plant, 2, START + 1_000 * MS));
+        set_exit(&mut obs, Role::Plant, Exit::Code(130), START + 1_004 * MS);
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::ServiceFailed);
+        let f = v.failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("plant", "died"));
+        assert!(f.detail.contains("fault schedule's signal 2 (SIGINT)"), "{}", f.detail);
+        // A killed controller; the launcher then stops the others (exit 130).
+        let mut obs = healthy();
+        set_exit(&mut obs, Role::Controller, Exit::Signal(9), START + 1_500 * MS);
+        set_exit(&mut obs, Role::Plant, Exit::Code(130), START + 3_010 * MS);
+        set_exit(&mut obs, Role::Monitor, Exit::Code(130), START + 3_200 * MS);
+        let f = judge(&obs).failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("controller", "died"));
     }
 
     #[test]

@@ -83,6 +83,20 @@ impl TestRig {
             .unwrap()
     }
 
+    /// `twip-rig launch` of this rig in a process group of its own, as a terminal's shell starts a
+    /// foreground job: its children join that group, so [`signal_group`] reaches all of them at
+    /// once, as Ctrl-C does. The group's id is the launcher's pid.
+    pub fn spawn_in_own_group(&self, extra: &[&str]) -> Child {
+        use std::os::unix::process::CommandExt;
+        Command::new(env!("CARGO_BIN_EXE_twip-rig"))
+            .arg("launch")
+            .arg(&self.config)
+            .args(self.sets(extra))
+            .process_group(0)
+            .spawn()
+            .unwrap()
+    }
+
     /// `twip-rig <service>` of this rig, started by hand, its output captured.
     pub fn service(&self, service: &str, extra: &[&str]) -> std::process::Output {
         Command::new(env!("CARGO_BIN_EXE_twip-rig"))
@@ -168,6 +182,17 @@ pub fn signal(pid: u32, sig: &str) {
         .status()
         .unwrap();
     assert!(status.success(), "kill -{sig} {pid}");
+}
+
+/// `kill -SIG -- -pgid`: the signal to every process of the group, as a terminal sends Ctrl-C.
+pub fn signal_group(pgid: u32, sig: &str) {
+    let status = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg("--")
+        .arg(format!("-{pgid}"))
+        .status()
+        .unwrap();
+    assert!(status.success(), "kill -{sig} -- -{pgid}");
 }
 
 /// True while `pid` exists and is not a zombie.
