@@ -62,3 +62,41 @@ fn ctrl_c_from_a_terminal_ends_the_run_as_interrupted_whichever_process_sees_it_
         assert_complete_run_folder(&rig, &label);
     }
 }
+
+#[test]
+fn the_plant_wakes_on_time_from_the_motion_start() {
+    // The plant's first wake-up of the motion (the deadline at the start instant) is as punctual
+    // as its loop usually is: nothing is set up between the start instant and that wake-up. Its
+    // lateness is read off the first state sample of the motion, which the plant samples when it
+    // wakes; "usually" is the run's own p99 of the plant's wake-up lateness, with 250 µs for the
+    // work between its wake-up and the sample and for this shared VM.
+    let _turn = turn();
+    let rig = TestRig::new("ontime");
+    let mut child = rig.spawn(&["rig.duration_s=2"]);
+    let status = wait_with_limit(&mut child, Duration::from_secs(60));
+    assert_eq!(status.code(), Some(0));
+    let s = rig.summary();
+    let p99_ns = s["timing"]["plant"]["wake_lateness"]["p99_ns"].as_f64().unwrap();
+
+    let (columns, rows) = twip_monitor::read_csv(&rig.out().join("state.csv")).unwrap();
+    let col = |name: &str| columns.iter().position(|c| c == name).unwrap();
+    let (sampled, start) = (col("sampled_ns"), col("motion_start_ns"));
+    let first = rows
+        .iter()
+        .find(|r| r[start] > 0.0 && r[sampled] >= r[start])
+        .expect("a state sample of the motion");
+    let first_lateness_ns = first[sampled] - first[start];
+    assert!(
+        first_lateness_ns <= p99_ns + 250_000.0,
+        "the first wake-up of the motion came {:.0} µs after the start (p99 of the run {:.0} µs)",
+        first_lateness_ns / 1e3,
+        p99_ns / 1e3
+    );
+    // No stall at the start (the run's others, if any, are the VM's and not asserted on).
+    let early_stalls: Vec<_> = rig
+        .events("stalled")
+        .into_iter()
+        .filter(|e| e["t_s"].as_f64().is_some_and(|t| t < 0.1))
+        .collect();
+    assert!(early_stalls.is_empty(), "{early_stalls:?}");
+}

@@ -16,7 +16,7 @@ use crate::rig::redesign::Redesigner;
 use crate::rig::roles::Origin;
 use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
-use crate::rig::transport::{Beacon, RigNode, publish, wait_notified};
+use crate::rig::transport::{Beacon, RigNode, connect_now, publish, wait_notified};
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_controller::{Design, Measurement, StepStatus};
 use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
@@ -80,6 +80,9 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         Some(_) => Some(Redesigner::spawn(scenario.design)?),
         None => None,
     };
+    // The loop's statistics before the memory is locked, so they are resident when first touched.
+    let period = scenario.period_ns;
+    let mut stats = LoopStats::new(Role::Controller, period);
     let report = twip_runtime::rt_setup::apply(&rt.controller_rt);
     tracing::info!("controller scheduling: {report}");
 
@@ -105,13 +108,15 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         sleep_until_ns(now + 1_000_000);
     };
 
-    let period = scenario.period_ns;
+    // Ports connected before the start, so that the first command and report do not pay for it.
+    connect_now(&torque_pub);
+    connect_now(&stats_pub);
+    events.connect();
     let mut controller = crate::measured_delay::controller(scenario, design, start_ns);
     // Each cycle wakes `lead` before its sample instant (the plant's, on the same grid) and
     // waits for the sample there, so only the transport and the wait separate the two.
     let lead = scenario.controller_wake_lead_ns();
     let mut timer = PeriodicLoop::new(period, start_ns.saturating_sub(lead))?;
-    let mut stats = LoopStats::new(Role::Controller, period);
     let mut watchdog = Watchdog::new(rt.plant_timeout_ns, start_ns);
     let mut newest: Option<StateSample> = None;
     let mut seq = 0u64;

@@ -24,7 +24,7 @@ use crate::rig::health::{Watchdog, all_finite};
 use crate::rig::roles::{Origin, OriginCheck};
 use crate::rig::supervision;
 use crate::rig::timing::LoopStats;
-use crate::rig::transport::{Beacon, Peers, RigNode, drain, drain_with_origin, notify, publish};
+use crate::rig::transport::{Beacon, Peers, RigNode, connect_now, drain, drain_with_origin, notify, publish};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_plant::Plant;
@@ -87,6 +87,22 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     ])?;
     let mut torque_origin = Origin::new(&rt.rig_name, Role::Controller, "torque");
     let mut monitor_events = Origin::new(&rt.rig_name, Role::Monitor, "events");
+    // What the motion loop keeps, made before the memory is locked (so it is resident when the
+    // loop first touches it) and long before the start instant: made at the start instant, it
+    // made the first wake-up of every run about 1 ms late (the HDR histograms alone take that).
+    let loop_ns = rt.sensor_period_ns;
+    let tau = scenario.plant.input_delay_ns;
+    let mut stats = LoopStats::new(Role::Plant, loop_ns);
+    // Both include a constant τ, which they never undercut: recorded above it, their percentiles
+    // resolve what lies beyond τ to 0.1 % of that, not of τ (8 µs buckets at 10 ms).
+    if scenario.plant.delay.is_constant() {
+        stats.achieved_delay = twip_runtime::LatencyStats::above(tau);
+        stats.sensor_to_actuation = twip_runtime::LatencyStats::above(tau);
+    }
+    // (stamp queued under, the command's own stamp, sampled_ns of the state it was computed
+    // from) of recent commands; a latency spike of the fault schedule queues a command later.
+    let mut origins: VecDeque<(u64, u64, u64)> = VecDeque::with_capacity(256);
+    let mut sensor_faults = SensorFaults::new();
     let report = twip_runtime::rt_setup::apply(&rt.plant_rt);
     tracing::info!("plant scheduling: {report}");
 
@@ -124,41 +140,37 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
         "plant: all peers ready; the motion starts in {} ms",
         START_MARGIN_NS / 1_000_000
     );
-    // Keep announcing the resting state, now with the start instant, until it comes.
-    states.motion_start_ns = start_ns;
-    while monotonic_now_ns() < start_ns {
-        let now = monotonic_now_ns();
-        states.send(now, initial, 0.0, 0);
-        beacon.poll(now, Phase::Ready);
-        sleep_until_ns((now + rt.sensor_period_ns).min(start_ns));
-    }
-
+    // The motion's set-up, before the start instant: its first deadline is that instant. Every
+    // port connected and every peer's claim read now, or the first event (the motion start), the
+    // first report and the first command would each cost the loop a few hundred µs then.
+    events.connect();
+    connect_now(&stats_pub);
+    torque_origin.arm();
+    monitor_events.arm();
     let mut plant = Plant::new(scenario.plant, start_ns);
     let end_ns = scenario.run_end_ns(start_ns);
-    let tau = plant.input_delay_ns();
     let lookahead_ns = safe_lookahead_ns(&scenario.plant);
-    let loop_ns = rt.sensor_period_ns;
     let mut timer = PeriodicLoop::new(loop_ns, start_ns)?;
-    let mut stats = LoopStats::new(Role::Plant, loop_ns);
-    // Both include a constant τ, which they never undercut: recorded above it, their percentiles
-    // resolve what lies beyond τ to 0.1 % of that, not of τ (8 µs buckets at 10 ms).
-    if scenario.plant.delay.is_constant() {
-        stats.achieved_delay = twip_runtime::LatencyStats::above(tau);
-        stats.sensor_to_actuation = twip_runtime::LatencyStats::above(tau);
-    }
     // Fed with each accepted command's own stamp: torque stops timeout after the last stamp.
     let mut watchdog = Watchdog::new(rt.controller_timeout_ns, start_ns);
     let mut zero_torque_latched = false;
     let mut outcome = PlantOutcome::Finished;
     let mut foreign_commands = false;
-    // (stamp queued under, the command's own stamp, sampled_ns of the state it was computed
-    // from) of recent commands; a latency spike of the fault schedule queues a command later.
-    let mut origins: VecDeque<(u64, u64, u64)> = VecDeque::with_capacity(256);
     let mut last_queued_ns = 0;
     let faults = &scenario.faults;
     let mut fault_clock = FaultClock::default();
-    let mut sensor_faults = SensorFaults::new();
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
+    // Keep announcing the resting state, now with the start instant, until it comes.
+    states.motion_start_ns = start_ns;
+    loop {
+        let now = monotonic_now_ns();
+        if now >= start_ns {
+            break;
+        }
+        states.send(now, initial, 0.0, 0);
+        beacon.poll(now, Phase::Ready);
+        sleep_until_ns((now + rt.sensor_period_ns).min(start_ns));
+    }
     events.send(start_ns, EventKind::MotionStarted, 0.0);
 
     loop {
@@ -478,6 +490,11 @@ impl EventLog {
     /// The iceoryx2 id of the events publisher (for the role claim).
     pub fn publisher_id(&self) -> u128 {
         self.publisher.id().value()
+    }
+
+    /// Connects the publisher to the subscribers there are now ([`connect_now`]).
+    pub fn connect(&self) {
+        connect_now(&self.publisher);
     }
 
     /// Publishes an event of `kind` that happened at `t_ns`.

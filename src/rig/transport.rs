@@ -12,6 +12,7 @@ use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use std::fmt::Debug;
 use twip_shared_types::payload::{HEARTBEAT_PERIOD_NS, Heartbeat, Phase, Role, ServiceNames};
@@ -241,6 +242,16 @@ pub fn publish<T: ZeroCopySend + Debug + Copy + 'static>(publisher: &Pub<T>, val
             tracing::debug!("send failed: {e:?}");
             false
         }
+    }
+}
+
+/// Connects `port` (a publisher or notifier) to the subscribers or listeners there are now, as
+/// its first send would: opening their connections and mapping segments takes a few hundred µs,
+/// which a loop must not spend on its first send after the start. A failure is logged (the
+/// first send then tries again).
+pub fn connect_now(port: &impl UpdateConnections) {
+    if let Err(e) = port.update_connections() {
+        tracing::debug!("cannot connect a port before its first send: {e:?}");
     }
 }
 
