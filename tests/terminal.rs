@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::{TestRig, signal_group, turn, wait_with_limit};
+use common::{TestRig, signal, signal_group, turn, wait_with_limit};
 use std::time::Duration;
 
 /// The files a stopped run leaves, each written by the process that owns it: the monitor's
@@ -61,6 +61,50 @@ fn ctrl_c_from_a_terminal_ends_the_run_as_interrupted_whichever_process_sees_it_
         assert!(s["verdict"]["failure"].is_null(), "{label}: {}", s["verdict"]);
         assert_complete_run_folder(&rig, &label);
     }
+}
+
+/// The `| control steps | rig | lockstep | |` row of report.md.
+fn control_steps(report: &str) -> (u64, u64) {
+    let row = report
+        .lines()
+        .find(|l| l.starts_with("| control steps |"))
+        .unwrap_or_else(|| panic!("no control steps row in:\n{report}"));
+    let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+    (cells[2].parse().unwrap(), cells[3].parse().unwrap())
+}
+
+#[test]
+fn a_run_stopped_early_is_compared_with_a_lockstep_twin_of_the_span_it_recorded() {
+    let _turn = turn();
+    let rig = TestRig::new("twinspan");
+    let mut child = rig.spawn(&["rig.duration_s=20"]);
+    rig.wait_for_motion(Duration::from_secs(30));
+    std::thread::sleep(Duration::from_secs(2));
+    signal(child.id(), "INT");
+    let status = wait_with_limit(&mut child, Duration::from_secs(40));
+    assert_eq!(status.code(), Some(130));
+    let s = rig.summary();
+    let recorded_s = s["duration_s"].as_f64().unwrap();
+    assert!((1.0..15.0).contains(&recorded_s), "stopped early: {recorded_s} s");
+    let report = std::fs::read_to_string(rig.out().join("report.md")).unwrap();
+    // The twin ran the recorded span at the controller's 1 kHz: as many steps as the span has
+    // periods (rounded up), and the rig issued one command per period it ran (a stall skips some).
+    let (rig_steps, twin_steps) = control_steps(&report);
+    let span_periods = (recorded_s * 1000.0).ceil() as u64;
+    assert!(
+        twin_steps.abs_diff(span_periods) <= 1,
+        "twin steps {twin_steps} for {recorded_s} s recorded:\n{report}"
+    );
+    assert!(
+        rig_steps <= twin_steps + 1 && rig_steps + twin_steps / 50 >= twin_steps,
+        "rig {rig_steps} vs twin {twin_steps} steps"
+    );
+    // The report says which span was compared, and why.
+    let span = format!("{:.3} s", twin_steps as f64 / 1000.0);
+    assert!(
+        report.contains(&span) && report.contains("stopped before the 20.000 s configured"),
+        "{span} not explained in:\n{report}"
+    );
 }
 
 #[test]

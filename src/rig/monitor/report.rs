@@ -71,17 +71,49 @@ pub fn write_outputs(
     }
 }
 
-/// The lockstep run the rig is compared with: the same scenario; when the rig ran until stopped
-/// (`rig.duration_s = 0`), for as long as the rig's motion was recorded (`recorded_s`, rounded up
-/// to a control period).
+/// The lockstep run the rig is compared with: the same scenario over the span the rig's motion
+/// was recorded (`recorded_s`, rounded up to a control period) when that is shorter than the
+/// configured run (stopped early, fell, a fault) or the rig ran until stopped
+/// (`rig.duration_s = 0`); over the configured run otherwise. Both columns of the comparison
+/// then cover one span: a twin of the full run beside a run stopped at 21 s of 25 compared
+/// final x and J of different spans.
 pub fn lockstep_twin(scenario: &Scenario, recorded_s: f64) -> Scenario {
     let mut twin = scenario.clone();
-    if scenario.duration_ns == 0 {
-        let period = scenario.period_ns.max(1);
-        let recorded_ns = twip_shared_types::seconds_to_ns(recorded_s.max(0.0));
-        twin.duration_ns = recorded_ns.div_ceil(period) * period;
+    let period = scenario.period_ns.max(1);
+    let recorded_ns = twip_shared_types::seconds_to_ns(recorded_s.max(0.0)).div_ceil(period) * period;
+    if scenario.until_stopped() || recorded_ns < scenario.duration_ns {
+        twin.duration_ns = recorded_ns;
     }
     twin
+}
+
+/// The sentence of `report.md` that says which span the rig and its twin cover, and why.
+fn span_note(scenario: &Scenario, summary: &RigSummary) -> String {
+    let m = &summary.motion;
+    let twin_s = ns_to_seconds(lockstep_twin(scenario, m.duration_s).duration_ns);
+    if scenario.until_stopped() {
+        return format!(
+            "The rig ran until stopped: the lockstep twin runs the same scenario for the {twin_s:.3} s the rig's \
+             motion was recorded (rounded up to a control period)."
+        );
+    }
+    let configured_s = ns_to_seconds(scenario.duration_ns);
+    if twin_s >= configured_s {
+        return format!("The rig and the lockstep twin both cover the {configured_s:.3} s configured.");
+    }
+    let why = match summary.outcome {
+        _ if m.fell => "the pendulum fell",
+        MonitorOutcome::Interrupted => "the run was interrupted",
+        MonitorOutcome::PlantLost => "the plant fell silent",
+        MonitorOutcome::RecordingFailed => "the recording failed",
+        MonitorOutcome::Completed => "the plant ended the run",
+    };
+    format!(
+        "The rig's motion was recorded for {:.3} s, stopped before the {configured_s:.3} s configured ({why}): the \
+         lockstep twin runs the same scenario over the same {twin_s:.3} s (the recorded span rounded up to a control \
+         period), so both columns cover one span.",
+        m.duration_s
+    )
 }
 
 fn us_f(ns: f64) -> String {
@@ -139,15 +171,7 @@ pub fn report_markdown(
     );
 
     let _ = writeln!(o, "## Motion: rig vs lockstep simulation\n");
-    if scenario.duration_ns == 0 {
-        let twin = lockstep_twin(scenario, m.duration_s);
-        let _ = writeln!(
-            o,
-            "The rig ran until stopped: the lockstep twin runs the same scenario for the {:.3} s the rig's motion \
-             was recorded (rounded up to a control period).\n",
-            ns_to_seconds(twin.duration_ns)
-        );
-    }
+    let _ = writeln!(o, "{}\n", span_note(scenario, summary));
     match lockstep {
         Ok(l) => {
             let _ = writeln!(o, "| quantity | rig | lockstep | relative difference |");
@@ -403,5 +427,30 @@ mod tests {
         }
         let failed = report_markdown(&scenario, &s, &rec, &tracker, &Err("no design".into()));
         assert!(failed.contains("failed: no design"));
+        // 0.1 s recorded of the 25 s configured, completed by the plant: one span, said so.
+        assert!(
+            text.contains("recorded for 0.100 s, stopped before the 25.000 s configured (the plant ended the run)"),
+            "{text}"
+        );
+        assert!(text.contains("over the same 0.100 s"), "{text}");
+    }
+
+    #[test]
+    fn the_twin_covers_the_span_the_rig_recorded() {
+        let paper = Scenario::paper();
+        assert_eq!(paper.duration_ns, 25_000_000_000);
+        let twin_ns = |scenario: &Scenario, recorded_s: f64| lockstep_twin(scenario, recorded_s).duration_ns;
+        // Stopped (or fallen) at 21 s of 25: the recorded span, rounded up to the 1 ms period.
+        assert_eq!(twin_ns(&paper, 21.0), 21_000_000_000);
+        assert_eq!(twin_ns(&paper, 20.9934), 20_994_000_000);
+        // The whole run recorded: the configured run, never longer.
+        assert_eq!(twin_ns(&paper, 25.0), 25_000_000_000);
+        assert_eq!(twin_ns(&paper, 25.0004), 25_000_000_000);
+        // Until stopped: as long as it ran; nothing recorded, nothing run.
+        let mut until_stopped = paper.clone();
+        until_stopped.duration_ns = 0;
+        assert_eq!(twin_ns(&until_stopped, 12.3451), 12_346_000_000);
+        assert_eq!(twin_ns(&until_stopped, 0.0), 0);
+        assert_eq!(twin_ns(&paper, f64::NAN), 0, "a span that is no number runs nothing");
     }
 }
