@@ -71,6 +71,14 @@ pub enum Command {
     /// iceoryx2 root (with the command that clears them), and rig.out_dir (writable, room for the
     /// configured run). Each line is ok, warning or error with what to do.
     Doctor(DoctorArgs),
+    /// Remove this user's stale rig files; with --all also what rigs not running keep by design.
+    ///
+    /// Stale: what no run uses again (the files of processes that did not end cleanly, of a rig's
+    /// older tokens, of older versions). Kept by design: each rig's 16-byte node-id file in
+    /// /dev/shm, its directory and iceoryx2 root, which its next run reuses. Never a file of a rig
+    /// one of whose processes runs (its lease, set-up lock or a role claim is held, or a live
+    /// process uses the file), never another user's. Prints what it removed.
+    Clean(CleanArgs),
     /// Sweep launch-file keys over a grid, each point a lockstep run, on all cores.
     ///
     /// `--param KEY=LO:HI:STEP` (once for 1-D, twice for 2-D; `KEY1,KEY2=…` sets several keys
@@ -273,6 +281,17 @@ pub struct DoctorArgs {
     /// Print JSON (for scripts) instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `clean`.
+#[derive(Debug, Args)]
+pub struct CleanArgs {
+    /// Also the files rigs not running keep by design (node-id file, directory, iceoryx2 root).
+    #[arg(long)]
+    pub all: bool,
+    /// Only this rig's files (repeatable); every rig of this user's without it.
+    #[arg(long = "rig", value_name = "NAME")]
+    pub rigs: Vec<String>,
 }
 
 /// `sweep`.

@@ -13,6 +13,7 @@
 
 use crate::config::Scenario;
 use crate::rig::preflight;
+use crate::rig::shm::leftovers::{self, Class, Inventory, RigFile};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -87,6 +88,8 @@ pub struct Report {
     pub warnings: usize,
     /// How many are errors.
     pub errors: usize,
+    /// Every twip rig file found, with what it is (`--json` only; the text summarises).
+    pub rig_files: Vec<RigFile>,
 }
 
 impl Report {
@@ -100,6 +103,7 @@ impl Report {
             warnings: count(Level::Warning),
             errors: count(Level::Error),
             checks,
+            rig_files: Vec::new(),
         }
     }
 
@@ -139,21 +143,6 @@ pub struct Limit {
     pub hard: Option<u64>,
 }
 
-/// One file or folder in /dev/shm or the iceoryx2 root that belongs to a twip rig.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Resource {
-    /// Its path.
-    pub path: PathBuf,
-    /// The owner's uid.
-    pub uid: u32,
-    /// The permission bits (`st_mode & 0o7777`).
-    pub mode: u32,
-    /// A folder (the iceoryx2 root of a rig) rather than a file.
-    pub dir: bool,
-    /// Pids of live processes that map or hold it open (within it, for a folder).
-    pub users: Vec<u32>,
-}
-
 /// Everything the checks look at, read off the machine by [`gather`].
 #[derive(Clone, Debug)]
 pub struct Facts {
@@ -183,11 +172,9 @@ pub struct Facts {
     pub nohz_full: Option<String>,
     /// The number of online CPUs.
     pub online_cpus: usize,
-    /// The rig resources found.
-    pub resources: Vec<Resource>,
-    /// How many processes' maps or fds could not be read (another user's, as non-root): a
-    /// resource without users may still be used by one of them.
-    pub unreadable_processes: usize,
+    /// Every twip rig file on the machine, judged for this user (kept by design, live, stale,
+    /// in the way), and how many processes could not be inspected.
+    pub rig_files: Inventory,
     /// The out_dir checks: the folder probed (out_dir or the nearest existing parent) and the
     /// result of probing it, and its free bytes.
     pub out_dir: OutDirFacts,
@@ -217,7 +204,6 @@ pub fn gather(scenario: &Scenario) -> Facts {
         .flatten()
         .max()
         .unwrap_or(1);
-    let (users, unreadable_processes) = resource_users();
     Facts {
         euid: parse_euid(&status).unwrap_or(u32::MAX),
         cap_eff: parse_cap_eff(&status),
@@ -236,8 +222,7 @@ pub fn gather(scenario: &Scenario) -> Facts {
         isolated: read("/sys/devices/system/cpu/isolated"),
         nohz_full: read("/sys/devices/system/cpu/nohz_full"),
         online_cpus: twip_runtime::rt_setup::online_cpus(),
-        resources: rig_resources(&users),
-        unreadable_processes,
+        rig_files: leftovers::gather(),
         out_dir: out_dir_facts(&scenario.out_dir),
     }
 }
@@ -279,12 +264,7 @@ pub fn checks(facts: &Facts, scenario: &Scenario) -> Vec<Check> {
             facts.online_cpus,
         ),
     ];
-    all.extend(resource_checks(
-        &facts.resources,
-        facts.euid,
-        &rt.rig_name,
-        facts.unreadable_processes,
-    ));
+    all.extend(resource_checks(&facts.rig_files, facts.euid, &rt.rig_name));
     all.push(out_dir_check(
         &scenario.out_dir,
         &facts.out_dir,
@@ -307,8 +287,11 @@ pub fn run(scenario: &Scenario, config: &Path, config_error: Option<String>) -> 
             "fix the launch file (twip-rig doctor --config FILE checks another one)",
         ),
     });
-    all.extend(checks(&gather(scenario), scenario));
-    Report::new(config.to_owned(), scenario.realtime.rig_name.clone(), all)
+    let facts = gather(scenario);
+    all.extend(checks(&facts, scenario));
+    let mut report = Report::new(config.to_owned(), scenario.realtime.rig_name.clone(), all);
+    report.rig_files = facts.rig_files.files;
+    report
 }
 
 const SETCAP_FIX: &str = "run the rig as root, or grant the binary the capabilities: \
@@ -630,75 +613,50 @@ pub fn isolation_check(
     )
 }
 
-/// True when `name` (a file or folder name) belongs to the rig `rig`: its prefix carries the
-/// rig's name after a `_` and before a `_` or `.` (`twip_<rig>_…`, `twip_u<uid>_<rig>.<token>_…`)
-/// or at the end (the root folder `twip_<rig>`).
-fn belongs_to(name: &str, rig: &str) -> bool {
-    name.match_indices(rig).any(|(at, _)| {
-        let after = &name[at + rig.len()..];
-        name[..at].ends_with('_') && (after.is_empty() || after.starts_with(['_', '.']))
-    })
-}
-
-/// The rig resources: writable by others, foreign-owned, used by a live process, or stale.
+/// The rig files: kept by design (not a warning), live, stale (a count and a glob per rig, with
+/// `twip-rig clean`), open to other users or another user's at this user's names (each with its
+/// owner and path), other users' own.
 ///
-/// Errors: a resource of the configured rig that others may write or (for a non-root user)
-/// another user owns (it denies the name: a later launch fails, or another user can corrupt
-/// it), and one in use (a rig of that name runs now). Warnings: the same for other rigs, and
-/// stale files. `unreadable` processes could not be inspected, so "stale" is a guess for them.
-pub fn resource_checks(resources: &[Resource], euid: u32, rig: &str, unreadable: usize) -> Vec<Check> {
-    if resources.is_empty() {
-        return vec![Check::ok(
-            "rig_resources",
-            format!("no twip rig files in {}", RESOURCE_DIRS.join(" or ")),
-        )];
-    }
-    let mine = |r: &Resource| {
-        r.path
-            .file_name()
-            .is_some_and(|n| belongs_to(&n.to_string_lossy(), rig))
-    };
-    let level_for = |rs: &[&Resource]| {
-        if rs.iter().any(|r| mine(r)) {
-            Level::Error
-        } else {
-            Level::Warning
-        }
-    };
-    let writable_by_others = |r: &Resource| r.mode & 0o022 != 0;
-    let open: Vec<&Resource> = resources.iter().filter(|r| writable_by_others(r)).collect();
-    let foreign: Vec<&Resource> = resources
-        .iter()
-        .filter(|r| r.uid != euid && !writable_by_others(r))
-        .collect();
-    let own = |r: &&Resource| r.uid == euid && !writable_by_others(r);
-    let live: Vec<&Resource> = resources.iter().filter(own).filter(|r| !r.users.is_empty()).collect();
-    let stale: Vec<&Resource> = resources.iter().filter(own).filter(|r| r.users.is_empty()).collect();
-    let rm = |rs: &[&Resource]| removal_command(rs, resources, euid);
+/// Errors: a file of the configured rig that others may write or (for a non-root user) another
+/// user owns at its names, and the configured rig running now (a launch of it is refused).
+/// Warnings: the same for other rigs (another rig running competes for the CPUs), and stale files.
+pub fn resource_checks(inventory: &Inventory, euid: u32, rig: &str) -> Vec<Check> {
+    let of = |class| inventory.of(class).collect::<Vec<&RigFile>>();
+    let configured = |fs: &[&RigFile]| fs.iter().any(|f| f.rig.as_deref() == Some(rig));
     let mut out = Vec::new();
+    let open = of(Class::WritableByOthers);
     if !open.is_empty() {
-        let used = open.iter().any(|r| !r.users.is_empty());
+        let used = open.iter().any(|f| !f.users.is_empty());
         out.push(Check::new(
             "rig_resources.writable_by_others",
-            level_for(&open),
+            if configured(&open) {
+                Level::Error
+            } else {
+                Level::Warning
+            },
             format!(
                 "{} writable by other users, who can corrupt the rig or deny its name: {}",
                 open.len(),
                 listing(&open)
             ),
             if used {
-                format!("stop the processes using them, then {}", rm(&open))
+                format!("stop the processes using them, then {}", removal_command(&open, euid))
             } else {
-                rm(&open)
+                removal_command(&open, euid)
             },
         ));
     }
+    let foreign = of(Class::Foreign);
     if !foreign.is_empty() {
         out.push(Check::new(
             "rig_resources.foreign",
-            if euid == 0 { Level::Warning } else { level_for(&foreign) },
+            if euid != 0 && configured(&foreign) {
+                Level::Error
+            } else {
+                Level::Warning
+            },
             format!(
-                "{} owned by another user{}: {}",
+                "{} owned by another user at this user's rig names{}: {}",
                 foreign.len(),
                 if euid == 0 {
                     ""
@@ -709,116 +667,146 @@ pub fn resource_checks(resources: &[Resource], euid: u32, rig: &str, unreadable:
             ),
             format!(
                 "ask the owner to stop their rig, or (once it is stopped) {}",
-                rm(&foreign)
+                removal_command(&foreign, euid)
             ),
         ));
     }
+    let live = &inventory.live_rigs;
     if !live.is_empty() {
-        out.push(Check::new(
-            "rig_resources.in_use",
-            level_for(&live),
-            format!("{} in use by a running rig: {}", live.len(), listing(&live)),
-            "let that rig finish or stop it (Ctrl-C in its terminal, or kill -INT its launcher) before launching \
-             one of the same name",
-        ));
+        let mut pids: Vec<u32> = of(Class::Live).iter().flat_map(|f| f.users.iter().copied()).collect();
+        pids.sort_unstable();
+        pids.dedup();
+        let names = names(live.iter().map(String::as_str));
+        let pids = if pids.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " (pid {})",
+                pids.iter().map(u32::to_string).collect::<Vec<_>>().join(",")
+            )
+        };
+        out.push(if live.contains(rig) {
+            Check::new(
+                "rig_resources.in_use",
+                Level::Error,
+                format!("rig {rig:?} runs now{pids}: a launch of it is refused until it ends (running: {names})"),
+                "let that rig finish or stop it (Ctrl-C in its terminal, or kill -INT its launcher) before launching \
+                 one of the same name",
+            )
+        } else {
+            Check::new(
+                "rig_resources.in_use",
+                Level::Warning,
+                format!(
+                    "{} other rig(s) run on this machine{pids}: {names}; they compete for the CPUs",
+                    live.len()
+                ),
+                "let them finish or stop them before a session that needs the machine's timing",
+            )
+        });
     }
+    let stale = of(Class::Stale);
     if !stale.is_empty() {
+        let rigs = inventory.rigs(Class::Stale);
         out.push(Check::new(
             "rig_resources.stale",
             Level::Warning,
             format!(
-                "{} left by earlier runs, used by no live process{}: {}",
+                "{} stale file(s) of {} rig(s) no process runs, left by processes that did not end cleanly, by older \
+                 tokens or by older versions{}: {}",
                 stale.len(),
-                if unreadable == 0 {
-                    String::new()
-                } else {
-                    format!(" ({unreadable} process(es) could not be inspected)")
+                rigs.len(),
+                match inventory.unreadable_processes {
+                    0 => String::new(),
+                    n => format!(" ({n} process(es) could not be inspected)"),
                 },
-                listing(&stale)
+                leftovers::summary(&stale, LISTED)
             ),
-            rm(&stale),
+            "twip-rig clean (removes this user's stale rig files, never a running rig's)",
+        ));
+    }
+    let kept = inventory.rigs(Class::KeptByDesign);
+    if !kept.is_empty() {
+        let node_ids = of(Class::KeptByDesign)
+            .iter()
+            .filter(|f| f.path.starts_with(crate::rig::shm::SHM_DIR))
+            .count();
+        out.push(Check::ok(
+            "rig_resources.kept",
+            format!(
+                "{} rig(s) not running keep, by design, what their next run reuses: {node_ids} node-id file(s) of 16 \
+                 bytes in /dev/shm, their directory and iceoryx2 root in this user's private directory ({}); \
+                 `twip-rig clean --all` removes them",
+                kept.len(),
+                names(kept.iter().copied())
+            ),
+        ));
+    }
+    let others = of(Class::OtherUsers);
+    if !others.is_empty() {
+        let mut owners: Vec<u32> = others.iter().map(|f| f.uid).collect();
+        owners.sort_unstable();
+        owners.dedup();
+        out.push(Check::ok(
+            "rig_resources.other_users",
+            format!(
+                "{} file(s) of other users' rigs at their own names (uid {}): theirs, in this user's way in nothing",
+                others.len(),
+                owners.iter().map(u32::to_string).collect::<Vec<_>>().join(", ")
+            ),
         ));
     }
     if out.is_empty() {
-        out.push(Check::ok("rig_resources", "no rig files in the way"));
+        out.push(Check::ok(
+            "rig_resources",
+            "no twip rig files in /dev/shm, /tmp/iceoryx2 or this user's private directories",
+        ));
     }
     out
 }
 
-/// How many resources a check lists by name before it counts the rest.
+/// How many files or rigs a check names before it counts the rest.
 const LISTED: usize = 3;
 
+/// The first [`LISTED`] names, then how many more.
+fn names<'a>(all: impl Iterator<Item = &'a str>) -> String {
+    let all: Vec<&str> = all.collect();
+    let mut parts: Vec<String> = all.iter().take(LISTED).map(|n| format!("{n:?}")).collect();
+    if all.len() > LISTED {
+        parts.push(format!("and {} more", all.len() - LISTED));
+    }
+    parts.join(", ")
+}
+
 /// "path (uid, mode, users); …" for the first [`LISTED`], then how many more.
-fn listing(rs: &[&Resource]) -> String {
-    let mut parts: Vec<String> = rs
+fn listing(fs: &[&RigFile]) -> String {
+    let mut parts: Vec<String> = fs
         .iter()
         .take(LISTED)
-        .map(|r| {
-            let users = if r.users.is_empty() {
+        .map(|f| {
+            let users = if f.users.is_empty() {
                 String::new()
             } else {
-                let pids: Vec<String> = r.users.iter().map(u32::to_string).collect();
+                let pids: Vec<String> = f.users.iter().map(u32::to_string).collect();
                 format!(", used by pid {}", pids.join(","))
             };
-            format!("{} (uid {}, mode {:04o}{users})", r.path.display(), r.uid, r.mode)
+            format!("{} (uid {}, mode {:04o}{users})", f.path.display(), f.uid, f.mode)
         })
         .collect();
-    if rs.len() > LISTED {
-        parts.push(format!("and {} more", rs.len() - LISTED));
+    if fs.len() > LISTED {
+        parts.push(format!("and {} more", fs.len() - LISTED));
     }
     parts.join("; ")
 }
 
-/// The rig stem of a file name: everything before iceoryx2's 40-hex-digit hash
-/// (`twip_lab_`, `twip_u1000_lab.fu54tdws_`); the whole name for a root folder.
-fn rig_stem(name: &str) -> &str {
-    let mut at = 0;
-    for part in name.split('_') {
-        if part.len() == 40 && part.bytes().all(|b| b.is_ascii_hexdigit()) {
-            return &name[..at];
-        }
-        at += part.len() + 1;
-    }
-    name
-}
-
-/// The command that removes `rs`: one glob per folder and rig stem when the glob matches
-/// exactly those of `all`, the paths themselves otherwise; `sudo` for another user's files.
-fn removal_command(rs: &[&Resource], all: &[Resource], euid: u32) -> String {
-    let mut groups: BTreeMap<(PathBuf, String), Vec<&Resource>> = BTreeMap::new();
-    for r in rs {
-        let dir = r.path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let stem = rig_stem(
-            &r.path
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-        )
-        .to_owned();
-        groups.entry((dir, stem)).or_default().push(r);
-    }
-    let mut args: Vec<String> = Vec::new();
-    for ((dir, stem), members) in groups {
-        let matched = all
-            .iter()
-            .filter(|r| r.path.parent() == Some(dir.as_path()))
-            .filter(|r| {
-                r.path
-                    .file_name()
-                    .is_some_and(|n| n.to_string_lossy().starts_with(&stem))
-            })
-            .count();
-        if members.len() > 1 && matched == members.len() && !stem.is_empty() {
-            args.push(format!("{}*", shell_quote(&dir.join(&stem).to_string_lossy())));
-        } else {
-            args.extend(members.iter().map(|r| shell_quote(&r.path.to_string_lossy())));
-        }
-    }
-    let sudo = if euid != 0 && rs.iter().any(|r| r.uid != euid) {
+/// The command that removes `fs`: `sudo` for another user's files.
+fn removal_command(fs: &[&RigFile], euid: u32) -> String {
+    let sudo = if euid != 0 && fs.iter().any(|f| f.uid != euid) {
         "sudo "
     } else {
         ""
     };
+    let args: Vec<String> = fs.iter().map(|f| shell_quote(&f.path.to_string_lossy())).collect();
     format!("{sudo}rm -rf -- {}", args.join(" "))
 }
 
@@ -910,96 +898,6 @@ fn governors() -> Vec<(String, String)> {
         .collect();
     out.sort();
     out.into_iter().map(|(_, cpu, g)| (cpu, g)).collect()
-}
-
-/// Every path under /dev/shm, /tmp or /run that a live process maps or holds open, with the
-/// pids; and how many processes could not be inspected (another user's, as non-root; pid 1 in
-/// some containers).
-fn resource_users() -> (BTreeMap<PathBuf, Vec<u32>>, usize) {
-    let mut users: BTreeMap<PathBuf, Vec<u32>> = BTreeMap::new();
-    let mut unreadable = 0;
-    let Ok(procs) = std::fs::read_dir("/proc") else {
-        return (users, 1);
-    };
-    let relevant = |p: &Path| p.starts_with("/dev/shm") || p.starts_with("/tmp") || p.starts_with("/run");
-    for entry in procs.flatten() {
-        let Some(pid) = entry.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
-            continue;
-        };
-        let mut seen: Vec<PathBuf> = Vec::new();
-        // A process that ended meanwhile is no user; one that cannot be read is unknown.
-        let mut denied = false;
-        match std::fs::read_to_string(entry.path().join("maps")) {
-            Ok(maps) => seen.extend(
-                maps.lines()
-                    .filter_map(|l| l.split_whitespace().nth(5))
-                    .map(PathBuf::from)
-                    .filter(|p| relevant(p)),
-            ),
-            Err(e) => denied |= e.kind() == std::io::ErrorKind::PermissionDenied,
-        }
-        match std::fs::read_dir(entry.path().join("fd")) {
-            Ok(fds) => seen.extend(
-                fds.flatten()
-                    .filter_map(|fd| std::fs::read_link(fd.path()).ok())
-                    .filter(|p| relevant(p)),
-            ),
-            Err(e) => denied |= e.kind() == std::io::ErrorKind::PermissionDenied,
-        }
-        unreadable += usize::from(denied);
-        for path in seen {
-            let pids = users.entry(path).or_default();
-            if !pids.contains(&pid) {
-                pids.push(pid);
-            }
-        }
-    }
-    (users, unreadable)
-}
-
-/// Where rig resources are looked for: POSIX shared memory, and iceoryx2's default root, under
-/// which the rig's root folders `twip_<rig>` are made.
-const RESOURCE_DIRS: [&str; 2] = ["/dev/shm", "/tmp/iceoryx2"];
-
-/// The twip rig files in [`RESOURCE_DIRS`], with owner, mode and live users.
-fn rig_resources(users: &BTreeMap<PathBuf, Vec<u32>>) -> Vec<Resource> {
-    use std::os::unix::fs::MetadataExt;
-    let mut out = Vec::new();
-    for dir in RESOURCE_DIRS {
-        let Ok(entries) = std::fs::read_dir(dir) else { continue };
-        for entry in entries.flatten() {
-            if !entry.file_name().to_string_lossy().starts_with("twip") {
-                continue;
-            }
-            let path = entry.path();
-            let Ok(meta) = std::fs::symlink_metadata(&path) else {
-                continue;
-            };
-            if out.iter().any(|r: &Resource| r.path == path) {
-                continue;
-            }
-            let mut pids: Vec<u32> = if meta.is_dir() {
-                users
-                    .iter()
-                    .filter(|(p, _)| p.starts_with(&path))
-                    .flat_map(|(_, pids)| pids.iter().copied())
-                    .collect()
-            } else {
-                users.get(&path).cloned().unwrap_or_default()
-            };
-            pids.sort_unstable();
-            pids.dedup();
-            out.push(Resource {
-                path,
-                uid: meta.uid(),
-                mode: meta.mode() & 0o7777,
-                dir: meta.is_dir(),
-                users: pids,
-            });
-        }
-    }
-    out.sort_by(|a, b| a.path.cmp(&b.path));
-    out
 }
 
 fn out_dir_facts(out_dir: &Path) -> OutDirFacts {
@@ -1215,101 +1113,148 @@ mod tests {
         assert_eq!(dma_latency_check(true, &Ok(())).level, Level::Ok);
     }
 
-    fn resource(path: &str, uid: u32, mode: u32, users: &[u32]) -> Resource {
-        Resource {
+    fn file(path: &str, uid: u32, rig: Option<&str>, class: Class, users: &[u32]) -> RigFile {
+        RigFile {
             path: PathBuf::from(path),
             uid,
-            mode,
+            mode: if class == Class::WritableByOthers { 0o666 } else { 0o600 },
             dir: false,
+            rig: rig.map(str::to_owned),
             users: users.to_vec(),
+            class,
         }
     }
 
-    #[test]
-    fn rig_resources_are_sorted_into_foreign_open_live_and_stale() {
-        let rs = [
-            resource("/dev/shm/twip_lab_node.0_10_0.global_mgmt", 0, 0o666, &[]),
-            resource("/dev/shm/twip_other_123.connection", 1001, 0o600, &[]),
-            resource("/dev/shm/twip_lab_55.data", 1000, 0o600, &[4242]),
-            resource("/dev/shm/twip_old_9.dynamic", 1000, 0o640, &[]),
-        ];
-        let checks = resource_checks(&rs, 1000, "lab", 0);
-        let by_name = |n: &str| match checks.iter().find(|c| c.name == n) {
+    fn inventory(files: Vec<RigFile>, live: &[&str]) -> Inventory {
+        Inventory {
+            files,
+            live_rigs: live.iter().map(|r| r.to_string()).collect(),
+            unreadable_processes: 0,
+        }
+    }
+
+    fn by_name(checks: &[Check], name: &str) -> Check {
+        match checks.iter().find(|c| c.name == name) {
             Some(c) => c.clone(),
-            None => panic!("no {n} in {checks:?}"),
-        };
+            None => panic!("no {name} in {checks:?}"),
+        }
+    }
+
+    const NODE_ID: &str = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5_node.0_10_0.global_mgmt";
+
+    #[test]
+    fn kept_by_design_files_are_no_warning_and_stale_ones_a_count_and_a_glob() {
+        // 71 rigs that ended cleanly (a node-id file each) and three files of one that did not.
+        let mut files: Vec<RigFile> = (0..71)
+            .map(|i| {
+                let path = format!("/dev/shm/twip_u1000_t{i}_x.abcdefgh_{NODE_ID}");
+                file(&path, 1000, Some(&format!("t{i}_x")), Class::KeptByDesign, &[])
+            })
+            .collect();
+        for i in 0..3 {
+            let path = format!("/dev/shm/twip_u1000_dead.zzzzzzzz_{i}.data");
+            files.push(file(&path, 1000, Some("dead"), Class::Stale, &[]));
+        }
+        let checks = resource_checks(&inventory(files, &[]), 1000, "lab");
+        let kept = by_name(&checks, "rig_resources.kept");
+        assert_eq!(kept.level, Level::Ok);
+        assert!(
+            kept.detail.starts_with("71 rig(s) not running keep, by design"),
+            "{}",
+            kept.detail
+        );
+        assert!(
+            kept.detail.contains("71 node-id file(s)") && kept.detail.contains("and 68 more"),
+            "{}",
+            kept.detail
+        );
+        assert!(
+            !kept.detail.contains("/dev/shm/twip_u1000"),
+            "no paths: {}",
+            kept.detail
+        );
+        let stale = by_name(&checks, "rig_resources.stale");
+        assert_eq!(stale.level, Level::Warning);
+        assert!(
+            stale.detail.starts_with("3 stale file(s) of 1 rig(s)"),
+            "{}",
+            stale.detail
+        );
+        assert!(
+            stale.detail.ends_with(": /dev/shm/twip_u1000_dead.zzzzzzzz_*"),
+            "{}",
+            stale.detail
+        );
+        assert!(stale.fix.unwrap_or_default().starts_with("twip-rig clean"));
+        assert_eq!(checks.len(), 2, "{checks:?}");
+    }
+
+    #[test]
+    fn open_foreign_and_live_rig_files_are_named_with_owner_and_path() {
+        let checks = resource_checks(
+            &inventory(
+                vec![
+                    file(
+                        &format!("/dev/shm/twip_u1000_lab.abcdefgh_{NODE_ID}"),
+                        0,
+                        Some("lab"),
+                        Class::WritableByOthers,
+                        &[],
+                    ),
+                    file(
+                        &format!("/dev/shm/twip_u1000_old.abcdefgh_{NODE_ID}"),
+                        1001,
+                        None,
+                        Class::Foreign,
+                        &[],
+                    ),
+                    file(
+                        "/dev/shm/twip_u1000_run.abcdefgh_1.data",
+                        1000,
+                        Some("run"),
+                        Class::Live,
+                        &[4242],
+                    ),
+                    file(
+                        &format!("/dev/shm/twip_u65534_x.abcdefgh_{NODE_ID}"),
+                        65534,
+                        None,
+                        Class::OtherUsers,
+                        &[],
+                    ),
+                ],
+                &["run"],
+            ),
+            1000,
+            "lab",
+        );
         // World-writable and of the configured rig: an error with the command that removes it.
-        let open = by_name("rig_resources.writable_by_others");
+        let open = by_name(&checks, "rig_resources.writable_by_others");
         assert_eq!(open.level, Level::Error);
         assert!(open.detail.contains("uid 0, mode 0666"), "{}", open.detail);
         assert_eq!(
             open.fix.as_deref(),
-            Some("sudo rm -rf -- /dev/shm/twip_lab_node.0_10_0.global_mgmt")
+            Some(format!("sudo rm -rf -- /dev/shm/twip_u1000_lab.abcdefgh_{NODE_ID}").as_str())
         );
-        // Another user's file of another rig: a warning naming the owner.
-        let foreign = by_name("rig_resources.foreign");
-        assert_eq!(foreign.level, Level::Warning);
+        let foreign = by_name(&checks, "rig_resources.foreign");
+        assert_eq!(foreign.level, Level::Warning, "not the configured rig's");
         assert!(foreign.detail.contains("uid 1001"), "{}", foreign.detail);
-        // Used by a live process of the configured rig: an error naming the pid.
-        let live = by_name("rig_resources.in_use");
-        assert_eq!(live.level, Level::Error);
-        assert!(live.detail.contains("pid 4242"), "{}", live.detail);
-        let stale = by_name("rig_resources.stale");
-        assert_eq!(stale.level, Level::Warning);
-        assert_eq!(stale.fix.as_deref(), Some("rm -rf -- /dev/shm/twip_old_9.dynamic"));
-        // Root may use every file: a foreign one is no error for it.
-        let as_root = resource_checks(&[resource("/dev/shm/twip_lab_1.data", 1000, 0o600, &[])], 0, "lab", 0);
-        assert_eq!(as_root[0].level, Level::Warning);
-        assert_eq!(resource_checks(&[], 1000, "lab", 0)[0].level, Level::Ok);
-    }
-
-    #[test]
-    fn many_stale_files_of_one_rig_are_removed_by_one_glob() {
-        const HASH: &str = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
-        let mut rs: Vec<Resource> = (0..5)
-            .map(|i| resource(&format!("/dev/shm/twip_old_{HASH}_{i}.data"), 1000, 0o600, &[]))
-            .collect();
-        rs.push(resource(&format!("/dev/shm/twip_old2_{HASH}_1.data"), 1000, 0o600, &[]));
-        let checks = resource_checks(&rs, 1000, "lab", 2);
-        assert_eq!(checks.len(), 1);
-        let stale = &checks[0];
-        assert!(stale.detail.contains("6 left by earlier runs"), "{}", stale.detail);
-        assert!(stale.detail.contains("and 3 more"), "{}", stale.detail);
+        // Another rig runs: a warning naming it and its pid; the configured one: an error.
+        let live = by_name(&checks, "rig_resources.in_use");
+        assert_eq!(live.level, Level::Warning);
         assert!(
-            stale.detail.contains("2 process(es) could not be inspected"),
+            live.detail.contains("\"run\"") && live.detail.contains("pid 4242"),
             "{}",
-            stale.detail
+            live.detail
         );
-        // `twip_old_*` would also match nothing else; `twip_old2_` has one file, named as it is.
+        let mine = resource_checks(&inventory(Vec::new(), &["lab"]), 1000, "lab");
+        assert_eq!(by_name(&mine, "rig_resources.in_use").level, Level::Error);
+        assert_eq!(by_name(&checks, "rig_resources.other_users").level, Level::Ok);
+        // Nothing at all.
         assert_eq!(
-            stale.fix.as_deref(),
-            Some(format!("rm -rf -- /dev/shm/twip_old2_{HASH}_1.data /dev/shm/twip_old_*").as_str())
+            resource_checks(&inventory(Vec::new(), &[]), 1000, "lab")[0].level,
+            Level::Ok
         );
-        // A glob that would catch a live file of the same rig is not used.
-        rs[0].users = vec![99];
-        let checks = resource_checks(&rs, 1000, "lab", 0);
-        let stale = match checks.iter().find(|c| c.name == "rig_resources.stale") {
-            Some(c) => c,
-            None => panic!("{checks:?}"),
-        };
-        assert!(!stale.fix.clone().unwrap_or_default().contains('*'), "{:?}", stale.fix);
-        assert_eq!(
-            rig_stem(&format!("twip_u1000_lab.fu54tdws_{HASH}_node.0_10_0.global_mgmt")),
-            "twip_u1000_lab.fu54tdws_"
-        );
-        assert_eq!(rig_stem("twip_lab"), "twip_lab");
-    }
-
-    #[test]
-    fn rig_names_match_between_separators_only() {
-        assert!(belongs_to("twip_lab_node.0_10_0.global_mgmt", "lab"));
-        assert!(belongs_to(
-            "twip_u1000_lab.fu54tdws_9204dd18_node.0_10_0.global_mgmt",
-            "lab"
-        ));
-        assert!(!belongs_to("twip_u1000_lab2.fu54tdws_9204dd18_1.data", "lab"));
-        assert!(belongs_to("twip_lab", "lab"));
-        assert!(!belongs_to("twip_laboratory_1.data", "lab"));
     }
 
     #[test]

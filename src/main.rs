@@ -5,8 +5,8 @@ mod cli;
 use anyhow::Context;
 use clap::Parser;
 use cli::{
-    BenchArgs, BenchPeerArgs, Cli, Command, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs, HwArgs, HwCommand,
-    LaunchArgs, MonitorArgs, PaperArgs, ServiceArgs, SimArgs, SweepArgs, TunnelArgs,
+    BenchArgs, BenchPeerArgs, CleanArgs, Cli, Command, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs, HwArgs,
+    HwCommand, LaunchArgs, MonitorArgs, PaperArgs, ServiceArgs, SimArgs, SweepArgs, TunnelArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -52,6 +52,7 @@ fn main() -> ExitCode {
         Command::Sweep(args) => run_sweep(args),
         Command::BenchPeer(args) => run_bench_peer(args),
         Command::Doctor(args) => run_doctor(args),
+        Command::Clean(args) => run_clean(args),
         Command::Emulate(args) => run_emulate(args),
         Command::Hw(args) => run_hw(args),
     };
@@ -256,6 +257,16 @@ fn run_doctor(args: DoctorArgs) -> anyhow::Result<ExitCode> {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS
+    })
+}
+
+fn run_clean(args: CleanArgs) -> anyhow::Result<ExitCode> {
+    let cleaned = twip_rig::rig::shm::leftovers::clean(args.all, &args.rigs);
+    print!("{}", cleaned.text());
+    Ok(if cleaned.failed.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
     })
 }
 

@@ -26,6 +26,8 @@
 //! names is reported with path, owner and the command that clears it, and the rig moves to a
 //! fresh token when none of its processes runs (each process holds a shared `flock` lease).
 
+pub mod leftovers;
+
 use anyhow::{Context, anyhow};
 use iceoryx2::prelude::*;
 use iceoryx2_cal::dynamic_storage::posix_shared_memory::{Configuration, Storage};
@@ -370,10 +372,7 @@ pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
         );
     }
     let dir = base.join(rig_name);
-    private_dir(&dir, uid, true).map_err(|p| anyhow!("rig {rig_name:?}: {p}"))?;
-    let lock = private_file(&dir.join("lock"))?;
-    lock.lock()
-        .with_context(|| format!("cannot lock {}", dir.join("lock").display()))?;
+    let lock = lock_rig_dir(&dir, uid).map_err(|e| e.context(format!("rig {rig_name:?}")))?;
     let lease_path = dir.join("lease");
     let mut token = match read_token(&dir) {
         Some(t) => t,
@@ -421,6 +420,28 @@ pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
     }
     drop(lock);
     Ok((rig, config))
+}
+
+/// Makes the rig's directory `dir` and takes its set-up lock. `twip-rig clean --all` may remove
+/// the directory while this process waits for the lock: then the lock is on a file no longer at
+/// its path, and it is taken again in the directory made anew.
+fn lock_rig_dir(dir: &Path, uid: u32) -> anyhow::Result<File> {
+    for _ in 0..8 {
+        private_dir(dir, uid, true).map_err(|p| anyhow!("{p}"))?;
+        let path = dir.join("lock");
+        let lock = private_file(&path)?;
+        lock.lock().with_context(|| format!("cannot lock {}", path.display()))?;
+        let locked = lock
+            .metadata()
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        if std::fs::symlink_metadata(&path).is_ok_and(|m| m.dev() == locked.dev() && m.ino() == locked.ino()) {
+            return Ok(lock);
+        }
+    }
+    anyhow::bail!(
+        "{} keeps being removed while this process waits for it",
+        dir.join("lock").display()
+    )
 }
 
 /// The rig's directory in this user's private place (`<base>/<rig>`, 0700), made when `create`;
