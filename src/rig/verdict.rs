@@ -939,6 +939,40 @@ mod tests {
         assert_eq!((f.service, f.how), ("controller", "died"));
     }
 
+    proptest::proptest! {
+        /// Ctrl-C to the process group at 1 s: each service stops on its own SIGINT (its
+        /// `stopped` event, then its exit 130, in any order and at any delay), the launcher sees
+        /// its own at any time or not at all, and a peer may report the silence of a service
+        /// that stopped: always an interrupt, never a failure.
+        #[test]
+        fn a_group_ctrl_c_is_an_interrupt_in_any_order(
+            exits in proptest::array::uniform3(0u64..2_000),
+            acted in proptest::array::uniform2(0u64..5),
+            launcher in proptest::option::of(0u64..3_000),
+            silence_seen in proptest::option::of((0usize..2, 20u64..200)),
+        ) {
+            let sigint = START + 1_000 * MS;
+            let mut obs = healthy();
+            for (i, role) in [Role::Plant, Role::Controller, Role::Monitor].into_iter().enumerate() {
+                if i < 2 {
+                    obs.events.push(event(role, EventKind::Stopped, sigint + acted[i] * MS, 0.0));
+                }
+                set_exit(&mut obs, role, Exit::Code(130), sigint + (acted[i.min(1)] + exits[i]) * MS);
+            }
+            obs.interrupted_at_ns = launcher.map(|t| sigint + t * MS);
+            if let Some((silent, after)) = silence_seen {
+                // The plant (0) went silent for the controller, or the controller (1) for the plant.
+                let (kind, by) = [(EventKind::PlantLost, Role::Controller), (EventKind::ControllerLost, Role::Plant)][silent];
+                let began = sigint + acted[silent] * MS;
+                obs.events.push(event(by, kind, began + after * MS, after as f64 / 1e3));
+            }
+            let v = judge(&obs);
+            proptest::prop_assert_eq!(v.outcome, LaunchOutcome::Interrupted, "{:?}", v);
+            proptest::prop_assert_eq!(v.exit_code, 130);
+            proptest::prop_assert!(v.failure.is_none(), "{:?}", v);
+        }
+    }
+
     #[test]
     fn a_recording_failure_names_the_error() {
         let mut obs = healthy();

@@ -759,6 +759,24 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        /// Every name a rig's prefix starts splits back into its user, rig and token, and
+        /// `is_rig_file` says the same of it.
+        #[test]
+        fn every_rig_file_name_splits_back_into_its_parts(
+            uid in proptest::num::u32::ANY,
+            rig in "[A-Za-z0-9_-]{1,40}",
+            token_bytes in proptest::array::uniform5(proptest::num::u8::ANY),
+            rest in "[ -~]{0,80}",
+        ) {
+            let token = super::super::token_from_bytes(token_bytes);
+            let name = format!("{}{rest}", super::super::prefix(uid, &rig, &token));
+            let parsed = parse_shm_name(&name);
+            proptest::prop_assert_eq!(parsed, Some(ShmName { uid, rig: &rig, token: &token, rest: &rest }));
+            proptest::prop_assert!(super::super::is_rig_file(&name, uid, &rig));
+        }
+    }
+
     #[test]
     fn a_clean_rigs_node_id_directory_and_root_are_kept_by_design_not_stale() {
         let base = format!("/tmp/twip-rig-{ME}");
