@@ -502,10 +502,12 @@ pub fn pattern(files: &[&RigFile]) -> String {
             .map_or(0, |((i, a), _)| i + a.len_utf8());
         common.truncate(shared);
     }
-    if files.iter().all(|f| f.path.parent() == Some(dir)) && !common.is_empty() {
+    if files.iter().all(|f| f.path.parent() == Some(dir)) && common.len() > "twip_".len() {
         format!("{}*", dir.join(common).display())
+    } else if files.len() <= 3 {
+        files.iter().map(|f| f.path.display().to_string()).collect::<Vec<_>>().join(", ")
     } else {
-        format!("{} paths", files.len())
+        format!("{} paths in {}", files.len(), dir.display())
     }
 }
 
