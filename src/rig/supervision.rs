@@ -31,9 +31,24 @@ pub fn watch_launcher() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// True when this process was started by a launcher that is no longer its parent (it died).
+/// True when this process was started by a launcher that died: it is no longer the parent, or
+/// it is exiting. The kernel sends the death signal when the launcher's thread that spawned this
+/// process exits; while the launcher's other threads are still exiting, the parent is the same
+/// process, already a zombie.
 pub fn launcher_lost() -> bool {
-    launcher_pid().is_some_and(|pid| parent_pid() != pid)
+    launcher_pid().is_some_and(|pid| parent_pid() != pid || !alive(pid))
+}
+
+/// True while `pid` exists and is neither a zombie nor dead (`/proc/<pid>/stat`).
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            // The command name is in parentheses and may contain spaces: the state follows the last ')'.
+            let state = stat.rsplit_once(')')?.1.trim_start().chars().next()?;
+            Some(!matches!(state, 'Z' | 'X' | 'x'))
+        })
+        .unwrap_or(false)
 }
 
 /// The event a stopping service reports: its launcher is gone, or it was asked to stop.
@@ -62,5 +77,32 @@ fn set_parent_death_signal() {
             "cannot ask for SIGTERM on the launcher's death: {}",
             std::io::Error::last_os_error()
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_zombie_or_gone_process_is_not_alive() {
+        assert!(alive(std::process::id()));
+        let Ok(mut child) = std::process::Command::new("true").spawn() else {
+            panic!("cannot run true");
+        };
+        let pid = child.id();
+        // Not reaped yet: a zombie once it exited.
+        let mut zombie = false;
+        for _ in 0..500 {
+            if !alive(pid) {
+                zombie = true;
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        let _ = child.wait();
+        assert!(zombie, "an exited, unreaped child is no live launcher");
+        assert!(!alive(pid), "a reaped one neither");
+        assert!(!alive(u32::MAX));
     }
 }
