@@ -403,48 +403,55 @@ impl MotionTracker {
             self.end_ns = Some(s.sampled_ns);
         }
         self.newest_state_ns = Some(s.sampled_ns);
-        self.commit(rec, false);
+        self.commit(rec, Commit::Wait);
     }
 
     /// An accepted torque command (already checked into `rec`).
     pub fn torque(&mut self, t: &TorqueSample, rec: &Recording) {
         if self.pending.len() == PENDING_COMMANDS {
-            // The state stream stalled: count the oldest as if the run ended now.
-            self.commit_front(rec, true);
+            // The state stream stalled: count the oldest without waiting for its state.
+            self.commit_front(rec, Commit::Now);
         }
         self.pending.push_back(*t);
-        self.commit(rec, false);
+        self.commit(rec, Commit::Wait);
     }
 
-    /// The run is over: every command still held is counted or dropped.
+    /// The run is over: every command still held is counted or dropped. In a run stopped without
+    /// an end flag, one computed from a state after the last recorded one (the monitor stopped
+    /// recording a few periods before the controller stopped) is outside the recorded span the
+    /// steps are counted over, as the lockstep twin's are.
     pub fn finish(&mut self, rec: &Recording) {
-        self.commit(rec, true);
+        self.commit(rec, Commit::Finish);
     }
 
-    fn commit(&mut self, rec: &Recording, last: bool) {
+    fn commit(&mut self, rec: &Recording, how: Commit) {
         while !self.pending.is_empty() {
-            if !self.commit_front(rec, last) {
+            if !self.commit_front(rec, how) {
                 break;
             }
         }
     }
 
     /// Counts or drops the oldest held command; false when it has to wait for the state stream.
-    fn commit_front(&mut self, rec: &Recording, last: bool) -> bool {
+    fn commit_front(&mut self, rec: &Recording, how: Commit) -> bool {
         let Some(t) = self.pending.front().copied() else {
             return false;
         };
         let Some(start) = self.start_ns.or(rec.motion_start_ns) else {
-            if last {
+            if how != Commit::Wait {
                 self.pending.pop_front();
             }
-            return last;
+            return how != Commit::Wait;
         };
         let counts = match self.end_ns {
             _ if t.issued_ns < start => false,
             Some(end) => t.issued_ns <= end,
-            None if last || self.newest_state_ns.is_some_and(|n| n >= t.issued_ns) => true,
-            None => return false,
+            None if self.newest_state_ns.is_some_and(|n| n >= t.issued_ns) => true,
+            None => match how {
+                Commit::Wait => return false,
+                Commit::Now => true,
+                Commit::Finish => self.newest_state_ns.is_some_and(|n| t.state_sampled_ns <= n),
+            },
         };
         self.pending.pop_front();
         if counts {
@@ -528,6 +535,17 @@ impl MotionTracker {
             rejected_measurements: controller.map_or(rec.state_counts.rejected, |st| st.rejected_samples),
         }
     }
+}
+
+/// How [`MotionTracker::commit`] treats a command whose span is not known yet.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Commit {
+    /// Wait for a state at or after its issue time.
+    Wait,
+    /// Count it now (the state stream stalled).
+    Now,
+    /// The run is over: computed from a state after the last one recorded, it is outside the span.
+    Finish,
 }
 
 /// The run plot's series (`report::run_panels`' six panels) as min/max envelopes.
@@ -874,6 +892,15 @@ pub(crate) mod tests {
             rec.on_torque(&torque(k + 1, k, k * MS, u));
         }
         rec.on_torque(&torque(11, 10, 20 * MS, 50.0));
+        // Stopped without an end flag: commands issued after the last state are outside the span.
+        let mut stopped = Recording::default();
+        for k in 0..=10 {
+            stopped.on_state(&state(k, k * MS, [0.0; 4], 0.0, 0));
+        }
+        for k in 0..=12 {
+            stopped.on_torque(&torque(k, k.min(10), k * MS, 1.0));
+        }
+        assert_eq!(summarized(&stopped, &p, MonitorOutcome::Interrupted).motion.steps, 11);
         let c = rec.on_stats(&stats(Role::Controller, 3, true));
         assert_eq!(c.final_of, Some(Role::Controller));
         assert!(!c.from_plant);
