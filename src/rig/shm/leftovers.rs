@@ -505,7 +505,11 @@ pub fn pattern(files: &[&RigFile]) -> String {
     if files.iter().all(|f| f.path.parent() == Some(dir)) && common.len() > "twip_".len() {
         format!("{}*", dir.join(common).display())
     } else if files.len() <= 3 {
-        files.iter().map(|f| f.path.display().to_string()).collect::<Vec<_>>().join(", ")
+        files
+            .iter()
+            .map(|f| f.path.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
     } else {
         format!("{} paths in {}", files.len(), dir.display())
     }
