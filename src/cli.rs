@@ -67,9 +67,11 @@ pub enum Command {
     ///
     /// Real-time permissions (SCHED_FIFO tried on a thread, RLIMIT_RTPRIO, RLIMIT_MEMLOCK, root or
     /// capabilities), the kernel's preemption model, the CPU frequency governor,
-    /// /dev/cpu_dma_latency, isolated CPUs, stale or foreign rig files in /dev/shm and the
-    /// iceoryx2 root (with the command that clears them), and rig.out_dir (writable, room for the
-    /// configured run). Each line is ok, warning or error with what to do.
+    /// /dev/cpu_dma_latency, isolated CPUs, the rig files in /dev/shm and the private
+    /// directories (what rigs keep by design, counted; stale ones summarised, cleared by
+    /// `twip-rig clean`; foreign ones with owner, path and the command that clears them), and
+    /// rig.out_dir (writable, room for the configured run). Each line is ok, warning or error
+    /// with what to do.
     Doctor(DoctorArgs),
     /// Remove this user's stale rig files; with --all also what rigs not running keep by design.
     ///
