@@ -86,7 +86,11 @@ struct Device {
 impl Device {
     fn start(scenario: &Scenario, link: &Path, mut tamper: Tamper, mut act: Act) -> Self {
         let config = scenario.hardware.emulator;
-        let (mut master, slave) = TTYPort::pair().unwrap();
+        let (inheritable, slave) = TTYPort::pair().unwrap();
+        // The pair's master is opened without O_CLOEXEC: a clone that has it, so that no child
+        // (the rig, the probe) holds the device's end open when the device closes it.
+        let mut master = inheritable.try_clone_native().unwrap();
+        drop(inheritable);
         master.set_timeout(Duration::from_micros(50)).unwrap();
         let _ = std::fs::remove_file(link);
         std::os::unix::fs::symlink(slave.name().unwrap(), link).unwrap();
