@@ -38,8 +38,6 @@ const TAMPER_AFTER_ARM_NS: u64 = 300 * MS;
 /// What the tamper knows of the exchange so far.
 #[derive(Clone, Copy, Debug, Default)]
 struct Ctx {
-    /// ns since the device started.
-    t_ns: u64,
     /// ns since the first Arm { arm: true } the host sent, if it sent one.
     armed_for_ns: Option<u64>,
 }
@@ -135,7 +133,6 @@ impl Device {
                 });
                 device.receive(now, &buf[..n]);
                 let ctx = Ctx {
-                    t_ns: now - start,
                     armed_for_ns: armed_at.map(|t| now.saturating_sub(t)),
                 };
                 act(&ctx, &mut device);
@@ -632,7 +629,7 @@ fn armed_false_publishes_the_state_and_never_drives() {
     assert_never_drove(&r);
     assert!(r.seen.torques.is_empty(), "{}", r.explain());
     // The motion ran on the real state: the monitor recorded it.
-    assert!(r.summary["samples"].as_u64().is_some_and(|n| n > 1000), "{}", r.explain());
+    assert!(r.summary["samples"]["state"].as_u64().is_some_and(|n| n > 1000), "{}", r.explain());
     let timeline = r.summary["verdict"]["timeline"].to_string();
     assert!(timeline.contains("no-drive"), "{}", r.explain());
 }

@@ -239,7 +239,8 @@ pub struct TimingStats {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum EventKind {
-    /// Plant: the motion started (`value`: 0).
+    /// Plant: the motion started (`value`: 0; the hardware bridge: 1 a dry run, 2 a no-drive run,
+    /// in both the device never armed).
     MotionStarted = 1,
     /// Plant: the pendulum fell (`value`: φ, rad).
     Fell = 2,
@@ -278,14 +279,18 @@ pub enum EventKind {
     Stalled = 15,
     /// The hardware bridge disarmed the motors (`value`: the `twip_bridge` `DisarmReason` code:
     /// 4 device fault, 5 device silence, 6 bad-frame burst, 7 stale sensor, 9 launcher lost,
-    /// 10 error; the other reasons also send their own event: fell, controller lost, stopped,
-    /// finished).
+    /// 10 error, 11 bus-off, 12–18 implausible data, Hello mismatch, protocol version, no clock
+    /// sync, protocol violation, stale link, not armed; the other reasons also send their own
+    /// event: fell, controller lost, stopped, finished).
     Disarmed = 16,
+    /// The hardware bridge: the detail of the `Disarmed` event that follows, in two events
+    /// (`value`: one word of `twip_bridge::cause::Detail::to_words`, an integer below 2⁵²).
+    DisarmCause = 17,
 }
 
 impl EventKind {
     /// Every kind, in code order.
-    pub const ALL: [EventKind; 16] = [
+    pub const ALL: [EventKind; 17] = [
         Self::MotionStarted,
         Self::Fell,
         Self::ControllerLost,
@@ -302,6 +307,7 @@ impl EventKind {
         Self::FrozenSensor,
         Self::Stalled,
         Self::Disarmed,
+        Self::DisarmCause,
     ];
 
     /// Decodes a wire code.
@@ -328,6 +334,7 @@ impl EventKind {
             Self::FrozenSensor => "frozen_sensor",
             Self::Stalled => "stalled",
             Self::Disarmed => "disarmed",
+            Self::DisarmCause => "disarm_cause",
         }
     }
 }

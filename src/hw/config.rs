@@ -15,6 +15,7 @@ use twip_bridge::can::{DriveFault, EmulatedDrive};
 use twip_bridge::core::BridgeConfig;
 use twip_bridge::emulator::{EmulatorConfig, Fault};
 use twip_bridge::estimator::ImuMounting;
+use twip_bridge::plausibility::{Limits, WheelLimits};
 use twip_plant::PlantConfig;
 use twip_shared_types::{TimeNs, seconds_to_ns};
 
@@ -118,6 +119,12 @@ pub struct HardwareSection {
     pub stale_timeout_s: f64,
     /// More bad frames than this within 0.1 s disarms.
     pub max_bad_frames: u32,
+    /// More bad samples (values that fail their plausibility check) than this within 0.1 s
+    /// disarms.
+    pub max_bad_samples: u32,
+    /// The fastest a wheel turns relative to the body, rad/s at the wheel (default: what a free
+    /// wheel reaches in 2 s at the torque limit, at least 100 rad/s).
+    pub max_wheel_rate_rad_s: Option<f64>,
     /// How long the device may take to confirm arming, s.
     pub arm_ack_timeout_s: f64,
     /// `[plant.hardware.imu]`.
@@ -149,6 +156,8 @@ impl Default for HardwareSection {
             device_timeout_s: l.device_timeout_ns as f64 * 1e-9,
             stale_timeout_s: l.stale_timeout_ns as f64 * 1e-9,
             max_bad_frames: l.max_bad_frames,
+            max_bad_samples: l.max_bad_samples,
+            max_wheel_rate_rad_s: None,
             arm_ack_timeout_s: l.arm_ack_timeout_ns as f64 * 1e-9,
             imu: ImuSection::default(),
             profile: HardwareProfile::Serial,
@@ -355,6 +364,16 @@ pub fn validate(
     ] {
         check(path, &key(k), v, 1e-3, 10.0, "[0.001, 10] s")?;
     }
+    if let Some(rate) = h.max_wheel_rate_rad_s {
+        check(
+            path,
+            &key("max_wheel_rate_rad_s"),
+            rate,
+            1.0,
+            1e5,
+            "[1, 100000] rad/s",
+        )?;
+    }
     let imu = &h.imu;
     if imu.forward_axis == imu.up_axis || imu.gyro_axis == imu.forward_axis || imu.gyro_axis == imu.up_axis {
         return Err(range_error(
@@ -432,7 +451,14 @@ pub fn validate(
     link.device_timeout_ns = seconds_to_ns(h.device_timeout_s);
     link.stale_timeout_ns = seconds_to_ns(h.stale_timeout_s);
     link.max_bad_frames = h.max_bad_frames;
+    link.max_bad_samples = h.max_bad_samples;
     link.arm_ack_timeout_ns = seconds_to_ns(h.arm_ack_timeout_s);
+    // The wheels' bounds from the model and the torque a motor may give its wheel.
+    let wheel_torque_nm = limit[0].max(limit[1]) * h.gear_ratio;
+    link.limits = Limits::new(
+        WheelLimits::for_rig(&plant.params, wheel_torque_nm, h.max_wheel_rate_rad_s),
+        link.stale_timeout_ns,
+    );
 
     // The emulated robot is built like the configured one, so the two agree by construction.
     let mut emulator = EmulatorConfig::new(*plant);
@@ -904,6 +930,7 @@ fn validate_can(
             d.direction = h.direction;
             d.gear_ratio = h.gear_ratio;
             d.reply_timeout_ns = seconds_to_ns(c.reply_timeout_s);
+            d.reply_period_ns = control_period_ns;
             d.arm_timeout_ns = seconds_to_ns(arm_timeout_s);
             d.torque_limit_nm = torque_limit_nm;
             d.validate()

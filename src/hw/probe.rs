@@ -4,6 +4,7 @@
 
 use crate::config::Scenario;
 use crate::hw::serial::{open, read_some, write_all};
+use anyhow::Context;
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -55,10 +56,18 @@ pub fn run(
     let mut report = ProbeReport::default();
     let mut printed_hello = false;
     let mut out = Vec::with_capacity(256);
+    let mut rejections = 0u32;
+    let gone = || format!("{}: the device is gone (unplugged, or its end closed)", port.display());
     while monotonic_now_ns() < end && !stop.load(Ordering::Relaxed) {
         let now = monotonic_now_ns();
-        let n = read_some(&mut tty, &mut buf)?;
+        let n = read_some(&mut tty, &mut buf).with_context(|| format!("reading {}", gone()))?;
         link.receive(now, &buf[..n], |e| match e {
+            LinkEvent::Rejected(v) => {
+                rejections += 1;
+                if rejections <= 10 {
+                    println!("bad sample, not used: {v}");
+                }
+            }
             LinkEvent::State(_) => states += 1,
             LinkEvent::Status(s) if s.faults != 0 => {
                 let names: Vec<&str> = (0..8)
@@ -100,10 +109,13 @@ pub fn run(
                 h.max_watchdog_ms,
                 caps.join(" ")
             );
+            if let Some((reason, detail)) = link.hello_refusal() {
+                println!("the bridge would refuse this device ({}): {detail}", reason.name());
+            }
         }
         out.clear();
         link.poll(now, &Control::idle(false), |b| out.extend_from_slice(b));
-        write_all(&mut tty, &out)?;
+        write_all(&mut tty, &out).with_context(|| format!("writing {}", gone()))?;
         if now >= next_print {
             next_print = now + 250_000_000;
             if let Some(x) = link.state() {
@@ -124,11 +136,13 @@ pub fn run(
     report.drift_ppm = link.clock().rate_ns_per_us().map(|r| (1000.0 / r - 1.0) * 1e6);
     report.state = link.state();
     println!(
-        "{:.0} state samples/s, {:.0} frames/s, {} bad frames, {} lost by sequence, clock drift {}",
+        "{:.0} state samples/s, {:.0} frames/s, {} bad frames, {} lost by sequence, {} bad samples ({}), clock drift {}",
         report.state_rate_hz,
         report.frame_rate_hz,
         c.bad_frames,
         c.seq_gaps,
+        link.bad_samples().total(),
+        link.bad_samples().summary(),
         report.drift_ppm.map_or("unknown".into(), |d| format!("{d:+.1} ppm"))
     );
     if report.hello.is_none() {

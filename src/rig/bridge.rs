@@ -28,6 +28,7 @@ use crate::rig::transport::{Beacon, Peers, RigNode, publish};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_bridge::arming::{DisarmReason, Transition};
+use twip_bridge::cause::{Detail, NotArmedWhy};
 use twip_bridge::can::mit::MitMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::{CanFrame, frame_time_ns};
@@ -64,6 +65,20 @@ pub enum BridgeOutcome {
     Error = 25,
     /// The CAN controller went bus-off.
     BusOff = 26,
+    /// More implausible device values than allowed in a short window.
+    ImplausibleData = 27,
+    /// The device's Hello does not fit the configuration: refused to arm.
+    HelloMismatch = 28,
+    /// The device speaks another protocol version: refused.
+    ProtocolVersion = 29,
+    /// No usable Pong: the device clock could not be mapped.
+    NoClockSync = 30,
+    /// The device broke the protocol (a Status claiming ARMED before any Arm).
+    ProtocolViolation = 31,
+    /// Status or Pong stopped while armed.
+    StaleLink = 32,
+    /// Not armed within `rig.connect_timeout_s` (no Hello, no controller, not held upright).
+    NotArmed = 33,
     /// Stopped on request.
     Stopped = 130,
 }
@@ -83,9 +98,44 @@ impl BridgeOutcome {
             DisarmReason::LauncherLost => Self::LauncherLost,
             DisarmReason::Error => Self::Error,
             DisarmReason::BusOff => Self::BusOff,
+            DisarmReason::ImplausibleData => Self::ImplausibleData,
+            DisarmReason::HelloMismatch => Self::HelloMismatch,
+            DisarmReason::ProtocolVersion => Self::ProtocolVersion,
+            DisarmReason::NoClockSync => Self::NoClockSync,
+            DisarmReason::ProtocolViolation => Self::ProtocolViolation,
+            DisarmReason::StaleLink => Self::StaleLink,
+            DisarmReason::NotArmed => Self::NotArmed,
         }
     }
 }
+
+/// Whether a hardware run drives the motors; its code is the `MotionStarted` event's value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DriveMode {
+    /// The motors are driven.
+    Drive = 0,
+    /// A dry run: everything runs, the device is never armed, zero torque is sent.
+    DryRun = 1,
+    /// No-drive (`plant.hardware.armed = false`): no Arm, no torque command; the state only
+    /// published.
+    NoDrive = 2,
+}
+
+impl DriveMode {
+    /// The mode of `arming`.
+    pub fn of(arming: &twip_bridge::arming::ArmConfig) -> Self {
+        if !arming.enabled {
+            Self::NoDrive
+        } else if arming.dry_run {
+            Self::DryRun
+        } else {
+            Self::Drive
+        }
+    }
+}
+
+/// Bad samples logged one by one, at most; the rest are counted (the last log line).
+const LOGGED_REJECTIONS: u32 = 10;
 
 /// The loop period: reads the port and ticks the core 4 000 times a second.
 const LOOP_NS: u64 = 250_000;
@@ -220,16 +270,17 @@ fn run_with<M: ShellMotors>(
     let report = twip_runtime::rt_setup::apply(&rt.plant_rt);
     tracing::info!("bridge scheduling: {report}");
     let mut tty = serial::open(&hw.port, hw.bridge.link.baud)?;
+    let port = hw.port.display();
     let link = &hw.bridge.link;
     tracing::info!(
-        "bridge: {} at {} baud; τ = {} ms injected; arming {}{}",
-        hw.port.display(),
+        "bridge: {port} at {} baud; τ = {} ms injected; arming {}{}",
         link.baud,
         hw.bridge.input_delay_ns as f64 / 1e6,
         if link.arming.enabled {
             "enabled"
         } else {
-            "disabled (plant.hardware.armed = false)"
+            "disabled: NO-DRIVE run (plant.hardware.armed = false): the state is published, no Arm and no torque \
+             is sent"
         },
         if link.arming.dry_run {
             ", DRY RUN: zero torque"
@@ -237,6 +288,7 @@ fn run_with<M: ShellMotors>(
             ""
         }
     );
+    let mut rejections_logged = 0u32;
 
     let parent = std::os::unix::process::parent_id();
     let created = monotonic_now_ns();
@@ -287,19 +339,42 @@ fn run_with<M: ShellMotors>(
                         );
                         samples += 1;
                     }
-                    LinkEvent::Hello(h) => tracing::info!(
-                        "bridge: device {:#010x} firmware {} protocol {}, IMU {} Hz, wheels {} Hz",
-                        h.device_id,
-                        h.firmware_version,
-                        h.protocol_version,
-                        h.imu_rate_hz,
-                        h.wheel_rate_hz
-                    ),
+                    LinkEvent::Hello(h) => {
+                        tracing::info!(
+                            "bridge: device {:#010x} firmware {} protocol {}, IMU {} Hz, wheels {} Hz, max torque {} N·m, \
+                             watchdog up to {} ms, {} counts/rev, capabilities {}",
+                            h.device_id,
+                            h.firmware_version,
+                            h.protocol_version,
+                            h.imu_rate_hz,
+                            h.wheel_rate_hz,
+                            h.max_torque_nm,
+                            h.max_watchdog_ms,
+                            h.encoder_counts_per_rev,
+                            twip_bridge::cause::capability_names(h.capabilities)
+                        );
+                        let control_hz = 1e9 / scenario.period_ns.max(1) as f64;
+                        if f64::from(h.imu_rate_hz) < control_hz {
+                            tracing::warn!(
+                                "bridge: the device samples its IMU at {} Hz, slower than the control rate ({control_hz:.0} Hz): \
+                                 the controller sees a new state only every few periods",
+                                h.imu_rate_hz
+                            );
+                        }
+                    }
                     LinkEvent::BadFrame(e) => tracing::debug!("bridge: bad frame {e:?}"),
+                    LinkEvent::Rejected(v) => {
+                        if rejections_logged < LOGGED_REJECTIONS {
+                            rejections_logged += 1;
+                            tracing::warn!("bridge: bad sample, not used: {v}");
+                        }
+                    }
                     LinkEvent::Status(_) => {}
                 });
             }
-            Err(e) if error.is_none() => error = Some(anyhow::Error::new(e).context("reading the serial port")),
+            Err(e) if error.is_none() => {
+                error = Some(anyhow::Error::new(e).context(format!("reading the serial port {port}: the device is gone")))
+            }
             Err(_) => {}
         }
         // Frames from the drives: wheel readings and the drives' health.
@@ -380,16 +455,19 @@ fn run_with<M: ShellMotors>(
             finished: start.is_some_and(|s| now >= scenario.run_end_ns(s)),
             error: error.is_some(),
         };
-        if start.is_none() && now.saturating_sub(created) > rt.connect_timeout_ns && outcome.is_none() {
-            let why = if core.link().hello().is_none() {
-                "no Hello from the device"
-            } else if !controller_alive {
-                "no controller (and monitor) connected"
-            } else {
-                "the pendulum was not held upright for plant.hardware.arm_hold_s (or plant.hardware.armed = false)"
-            };
-            error.get_or_insert_with(|| anyhow::anyhow!("not armed within rig.connect_timeout_s: {why}"));
-        }
+        let not_armed = (start.is_none() && now.saturating_sub(created) > rt.connect_timeout_ns && outcome.is_none())
+            .then(|| {
+                let why = if core.link().hello().is_none() {
+                    NotArmedWhy::NoHello
+                } else if !controller_alive {
+                    NotArmedWhy::NoPeers
+                } else {
+                    NotArmedWhy::NotUpright
+                };
+                core.link_mut()
+                    .trip_with(now, DisarmReason::NotArmed, Detail::NotArmed { why })
+            })
+            .flatten();
         // Bus-off: nothing reaches the drives (their own watchdogs stop them); disarm.
         let bus_off = can
             .as_ref()
@@ -401,20 +479,24 @@ fn run_with<M: ShellMotors>(
         if let Err(e) = serial::write_all(&mut tty, &out)
             && error.is_none()
         {
-            error = Some(anyhow::Error::new(e).context("writing the serial port"));
+            error = Some(anyhow::Error::new(e).context(format!("writing the serial port {port}: the device is gone")));
         }
         record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
-        let transition = bus_off.or(pending.take()).or(transition);
+        let transition = bus_off.or(not_armed).or(pending.take()).or(transition);
         match transition {
             Some(Transition::Armed) => {
                 let s = now + START_MARGIN_NS;
                 core.start_motion(s);
                 watchdog.feed(s);
                 tracing::info!(
-                    "bridge: armed{}; the motion starts in 50 ms",
-                    if link.arming.dry_run { " (dry run)" } else { "" }
+                    "bridge: {}; the motion starts in 50 ms",
+                    match DriveMode::of(&link.arming) {
+                        DriveMode::NoDrive => "no-drive run: the device is never armed, the state only published",
+                        DriveMode::DryRun => "armed (dry run: the device is never armed, zero torque)",
+                        DriveMode::Drive => "armed",
+                    }
                 );
-                events.send(s, EventKind::MotionStarted, 0.0);
+                events.send(s, EventKind::MotionStarted, f64::from(DriveMode::of(&link.arming) as u8));
             }
             Some(Transition::Disarmed(reason)) => {
                 let phi = core.link().state().map_or(0.0, |x| x[0]);
@@ -428,14 +510,29 @@ fn run_with<M: ShellMotors>(
                     _ => (EventKind::Disarmed, f64::from(reason as u32)),
                 };
                 if reason == DisarmReason::Finished {
-                    tracing::info!("bridge: the run is over; motors disarmed");
+                    tracing::info!(
+                        "bridge: the run is over; {}",
+                        match DriveMode::of(&link.arming) {
+                            DriveMode::NoDrive => "a no-drive run: the device was never armed, no torque was sent",
+                            DriveMode::DryRun => "a dry run: the device was never armed, zero torque was sent",
+                            DriveMode::Drive => "motors disarmed",
+                        }
+                    );
                 } else {
-                    let detail = core
-                        .link()
-                        .motors()
-                        .describe_fault()
-                        .map_or(String::new(), |d| format!(" ({d})"));
-                    tracing::error!("bridge: disarmed: {}{detail}; zero torque sent", reason.name());
+                    let detail = core.link().cause().map(|(_, d)| d).unwrap_or(Detail::None);
+                    let words = match (detail, core.link().motors().describe_fault()) {
+                        (Detail::None, None) => String::new(),
+                        (Detail::None, Some(d)) => format!(": {d}"),
+                        (d, None) => format!(": {d}"),
+                        (d, Some(f)) => format!(": {d} ({f})"),
+                    };
+                    tracing::error!("bridge: disarmed: {}{words}; zero torque sent", reason.name());
+                    if kind == EventKind::Disarmed {
+                        // The detail first: the launcher names it with the Disarmed event.
+                        for w in detail.to_words() {
+                            events.send(now, EventKind::DisarmCause, w as f64);
+                        }
+                    }
                 }
                 events.send(now, kind, value);
                 outcome = Some((reason, now));
@@ -456,7 +553,7 @@ fn run_with<M: ShellMotors>(
             if let Err(e) = serial::write_all(&mut tty, &out)
                 && error.is_none()
             {
-                error = Some(anyhow::Error::new(e).context("writing the serial port"));
+                error = Some(anyhow::Error::new(e).context(format!("writing the serial port {port}: the device is gone")));
             }
             record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
         }
@@ -519,12 +616,15 @@ fn run_with<M: ShellMotors>(
     publish(&stats_pub, stats.report(now, true));
     let c = core.link().counters();
     tracing::info!(
-        "bridge: {} frames in, {} bad, {} lost by sequence, {} unknown; {} frames out; {} samples rejected",
+        "bridge: {} frames in, {} bad, {} lost by sequence, {} unknown; {} frames out; {} bad samples ({}), {} rejected \
+         by the estimator",
         c.frames,
         c.bad_frames,
         c.seq_gaps,
         c.unknown_type,
         core.link().frames_sent(),
+        core.link().bad_samples().total(),
+        core.link().bad_samples().summary(),
         core.link().rejected_samples()
     );
     let phase = if reason == DisarmReason::Finished {

@@ -191,7 +191,11 @@ impl Verdict {
 }
 
 fn is_consequence(what: &str) -> bool {
-    what.starts_with("safe state") || what.starts_with("the pendulum fell") || what.starts_with("stopped")
+    what.starts_with("safe state")
+        || what.starts_with("the pendulum fell")
+        || what.starts_with("stopped")
+        || what.starts_with("dry run")
+        || what.starts_with("no-drive")
 }
 
 fn signal_name(signal: i32) -> String {
@@ -209,6 +213,20 @@ fn signal_name(signal: i32) -> String {
 
 fn source_name(e: &RigEvent) -> &'static str {
     Role::from_code(e.source).map_or("unknown", Role::name)
+}
+
+/// The two words of the bridge's `DisarmCause` events (the detail of its disarm), if it sent
+/// them.
+fn disarm_cause(events: &[RigEvent]) -> Option<[u64; 2]> {
+    let words: Vec<u64> = events
+        .iter()
+        .filter(|e| EventKind::from_code(e.kind) == Some(EventKind::DisarmCause) && e.source == Role::Plant as u32)
+        .map(|e| e.value as u64)
+        .collect();
+    match words.as_slice() {
+        [.., a, b] => Some([*a, *b]),
+        _ => None,
+    }
 }
 
 /// Judges a run from what the launcher observed; `motion_start_ns` from the MotionStarted event.
@@ -317,10 +335,10 @@ pub fn judge(obs: &Observations) -> Verdict {
             Failure {
                 service: "plant",
                 how: "disarmed",
-                detail: match twip_bridge::arming::DisarmReason::from_code(e.value as u32) {
-                    Some(reason) => format!("bridge disarmed the motors: {}", reason.name()),
-                    None => format!("bridge disarmed the motors (unknown reason code {})", e.value),
-                },
+                detail: format!(
+                    "bridge disarmed the motors: {}",
+                    twip_bridge::cause::describe(e.value as u32, disarm_cause(&obs.events))
+                ),
                 at_s: None,
             },
         ));
@@ -424,6 +442,13 @@ pub fn judge(obs: &Observations) -> Verdict {
         .filter_map(|e| {
             let kind = EventKind::from_code(e.kind)?;
             let what = match kind {
+                // A hardware run that drove nothing says so.
+                EventKind::MotionStarted if e.source == Role::Plant as u32 && e.value == 1.0 => {
+                    "dry run: the device was never armed, zero torque sent".to_string()
+                }
+                EventKind::MotionStarted if e.source == Role::Plant as u32 && e.value == 2.0 => {
+                    "no-drive run (plant.hardware.armed = false): the device was never armed, no torque sent".to_string()
+                }
                 EventKind::ControllerLost => "safe state: zero torque latched".to_string(),
                 EventKind::PlantLost => "stopped commanding (plant silent)".to_string(),
                 EventKind::Fell => format!("the pendulum fell (φ = {:.3} rad)", e.value),
@@ -637,6 +662,48 @@ mod tests {
         let f = judge(&obs).failure.unwrap_or_else(|| panic!("no failure"));
         assert_eq!((f.service, f.how), ("plant", "disarmed"));
         assert!(f.detail.ends_with("bus_off"), "{}", f.detail);
+    }
+
+    #[test]
+    fn a_bridge_disarm_names_its_cause_from_the_detail_events() {
+        use twip_bridge::arming::DisarmReason;
+        use twip_bridge::cause::Detail;
+        use twip_bridge::plausibility::{Check, Field, Violation};
+        let mut obs = healthy();
+        let detail = Detail::Implausible {
+            violation: Violation::new(Field::Counts(0), Check::Jump, -2_147_483_648.0, 4173.0),
+            count: 11,
+        };
+        for w in detail.to_words() {
+            obs.events
+                .push(event(Role::Plant, EventKind::DisarmCause, START + 300 * MS, w as f64));
+        }
+        let code = f64::from(DisarmReason::ImplausibleData as u32);
+        obs.events
+            .push(event(Role::Plant, EventKind::Disarmed, START + 300 * MS, code));
+        set_exit(&mut obs, Role::Plant, Exit::Code(27), START + 400 * MS);
+        let v = judge(&obs);
+        assert_eq!(v.outcome, LaunchOutcome::ServiceFailed);
+        let f = v.failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("plant", "disarmed"));
+        assert!(
+            f.detail.starts_with("bridge disarmed the motors: implausible_data: implausible device data: counts[left] jumped by -2147483648 counts"),
+            "{}",
+            f.detail
+        );
+    }
+
+    #[test]
+    fn a_run_that_drove_nothing_says_so() {
+        for (value, words) in [(1.0, "dry run"), (2.0, "no-drive run")] {
+            let mut obs = healthy();
+            obs.events[0].value = value;
+            let v = judge(&obs);
+            assert_eq!(v.outcome, LaunchOutcome::Completed);
+            assert!(v.sentence().contains(words), "{}", v.sentence());
+            assert!(v.timeline.iter().any(|m| m.what.starts_with(words)));
+        }
+        assert!(!judge(&healthy()).sentence().contains("run"));
     }
 
     #[test]

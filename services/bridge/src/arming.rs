@@ -1,10 +1,14 @@
 //! When the motors may be driven, and why they were stopped.
 //!
-//! The bridge arms only when arming is configured (`armed = true`), the controller is alive, and
-//! the pendulum has stayed near upright (|φ| < `arm_angle_rad`) for `arm_hold_s`. Once armed, any
+//! The bridge arms only when the controller is alive, the link is ready, and the pendulum has
+//! stayed near upright (|φ| < `arm_angle_rad`) for `arm_hold_s`. Once armed, any
 //! [`DisarmReason`] trips it for good: the run ends with that reason as its outcome, and zero
-//! torque is sent. In dry-run mode everything runs, but the device is never armed and the torque
-//! sent is zero.
+//! torque is sent; a reason can also trip it before it armed (a refused Hello, implausible
+//! data), which ends the run the same way. Two modes never drive: in a dry run everything runs
+//! (the hold, the fall angle, the commands), but the device is never armed and the torque sent
+//! is zero; with `armed = false` (no-drive) the motion starts as soon as the link is ready,
+//! without the hold and without the fall angle, and no Arm and no torque command is sent at all:
+//! the bridge only publishes the state.
 
 use twip_shared_types::TimeNs;
 
@@ -33,11 +37,25 @@ pub enum DisarmReason {
     Error = 10,
     /// The CAN controller left the bus (bus-off): no frame reaches the drives.
     BusOff = 11,
+    /// More implausible values from the device than allowed in a short window.
+    ImplausibleData = 12,
+    /// The device's Hello does not fit the configuration (refused to arm).
+    HelloMismatch = 13,
+    /// The device speaks another protocol version (refused at once).
+    ProtocolVersion = 14,
+    /// No usable Pong within a second of the Hello: the device clock cannot be mapped.
+    NoClockSync = 15,
+    /// The device broke the protocol (a Status claiming ARMED before any Arm).
+    ProtocolViolation = 16,
+    /// Status or Pong stopped while armed (the samples still flowing).
+    StaleLink = 17,
+    /// Not armed within `rig.connect_timeout_s`.
+    NotArmed = 18,
 }
 
 impl DisarmReason {
     /// Every reason, in code order.
-    pub const ALL: [Self; 11] = [
+    pub const ALL: [Self; 18] = [
         Self::Finished,
         Self::ControllerSilence,
         Self::FallAngle,
@@ -49,6 +67,13 @@ impl DisarmReason {
         Self::LauncherLost,
         Self::Error,
         Self::BusOff,
+        Self::ImplausibleData,
+        Self::HelloMismatch,
+        Self::ProtocolVersion,
+        Self::NoClockSync,
+        Self::ProtocolViolation,
+        Self::StaleLink,
+        Self::NotArmed,
     ];
 
     /// Decodes a code.
@@ -70,6 +95,13 @@ impl DisarmReason {
             Self::LauncherLost => "launcher_lost",
             Self::Error => "error",
             Self::BusOff => "bus_off",
+            Self::ImplausibleData => "implausible_data",
+            Self::HelloMismatch => "hello_mismatch",
+            Self::ProtocolVersion => "protocol_version",
+            Self::NoClockSync => "no_clock_sync",
+            Self::ProtocolViolation => "protocol_violation",
+            Self::StaleLink => "stale_link",
+            Self::NotArmed => "not_armed",
         }
     }
 }
@@ -77,7 +109,8 @@ impl DisarmReason {
 /// Arming rules.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ArmConfig {
-    /// `armed = true`: the bridge may arm at all.
+    /// `armed = true`: the bridge may arm the device; false: no-drive (publish the state, send no
+    /// Arm and no torque).
     pub enabled: bool,
     /// Run everything but never arm the device; send zero torque.
     pub dry_run: bool,
@@ -148,9 +181,14 @@ impl Arming {
         self.state
     }
 
-    /// True while armed (or, in dry run, as if armed).
+    /// True while armed (or, in dry run and no-drive, as if armed).
     pub fn is_armed(&self) -> bool {
         matches!(self.state, ArmState::Armed { .. })
+    }
+
+    /// True when the device is to be armed at all: arming enabled and not a dry run.
+    pub fn arms_device(&self) -> bool {
+        self.config.enabled && !self.config.dry_run
     }
 
     /// True once disarmed for good.
@@ -158,17 +196,28 @@ impl Arming {
         matches!(self.state, ArmState::Disarmed { .. })
     }
 
-    /// True when torque may reach the motors: armed and not a dry run.
+    /// True when torque may reach the motors: armed, arming enabled and not a dry run.
     pub fn drives_motors(&self) -> bool {
-        self.is_armed() && !self.config.dry_run
+        self.is_armed() && self.arms_device()
     }
 
     /// One update: `ready` says the controller is alive and everything else the arming needs
     /// (link up, clock synced); `phi_rad` is the newest pitch (None: no estimate).
     pub fn update(&mut self, now_ns: TimeNs, ready: bool, phi_rad: Option<f64>) -> Option<Transition> {
         let upright = phi_rad.is_some_and(|p| p.abs() < self.config.arm_angle_rad);
+        if !self.config.enabled {
+            // No-drive: the motion starts once the link is ready; nothing is driven, so no hold
+            // and no fall angle.
+            return match self.state {
+                ArmState::Waiting | ArmState::Holding { .. } if ready && phi_rad.is_some() => {
+                    self.state = ArmState::Armed { since_ns: now_ns };
+                    Some(Transition::Armed)
+                }
+                _ => None,
+            };
+        }
         match self.state {
-            ArmState::Waiting | ArmState::Holding { .. } if !self.config.enabled || !ready || !upright => {
+            ArmState::Waiting | ArmState::Holding { .. } if !ready || !upright => {
                 self.state = ArmState::Waiting;
                 None
             }
@@ -238,19 +287,27 @@ mod tests {
     }
 
     #[test]
-    fn never_arms_unless_configured_or_without_an_estimate() {
-        let mut a = Arming::new(ArmConfig {
-            enabled: false,
-            ..rules()
-        });
-        for k in 0..10 {
-            assert_eq!(a.update(k * 1000 * MS, true, Some(0.0)), None);
-        }
+    fn never_arms_without_an_estimate() {
         let mut b = Arming::new(rules());
         for k in 0..10 {
             assert_eq!(b.update(k * 1000 * MS, true, None), None);
         }
-        assert!(!a.is_armed() && !b.is_armed());
+        assert!(!b.is_armed());
+    }
+
+    #[test]
+    fn no_drive_starts_once_ready_and_never_drives_or_trips_on_a_fall() {
+        let mut a = Arming::new(ArmConfig {
+            enabled: false,
+            ..rules()
+        });
+        assert_eq!(a.update(0, false, Some(0.3)), None);
+        assert_eq!(a.update(0, true, None), None);
+        // No hold, any tilt: the state is only published.
+        assert_eq!(a.update(MS, true, Some(0.3)), Some(Transition::Armed));
+        assert!(a.is_armed() && !a.drives_motors() && !a.arms_device());
+        assert_eq!(a.update(2 * MS, true, Some(1.2)), None);
+        assert!(a.is_armed());
     }
 
     #[test]

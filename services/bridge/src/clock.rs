@@ -18,20 +18,21 @@ pub struct DeviceClock {
 impl DeviceClock {
     /// The unwrapped value of `raw`, which may be a little older than the newest seen.
     pub fn extend(&mut self, raw: u32) -> u64 {
+        let ext = self.peek(raw);
+        if self.last.is_none_or(|(last_raw, _)| raw.wrapping_sub(last_raw) as i32 > 0) {
+            self.last = Some((raw, ext));
+        }
+        ext
+    }
+
+    /// The unwrapped value of `raw` without taking it as the newest (for a stamp still to be
+    /// checked: a rejected one must not move the clock).
+    pub fn peek(&self, raw: u32) -> u64 {
         match self.last {
-            None => {
-                // Start high enough that slightly older stamps stay positive.
-                let ext = u64::from(raw) + (1 << 32);
-                self.last = Some((raw, ext));
-                ext
-            }
+            // Start high enough that slightly older stamps stay positive.
+            None => u64::from(raw) + (1 << 32),
             Some((last_raw, last_ext)) => {
-                let delta = raw.wrapping_sub(last_raw) as i32;
-                let ext = last_ext.wrapping_add_signed(i64::from(delta));
-                if delta > 0 {
-                    self.last = Some((raw, ext));
-                }
-                ext
+                last_ext.wrapping_add_signed(i64::from(raw.wrapping_sub(last_raw) as i32))
             }
         }
     }
@@ -90,6 +91,39 @@ impl ClockSync {
         self.clock.extend(raw_us)
     }
 
+    /// Unwraps a device stamp without taking it as the newest ([`DeviceClock::peek`]).
+    pub fn peek(&self, raw_us: u32) -> u64 {
+        self.clock.peek(raw_us)
+    }
+
+    /// Half the largest round trip among the fit's points: how far off the mapping may be, ns.
+    pub fn uncertainty_ns(&self) -> f64 {
+        self.points[..self.n_points]
+            .iter()
+            .map(|p| 0.5 * p.rtt_ns.max(0.0))
+            .fold(0.0, f64::max)
+    }
+
+    /// How far the exchange of a pong (as for [`Self::pong`]) lies from the fit, and how far it
+    /// may: its own half round trip, the fit's uncertainty and `slack_ns`. `None` before the
+    /// first point.
+    pub fn fit_error(&self, t0_ns: u64, t3_ns: u64, device_rx_us: u32, device_tx_us: u32, slack_ns: f64) -> Option<(f64, f64)> {
+        self.fit?;
+        let p = self.point(t0_ns, t3_ns, self.peek(device_rx_us) as f64, self.peek(device_tx_us) as f64);
+        let predicted = self.to_host_f64(p.device_us)?;
+        Some((p.host_ns - predicted, 0.5 * p.rtt_ns.abs() + self.uncertainty_ns() + slack_ns))
+    }
+
+    fn point(&self, t0_ns: u64, t3_ns: u64, rx: f64, tx: f64) -> Point {
+        let host_rx = t0_ns as f64 + self.ping_wire_ns as f64;
+        let host_tx = t3_ns as f64 - self.pong_wire_ns as f64;
+        Point {
+            device_us: 0.5 * (rx + tx),
+            host_ns: 0.5 * (host_rx + host_tx),
+            rtt_ns: t3_ns as f64 - t0_ns as f64 - (tx - rx) * 1e3,
+        }
+    }
+
     /// True once the mapping has at least one point.
     pub fn is_synced(&self) -> bool {
         self.fit.is_some()
@@ -110,13 +144,7 @@ impl ClockSync {
         if tx < rx {
             return;
         }
-        let host_rx = t0_ns as f64 + self.ping_wire_ns as f64;
-        let host_tx = t3_ns as f64 - self.pong_wire_ns as f64;
-        let point = Point {
-            device_us: 0.5 * (rx + tx),
-            host_ns: 0.5 * (host_rx + host_tx),
-            rtt_ns: (t3_ns - t0_ns) as f64 - (tx - rx) * 1e3,
-        };
+        let point = self.point(t0_ns, t3_ns, rx, tx);
         if self.window_best.is_none_or(|b| point.rtt_ns < b.rtt_ns) {
             self.window_best = Some(point);
         }
@@ -154,9 +182,15 @@ impl ClockSync {
 
     /// The host instant of an unwrapped device time, ns; `None` before the first pong.
     pub fn to_host_ns(&self, device_us: u64) -> Option<u64> {
+        let t = self.to_host_f64(device_us as f64)?;
+        (t >= 0.0).then_some(t as u64)
+    }
+
+    /// [`Self::to_host_ns`] without rounding or the floor at 0.
+    pub fn to_host_f64(&self, device_us: f64) -> Option<f64> {
         let (a, b, x0) = self.fit?;
-        let t = a + b * (device_us as f64 - x0);
-        (t.is_finite() && t >= 0.0).then_some(t as u64)
+        let t = a + b * (device_us - x0);
+        t.is_finite().then_some(t)
     }
 
     /// The fitted rate, ns per device µs (1000 = no drift).

@@ -191,8 +191,10 @@ impl BridgeConfig {
     pub fn defaults(plant: &twip_plant::PlantConfig) -> Self {
         use crate::arming::ArmConfig;
         use crate::estimator::{EstimatorConfig, ImuMounting, WheelGeometry};
+        use crate::plausibility::{Limits, WheelLimits};
         use crate::torque::TorqueMapConfig;
         let per_motor = plant.torque_limit_nm / 2.0;
+        let stale_timeout_ns = 20_000_000;
         Self {
             link: LinkConfig {
                 estimator: EstimatorConfig {
@@ -221,11 +223,14 @@ impl BridgeConfig {
                 },
                 watchdog_ms: 50,
                 device_timeout_ns: 20_000_000,
-                stale_timeout_ns: 20_000_000,
+                stale_timeout_ns,
                 max_bad_frames: 10,
                 bad_frame_window_ns: 100_000_000,
                 arm_ack_timeout_ns: 100_000_000,
                 baud: 921_600,
+                // Direct drive: the motor's torque limit is the wheel's.
+                limits: Limits::new(WheelLimits::for_rig(&plant.params, per_motor, None), stale_timeout_ns),
+                max_bad_samples: 10,
             },
             params: plant.params,
             disturbance: plant.disturbance,

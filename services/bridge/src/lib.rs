@@ -6,7 +6,9 @@
 //! - [`estimator`]: X = [φ, φ̇, x, ẋ] from the IMU and the wheel encoders.
 //! - [`clock`]: device clock → host clock from ping/pong exchanges.
 //! - [`torque`]: the total wheel torque u → two motor torques.
-//! - [`arming`]: when the motors may be driven and why they were stopped.
+//! - [`plausibility`]: every value the device sends checked before anything uses it.
+//! - [`arming`]: when the motors may be driven and why they were stopped; [`cause`]: the detail
+//!   of a stop, as the verdict names it.
 //! - [`host`]: all of the above as the host's link to one device ([`host::HostLink`]).
 //! - [`motors`]: the motor interface CAN drivers plug into.
 //! - [`can`]: CAN frames, their wire time, and the seams of the CAN motor protocols.
@@ -24,6 +26,7 @@
 
 pub mod arming;
 pub mod can;
+pub mod cause;
 pub mod clock;
 pub mod cobs;
 pub mod core;
@@ -35,5 +38,6 @@ pub mod loopback;
 pub mod matched;
 pub mod message;
 pub mod motors;
+pub mod plausibility;
 pub mod stream;
 pub mod torque;

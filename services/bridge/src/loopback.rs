@@ -318,24 +318,27 @@ mod tests {
     }
 
     #[test]
-    fn a_refused_arm_is_a_device_fault() {
-        // The device accepts watchdogs up to 20 ms; the bridge asks for 50 ms.
+    fn a_device_whose_watchdog_is_too_short_is_refused_by_its_hello() {
+        // The device accepts watchdogs up to 20 ms; the bridge asks for 50 ms: refused before
+        // an Arm is sent, naming both.
         let mut c = config(1_000 * MS);
         c.device.max_watchdog_ms = 20;
         let r = run(&c, pd);
         let (reason, at) = r.disarmed.unwrap();
-        assert_eq!(reason, DisarmReason::DeviceFault);
+        assert_eq!(reason, DisarmReason::HelloMismatch);
         assert!(!r.device_ever_armed);
         assert_eq!(at, 0); // before the motion started
         assert!(r.zero_torque_after_ns.is_some());
     }
 
     #[test]
-    fn never_arms_when_not_configured() {
+    fn not_configured_to_arm_it_runs_the_motion_and_never_arms_the_device() {
         let mut c = config(300 * MS);
         c.bridge.link.arming.enabled = false;
         c.arm_timeout_ns = 1_500 * MS;
-        let r = run(&c, pd);
-        assert!(r.start_ns.is_none() && !r.device_ever_armed);
+        let r = run(&c, |_, _, _| Some(5.0));
+        assert_eq!(r.disarmed.map(|d| d.0), Some(DisarmReason::Finished));
+        assert!(r.start_ns.is_some() && !r.device_ever_armed);
+        assert_eq!((r.device_commands, r.max_applied_nm), (0, 0.0));
     }
 }

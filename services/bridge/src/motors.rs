@@ -8,8 +8,10 @@
 //! motor protocol is a new file, not a change elsewhere.
 
 use crate::can::CanFrame;
+use crate::cause::Detail;
 use crate::estimator::WheelGeometry;
 use crate::message::{FAULT_ARM_REFUSED, FAULTS_LATCHED, Message, Status, device_state};
+use crate::plausibility::{Violation, WheelLimits};
 use twip_shared_types::TimeNs;
 
 /// The wheels' angles relative to the body, as the motors measured them.
@@ -64,6 +66,22 @@ pub trait MotorDriver {
     fn health(&self) -> MotorHealth;
     /// The torques the drives report applying, N·m at the shafts.
     fn applied_nm(&self) -> [f64; 2];
+    /// True when the serial device drives the motors and reads the encoders (the serial
+    /// profile): its Hello must announce encoders and a watchdog, its torque range and counts
+    /// must fit the configuration.
+    fn device_drives(&self) -> bool {
+        false
+    }
+    /// The wheels' physical bounds, for the driver's own checks of the drives' replies.
+    fn set_wheel_limits(&mut self, _limits: WheelLimits) {}
+    /// A reply value the driver rejected since the last call (a bad sample: counted, never used).
+    fn take_rejection(&mut self) -> Option<Violation> {
+        None
+    }
+    /// The latched fault (or refused arm) as the detail of a device-fault disarm.
+    fn fault_detail(&self) -> Detail {
+        Detail::None
+    }
 }
 
 /// The all-serial profile: the microcontroller of docs/serial-protocol.md drives the motors.
@@ -180,7 +198,8 @@ impl MotorDriver for SerialMotors {
     fn health(&self) -> MotorHealth {
         match self.status {
             None => MotorHealth::Unknown,
-            Some(s) if s.faults & FAULTS_LATCHED != 0 => MotorHealth::Fault(s.faults),
+            // A bit this version does not know is a fault too (docs/serial-protocol.md §6.1).
+            Some(s) if s.faults & (FAULTS_LATCHED | 0xFF00) != 0 => MotorHealth::Fault(s.faults),
             Some(s) if s.faults & FAULT_ARM_REFUSED != 0 => MotorHealth::ArmRefused,
             Some(s) if s.state == device_state::ARMED => MotorHealth::Armed,
             Some(s) if s.state == device_state::FAULT => MotorHealth::Fault(s.faults),
@@ -190,6 +209,18 @@ impl MotorDriver for SerialMotors {
 
     fn applied_nm(&self) -> [f64; 2] {
         self.status.map_or([0.0; 2], |s| s.applied_torque_nm.map(f64::from))
+    }
+
+    fn device_drives(&self) -> bool {
+        true
+    }
+
+    fn fault_detail(&self) -> Detail {
+        match (self.health(), self.status) {
+            (MotorHealth::Fault(bits), _) => Detail::Faults { bits },
+            (MotorHealth::ArmRefused, Some(s)) => Detail::ArmRefused { bits: s.faults },
+            _ => Detail::None,
+        }
     }
 }
 

@@ -22,8 +22,10 @@
 //! host unwraps it from reply to reply.
 
 use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
+use crate::cause::{Detail, DriveProtocol};
 use crate::message::Message;
 use crate::motors::{MotorDriver, MotorHealth, WheelReading};
+use crate::plausibility::{self, Field, Violation, WheelLimits, WheelTrack};
 use twip_shared_types::TimeNs;
 
 /// Enter motor mode: seven 0xFF then 0xFC (`bgkatz` stm32f4xx_it.c l.231).
@@ -365,6 +367,9 @@ pub struct MitConfig {
     /// A motor armed and commanded at least 20 % of the limit that reports under a quarter of the
     /// command for this long is not applying torque: a fault, ns.
     pub no_torque_timeout_ns: TimeNs,
+    /// The command period, ns: a motor replies once per command, so its replies are this far
+    /// apart (the plausibility checks' elapsed time when an adapter's batches bunch them).
+    pub reply_period_ns: TimeNs,
 }
 
 impl MitConfig {
@@ -380,6 +385,7 @@ impl MitConfig {
             arm_timeout_ns: 100_000_000,
             torque_limit_nm: 1.0,
             no_torque_timeout_ns: 100_000_000,
+            reply_period_ns: 1_000_000,
         }
     }
 
@@ -503,6 +509,7 @@ struct MotorView {
     torque_nm: f64,
     fresh: bool,
     weak_since_ns: Option<TimeNs>,
+    track: WheelTrack,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -541,6 +548,8 @@ pub struct MitMotors {
     warnings: Vec<String>,
     warned_arm: bool,
     next_idle_poll_ns: TimeNs,
+    limits: WheelLimits,
+    rejection: Option<Violation>,
 }
 
 impl MitMotors {
@@ -559,6 +568,12 @@ impl MitMotors {
             warnings: Vec::new(),
             warned_arm: false,
             next_idle_poll_ns: 0,
+            // Until the link sets the rig's bounds: only finiteness is checked.
+            limits: WheelLimits {
+                rate_rad_s: f64::INFINITY,
+                accel_rad_s2: f64::INFINITY,
+            },
+            rejection: None,
         })
     }
 
@@ -646,19 +661,58 @@ impl MitMotors {
         }
     }
 
+    /// The reply's position unwrapped from the last accepted one, checked: the 16 bits are the
+    /// low bits of (p − p_min)·65535/span, so a step of up to half the range either way is
+    /// read as motion (a wrap); the check then bounds it by what the wheel's rate allows since
+    /// the last reply, and the reported velocity by the rate and by the positions' own rate
+    /// (when the replies' arrival spacing is near the command period). A firmware that
+    /// saturates the position at the range's edge instead of wrapping fails that check once the
+    /// wheel passes the edge: its position no longer measures the wheel.
+    fn check_reply(&self, now_ns: TimeNs, wheel: usize, reply: &MitReply) -> Result<plausibility::WheelReading, Violation> {
+        let c = &self.config;
+        let r = c.ranges[wheel];
+        let m = &self.motors[wheel];
+        let step_rad = f64::from(r.p_max - r.p_min) / 65535.0;
+        let angle = match m.last_p_raw {
+            Some(last) => m.position_rad + f64::from(reply.p_raw.wrapping_sub(last) as i16) * step_rad,
+            None => f64::from(reply.position),
+        };
+        let period_s = c.reply_period_ns as f64 * 1e-9;
+        let t_s = now_ns as f64 * 1e-9;
+        let spacing = m.track.last_t_s().map(|t| t_s - t);
+        let reading = plausibility::WheelReading {
+            t_s,
+            angle,
+            rate: Some(f64::from(reply.velocity)),
+            min_dt_s: period_s,
+            unit_per_rad: c.gear_ratio,
+            quantum: step_rad,
+            rate_consistency: spacing.is_some_and(|d| d >= 0.5 * period_s && d <= 2.0 * period_s),
+        };
+        let w = wheel as u8;
+        m.track.check(&reading, (Field::MitPosition(w), Field::MitVelocity(w)), &self.limits)?;
+        Ok(reading)
+    }
+
     fn on_reply(&mut self, now_ns: TimeNs, wheel: usize, reply: &MitReply) {
-        let r = self.config.ranges[wheel];
+        let checked = self.check_reply(now_ns, wheel, reply);
         let m = &mut self.motors[wheel];
         m.heard = true;
         m.heard_ns = now_ns;
-        // Unwrap: the 16 bits are the low bits of (p − p_min)·65535/span.
-        m.position_rad = match m.last_p_raw {
-            Some(last) => {
-                let delta = i32::from(reply.p_raw.wrapping_sub(last) as i16);
-                m.position_rad + f64::from(delta) * f64::from(r.p_max - r.p_min) / 65535.0
+        let reading = match checked {
+            Ok(r) => r,
+            Err(v) => {
+                // A bad sample: the motor keeps its last good reading (an error code still trips).
+                self.rejection = Some(v);
+                let code = reply.error();
+                if code != 0 {
+                    self.trip(MitFault::MotorError { wheel, code });
+                }
+                return;
             }
-            None => f64::from(reply.position),
         };
+        m.track.accept(&reading);
+        m.position_rad = reading.angle;
         m.last_p_raw = Some(reply.p_raw);
         m.velocity_rad_s = f64::from(reply.velocity);
         m.torque_nm = f64::from(reply.torque) * self.config.direction[wheel];
@@ -849,6 +903,25 @@ impl MotorDriver for MitMotors {
             return [0.0; 2];
         }
         [self.motors[0].torque_nm, self.motors[1].torque_nm]
+    }
+
+    fn set_wheel_limits(&mut self, limits: WheelLimits) {
+        self.limits = limits;
+    }
+
+    fn take_rejection(&mut self) -> Option<Violation> {
+        self.rejection.take()
+    }
+
+    fn fault_detail(&self) -> Detail {
+        self.fault.map_or(Detail::None, |f| Detail::Drive {
+            protocol: DriveProtocol::Mit,
+            code: f.code(),
+            word: match f {
+                MitFault::MotorError { code, .. } => u32::from(code),
+                _ => 0,
+            },
+        })
     }
 }
 

@@ -25,8 +25,10 @@
 //! (0.5.6: every frame addressed to the axis feeds it, can_simple.cpp `do_command`).
 
 use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
+use crate::cause::{Detail, DriveProtocol};
 use crate::message::Message;
 use crate::motors::{MotorDriver, MotorHealth, WheelReading};
+use crate::plausibility::{self, Check, Field, Violation, WheelLimits, WheelTrack};
 use std::f64::consts::TAU;
 use std::fmt;
 use twip_shared_types::TimeNs;
@@ -831,6 +833,7 @@ struct AxisView {
     torque_report: Option<f64>,
     trap_strikes: u32,
     warned_error: u32,
+    track: WheelTrack,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -874,6 +877,8 @@ pub struct OdriveMotors {
     next_trap_check_ns: TimeNs,
     warned_arm: bool,
     next_idle_feed_ns: TimeNs,
+    limits: WheelLimits,
+    rejection: Option<Violation>,
 }
 
 impl OdriveMotors {
@@ -906,6 +911,12 @@ impl OdriveMotors {
             next_trap_check_ns: 0,
             next_idle_feed_ns: 0,
             warned_arm: false,
+            // Until the link sets the rig's bounds: only finiteness is checked.
+            limits: WheelLimits {
+                rate_rad_s: f64::INFINITY,
+                accel_rad_s2: f64::INFINITY,
+            },
+            rejection: None,
         })
     }
 
@@ -1139,7 +1150,54 @@ impl OdriveMotors {
         }
     }
 
+    /// Checks an encoder estimate: finite, a rate a wheel can have, a position that moved no
+    /// more than that rate allows since the last one, a rate that agrees with the positions
+    /// (when the frames' arrival spacing is near the configured period: an adapter's batches
+    /// bunch them). On arrival stamps, no shorter than the configured period.
+    fn check_encoder(&self, now_ns: TimeNs, wheel: usize, pos_turns: f32, vel_turns_s: f32) -> Result<plausibility::WheelReading, Violation> {
+        let c = &self.config;
+        let period_s = c.encoder_period_ns as f64 * 1e-9;
+        let t_s = now_ns as f64 * 1e-9;
+        let track = &self.axes[wheel].track;
+        let spacing = track.last_t_s().map(|t| t_s - t);
+        let pos = f64::from(pos_turns);
+        let reading = plausibility::WheelReading {
+            t_s,
+            angle: pos,
+            rate: Some(f64::from(vel_turns_s)),
+            min_dt_s: period_s,
+            unit_per_rad: c.gear_ratio / TAU,
+            // An f32's rounding at this position, and a thousandth of a turn.
+            quantum: 1e-3 + pos.abs() * f64::from(f32::EPSILON),
+            rate_consistency: spacing.is_some_and(|d| d >= 0.5 * period_s && d <= 2.0 * period_s),
+        };
+        let w = wheel as u8;
+        track.check(&reading, (Field::OdrivePosition(w), Field::OdriveVelocity(w)), &self.limits)?;
+        Ok(reading)
+    }
+
+    /// A torque setpoint a drive reports: finite and within twice the configured limit.
+    fn check_torque_report(&self, wheel: usize, drive_nm: f64) -> Result<(), Violation> {
+        let max = 2.0 * self.config.torque_limit_nm;
+        let field = Field::OdriveTorque(wheel as u8);
+        if !drive_nm.is_finite() {
+            Err(Violation::new(field, Check::NotFinite, drive_nm, max))
+        } else if drive_nm.abs() > max {
+            Err(Violation::new(field, Check::Range, drive_nm, max))
+        } else {
+            Ok(())
+        }
+    }
+
     fn on_encoder(&mut self, now_ns: TimeNs, wheel: usize, pos_turns: f32, vel_turns_s: f32) {
+        match self.check_encoder(now_ns, wheel, pos_turns, vel_turns_s) {
+            Ok(r) => self.axes[wheel].track.accept(&r),
+            Err(v) => {
+                // A bad sample: the axis keeps its last good reading.
+                self.rejection = Some(v);
+                return;
+            }
+        }
         let c = &self.config;
         let scale = c.direction[wheel] * TAU / c.gear_ratio;
         let (generation, control_ns, expected_ns) = (c.generation, c.control_period_ns, c.encoder_period_ns);
@@ -1237,6 +1295,13 @@ impl OdriveMotors {
             }
         } else {
             axis.trap_strikes = 0;
+        }
+    }
+
+    fn torque_report(&mut self, wheel: usize, drive_nm: f64) {
+        match self.check_torque_report(wheel, drive_nm) {
+            Ok(()) => self.on_torque_report(wheel, drive_nm),
+            Err(v) => self.rejection = Some(v),
         }
     }
 
@@ -1385,10 +1450,10 @@ impl MotorDriver for OdriveMotors {
             }
             DriveMessage::Iq { setpoint_a, .. } => {
                 if let Some(kt) = self.config.torque_constant_nm_per_a {
-                    self.on_torque_report(wheel, f64::from(setpoint_a) * kt);
+                    self.torque_report(wheel, f64::from(setpoint_a) * kt);
                 }
             }
-            DriveMessage::Torques06 { target_nm, .. } => self.on_torque_report(wheel, f64::from(target_nm)),
+            DriveMessage::Torques06 { target_nm, .. } => self.torque_report(wheel, f64::from(target_nm)),
             DriveMessage::BusVoltageCurrent { .. } => {}
         }
     }
@@ -1482,6 +1547,25 @@ impl MotorDriver for OdriveMotors {
             return [0.0; 2];
         }
         [0, 1].map(|k| self.axes[k].torque_report.unwrap_or(self.commanded_nm[k]))
+    }
+
+    fn set_wheel_limits(&mut self, limits: WheelLimits) {
+        self.limits = limits;
+    }
+
+    fn take_rejection(&mut self) -> Option<Violation> {
+        self.rejection.take()
+    }
+
+    fn fault_detail(&self) -> Detail {
+        self.fault.map_or(Detail::None, |f| Detail::Drive {
+            protocol: DriveProtocol::Odrive,
+            code: f.code(),
+            word: match f {
+                OdriveFault::AxisError { axis_error, .. } => axis_error,
+                _ => 0,
+            },
+        })
     }
 }
 
