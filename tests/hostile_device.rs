@@ -346,6 +346,7 @@ fn assert_never_drove(r: &Outcome) {
 
 /// The bridge ended with `code` and the verdict names each of `words`.
 fn assert_ended(r: &Outcome, code: i32, words: &[&str]) {
+    eprintln!("verdict: {}", r.summary["verdict"]["failure"]["detail"]);
     assert_eq!(r.plant_code(), Some(code), "{}", r.explain());
     assert!(!r.status.success(), "{}", r.explain());
     let failure = r.failure();

@@ -399,7 +399,7 @@ impl std::fmt::Display for Detail {
             Self::NoClockSync { pongs, last } => match last {
                 Some(v) if pongs > 0 => write!(
                     f,
-                    "no clock sync: {pongs} Pongs in the second after the Hello, none usable (the last: {})",
+                    "no clock sync: {pongs} Pongs in the second after the Hello, none usable; the last: {}",
                     Violation { limit: 0.0, ..v }.to_string_short()
                 ),
                 _ => write!(f, "no clock sync: the device answered no Ping in the second after its Hello"),
