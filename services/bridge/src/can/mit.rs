@@ -1433,4 +1433,62 @@ mod tests {
         c.ranges[1].t_min = 5.0;
         assert!(MitMotors::new(c).unwrap_err().starts_with("ranges[1]: t_min = 5"));
     }
+
+    /// A CubeMars reply of motor `id` at position `p` rad, velocity `v` rad/s, error `error`.
+    fn reply(id: u8, p: f32, v: f32, error: u8) -> CanFrame {
+        let (data, n) = pack_reply(MitFirmware::CubeMars, &AK, id, [p, v, 0.0], [30, error]);
+        CanFrame::standard(0, &data[..n]).unwrap()
+    }
+
+    fn bounded() -> MitMotors {
+        let mut m = MitMotors::new(MitConfig::defaults(AK)).unwrap();
+        m.set_wheel_limits(WheelLimits {
+            rate_rad_s: 40.0,
+            accel_rad_s2: 400.0,
+        });
+        m
+    }
+
+    #[test]
+    fn a_reply_whose_position_jumps_or_whose_rate_disagrees_is_rejected() {
+        use crate::plausibility::Check;
+        // 5 rad in 1 ms (within half the ±12.5 rad range, so not a wrap): no wheel does that.
+        let mut m = bounded();
+        m.on_can(0, &reply(1, 0.0, 0.0, 0));
+        m.on_can(0, &reply(2, 0.0, 0.0, 0));
+        assert!(m.take_wheels().is_some());
+        m.on_can(MS, &reply(1, 5.0, 0.0, 0));
+        let v = m.take_rejection().unwrap_or_else(|| panic!("accepted"));
+        assert_eq!((v.field, v.check), (Field::MitPosition(0), Check::Jump));
+        assert_eq!(m.take_wheels(), None);
+        // 30 rad/s (possible) while the position stands still.
+        m.on_can(MS, &reply(1, 0.0, 30.0, 0));
+        let v = m.take_rejection().unwrap_or_else(|| panic!("accepted"));
+        assert_eq!((v.field, v.check), (Field::MitVelocity(0), Check::RateMismatch));
+        // The last good position stays the reference: a small step from it passes.
+        m.on_can(MS, &reply(1, 0.01, 10.0, 0));
+        assert_eq!(m.take_rejection(), None);
+    }
+
+    #[test]
+    fn a_position_that_wraps_at_the_range_edge_is_motion_not_a_jump() {
+        // 12.49 rad, then 0.02 rad further: the 16 bits wrap to the range's start.
+        let mut m = bounded();
+        m.on_can(0, &reply(1, 12.49, 20.0, 0));
+        m.on_can(0, &reply(2, 0.0, 0.0, 0));
+        m.on_can(MS, &reply(1, 12.51, 20.0, 0));
+        assert_eq!(m.take_rejection(), None);
+        let r = m.take_wheels().unwrap_or_else(|| panic!("no reading"));
+        // Direction −1 on the right only; the left reads +12.51 rad.
+        assert!((r.angle_rad[0] - 12.51).abs() < 1e-3, "{:?}", r.angle_rad);
+    }
+
+    #[test]
+    fn an_unknown_error_code_is_a_fault_named_by_number() {
+        let mut m = bounded();
+        m.on_can(0, &reply(1, 0.0, 0.0, 9));
+        assert_eq!(m.health(), MotorHealth::Fault(MitFault::MotorError { wheel: 0, code: 9 }.code()));
+        let d = m.fault_detail().to_string();
+        assert!(d.contains("error code 9 (unknown error code)"), "{d}");
+    }
 }

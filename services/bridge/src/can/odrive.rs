@@ -1908,6 +1908,7 @@ impl EmulatedDrive for EmulatedOdrive {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plausibility::Check;
 
     const MS: TimeNs = 1_000_000;
 
@@ -2487,5 +2488,99 @@ mod tests {
             Some(OdriveGeneration::Odrive06)
         );
         assert_eq!(OdriveGeneration::from_name("odrive-0.4"), None);
+    }
+
+    /// An encoder-estimate frame of `node`.
+    fn estimate(node: u8, pos_turns: f32, vel_turns_s: f32) -> CanFrame {
+        frame(node, cmd::GET_ENCODER_ESTIMATES, &two_f32(pos_turns, vel_turns_s))
+    }
+
+    /// A driver with the paper's wheel bounds (100 rad/s, 400 rad/s²... through a 2:1 gear).
+    fn bounded() -> OdriveMotors {
+        let mut config = OdriveConfig::defaults(OdriveGeneration::Odrive06);
+        config.gear_ratio = 2.0;
+        let mut m = OdriveMotors::new(config).unwrap();
+        m.set_wheel_limits(WheelLimits {
+            rate_rad_s: 100.0,
+            accel_rad_s2: 400.0,
+        });
+        m
+    }
+
+    #[test]
+    fn implausible_encoder_estimates_are_rejected_and_never_read() {
+        // 100 rad/s at the wheel = 100 · 2 / 2π = 31.8 turns/s at the drive.
+        let cases: [(f32, f32, Field, Check); 5] = [
+            (f32::NAN, 0.0, Field::OdrivePosition(0), Check::NotFinite),
+            (0.0, f32::INFINITY, Field::OdriveVelocity(0), Check::NotFinite),
+            (0.0, 1e30, Field::OdriveVelocity(0), Check::Range),
+            // 1 ms after 0: 1000 turns is no wheel's motion.
+            (1000.0, 0.0, Field::OdrivePosition(0), Check::Jump),
+            // 30 turns/s (possible) while the position stands still.
+            (0.0, 30.0, Field::OdriveVelocity(0), Check::RateMismatch),
+        ];
+        for (pos, vel, field, check) in cases {
+            let mut m = bounded();
+            m.on_can(0, &estimate(0, 0.0, 0.0));
+            m.on_can(0, &estimate(1, 0.0, 0.0));
+            assert_eq!(m.take_rejection(), None);
+            let before = m.take_wheels();
+            assert!(before.is_some());
+            m.on_can(MS, &estimate(0, pos, vel));
+            let v = m.take_rejection().unwrap_or_else(|| panic!("{pos} {vel} accepted"));
+            assert_eq!((v.field, v.check), (field, check), "{v}");
+            assert_eq!(m.take_wheels(), None, "a rejected estimate made a reading");
+        }
+        // A plausible one still reads: 0.01 turns in 1 ms at 10 turns/s.
+        let mut m = bounded();
+        m.on_can(0, &estimate(0, 0.0, 10.0));
+        m.on_can(0, &estimate(1, 0.0, 10.0));
+        m.on_can(MS, &estimate(0, 0.01, 10.0));
+        assert_eq!(m.take_rejection(), None);
+        assert!(m.take_wheels().is_some());
+    }
+
+    #[test]
+    fn estimates_an_adapter_hands_over_in_a_batch_are_bounded_by_the_period() {
+        // Five frames 1 ms apart on the bus, stamped alike: each step is bounded by the
+        // configured 1 ms, not by a zero interval, and the rate check stands aside.
+        let mut m = bounded();
+        m.on_can(0, &estimate(0, 0.0, 10.0));
+        for k in 1..=5 {
+            m.on_can(10 * MS, &estimate(0, 0.01 * k as f32, 10.0));
+            assert_eq!(m.take_rejection(), None, "{k}");
+        }
+    }
+
+    #[test]
+    fn a_torque_report_beyond_twice_the_limit_is_not_taken() {
+        let mut m = bounded();
+        let report = |nm: f32| frame(0, cmd::GET_TORQUES_06, &two_f32(nm, nm));
+        m.on_can(0, &report(f32::NAN));
+        assert_eq!(m.take_rejection().map(|v| v.check), Some(Check::NotFinite));
+        m.on_can(0, &report(2.5));
+        assert_eq!(m.take_rejection().map(|v| (v.field, v.check)), Some((Field::OdriveTorque(0), Check::Range)));
+        m.on_can(0, &report(0.5));
+        assert_eq!(m.take_rejection(), None);
+    }
+
+    #[test]
+    fn the_links_bad_sample_accounting_takes_the_drivers_rejections() {
+        use crate::arming::DisarmReason;
+        use crate::core::BridgeConfig;
+        use crate::host::{Control, HostLink};
+        let config = BridgeConfig::defaults(&twip_plant::PlantConfig::paper()).link;
+        let mut link = HostLink::new(config, OdriveMotors::new(OdriveConfig::defaults(OdriveGeneration::Odrive06)).unwrap(), 0);
+        for k in 0..11u64 {
+            link.receive_can(k * MS, &estimate(0, f32::NAN, 0.0), |_| {});
+        }
+        assert_eq!(link.bad_samples().of(Field::OdrivePosition(0)), 11);
+        let t = link.poll(11 * MS, &Control::idle(false), |_| {});
+        assert_eq!(t, Some(crate::arming::Transition::Disarmed(DisarmReason::ImplausibleData)));
+        assert!(
+            link.cause().is_some_and(|(_, d)| d.to_string().contains("ODrive pos_estimate[left] = NaN")),
+            "{:?}",
+            link.cause()
+        );
     }
 }
