@@ -23,9 +23,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 use std::thread::JoinHandle;
 use std::time::Duration;
 use twip_bridge::emulator::{Emulator, Fault};
-use twip_bridge::message::{
-    CAP_GYRO, MAX_WIRE_FRAME, Message, PROTOCOL_VERSION, device_state, encode_frame,
-};
+use twip_bridge::message::{CAP_GYRO, MAX_WIRE_FRAME, Message, PROTOCOL_VERSION, device_state, encode_frame};
 use twip_bridge::stream::{Decoded, FrameDecoder};
 use twip_rig::config::Scenario;
 use twip_rig::hw::serial::{read_some, write_all};
@@ -209,11 +207,7 @@ impl Outcome {
             return Some(0);
         }
         let at = self.log.find("plant exited with code ")? + "plant exited with code ".len();
-        self.log[at..]
-            .split(|c: char| !c.is_ascii_digit())
-            .next()?
-            .parse()
-            .ok()
+        self.log[at..].split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
     }
 
     fn explain(&self) -> String {
@@ -268,11 +262,7 @@ fn run(tag: &str, extra: &[&str], tamper: Tamper, act: Act) -> Outcome {
     for s in &sets {
         command.arg("--set").arg(s);
     }
-    let mut child = command
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = command.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let mut stderr = child.stderr.take().unwrap();
     let reader = std::thread::spawn(move || {
         let mut text = String::new();
@@ -630,7 +620,11 @@ fn armed_false_publishes_the_state_and_never_drives() {
     assert_never_drove(&r);
     assert!(r.seen.torques.is_empty(), "{}", r.explain());
     // The motion ran on the real state: the monitor recorded it.
-    assert!(r.summary["samples"]["state"].as_u64().is_some_and(|n| n > 1000), "{}", r.explain());
+    assert!(
+        r.summary["samples"]["state"].as_u64().is_some_and(|n| n > 1000),
+        "{}",
+        r.explain()
+    );
     let timeline = r.summary["verdict"]["timeline"].to_string();
     assert!(timeline.contains("no-drive"), "{}", r.explain());
 }
@@ -675,5 +669,8 @@ fn probe_names_a_port_that_disappears() {
     let output = probe.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success(), "{stderr}");
-    assert!(stderr.contains(&*link.to_string_lossy()), "the error names the port: {stderr}");
+    assert!(
+        stderr.contains(&*link.to_string_lossy()),
+        "the error names the port: {stderr}"
+    );
 }

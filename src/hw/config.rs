@@ -365,14 +365,7 @@ pub fn validate(
         check(path, &key(k), v, 1e-3, 10.0, "[0.001, 10] s")?;
     }
     if let Some(rate) = h.max_wheel_rate_rad_s {
-        check(
-            path,
-            &key("max_wheel_rate_rad_s"),
-            rate,
-            1.0,
-            1e5,
-            "[1, 100000] rad/s",
-        )?;
+        check(path, &key("max_wheel_rate_rad_s"), rate, 1.0, 1e5, "[1, 100000] rad/s")?;
     }
     let imu = &h.imu;
     if imu.forward_axis == imu.up_axis || imu.gyro_axis == imu.forward_axis || imu.gyro_axis == imu.up_axis {

@@ -28,10 +28,10 @@ use crate::rig::transport::{Beacon, Peers, RigNode, publish};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_bridge::arming::{DisarmReason, Transition};
-use twip_bridge::cause::{Detail, NotArmedWhy};
 use twip_bridge::can::mit::MitMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::{CanFrame, frame_time_ns};
+use twip_bridge::cause::{Detail, NotArmedWhy};
 use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::host::{LinkEvent, wire_time_ns};
 use twip_bridge::motors::{MotorDriver, SerialMotors};
@@ -373,7 +373,8 @@ fn run_with<M: ShellMotors>(
                 });
             }
             Err(e) if error.is_none() => {
-                error = Some(anyhow::Error::new(e).context(format!("reading the serial port {port}: the device is gone")))
+                error =
+                    Some(anyhow::Error::new(e).context(format!("reading the serial port {port}: the device is gone")))
             }
             Err(_) => {}
         }
@@ -496,7 +497,11 @@ fn run_with<M: ShellMotors>(
                         DriveMode::Drive => "armed",
                     }
                 );
-                events.send(s, EventKind::MotionStarted, f64::from(DriveMode::of(&link.arming) as u8));
+                events.send(
+                    s,
+                    EventKind::MotionStarted,
+                    f64::from(DriveMode::of(&link.arming) as u8),
+                );
             }
             Some(Transition::Disarmed(reason)) => {
                 let phi = core.link().state().map_or(0.0, |x| x[0]);
@@ -553,7 +558,8 @@ fn run_with<M: ShellMotors>(
             if let Err(e) = serial::write_all(&mut tty, &out)
                 && error.is_none()
             {
-                error = Some(anyhow::Error::new(e).context(format!("writing the serial port {port}: the device is gone")));
+                error =
+                    Some(anyhow::Error::new(e).context(format!("writing the serial port {port}: the device is gone")));
             }
             record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
         }

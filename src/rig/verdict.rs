@@ -447,7 +447,8 @@ pub fn judge(obs: &Observations) -> Verdict {
                     "dry run: the device was never armed, zero torque sent".to_string()
                 }
                 EventKind::MotionStarted if e.source == Role::Plant as u32 && e.value == 2.0 => {
-                    "no-drive run (plant.hardware.armed = false): the device was never armed, no torque sent".to_string()
+                    "no-drive run (plant.hardware.armed = false): the device was never armed, no torque sent"
+                        .to_string()
                 }
                 EventKind::ControllerLost => "safe state: zero torque latched".to_string(),
                 EventKind::PlantLost => "stopped commanding (plant silent)".to_string(),

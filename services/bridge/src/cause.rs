@@ -292,7 +292,11 @@ pub fn fault_names(bits: u16) -> String {
         .filter(|b| bits & (1 << b) != 0)
         .map(|b| FAULT_NAMES.get(b).map_or(format!("bit {b}"), |n| n.to_string()))
         .collect();
-    if names.is_empty() { "none".into() } else { names.join(", ") }
+    if names.is_empty() {
+        "none".into()
+    } else {
+        names.join(", ")
+    }
 }
 
 /// "gyro, accelerometer": the capability bits by name.
@@ -307,7 +311,11 @@ pub fn capability_names(bits: u16) -> String {
         (CAP_FAULT_INJECTION, "fault injection"),
     ];
     let names: Vec<&str> = table.iter().filter(|(b, _)| bits & b != 0).map(|(_, n)| *n).collect();
-    if names.is_empty() { "none".into() } else { names.join(", ") }
+    if names.is_empty() {
+        "none".into()
+    } else {
+        names.join(", ")
+    }
 }
 
 impl std::fmt::Display for Detail {
@@ -349,7 +357,8 @@ impl std::fmt::Display for Detail {
                 ),
                 HelloField::ImuRate | HelloField::WheelRate => write!(
                     f,
-                    "the Hello's {} = {device}: too slow for plant.hardware.stale_timeout_s = {configured} ms",
+                    "the Hello's {} = {device}: allowed above 1000 / plant.hardware.stale_timeout_s ({configured} ms) \
+                     and at most 10000 Hz",
                     if field == HelloField::ImuRate {
                         "imu_rate_hz"
                     } else {
@@ -366,7 +375,11 @@ impl std::fmt::Display for Detail {
                 if latched == 0 && bits & 0xFF00 == 0 {
                     write!(f, "the device reported state FAULT (faults {})", fault_names(bits))
                 } else {
-                    write!(f, "the device latched the fault {}", fault_names(bits & (FAULTS_LATCHED | 0xFF00)))
+                    write!(
+                        f,
+                        "the device latched the fault {}",
+                        fault_names(bits & (FAULTS_LATCHED | 0xFF00))
+                    )
                 }
             }
             Self::ArmRefused { bits } => write!(f, "the device refused to arm (faults {})", fault_names(bits)),
@@ -381,7 +394,9 @@ impl std::fmt::Display for Detail {
                 let what = match (protocol, kind) {
                     (DriveProtocol::Odrive, 1) => format!("axis error {word:#x}"),
                     (DriveProtocol::Odrive, 2) => "left closed-loop control".into(),
-                    (DriveProtocol::Odrive, 3) | (DriveProtocol::Mit, 2) => "lost (no message within its timeout)".into(),
+                    (DriveProtocol::Odrive, 3) | (DriveProtocol::Mit, 2) => {
+                        "lost (no message within its timeout)".into()
+                    }
                     (DriveProtocol::Odrive, 4) | (DriveProtocol::Mit, 3) => "did not confirm the arm".into(),
                     (DriveProtocol::Mit, 1) => format!(
                         "error code {word} ({})",
@@ -402,7 +417,10 @@ impl std::fmt::Display for Detail {
                     "no clock sync: {pongs} Pongs in the second after the Hello, none usable; the last: {}",
                     Violation { limit: 0.0, ..v }.to_string_short()
                 ),
-                _ => write!(f, "no clock sync: the device answered no Ping in the second after its Hello"),
+                _ => write!(
+                    f,
+                    "no clock sync: the device answered no Ping in the second after its Hello"
+                ),
             },
             Self::ArmedBeforeArm => write!(
                 f,
@@ -522,11 +540,20 @@ mod tests {
         let d = |r: DisarmReason, d: Detail| describe(r as u32, Some(d.to_words()));
         let all = all_kinds();
         let text = d(DisarmReason::ImplausibleData, all[1]);
-        assert!(text.starts_with("implausible_data: implausible device data: counts[left] jumped by -2147483648"), "{text}");
+        assert!(
+            text.starts_with("implausible_data: implausible device data: counts[left] jumped by -2147483648"),
+            "{text}"
+        );
         let text = d(DisarmReason::HelloMismatch, all[2]);
-        assert!(text.contains("max_torque_nm = NaN N·m") && text.contains("torque_limit_nm = 1 N·m"), "{text}");
+        assert!(
+            text.contains("max_torque_nm = NaN N·m") && text.contains("torque_limit_nm = 1 N·m"),
+            "{text}"
+        );
         let text = d(DisarmReason::ProtocolVersion, all[3]);
-        assert!(text.contains("protocol version 2") && text.contains("protocol version 1"), "{text}");
+        assert!(
+            text.contains("protocol version 2") && text.contains("protocol version 1"),
+            "{text}"
+        );
         assert!(d(DisarmReason::DeviceFault, all[4]).ends_with("latched the fault driver"));
         assert!(d(DisarmReason::NoClockSync, all[9]).contains("host_t0 = 0 was never sent"));
         assert!(d(DisarmReason::NoClockSync, all[10]).contains("no Ping"));
@@ -545,6 +572,9 @@ mod tests {
     #[test]
     fn unknown_fault_bits_are_named_by_number() {
         assert_eq!(fault_names(0x0204), "driver, bit 9");
-        assert_eq!(Detail::Faults { bits: 0x0200 }.to_string(), "the device latched the fault bit 9");
+        assert_eq!(
+            Detail::Faults { bits: 0x0200 }.to_string(),
+            "the device latched the fault bit 9"
+        );
     }
 }

@@ -19,7 +19,10 @@ impl DeviceClock {
     /// The unwrapped value of `raw`, which may be a little older than the newest seen.
     pub fn extend(&mut self, raw: u32) -> u64 {
         let ext = self.peek(raw);
-        if self.last.is_none_or(|(last_raw, _)| raw.wrapping_sub(last_raw) as i32 > 0) {
+        if self
+            .last
+            .is_none_or(|(last_raw, _)| raw.wrapping_sub(last_raw) as i32 > 0)
+        {
             self.last = Some((raw, ext));
         }
         ext
@@ -31,9 +34,7 @@ impl DeviceClock {
         match self.last {
             // Start high enough that slightly older stamps stay positive.
             None => u64::from(raw) + (1 << 32),
-            Some((last_raw, last_ext)) => {
-                last_ext.wrapping_add_signed(i64::from(raw.wrapping_sub(last_raw) as i32))
-            }
+            Some((last_raw, last_ext)) => last_ext.wrapping_add_signed(i64::from(raw.wrapping_sub(last_raw) as i32)),
         }
     }
 }
@@ -107,11 +108,26 @@ impl ClockSync {
     /// How far the exchange of a pong (as for [`Self::pong`]) lies from the fit, and how far it
     /// may: its own half round trip, the fit's uncertainty and `slack_ns`. `None` before the
     /// first point.
-    pub fn fit_error(&self, t0_ns: u64, t3_ns: u64, device_rx_us: u32, device_tx_us: u32, slack_ns: f64) -> Option<(f64, f64)> {
+    pub fn fit_error(
+        &self,
+        t0_ns: u64,
+        t3_ns: u64,
+        device_rx_us: u32,
+        device_tx_us: u32,
+        slack_ns: f64,
+    ) -> Option<(f64, f64)> {
         self.fit?;
-        let p = self.point(t0_ns, t3_ns, self.peek(device_rx_us) as f64, self.peek(device_tx_us) as f64);
+        let p = self.point(
+            t0_ns,
+            t3_ns,
+            self.peek(device_rx_us) as f64,
+            self.peek(device_tx_us) as f64,
+        );
         let predicted = self.to_host_f64(p.device_us)?;
-        Some((p.host_ns - predicted, 0.5 * p.rtt_ns.abs() + self.uncertainty_ns() + slack_ns))
+        Some((
+            p.host_ns - predicted,
+            0.5 * p.rtt_ns.abs() + self.uncertainty_ns() + slack_ns,
+        ))
     }
 
     fn point(&self, t0_ns: u64, t3_ns: u64, rx: f64, tx: f64) -> Point {

@@ -15,7 +15,9 @@ use crate::can::CanFrame;
 use crate::cause::{Detail, Stream};
 use crate::clock::ClockSync;
 use crate::estimator::{Estimator, EstimatorConfig};
-use crate::message::{FrameError, Hello, MAX_WIRE_FRAME, Message, PROTOCOL_VERSION, Status, device_state, encode_frame};
+use crate::message::{
+    FrameError, Hello, MAX_WIRE_FRAME, Message, PROTOCOL_VERSION, Status, device_state, encode_frame,
+};
 use crate::motors::{MotorDriver, MotorHealth};
 use crate::plausibility::{
     BadSamples, DeviceChecks, HelloNeeds, Limits, Mapped, PONG_FIT_SLACK_NS, PingLog, Violation, check_hello,
@@ -391,11 +393,17 @@ impl<M: MotorDriver> HostLink<M> {
                 self.hello_refusal = check_hello(&h, &self.hello_needs()).err();
                 each(LinkEvent::Hello(h));
             }
+            // Nothing of a device is used before its Hello is known and fits (its rates bound
+            // the stamps): such samples are dropped, not counted.
+            Message::Imu(_) | Message::Wheel(_) if !self.device_known() => {}
             Message::Imu(s) => {
-                let mapped = self.clock.to_host_f64(self.clock.peek(s.t_us) as f64).map(|host_ns| Mapped {
-                    host_ns,
-                    uncertainty_ns: self.clock.uncertainty_ns(),
-                });
+                let mapped = self
+                    .clock
+                    .to_host_f64(self.clock.peek(s.t_us) as f64)
+                    .map(|host_ns| Mapped {
+                        host_ns,
+                        uncertainty_ns: self.clock.uncertainty_ns(),
+                    });
                 if let Err(v) = self.checks.imu(now_ns, &s, mapped) {
                     // The wheel sample of this instant publishes nothing either.
                     self.imu_rejected = true;
@@ -461,6 +469,11 @@ impl<M: MotorDriver> HostLink<M> {
             }
             _ => {}
         }
+    }
+
+    /// True once the device's Hello arrived and fits the configuration.
+    fn device_known(&self) -> bool {
+        self.hello.is_some() && self.hello_refusal.is_none()
     }
 
     /// The motors' newest wheel reading to the estimator; the state once the wheels carry it.
@@ -957,6 +970,10 @@ mod tests {
             imu_rate_hz: 0,
             ..hello()
         };
+        let fast = Hello {
+            wheel_rate_hz: 20_000,
+            ..hello()
+        };
         for (h, field) in [
             (nan, HelloField::MaxTorque),
             (low, HelloField::MaxTorque),
@@ -964,11 +981,16 @@ mod tests {
             (cpr, HelloField::CountsPerRev),
             (watchdog, HelloField::MaxWatchdog),
             (rate, HelloField::ImuRate),
+            (fast, HelloField::WheelRate),
         ] {
             let mut f = Fed::new(h);
             f.run(50, untouched);
             assert_eq!(f.disarmed(), Some((0, DisarmReason::HelloMismatch)), "{h:?}");
-            assert!(matches!(f.detail(), Detail::Hello { field: x, .. } if x == field), "{:?}", f.detail());
+            assert!(
+                matches!(f.detail(), Detail::Hello { field: x, .. } if x == field),
+                "{:?}",
+                f.detail()
+            );
             assert!(f.arms.iter().all(|a| !a), "{h:?}");
         }
         let Detail::Hello { device, configured, .. } = ({
@@ -1037,7 +1059,17 @@ mod tests {
         assert!(f.armed_at().is_some_and(|t| t < 1200));
         // The last IMU sample came at 1199 ms; 20 ms later, plus the first ms over.
         assert_eq!(f.disarmed(), Some((1199 + 21, DisarmReason::StaleSensor)));
-        assert!(matches!(f.detail(), Detail::Silent { stream: Stream::Imu, ms: 21 }), "{:?}", f.detail());
+        assert!(
+            matches!(
+                f.detail(),
+                Detail::Silent {
+                    stream: Stream::Imu,
+                    ms: 21
+                }
+            ),
+            "{:?}",
+            f.detail()
+        );
     }
 
     /// The tamper from 1 s on (armed by then).
@@ -1068,7 +1100,10 @@ mod tests {
             assert!(s.iter().all(|v| v.is_finite() && v.abs() < 1e-3), "{s:?}");
         }
         // Not one state after the tampering: the wheel samples of those instants publish nothing.
-        assert!(f.states.iter().all(|(ms, _)| *ms < 1000), "a state built on a rejected sample");
+        assert!(
+            f.states.iter().all(|(ms, _)| *ms < 1000),
+            "a state built on a rejected sample"
+        );
         f
     }
 
@@ -1211,12 +1246,24 @@ mod tests {
     #[test]
     fn status_and_pong_that_stop_while_armed_are_a_stale_link() {
         let mut f = Fed::new(hello());
-        f.run(2000, |ms, m| !(ms >= 1000 && matches!(m, Message::Status(_) | Message::Pong { .. })));
+        f.run(2000, |ms, m| {
+            !(ms >= 1000 && matches!(m, Message::Status(_) | Message::Pong { .. }))
+        });
         let (at, reason) = f.disarmed().unwrap_or((0, DisarmReason::Finished));
         assert_eq!(reason, DisarmReason::StaleLink);
         // The last Pong answered the Ping before 1000 ms: 250 ms on.
         assert!((1200..=1260).contains(&at), "{at}");
-        assert!(matches!(f.detail(), Detail::Silent { stream: Stream::Pong, .. }), "{:?}", f.detail());
+        assert!(
+            matches!(
+                f.detail(),
+                Detail::Silent {
+                    stream: Stream::Pong,
+                    ..
+                }
+            ),
+            "{:?}",
+            f.detail()
+        );
     }
 
     #[test]

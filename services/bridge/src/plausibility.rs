@@ -60,6 +60,9 @@ pub const STAMP_AHEAD_MARGIN_US: f64 = 50_000.0;
 pub const PONG_FIT_SLACK_NS: f64 = 1_000_000.0;
 /// Pings remembered for their Pongs (8 at 20 Hz: 400 ms).
 pub const PINGS_REMEMBERED: usize = 8;
+/// The fastest sample rate a Hello may announce, Hz (1 kHz of IMU and wheel samples already
+/// takes 69 % of 921 600 baud).
+pub const MAX_SAMPLE_RATE_HZ: u16 = 10_000;
 
 /// A checked value: a field of a message (or of a CAN drive's reply). Wheels are 0 left, 1 right;
 /// IMU axes 0 x, 1 y, 2 z.
@@ -284,7 +287,11 @@ pub fn fmt_num(v: f64) -> String {
         } else {
             format!("{v:e}")
         };
-        if shortest.len() <= 10 { shortest } else { format!("{v:.4e}") }
+        if shortest.len() <= 10 {
+            shortest
+        } else {
+            format!("{v:.4e}")
+        }
     } else {
         format!("{}", (v * 1e4).round() / 1e4)
     }
@@ -294,7 +301,11 @@ impl std::fmt::Display for Violation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let name = self.field.name();
         let unit = self.field.unit();
-        let u = if unit.is_empty() { String::new() } else { format!(" {unit}") };
+        let u = if unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {unit}")
+        };
         let (v, l) = (fmt_num(self.value), fmt_num(self.limit));
         match self.check {
             Check::NotFinite => write!(f, "{name} = {v}: not finite"),
@@ -318,10 +329,7 @@ impl std::fmt::Display for Violation {
             Check::UnknownCode => write!(f, "{name} = {v}: not a code of the protocol"),
             Check::NotSent => write!(f, "{name} = {v} was never sent (or was answered already)"),
             Check::Negative => write!(f, "{name} = {v}{u}: negative"),
-            Check::BeyondRoundTrip => write!(
-                f,
-                "{name} = {v}{u}: not shorter than the host's round trip of {l}{u}"
-            ),
+            Check::BeyondRoundTrip => write!(f, "{name} = {v}{u}: not shorter than the host's round trip of {l}{u}"),
             Check::OffFit => write!(f, "{name}: {v}{u} off the clock fit (at most {l}{u})"),
         }
     }
@@ -403,7 +411,12 @@ impl WheelTrack {
         let step = r.angle - a0;
         let step_max = rate_max * dt + 2.0 * r.quantum;
         if step.abs() > step_max {
-            return Err(Violation::new(angle_field, Check::Jump, step, step_max.floor().max(r.quantum)));
+            return Err(Violation::new(
+                angle_field,
+                Check::Jump,
+                step,
+                step_max.floor().max(r.quantum),
+            ));
         }
         if let Some(rate) = r.rate
             && r.rate_consistency
@@ -443,7 +456,14 @@ impl StampTrack {
     /// The device time since the last accepted stamp, µs, if `raw` is plausible at `now_ns`:
     /// newer, no faster than `period_us / 2`, and not ahead of the host's clock by more than
     /// `ahead_us` (0 for the first stamp).
-    fn check(&self, field: Field, raw: u32, now_ns: TimeNs, period_us: Option<f64>, ahead_us: f64) -> Result<f64, Violation> {
+    fn check(
+        &self,
+        field: Field,
+        raw: u32,
+        now_ns: TimeNs,
+        period_us: Option<f64>,
+        ahead_us: f64,
+    ) -> Result<f64, Violation> {
         let Some((last, arrived_ns)) = self.last else {
             return Ok(0.0);
         };
@@ -585,7 +605,12 @@ impl DeviceChecks {
             let lead = m.host_ns - now_ns as f64;
             let lead_max = STAMP_LEAD_NS as f64 + m.uncertainty_ns;
             if lead > lead_max {
-                return Err(Violation::new(Field::ImuTime, Check::Future, lead / 1e3, lead_max / 1e3));
+                return Err(Violation::new(
+                    Field::ImuTime,
+                    Check::Future,
+                    lead / 1e3,
+                    lead_max / 1e3,
+                ));
             }
             let age_max = l.max_sample_age_ns as f64 + m.uncertainty_ns;
             if -lead > age_max {
@@ -646,7 +671,12 @@ impl DeviceChecks {
     /// Checks a Status: a known state, finite applied torques within the device's range.
     pub fn status(&self, s: &Status) -> Result<(), Violation> {
         if s.state > device_state::FAULT {
-            return Err(Violation::new(Field::StatusState, Check::UnknownCode, f64::from(s.state), 2.0));
+            return Err(Violation::new(
+                Field::StatusState,
+                Check::UnknownCode,
+                f64::from(s.state),
+                2.0,
+            ));
         }
         // The device clamps to its max_torque_nm; a little rounding on the way.
         let max = self.max_torque_nm.map_or(f64::INFINITY, |m| m * 1.001 + 1e-6);
@@ -716,7 +746,12 @@ pub fn check_pong(
     }
     let turnaround_us = f64::from(device_tx_us.wrapping_sub(device_rx_us) as i32);
     if turnaround_us < 0.0 {
-        return Err(Violation::new(Field::PongTurnaround, Check::Negative, turnaround_us, 0.0));
+        return Err(Violation::new(
+            Field::PongTurnaround,
+            Check::Negative,
+            turnaround_us,
+            0.0,
+        ));
     }
     let round_trip_us = (now_ns - host_t0) as f64 / 1e3;
     if turnaround_us >= round_trip_us {
@@ -730,7 +765,12 @@ pub fn check_pong(
     if let Some((error_ns, bound_ns)) = fit_error_ns
         && error_ns.abs() > bound_ns
     {
-        return Err(Violation::new(Field::PongOffset, Check::OffFit, error_ns / 1e3, bound_ns / 1e3));
+        return Err(Violation::new(
+            Field::PongOffset,
+            Check::OffFit,
+            error_ns / 1e3,
+            bound_ns / 1e3,
+        ));
     }
     Ok(())
 }
@@ -810,7 +850,11 @@ impl BadSamples {
             .filter(|(_, n)| **n > 0)
             .map(|(f, n)| format!("{n} {}", f.name()))
             .collect();
-        if parts.is_empty() { "none".into() } else { parts.join(", ") }
+        if parts.is_empty() {
+            "none".into()
+        } else {
+            parts.join(", ")
+        }
     }
 }
 
@@ -909,7 +953,7 @@ pub fn check_hello(h: &Hello, needs: &HelloNeeds) -> Result<(), (DisarmReason, D
     }
     // A sample at least every stale timeout, or the stale rule would trip at once.
     let stale_ms = (needs.stale_timeout_ns / 1_000_000).max(1) as u32;
-    let too_slow = |hz: u16| hz == 0 || 1e9 / f64::from(hz) >= needs.stale_timeout_ns as f64;
+    let too_slow = |hz: u16| hz == 0 || hz > MAX_SAMPLE_RATE_HZ || 1e9 / f64::from(hz) >= needs.stale_timeout_ns as f64;
     if too_slow(h.imu_rate_hz) {
         return mismatch(HelloField::ImuRate, u32::from(h.imu_rate_hz), stale_ms);
     }
@@ -976,8 +1020,14 @@ mod tests {
         assert!((w.accel_rad_s2 - 4.0 * 800.0).abs() < 1e-9);
         assert!((w.rate_rad_s - 1600.0).abs() < 1e-9);
         // A weak motor still gets the floor; a configured rate wins.
-        assert_eq!(WheelLimits::for_rig(&ModelParams::paper(), 0.01, None).rate_rad_s, 100.0);
-        assert_eq!(WheelLimits::for_rig(&ModelParams::paper(), 50.0, Some(30.0)).rate_rad_s, 30.0);
+        assert_eq!(
+            WheelLimits::for_rig(&ModelParams::paper(), 0.01, None).rate_rad_s,
+            100.0
+        );
+        assert_eq!(
+            WheelLimits::for_rig(&ModelParams::paper(), 50.0, Some(30.0)).rate_rad_s,
+            30.0
+        );
     }
 
     #[test]
@@ -1021,10 +1071,12 @@ mod tests {
     #[test]
     fn a_mapped_stamp_after_arrival_or_far_before_it_is_rejected() {
         let mut c = checks();
-        let at = |host_ns: f64| Some(Mapped {
-            host_ns,
-            uncertainty_ns: 100_000.0,
-        });
+        let at = |host_ns: f64| {
+            Some(Mapped {
+                host_ns,
+                uncertainty_ns: 100_000.0,
+            })
+        };
         let now = 1_000 * MS;
         assert_eq!(c.imu(now, &imu(1000), at(now as f64 - 1e6)), Ok(()));
         let v = c.imu(now + MS, &imu(2000), at(now as f64 + 5e6)).unwrap_err();
@@ -1045,7 +1097,10 @@ mod tests {
             .unwrap_err();
         assert_eq!((v.field, v.check), (Field::Counts(0), Check::Jump));
         assert_eq!(v.value, -2_147_483_648.0);
-        assert!(v.to_string().starts_with("counts[left] jumped by -2147483648 counts"), "{v}");
+        assert!(
+            v.to_string().starts_with("counts[left] jumped by -2147483648 counts"),
+            "{v}"
+        );
         // Across the i32 wrap in small steps is motion, not a jump.
         let mut c = checks();
         let near = i32::MAX - 100;
@@ -1098,7 +1153,10 @@ mod tests {
         let now = 1_001 * MS;
         assert_eq!(check_pong(true, 1_000 * MS, now, 500, 510, None), Ok(()));
         let v = check_pong(false, 0, now, 500, 510, None).unwrap_err();
-        assert_eq!(v.to_string(), "Pong host_t0 = 0 was never sent (or was answered already)");
+        assert_eq!(
+            v.to_string(),
+            "Pong host_t0 = 0 was never sent (or was answered already)"
+        );
         // tx before rx; a 10 s turnaround within a 1 ms round trip.
         assert_eq!(
             check_pong(true, 1_000 * MS, now, 510, 500, None).unwrap_err().check,

@@ -668,7 +668,12 @@ impl MitMotors {
     /// (when the replies' arrival spacing is near the command period). A firmware that
     /// saturates the position at the range's edge instead of wrapping fails that check once the
     /// wheel passes the edge: its position no longer measures the wheel.
-    fn check_reply(&self, now_ns: TimeNs, wheel: usize, reply: &MitReply) -> Result<plausibility::WheelReading, Violation> {
+    fn check_reply(
+        &self,
+        now_ns: TimeNs,
+        wheel: usize,
+        reply: &MitReply,
+    ) -> Result<plausibility::WheelReading, Violation> {
         let c = &self.config;
         let r = c.ranges[wheel];
         let m = &self.motors[wheel];
@@ -690,7 +695,8 @@ impl MitMotors {
             rate_consistency: spacing.is_some_and(|d| d >= 0.5 * period_s && d <= 2.0 * period_s),
         };
         let w = wheel as u8;
-        m.track.check(&reading, (Field::MitPosition(w), Field::MitVelocity(w)), &self.limits)?;
+        m.track
+            .check(&reading, (Field::MitPosition(w), Field::MitVelocity(w)), &self.limits)?;
         Ok(reading)
     }
 
@@ -1487,7 +1493,10 @@ mod tests {
     fn an_unknown_error_code_is_a_fault_named_by_number() {
         let mut m = bounded();
         m.on_can(0, &reply(1, 0.0, 0.0, 9));
-        assert_eq!(m.health(), MotorHealth::Fault(MitFault::MotorError { wheel: 0, code: 9 }.code()));
+        assert_eq!(
+            m.health(),
+            MotorHealth::Fault(MitFault::MotorError { wheel: 0, code: 9 }.code())
+        );
         let d = m.fault_detail().to_string();
         assert!(d.contains("error code 9 (unknown error code)"), "{d}");
     }

@@ -1154,7 +1154,13 @@ impl OdriveMotors {
     /// more than that rate allows since the last one, a rate that agrees with the positions
     /// (when the frames' arrival spacing is near the configured period: an adapter's batches
     /// bunch them). On arrival stamps, no shorter than the configured period.
-    fn check_encoder(&self, now_ns: TimeNs, wheel: usize, pos_turns: f32, vel_turns_s: f32) -> Result<plausibility::WheelReading, Violation> {
+    fn check_encoder(
+        &self,
+        now_ns: TimeNs,
+        wheel: usize,
+        pos_turns: f32,
+        vel_turns_s: f32,
+    ) -> Result<plausibility::WheelReading, Violation> {
         let c = &self.config;
         let period_s = c.encoder_period_ns as f64 * 1e-9;
         let t_s = now_ns as f64 * 1e-9;
@@ -1172,7 +1178,11 @@ impl OdriveMotors {
             rate_consistency: spacing.is_some_and(|d| d >= 0.5 * period_s && d <= 2.0 * period_s),
         };
         let w = wheel as u8;
-        track.check(&reading, (Field::OdrivePosition(w), Field::OdriveVelocity(w)), &self.limits)?;
+        track.check(
+            &reading,
+            (Field::OdrivePosition(w), Field::OdriveVelocity(w)),
+            &self.limits,
+        )?;
         Ok(reading)
     }
 
@@ -2559,7 +2569,10 @@ mod tests {
         m.on_can(0, &report(f32::NAN));
         assert_eq!(m.take_rejection().map(|v| v.check), Some(Check::NotFinite));
         m.on_can(0, &report(2.5));
-        assert_eq!(m.take_rejection().map(|v| (v.field, v.check)), Some((Field::OdriveTorque(0), Check::Range)));
+        assert_eq!(
+            m.take_rejection().map(|v| (v.field, v.check)),
+            Some((Field::OdriveTorque(0), Check::Range))
+        );
         m.on_can(0, &report(0.5));
         assert_eq!(m.take_rejection(), None);
     }
@@ -2570,15 +2583,23 @@ mod tests {
         use crate::core::BridgeConfig;
         use crate::host::{Control, HostLink};
         let config = BridgeConfig::defaults(&twip_plant::PlantConfig::paper()).link;
-        let mut link = HostLink::new(config, OdriveMotors::new(OdriveConfig::defaults(OdriveGeneration::Odrive06)).unwrap(), 0);
+        let mut link = HostLink::new(
+            config,
+            OdriveMotors::new(OdriveConfig::defaults(OdriveGeneration::Odrive06)).unwrap(),
+            0,
+        );
         for k in 0..11u64 {
             link.receive_can(k * MS, &estimate(0, f32::NAN, 0.0), |_| {});
         }
         assert_eq!(link.bad_samples().of(Field::OdrivePosition(0)), 11);
         let t = link.poll(11 * MS, &Control::idle(false), |_| {});
-        assert_eq!(t, Some(crate::arming::Transition::Disarmed(DisarmReason::ImplausibleData)));
+        assert_eq!(
+            t,
+            Some(crate::arming::Transition::Disarmed(DisarmReason::ImplausibleData))
+        );
         assert!(
-            link.cause().is_some_and(|(_, d)| d.to_string().contains("ODrive pos_estimate[left] = NaN")),
+            link.cause()
+                .is_some_and(|(_, d)| d.to_string().contains("ODrive pos_estimate[left] = NaN")),
             "{:?}",
             link.cause()
         );
