@@ -653,15 +653,12 @@ impl DeviceChecks {
                 rate_consistency: true,
             }
         });
-        for k in 0..2 {
-            self.wheels[k].check(
-                &readings[k],
-                (Field::Counts(k as u8), Field::CountsPerS(k as u8)),
-                &self.limits.wheels,
-            )?;
+        for (k, (track, r)) in self.wheels.iter().zip(&readings).enumerate() {
+            let fields = (Field::Counts(k as u8), Field::CountsPerS(k as u8));
+            track.check(r, fields, &self.limits.wheels)?;
         }
-        for k in 0..2 {
-            self.wheels[k].accept(&readings[k]);
+        for (track, r) in self.wheels.iter_mut().zip(&readings) {
+            track.accept(r);
         }
         self.counts = Some((w.counts, total));
         self.wheel_stamp.accept(w.t_us, now_ns);

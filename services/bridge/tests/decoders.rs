@@ -200,7 +200,7 @@ proptest! {
         prop_assert_eq!(line[n - 1], b'\r');
         prop_assert_eq!(slcan::parse_frame(&line[..n - 1]), Some((frame, stamp)));
         let mut got = Vec::new();
-        d.push(&[b'\r'], |_| {});
+        d.push(b"\r", |_| {});
         d.push(&line[..n], |r| got.push(r));
         prop_assert_eq!(got, vec![Reply::Frame(frame, stamp)]);
     }
