@@ -446,6 +446,39 @@ impl WheelTrack {
     }
 }
 
+/// A CAN driver's side of the checks: the wheels' bounds the link gave it, and its newest
+/// rejection for the link to count.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReplyChecks {
+    /// The bounds (until the link sets the rig's: infinite, so only finiteness is checked).
+    pub limits: WheelLimits,
+    rejection: Option<Violation>,
+}
+
+impl Default for ReplyChecks {
+    fn default() -> Self {
+        Self {
+            limits: WheelLimits {
+                rate_rad_s: f64::INFINITY,
+                accel_rad_s2: f64::INFINITY,
+            },
+            rejection: None,
+        }
+    }
+}
+
+impl ReplyChecks {
+    /// Keeps `v` for the link (the newest wins: one per frame, and the link takes it after each).
+    pub fn reject(&mut self, v: Violation) {
+        self.rejection = Some(v);
+    }
+
+    /// The rejection since the last call.
+    pub fn take(&mut self) -> Option<Violation> {
+        self.rejection.take()
+    }
+}
+
 /// A device's stream of stamps (wrapping u32 µs): the last accepted and when it arrived.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 struct StampTrack {
@@ -691,7 +724,7 @@ impl DeviceChecks {
 }
 
 /// `value` finite and |value| ≤ `max`.
-fn finite_within(field: Field, value: f64, max: f64) -> Result<(), Violation> {
+pub fn finite_within(field: Field, value: f64, max: f64) -> Result<(), Violation> {
     if !value.is_finite() {
         Err(Violation::new(field, Check::NotFinite, value, max))
     } else if value.abs() > max {

@@ -25,7 +25,7 @@ use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
 use crate::cause::{Detail, DriveProtocol};
 use crate::message::Message;
 use crate::motors::{MotorDriver, MotorHealth, WheelReading};
-use crate::plausibility::{self, Field, Violation, WheelLimits, WheelTrack};
+use crate::plausibility::{self, Field, ReplyChecks, Violation, WheelLimits, WheelTrack};
 use twip_shared_types::TimeNs;
 
 /// Enter motor mode: seven 0xFF then 0xFC (`bgkatz` stm32f4xx_it.c l.231).
@@ -548,8 +548,7 @@ pub struct MitMotors {
     warnings: Vec<String>,
     warned_arm: bool,
     next_idle_poll_ns: TimeNs,
-    limits: WheelLimits,
-    rejection: Option<Violation>,
+    checks: ReplyChecks,
 }
 
 impl MitMotors {
@@ -568,12 +567,7 @@ impl MitMotors {
             warnings: Vec::new(),
             warned_arm: false,
             next_idle_poll_ns: 0,
-            // Until the link sets the rig's bounds: only finiteness is checked.
-            limits: WheelLimits {
-                rate_rad_s: f64::INFINITY,
-                accel_rad_s2: f64::INFINITY,
-            },
-            rejection: None,
+            checks: ReplyChecks::default(),
         })
     }
 
@@ -695,8 +689,11 @@ impl MitMotors {
             rate_consistency: spacing.is_some_and(|d| d >= 0.5 * period_s && d <= 2.0 * period_s),
         };
         let w = wheel as u8;
-        m.track
-            .check(&reading, (Field::MitPosition(w), Field::MitVelocity(w)), &self.limits)?;
+        m.track.check(
+            &reading,
+            (Field::MitPosition(w), Field::MitVelocity(w)),
+            &self.checks.limits,
+        )?;
         Ok(reading)
     }
 
@@ -709,7 +706,7 @@ impl MitMotors {
             Ok(r) => r,
             Err(v) => {
                 // A bad sample: the motor keeps its last good reading (an error code still trips).
-                self.rejection = Some(v);
+                self.checks.reject(v);
                 let code = reply.error();
                 if code != 0 {
                     self.trip(MitFault::MotorError { wheel, code });
@@ -912,11 +909,11 @@ impl MotorDriver for MitMotors {
     }
 
     fn set_wheel_limits(&mut self, limits: WheelLimits) {
-        self.limits = limits;
+        self.checks.limits = limits;
     }
 
     fn take_rejection(&mut self) -> Option<Violation> {
-        self.rejection.take()
+        self.checks.take()
     }
 
     fn fault_detail(&self) -> Detail {

@@ -28,7 +28,7 @@ use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
 use crate::cause::{Detail, DriveProtocol};
 use crate::message::Message;
 use crate::motors::{MotorDriver, MotorHealth, WheelReading};
-use crate::plausibility::{self, Check, Field, Violation, WheelLimits, WheelTrack};
+use crate::plausibility::{self, Field, ReplyChecks, Violation, WheelLimits, WheelTrack, finite_within};
 use std::f64::consts::TAU;
 use std::fmt;
 use twip_shared_types::TimeNs;
@@ -877,8 +877,7 @@ pub struct OdriveMotors {
     next_trap_check_ns: TimeNs,
     warned_arm: bool,
     next_idle_feed_ns: TimeNs,
-    limits: WheelLimits,
-    rejection: Option<Violation>,
+    checks: ReplyChecks,
 }
 
 impl OdriveMotors {
@@ -911,12 +910,7 @@ impl OdriveMotors {
             next_trap_check_ns: 0,
             next_idle_feed_ns: 0,
             warned_arm: false,
-            // Until the link sets the rig's bounds: only finiteness is checked.
-            limits: WheelLimits {
-                rate_rad_s: f64::INFINITY,
-                accel_rad_s2: f64::INFINITY,
-            },
-            rejection: None,
+            checks: ReplyChecks::default(),
         })
     }
 
@@ -1181,22 +1175,18 @@ impl OdriveMotors {
         track.check(
             &reading,
             (Field::OdrivePosition(w), Field::OdriveVelocity(w)),
-            &self.limits,
+            &self.checks.limits,
         )?;
         Ok(reading)
     }
 
     /// A torque setpoint a drive reports: finite and within twice the configured limit.
     fn check_torque_report(&self, wheel: usize, drive_nm: f64) -> Result<(), Violation> {
-        let max = 2.0 * self.config.torque_limit_nm;
-        let field = Field::OdriveTorque(wheel as u8);
-        if !drive_nm.is_finite() {
-            Err(Violation::new(field, Check::NotFinite, drive_nm, max))
-        } else if drive_nm.abs() > max {
-            Err(Violation::new(field, Check::Range, drive_nm, max))
-        } else {
-            Ok(())
-        }
+        finite_within(
+            Field::OdriveTorque(wheel as u8),
+            drive_nm,
+            2.0 * self.config.torque_limit_nm,
+        )
     }
 
     fn on_encoder(&mut self, now_ns: TimeNs, wheel: usize, pos_turns: f32, vel_turns_s: f32) {
@@ -1204,7 +1194,7 @@ impl OdriveMotors {
             Ok(r) => self.axes[wheel].track.accept(&r),
             Err(v) => {
                 // A bad sample: the axis keeps its last good reading.
-                self.rejection = Some(v);
+                self.checks.reject(v);
                 return;
             }
         }
@@ -1311,7 +1301,7 @@ impl OdriveMotors {
     fn torque_report(&mut self, wheel: usize, drive_nm: f64) {
         match self.check_torque_report(wheel, drive_nm) {
             Ok(()) => self.on_torque_report(wheel, drive_nm),
-            Err(v) => self.rejection = Some(v),
+            Err(v) => self.checks.reject(v),
         }
     }
 
@@ -1560,11 +1550,11 @@ impl MotorDriver for OdriveMotors {
     }
 
     fn set_wheel_limits(&mut self, limits: WheelLimits) {
-        self.limits = limits;
+        self.checks.limits = limits;
     }
 
     fn take_rejection(&mut self) -> Option<Violation> {
-        self.rejection.take()
+        self.checks.take()
     }
 
     fn fault_detail(&self) -> Detail {
