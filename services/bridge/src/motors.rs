@@ -11,7 +11,7 @@ use crate::can::CanFrame;
 use crate::cause::Detail;
 use crate::estimator::WheelGeometry;
 use crate::message::{FAULT_ARM_REFUSED, FAULTS_LATCHED, Message, Status, device_state};
-use crate::plausibility::{Violation, WheelLimits};
+use crate::plausibility::{ReplyChecks, Violation, WheelLimits};
 use twip_shared_types::TimeNs;
 
 /// The wheels' angles relative to the body, as the motors measured them.
@@ -72,11 +72,19 @@ pub trait MotorDriver {
     fn device_drives(&self) -> bool {
         false
     }
+    /// The driver's own checks of the drives' replies (a CAN driver's), if it has any.
+    fn reply_checks(&mut self) -> Option<&mut ReplyChecks> {
+        None
+    }
     /// The wheels' physical bounds, for the driver's own checks of the drives' replies.
-    fn set_wheel_limits(&mut self, _limits: WheelLimits) {}
+    fn set_wheel_limits(&mut self, limits: WheelLimits) {
+        if let Some(c) = self.reply_checks() {
+            c.limits = limits;
+        }
+    }
     /// A reply value the driver rejected since the last call (a bad sample: counted, never used).
     fn take_rejection(&mut self) -> Option<Violation> {
-        None
+        self.reply_checks().and_then(ReplyChecks::take)
     }
     /// The latched fault (or refused arm) as the detail of a device-fault disarm.
     fn fault_detail(&self) -> Detail {

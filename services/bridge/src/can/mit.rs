@@ -487,6 +487,14 @@ impl MitFault {
         kind * 16 + wheel as u16
     }
 
+    /// The motor's error code, 0 for the faults the driver found itself.
+    pub fn word(&self) -> u32 {
+        match *self {
+            Self::MotorError { code, .. } => u32::from(code),
+            _ => 0,
+        }
+    }
+
     /// The wheel concerned.
     pub fn wheel(&self) -> usize {
         match *self {
@@ -908,22 +916,15 @@ impl MotorDriver for MitMotors {
         [self.motors[0].torque_nm, self.motors[1].torque_nm]
     }
 
-    fn set_wheel_limits(&mut self, limits: WheelLimits) {
-        self.checks.limits = limits;
-    }
-
-    fn take_rejection(&mut self) -> Option<Violation> {
-        self.checks.take()
+    fn reply_checks(&mut self) -> Option<&mut ReplyChecks> {
+        Some(&mut self.checks)
     }
 
     fn fault_detail(&self) -> Detail {
         self.fault.map_or(Detail::None, |f| Detail::Drive {
             protocol: DriveProtocol::Mit,
             code: f.code(),
-            word: match f {
-                MitFault::MotorError { code, .. } => u32::from(code),
-                _ => 0,
-            },
+            word: f.word(),
         })
     }
 }

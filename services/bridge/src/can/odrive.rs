@@ -792,6 +792,14 @@ impl OdriveFault {
         kind * 16 + wheel as u16
     }
 
+    /// The drive's error word: the axis error, 0 for the faults the driver found itself.
+    pub fn word(&self) -> u32 {
+        match *self {
+            Self::AxisError { axis_error, .. } => axis_error,
+            _ => 0,
+        }
+    }
+
     /// The wheel concerned.
     pub fn wheel(&self) -> usize {
         match *self {
@@ -1549,22 +1557,15 @@ impl MotorDriver for OdriveMotors {
         [0, 1].map(|k| self.axes[k].torque_report.unwrap_or(self.commanded_nm[k]))
     }
 
-    fn set_wheel_limits(&mut self, limits: WheelLimits) {
-        self.checks.limits = limits;
-    }
-
-    fn take_rejection(&mut self) -> Option<Violation> {
-        self.checks.take()
+    fn reply_checks(&mut self) -> Option<&mut ReplyChecks> {
+        Some(&mut self.checks)
     }
 
     fn fault_detail(&self) -> Detail {
         self.fault.map_or(Detail::None, |f| Detail::Drive {
             protocol: DriveProtocol::Odrive,
             code: f.code(),
-            word: match f {
-                OdriveFault::AxisError { axis_error, .. } => axis_error,
-                _ => 0,
-            },
+            word: f.word(),
         })
     }
 }
