@@ -229,7 +229,7 @@ impl Emulator {
             rx_frame_pos: 0,
             config,
         };
-        e.send(now_ns, e.hello());
+        e.send(now_ns, Message::Hello(e.hello()));
         e
     }
 
@@ -297,7 +297,8 @@ impl Emulator {
             .wrapping_add((elapsed / 1000.0) as u64 as u32)
     }
 
-    fn hello(&self) -> Message {
+    /// The device's Hello: what it is and what it sends.
+    pub fn hello(&self) -> Hello {
         let c = &self.config;
         let mut caps = CAP_GYRO | CAP_ACCEL | CAP_FAULT_INJECTION;
         if !c.imu_only {
@@ -309,7 +310,7 @@ impl Emulator {
         if c.send_encoder_velocity && !c.imu_only {
             caps |= CAP_ENCODER_VELOCITY;
         }
-        Message::Hello(Hello {
+        Hello {
             protocol_version: PROTOCOL_VERSION,
             capabilities: caps,
             imu_rate_hz: c.imu_rate_hz as u16,
@@ -319,7 +320,7 @@ impl Emulator {
             device_id: 0x0E_4D_00_01,
             firmware_version: 1,
             max_watchdog_ms: c.max_watchdog_ms,
-        })
+        }
     }
 
     /// Injects a fault now.
@@ -528,7 +529,7 @@ impl Emulator {
     fn on_message(&mut self, at: TimeNs, message: Message) {
         match message {
             Message::HelloRequest { .. } => {
-                let hello = self.hello();
+                let hello = Message::Hello(self.hello());
                 self.send(at, hello);
             }
             Message::Ping { host_t0 } => {

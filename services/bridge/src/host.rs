@@ -732,10 +732,7 @@ mod tests {
     use super::*;
     use crate::cause::HelloField;
     use crate::core::BridgeConfig;
-    use crate::message::{
-        CAP_ACCEL, CAP_ENCODER_VELOCITY, CAP_ENCODERS, CAP_GYRO, CAP_WATCHDOG, FAULT_DRIVER, Hello, ImuSample,
-        WheelSample,
-    };
+    use crate::message::{CAP_ACCEL, CAP_GYRO, FAULT_DRIVER, Hello, ImuSample, WheelSample};
     use crate::motors::SerialMotors;
     use crate::plausibility::{Check, Field};
     use crate::stream::FrameDecoder;
@@ -772,18 +769,13 @@ mod tests {
         confirm: bool,
     }
 
+    /// The emulated device's Hello (the configuration's defaults fit it).
     fn hello() -> Hello {
-        Hello {
-            protocol_version: PROTOCOL_VERSION,
-            capabilities: CAP_GYRO | CAP_ACCEL | CAP_ENCODERS | CAP_ENCODER_VELOCITY | CAP_WATCHDOG,
-            imu_rate_hz: 1000,
-            wheel_rate_hz: 1000,
-            encoder_counts_per_rev: 16_384,
-            max_torque_nm: 60.0,
-            device_id: 0,
-            firmware_version: 0,
-            max_watchdog_ms: 500,
-        }
+        crate::emulator::Emulator::new(
+            crate::emulator::EmulatorConfig::new(twip_plant::PlantConfig::paper()),
+            0,
+        )
+        .hello()
     }
 
     impl Fed {

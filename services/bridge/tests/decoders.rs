@@ -14,10 +14,10 @@ use twip_bridge::can::slcan::{self, MAX_LINE, Reply, SlcanDecoder};
 use twip_bridge::can::{CanFrame, ExtendedId, Frame, StandardId};
 use twip_bridge::cobs;
 use twip_bridge::core::BridgeConfig;
+use twip_bridge::emulator::{Emulator, EmulatorConfig};
 use twip_bridge::host::{Control, HostLink, LinkConfig, LinkEvent};
 use twip_bridge::message::{
-    CAP_ACCEL, CAP_ENCODER_VELOCITY, CAP_ENCODERS, CAP_GYRO, CAP_WATCHDOG, Hello, ImuSample, MAX_FRAME, MAX_WIRE_FRAME,
-    Message, Status, WheelSample, decode_frame, encode_frame,
+    Hello, ImuSample, MAX_FRAME, MAX_WIRE_FRAME, Message, Status, WheelSample, decode_frame, encode_frame,
 };
 use twip_bridge::motors::{MotorDriver, SerialMotors};
 use twip_bridge::plausibility::{MAX_SAMPLE_RATE_HZ, WheelLimits};
@@ -430,18 +430,9 @@ fn states_stay_plausible(hello: Hello, steps: &[Step]) -> Result<(), TestCaseErr
     Ok(())
 }
 
+/// The emulated device's Hello (the configuration's defaults fit it).
 fn good_hello() -> Hello {
-    Hello {
-        protocol_version: 1,
-        capabilities: CAP_GYRO | CAP_ACCEL | CAP_ENCODERS | CAP_ENCODER_VELOCITY | CAP_WATCHDOG,
-        imu_rate_hz: 1000,
-        wheel_rate_hz: 1000,
-        encoder_counts_per_rev: 16_384,
-        max_torque_nm: 60.0,
-        device_id: 0,
-        firmware_version: 0,
-        max_watchdog_ms: 500,
-    }
+    Emulator::new(EmulatorConfig::new(twip_plant::PlantConfig::paper()), 0).hello()
 }
 
 proptest! {

@@ -25,7 +25,7 @@ use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
 use crate::cause::{Detail, DriveProtocol};
 use crate::message::Message;
 use crate::motors::{MotorDriver, MotorHealth, WheelReading};
-use crate::plausibility::{self, Field, ReplyChecks, Violation, WheelLimits, WheelTrack};
+use crate::plausibility::{self, Field, ReplyChecks, Violation, WheelTrack};
 use twip_shared_types::TimeNs;
 
 /// Enter motor mode: seven 0xFF then 0xFC (`bgkatz` stm32f4xx_it.c l.231).
@@ -1119,6 +1119,7 @@ impl EmulatedDrive for EmulatedMit {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plausibility::WheelLimits;
 
     const MS: TimeNs = 1_000_000;
     const AK: MitRanges = MitRanges::AK80_9;

@@ -28,7 +28,7 @@ use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
 use crate::cause::{Detail, DriveProtocol};
 use crate::message::Message;
 use crate::motors::{MotorDriver, MotorHealth, WheelReading};
-use crate::plausibility::{self, Field, ReplyChecks, Violation, WheelLimits, WheelTrack, finite_within};
+use crate::plausibility::{self, Field, ReplyChecks, Violation, WheelTrack, finite_within};
 use std::f64::consts::TAU;
 use std::fmt;
 use twip_shared_types::TimeNs;
@@ -1909,7 +1909,7 @@ impl EmulatedDrive for EmulatedOdrive {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plausibility::Check;
+    use crate::plausibility::{Check, WheelLimits};
 
     const MS: TimeNs = 1_000_000;
 
