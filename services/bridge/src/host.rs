@@ -176,8 +176,10 @@ pub struct HostLink<M> {
     pongs_heard: u32,
     pong_rejection: Option<Violation>,
     last_status_ns: TimeNs,
-    last_pong_ns: TimeNs,
+    unanswered_since_ns: Option<TimeNs>,
     imu_rejected: bool,
+    last_receive_ns: TimeNs,
+    host_gap_ns: TimeNs,
 }
 
 impl<M: MotorDriver> HostLink<M> {
@@ -197,8 +199,10 @@ impl<M: MotorDriver> HostLink<M> {
             pongs_heard: 0,
             pong_rejection: None,
             last_status_ns: now_ns,
-            last_pong_ns: now_ns,
+            unanswered_since_ns: None,
             imu_rejected: false,
+            last_receive_ns: now_ns,
+            host_gap_ns: 0,
             decoder: FrameDecoder::new(),
             estimator: Estimator::new(config.estimator),
             clock: ClockSync::new(ping_wire, pong_wire),
@@ -354,6 +358,8 @@ impl<M: MotorDriver> HostLink<M> {
 
     /// Decodes `bytes` received at `now_ns`; calls `each` for what they produced.
     pub fn receive(&mut self, now_ns: TimeNs, bytes: &[u8], mut each: impl FnMut(LinkEvent)) {
+        self.host_gap_ns = now_ns.saturating_sub(self.last_receive_ns);
+        self.last_receive_ns = now_ns;
         // Decode in chunks of 16 bytes (at most 8 frames: the shortest takes 2 bytes), so that
         // each frame's handling can borrow `self` without allocating.
         for chunk in bytes.chunks(16) {
@@ -403,6 +409,7 @@ impl<M: MotorDriver> HostLink<M> {
                     .map(|host_ns| Mapped {
                         host_ns,
                         uncertainty_ns: self.clock.uncertainty_ns(),
+                        host_gap_ns: self.host_gap_ns as f64,
                     });
                 if let Err(v) = self.checks.imu(now_ns, &s, mapped) {
                     // The wheel sample of this instant publishes nothing either.
@@ -433,7 +440,7 @@ impl<M: MotorDriver> HostLink<M> {
                 match check_pong(sent, host_t0, now_ns, device_rx_us, device_tx_us, fit) {
                     Ok(()) => {
                         self.clock.pong(host_t0, now_ns, device_rx_us, device_tx_us);
-                        self.last_pong_ns = now_ns;
+                        self.unanswered_since_ns = None;
                     }
                     Err(v) => {
                         self.pong_rejection = Some(v);
@@ -559,14 +566,16 @@ impl<M: MotorDriver> HostLink<M> {
         {
             return plain(DisarmReason::BadFrameBurst);
         }
-        // The samples flow but the device stopped answering: its Status and Pong (measured from
-        // the arming, so an old silence does not count twice).
+        // The samples flow but the device stopped answering: no Pong since a Ping went out, no
+        // Status (each measured from the arming at the earliest: an old silence does not count
+        // twice; a host that sent no Ping waits for no Pong).
         for (stream, last, timeout) in [
-            (Stream::Pong, self.last_pong_ns, PONG_TIMEOUT_NS),
-            (Stream::Status, self.last_status_ns, STATUS_TIMEOUT_NS),
+            (Stream::Pong, self.unanswered_since_ns, PONG_TIMEOUT_NS),
+            (Stream::Status, Some(self.last_status_ns), STATUS_TIMEOUT_NS),
         ] {
-            let last = last.max(armed_ns);
-            if now_ns.saturating_sub(last) > timeout {
+            if let Some(last) = last.map(|t| t.max(armed_ns))
+                && now_ns.saturating_sub(last) > timeout
+            {
                 let ms = silent(last);
                 return Some((DisarmReason::StaleLink, Detail::Silent { stream, ms }));
             }
@@ -633,6 +642,7 @@ impl<M: MotorDriver> HostLink<M> {
         if now_ns >= self.next_ping_ns {
             link_messages[1] = Some(Message::Ping { host_t0: now_ns });
             self.pings.sent(now_ns);
+            self.unanswered_since_ns.get_or_insert(now_ns);
             self.next_ping_ns = now_ns + PING_PERIOD_NS;
         }
         if now_ns >= self.next_heartbeat_ns {
@@ -767,6 +777,9 @@ mod tests {
         seq: u8,
         decoder: FrameDecoder,
         confirm: bool,
+        /// The host reads nothing (and polls not) over these ms: a stall of the bridge.
+        stall: std::ops::Range<u32>,
+        held: Vec<u8>,
     }
 
     /// The emulated device's Hello (the configuration's defaults fit it).
@@ -798,6 +811,8 @@ mod tests {
                 seq: 0,
                 decoder: FrameDecoder::new(),
                 confirm: true,
+                stall: 0..0,
+                held: Vec::new(),
             }
         }
 
@@ -849,7 +864,7 @@ mod tests {
                     device_tx_us: rx.wrapping_add(10),
                 });
             }
-            let mut bytes = Vec::new();
+            let mut bytes = std::mem::take(&mut self.held);
             for mut m in messages {
                 if tamper(self.ms, &mut m) {
                     let mut frame = [0u8; MAX_WIRE_FRAME];
@@ -857,6 +872,11 @@ mod tests {
                     self.seq = self.seq.wrapping_add(1);
                     bytes.extend_from_slice(&frame[..n]);
                 }
+            }
+            if self.stall.contains(&self.ms) {
+                self.held = bytes;
+                self.ms += 1;
+                return;
             }
             let (rejected, states, ms) = (&mut self.rejected, &mut self.states, self.ms);
             self.link.receive(now, &bytes, |e| match e {
@@ -1256,6 +1276,17 @@ mod tests {
             "{:?}",
             f.detail()
         );
+    }
+
+    #[test]
+    fn a_stall_of_the_host_is_not_the_devices_fault() {
+        // The bridge reads nothing for 300 ms, then everything queued at once: old samples, but
+        // explained by the host's own gap; no Ping went out, so no Pong is missing.
+        let mut f = Fed::new(hello());
+        f.stall = 1000..1300;
+        f.run(2000, untouched);
+        assert!(f.rejected.is_empty(), "{:?}", &f.rejected[..f.rejected.len().min(3)]);
+        assert_eq!(f.disarmed(), None, "{:?}", f.detail());
     }
 
     #[test]

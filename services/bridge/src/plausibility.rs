@@ -522,13 +522,16 @@ impl StampTrack {
 }
 
 /// Where an IMU sample's stamp maps on the host's clock, for the age check: the mapped instant,
-/// the fit's own uncertainty.
+/// the fit's own uncertainty, and how late the host itself read.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Mapped {
     /// The stamp on the host's clock, ns.
     pub host_ns: f64,
     /// The fit's uncertainty (half the largest round trip in it), ns.
     pub uncertainty_ns: f64,
+    /// How long the host went without reading before this read, ns: samples queued meanwhile are
+    /// that much older through no fault of the device's.
+    pub host_gap_ns: f64,
 }
 
 /// Everything checked of the serial device's stream (docs/serial-protocol.md §6.1).
@@ -645,7 +648,7 @@ impl DeviceChecks {
                     lead_max / 1e3,
                 ));
             }
-            let age_max = l.max_sample_age_ns as f64 + m.uncertainty_ns;
+            let age_max = l.max_sample_age_ns as f64 + m.uncertainty_ns + m.host_gap_ns;
             if -lead > age_max {
                 return Err(Violation::new(Field::ImuTime, Check::Old, -lead / 1e3, age_max / 1e3));
             }
@@ -1105,6 +1108,7 @@ mod tests {
             Some(Mapped {
                 host_ns,
                 uncertainty_ns: 100_000.0,
+                host_gap_ns: 250_000.0,
             })
         };
         let now = 1_000 * MS;
@@ -1115,6 +1119,13 @@ mod tests {
         let v = c.imu(now + MS, &imu(2000), at(now as f64 - 5e9)).unwrap_err();
         assert_eq!(v.check, Check::Old);
         assert_eq!(c.imu(now + MS, &imu(2000), at(now as f64 - 10e6)), Ok(()));
+        // After the host itself stalled 300 ms, what queued meanwhile is that much older.
+        let late = Some(Mapped {
+            host_ns: (now + 301 * MS) as f64 - 290e6,
+            uncertainty_ns: 100_000.0,
+            host_gap_ns: 300e6,
+        });
+        assert_eq!(c.imu(now + 301 * MS, &imu(3000), late), Ok(()));
     }
 
     #[test]
