@@ -42,8 +42,9 @@ struct Ctx {
 
 /// Changes (or drops, by returning false) a message the device is about to send.
 type Tamper = Box<dyn FnMut(&Ctx, &mut Message) -> bool + Send>;
-/// Acts on the device itself each loop (an injected fault).
-type Act = Box<dyn FnMut(&Ctx, &mut Emulator) + Send>;
+/// Acts on the device itself each loop (an injected fault); false unplugs it (its end of the
+/// PTY closes).
+type Act = Box<dyn FnMut(&Ctx, &mut Emulator) -> bool + Send>;
 
 /// What the device received from the host.
 #[derive(Clone, Debug, Default)]
@@ -133,7 +134,9 @@ impl Device {
                 let ctx = Ctx {
                     armed_for_ns: armed_at.map(|t| now.saturating_sub(t)),
                 };
-                act(&ctx, &mut device);
+                if !act(&ctx, &mut device) {
+                    break;
+                }
                 device.advance(now);
                 out.clear();
                 device.take_output(now, |bytes| {
@@ -289,7 +292,7 @@ fn untouched() -> Tamper {
 }
 
 fn no_act() -> Act {
-    Box::new(|_, _| {})
+    Box::new(|_, _| true)
 }
 
 /// A tamper active from [`TAMPER_AFTER_ARM_NS`] after the arm on.
@@ -600,9 +603,23 @@ fn a_driver_fault_is_named_by_its_bit() {
                 injected = true;
                 device.inject(Fault::Driver);
             }
+            true
         }),
     );
     assert_ended(&r, 20, &["device_fault", "driver"]);
+    assert_torque_bounded(&r);
+}
+
+#[test]
+fn a_port_that_closes_while_armed_is_named_with_the_documented_code() {
+    let _turn = common::turn();
+    let r = run(
+        "hostile_unplugged",
+        &[],
+        untouched(),
+        Box::new(|ctx, _| ctx.armed_for_ns.is_none_or(|t| t < TAMPER_AFTER_ARM_NS)),
+    );
+    assert_ended(&r, 25, &["error", "the serial port failed"]);
     assert_torque_bounded(&r);
 }
 

@@ -31,7 +31,7 @@ use twip_bridge::arming::{DisarmReason, Transition};
 use twip_bridge::can::mit::MitMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::{CanFrame, frame_time_ns};
-use twip_bridge::cause::{Detail, NotArmedWhy};
+use twip_bridge::cause::{Detail, IoOp, NotArmedWhy};
 use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::host::{LinkEvent, wire_time_ns};
 use twip_bridge::motors::{MotorDriver, SerialMotors};
@@ -305,6 +305,8 @@ fn run_with<M: ShellMotors>(
     let mut buf = [0u8; 4096];
     let mut out: Vec<u8> = Vec::with_capacity(512);
     let mut error: Option<anyhow::Error> = None;
+    // What the first error was doing, for the disarm's detail.
+    let mut failed_io = Detail::None;
     // The acting instant is when the command's last frame has crossed the wire.
     let torque_wire_ns = can.as_ref().map_or(wire_time_ns(14, link.baud), |c| c.command_wire_ns);
     let mut pending: Option<Transition> = None;
@@ -373,6 +375,7 @@ fn run_with<M: ShellMotors>(
                 });
             }
             Err(e) if error.is_none() => {
+                failed_io = io_detail(IoOp::ReadSerial, Some(&e));
                 error =
                     Some(anyhow::Error::new(e).context(format!("reading the serial port {port}: the device is gone")))
             }
@@ -393,6 +396,7 @@ fn run_with<M: ShellMotors>(
                     }
                     Err(nb::Error::Other(e)) => {
                         if error.is_none() {
+                            failed_io = can_detail(IoOp::ReadCan, &e);
                             error = Some(anyhow::Error::new(e).context("reading the CAN bus"));
                         }
                         break;
@@ -476,14 +480,20 @@ fn run_with<M: ShellMotors>(
             .then(|| core.link_mut().trip(now, DisarmReason::BusOff))
             .flatten();
         out.clear();
-        let transition = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error);
+        // A port that failed disarms with what it was doing as the detail.
+        let failed = error
+            .is_some()
+            .then(|| core.link_mut().trip_with(now, DisarmReason::Error, failed_io))
+            .flatten();
+        let transition = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error, &mut failed_io);
         if let Err(e) = serial::write_all(&mut tty, &out)
             && error.is_none()
         {
+            failed_io = io_detail(IoOp::WriteSerial, Some(&e));
             error = Some(anyhow::Error::new(e).context(format!("writing the serial port {port}: the device is gone")));
         }
         record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
-        let transition = bus_off.or(not_armed).or(pending.take()).or(transition);
+        let transition = bus_off.or(not_armed).or(failed).or(pending.take()).or(transition);
         match transition {
             Some(Transition::Armed) => {
                 let s = now + START_MARGIN_NS;
@@ -554,10 +564,11 @@ fn run_with<M: ShellMotors>(
             let now = monotonic_now_ns();
             out.clear();
             // A transition here (a disarm) is handled with the next tick's.
-            pending = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error);
+            pending = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error, &mut failed_io);
             if let Err(e) = serial::write_all(&mut tty, &out)
                 && error.is_none()
             {
+                failed_io = io_detail(IoOp::WriteSerial, Some(&e));
                 error =
                     Some(anyhow::Error::new(e).context(format!("writing the serial port {port}: the device is gone")));
             }
@@ -640,10 +651,36 @@ fn run_with<M: ShellMotors>(
     };
     beacon.send(now, phase);
     linger(&mut beacon, phase, stop);
+    // An error of the run itself exits with its reason's documented code (25 for an error of
+    // the bridge), the error in words in the log.
     if let Some(e) = error {
-        return Err(e.context(format!("bridge disarmed ({})", reason.name())));
+        tracing::error!(
+            "bridge: {:#}",
+            e.context(format!("bridge disarmed ({})", reason.name()))
+        );
     }
     Ok(BridgeOutcome::of(reason))
+}
+
+/// The detail of a port's failure: what it was doing and the OS error number.
+fn io_detail(op: IoOp, e: Option<&std::io::Error>) -> Detail {
+    let errno = e.and_then(std::io::Error::raw_os_error).unwrap_or(0);
+    Detail::Io {
+        op,
+        errno: u32::try_from(errno).unwrap_or(0),
+        kind: e.map_or(0, |e| twip_bridge::cause::io_kind_code(e.kind())),
+    }
+}
+
+/// [`io_detail`] of a CAN transport's error.
+fn can_detail(op: IoOp, e: &TransportError) -> Detail {
+    io_detail(
+        op,
+        match e {
+            TransportError::Io(io) => Some(io),
+            _ => None,
+        },
+    )
 }
 
 /// One tick of the core: serial bytes into `out`, CAN frames through the transport.
@@ -654,6 +691,7 @@ fn tick_core<M: ShellMotors>(
     out: &mut Vec<u8>,
     can: &mut Option<CanLink>,
     error: &mut Option<anyhow::Error>,
+    failed_io: &mut Detail,
 ) -> Option<Transition> {
     let mut frames = can.as_mut().map(|c| std::mem::take(&mut c.frames));
     let transition = core.tick_can(
@@ -671,6 +709,7 @@ fn tick_core<M: ShellMotors>(
         if let Err(e) = c.flush()
             && error.is_none()
         {
+            *failed_io = can_detail(IoOp::WriteCan, &e);
             *error = Some(anyhow::Error::new(e).context("writing the CAN bus"));
         }
     }

@@ -77,6 +77,54 @@ impl Stream {
     }
 }
 
+/// What the bridge was doing when its port failed, for [`Detail::Io`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum IoOp {
+    /// Reading the device's serial port.
+    ReadSerial = 1,
+    /// Writing it.
+    WriteSerial = 2,
+    /// Reading the CAN bus.
+    ReadCan = 3,
+    /// Writing it.
+    WriteCan = 4,
+}
+
+impl IoOp {
+    const ALL: [Self; 4] = [Self::ReadSerial, Self::WriteSerial, Self::ReadCan, Self::WriteCan];
+
+    fn name(self) -> &'static str {
+        match self {
+            Self::ReadSerial => "reading the serial port",
+            Self::WriteSerial => "writing the serial port",
+            Self::ReadCan => "reading the CAN bus",
+            Self::WriteCan => "writing the CAN bus",
+        }
+    }
+}
+
+/// The I/O error kinds [`Detail::Io`] names when the error has no OS number (index 0: none).
+const IO_KINDS: [std::io::ErrorKind; 9] = [
+    std::io::ErrorKind::Other,
+    std::io::ErrorKind::NotFound,
+    std::io::ErrorKind::PermissionDenied,
+    std::io::ErrorKind::ConnectionReset,
+    std::io::ErrorKind::NotConnected,
+    std::io::ErrorKind::BrokenPipe,
+    std::io::ErrorKind::TimedOut,
+    std::io::ErrorKind::UnexpectedEof,
+    std::io::ErrorKind::Interrupted,
+];
+
+/// The code of an I/O error's kind for [`Detail::Io`] (0 for a kind it does not list).
+pub fn io_kind_code(kind: std::io::ErrorKind) -> u8 {
+    IO_KINDS
+        .iter()
+        .skip(1)
+        .position(|k| *k == kind)
+        .map_or(0, |i| i as u8 + 1)
+}
+
 /// A CAN motor protocol, for [`Detail::Drive`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DriveProtocol {
@@ -161,6 +209,15 @@ pub enum Detail {
         /// Why.
         why: NotArmedWhy,
     },
+    /// A port failed (the device gone, the cable pulled).
+    Io {
+        /// Doing what.
+        op: IoOp,
+        /// The OS error number, 0 when there is none.
+        errno: u32,
+        /// The error's kind ([`io_kind_code`]) when there is no OS error number, else 0.
+        kind: u8,
+    },
 }
 
 const TAG_SHIFT: u32 = 46;
@@ -222,6 +279,7 @@ impl Detail {
             Self::ArmedBeforeArm => two(10, 0, 0, 0, 0, 0, 0),
             Self::Silent { stream, ms } => two(11, stream as u64, 0, ms, 0, 0, 0),
             Self::NotArmed { why } => two(12, why as u64, 0, 0, 0, 0, 0),
+            Self::Io { op, errno, kind } => two(13, op as u64, u64::from(kind), errno, 0, 0, 0),
         }
     }
 
@@ -280,6 +338,11 @@ impl Detail {
                 why: [NotArmedWhy::NoHello, NotArmedWhy::NoPeers, NotArmedWhy::NotUpright]
                     .into_iter()
                     .find(|w| *w as u8 == a)?,
+            },
+            13 => Self::Io {
+                op: IoOp::ALL.into_iter().find(|o| *o as u8 == a)?,
+                errno: p0,
+                kind: b,
             },
             _ => return None,
         })
@@ -447,6 +510,16 @@ impl std::fmt::Display for Detail {
                     }
                 }
             ),
+            Self::Io { op, errno, kind } => match (errno, IO_KINDS.get(usize::from(kind))) {
+                (0, Some(&k)) if kind > 0 => write!(f, "{} failed: {}", op.name(), std::io::Error::from(k)),
+                (0, _) => write!(f, "{} failed", op.name()),
+                (e, _) => write!(
+                    f,
+                    "{} failed: {}",
+                    op.name(),
+                    std::io::Error::from_raw_os_error(e as i32)
+                ),
+            },
         }
     }
 }
@@ -513,6 +586,16 @@ mod tests {
             Detail::NotArmed {
                 why: NotArmedWhy::NotUpright,
             },
+            Detail::Io {
+                op: IoOp::ReadSerial,
+                errno: 5,
+                kind: 0,
+            },
+            Detail::Io {
+                op: IoOp::WriteSerial,
+                errno: 0,
+                kind: io_kind_code(std::io::ErrorKind::BrokenPipe),
+            },
         ]
     }
 
@@ -564,6 +647,15 @@ mod tests {
         };
         let text = d(DisarmReason::HelloMismatch, caps);
         assert!(text.contains("lack gyro, accelerometer, encoders, watchdog"), "{text}");
+        let text = d(DisarmReason::Error, all[14]);
+        assert!(
+            text.starts_with("error: reading the serial port failed: Input/output error"),
+            "{text}"
+        );
+        assert_eq!(
+            d(DisarmReason::Error, all[15]),
+            "error: writing the serial port failed: broken pipe"
+        );
         // Without a detail, the reason's name; an unknown code says so.
         assert_eq!(describe(DisarmReason::BusOff as u32, None), "bus_off");
         assert_eq!(describe(99, None), "unknown reason code 99");
