@@ -145,6 +145,9 @@ pub fn run(
         link.bad_samples().summary(),
         report.drift_ppm.map_or("unknown".into(), |d| format!("{d:+.1} ppm"))
     );
+    if let Some((reason, detail)) = link.cause() {
+        println!("the bridge would refuse this device ({}): {detail}", reason.name());
+    }
     if report.hello.is_none() {
         anyhow::bail!(
             "no Hello from {} within {seconds} s: check the port, the baud rate ({baud}) and the firmware \
