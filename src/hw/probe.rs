@@ -145,7 +145,7 @@ pub fn run(
         link.bad_samples().summary(),
         report.drift_ppm.map_or("unknown".into(), |d| format!("{d:+.1} ppm"))
     );
-    if let Some((reason, detail)) = link.cause() {
+    if let Some((reason, detail)) = link.cause().filter(|c| Some(*c) != link.hello_refusal()) {
         println!("the bridge would refuse this device ({}): {detail}", reason.name());
     }
     if report.hello.is_none() {
