@@ -31,6 +31,7 @@ use twip_bridge::arming::{DisarmReason, Transition};
 use twip_bridge::can::mit::MitMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::{CanFrame, frame_time_ns};
+use twip_bridge::cause::{Detail, IoOp, NotArmedWhy};
 use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::host::{LinkEvent, wire_time_ns};
 use twip_bridge::motors::{MotorDriver, SerialMotors};
@@ -64,6 +65,20 @@ pub enum BridgeOutcome {
     Error = 25,
     /// The CAN controller went bus-off.
     BusOff = 26,
+    /// More implausible device values than allowed in a short window.
+    ImplausibleData = 27,
+    /// The device's Hello does not fit the configuration: refused to arm.
+    HelloMismatch = 28,
+    /// The device speaks another protocol version: refused.
+    ProtocolVersion = 29,
+    /// No usable Pong: the device clock could not be mapped.
+    NoClockSync = 30,
+    /// The device broke the protocol (a Status claiming ARMED before any Arm).
+    ProtocolViolation = 31,
+    /// Status or Pong stopped while armed.
+    StaleLink = 32,
+    /// Not armed within `rig.connect_timeout_s` (no Hello, no controller, not held upright).
+    NotArmed = 33,
     /// Stopped on request.
     Stopped = 130,
 }
@@ -83,9 +98,44 @@ impl BridgeOutcome {
             DisarmReason::LauncherLost => Self::LauncherLost,
             DisarmReason::Error => Self::Error,
             DisarmReason::BusOff => Self::BusOff,
+            DisarmReason::ImplausibleData => Self::ImplausibleData,
+            DisarmReason::HelloMismatch => Self::HelloMismatch,
+            DisarmReason::ProtocolVersion => Self::ProtocolVersion,
+            DisarmReason::NoClockSync => Self::NoClockSync,
+            DisarmReason::ProtocolViolation => Self::ProtocolViolation,
+            DisarmReason::StaleLink => Self::StaleLink,
+            DisarmReason::NotArmed => Self::NotArmed,
         }
     }
 }
+
+/// Whether a hardware run drives the motors; its code is the `MotionStarted` event's value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DriveMode {
+    /// The motors are driven.
+    Drive = 0,
+    /// A dry run: everything runs, the device is never armed, zero torque is sent.
+    DryRun = 1,
+    /// No-drive (`plant.hardware.armed = false`): no Arm, no torque command; the state only
+    /// published.
+    NoDrive = 2,
+}
+
+impl DriveMode {
+    /// The mode of `arming`.
+    pub fn of(arming: &twip_bridge::arming::ArmConfig) -> Self {
+        if !arming.enabled {
+            Self::NoDrive
+        } else if arming.dry_run {
+            Self::DryRun
+        } else {
+            Self::Drive
+        }
+    }
+}
+
+/// Bad samples logged one by one, at most; the rest are counted (the last log line).
+const LOGGED_REJECTIONS: u32 = 10;
 
 /// The loop period: reads the port and ticks the core 4 000 times a second.
 const LOOP_NS: u64 = 250_000;
@@ -220,16 +270,17 @@ fn run_with<M: ShellMotors>(
     let report = twip_runtime::rt_setup::apply(&rt.plant_rt);
     tracing::info!("bridge scheduling: {report}");
     let mut tty = serial::open(&hw.port, hw.bridge.link.baud)?;
+    let port = hw.port.display();
     let link = &hw.bridge.link;
     tracing::info!(
-        "bridge: {} at {} baud; τ = {} ms injected; arming {}{}",
-        hw.port.display(),
+        "bridge: {port} at {} baud; τ = {} ms injected; arming {}{}",
         link.baud,
         hw.bridge.input_delay_ns as f64 / 1e6,
         if link.arming.enabled {
             "enabled"
         } else {
-            "disabled (plant.hardware.armed = false)"
+            "disabled: NO-DRIVE run (plant.hardware.armed = false): the state is published, no Arm and no torque \
+             is sent"
         },
         if link.arming.dry_run {
             ", DRY RUN: zero torque"
@@ -237,6 +288,7 @@ fn run_with<M: ShellMotors>(
             ""
         }
     );
+    let mut rejections_logged = 0u32;
 
     let parent = std::os::unix::process::parent_id();
     let created = monotonic_now_ns();
@@ -253,6 +305,8 @@ fn run_with<M: ShellMotors>(
     let mut buf = [0u8; 4096];
     let mut out: Vec<u8> = Vec::with_capacity(512);
     let mut error: Option<anyhow::Error> = None;
+    // What the first error was doing, for the disarm's detail.
+    let mut failed_io = Detail::None;
     // The acting instant is when the command's last frame has crossed the wire.
     let torque_wire_ns = can.as_ref().map_or(wire_time_ns(14, link.baud), |c| c.command_wire_ns);
     let mut pending: Option<Transition> = None;
@@ -287,19 +341,44 @@ fn run_with<M: ShellMotors>(
                         );
                         samples += 1;
                     }
-                    LinkEvent::Hello(h) => tracing::info!(
-                        "bridge: device {:#010x} firmware {} protocol {}, IMU {} Hz, wheels {} Hz",
-                        h.device_id,
-                        h.firmware_version,
-                        h.protocol_version,
-                        h.imu_rate_hz,
-                        h.wheel_rate_hz
-                    ),
+                    LinkEvent::Hello(h) => {
+                        tracing::info!(
+                            "bridge: device {:#010x} firmware {} protocol {}, IMU {} Hz, wheels {} Hz, max torque {} N·m, \
+                             watchdog up to {} ms, {} counts/rev, capabilities {}",
+                            h.device_id,
+                            h.firmware_version,
+                            h.protocol_version,
+                            h.imu_rate_hz,
+                            h.wheel_rate_hz,
+                            h.max_torque_nm,
+                            h.max_watchdog_ms,
+                            h.encoder_counts_per_rev,
+                            twip_bridge::cause::capability_names(h.capabilities)
+                        );
+                        let control_hz = 1e9 / scenario.period_ns.max(1) as f64;
+                        if f64::from(h.imu_rate_hz) < control_hz {
+                            tracing::warn!(
+                                "bridge: the device samples its IMU at {} Hz, slower than the control rate ({control_hz:.0} Hz): \
+                                 the controller sees a new state only every few periods",
+                                h.imu_rate_hz
+                            );
+                        }
+                    }
                     LinkEvent::BadFrame(e) => tracing::debug!("bridge: bad frame {e:?}"),
+                    LinkEvent::Rejected(v) => {
+                        if rejections_logged < LOGGED_REJECTIONS {
+                            rejections_logged += 1;
+                            tracing::warn!("bridge: bad sample, not used: {v}");
+                        }
+                    }
                     LinkEvent::Status(_) => {}
                 });
             }
-            Err(e) if error.is_none() => error = Some(anyhow::Error::new(e).context("reading the serial port")),
+            Err(e) if error.is_none() => {
+                failed_io = io_detail(IoOp::ReadSerial, Some(&e));
+                error =
+                    Some(anyhow::Error::new(e).context(format!("reading the serial port {port}: the device is gone")))
+            }
             Err(_) => {}
         }
         // Frames from the drives: wheel readings and the drives' health.
@@ -317,6 +396,7 @@ fn run_with<M: ShellMotors>(
                     }
                     Err(nb::Error::Other(e)) => {
                         if error.is_none() {
+                            failed_io = can_detail(IoOp::ReadCan, &e);
                             error = Some(anyhow::Error::new(e).context("reading the CAN bus"));
                         }
                         break;
@@ -380,16 +460,19 @@ fn run_with<M: ShellMotors>(
             finished: start.is_some_and(|s| now >= scenario.run_end_ns(s)),
             error: error.is_some(),
         };
-        if start.is_none() && now.saturating_sub(created) > rt.connect_timeout_ns && outcome.is_none() {
-            let why = if core.link().hello().is_none() {
-                "no Hello from the device"
-            } else if !controller_alive {
-                "no controller (and monitor) connected"
-            } else {
-                "the pendulum was not held upright for plant.hardware.arm_hold_s (or plant.hardware.armed = false)"
-            };
-            error.get_or_insert_with(|| anyhow::anyhow!("not armed within rig.connect_timeout_s: {why}"));
-        }
+        let not_armed = (start.is_none() && now.saturating_sub(created) > rt.connect_timeout_ns && outcome.is_none())
+            .then(|| {
+                let why = if core.link().hello().is_none() {
+                    NotArmedWhy::NoHello
+                } else if !controller_alive {
+                    NotArmedWhy::NoPeers
+                } else {
+                    NotArmedWhy::NotUpright
+                };
+                core.link_mut()
+                    .trip_with(now, DisarmReason::NotArmed, Detail::NotArmed { why })
+            })
+            .flatten();
         // Bus-off: nothing reaches the drives (their own watchdogs stop them); disarm.
         let bus_off = can
             .as_ref()
@@ -397,24 +480,38 @@ fn run_with<M: ShellMotors>(
             .then(|| core.link_mut().trip(now, DisarmReason::BusOff))
             .flatten();
         out.clear();
-        let transition = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error);
+        // A port that failed disarms with what it was doing as the detail.
+        let failed = error
+            .is_some()
+            .then(|| core.link_mut().trip_with(now, DisarmReason::Error, failed_io))
+            .flatten();
+        let transition = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error, &mut failed_io);
         if let Err(e) = serial::write_all(&mut tty, &out)
             && error.is_none()
         {
-            error = Some(anyhow::Error::new(e).context("writing the serial port"));
+            failed_io = io_detail(IoOp::WriteSerial, Some(&e));
+            error = Some(anyhow::Error::new(e).context(format!("writing the serial port {port}: the device is gone")));
         }
         record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
-        let transition = bus_off.or(pending.take()).or(transition);
+        let transition = bus_off.or(not_armed).or(failed).or(pending.take()).or(transition);
         match transition {
             Some(Transition::Armed) => {
                 let s = now + START_MARGIN_NS;
                 core.start_motion(s);
                 watchdog.feed(s);
                 tracing::info!(
-                    "bridge: armed{}; the motion starts in 50 ms",
-                    if link.arming.dry_run { " (dry run)" } else { "" }
+                    "bridge: {}; the motion starts in 50 ms",
+                    match DriveMode::of(&link.arming) {
+                        DriveMode::NoDrive => "no-drive run: the device is never armed, the state only published",
+                        DriveMode::DryRun => "armed (dry run: the device is never armed, zero torque)",
+                        DriveMode::Drive => "armed",
+                    }
                 );
-                events.send(s, EventKind::MotionStarted, 0.0);
+                events.send(
+                    s,
+                    EventKind::MotionStarted,
+                    f64::from(DriveMode::of(&link.arming) as u8),
+                );
             }
             Some(Transition::Disarmed(reason)) => {
                 let phi = core.link().state().map_or(0.0, |x| x[0]);
@@ -428,14 +525,29 @@ fn run_with<M: ShellMotors>(
                     _ => (EventKind::Disarmed, f64::from(reason as u32)),
                 };
                 if reason == DisarmReason::Finished {
-                    tracing::info!("bridge: the run is over; motors disarmed");
+                    tracing::info!(
+                        "bridge: the run is over; {}",
+                        match DriveMode::of(&link.arming) {
+                            DriveMode::NoDrive => "a no-drive run: the device was never armed, no torque was sent",
+                            DriveMode::DryRun => "a dry run: the device was never armed, zero torque was sent",
+                            DriveMode::Drive => "motors disarmed",
+                        }
+                    );
                 } else {
-                    let detail = core
-                        .link()
-                        .motors()
-                        .describe_fault()
-                        .map_or(String::new(), |d| format!(" ({d})"));
-                    tracing::error!("bridge: disarmed: {}{detail}; zero torque sent", reason.name());
+                    let detail = core.link().cause().map(|(_, d)| d).unwrap_or(Detail::None);
+                    let words = match (detail, core.link().motors().describe_fault()) {
+                        (Detail::None, None) => String::new(),
+                        (Detail::None, Some(d)) => format!(": {d}"),
+                        (d, None) => format!(": {d}"),
+                        (d, Some(f)) => format!(": {d} ({f})"),
+                    };
+                    tracing::error!("bridge: disarmed: {}{words}; zero torque sent", reason.name());
+                    if kind == EventKind::Disarmed {
+                        // The detail first: the launcher names it with the Disarmed event.
+                        for w in detail.to_words() {
+                            events.send(now, EventKind::DisarmCause, w as f64);
+                        }
+                    }
                 }
                 events.send(now, kind, value);
                 outcome = Some((reason, now));
@@ -452,11 +564,13 @@ fn run_with<M: ShellMotors>(
             let now = monotonic_now_ns();
             out.clear();
             // A transition here (a disarm) is handled with the next tick's.
-            pending = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error);
+            pending = tick_core(&mut core, now, &inputs, &mut out, &mut can, &mut error, &mut failed_io);
             if let Err(e) = serial::write_all(&mut tty, &out)
                 && error.is_none()
             {
-                error = Some(anyhow::Error::new(e).context("writing the serial port"));
+                failed_io = io_detail(IoOp::WriteSerial, Some(&e));
+                error =
+                    Some(anyhow::Error::new(e).context(format!("writing the serial port {port}: the device is gone")));
             }
             record_acting(&core, now + torque_wire_ns, &mut last_acting, &origins, &mut stats);
         }
@@ -519,12 +633,15 @@ fn run_with<M: ShellMotors>(
     publish(&stats_pub, stats.report(now, true));
     let c = core.link().counters();
     tracing::info!(
-        "bridge: {} frames in, {} bad, {} lost by sequence, {} unknown; {} frames out; {} samples rejected",
+        "bridge: {} frames in, {} bad, {} lost by sequence, {} unknown; {} frames out; {} bad samples ({}), {} rejected \
+         by the estimator",
         c.frames,
         c.bad_frames,
         c.seq_gaps,
         c.unknown_type,
         core.link().frames_sent(),
+        core.link().bad_samples().total(),
+        core.link().bad_samples().summary(),
         core.link().rejected_samples()
     );
     let phase = if reason == DisarmReason::Finished {
@@ -534,10 +651,36 @@ fn run_with<M: ShellMotors>(
     };
     beacon.send(now, phase);
     linger(&mut beacon, phase, stop);
+    // An error of the run itself exits with its reason's documented code (25 for an error of
+    // the bridge), the error in words in the log.
     if let Some(e) = error {
-        return Err(e.context(format!("bridge disarmed ({})", reason.name())));
+        tracing::error!(
+            "bridge: {:#}",
+            e.context(format!("bridge disarmed ({})", reason.name()))
+        );
     }
     Ok(BridgeOutcome::of(reason))
+}
+
+/// The detail of a port's failure: what it was doing and the OS error number.
+fn io_detail(op: IoOp, e: Option<&std::io::Error>) -> Detail {
+    let errno = e.and_then(std::io::Error::raw_os_error).unwrap_or(0);
+    Detail::Io {
+        op,
+        errno: u32::try_from(errno).unwrap_or(0),
+        kind: e.map_or(0, |e| twip_bridge::cause::io_kind_code(e.kind())),
+    }
+}
+
+/// [`io_detail`] of a CAN transport's error.
+fn can_detail(op: IoOp, e: &TransportError) -> Detail {
+    io_detail(
+        op,
+        match e {
+            TransportError::Io(io) => Some(io),
+            _ => None,
+        },
+    )
 }
 
 /// One tick of the core: serial bytes into `out`, CAN frames through the transport.
@@ -548,6 +691,7 @@ fn tick_core<M: ShellMotors>(
     out: &mut Vec<u8>,
     can: &mut Option<CanLink>,
     error: &mut Option<anyhow::Error>,
+    failed_io: &mut Detail,
 ) -> Option<Transition> {
     let mut frames = can.as_mut().map(|c| std::mem::take(&mut c.frames));
     let transition = core.tick_can(
@@ -565,6 +709,7 @@ fn tick_core<M: ShellMotors>(
         if let Err(e) = c.flush()
             && error.is_none()
         {
+            *failed_io = can_detail(IoOp::WriteCan, &e);
             *error = Some(anyhow::Error::new(e).context("writing the CAN bus"));
         }
     }

@@ -22,8 +22,10 @@
 //! host unwraps it from reply to reply.
 
 use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
+use crate::cause::{Detail, DriveProtocol};
 use crate::message::Message;
 use crate::motors::{MotorDriver, MotorHealth, WheelReading};
+use crate::plausibility::{self, Field, ReplyChecks, Violation, WheelTrack};
 use twip_shared_types::TimeNs;
 
 /// Enter motor mode: seven 0xFF then 0xFC (`bgkatz` stm32f4xx_it.c l.231).
@@ -365,6 +367,9 @@ pub struct MitConfig {
     /// A motor armed and commanded at least 20 % of the limit that reports under a quarter of the
     /// command for this long is not applying torque: a fault, ns.
     pub no_torque_timeout_ns: TimeNs,
+    /// The command period, ns: a motor replies once per command, so its replies are this far
+    /// apart (the plausibility checks' elapsed time when an adapter's batches bunch them).
+    pub reply_period_ns: TimeNs,
 }
 
 impl MitConfig {
@@ -380,6 +385,7 @@ impl MitConfig {
             arm_timeout_ns: 100_000_000,
             torque_limit_nm: 1.0,
             no_torque_timeout_ns: 100_000_000,
+            reply_period_ns: 1_000_000,
         }
     }
 
@@ -481,6 +487,14 @@ impl MitFault {
         kind * 16 + wheel as u16
     }
 
+    /// The motor's error code, 0 for the faults the driver found itself.
+    pub fn word(&self) -> u32 {
+        match *self {
+            Self::MotorError { code, .. } => u32::from(code),
+            _ => 0,
+        }
+    }
+
     /// The wheel concerned.
     pub fn wheel(&self) -> usize {
         match *self {
@@ -503,6 +517,7 @@ struct MotorView {
     torque_nm: f64,
     fresh: bool,
     weak_since_ns: Option<TimeNs>,
+    track: WheelTrack,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -541,6 +556,7 @@ pub struct MitMotors {
     warnings: Vec<String>,
     warned_arm: bool,
     next_idle_poll_ns: TimeNs,
+    checks: ReplyChecks,
 }
 
 impl MitMotors {
@@ -559,6 +575,7 @@ impl MitMotors {
             warnings: Vec::new(),
             warned_arm: false,
             next_idle_poll_ns: 0,
+            checks: ReplyChecks::default(),
         })
     }
 
@@ -646,19 +663,67 @@ impl MitMotors {
         }
     }
 
+    /// The reply's position unwrapped from the last accepted one, checked: the 16 bits are the
+    /// low bits of (p − p_min)·65535/span, so a step of up to half the range either way is
+    /// read as motion (a wrap); the check then bounds it by what the wheel's rate allows since
+    /// the last reply, and the reported velocity by the rate and by the positions' own rate
+    /// (when the replies' arrival spacing is near the command period). A firmware that
+    /// saturates the position at the range's edge instead of wrapping fails that check once the
+    /// wheel passes the edge: its position no longer measures the wheel.
+    fn check_reply(
+        &self,
+        now_ns: TimeNs,
+        wheel: usize,
+        reply: &MitReply,
+    ) -> Result<plausibility::WheelReading, Violation> {
+        let c = &self.config;
+        let r = c.ranges[wheel];
+        let m = &self.motors[wheel];
+        let step_rad = f64::from(r.p_max - r.p_min) / 65535.0;
+        let angle = match m.last_p_raw {
+            Some(last) => m.position_rad + f64::from(reply.p_raw.wrapping_sub(last) as i16) * step_rad,
+            None => f64::from(reply.position),
+        };
+        let period_s = c.reply_period_ns as f64 * 1e-9;
+        let t_s = now_ns as f64 * 1e-9;
+        let spacing = m.track.last_t_s().map(|t| t_s - t);
+        let reading = plausibility::WheelReading {
+            t_s,
+            angle,
+            rate: Some(f64::from(reply.velocity)),
+            min_dt_s: period_s,
+            unit_per_rad: c.gear_ratio,
+            quantum: step_rad,
+            rate_consistency: spacing.is_some_and(|d| d >= 0.5 * period_s && d <= 2.0 * period_s),
+        };
+        let w = wheel as u8;
+        m.track.check(
+            &reading,
+            (Field::MitPosition(w), Field::MitVelocity(w)),
+            &self.checks.limits,
+        )?;
+        Ok(reading)
+    }
+
     fn on_reply(&mut self, now_ns: TimeNs, wheel: usize, reply: &MitReply) {
-        let r = self.config.ranges[wheel];
+        let checked = self.check_reply(now_ns, wheel, reply);
         let m = &mut self.motors[wheel];
         m.heard = true;
         m.heard_ns = now_ns;
-        // Unwrap: the 16 bits are the low bits of (p − p_min)·65535/span.
-        m.position_rad = match m.last_p_raw {
-            Some(last) => {
-                let delta = i32::from(reply.p_raw.wrapping_sub(last) as i16);
-                m.position_rad + f64::from(delta) * f64::from(r.p_max - r.p_min) / 65535.0
+        let reading = match checked {
+            Ok(r) => r,
+            Err(v) => {
+                // A bad sample: the motor keeps its last good reading (an error code still trips).
+                self.checks.reject(v);
+                let code = reply.error();
+                if code != 0 {
+                    self.trip(MitFault::MotorError { wheel, code });
+                }
+                return;
             }
-            None => f64::from(reply.position),
         };
+        m.track.accept(&reading);
+        m.position_rad = reading.angle;
         m.last_p_raw = Some(reply.p_raw);
         m.velocity_rad_s = f64::from(reply.velocity);
         m.torque_nm = f64::from(reply.torque) * self.config.direction[wheel];
@@ -849,6 +914,18 @@ impl MotorDriver for MitMotors {
             return [0.0; 2];
         }
         [self.motors[0].torque_nm, self.motors[1].torque_nm]
+    }
+
+    fn reply_checks(&mut self) -> Option<&mut ReplyChecks> {
+        Some(&mut self.checks)
+    }
+
+    fn fault_detail(&self) -> Detail {
+        self.fault.map_or(Detail::None, |f| Detail::Drive {
+            protocol: DriveProtocol::Mit,
+            code: f.code(),
+            word: f.word(),
+        })
     }
 }
 
@@ -1042,6 +1119,7 @@ impl EmulatedDrive for EmulatedMit {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plausibility::WheelLimits;
 
     const MS: TimeNs = 1_000_000;
     const AK: MitRanges = MitRanges::AK80_9;
@@ -1359,5 +1437,66 @@ mod tests {
         let mut c = MitConfig::defaults(AK);
         c.ranges[1].t_min = 5.0;
         assert!(MitMotors::new(c).unwrap_err().starts_with("ranges[1]: t_min = 5"));
+    }
+
+    /// A CubeMars reply of motor `id` at position `p` rad, velocity `v` rad/s, error `error`.
+    fn reply(id: u8, p: f32, v: f32, error: u8) -> CanFrame {
+        let (data, n) = pack_reply(MitFirmware::CubeMars, &AK, id, [p, v, 0.0], [30, error]);
+        CanFrame::standard(0, &data[..n]).unwrap()
+    }
+
+    fn bounded() -> MitMotors {
+        let mut m = MitMotors::new(MitConfig::defaults(AK)).unwrap();
+        m.set_wheel_limits(WheelLimits {
+            rate_rad_s: 40.0,
+            accel_rad_s2: 400.0,
+        });
+        m
+    }
+
+    #[test]
+    fn a_reply_whose_position_jumps_or_whose_rate_disagrees_is_rejected() {
+        use crate::plausibility::Check;
+        // 5 rad in 1 ms (within half the ±12.5 rad range, so not a wrap): no wheel does that.
+        let mut m = bounded();
+        m.on_can(0, &reply(1, 0.0, 0.0, 0));
+        m.on_can(0, &reply(2, 0.0, 0.0, 0));
+        assert!(m.take_wheels().is_some());
+        m.on_can(MS, &reply(1, 5.0, 0.0, 0));
+        let v = m.take_rejection().unwrap_or_else(|| panic!("accepted"));
+        assert_eq!((v.field, v.check), (Field::MitPosition(0), Check::Jump));
+        assert_eq!(m.take_wheels(), None);
+        // 30 rad/s (possible) while the position stands still.
+        m.on_can(MS, &reply(1, 0.0, 30.0, 0));
+        let v = m.take_rejection().unwrap_or_else(|| panic!("accepted"));
+        assert_eq!((v.field, v.check), (Field::MitVelocity(0), Check::RateMismatch));
+        // The last good position stays the reference: a small step from it passes.
+        m.on_can(MS, &reply(1, 0.01, 10.0, 0));
+        assert_eq!(m.take_rejection(), None);
+    }
+
+    #[test]
+    fn a_position_that_wraps_at_the_range_edge_is_motion_not_a_jump() {
+        // 12.49 rad, then 0.02 rad further: the 16 bits wrap to the range's start.
+        let mut m = bounded();
+        m.on_can(0, &reply(1, 12.49, 20.0, 0));
+        m.on_can(0, &reply(2, 0.0, 0.0, 0));
+        m.on_can(MS, &reply(1, 12.51, 20.0, 0));
+        assert_eq!(m.take_rejection(), None);
+        let r = m.take_wheels().unwrap_or_else(|| panic!("no reading"));
+        // Direction −1 on the right only; the left reads +12.51 rad.
+        assert!((r.angle_rad[0] - 12.51).abs() < 1e-3, "{:?}", r.angle_rad);
+    }
+
+    #[test]
+    fn an_unknown_error_code_is_a_fault_named_by_number() {
+        let mut m = bounded();
+        m.on_can(0, &reply(1, 0.0, 0.0, 9));
+        assert_eq!(
+            m.health(),
+            MotorHealth::Fault(MitFault::MotorError { wheel: 0, code: 9 }.code())
+        );
+        let d = m.fault_detail().to_string();
+        assert!(d.contains("error code 9 (unknown error code)"), "{d}");
     }
 }

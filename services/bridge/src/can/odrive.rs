@@ -25,8 +25,10 @@
 //! (0.5.6: every frame addressed to the axis feeds it, can_simple.cpp `do_command`).
 
 use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth};
+use crate::cause::{Detail, DriveProtocol};
 use crate::message::Message;
 use crate::motors::{MotorDriver, MotorHealth, WheelReading};
+use crate::plausibility::{self, Field, ReplyChecks, Violation, WheelTrack, finite_within};
 use std::f64::consts::TAU;
 use std::fmt;
 use twip_shared_types::TimeNs;
@@ -790,6 +792,14 @@ impl OdriveFault {
         kind * 16 + wheel as u16
     }
 
+    /// The drive's error word: the axis error, 0 for the faults the driver found itself.
+    pub fn word(&self) -> u32 {
+        match *self {
+            Self::AxisError { axis_error, .. } => axis_error,
+            _ => 0,
+        }
+    }
+
     /// The wheel concerned.
     pub fn wheel(&self) -> usize {
         match *self {
@@ -831,6 +841,7 @@ struct AxisView {
     torque_report: Option<f64>,
     trap_strikes: u32,
     warned_error: u32,
+    track: WheelTrack,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -874,6 +885,7 @@ pub struct OdriveMotors {
     next_trap_check_ns: TimeNs,
     warned_arm: bool,
     next_idle_feed_ns: TimeNs,
+    checks: ReplyChecks,
 }
 
 impl OdriveMotors {
@@ -906,6 +918,7 @@ impl OdriveMotors {
             next_trap_check_ns: 0,
             next_idle_feed_ns: 0,
             warned_arm: false,
+            checks: ReplyChecks::default(),
         })
     }
 
@@ -1139,7 +1152,60 @@ impl OdriveMotors {
         }
     }
 
+    /// Checks an encoder estimate: finite, a rate a wheel can have, a position that moved no
+    /// more than that rate allows since the last one, a rate that agrees with the positions
+    /// (when the frames' arrival spacing is near the configured period: an adapter's batches
+    /// bunch them). On arrival stamps, no shorter than the configured period.
+    fn check_encoder(
+        &self,
+        now_ns: TimeNs,
+        wheel: usize,
+        pos_turns: f32,
+        vel_turns_s: f32,
+    ) -> Result<plausibility::WheelReading, Violation> {
+        let c = &self.config;
+        let period_s = c.encoder_period_ns as f64 * 1e-9;
+        let t_s = now_ns as f64 * 1e-9;
+        let track = &self.axes[wheel].track;
+        let spacing = track.last_t_s().map(|t| t_s - t);
+        let pos = f64::from(pos_turns);
+        let reading = plausibility::WheelReading {
+            t_s,
+            angle: pos,
+            rate: Some(f64::from(vel_turns_s)),
+            min_dt_s: period_s,
+            unit_per_rad: c.gear_ratio / TAU,
+            // An f32's rounding at this position, and a thousandth of a turn.
+            quantum: 1e-3 + pos.abs() * f64::from(f32::EPSILON),
+            rate_consistency: spacing.is_some_and(|d| d >= 0.5 * period_s && d <= 2.0 * period_s),
+        };
+        let w = wheel as u8;
+        track.check(
+            &reading,
+            (Field::OdrivePosition(w), Field::OdriveVelocity(w)),
+            &self.checks.limits,
+        )?;
+        Ok(reading)
+    }
+
+    /// A torque setpoint a drive reports: finite and within twice the configured limit.
+    fn check_torque_report(&self, wheel: usize, drive_nm: f64) -> Result<(), Violation> {
+        finite_within(
+            Field::OdriveTorque(wheel as u8),
+            drive_nm,
+            2.0 * self.config.torque_limit_nm,
+        )
+    }
+
     fn on_encoder(&mut self, now_ns: TimeNs, wheel: usize, pos_turns: f32, vel_turns_s: f32) {
+        match self.check_encoder(now_ns, wheel, pos_turns, vel_turns_s) {
+            Ok(r) => self.axes[wheel].track.accept(&r),
+            Err(v) => {
+                // A bad sample: the axis keeps its last good reading.
+                self.checks.reject(v);
+                return;
+            }
+        }
         let c = &self.config;
         let scale = c.direction[wheel] * TAU / c.gear_ratio;
         let (generation, control_ns, expected_ns) = (c.generation, c.control_period_ns, c.encoder_period_ns);
@@ -1237,6 +1303,13 @@ impl OdriveMotors {
             }
         } else {
             axis.trap_strikes = 0;
+        }
+    }
+
+    fn torque_report(&mut self, wheel: usize, drive_nm: f64) {
+        match self.check_torque_report(wheel, drive_nm) {
+            Ok(()) => self.on_torque_report(wheel, drive_nm),
+            Err(v) => self.checks.reject(v),
         }
     }
 
@@ -1385,10 +1458,10 @@ impl MotorDriver for OdriveMotors {
             }
             DriveMessage::Iq { setpoint_a, .. } => {
                 if let Some(kt) = self.config.torque_constant_nm_per_a {
-                    self.on_torque_report(wheel, f64::from(setpoint_a) * kt);
+                    self.torque_report(wheel, f64::from(setpoint_a) * kt);
                 }
             }
-            DriveMessage::Torques06 { target_nm, .. } => self.on_torque_report(wheel, f64::from(target_nm)),
+            DriveMessage::Torques06 { target_nm, .. } => self.torque_report(wheel, f64::from(target_nm)),
             DriveMessage::BusVoltageCurrent { .. } => {}
         }
     }
@@ -1482,6 +1555,18 @@ impl MotorDriver for OdriveMotors {
             return [0.0; 2];
         }
         [0, 1].map(|k| self.axes[k].torque_report.unwrap_or(self.commanded_nm[k]))
+    }
+
+    fn reply_checks(&mut self) -> Option<&mut ReplyChecks> {
+        Some(&mut self.checks)
+    }
+
+    fn fault_detail(&self) -> Detail {
+        self.fault.map_or(Detail::None, |f| Detail::Drive {
+            protocol: DriveProtocol::Odrive,
+            code: f.code(),
+            word: f.word(),
+        })
     }
 }
 
@@ -1824,6 +1909,7 @@ impl EmulatedDrive for EmulatedOdrive {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plausibility::{Check, WheelLimits};
 
     const MS: TimeNs = 1_000_000;
 
@@ -2403,5 +2489,110 @@ mod tests {
             Some(OdriveGeneration::Odrive06)
         );
         assert_eq!(OdriveGeneration::from_name("odrive-0.4"), None);
+    }
+
+    /// An encoder-estimate frame of `node`.
+    fn estimate(node: u8, pos_turns: f32, vel_turns_s: f32) -> CanFrame {
+        frame(node, cmd::GET_ENCODER_ESTIMATES, &two_f32(pos_turns, vel_turns_s))
+    }
+
+    /// A driver with the paper's wheel bounds (100 rad/s, 400 rad/s²... through a 2:1 gear).
+    fn bounded() -> OdriveMotors {
+        let mut config = OdriveConfig::defaults(OdriveGeneration::Odrive06);
+        config.gear_ratio = 2.0;
+        let mut m = OdriveMotors::new(config).unwrap();
+        m.set_wheel_limits(WheelLimits {
+            rate_rad_s: 100.0,
+            accel_rad_s2: 400.0,
+        });
+        m
+    }
+
+    #[test]
+    fn implausible_encoder_estimates_are_rejected_and_never_read() {
+        // 100 rad/s at the wheel = 100 · 2 / 2π = 31.8 turns/s at the drive.
+        let cases: [(f32, f32, Field, Check); 5] = [
+            (f32::NAN, 0.0, Field::OdrivePosition(0), Check::NotFinite),
+            (0.0, f32::INFINITY, Field::OdriveVelocity(0), Check::NotFinite),
+            (0.0, 1e30, Field::OdriveVelocity(0), Check::Range),
+            // 1 ms after 0: 1000 turns is no wheel's motion.
+            (1000.0, 0.0, Field::OdrivePosition(0), Check::Jump),
+            // 30 turns/s (possible) while the position stands still.
+            (0.0, 30.0, Field::OdriveVelocity(0), Check::RateMismatch),
+        ];
+        for (pos, vel, field, check) in cases {
+            let mut m = bounded();
+            m.on_can(0, &estimate(0, 0.0, 0.0));
+            m.on_can(0, &estimate(1, 0.0, 0.0));
+            assert_eq!(m.take_rejection(), None);
+            let before = m.take_wheels();
+            assert!(before.is_some());
+            m.on_can(MS, &estimate(0, pos, vel));
+            let v = m.take_rejection().unwrap_or_else(|| panic!("{pos} {vel} accepted"));
+            assert_eq!((v.field, v.check), (field, check), "{v}");
+            assert_eq!(m.take_wheels(), None, "a rejected estimate made a reading");
+        }
+        // A plausible one still reads: 0.01 turns in 1 ms at 10 turns/s.
+        let mut m = bounded();
+        m.on_can(0, &estimate(0, 0.0, 10.0));
+        m.on_can(0, &estimate(1, 0.0, 10.0));
+        m.on_can(MS, &estimate(0, 0.01, 10.0));
+        assert_eq!(m.take_rejection(), None);
+        assert!(m.take_wheels().is_some());
+    }
+
+    #[test]
+    fn estimates_an_adapter_hands_over_in_a_batch_are_bounded_by_the_period() {
+        // Five frames 1 ms apart on the bus, stamped alike: each step is bounded by the
+        // configured 1 ms, not by a zero interval, and the rate check stands aside.
+        let mut m = bounded();
+        m.on_can(0, &estimate(0, 0.0, 10.0));
+        for k in 1..=5 {
+            m.on_can(10 * MS, &estimate(0, 0.01 * k as f32, 10.0));
+            assert_eq!(m.take_rejection(), None, "{k}");
+        }
+    }
+
+    #[test]
+    fn a_torque_report_beyond_twice_the_limit_is_not_taken() {
+        let mut m = bounded();
+        let report = |nm: f32| frame(0, cmd::GET_TORQUES_06, &two_f32(nm, nm));
+        m.on_can(0, &report(f32::NAN));
+        assert_eq!(m.take_rejection().map(|v| v.check), Some(Check::NotFinite));
+        m.on_can(0, &report(2.5));
+        assert_eq!(
+            m.take_rejection().map(|v| (v.field, v.check)),
+            Some((Field::OdriveTorque(0), Check::Range))
+        );
+        m.on_can(0, &report(0.5));
+        assert_eq!(m.take_rejection(), None);
+    }
+
+    #[test]
+    fn the_links_bad_sample_accounting_takes_the_drivers_rejections() {
+        use crate::arming::DisarmReason;
+        use crate::core::BridgeConfig;
+        use crate::host::{Control, HostLink};
+        let config = BridgeConfig::defaults(&twip_plant::PlantConfig::paper()).link;
+        let mut link = HostLink::new(
+            config,
+            OdriveMotors::new(OdriveConfig::defaults(OdriveGeneration::Odrive06)).unwrap(),
+            0,
+        );
+        for k in 0..11u64 {
+            link.receive_can(k * MS, &estimate(0, f32::NAN, 0.0), |_| {});
+        }
+        assert_eq!(link.bad_samples().of(Field::OdrivePosition(0)), 11);
+        let t = link.poll(11 * MS, &Control::idle(false), |_| {});
+        assert_eq!(
+            t,
+            Some(crate::arming::Transition::Disarmed(DisarmReason::ImplausibleData))
+        );
+        assert!(
+            link.cause()
+                .is_some_and(|(_, d)| d.to_string().contains("ODrive pos_estimate[left] = NaN")),
+            "{:?}",
+            link.cause()
+        );
     }
 }
