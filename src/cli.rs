@@ -319,7 +319,7 @@ pub struct SweepArgs {
     pub tol: f64,
     /// The metric a 2-D sweep's heatmap shows.
     #[arg(long, value_enum, default_value = "phi-max")]
-    pub metric: twip_rig::sweep::Metric,
+    pub metric: twip_lockstep::sweep::Metric,
     /// Threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -353,7 +353,7 @@ pub struct BenchArgs {
     pub json: bool,
     /// Only these groups (repeatable; default: all).
     #[arg(long = "only", value_enum)]
-    pub groups: Vec<twip_rig::bench::Group>,
+    pub groups: Vec<twip_bench::Group>,
     /// Also measure the loops under a CPU load the bench starts and stops itself.
     #[arg(long)]
     pub load: bool,

@@ -11,12 +11,12 @@
 //! timing than the machine could give (no PREEMPT_RT, a power-saving governor, no isolated
 //! CPU) or leftovers worth removing. The command exits non-zero only on errors.
 
-use crate::config::Scenario;
-use crate::rig::preflight;
-use crate::rig::shm::leftovers::{self, Class, Inventory, RigFile};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use twip_common::shm::leftovers::{self, Class, Inventory, RigFile};
+use twip_config::Scenario;
+use twip_monitor_service::preflight;
 
 /// How serious a finding is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -729,7 +729,7 @@ pub fn resource_checks(inventory: &Inventory, euid: u32, rig: &str) -> Vec<Check
     if !kept.is_empty() {
         let node_ids = of(Class::KeptByDesign)
             .iter()
-            .filter(|f| f.path.starts_with(crate::rig::shm::SHM_DIR))
+            .filter(|f| f.path.starts_with(twip_common::shm::SHM_DIR))
             .count();
         out.push(Check::ok(
             "rig_resources.kept",

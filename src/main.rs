@@ -10,10 +10,16 @@ use cli::{
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
-use twip_rig::config::Scenario;
-use twip_rig::hw::config::PlantBackend;
-use twip_rig::rig::{bridge, controller, launch, monitor, plant};
-use twip_rig::{bench, doctor, paper, report, sim, sweep};
+use twip_bench as bench;
+use twip_bridge_service as bridge;
+use twip_config::Scenario;
+use twip_config::hardware::PlantBackend;
+use twip_controller_service as controller;
+use twip_launcher as launch;
+use twip_lockstep::{report, sim, sweep};
+use twip_monitor_service as monitor;
+use twip_plant_service as plant;
+use twip_rig::{doctor, paper};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -25,7 +31,7 @@ fn main() -> ExitCode {
                 // Zenoh (the tunnel's carrier) reports its sessions and links at info level.
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
         )
-        .with_writer(twip_rig::logs::writer)
+        .with_writer(twip_common::logs::writer)
         // Colours only on a terminal: piped or redirected logs carry no escape codes.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
@@ -78,7 +84,7 @@ fn run_launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
 
 fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
     install_stop_handler()?;
-    twip_rig::rig::supervision::watch_launcher()?;
+    twip_common::supervision::watch_launcher()?;
     let scenario = load(&args.config)?;
     let code = match role {
         "plant" if scenario.hardware.backend == PlantBackend::Hardware => bridge::run(&scenario, &STOP)? as u8,
@@ -90,7 +96,7 @@ fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
 
 fn run_monitor(args: MonitorArgs) -> anyhow::Result<ExitCode> {
     install_stop_handler()?;
-    twip_rig::rig::supervision::watch_launcher()?;
+    twip_common::supervision::watch_launcher()?;
     let scenario = load(&args.config)?;
     let outcome = if args.remote {
         monitor::run_remote(&scenario, &STOP)?
@@ -107,7 +113,7 @@ fn run_monitor(args: MonitorArgs) -> anyhow::Result<ExitCode> {
 
 #[cfg(feature = "remote")]
 fn run_tunnel(args: TunnelArgs) -> anyhow::Result<ExitCode> {
-    use twip_rig::rig::tunnel;
+    use twip_tunnel as tunnel;
     install_stop_handler()?;
     let scenario = load(&args.config)?;
     let options = tunnel::TunnelOptions {
@@ -154,7 +160,7 @@ fn needs_a_length(scenario: &Scenario, command: &str) -> anyhow::Result<()> {
             "{}: rig.duration_s = 0 (until stopped) is for the real-time rig (`twip-rig launch`); `{command}` runs \
              the lockstep simulation, which needs a length: allowed (0, {}] seconds",
             scenario.source.display(),
-            twip_rig::config::MAX_DURATION_S
+            twip_config::MAX_DURATION_S
         );
     }
     Ok(())
@@ -261,7 +267,7 @@ fn run_doctor(args: DoctorArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn run_clean(args: CleanArgs) -> anyhow::Result<ExitCode> {
-    let cleaned = twip_rig::rig::shm::leftovers::clean(args.all, &args.rigs);
+    let cleaned = twip_common::shm::leftovers::clean(args.all, &args.rigs);
     print!("{}", cleaned.text());
     Ok(if cleaned.failed.is_empty() {
         ExitCode::SUCCESS
@@ -324,9 +330,9 @@ fn run_sweep(args: SweepArgs) -> anyhow::Result<ExitCode> {
 
 fn run_emulate(args: EmulateArgs) -> anyhow::Result<ExitCode> {
     install_stop_handler()?;
-    twip_rig::rig::supervision::watch_launcher()?;
+    twip_common::supervision::watch_launcher()?;
     let scenario = load(&args.config)?;
-    twip_rig::hw::emulate::run(&scenario, &STOP, args.link.as_deref())?;
+    twip_bridge_service::emulate::run(&scenario, &STOP, args.link.as_deref())?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -337,10 +343,10 @@ fn run_hw(args: HwArgs) -> anyhow::Result<ExitCode> {
             let scenario = load(&p.config)?;
             match &p.can {
                 Some(interface) => {
-                    twip_rig::hw::probe::run_can(&scenario, interface, p.bit_rate, p.seconds, &STOP)?;
+                    bridge::probe::run_can(&scenario, interface, p.bit_rate, p.seconds, &STOP)?;
                 }
                 None => {
-                    twip_rig::hw::probe::run(&scenario, p.port.as_deref(), p.baud, p.seconds, &STOP)?;
+                    bridge::probe::run(&scenario, p.port.as_deref(), p.baud, p.seconds, &STOP)?;
                 }
             }
         }

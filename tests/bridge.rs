@@ -12,8 +12,8 @@ use twip_bridge::arming::DisarmReason;
 use twip_bridge::core::BridgeConfig;
 use twip_bridge::emulator::EmulatorConfig;
 use twip_bridge::loopback::{self, LoopbackConfig};
+use twip_config::Scenario;
 use twip_controller::{Controller, Design, Measurement};
-use twip_rig::config::Scenario;
 
 /// The bridge and the emulator of `scenario`, driven by the paper's controller.
 fn hardware_run(scenario: &Scenario) -> loopback::LoopbackReport {
@@ -40,7 +40,7 @@ fn hardware_run(scenario: &Scenario) -> loopback::LoopbackReport {
 fn the_paper_scenario_balances_through_the_emulated_link_like_lockstep() {
     let _turn = common::turn();
     let scenario = Scenario::paper();
-    let lockstep = twip_rig::sim::run(&scenario).unwrap().summary;
+    let lockstep = twip_lockstep::sim::run(&scenario).unwrap().summary;
     let hw = hardware_run(&scenario);
     assert_eq!(
         hw.disarmed.map(|d| d.0),
@@ -84,7 +84,7 @@ fn start_emulator(dir: &std::path::Path, sets: &[&str]) -> (std::process::Child,
     let link = dir.join("tty");
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
     let exe = std::path::Path::new(env!("CARGO_BIN_EXE_twip-rig"));
-    let child = twip_rig::hw::emulate::spawn(exe, std::path::Path::new("launch.toml"), &sets, &link).unwrap();
+    let child = twip_bridge_service::emulate::spawn(exe, std::path::Path::new("launch.toml"), &sets, &link).unwrap();
     (child, link)
 }
 
@@ -114,7 +114,7 @@ fn launch_on_emulator(
     let status = launch_and_wait(sets.iter().map(String::as_str).chain(extra.iter().copied()));
     let _ = emulator.kill();
     let _ = emulator.wait();
-    twip_rig::rig::transport::remove_rig_files(&rig);
+    twip_common::transport::remove_rig_files(&rig);
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
     (status, summary)
 }
@@ -205,7 +205,7 @@ fn the_full_rig_balances_the_paper_scenario_on_the_emulator_the_launcher_starts(
         "plant.hardware.stale_timeout_s=0.5".into(),
     ];
     let status = launch_and_wait(sets.iter().map(String::as_str));
-    twip_rig::rig::transport::remove_rig_files(&rig);
+    twip_common::transport::remove_rig_files(&rig);
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
     assert!(status.success(), "{status}: {summary}");
     let s: serde_json::Value = serde_json::from_str(&summary).unwrap();

@@ -15,9 +15,9 @@ use twip_bridge::can::loopback::{self, CanLoopbackConfig, CanLoopbackReport};
 use twip_bridge::can::mit::MitMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::slcan::ReplyStyle;
+use twip_config::Scenario;
+use twip_config::hardware::CanMotors;
 use twip_controller::{Controller, Design, Measurement};
-use twip_rig::config::Scenario;
-use twip_rig::hw::config::CanMotors;
 
 const MS: u64 = 1_000_000;
 
@@ -65,7 +65,7 @@ fn can_run(scenario: &Scenario, faults: Vec<(u64, CanFault)>, duration_ns: Optio
 
 fn balances_like_lockstep(protocol: &str) {
     let scenario = can_scenario(protocol, &[]);
-    let lockstep = twip_rig::sim::run(&scenario).unwrap().summary;
+    let lockstep = twip_lockstep::sim::run(&scenario).unwrap().summary;
     let r = can_run(&scenario, Vec::new(), None);
     assert_eq!(
         r.run.disarmed.map(|d| d.0),
@@ -255,8 +255,8 @@ fn probe_lists_both_nodes_of_an_emulated_bus() {
         ];
         let exe = std::path::Path::new(env!("CARGO_BIN_EXE_twip-rig"));
         let mut emulator =
-            twip_rig::hw::emulate::spawn(exe, std::path::Path::new("launch.toml"), &sets, &link).unwrap();
-        let can_link = twip_rig::hw::emulate::can_link(&link);
+            twip_bridge_service::emulate::spawn(exe, std::path::Path::new("launch.toml"), &sets, &link).unwrap();
+        let can_link = twip_bridge_service::emulate::can_link(&link);
         let mut probe = Command::new(exe);
         probe.args(["hw", "probe", "-c", "launch.toml", "--seconds", "1"]);
         for s in &sets {
@@ -322,7 +322,7 @@ fn launch_can(tag: &str, seconds: f64, extra: &[&str]) -> (std::process::ExitSta
     }
     let mut child = command.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
     let status = common::wait_with_limit(&mut child, Duration::from_secs(60));
-    twip_rig::rig::transport::remove_rig_files(&rig);
+    twip_common::transport::remove_rig_files(&rig);
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
     (status, summary)
 }

@@ -12,7 +12,7 @@ use common::{TestRig, signal_group, turn, wait_with_limit};
 use std::path::PathBuf;
 use std::process::{Command, Output};
 use std::time::Duration;
-use twip_rig::rig::shm;
+use twip_common::shm;
 
 /// This user's `/dev/shm` files of the rig `name`, any token.
 fn shm_files(name: &str) -> Vec<PathBuf> {
@@ -134,6 +134,6 @@ fn clean_removes_a_dead_rigs_files_and_leaves_a_live_rigs_alone() {
     let out = twip(&["clean", "--all", "--rig", &dead.name]);
     assert!(out.status.success(), "{out:?}");
     assert!(shm_files(&dead.name).is_empty());
-    let private = twip_rig::rig::transport::private_dir(&dead.name, false).unwrap();
+    let private = twip_common::transport::private_dir(&dead.name, false).unwrap();
     assert!(!private.exists(), "{} is left", private.display());
 }

@@ -276,7 +276,7 @@ fn bench_quick_writes_every_group_with_sane_values() {
     // The CSV: the documented header and one row per series.
     let csv = std::fs::read_to_string(dir.path().join("bench.csv")).unwrap_or_default();
     let mut lines = csv.lines();
-    assert_eq!(lines.next(), Some(twip_rig::bench::CSV_HEADER));
+    assert_eq!(lines.next(), Some(twip_bench::CSV_HEADER));
     assert_eq!(lines.count(), series.len());
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("bench.json")).unwrap_or_default())
@@ -291,7 +291,7 @@ fn configurations_that_cannot_run_are_refused_before_anything_starts() {
     let cfg = cfg.to_str().unwrap_or_default();
     let out_dir = format!("rig.out_dir={}", dir.path().join("run").display());
     // One more than the iceoryx2 paths allow (59 used to panic in every child).
-    let long_name = format!("rig.name={}", "n".repeat(twip_rig::config::RIG_NAME_MAX_LEN + 1));
+    let long_name = format!("rig.name={}", "n".repeat(twip_config::RIG_NAME_MAX_LEN + 1));
     let long_name_set = format!("--set {long_name}");
     let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
         (

@@ -2,8 +2,8 @@
 //! seeded jitter repeats bit for bit, another seed or none gives another run.
 
 use std::path::Path;
-use twip_rig::config::Scenario;
-use twip_rig::sim::{self, SimRun};
+use twip_config::Scenario;
+use twip_lockstep::sim::{self, SimRun};
 
 fn run_with(sets: &[&str]) -> SimRun {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml");

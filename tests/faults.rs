@@ -44,7 +44,7 @@ fn a_process_that_holds_no_role_cannot_drive_the_plant() {
     let mut child = rig.spawn(&["rig.duration_s=4"]);
     rig.wait_for_motion(Duration::from_secs(20));
     // A publisher on the rig's torque service that never took the controller role: full torque.
-    let config = twip_rig::rig::transport::rig_config(&rig.name).unwrap();
+    let config = twip_common::transport::rig_config(&rig.name).unwrap();
     let node = NodeBuilder::new()
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -380,7 +380,7 @@ fn a_frozen_controller_is_blamed_not_the_plant_that_reported_it() {
 
 #[test]
 fn a_full_disk_stops_the_rig_and_leaves_readable_files_and_a_summary() {
-    if twip_rig::rig::shm::euid() != 0 {
+    if twip_common::shm::euid() != 0 {
         // Mounting a small filesystem needs root (CI runs as root); the recording-failure path
         // is covered there.
         eprintln!("skipped: not root");

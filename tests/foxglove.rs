@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tungstenite::Message;
 use twip_monitor::record::{LiveSink, Recorder, Stream};
-use twip_rig::rig::monitor::foxglove::{FoxgloveCounts, FoxgloveServer, Limits, OriginPolicy};
+use twip_monitor_service::foxglove::{FoxgloveCounts, FoxgloveServer, Limits, OriginPolicy};
 
 /// How far the feeder may run ahead of the good client, messages.
 const WINDOW: u64 = 200;

@@ -25,8 +25,8 @@ use std::time::Duration;
 use twip_bridge::emulator::{Emulator, Fault};
 use twip_bridge::message::{CAP_GYRO, MAX_WIRE_FRAME, Message, PROTOCOL_VERSION, device_state, encode_frame};
 use twip_bridge::stream::{Decoded, FrameDecoder};
-use twip_rig::config::Scenario;
-use twip_rig::hw::serial::{read_some, write_all};
+use twip_bridge_service::serial::{read_some, write_all};
+use twip_config::Scenario;
 use twip_runtime::{monotonic_now_ns, sleep_until_ns};
 
 const MS: u64 = 1_000_000;

@@ -8,10 +8,10 @@ mod common;
 
 use common::{TestRig, turn, wait_with_limit};
 use std::time::Duration;
+use twip_config::Scenario;
 use twip_controller::{Controller, Design, Measurement};
+use twip_lockstep::sim::{self, SimRow};
 use twip_plant::Plant;
-use twip_rig::config::Scenario;
-use twip_rig::sim::{self, SimRow};
 use twip_shared_types::{TimeNs, ns_to_seconds};
 
 const MS: TimeNs = 1_000_000;

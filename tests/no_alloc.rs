@@ -168,7 +168,7 @@ fn the_measured_delay_loop_side_does_not_allocate() {
         redesign_tolerance_s: 0.001,
         max_delay_ns: 1_000_000_000,
     });
-    let mut redesigner = twip_rig::rig::redesign::Redesigner::spawn(DesignParams::paper()).unwrap();
+    let mut redesigner = twip_controller_service::redesign::Redesigner::spawn(DesignParams::paper()).unwrap();
     // The plant's delay ramps from 10 ms by 0.01 s/s: a re-design every 100 ms of run.
     let mut plant = Plant::new(
         PlantConfig {
@@ -187,7 +187,7 @@ fn the_measured_delay_loop_side_does_not_allocate() {
         if let Some((issued, since)) = acting {
             controller.observe_acting(issued, since);
         }
-        let r: &mut twip_rig::rig::redesign::Redesigner = redesigner;
+        let r: &mut twip_controller_service::redesign::Redesigner = redesigner;
         installed += usize::from(r.at_cycle_boundary(controller));
         let out = controller.step(
             &Measurement {
@@ -248,20 +248,19 @@ fn allocations_of<R>(op: impl FnOnce() -> R) -> (usize, R) {
 fn run_metrics_allocates_per_run_not_per_step() {
     // The same scenario over 0.2 s and 2 s (200 and 2000 control steps): the allocations are the
     // run's setup (design, buffers), the same count whatever the length.
-    let scenario = |duration: &str| match twip_rig::config::Scenario::paper()
-        .with_overrides(&[format!("rig.duration_s={duration}")])
-    {
-        Ok(s) => s,
-        Err(e) => panic!("{e}"),
-    };
+    let scenario =
+        |duration: &str| match twip_config::Scenario::paper().with_overrides(&[format!("rig.duration_s={duration}")]) {
+            Ok(s) => s,
+            Err(e) => panic!("{e}"),
+        };
     let (short, long) = (scenario("0.2"), scenario("2"));
-    let _ = twip_rig::sim::run_metrics(&short); // warm-up: lazily initialized statics
-    let (a_short, r_short) = allocations_of(|| twip_rig::sim::run_metrics(&short));
-    let (a_long, r_long) = allocations_of(|| twip_rig::sim::run_metrics(&long));
-    let steps = |r: Result<twip_rig::sim::SimSummary, _>| r.map(|s| s.steps).unwrap_or(0);
+    let _ = twip_lockstep::sim::run_metrics(&short); // warm-up: lazily initialized statics
+    let (a_short, r_short) = allocations_of(|| twip_lockstep::sim::run_metrics(&short));
+    let (a_long, r_long) = allocations_of(|| twip_lockstep::sim::run_metrics(&long));
+    let steps = |r: Result<twip_lockstep::sim::SimSummary, _>| r.map(|s| s.steps).unwrap_or(0);
     assert_eq!((steps(r_short), steps(r_long)), (200, 2000));
     assert_eq!(a_short, a_long, "allocations grow with the run's length");
     // sim::run keeps rows, so it does allocate by length: the counter would see a per-step push.
-    let (a_rows, _) = allocations_of(|| twip_rig::sim::run(&long));
+    let (a_rows, _) = allocations_of(|| twip_lockstep::sim::run(&long));
     assert!(a_rows > a_long, "{a_rows} vs {a_long}");
 }

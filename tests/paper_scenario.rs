@@ -4,8 +4,8 @@
 //! 3.2 m, back to the start. Everything else compares two runs of the rig with each other.
 
 use std::path::Path;
-use twip_rig::config::Scenario;
-use twip_rig::sim::{self, SimRun};
+use twip_config::Scenario;
+use twip_lockstep::sim::{self, SimRun};
 
 fn shipped() -> Scenario {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml");

@@ -12,11 +12,11 @@ use common::{TestRig, signal, turn, wait_with_limit};
 use std::path::Path;
 use std::time::Duration;
 
-fn lockstep(overrides: &[&str]) -> twip_rig::sim::SimSummary {
+fn lockstep(overrides: &[&str]) -> twip_lockstep::sim::SimSummary {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml");
     let sets: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    let scenario = twip_rig::config::Scenario::load(&path, &sets).unwrap();
-    twip_rig::sim::run(&scenario).unwrap().summary
+    let scenario = twip_config::Scenario::load(&path, &sets).unwrap();
+    twip_lockstep::sim::run(&scenario).unwrap().summary
 }
 
 /// Reads an MCAP file with the `mcap` crate's reader (independent of how twip-monitor writes it)

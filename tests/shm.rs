@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use twip_rig::rig::shm;
+use twip_common::shm;
 
 static ONE_RIG_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -212,7 +212,7 @@ impl Drop for Running {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
-        twip_rig::rig::transport::remove_rig_files(&self.name);
+        twip_common::transport::remove_rig_files(&self.name);
     }
 }
 
@@ -357,7 +357,7 @@ fn a_file_planted_at_a_rig_name_does_not_deny_the_name() {
     assert!(!log.contains("clear it with") && !log.contains("moved from"), "{log}");
     assert_eq!(shm::current(&name).unwrap(), second);
 
-    twip_rig::rig::transport::remove_rig_files(&name);
+    twip_common::transport::remove_rig_files(&name);
     if is_root() {
         // Root's cleanup also takes the planted file away.
         assert!(shm_files(me, &name).is_empty());
@@ -373,11 +373,11 @@ fn another_user_runs_a_rig_after_root_did() {
         // Without another user: this user's rigs live in a directory only it may enter, never
         // in iceoryx2's shared default (/tmp/iceoryx2, 0750 for whoever made it first).
         let name = unique("notroot");
-        let config = twip_rig::rig::transport::rig_config(&name).unwrap();
+        let config = twip_common::transport::rig_config(&name).unwrap();
         let root = PathBuf::from(config.global.root_path().to_string());
         assert!(!root.starts_with("/tmp/iceoryx2"), "{}", root.display());
         assert_private_tree(root.parent().unwrap(), shm::euid());
-        twip_rig::rig::transport::remove_rig_files(&name);
+        twip_common::transport::remove_rig_files(&name);
         return;
     }
     let exe = Exe::new();
@@ -387,7 +387,7 @@ fn another_user_runs_a_rig_after_root_did() {
         .unwrap_or_else(|| "/".into());
     let (status, log) = exe.run(&unique("root"), None, &home);
     assert!(status.success(), "{status}\n{log}");
-    twip_rig::rig::transport::remove_rig_files(&unique("root"));
+    twip_common::transport::remove_rig_files(&unique("root"));
     // A stale /tmp/iceoryx2 of root's (what root's runs used to leave) is no obstacle either.
     let legacy = Path::new("/tmp/iceoryx2");
     let made_legacy = !legacy.exists();
@@ -421,12 +421,12 @@ fn a_private_directory_taken_by_another_user_is_reported_and_avoided() {
     if !is_root() {
         // Without another user: a directory of this user's that others may enter is closed.
         let name = unique("loose");
-        let config = twip_rig::rig::transport::rig_config(&name).unwrap();
+        let config = twip_common::transport::rig_config(&name).unwrap();
         let root = PathBuf::from(config.global.root_path().to_string());
         std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o777)).unwrap();
-        twip_rig::rig::transport::rig_config(&name).unwrap();
+        twip_common::transport::rig_config(&name).unwrap();
         assert_eq!(std::fs::metadata(&root).unwrap().mode() & 0o777, 0o700);
-        twip_rig::rig::transport::remove_rig_files(&name);
+        twip_common::transport::remove_rig_files(&name);
         return;
     }
     // Root plays the attacker: it takes the stranger's /tmp/twip-rig-<uid> first.

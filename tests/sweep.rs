@@ -3,9 +3,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use twip_rig::config::Scenario;
-use twip_rig::sim;
-use twip_rig::sweep::{self, Axis};
+use twip_config::Scenario;
+use twip_lockstep::sim;
+use twip_lockstep::sweep::{self, Axis};
 
 fn launch_toml() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml")

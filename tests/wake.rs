@@ -19,8 +19,8 @@ fn an_event_woken_controller_holds_the_pendulum_up_like_lockstep_and_sleeps_for_
     let s = rig.summary();
 
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("launch.toml");
-    let scenario = twip_rig::config::Scenario::load(&path, &["rig.duration_s=3".to_string()]).unwrap();
-    let reference = twip_rig::sim::run(&scenario).unwrap().summary;
+    let scenario = twip_config::Scenario::load(&path, &["rig.duration_s=3".to_string()]).unwrap();
+    let reference = twip_lockstep::sim::run(&scenario).unwrap().summary;
     assert_eq!(s["fell"], false);
     for (key, expected) in [("phi_max_rad", reference.phi_max_rad), ("x_peak_m", reference.x_peak_m)] {
         let got = s[key].as_f64().unwrap();

@@ -1,12 +1,12 @@
 //! What `controller.delay = "measured"` buys, in lockstep: the plant's delay 0.02 s under a
 //! design for 0.01 s, with the design kept (the paper's controller), with the measured delay
-//! (the estimate and its re-design: [`crate::sim::redesign_in_lockstep`]), and with the exact
+//! (the estimate and its re-design: [`twip_lockstep::sim::redesign_in_lockstep`]), and with the exact
 //! design, each with and without jitter. The informative rows of `twip-rig paper` and the
 //! README's "Measured delay".
 
 use super::Row;
-use crate::config::Scenario;
-use crate::sim::{self, SimSummary};
+use twip_config::Scenario;
+use twip_lockstep::sim::{self, SimSummary};
 use twip_shared_types::TimeNs;
 
 /// The plant's delay in the study, s.

@@ -7,13 +7,13 @@
 
 pub mod delay_study;
 
-use crate::config::Scenario;
-use crate::report::{PANEL_PX, series};
-use crate::sim::{self, SimRow, SimRun};
 use anyhow::Context;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use twip_config::Scenario;
 use twip_controller::{Design, printed};
+use twip_lockstep::report::{PANEL_PX, series};
+use twip_lockstep::sim::{self, SimRow, SimRun};
 use twip_monitor::{Panel, render_png};
 
 /// One row of the reproduction table.

@@ -154,7 +154,7 @@ impl TestRig {
 
 impl Drop for TestRig {
     fn drop(&mut self) {
-        twip_rig::rig::transport::remove_rig_files(&self.name);
+        twip_common::transport::remove_rig_files(&self.name);
     }
 }
 
@@ -208,7 +208,7 @@ pub fn alive(pid: u32) -> bool {
 
 /// The hardware paths' acceptance against lockstep of the same scenario: max |φ| within 10 %,
 /// final x within 0.1 m.
-pub fn assert_agrees_with_lockstep(label: &str, phi_max: f64, x_final: f64, lockstep: &twip_rig::sim::SimSummary) {
+pub fn assert_agrees_with_lockstep(label: &str, phi_max: f64, x_final: f64, lockstep: &twip_lockstep::sim::SimSummary) {
     assert!(
         (phi_max - lockstep.phi_max_rad).abs() <= 0.1 * lockstep.phi_max_rad,
         "{label}: max |φ| {phi_max} vs lockstep {}",

@@ -1,72 +1,507 @@
-//! The monitor side of twip-rig: recording runs and presenting them.
+//! The monitor process: records a real-time run, shows it live and reports on it.
 //!
-//! The rig's cores — the controller and the plant model — only produce
-//! numbers; this crate turns them into files a person can look at:
+//! The monitor subscribes to all five services of the rig (`state`, `torque`, `stats`, `events`,
+//! `heartbeat`), polls them every [`POLL_PERIOD_NS`] on an absolute grid and hands each sample,
+//! with its receive time, to an [`Intake`]: checked into the run's
+//! [`Recording`](twip_monitor::ingest::Recording) and written, as it arrives, into the run folder
+//! ([`Recorder`]: a CSV per stream and `run.mcap`). The files are flushed at least every
+//! [`FLUSH_PERIOD_NS`] and closed on every exit path, so a crash loses at most a second and the
+//! MCAP file is always finished. When the [`Lifecycle`] says the run is over, `report` writes
+//! `summary.json` ([`summary`]), `report.md` and `run.png`.
 //!
-//! - [`csv`]: a buffered CSV time-series writer ([`CsvWriter`]) whose values
-//!   read back bit-exact, and [`read_csv`] to load a recording again.
-//! - [`plot`]: PNG line plots ([`render_png`]) of a grid of [`Panel`]s, with
-//!   a per-pixel min/max envelope so long, chattering sliding-mode signals
-//!   stay visible and render quickly.
-//! - [`heatmap`]: PNG heatmaps ([`render_heatmap`]) of a metric over a two-parameter grid,
-//!   with the boundary of a marked region (a sweep's falls) drawn.
-//! - [`mod@mcap`]: MCAP recordings ([`McapRecorder`]) of JSON channels with
-//!   JSON Schemas ([`json_schema_for`]), which Foxglove and PlotJuggler open.
-//! - [`envelope`]: a series' min/max envelope in fixed memory, re-binned as a run grows (the
-//!   run plot of a run of any length).
-//! - [`ingest`]: the checked [`Recording`](ingest::Recording) of a real-time run, from the
-//!   samples the monitor process receives, and the [`Lifecycle`](ingest::Lifecycle) that ends it.
-//! - [`intake`]: each received sample checked, recorded and noted for the lifecycle.
-//! - [`record`]: the run's files as samples arrive (CSV and MCAP from one field list per stream).
-//! - [`live`]: the live view's log line (when the output is not a terminal).
-//! - [`tui`]: the live view on a terminal (ratatui): charts, timing, streams and events.
+//! Samples are accepted only from the holders of the roles that send them (the rest are counted
+//! as foreign and not recorded). A recording that cannot be written, or a disk about to fill up,
+//! stops the rig at once: the monitor publishes a `RecordingFailed` event (the plant latches zero
+//! torque and ends the run), frees its [`Reserve`] so the files can still be closed, and writes
+//! a summary that names the error and the file.
 //!
-//! The cores never depend on this crate. It is where the heavy
-//! dependencies (plotters and its font and image stack) live, so that the
-//! control code builds and tests without them.
+//! A monitor of a rig on another host ([`run_remote`], `twip-rig monitor --remote`, behind a
+//! `twip-rig tunnel --remote`) records the same way but holds no role and publishes nothing: it
+//! neither contends with the rig's own monitor nor sends anything back through the tunnel, and
+//! accepts each stream from the tunnel, which holds the rig's roles on that host.
 //!
-//! ```
-//! use twip_monitor::{read_csv, render_png, CsvWriter, Panel, Series};
-//!
-//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
-//! let dir = tempfile::tempdir()?;
-//! let csv = dir.path().join("run.csv");
-//! let mut rec = CsvWriter::create(&csv, &["t", "theta"])?;
-//! for i in 0..100 {
-//!     let t = f64::from(i) * 0.01;
-//!     rec.write_row(&[t, 0.1 * (-t).exp()])?;
-//! }
-//! rec.finish()?;
-//!
-//! let (columns, rows) = read_csv(&csv)?;
-//! assert_eq!(columns, ["t", "theta"]);
-//! assert_eq!(rows[1], [0.01, 0.1 * (-0.01f64).exp()]);
-//!
-//! let theta = Series::new("theta", rows.iter().map(|r| (r[0], r[1])));
-//! let panel = Panel::new("Tilt", "t [s]", "theta [rad]")
-//!     .with_series(theta)
-//!     .with_reference("±0.13 rad bound", 0.13)
-//!     .with_reference("±0.13 rad bound", -0.13);
-//! let png = dir.path().join("tilt.png");
-//! render_png(&png, &[panel], 1, (640, 360))?;
-//! assert!(png.exists());
-//! # Ok(()) }
-//! ```
+//! The pure parts are in `twip-monitor` (`intake`, `ingest`, `record`, `live`, `tui`); this file
+//! is the shell: ports, the poll loop, heartbeats; `live` owns the terminal.
 
-pub mod csv;
-pub mod envelope;
-#[cfg(any(test, feature = "test-fixtures"))]
-pub mod fixtures;
-pub mod heatmap;
-pub mod ingest;
-pub mod intake;
-pub mod live;
-pub mod mcap;
-pub mod plot;
-pub mod record;
-pub mod tui;
+pub mod foxglove;
+pub mod preflight;
+mod report;
+mod view;
 
-pub use self::mcap::{ChannelId, JsonType, McapError, McapRecorder, json_bytes, json_schema_for};
-pub use csv::{CsvWriter, RecordError, read_csv};
-pub use heatmap::{Heatmap, render_heatmap};
-pub use plot::{MAX_FIGURE_SIDE_PX, MIN_PANEL_SIZE_PX, Panel, PlotError, Series, render_png};
+use anyhow::{Context, anyhow};
+use std::io::IsTerminal;
+use std::sync::atomic::{AtomicBool, Ordering};
+use twip_common::roles::{Origin, OriginCheck, RoleOrigins};
+use twip_common::service::EventLog;
+use twip_common::transport::{self, Pub, RigNode, SUBSCRIBER_BUFFER, Sub, drain_with_origin};
+use twip_config::Scenario;
+use twip_lockstep::summary::{MotionTracker, SummaryParams};
+use twip_monitor::ingest::{Lifecycle, Verdict, event_name};
+use twip_monitor::intake::Intake;
+use twip_monitor::record::Recorder;
+use twip_runtime::clock::{monotonic_now_ns, sleep_until_ns};
+use twip_runtime::cpu::CpuClock;
+use twip_shared_types::payload::{
+    EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, PlantEvent, Role, StateSample, TimingStats, TorqueSample,
+};
+use twip_shared_types::{TimeNs, ns_to_seconds};
+use view::LiveView;
+
+pub use twip_monitor::ingest::MonitorOutcome;
+
+/// How often the monitor polls its subscribers, ns (an absolute grid).
+pub const POLL_PERIOD_NS: u64 = 1_000_000;
+/// The CSV files and the MCAP recording are flushed at least this often, ns.
+pub const FLUSH_PERIOD_NS: u64 = 1_000_000_000;
+
+/// Runs the monitor of `scenario` until the run ends, `stop` is set or the plant is lost; then
+/// writes `summary.json`, `report.md` and `run.png` beside the recordings in `scenario.out_dir`.
+///
+/// Errors: the iceoryx2 node or ports cannot be created, the run folder or a recording cannot be
+/// written, or the plant never appeared within `rig.connect_timeout_s`. The recordings are closed
+/// (CSV flushed, MCAP finished) on every path.
+pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutcome> {
+    let node = RigNode::create(&scenario.realtime.rig_name, Role::Monitor)?;
+    let mut ports = Ports::open(node, true)?;
+    let announced: Vec<(&str, u128)> = [
+        ports.heartbeat_pub.as_ref().map(|p| ("heartbeat", p.id().value())),
+        ports.events_pub.as_ref().map(|e| ("events", e.publisher_id())),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    ports.node.announce(&announced)?;
+    record_run(scenario, stop, ports)
+}
+
+/// Runs a monitor of the rig of `scenario` that runs on another host and reaches this one
+/// through `twip-rig tunnel --remote`: like [`run`], but it holds no role and publishes nothing
+/// (no heartbeat, no events), so the rig never waits for it and a recording failure here ends
+/// this recording only.
+pub fn run_remote(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<MonitorOutcome> {
+    let node = RigNode::observer(&scenario.realtime.rig_name, "remote-monitor")?;
+    let ports = Ports::open(node, false)?;
+    record_run(scenario, stop, ports)
+}
+
+fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::Result<MonitorOutcome> {
+    let rig = &scenario.realtime.rig_name;
+    let dir = &scenario.out_dir;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
+    let reserve = Reserve::create(dir)?;
+    let mut recorder = Recorder::create(dir)?;
+    // Live in Foxglove: the recorder hands each message to the server's queue as well.
+    let foxglove = match scenario.monitor.foxglove {
+        Some(addr) => match foxglove::FoxgloveServer::start_with(
+            addr,
+            &recorder.channels(),
+            foxglove::Limits::default(),
+            foxglove::OriginPolicy::with_extra(&scenario.monitor.foxglove_origins),
+        ) {
+            Ok(server) => {
+                tracing::info!(
+                    "monitor: Foxglove live at ws://{} (open a connection to it in Foxglove)",
+                    server.addr()
+                );
+                if let Some(sink) = server.sink() {
+                    recorder.set_live(sink);
+                }
+                Some(server)
+            }
+            Err(e) => {
+                tracing::warn!("monitor: no Foxglove live view: {e:#}");
+                None
+            }
+        },
+        None => None,
+    };
+    let life = Lifecycle::new(monotonic_now_ns(), scenario.realtime.connect_timeout_ns);
+    let mut session = Session {
+        scenario,
+        intake: Intake::new(recorder, life),
+        motion: MotionTracker::new(SummaryParams::from_scenario(scenario)),
+        live: LiveView::new(scenario, std::io::stdout().is_terminal()),
+        heartbeat_seq: 0,
+        origins: Origins::new(rig),
+        reserve: Some(reserve),
+        recording_error: None,
+        cpu: None,
+    };
+    tracing::info!(
+        "monitor of rig {rig:?} recording into {} (waiting up to {:.1} s for the plant)",
+        dir.display(),
+        ns_to_seconds(scenario.realtime.connect_timeout_ns)
+    );
+    let result = session.record(&ports, stop);
+    // The monitor's CPU over the run, before the closing and the report add their own.
+    let monitor_cpu = session.cpu.map(|c| c.elapsed());
+    session.final_frame();
+
+    // Close the recordings on every path before anything else can fail.
+    let phase = if result.is_ok() {
+        Phase::Finished
+    } else {
+        Phase::Faulted
+    };
+    session.send_heartbeat(&ports, phase, monotonic_now_ns());
+    let closed = session.intake.finish();
+    let outcome = match result {
+        Ok(outcome) => outcome,
+        Err(e) => {
+            if let Err(close) = closed {
+                tracing::error!("{close:#}");
+            }
+            return Err(e);
+        }
+    };
+    let mut written = match closed {
+        Ok(paths) => paths,
+        Err(e) if outcome == MonitorOutcome::RecordingFailed => {
+            tracing::error!("closing the recordings after the failure: {e:#}");
+            Vec::new()
+        }
+        Err(e) => return Err(e.into()),
+    };
+    if outcome == MonitorOutcome::PlantLost {
+        ports.node.cleanup_dead_nodes();
+    }
+    tracing::info!(
+        "monitor: run {} ({} state samples)",
+        outcome.name(),
+        session.intake.rec.state_counts.received
+    );
+    session.intake.rec.foreign_samples = session.origins.foreign();
+    session.motion.finish(&session.intake.rec);
+    written.extend(report::write_outputs(
+        scenario,
+        &session.intake.rec,
+        &session.motion,
+        outcome,
+        session.recording_error.as_deref(),
+        monitor_cpu,
+    )?);
+    for path in &written {
+        tracing::info!("wrote {}", path.display());
+    }
+    // Only with the summary and report written is the live server stopped, and waited for a
+    // bounded time (on the other paths, its drop does the same).
+    if let Some(server) = foxglove {
+        stop_live(server);
+    }
+    Ok(outcome)
+}
+
+/// How long the end of a run waits for the live server's thread.
+const LIVE_STOP_DEADLINE: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Stops the live server within [`LIVE_STOP_DEADLINE`], then logs what it did.
+fn stop_live(server: foxglove::FoxgloveServer) {
+    use foxglove::FoxgloveCounts as C;
+    let counts = std::sync::Arc::clone(server.counts_arc());
+    let stopped = server.stop(LIVE_STOP_DEADLINE);
+    tracing::info!(
+        "monitor: Foxglove served {} client(s) {} messages, dropped {} (a full queue or a client's full share), \
+         refused {} connection(s), closed {} client(s){}",
+        C::get(&counts.clients),
+        C::get(&counts.sent),
+        C::get(&counts.dropped),
+        C::get(&counts.refused),
+        C::get(&counts.closed),
+        match stopped {
+            foxglove::Stopped::Ended => "",
+            foxglove::Stopped::Detached => "; its thread did not end in time and was left behind",
+        }
+    );
+}
+
+/// The monitor's iceoryx2 ports.
+struct Ports {
+    state: Sub<StateSample>,
+    torque: Sub<TorqueSample>,
+    stats: Sub<TimingStats>,
+    events: Sub<PlantEvent>,
+    heartbeat: Sub<Heartbeat>,
+    /// `None` for a remote monitor, which publishes nothing.
+    heartbeat_pub: Option<Pub<Heartbeat>>,
+    /// `None` for a remote monitor.
+    events_pub: Option<EventLog>,
+    /// Last, so that the ports are dropped before the node.
+    node: RigNode,
+}
+
+impl Ports {
+    /// The subscribers, and the publishers when `publishing` (a monitor holding its role).
+    fn open(node: RigNode, publishing: bool) -> anyhow::Result<Self> {
+        let n = node.names.clone();
+        Ok(Self {
+            state: node.subscriber(&n.state, SUBSCRIBER_BUFFER)?,
+            torque: node.subscriber(&n.torque, SUBSCRIBER_BUFFER)?,
+            stats: node.subscriber(&n.stats, SUBSCRIBER_BUFFER)?,
+            events: node.subscriber(&n.events, SUBSCRIBER_BUFFER)?,
+            heartbeat: node.subscriber(&n.heartbeat, SUBSCRIBER_BUFFER)?,
+            heartbeat_pub: if publishing {
+                Some(node.publisher(&n.heartbeat)?)
+            } else {
+                None
+            },
+            events_pub: if publishing {
+                Some(EventLog::new(node.publisher(&n.events)?, Role::Monitor))
+            } else {
+                None
+            },
+            node,
+        })
+    }
+}
+
+/// The state of one monitor run.
+struct Session<'a> {
+    scenario: &'a Scenario,
+    intake: Intake,
+    /// The motion's summary and plot, computed as the samples arrive.
+    motion: MotionTracker,
+    live: LiveView,
+    heartbeat_seq: u64,
+    origins: Origins,
+    /// Released when a recording fails.
+    reserve: Option<Reserve>,
+    /// The recording failure, in words (file and OS error), for the summary.
+    recording_error: Option<String>,
+    /// The monitor's own CPU use, from the first poll at or after the motion start.
+    cpu: Option<CpuClock>,
+}
+
+impl Session<'_> {
+    /// The poll loop: drains, records, shows, and decides when the run is over.
+    fn record(&mut self, ports: &Ports, stop: &AtomicBool) -> anyhow::Result<MonitorOutcome> {
+        let t0 = monotonic_now_ns();
+        let mut next_poll = t0;
+        let mut next_heartbeat = t0;
+        let mut next_flush = t0 + FLUSH_PERIOD_NS;
+        let mut next_space_check = t0;
+        loop {
+            self.drain(ports);
+            let now = monotonic_now_ns();
+            if self.cpu.is_none() && self.intake.rec.motion_start_ns.is_some_and(|start| now >= start) {
+                self.cpu = Some(CpuClock::start());
+            }
+            let mut failure: Option<anyhow::Error> = self.intake.take_error().map(Into::into);
+            if now >= next_flush {
+                if let Err(e) = self.intake.flush() {
+                    failure.get_or_insert(e.into());
+                }
+                next_flush = advance_grid(next_flush, FLUSH_PERIOD_NS, now);
+            }
+            // Stop while the files can still be closed cleanly, before a write fails.
+            if now >= next_space_check {
+                next_space_check = now + SPACE_CHECK_PERIOD_NS;
+                if let Ok(free) = crate::preflight::free_space(&self.scenario.out_dir)
+                    && free < LOW_SPACE_BYTES
+                {
+                    failure.get_or_insert(anyhow!(
+                        "the disk of {} is nearly full: {} bytes free (the monitor stops below {LOW_SPACE_BYTES}, \
+                         keeping room to close its files)",
+                        self.scenario.out_dir.display(),
+                        free
+                    ));
+                }
+            }
+            if let Some(e) = failure {
+                return Ok(self.recording_failed(ports, e, now));
+            }
+            if now >= next_heartbeat {
+                self.send_heartbeat(ports, self.intake.phase, now);
+                next_heartbeat = advance_grid(next_heartbeat, HEARTBEAT_PERIOD_NS, now);
+            }
+            self.live.tick(&self.intake.rec, self.intake.phase, now);
+            match self.intake.life.check(now, stop.load(Ordering::Relaxed)) {
+                Verdict::Continue => {}
+                Verdict::Done(outcome) => {
+                    // What a peer sent before the report that ended the run (its last events)
+                    // may sit in a stream this pass drained earlier: one more pass.
+                    self.drain(ports);
+                    return Ok(outcome);
+                }
+                Verdict::PlantNeverAppeared => {
+                    return Err(anyhow!(
+                        "the plant never appeared: nothing from the plant of rig {:?} (no state sample, heartbeat, \
+                         event or timing report) within rig.connect_timeout_s = {} s; is the plant process running \
+                         with the same rig.name?",
+                        self.scenario.realtime.rig_name,
+                        ns_to_seconds(self.scenario.realtime.connect_timeout_ns)
+                    ));
+                }
+            }
+            next_poll = advance_grid(next_poll, POLL_PERIOD_NS, monotonic_now_ns());
+            sleep_until_ns(next_poll);
+        }
+    }
+
+    /// A recording could not be written: tell the rig to stop (the plant latches zero torque),
+    /// free the reserve so the files can be closed and the summary written.
+    fn recording_failed(&mut self, ports: &Ports, error: anyhow::Error, now: TimeNs) -> MonitorOutcome {
+        let os_error = error
+            .chain()
+            .find_map(|c| c.downcast_ref::<std::io::Error>())
+            .and_then(std::io::Error::raw_os_error);
+        if let Some(events) = &ports.events_pub {
+            events.send(now, EventKind::RecordingFailed, f64::from(os_error.unwrap_or(0)));
+        }
+        self.reserve = None;
+        let message = format!("{error}");
+        if ports.events_pub.is_some() {
+            tracing::error!("monitor: {message}; the rig stops");
+        } else {
+            tracing::error!("remote monitor: {message}; this recording ends (the rig goes on)");
+        }
+        self.recording_error = Some(message);
+        MonitorOutcome::RecordingFailed
+    }
+
+    /// Drains every subscriber once, each sample with its receive time; samples from a publisher
+    /// that does not hold the sending role are counted and dropped.
+    fn drain(&mut self, ports: &Ports) {
+        self.origins.arm_pending(monotonic_now_ns());
+        let (intake, motion, o) = (&mut self.intake, &mut self.motion, &mut self.origins);
+        drain_with_origin(&ports.state, |s: StateSample, p| {
+            if o.state.check(p) == OriginCheck::Accepted && intake.state(&s, monotonic_now_ns()).accepted {
+                motion.state(&s, &intake.rec);
+            }
+        });
+        drain_with_origin(&ports.torque, |t: TorqueSample, p| {
+            if o.torque.check(p) == OriginCheck::Accepted && intake.torque(&t, monotonic_now_ns()).accepted {
+                motion.torque(&t, &intake.rec);
+            }
+        });
+        drain_with_origin(&ports.events, |e: PlantEvent, p| {
+            if o.events.check(e.source, p) != OriginCheck::Accepted {
+                return;
+            }
+            if let (Some(kind), Some(source)) = (EventKind::from_code(e.kind), Role::from_code(e.source)) {
+                tracing::info!("{} event: {} (value {})", source.name(), event_name(kind), e.value);
+            }
+            intake.event(&e, monotonic_now_ns());
+        });
+        drain_with_origin(&ports.stats, |st: TimingStats, p| {
+            if o.stats.check(st.role, p) == OriginCheck::Accepted {
+                intake.stats(&st, monotonic_now_ns());
+            }
+        });
+        drain_with_origin(&ports.heartbeat, |h: Heartbeat, p| {
+            if o.heartbeat.check(h.role, p) == OriginCheck::Accepted {
+                intake.heartbeat(&h, monotonic_now_ns());
+            }
+        });
+    }
+
+    /// Leaves the terminal view and shows the state at the end once more.
+    fn final_frame(&mut self) {
+        self.live.finish(&self.intake.rec);
+    }
+
+    fn send_heartbeat(&mut self, ports: &Ports, phase: Phase, now: TimeNs) {
+        let Some(publisher) = &ports.heartbeat_pub else {
+            return;
+        };
+        let beat = Heartbeat {
+            seq: self.heartbeat_seq,
+            sent_ns: now,
+            role: Role::Monitor as u32,
+            pid: std::process::id(),
+            phase: phase as u32,
+            reserved: 0,
+        };
+        self.heartbeat_seq += 1;
+        transport::publish(publisher, beat);
+    }
+}
+
+/// Disk space held back for the end of a run: freed when a recording fails, so that the MCAP
+/// index, `summary.json` and `report.md` can still be written on a full disk.
+struct Reserve {
+    path: std::path::PathBuf,
+}
+
+/// The size of the [`Reserve`]: the summary, the report and the MCAP index with room to spare.
+const RESERVE_BYTES: usize = 4 << 20;
+/// Below this much free space the monitor stops the rig (a recording failure) while its files
+/// can still be closed: about two seconds of recording at 1 kHz.
+const LOW_SPACE_BYTES: u64 = 3 << 20;
+/// How often the free space is checked, ns.
+const SPACE_CHECK_PERIOD_NS: u64 = 50_000_000;
+
+impl Reserve {
+    fn create(dir: &std::path::Path) -> anyhow::Result<Self> {
+        let path = dir.join(".twip-reserve");
+        std::fs::write(&path, vec![0u8; RESERVE_BYTES])
+            .with_context(|| format!("cannot set aside {} MiB in {}", RESERVE_BYTES >> 20, path.display()))?;
+        Ok(Self { path })
+    }
+}
+
+impl Drop for Reserve {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Who may send what: each stream is accepted only from its role's holder.
+struct Origins {
+    state: Origin,
+    torque: Origin,
+    stats: RoleOrigins,
+    events: RoleOrigins,
+    heartbeat: RoleOrigins,
+}
+
+impl Origins {
+    fn new(rig: &str) -> Self {
+        Self {
+            state: Origin::new(rig, Role::Plant, "state"),
+            torque: Origin::new(rig, Role::Controller, "torque"),
+            stats: RoleOrigins::new(rig, "stats"),
+            events: RoleOrigins::new(rig, "events"),
+            heartbeat: RoleOrigins::new(rig, "heartbeat"),
+        }
+    }
+
+    /// Arms every origin whose role's holder has announced, while the holders live.
+    fn arm_pending(&mut self, now_ns: u64) {
+        self.state.arm_pending(now_ns);
+        self.torque.arm_pending(now_ns);
+        self.stats.arm_pending(now_ns);
+        self.events.arm_pending(now_ns);
+        self.heartbeat.arm_pending(now_ns);
+    }
+
+    fn foreign(&self) -> u64 {
+        self.state.foreign
+            + self.torque.foreign
+            + self.stats.foreign()
+            + self.events.foreign()
+            + self.heartbeat.foreign()
+    }
+}
+
+/// The next point of the grid `previous + k·period` after `now` (missed points are skipped).
+fn advance_grid(previous: TimeNs, period: TimeNs, now: TimeNs) -> TimeNs {
+    let next = previous.saturating_add(period);
+    if next > now {
+        next
+    } else {
+        let missed = (now - next) / period + 1;
+        next.saturating_add(missed.saturating_mul(period))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_skips_missed_points() {
+        assert_eq!(advance_grid(100, 10, 105), 110);
+        assert_eq!(advance_grid(100, 10, 110), 120);
+        assert_eq!(advance_grid(100, 10, 137), 140);
+    }
+}

@@ -1,0 +1,293 @@
+//! What the hardware bridge costs per state sample, beside the wire-time floor of its link.
+//!
+//! The bridge core and the emulated device run together on a simulated clock (as in
+//! `twip_bridge::loopback`); per sample period the device's bytes (an IMU and a wheel frame, and
+//! now and then a status, heartbeat or pong) are handed to the bridge, and the time from there
+//! to a published-ready `StateSample` and the outgoing frames (decode, CRC, estimate, clock
+//! mapping, safety checks, arming, torque mapping, encode) is measured per sample. The baseline
+//! is the time the sample's two frames take on the wire at the configured baud: the bridge's own
+//! cost should be a small fraction of it (target: under 5 µs at p99).
+//!
+//! Then the full rig runs with the bridge against `twip-rig emulate` on a pseudo-terminal:
+//! sensor-to-actuation beyond τ through the emulated link (the bridge measures it from the
+//! instant the IMU sampled, on the mapped device clock, to the instant the torque frame is
+//! through the wire), beside the link's own floor: a sample's two frames plus a torque frame on
+//! the wire.
+//!
+//! Last, the CAN profile: the full rig with its motors on the emulated 1 Mbit/s bus (two
+//! ODrives behind an SLCAN adapter on a PTY), sensor-to-actuation beyond τ beside the bus's
+//! floor per control period (its frames back to back).
+
+use super::{BenchOptions, Series};
+use anyhow::Context;
+use std::hint::black_box;
+use std::time::Instant;
+use twip_bridge::core::{BridgeCore, Inputs};
+use twip_bridge::emulator::Emulator;
+use twip_bridge::host::{LinkEvent, wire_time_ns};
+use twip_bridge::motors::SerialMotors;
+use twip_shared_types::payload::{LatencySummary, StateSample};
+
+use twip_config::Scenario;
+
+/// Bytes on the wire per state sample: an ImuSample (38) and a WheelSample (26) frame.
+const SAMPLE_WIRE_BYTES: usize = 38 + 26;
+
+/// Bytes on the wire per torque command frame.
+const TORQUE_WIRE_BYTES: usize = 14;
+
+/// Runs both measurements, then the CAN profile's.
+pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
+    let mut series = per_sample(scenario, opts.quick)?;
+    // The full rig on a loaded machine can fail (a stall trips a watchdog); the per-sample
+    // figures stand on their own, so that is a warning, not the end of the benchmark.
+    match through_the_emulator(scenario, opts) {
+        Ok(rows) => series.extend(rows),
+        Err(e) => tracing::warn!("bench: the rig against the emulator failed, its series are missing: {e:#}"),
+    }
+    match on_the_simulated_bus(scenario, opts.quick) {
+        Ok(rows) => series.extend(rows),
+        Err(e) => tracing::warn!("bench: the CAN loopback failed, its series are missing: {e:#}"),
+    }
+    match through_the_can_bus(scenario, opts) {
+        Ok(rows) => series.extend(rows),
+        Err(e) => tracing::warn!("bench: the rig on the emulated CAN bus failed, its series are missing: {e:#}"),
+    }
+    Ok(series)
+}
+
+/// The CAN profile in process on a simulated clock (two emulated ODrives 0.6 at 1 Mbit/s, the
+/// SLCAN codec both ways): from the instant a command acts to the end of its last torque frame
+/// on the wire, beside the two torque frames' own wire time. What the bus adds by itself
+/// (arbitration behind the drives' cyclic frames), without the machine's scheduling.
+fn on_the_simulated_bus(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
+    use twip_bridge::can::loopback::{self, CanLoopbackConfig};
+    use twip_bridge::can::odrive::OdriveMotors;
+    use twip_bridge::can::{CanFrame, frame_time_ns};
+    let s = scenario.with_overrides(&[
+        "plant.hardware.profile=\"can\"".to_string(),
+        "plant.hardware.can.protocol=\"odrive-0.6\"".to_string(),
+        "plant.hardware.can.bit_rate=1000000".to_string(),
+    ])?;
+    let hw = &s.hardware;
+    let can = hw.can.as_ref().context("the CAN profile")?;
+    let twip_config::hardware::CanMotors::Odrive(driver, _) = can.motors else {
+        anyhow::bail!("ODrive expected");
+    };
+    let config = CanLoopbackConfig {
+        bridge: hw.bridge,
+        robot: can.emulator_config(hw.emulator),
+        control_period_ns: s.period_ns,
+        duration_ns: if quick { 2_000_000_000 } else { 20_000_000_000 },
+        start_margin_ns: 50_000_000,
+        controller_timeout_ns: 50_000_000,
+        faults: Vec::new(),
+        arm_timeout_ns: 5_000_000_000,
+    };
+    let motors = OdriveMotors::new(driver).map_err(|e| anyhow::anyhow!(e))?;
+    // A plain state feedback holds the paper's TWIP upright (B₂ < 0): the bus's timing is
+    // what is measured, not the control.
+    let mut r = loopback::run(&config, motors, can.emulated_drives(), |_, x, _| {
+        Some(200.0 * x[0] + 60.0 * x[1] + 2.0 * x[2] + 4.0 * x[3])
+    });
+    anyhow::ensure!(!r.command_on_wire_ns.is_empty(), "no command reached the bus");
+    let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
+    let floor_ns = 2 * frame_time_ns(&torque, 1_000_000);
+    let mut floor = Series::from_summary(
+        "bridge/can-torque-frames/1Mbit",
+        "bridge",
+        "wire-time",
+        &constant(floor_ns),
+    );
+    floor.conditions = "two Set_Input_Torque frames back to back, worst-case stuffing".into();
+    let on_wire = summary(&mut r.command_on_wire_ns);
+    let mut row =
+        Series::from_summary("bridge/can-command-on-wire/1Mbit", "bridge", "wire-time", &on_wire).against(&floor);
+    row.conditions = format!(
+        "acting → last torque frame through the emulated bus (simulated clock; bus {:.1} % busy)",
+        r.bus_load * 100.0
+    );
+    Ok(vec![floor, row])
+}
+
+/// The CAN profile at 1 Mbit/s with two emulated ODrives (0.6): the full rig's
+/// sensor-to-actuation beyond τ through the emulated bus, beside the bus's own floor per
+/// control period (two Set_Input_Torque and two encoder-estimate frames back to back).
+fn through_the_can_bus(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
+    use twip_bridge::can::{CanFrame, frame_time_ns};
+    const BIT_RATE: u32 = 1_000_000;
+    let can_sets = vec![
+        "plant.hardware.profile=\"can\"".to_string(),
+        "plant.hardware.can.protocol=\"odrive-0.6\"".to_string(),
+        format!("plant.hardware.can.bit_rate={BIT_RATE}"),
+    ];
+    std::fs::create_dir_all(&opts.scratch)?;
+    let link = opts.scratch.join("emulator-can-tty");
+    let mut emulator = twip_bridge_service::emulate::spawn(&opts.exe, &scenario.source, &can_sets, &link)
+        .context("the CAN benchmark needs twip-rig emulate")?;
+    let mut extra = can_sets.clone();
+    extra.extend([
+        "plant.backend=hardware".to_string(),
+        format!("plant.hardware.port=\"{}\"", link.display()),
+        format!(
+            "plant.hardware.can.interface=\"slcan:{}\"",
+            twip_bridge_service::emulate::can_link(&link).display()
+        ),
+        "plant.hardware.device_timeout_s=0.5".to_string(),
+        "plant.hardware.stale_timeout_s=0.5".to_string(),
+        "plant.controller_timeout_s=0.5".to_string(),
+        "controller.plant_timeout_s=0.5".to_string(),
+    ]);
+    let result = super::end_to_end::run_variant(scenario, opts, "can-", &extra);
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    let mut rows = result?;
+    let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
+    let estimate = CanFrame::standard(0x009, &[0; 8]).context("an encoder-estimate frame")?;
+    let floor_ns = 2 * (frame_time_ns(&torque, BIT_RATE) + frame_time_ns(&estimate, BIT_RATE));
+    let mut floor = Series::from_summary("bridge/can-floor/1Mbit", "bridge", "wire-time", &constant(floor_ns));
+    floor.conditions = "per period: 2 Set_Input_Torque + 2 encoder estimates on the wire, worst-case stuffing".into();
+    for row in rows.iter_mut() {
+        row.name = row.name.replace("hardware-", "can-");
+    }
+    for row in rows.iter_mut().filter(|r| r.name.contains("sensor-to-actuation")) {
+        *row = row.clone().against(&floor);
+    }
+    rows.insert(0, floor);
+    Ok(rows)
+}
+
+/// The full rig with the bridge against the emulator.
+fn through_the_emulator(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
+    std::fs::create_dir_all(&opts.scratch)?;
+    let link = opts.scratch.join("emulator-tty");
+    let mut emulator = twip_bridge_service::emulate::spawn(&opts.exe, &scenario.source, &[], &link)
+        .context("the bridge benchmark needs twip-rig emulate")?;
+    let extra = [
+        "plant.backend=hardware".to_string(),
+        format!("plant.hardware.port=\"{}\"", link.display()),
+        // A latency measurement, not a safety test: on a loaded machine the emulator or the
+        // bridge may stall for tens of ms, which must not end the run.
+        "plant.hardware.device_timeout_s=0.5".to_string(),
+        "plant.hardware.stale_timeout_s=0.5".to_string(),
+        "plant.controller_timeout_s=0.5".to_string(),
+        "controller.plant_timeout_s=0.5".to_string(),
+    ];
+    let result = super::end_to_end::run_variant(scenario, opts, "hardware-", &extra);
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    let mut rows = result?;
+    let baud = scenario.hardware.bridge.link.baud;
+    let floor_ns = wire_time_ns(SAMPLE_WIRE_BYTES + TORQUE_WIRE_BYTES, baud);
+    let mut floor = Series::from_summary(
+        format!("bridge/link-floor/{baud}baud"),
+        "bridge",
+        "wire-time",
+        &constant(floor_ns),
+    );
+    floor.payload_bytes = (SAMPLE_WIRE_BYTES + TORQUE_WIRE_BYTES) as u64;
+    floor.conditions = "a sample's two frames and a torque frame on the wire".into();
+    for row in rows.iter_mut().filter(|r| r.name.contains("sensor-to-actuation")) {
+        *row = row.clone().against(&floor);
+    }
+    rows.insert(0, floor);
+    Ok(rows)
+}
+
+fn constant(ns: u64) -> LatencySummary {
+    LatencySummary {
+        count: 1,
+        min_ns: ns,
+        p50_ns: ns,
+        p90_ns: ns,
+        p99_ns: ns,
+        p999_ns: ns,
+        max_ns: ns,
+        mean_ns: ns as f64,
+        stddev_ns: 0.0,
+    }
+}
+
+/// The bridge core per sample on a simulated clock; `quick` takes 2 simulated seconds, else 20.
+fn per_sample(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
+    let hw = &scenario.hardware;
+    let samples: u64 = if quick { 2_000 } else { 20_000 };
+    let t0 = 1_000_000_000u64;
+    let mut device = Emulator::new(hw.emulator, t0);
+    let mut bridge = BridgeCore::new(hw.bridge, SerialMotors::new(hw.bridge.link.estimator.wheels), t0);
+    let period = 1_000_000_000 / u64::from(hw.emulator.imu_rate_hz.max(1));
+    let mut from_device = Vec::with_capacity(1024);
+    let mut to_device = Vec::with_capacity(1024);
+    let mut costs = Vec::with_capacity(samples as usize);
+    let mut seq = 0u64;
+    let mut now = t0;
+    for k in 0..samples + 500 {
+        now += period;
+        device.advance(now);
+        from_device.clear();
+        device.take_output(now, |b| from_device.extend_from_slice(b));
+        to_device.clear();
+        let started = Instant::now();
+        let mut published = None;
+        bridge.receive(now, &from_device, |e| {
+            if let LinkEvent::State(s) = e {
+                published = Some(StateSample {
+                    seq,
+                    sampled_ns: s.measured_ns,
+                    sent_ns: now,
+                    motion_start_ns: 0,
+                    state: s.state,
+                    applied_torque_nm: 0.0,
+                    acting_issued_ns: 0,
+                    acting_since_ns: 0,
+                    flags: 0,
+                    reserved: 0,
+                });
+                seq += 1;
+            }
+        });
+        bridge.tick(now, &Inputs::nominal(true), |b| to_device.extend_from_slice(b));
+        let elapsed = started.elapsed().as_nanos() as u64;
+        black_box(published);
+        device.receive(now, &to_device);
+        if k >= 500 {
+            costs.push(elapsed); // after the warm-up (the first Hello, the first pongs)
+        }
+    }
+    let cost = summary(&mut costs);
+    let floor_ns = wire_time_ns(SAMPLE_WIRE_BYTES, hw.bridge.link.baud);
+    let floor = constant(floor_ns);
+    let baud = hw.bridge.link.baud;
+    let mut floor = Series::from_summary(format!("bridge/wire-floor/{baud}baud"), "bridge", "wire-time", &floor);
+    floor.payload_bytes = SAMPLE_WIRE_BYTES as u64;
+    floor.conditions = format!("{SAMPLE_WIRE_BYTES} B per sample at {baud} baud 8N1");
+    let mut per_sample = Series::from_summary("bridge/core/per-sample", "bridge", "step", &cost).against(&floor);
+    per_sample.rate_hz = f64::from(hw.emulator.imu_rate_hz);
+    per_sample.conditions = "decode + estimate + state sample + tick (simulated clock)".into();
+    Ok(vec![floor, per_sample])
+}
+
+/// Percentiles of `values`, ns.
+fn summary(values: &mut [u64]) -> LatencySummary {
+    values.sort_unstable();
+    let n = values.len();
+    let at = |q: f64| {
+        values
+            .get(((n as f64 - 1.0) * q).round() as usize)
+            .copied()
+            .unwrap_or(0)
+    };
+    let mean = values.iter().sum::<u64>() as f64 / n.max(1) as f64;
+    let var = values.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n.max(1) as f64;
+    LatencySummary {
+        count: n as u64,
+        min_ns: at(0.0),
+        p50_ns: at(0.5),
+        p90_ns: at(0.9),
+        p99_ns: at(0.99),
+        p999_ns: at(0.999),
+        max_ns: at(1.0),
+        mean_ns: mean,
+        stddev_ns: var.sqrt(),
+    }
+}

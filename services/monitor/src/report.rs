@@ -1,0 +1,456 @@
+//! `report.md` (the run beside the lockstep simulation of the same scenario, the timing tables,
+//! each process's CPU, what the monitor received, the events), and the files written when the
+//! run is over.
+
+use anyhow::Context;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use twip_config::Scenario;
+use twip_lockstep::report;
+use twip_lockstep::sim::{self, SimSummary};
+use twip_lockstep::summary::{CpuFigures, MotionTracker, RigSummary, SummaryParams, summarize};
+use twip_monitor::ingest::{MonitorOutcome, Recording, event_name};
+use twip_monitor::live::us;
+use twip_monitor::record::LATENCY_LABELS;
+use twip_runtime::cpu::CpuSpan;
+use twip_shared_types::ns_to_seconds;
+
+/// Writes `summary.json`, `report.md` and `run.png` for a finished recording (`motion` its
+/// online analysis); returns their paths. `monitor_cpu` is the monitor's own CPU use over the
+/// run (None when the motion never started). Every file is attempted; the first failure is
+/// returned after the others were written.
+pub fn write_outputs(
+    scenario: &Scenario,
+    rec: &Recording,
+    motion: &MotionTracker,
+    outcome: MonitorOutcome,
+    recording_error: Option<&str>,
+    monitor_cpu: Option<CpuSpan>,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let dir = &scenario.out_dir;
+    let params = SummaryParams::from_scenario(scenario);
+    let mut summary = summarize(rec, motion, &params, outcome);
+    summary.recording_error = recording_error.map(str::to_owned);
+    summary.cpu.monitor = monitor_cpu.as_ref().map(CpuFigures::of_span);
+    let mut written = Vec::new();
+    let mut first_error: Option<anyhow::Error> = None;
+    let mut keep = |r: anyhow::Result<PathBuf>| match r {
+        Ok(p) => written.push(p),
+        Err(e) => {
+            tracing::error!("{e:#}");
+            first_error.get_or_insert(e);
+        }
+    };
+
+    keep((|| {
+        let path = dir.join("summary.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(path)
+    })());
+
+    keep((|| {
+        let twin = lockstep_twin(scenario, summary.motion.duration_s);
+        let lockstep = sim::run_metrics(&twin).map_err(|e| e.to_string());
+        let path = dir.join("report.md");
+        std::fs::write(&path, report_markdown(scenario, &summary, rec, motion, &lockstep))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(path)
+    })());
+
+    keep((|| {
+        let path = dir.join("run.png");
+        twip_monitor::render_png(&path, &motion.panels(), 2, report::PANEL_PX)
+            .with_context(|| format!("cannot render {}", path.display()))?;
+        Ok(path)
+    })());
+
+    match first_error {
+        Some(e) => Err(e),
+        None => Ok(written),
+    }
+}
+
+/// The lockstep run the rig is compared with: the same scenario over the span the rig's motion
+/// was recorded (`recorded_s`, rounded up to a control period) when that is shorter than the
+/// configured run (stopped early, fell, a fault) or the rig ran until stopped
+/// (`rig.duration_s = 0`); over the configured run otherwise. Both columns of the comparison
+/// then cover one span: a twin of the full run beside a run stopped at 21 s of 25 compared
+/// final x and J of different spans.
+pub fn lockstep_twin(scenario: &Scenario, recorded_s: f64) -> Scenario {
+    let mut twin = scenario.clone();
+    let period = scenario.period_ns.max(1);
+    let recorded_ns = twip_shared_types::seconds_to_ns(recorded_s.max(0.0)).div_ceil(period) * period;
+    if scenario.until_stopped() || recorded_ns < scenario.duration_ns {
+        twin.duration_ns = recorded_ns;
+    }
+    twin
+}
+
+/// The sentence of `report.md` that says which span the rig and its twin cover, and why.
+fn span_note(scenario: &Scenario, summary: &RigSummary) -> String {
+    let m = &summary.motion;
+    let twin_s = ns_to_seconds(lockstep_twin(scenario, m.duration_s).duration_ns);
+    if scenario.until_stopped() {
+        return format!(
+            "The rig ran until stopped: the lockstep twin runs the same scenario for the {twin_s:.3} s the rig's \
+             motion was recorded (rounded up to a control period)."
+        );
+    }
+    let configured_s = ns_to_seconds(scenario.duration_ns);
+    if twin_s >= configured_s {
+        return format!("The rig and the lockstep twin both cover the {configured_s:.3} s configured.");
+    }
+    let why = match summary.outcome {
+        _ if m.fell => "the pendulum fell",
+        MonitorOutcome::Interrupted => "the run was interrupted",
+        MonitorOutcome::PlantLost => "the plant fell silent",
+        MonitorOutcome::RecordingFailed => "the recording failed",
+        MonitorOutcome::Completed => "the plant ended the run",
+    };
+    format!(
+        "The rig's motion was recorded for {:.3} s, stopped before the {configured_s:.3} s configured ({why}): the \
+         lockstep twin runs the same scenario over the same {twin_s:.3} s (the recorded span rounded up to a control \
+         period), so both columns cover one span.",
+        m.duration_s
+    )
+}
+
+fn us_f(ns: f64) -> String {
+    if ns.is_finite() {
+        format!("{:.1}", ns / 1e3)
+    } else {
+        "—".into()
+    }
+}
+
+/// `(rig − lockstep) / |lockstep|` as a percentage, or "—" when undefined.
+fn relative(rig: f64, lockstep: f64) -> String {
+    if lockstep != 0.0 && rig.is_finite() && lockstep.is_finite() {
+        format!("{:+.2} %", 100.0 * (rig - lockstep) / lockstep.abs())
+    } else if rig == lockstep {
+        "0".into()
+    } else {
+        "—".into()
+    }
+}
+
+/// The text of `report.md`: the run beside the lockstep simulation of the same scenario, the
+/// timing of controller and plant, what the monitor received, and the events.
+pub fn report_markdown(
+    scenario: &Scenario,
+    summary: &RigSummary,
+    rec: &Recording,
+    motion: &MotionTracker,
+    lockstep: &Result<SimSummary, String>,
+) -> String {
+    let mut o = String::new();
+    let m = &summary.motion;
+    let rt = &scenario.realtime;
+    let _ = writeln!(o, "# Real-time rig run `{}`\n", rt.rig_name);
+    let _ = writeln!(
+        o,
+        "Outcome: **{}**. Motion recorded for {:.3} s {}{}; τ injected = {} ms, \
+         controller period {} ms, state sample period {} ms. Configuration: `{}`.\n",
+        summary.outcome.name(),
+        m.duration_s,
+        if scenario.duration_ns == 0 {
+            "(rig.duration_s = 0: until stopped)".to_owned()
+        } else {
+            format!("of the {:.3} s configured", ns_to_seconds(scenario.duration_ns))
+        },
+        match m.fell_at_s {
+            Some(t) => format!(", **the pendulum fell at t = {t:.3} s**"),
+            None if m.fell => ", **the pendulum fell**".into(),
+            None => String::new(),
+        },
+        ns_to_seconds(scenario.plant.input_delay_ns) * 1e3,
+        ns_to_seconds(scenario.period_ns) * 1e3,
+        ns_to_seconds(rt.sensor_period_ns) * 1e3,
+        scenario.source.display(),
+    );
+
+    let _ = writeln!(o, "## Motion: rig vs lockstep simulation\n");
+    let _ = writeln!(o, "{}\n", span_note(scenario, summary));
+    match lockstep {
+        Ok(l) => {
+            let _ = writeln!(o, "| quantity | rig | lockstep | relative difference |");
+            let _ = writeln!(o, "|---|---:|---:|---:|");
+            let rows: [(&str, f64, f64, usize); 6] = [
+                ("φ_max [rad]", m.phi_max_rad, l.phi_max_rad, 5),
+                ("travel x_peak [m]", m.x_peak_m, l.x_peak_m, 4),
+                ("t of the peak [s]", m.t_x_peak_s, l.t_x_peak_s, 3),
+                ("final x [m]", m.x_final_m, l.x_final_m, 4),
+                ("J (eq. 21)", m.cost_j, l.cost_j, 3),
+                (
+                    "chattering of φ̇ [rad/s]",
+                    m.chatter_phi_dot_rad_s,
+                    l.chatter_phi_dot_rad_s,
+                    5,
+                ),
+            ];
+            for (name, rig, lock, digits) in rows {
+                let _ = writeln!(
+                    o,
+                    "| {name} | {rig:.digits$} | {lock:.digits$} | {} |",
+                    relative(rig, lock)
+                );
+            }
+            let fell = |f: bool, at: Option<f64>| match (f, at) {
+                (true, Some(t)) => format!("yes, t = {t:.3} s"),
+                (true, None) => "yes".into(),
+                _ => "no".into(),
+            };
+            let _ = writeln!(
+                o,
+                "| fell | {} | {} | |",
+                fell(m.fell, m.fell_at_s),
+                fell(l.fell, l.fell_at_s)
+            );
+            let _ = writeln!(
+                o,
+                "| control steps | {} | {} | |\n| saturated steps | {} | {} | |",
+                m.steps, l.steps, m.saturated_steps, l.saturated_steps
+            );
+            let _ = writeln!(
+                o,
+                "\nThe lockstep run steps the same controller and plant cores in turn on one simulated clock, so it \
+                 has no latency beyond τ; its J is integrated at the plant step (trapezoid on YᵀQY, exact on R u²). \
+                 The rig's values come from the {} state samples recorded from the motion start to the last sample \
+                 (J: trapezoid rule on those samples with the plant's applied torque; chattering: RMS of φ̇ minus its \
+                 centred ±25 ms moving average).\n",
+                motion.motion_states()
+            );
+        }
+        Err(e) => {
+            let _ = writeln!(o, "The lockstep simulation of this scenario failed: {e}\n");
+        }
+    }
+
+    let _ = writeln!(o, "## Timing\n");
+    let _ = writeln!(
+        o,
+        "Measured by each process on CLOCK_MONOTONIC (shared by all processes of the machine) and recorded in HDR \
+         histograms (3 significant digits, exact min, max, mean and standard deviation) since the motion started; \
+         the figures are those of the final report each process sent (or its newest one, where the final did not \
+         arrive). All latencies in µs. Wake-up lateness is measured against the absolute deadline of each cycle; \
+         sensor-to-actuation runs from a state's sampling to the instant the torque computed from it acted in the \
+         plant, which includes the injected τ.\n"
+    );
+    for (title, report) in [
+        ("Controller", &summary.timing.controller),
+        ("Plant", &summary.timing.plant),
+    ] {
+        let Some(t) = report else {
+            let _ = writeln!(o, "### {title}\n\nNo timing report arrived.\n");
+            continue;
+        };
+        let _ = writeln!(
+            o,
+            "### {title} ({} report #{}, {} cycles)\n",
+            if t.is_final { "final" } else { "newest, not final," },
+            t.seq,
+            t.cycles
+        );
+        let _ = writeln!(
+            o,
+            "| latency [µs] | count | min | p50 | p90 | p99 | p99.9 | max | mean | stddev |"
+        );
+        let _ = writeln!(o, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        let all = [
+            &t.wake_lateness,
+            &t.period,
+            &t.compute,
+            &t.sample_age,
+            &t.sensor_to_actuation,
+            &t.achieved_delay,
+        ];
+        for (label, l) in LATENCY_LABELS.iter().zip(all) {
+            if l.count == 0 {
+                let _ = writeln!(o, "| {label} | 0 | — | — | — | — | — | — | — | — |");
+            } else {
+                let _ = writeln!(
+                    o,
+                    "| {label} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    l.count,
+                    us(l.min_ns),
+                    us(l.p50_ns),
+                    us(l.p90_ns),
+                    us(l.p99_ns),
+                    us(l.p999_ns),
+                    us(l.max_ns),
+                    us_f(l.mean_ns),
+                    us_f(l.stddev_ns)
+                );
+            }
+        }
+        let _ = writeln!(
+            o,
+            "\nDeadline misses {}, skipped cycles {}, rejected samples {}, sequence gaps {}, reordered samples {}, \
+             stale cycles {}.\n",
+            t.deadline_misses,
+            t.skipped_cycles,
+            t.rejected_samples,
+            t.sequence_gaps,
+            t.reordered_samples,
+            t.stale_cycles
+        );
+    }
+    if let Some(b) = &summary.sensor_to_actuation_beyond_tau_ns {
+        let _ = writeln!(
+            o,
+            "Sensor-to-actuation beyond τ = {} µs: p50 {} µs, p99 {} µs, max {} µs.\n",
+            us(b.tau_ns),
+            us(b.p50_ns),
+            us(b.p99_ns),
+            us(b.max_ns)
+        );
+    }
+
+    cpu_table(&mut o, summary);
+
+    let _ = writeln!(o, "## What the monitor received\n");
+    let _ = writeln!(o, "| stream | received | rejected | sequence gaps | reordered |");
+    let _ = writeln!(o, "|---|---:|---:|---:|---:|");
+    for (name, c) in [
+        ("state", rec.state_counts),
+        ("torque", rec.torque_counts),
+        ("stats", rec.stats_counts),
+        ("events", rec.event_counts),
+        ("heartbeat", rec.heartbeat_counts),
+    ] {
+        let _ = writeln!(
+            o,
+            "| {name} | {} | {} | {} | {} |",
+            c.received, c.rejected, c.sequence_gaps, c.reordered
+        );
+    }
+    let _ = writeln!(
+        o,
+        "\nRejected: NaN or infinite values, or codes that do not decode; reordered samples are recorded but not \
+         analysed. Everything received is in the CSV files and `run.mcap` (log time = receive time).\n"
+    );
+
+    let _ = writeln!(o, "## Events\n");
+    if summary.events.is_empty() {
+        let _ = writeln!(o, "None.");
+    } else {
+        let _ = writeln!(o, "| t [s] | event | value |");
+        let _ = writeln!(o, "|---:|---|---:|");
+        for e in &summary.events {
+            let _ = writeln!(
+                o,
+                "| {} | {} | {} |",
+                e.t_s.map_or("—".into(), |t| format!("{t:.3}")),
+                event_name(e.kind),
+                e.value.map_or("—".into(), |v| format!("{v}"))
+            );
+        }
+    }
+    o
+}
+
+/// The "CPU" section: each process's CPU time since the motion started, per second of run.
+fn cpu_table(o: &mut String, summary: &RigSummary) {
+    let _ = writeln!(o, "## CPU\n");
+    let _ = writeln!(
+        o,
+        "Each process's CPU time (getrusage, all its threads) from the motion start to its final report (the \
+         monitor: to the end of its recording). CPU per s = (user + system) / wall: 1.00 is one core kept busy \
+         throughout.\n"
+    );
+    let _ = writeln!(
+        o,
+        "| process | user [s] | system [s] | wall [s] | CPU per s | voluntary switches | involuntary switches |"
+    );
+    let _ = writeln!(o, "|---|---:|---:|---:|---:|---:|---:|");
+    let c = &summary.cpu;
+    for (name, figures) in [
+        ("controller", &c.controller),
+        ("plant", &c.plant),
+        ("monitor", &c.monitor),
+    ] {
+        match figures {
+            Some(f) => {
+                let _ = writeln!(
+                    o,
+                    "| {name} | {:.3} | {:.3} | {:.3} | {} | {} | {} |",
+                    f.user_s,
+                    f.system_s,
+                    f.wall_s,
+                    f.cpu_per_s.map_or("—".into(), |r| format!("{r:.3}")),
+                    f.voluntary_switches,
+                    f.involuntary_switches
+                );
+            }
+            None => {
+                let _ = writeln!(o, "| {name} | — | — | — | — | — | — |");
+            }
+        }
+    }
+    let _ = writeln!(o);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use twip_monitor::fixtures::{MS, state, stats};
+    use twip_shared_types::payload::Role;
+
+    #[test]
+    fn report_names_the_measurement_and_the_comparison() {
+        let scenario = Scenario::paper();
+        let p = SummaryParams::from_scenario(&scenario);
+        let mut rec = Recording::default();
+        for k in 0..=100 {
+            rec.on_state(&state(k, k * MS, [0.001, 0.0, 0.01 * k as f64, 0.0], 1.0, 0));
+        }
+        rec.on_stats(&stats(Role::Controller, 0, true));
+        let tracker = MotionTracker::replay(&rec, &p);
+        let s = summarize(&rec, &tracker, &p, MonitorOutcome::Completed);
+        let lockstep = SimSummary {
+            x_peak_m: 2.0,
+            ..s.motion.clone()
+        };
+        let text = report_markdown(&scenario, &s, &rec, &tracker, &Ok(lockstep));
+        for needle in [
+            "CLOCK_MONOTONIC",
+            "HDR",
+            "| travel x_peak [m] | 1.0000 | 2.0000 | -50.00 % |",
+            "| sensor-to-actuation | 1000 | 1.0 | 10000.5 |",
+            "### Plant\n\nNo timing report arrived.",
+            "| state | 101 | 0 | 0 | 0 |",
+            "| controller | 0.300 | 0.100 | 2.000 | 0.200 | 1500 | 7 |",
+            "| plant | — | — | — | — | — | — |",
+        ] {
+            assert!(text.contains(needle), "{needle:?} not in:\n{text}");
+        }
+        let failed = report_markdown(&scenario, &s, &rec, &tracker, &Err("no design".into()));
+        assert!(failed.contains("failed: no design"));
+        // 0.1 s recorded of the 25 s configured, completed by the plant: one span, said so.
+        assert!(
+            text.contains("recorded for 0.100 s, stopped before the 25.000 s configured (the plant ended the run)"),
+            "{text}"
+        );
+        assert!(text.contains("over the same 0.100 s"), "{text}");
+    }
+
+    #[test]
+    fn the_twin_covers_the_span_the_rig_recorded() {
+        let paper = Scenario::paper();
+        assert_eq!(paper.duration_ns, 25_000_000_000);
+        let twin_ns = |scenario: &Scenario, recorded_s: f64| lockstep_twin(scenario, recorded_s).duration_ns;
+        // Stopped (or fallen) at 21 s of 25: the recorded span, rounded up to the 1 ms period.
+        assert_eq!(twin_ns(&paper, 21.0), 21_000_000_000);
+        assert_eq!(twin_ns(&paper, 20.9934), 20_994_000_000);
+        // The whole run recorded: the configured run, never longer.
+        assert_eq!(twin_ns(&paper, 25.0), 25_000_000_000);
+        assert_eq!(twin_ns(&paper, 25.0004), 25_000_000_000);
+        // Until stopped: as long as it ran; nothing recorded, nothing run.
+        let mut until_stopped = paper.clone();
+        until_stopped.duration_ns = 0;
+        assert_eq!(twin_ns(&until_stopped, 12.3451), 12_346_000_000);
+        assert_eq!(twin_ns(&until_stopped, 0.0), 0);
+        assert_eq!(twin_ns(&paper, f64::NAN), 0, "a span that is no number runs nothing");
+    }
+}
