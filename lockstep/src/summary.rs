@@ -668,7 +668,7 @@ pub(crate) mod tests {
     use nalgebra::Vector4;
     use twip_monitor::fixtures::{MS, START, state, stats, torque};
     use twip_monitor::ingest::RoleStats;
-    use twip_shared_types::payload::PlantEvent;
+    use twip_shared_types::payload::RigEvent;
 
     /// The summary of a recording held whole in memory.
     pub(crate) fn summarized(rec: &Recording, p: &SummaryParams, outcome: MonitorOutcome) -> RigSummary {
@@ -779,7 +779,7 @@ pub(crate) mod tests {
         );
 
         // A Fell event's own time wins over the flagged sample's.
-        let e = PlantEvent {
+        let e = RigEvent {
             seq: 0,
             t_ns: START + 39_500_000,
             kind: EventKind::Fell as u32,
@@ -820,7 +820,7 @@ pub(crate) mod tests {
         let mut unknown_role = stats(Role::Plant, 1, true);
         unknown_role.role = 77;
         assert!(!rec.on_stats(&unknown_role).accepted);
-        let bad_event = PlantEvent {
+        let bad_event = RigEvent {
             seq: 0,
             t_ns: START,
             kind: 99,
@@ -1015,7 +1015,7 @@ pub(crate) mod tests {
     #[test]
     fn events_end_the_run_and_set_the_start() {
         let mut rec = Recording::default();
-        let ev = |seq, kind: EventKind, t| PlantEvent {
+        let ev = |seq, kind: EventKind, t| RigEvent {
             seq,
             t_ns: t,
             kind: kind as u32,

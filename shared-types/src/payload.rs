@@ -358,9 +358,6 @@ pub struct RigEvent {
     pub value: f64,
 }
 
-/// The former name of [`RigEvent`], from when only the plant reported events.
-pub type PlantEvent = RigEvent;
-
 /// Lifecycle of a process, as its heartbeat says.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]

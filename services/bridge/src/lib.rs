@@ -40,8 +40,8 @@ use twip_config::Scenario;
 use twip_config::hardware::CanMotors;
 use twip_runtime::{PeriodicLoop, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{
-    EventKind, HEARTBEAT_PERIOD_NS, Phase, PlantEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE,
-    StateSample, TimingStats, TorqueSample,
+    EventKind, HEARTBEAT_PERIOD_NS, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample,
+    TimingStats, TorqueSample,
 };
 
 /// How a bridge run ended; also its process exit code (the simulated plant's codes where they
@@ -255,7 +255,7 @@ fn run_with<M: ShellMotors>(
     let rt = &scenario.realtime;
     let mut node = RigNode::create(&rt.rig_name, Role::Plant)?;
     let state_pub = node.publisher::<StateSample>(&node.names.state)?;
-    let events = EventLog::new(node.publisher::<PlantEvent>(&node.names.events)?, Role::Plant);
+    let events = EventLog::new(node.publisher::<RigEvent>(&node.names.events)?, Role::Plant);
     let stats_pub = node.publisher::<TimingStats>(&node.names.stats)?;
     let torque_sub = node.subscriber::<TorqueSample>(&node.names.torque, 64)?;
     let mut beacon = Beacon::new(&node, Role::Plant)?;

@@ -42,7 +42,7 @@ use twip_monitor::record::Recorder;
 use twip_runtime::clock::{monotonic_now_ns, sleep_until_ns};
 use twip_runtime::cpu::CpuClock;
 use twip_shared_types::payload::{
-    EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, PlantEvent, Role, StateSample, TimingStats, TorqueSample,
+    EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role, StateSample, TimingStats, TorqueSample,
 };
 use twip_shared_types::{TimeNs, ns_to_seconds};
 use view::LiveView;
@@ -219,7 +219,7 @@ struct Ports {
     state: Sub<StateSample>,
     torque: Sub<TorqueSample>,
     stats: Sub<TimingStats>,
-    events: Sub<PlantEvent>,
+    events: Sub<RigEvent>,
     heartbeat: Sub<Heartbeat>,
     /// `None` for a remote monitor, which publishes nothing.
     heartbeat_pub: Option<Pub<Heartbeat>>,
@@ -373,7 +373,7 @@ impl Session<'_> {
                 motion.torque(&t, &intake.rec);
             }
         });
-        drain_with_origin(&ports.events, |e: PlantEvent, p| {
+        drain_with_origin(&ports.events, |e: RigEvent, p| {
             if o.events.check(e.source, p) != OriginCheck::Accepted {
                 return;
             }

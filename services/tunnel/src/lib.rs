@@ -41,7 +41,7 @@ use std::time::Duration;
 use twip_common::roles::RoleClaim;
 use twip_common::transport::{self, PubSubFactory, SUBSCRIBER_BUFFER, open_service};
 use twip_runtime::clock::monotonic_now_ns;
-use twip_shared_types::payload::{Heartbeat, PlantEvent, Role, ServiceNames, StateSample, TimingStats, TorqueSample};
+use twip_shared_types::payload::{Heartbeat, RigEvent, Role, ServiceNames, StateSample, TimingStats, TorqueSample};
 
 /// The link over Zenoh between this domain's services and the peers'.
 type ZenohLink = Link<ipc::Service, Tunnel<ZenohCarrier>>;
@@ -180,7 +180,7 @@ struct RigServices {
     state: PubSubFactory<StateSample>,
     torque: PubSubFactory<TorqueSample>,
     stats: PubSubFactory<TimingStats>,
-    events: PubSubFactory<PlantEvent>,
+    events: PubSubFactory<RigEvent>,
     heartbeat: PubSubFactory<Heartbeat>,
 }
 

@@ -15,8 +15,8 @@ use std::collections::VecDeque;
 use twip_shared_types::TimeNs;
 use twip_shared_types::check::{SequenceTracker, all_finite};
 use twip_shared_types::payload::{
-    EventKind, Heartbeat, LatencySummary, Phase, PlantEvent, Role, STATE_FELL, STATE_FINISHED, StateSample,
-    TimingStats, TorqueSample,
+    EventKind, Heartbeat, LatencySummary, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, StateSample, TimingStats,
+    TorqueSample,
 };
 
 /// Once the plant was heard, this long without a state sample or plant heartbeat means it is lost, ns.
@@ -199,9 +199,9 @@ pub struct Recording {
     /// The newest accepted torque commands ([`RECENT_SPAN_NS`]), in sequence order.
     pub torques: VecDeque<TorqueSample>,
     /// The first [`LISTED_EVENTS`] accepted events of every service, in arrival order.
-    pub events: Vec<PlantEvent>,
+    pub events: Vec<RigEvent>,
     /// The newest [`RECENT_EVENTS`] accepted events, in arrival order.
-    pub recent_events: VecDeque<PlantEvent>,
+    pub recent_events: VecDeque<RigEvent>,
     /// Accepted events beyond [`LISTED_EVENTS`] (in the files, not in the list).
     pub events_not_listed: u64,
     /// The time of the plant's first `Fell` event, CLOCK_MONOTONIC ns.
@@ -304,7 +304,7 @@ impl Recording {
     }
 
     /// A plant event arrived. Its value may be non-finite (a rejected torque) and is kept.
-    pub fn on_event(&mut self, e: &PlantEvent) -> Ingest {
+    pub fn on_event(&mut self, e: &RigEvent) -> Ingest {
         self.event_counts.received += 1;
         let from_plant = e.source == Role::Plant as u32;
         let (Some(kind), Some(source)) = (EventKind::from_code(e.kind), Role::from_code(e.source)) else {
@@ -472,7 +472,7 @@ mod tests {
         assert_eq!(rec.states.back().map(|s| s.seq), Some(n - 1));
         assert_eq!(rec.state_counts.received, n);
         for k in 0..(LISTED_EVENTS as u64 + 500) {
-            let e = PlantEvent {
+            let e = RigEvent {
                 seq: k,
                 t_ns: k,
                 kind: EventKind::SampleRejected as u32,

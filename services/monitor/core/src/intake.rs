@@ -8,7 +8,7 @@ use crate::record::{
 };
 use std::path::PathBuf;
 use twip_shared_types::TimeNs;
-use twip_shared_types::payload::{Heartbeat, Phase, PlantEvent, StateSample, TimingStats, TorqueSample};
+use twip_shared_types::payload::{Heartbeat, Phase, RigEvent, StateSample, TimingStats, TorqueSample};
 
 /// The monitor's receiving side of one run.
 pub struct Intake {
@@ -63,7 +63,7 @@ impl Intake {
     }
 
     /// A plant event received at `now`; returns what it meant.
-    pub fn event(&mut self, e: &PlantEvent, now: TimeNs) -> Ingest {
+    pub fn event(&mut self, e: &RigEvent, now: TimeNs) -> Ingest {
         let ingest = self.rec.on_event(e);
         let fields = event_fields(e, now, self.rec.motion_start_ns, ingest.accepted);
         self.note(ingest, now);

@@ -90,7 +90,7 @@ pub fn log_line(rec: &Recording, phase: Phase) -> String {
 mod tests {
     use super::*;
     use crate::fixtures::{MS, START, state, stats, torque};
-    use twip_shared_types::payload::{EventKind, PlantEvent, Role};
+    use twip_shared_types::payload::{EventKind, RigEvent, Role};
 
     #[test]
     fn the_log_line_shows_the_newest_values_and_no_nan() {
@@ -101,7 +101,7 @@ mod tests {
             busy.on_torque(&torque(k, k, k * MS, -50.0));
         }
         busy.on_stats(&stats(Role::Plant, 0, false));
-        busy.on_event(&PlantEvent {
+        busy.on_event(&RigEvent {
             seq: 0,
             t_ns: START,
             kind: EventKind::MotionStarted as u32,

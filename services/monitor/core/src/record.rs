@@ -10,7 +10,7 @@ use serde::Serialize;
 use serde::ser::SerializeMap;
 use std::path::{Path, PathBuf};
 use twip_shared_types::payload::{
-    EventKind, Heartbeat, LatencySummary, Phase, PlantEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StateSample,
+    EventKind, Heartbeat, LatencySummary, Phase, RigEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StateSample,
     TimingStats, TorqueSample,
 };
 use twip_shared_types::{TimeNs, state as sx};
@@ -117,7 +117,7 @@ pub fn torque_fields(t: &TorqueSample, recv_ns: TimeNs, start: Option<TimeNs>, a
 }
 
 /// The fields of a plant event received at `recv_ns`.
-pub fn event_fields(e: &PlantEvent, recv_ns: TimeNs, start: Option<TimeNs>, accepted: bool) -> Fields<9> {
+pub fn event_fields(e: &RigEvent, recv_ns: TimeNs, start: Option<TimeNs>, accepted: bool) -> Fields<9> {
     [
         ("recv_ns", Val::U(recv_ns)),
         ("t_s", t_since(e.t_ns, start)),
@@ -422,8 +422,8 @@ impl Recorder {
             Stream::Events,
             Some(dir.join("events.csv")),
             "/events",
-            "twip.PlantEvent",
-            &event_fields(&PlantEvent::default(), 0, None, true),
+            "twip.RigEvent",
+            &event_fields(&RigEvent::default(), 0, None, true),
         )?;
         let heartbeat = Channel::open(
             &mut mcap,
@@ -533,7 +533,7 @@ mod tests {
             .to_vec(),
             torque_fields(&torque(1, 1, MS, 2.0), START + 2 * MS, Some(START), true).to_vec(),
             stats_fields(&stats(Role::Controller, 1, true), START, None, true),
-            event_fields(&PlantEvent::default(), START, Some(START), false).to_vec(),
+            event_fields(&RigEvent::default(), START, Some(START), false).to_vec(),
             heartbeat_fields(&Heartbeat::default(), START, false).to_vec(),
         ];
         for fields in &checks {

@@ -458,7 +458,7 @@ mod tests {
     use crate::fixtures::{MS, START, state, stats, torque};
     use ratatui::Terminal;
     use ratatui::backend::TestBackend;
-    use twip_shared_types::payload::{PlantEvent, Role};
+    use twip_shared_types::payload::{RigEvent, Role};
 
     /// 3 s of a known motion: φ = 0.01·sin, x = t/10, u = 2 − t, one report each, two events.
     fn known_recording() -> Recording {
@@ -480,7 +480,7 @@ mod tests {
             .into_iter()
             .enumerate()
         {
-            rec.on_event(&PlantEvent {
+            rec.on_event(&RigEvent {
                 seq: seq as u64,
                 t_ns: START + 1500 * MS * seq as u64,
                 kind: kind as u32,
