@@ -79,7 +79,7 @@ fn run_launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
     install_stop_handler()?;
     let file = args.file.unwrap_or(args.config.config);
     let outcome = launch::launch(&file, &args.config.overrides, &STOP)?;
-    Ok(ExitCode::from(outcome as u8))
+    Ok(outcome.exit().into())
 }
 
 fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
@@ -87,11 +87,11 @@ fn run_service(args: ServiceArgs, role: &str) -> anyhow::Result<ExitCode> {
     twip_common::supervision::watch_launcher()?;
     let scenario = load(&args.config)?;
     let code = match role {
-        "plant" if scenario.hardware.backend == PlantBackend::Hardware => bridge::run(&scenario, &STOP)? as u8,
-        "plant" => plant::run(&scenario, &STOP)? as u8,
-        _ => controller::run(&scenario, &STOP)? as u8,
+        "plant" if scenario.hardware.backend == PlantBackend::Hardware => bridge::run(&scenario, &STOP)?,
+        "plant" => plant::run(&scenario, &STOP)?,
+        _ => controller::run(&scenario, &STOP)?,
     };
-    Ok(ExitCode::from(code))
+    Ok(code.into())
 }
 
 fn run_monitor(args: MonitorArgs) -> anyhow::Result<ExitCode> {
@@ -103,12 +103,7 @@ fn run_monitor(args: MonitorArgs) -> anyhow::Result<ExitCode> {
     } else {
         monitor::run(&scenario, &STOP)?
     };
-    Ok(ExitCode::from(match outcome {
-        monitor::MonitorOutcome::Completed => 0,
-        monitor::MonitorOutcome::Interrupted => 130,
-        monitor::MonitorOutcome::PlantLost => 3,
-        monitor::MonitorOutcome::RecordingFailed => 6,
-    }))
+    Ok(monitor::exit_of(outcome).into())
 }
 
 #[cfg(feature = "remote")]

@@ -7,7 +7,7 @@
 //! the instant it was measured on CLOCK_MONOTONIC; each torque command waits `plant.input_delay_s`
 //! and gets the matched disturbances added before it goes out. The motion starts once the bridge
 //! has armed (controller alive, pendulum held upright, `armed = true`). Every exit path disarms:
-//! a [`DisarmReason`] becomes an event and a distinct exit code ([`BridgeOutcome`]).
+//! a [`DisarmReason`] becomes an event and a distinct exit code ([`exit_of`], [`RigExit`]).
 //!
 //! The CAN profile (`plant.hardware.profile = "can"`): the serial device is the IMU only; the
 //! motors are CAN drives (ODrive CANSimple or MIT mode) behind a [`CanPort`] (SLCAN adapter or
@@ -32,6 +32,7 @@ use twip_bridge::cause::{Detail, IoOp, NotArmedWhy};
 use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::host::{LinkEvent, wire_time_ns};
 use twip_bridge::motors::{MotorDriver, SerialMotors};
+use twip_common::exit::RigExit;
 use twip_common::health::{Watchdog, all_finite};
 use twip_common::service::{EventLog, STATS_PERIOD_NS, linger};
 use twip_common::timing::LoopStats;
@@ -44,71 +45,27 @@ use twip_shared_types::payload::{
     TimingStats, TorqueSample,
 };
 
-/// How a bridge run ended; also its process exit code (the simulated plant's codes where they
-/// mean the same).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BridgeOutcome {
-    /// The run's duration passed.
-    Finished = 0,
-    /// |φ| passed the fall angle.
-    Fell = 2,
-    /// The controller went silent.
-    ControllerLost = 3,
-    /// The device reported a fault or refused to arm.
-    DeviceFault = 20,
-    /// The device went silent (link lost).
-    DeviceSilent = 21,
-    /// Too many bad frames.
-    BadFrames = 22,
-    /// A sensor stream stopped.
-    StaleSensor = 23,
-    /// The launcher went away.
-    LauncherLost = 24,
-    /// An error of the bridge (I/O, protocol).
-    Error = 25,
-    /// The CAN controller went bus-off.
-    BusOff = 26,
-    /// More implausible device values than allowed in a short window.
-    ImplausibleData = 27,
-    /// The device's Hello does not fit the configuration: refused to arm.
-    HelloMismatch = 28,
-    /// The device speaks another protocol version: refused.
-    ProtocolVersion = 29,
-    /// No usable Pong: the device clock could not be mapped.
-    NoClockSync = 30,
-    /// The device broke the protocol (a Status claiming ARMED before any Arm).
-    ProtocolViolation = 31,
-    /// Status or Pong stopped while armed.
-    StaleLink = 32,
-    /// Not armed within `rig.connect_timeout_s` (no Hello, no controller, not held upright).
-    NotArmed = 33,
-    /// Stopped on request.
-    Stopped = 130,
-}
-
-impl BridgeOutcome {
-    /// The outcome of a disarm reason.
-    pub fn of(reason: DisarmReason) -> Self {
-        match reason {
-            DisarmReason::Finished => Self::Finished,
-            DisarmReason::FallAngle => Self::Fell,
-            DisarmReason::ControllerSilence => Self::ControllerLost,
-            DisarmReason::DeviceFault => Self::DeviceFault,
-            DisarmReason::DeviceSilence => Self::DeviceSilent,
-            DisarmReason::BadFrameBurst => Self::BadFrames,
-            DisarmReason::StaleSensor => Self::StaleSensor,
-            DisarmReason::StopRequested => Self::Stopped,
-            DisarmReason::LauncherLost => Self::LauncherLost,
-            DisarmReason::Error => Self::Error,
-            DisarmReason::BusOff => Self::BusOff,
-            DisarmReason::ImplausibleData => Self::ImplausibleData,
-            DisarmReason::HelloMismatch => Self::HelloMismatch,
-            DisarmReason::ProtocolVersion => Self::ProtocolVersion,
-            DisarmReason::NoClockSync => Self::NoClockSync,
-            DisarmReason::ProtocolViolation => Self::ProtocolViolation,
-            DisarmReason::StaleLink => Self::StaleLink,
-            DisarmReason::NotArmed => Self::NotArmed,
-        }
+/// The exit code of a disarm reason.
+pub fn exit_of(reason: DisarmReason) -> RigExit {
+    match reason {
+        DisarmReason::Finished => RigExit::Finished,
+        DisarmReason::FallAngle => RigExit::Fell,
+        DisarmReason::ControllerSilence => RigExit::ServiceFailed,
+        DisarmReason::DeviceFault => RigExit::DeviceFault,
+        DisarmReason::DeviceSilence => RigExit::DeviceSilent,
+        DisarmReason::BadFrameBurst => RigExit::BadFrames,
+        DisarmReason::StaleSensor => RigExit::StaleSensor,
+        DisarmReason::StopRequested => RigExit::Stopped,
+        DisarmReason::LauncherLost => RigExit::LauncherLost,
+        DisarmReason::Error => RigExit::BridgeError,
+        DisarmReason::BusOff => RigExit::BusOff,
+        DisarmReason::ImplausibleData => RigExit::ImplausibleData,
+        DisarmReason::HelloMismatch => RigExit::HelloMismatch,
+        DisarmReason::ProtocolVersion => RigExit::ProtocolVersion,
+        DisarmReason::NoClockSync => RigExit::NoClockSync,
+        DisarmReason::ProtocolViolation => RigExit::ProtocolViolation,
+        DisarmReason::StaleLink => RigExit::StaleLink,
+        DisarmReason::NotArmed => RigExit::NotArmed,
     }
 }
 
@@ -206,7 +163,7 @@ impl CanLink {
 
 /// Runs the bridge until the end of the run, a disarm, or `stop`: the serial profile, or the
 /// CAN profile with the configured protocol's driver.
-pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<BridgeOutcome> {
+pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let hw = &scenario.hardware;
     let Some(can) = &hw.can else {
         return run_with(scenario, stop, SerialMotors::new(hw.bridge.link.estimator.wheels), None);
@@ -250,7 +207,7 @@ fn run_with<M: ShellMotors>(
     stop: &AtomicBool,
     motors: M,
     mut can: Option<CanLink>,
-) -> anyhow::Result<BridgeOutcome> {
+) -> anyhow::Result<RigExit> {
     let hw = &scenario.hardware;
     let rt = &scenario.realtime;
     let mut node = RigNode::create(&rt.rig_name, Role::Plant)?;
@@ -660,7 +617,7 @@ fn run_with<M: ShellMotors>(
             e.context(format!("bridge disarmed ({})", reason.name()))
         );
     }
-    Ok(BridgeOutcome::of(reason))
+    Ok(exit_of(reason))
 }
 
 /// The detail of a port's failure: what it was doing and the OS error number.

@@ -7,6 +7,7 @@
 //! send is checked ([`health`]); loops report their timing ([`timing`]); logs go to stderr or
 //! the run's `rig.log` ([`logs`]).
 
+pub mod exit;
 pub mod health;
 pub mod logs;
 pub mod roles;

@@ -11,6 +11,7 @@ pub mod redesign;
 
 use crate::redesign::Redesigner;
 use std::sync::atomic::{AtomicBool, Ordering};
+use twip_common::exit::RigExit;
 use twip_common::health::{Watchdog, all_finite};
 use twip_common::roles::Origin;
 use twip_common::service::{EventLog, STATS_PERIOD_NS, is_stall, linger};
@@ -26,33 +27,12 @@ use twip_shared_types::payload::{
     EventKind, Phase, RigEvent, Role, STATE_FINISHED, StateSample, TimingStats, TorqueSample,
 };
 
-/// How a controller run ended; also its process exit code.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ControllerOutcome {
-    /// The plant reported the end of the run (or its fall) and the timing stayed in budget.
-    Finished = 0,
-    /// The plant went silent; the controller stopped commanding.
-    PlantLost = 3,
-    /// More control periods without a fresh command than `rig.max_deadline_miss_fraction`.
-    DeadlineBudgetExceeded = 4,
-    /// The run finished, but state samples from a publisher other than the armed plant arrived
-    /// (rejected, never used).
-    ForeignSamples = 5,
-    /// The launcher died; commanding stopped.
-    LauncherLost = 7,
-    /// The state stayed bit-for-bit the same, velocities non-zero, for
-    /// [`FROZEN_SENSOR_SAMPLES`] fresh samples: the sensor is frozen; commanding stopped.
-    SensorFrozen = 8,
-    /// Stopped on request.
-    Stopped = 130,
-}
-
 /// This many fresh samples in a row with an identical state of non-zero velocity is a frozen
 /// sensor: a moving pendulum never repeats its state exactly.
 pub const FROZEN_SENSOR_SAMPLES: u64 = 20;
 
 /// Runs the controller process.
-pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerOutcome> {
+pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let rt = &scenario.realtime;
     let design = Design::new(scenario.design)?;
     let mut node = RigNode::create(&rt.rig_name, Role::Controller)?;
@@ -121,7 +101,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     let mut newest: Option<StateSample> = None;
     let mut seq = 0u64;
     let mut next_stats_ns = start_ns + STATS_PERIOD_NS;
-    let mut outcome = ControllerOutcome::Finished;
+    let mut outcome = RigExit::Finished;
     let mut foreign_samples = false;
     // The periods the miss budget is a fraction of: the whole run's; until stopped, those so far
     // (at least a minute's, so that one early miss is not a blown budget).
@@ -218,7 +198,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
             let silence = watchdog.silence_ns(now) as f64 / 1e9;
             tracing::error!("controller: no state sample for {silence:.3} s: the plant is lost; commanding stops");
             events.send(now, EventKind::PlantLost, silence);
-            outcome = ControllerOutcome::PlantLost;
+            outcome = RigExit::ServiceFailed;
             break;
         }
         let Some(sample) = newest else {
@@ -234,7 +214,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
                  commanding stops"
             );
             events.send(now, EventKind::FrozenSensor, FROZEN_SENSOR_SAMPLES as f64);
-            outcome = ControllerOutcome::SensorFrozen;
+            outcome = RigExit::SensorFrozen;
             break;
         }
         // When commands really acted (a measured delay learns from it), and a re-solved design
@@ -297,7 +277,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
     // Against the periods that elapsed (a run cut short is judged on what it ran).
     let elapsed_periods = stats.cycles + stats.skipped_cycles;
     let allowed = rt.max_deadline_miss_fraction * elapsed_periods as f64;
-    if outcome == ControllerOutcome::Finished && stats.periods_without_command as f64 > allowed {
+    if outcome == RigExit::Finished && stats.periods_without_command as f64 > allowed {
         tracing::error!(
             "controller: {} of {elapsed_periods} control periods without a fresh command (skipped, or lateness + \
              compute > {} µs) exceed rig.max_deadline_miss_fraction = {}",
@@ -305,14 +285,14 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
             rt.lateness_budget_ns / 1000,
             rt.max_deadline_miss_fraction,
         );
-        outcome = ControllerOutcome::DeadlineBudgetExceeded;
+        outcome = RigExit::DeadlineBudgetExceeded;
     }
-    if outcome == ControllerOutcome::Finished && foreign_samples {
+    if outcome == RigExit::Finished && foreign_samples {
         tracing::error!(
             "controller: {} state samples came from a publisher other than the armed plant (all rejected)",
             stats.foreign_samples
         );
-        outcome = ControllerOutcome::ForeignSamples;
+        outcome = RigExit::ForeignPublisher;
     }
     if let Some(estimate) = controller.delay_estimate_ns() {
         tracing::info!(
@@ -335,7 +315,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<ControllerO
         stats.skipped_cycles,
         stats.periods_without_command
     );
-    let phase = if outcome == ControllerOutcome::Finished {
+    let phase = if outcome == RigExit::Finished {
         Phase::Finished
     } else {
         Phase::Faulted
@@ -369,11 +349,11 @@ impl FrozenSensorCheck {
 }
 
 /// Why a stop was requested: the launcher died, or Ctrl-C / SIGTERM.
-fn stop_outcome() -> ControllerOutcome {
+fn stop_outcome() -> RigExit {
     if supervision::launcher_lost() {
-        ControllerOutcome::LauncherLost
+        RigExit::LauncherLost
     } else {
-        ControllerOutcome::Stopped
+        RigExit::Stopped
     }
 }
 

@@ -11,6 +11,7 @@
 //! launcher sees first, not a failure (unless the fault schedule sent that signal).
 
 use serde::Serialize;
+use twip_common::exit::RigExit;
 use twip_config::faults::FaultRow;
 use twip_shared_types::payload::{EventKind, RigEvent, Role};
 use twip_shared_types::{TimeNs, ns_to_seconds};
@@ -21,30 +22,41 @@ const TIMELINE_STALL_S: f64 = 0.025;
 /// How far apart a service's stall and the silence a peer saw may begin and still be one fault.
 const STALL_MATCH_NS: TimeNs = 100_000_000;
 
-/// The exit code of every service that stopped on request (SIGINT or SIGTERM): the plant's,
-/// the bridge's and the controller's `Stopped`, the monitor's `Interrupted`, as the launcher's.
-pub const STOPPED_EXIT_CODE: i32 = 130;
+/// The exit code of every service that stopped on request (SIGINT or SIGTERM).
+pub const STOPPED_EXIT_CODE: i32 = RigExit::Stopped as i32;
 
-/// The launcher's exit codes.
+/// The run's outcome: the launcher's verdict, and through [`LaunchOutcome::exit`] its exit code.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LaunchOutcome {
     /// Every service finished normally.
-    Completed = 0,
+    Completed,
     /// The pendulum fell, with every service healthy.
-    Fell = 2,
+    Fell,
     /// A service died, stalled, went silent or could not record.
-    ServiceFailed = 3,
+    ServiceFailed,
     /// More control periods without a fresh command than `rig.max_deadline_miss_fraction`.
-    DeadlineBudgetExceeded = 4,
+    DeadlineBudgetExceeded,
     /// A process that does not hold a role published on the rig's streams (rejected, never
     /// applied): the run was not under its own control alone.
-    ForeignPublisher = 5,
+    ForeignPublisher,
     /// Stopped by Ctrl-C / SIGTERM; the run folder is complete up to that point.
-    Interrupted = 130,
+    Interrupted,
 }
 
 impl LaunchOutcome {
+    /// The launcher's exit code.
+    pub fn exit(self) -> RigExit {
+        match self {
+            Self::Completed => RigExit::Finished,
+            Self::Fell => RigExit::Fell,
+            Self::ServiceFailed => RigExit::ServiceFailed,
+            Self::DeadlineBudgetExceeded => RigExit::DeadlineBudgetExceeded,
+            Self::ForeignPublisher => RigExit::ForeignPublisher,
+            Self::Interrupted => RigExit::Stopped,
+        }
+    }
+
     /// Snake-case name, as in `summary.json`.
     pub fn name(self) -> &'static str {
         match self {
@@ -100,15 +112,24 @@ impl ServiceObservation {
         }
     }
 
-    /// True when its exit is a normal end (a fall is a result, not a failure).
+    /// Its exit code by name, when it exited with one a rig process returns.
+    pub fn exit_code(&self) -> Option<RigExit> {
+        match self.exit {
+            Some((Exit::Code(c), _)) => RigExit::from_code(c),
+            _ => None,
+        }
+    }
+
+    /// True when its exit is a normal end (a fall is a result, a missed budget a verdict of
+    /// its own, not a failure).
     pub fn exited_normally(&self) -> bool {
-        matches!(
-            (self.role, self.exit),
-            (_, None)
-                | (Role::Plant, Some((Exit::Code(0 | 2), _)))
-                | (Role::Controller, Some((Exit::Code(0 | 4), _)))
-                | (Role::Monitor, Some((Exit::Code(0), _)))
-        )
+        self.exit.is_none()
+            || matches!(
+                (self.role, self.exit_code()),
+                (_, Some(RigExit::Finished))
+                    | (Role::Plant, Some(RigExit::Fell))
+                    | (Role::Controller, Some(RigExit::DeadlineBudgetExceeded))
+            )
     }
 }
 
@@ -235,6 +256,11 @@ fn signal_name(signal: i32) -> String {
     format!("signal {signal} ({name})")
 }
 
+/// ` (name)` of an exit code a rig process returns, else nothing.
+fn code_name(code: i32) -> String {
+    RigExit::from_code(code).map_or(String::new(), |e| format!(" ({})", e.name()))
+}
+
 fn source_name(e: &RigEvent) -> &'static str {
     Role::from_code(e.source).map_or("unknown", Role::name)
 }
@@ -348,7 +374,7 @@ pub fn judge(obs: &Observations) -> Verdict {
                         signal_name(sig)
                     )
                 }
-                (Exit::Code(c), None) => format!("process exited with code {c}"),
+                (Exit::Code(c), None) => format!("process exited with code {c}{}", code_name(c)),
             };
             candidates.push((
                 t,
@@ -581,7 +607,7 @@ pub fn judge(obs: &Observations) -> Verdict {
 
     let faults = report_faults(obs, &at);
     let fell = event_time(EventKind::Fell).is_some()
-        || service(Role::Plant).is_some_and(|s| matches!(s.exit, Some((Exit::Code(2), _))));
+        || service(Role::Plant).is_some_and(|s| s.exit_code() == Some(RigExit::Fell));
     let outcome = match &failure {
         Some(f) if f.how == "foreign_publisher" => LaunchOutcome::ForeignPublisher,
         Some(f) if f.how == "deadline_budget" => LaunchOutcome::DeadlineBudgetExceeded,
@@ -601,7 +627,7 @@ pub fn judge(obs: &Observations) -> Verdict {
         .collect();
     Verdict {
         outcome,
-        exit_code: outcome as u8,
+        exit_code: outcome.exit().code(),
         failure,
         timeline,
         faults,

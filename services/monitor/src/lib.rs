@@ -31,6 +31,7 @@ mod view;
 use anyhow::{Context, anyhow};
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
+use twip_common::exit::RigExit;
 use twip_common::roles::{Origin, OriginCheck, RoleOrigins};
 use twip_common::service::EventLog;
 use twip_common::transport::{self, Pub, RigNode, SUBSCRIBER_BUFFER, Sub, drain_with_origin};
@@ -48,6 +49,16 @@ use twip_shared_types::{TimeNs, ns_to_seconds};
 use view::LiveView;
 
 pub use twip_monitor::ingest::MonitorOutcome;
+
+/// The monitor process's exit code for how its run ended.
+pub fn exit_of(outcome: MonitorOutcome) -> RigExit {
+    match outcome {
+        MonitorOutcome::Completed => RigExit::Finished,
+        MonitorOutcome::Interrupted => RigExit::Stopped,
+        MonitorOutcome::PlantLost => RigExit::ServiceFailed,
+        MonitorOutcome::RecordingFailed => RigExit::RecordingFailed,
+    }
+}
 
 /// How often the monitor polls its subscribers, ns (an absolute grid).
 pub const POLL_PERIOD_NS: u64 = 1_000_000;

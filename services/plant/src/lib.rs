@@ -19,6 +19,7 @@
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
+use twip_common::exit::RigExit;
 use twip_common::health::{Watchdog, all_finite};
 use twip_common::roles::{Origin, OriginCheck};
 use twip_common::service::{EventLog, STATS_PERIOD_NS, is_stall, linger};
@@ -35,32 +36,12 @@ use twip_shared_types::payload::{
     TorqueSample,
 };
 
-/// How a plant run ended; also its process exit code.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum PlantOutcome {
-    /// The run's duration passed.
-    Finished = 0,
-    /// The pendulum fell.
-    Fell = 2,
-    /// The controller went silent; zero torque was latched.
-    ControllerLost = 3,
-    /// The run finished, but commands from a publisher other than the armed controller arrived
-    /// (rejected, never applied): the rig was not under this run's control alone.
-    ForeignCommands = 5,
-    /// The monitor could not record; zero torque was latched and the run stopped.
-    RecordingFailed = 6,
-    /// The launcher died; zero torque was latched and the run stopped.
-    LauncherLost = 7,
-    /// Stopped on request before the end.
-    Stopped = 130,
-}
-
 /// Delay between the moment every peer is ready and the motion start, so all of them see the
 /// start instant before it comes.
 const START_MARGIN_NS: u64 = 50_000_000;
 
 /// Runs the plant process until the end of the run, a fall, a lost controller or `stop`.
-pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcome> {
+pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let rt = &scenario.realtime;
     let mut node = RigNode::create(&rt.rig_name, Role::Plant)?;
     let state_pub = node.publisher::<StateSample>(&node.names.state)?;
@@ -151,7 +132,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
     // Fed with each accepted command's own stamp: torque stops timeout after the last stamp.
     let mut watchdog = Watchdog::new(rt.controller_timeout_ns, start_ns);
     let mut zero_torque_latched = false;
-    let mut outcome = PlantOutcome::Finished;
+    let mut outcome = RigExit::Finished;
     let mut foreign_commands = false;
     let mut last_queued_ns = 0;
     let faults = &scenario.faults;
@@ -200,7 +181,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
             plant.zero_torque();
             tracing::error!("plant: the monitor cannot record (OS error {code}): zero torque, the run stops");
             events.send(now, EventKind::Stopped, code);
-            outcome = PlantOutcome::RecordingFailed;
+            outcome = RigExit::RecordingFailed;
             states.send(now, plant.state(), 0.0, STATE_FINISHED);
             break;
         }
@@ -266,7 +247,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 let age = watchdog.silence_ns(model_ns) as f64 / 1e9;
                 tracing::error!("plant: no torque command stamped within {age:.4} s: zero torque latched");
                 events.send(model_ns, EventKind::ControllerLost, age);
-                outcome = PlantOutcome::ControllerLost;
+                outcome = RigExit::ServiceFailed;
             }
             let target = if published { horizon_ns } else { sample_ns };
             if model_ns >= target {
@@ -311,8 +292,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
                 states.send(fall.at_ns, plant.state(), plant.motor_torque_nm(), flags);
                 tracing::warn!("plant: the pendulum fell (φ = {:.3} rad)", fall.phi_rad);
                 events.send(fall.at_ns, EventKind::Fell, fall.phi_rad);
-                if outcome == PlantOutcome::Finished {
-                    outcome = PlantOutcome::Fell;
+                if outcome == RigExit::Finished {
+                    outcome = RigExit::Fell;
                 }
                 finished = true;
                 break;
@@ -329,17 +310,17 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<PlantOutcom
             break;
         }
     }
-    if foreign_commands && outcome == PlantOutcome::Finished {
+    if foreign_commands && outcome == RigExit::Finished {
         tracing::error!(
             "plant: {} torque commands came from a publisher other than the armed controller (all rejected)",
             stats.foreign_samples
         );
-        outcome = PlantOutcome::ForeignCommands;
+        outcome = RigExit::ForeignPublisher;
     }
 
     let now = monotonic_now_ns();
     publish(&stats_pub, stats.report(now, true));
-    let phase = if outcome == PlantOutcome::Finished {
+    let phase = if outcome == RigExit::Finished {
         Phase::Finished
     } else {
         Phase::Faulted
@@ -438,10 +419,10 @@ impl StateOut {
 }
 
 /// Why a stop was requested: the launcher died, or Ctrl-C / SIGTERM.
-fn stop_outcome() -> PlantOutcome {
+fn stop_outcome() -> RigExit {
     if supervision::launcher_lost() {
-        PlantOutcome::LauncherLost
+        RigExit::LauncherLost
     } else {
-        PlantOutcome::Stopped
+        RigExit::Stopped
     }
 }
