@@ -1,12 +1,14 @@
 //! The samples the rig's processes exchange over iceoryx2, and the names of their services.
 //!
-//! Every payload is `#[repr(C)]`, `Copy`, fixed-size, heap-free and named by `#[type_name]`, so
-//! processes built from different crates agree on it. Times are CLOCK_MONOTONIC nanoseconds.
+//! Every payload is `#[repr(C)]`, `Copy`, fixed-size, heap-free and, with the `ipc` feature,
+//! iceoryx2's `ZeroCopySend` named by `#[type_name]`, so processes built from different crates
+//! agree on it (the shells enable `ipc`; the pure cores build without iceoryx2). Times are CLOCK_MONOTONIC nanoseconds.
 //! Enumerations travel as `u32` codes; a receiver decodes them with a fallible `from_code`, so a
 //! corrupt or newer peer can never make it panic. [`StateSample`] and [`TorqueSample`] are also
 //! plain old data (`bytemuck::Pod`: no padding, every bit pattern valid), so their bytes are
 //! their layout wherever they travel outside iceoryx2 (the transport benchmark's sockets).
 
+#[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// The services of one rig, all under `twip/<rig name>/`.
@@ -59,8 +61,8 @@ pub const STATE_FINISHED: u32 = 4;
 
 /// The plant's state, as sampled.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-#[type_name("twip::StateSample")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("twip::StateSample"))]
 pub struct StateSample {
     /// Sequence number, from 0, +1 per sample.
     pub seq: u64,
@@ -90,8 +92,8 @@ pub struct StateSample {
 
 /// A torque command.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
-#[type_name("twip::TorqueSample")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("twip::TorqueSample"))]
 pub struct TorqueSample {
     /// Sequence number, from 0, +1 per command.
     pub seq: u64,
@@ -121,8 +123,8 @@ pub struct TorqueSample {
 
 /// A latency distribution, ns (count, min, percentiles, max, mean, standard deviation).
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("twip::LatencySummary")]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("twip::LatencySummary"))]
 pub struct LatencySummary {
     /// Values recorded.
     pub count: u64,
@@ -183,8 +185,8 @@ impl Role {
 
 /// Timing statistics of one process's loop, cumulative since the motion started.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("twip::TimingStats")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("twip::TimingStats"))]
 pub struct TimingStats {
     /// Sequence number of this report.
     pub seq: u64,
@@ -343,8 +345,8 @@ impl EventKind {
 
 /// An event of one of the rig's services.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("twip::RigEvent")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("twip::RigEvent"))]
 pub struct RigEvent {
     /// Sequence number, per source.
     pub seq: u64,
@@ -387,8 +389,8 @@ impl Phase {
 
 /// "I am alive": sent by every process every [`HEARTBEAT_PERIOD_NS`].
 #[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]
-#[type_name("twip::Heartbeat")]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("twip::Heartbeat"))]
 pub struct Heartbeat {
     /// Sequence number.
     pub seq: u64,

@@ -272,146 +272,13 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
         false => None,
     };
     let mut children = Children::spawn(config_path, overrides, log.as_ref())?;
-    let table = ProcessTable {
-        launcher: std::process::id(),
-        children: ROLES
-            .iter()
-            .filter_map(|r| children.pid(*r).map(|p| (r.name(), p)))
-            .collect(),
-    };
-    let table_path = scenario.out_dir.join("processes.json");
-    std::fs::write(&table_path, serde_json::to_string_pretty(&table)? + "\n")
-        .with_context(|| format!("cannot write {}", table_path.display()))?;
-    tracing::info!(
-        "launched rig {rig:?}: {}; recording to {}",
-        table
-            .children
-            .iter()
-            .map(|(r, p)| format!("{r} (pid {p})"))
-            .collect::<Vec<_>>()
-            .join(", "),
-        scenario.out_dir.display()
-    );
-    if let Some(file) = &log {
-        tracing::info!(
-            "the monitor's terminal view is up: the services' log lines go to {} until the run is over",
-            twip_common::logs::log_path(&scenario.out_dir).display()
-        );
-        if let Ok(clone) = file.try_clone() {
-            twip_common::logs::divert(clone);
-        }
-    }
-
-    // Generous: connecting, the run, and finishing the records.
-    // Until stopped (rig.duration_s = 0): no deadline, only Ctrl-C or a fault ends the run.
-    let deadline = (!scenario.until_stopped()).then(|| {
-        Instant::now()
-            + Duration::from_nanos(scenario.realtime.connect_timeout_ns + scenario.duration_ns)
-            + Duration::from_secs(30)
-    });
+    announce(&scenario, &children, log.as_ref())?;
     let mut obs = Observations {
         services: ROLES.iter().map(|r| ServiceObservation::new(*r)).collect(),
+        faults: scenario.faults.rows(),
         ..Observations::default()
     };
-    obs.faults = scenario.faults.rows();
-    let mut fault_clock = FaultClock::default();
-    let mut failed_at: Option<Instant> = None;
-    let note_exit = |obs: &mut Observations, role: Role, status: ExitStatus| {
-        let now = monotonic_now_ns();
-        tracing::info!("{} {}", role.name(), describe(status));
-        if let Some(s) = obs.services.iter_mut().find(|s| s.role == role) {
-            s.exit = Some((exit_of(status), now));
-        }
-    };
-    loop {
-        let now = monotonic_now_ns();
-        watch.poll(now, &mut obs.events);
-        for (role, status) in children.poll() {
-            note_exit(&mut obs, role, status);
-        }
-        // The schedule's kills, on the motion's clock.
-        if let Some(start) = motion_start(&obs.events) {
-            fault_clock.update(&scenario.faults, Role::Launcher, now.saturating_sub(start), |edge| {
-                if let FaultEdge::Began(i) = edge
-                    && let Some(FaultKind::Kill { service, signal }) = scenario.faults.faults.get(i).map(|f| &f.kind)
-                {
-                    tracing::warn!("fault {i}: sending signal {signal} to the {} process", service.name());
-                    children.signal(*service, *signal);
-                    obs.signalled.push((*service, *signal, now));
-                    obs.events.push(RigEvent {
-                        seq: i as u64,
-                        t_ns: now,
-                        kind: EventKind::FaultInjected as u32,
-                        source: Role::Launcher as u32,
-                        value: i as f64,
-                    });
-                }
-            });
-        }
-        for s in &mut obs.services {
-            if s.stall.is_none()
-                && s.exit.is_none()
-                && let Some(since) = watch.stalled_since(s.role, now)
-            {
-                let state = children.pid(s.role).and_then(process_state);
-                tracing::error!(
-                    "the {} process (pid {}) has sent no heartbeat for {:.1} s{}",
-                    s.role.name(),
-                    children.pid(s.role).unwrap_or(0),
-                    (now - since) as f64 / 1e9,
-                    if matches!(state, Some('T' | 't')) {
-                        " and is stopped"
-                    } else {
-                        ""
-                    }
-                );
-                s.stall = Some((since, now, state));
-            }
-        }
-        if children.all_exited() {
-            break;
-        }
-        // A service that failed stops the rig; a budget overrun only fails the verdict.
-        let verdict = judge(&obs);
-        let failing = verdict.failure.as_ref().is_some_and(|f| f.how != "deadline_budget");
-        if failing {
-            let since = *failed_at.get_or_insert_with(|| {
-                tracing::error!(
-                    "{}; the others get {} s to reach their safe states before they are stopped",
-                    judge(&obs).sentence(),
-                    FAULT_SETTLE.as_secs_f64()
-                );
-                Instant::now()
-            });
-            if since.elapsed() >= FAULT_SETTLE {
-                children.stop(report_time(&obs.events), &mut |role, status| {
-                    note_exit(&mut obs, role, status)
-                });
-                break;
-            }
-        }
-        // Ctrl-C: to the launcher, or (a terminal's, to the whole process group) seen first as a
-        // service that stopped on request. Either way the rest are stopped the same way.
-        let interrupted = stop.load(Ordering::Relaxed);
-        if interrupted || verdict.outcome == LaunchOutcome::Interrupted {
-            if interrupted {
-                obs.interrupted_at_ns = Some(monotonic_now_ns());
-            }
-            tracing::warn!("interrupted: stopping the services");
-            children.stop(report_time(&obs.events), &mut |role, status| {
-                note_exit(&mut obs, role, status)
-            });
-            break;
-        }
-        if deadline.is_some_and(|d| Instant::now() > d) {
-            obs.timed_out_at_ns = Some(monotonic_now_ns());
-            children.stop(report_time(&obs.events), &mut |role, status| {
-                note_exit(&mut obs, role, status)
-            });
-            break;
-        }
-        std::thread::sleep(POLL);
-    }
+    supervise(&scenario, &mut children, &mut watch, &mut obs, stop);
     if log.is_some() {
         twip_common::logs::restore();
         tracing::info!(
@@ -438,6 +305,176 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
         tracing::info!("verdict: {}", verdict.sentence());
     }
     Ok(verdict.outcome)
+}
+
+/// Writes `processes.json`, logs who runs where, and diverts the log to `rig.log` when the
+/// monitor's view owns the terminal.
+fn announce(scenario: &Scenario, children: &Children, log: Option<&std::fs::File>) -> anyhow::Result<()> {
+    let table = ProcessTable {
+        launcher: std::process::id(),
+        children: ROLES
+            .iter()
+            .filter_map(|r| children.pid(*r).map(|p| (r.name(), p)))
+            .collect(),
+    };
+    let table_path = scenario.out_dir.join("processes.json");
+    std::fs::write(&table_path, serde_json::to_string_pretty(&table)? + "\n")
+        .with_context(|| format!("cannot write {}", table_path.display()))?;
+    tracing::info!(
+        "launched rig {:?}: {}; recording to {}",
+        scenario.realtime.rig_name,
+        table
+            .children
+            .iter()
+            .map(|(r, p)| format!("{r} (pid {p})"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        scenario.out_dir.display()
+    );
+    if let Some(file) = log {
+        tracing::info!(
+            "the monitor's terminal view is up: the services' log lines go to {} until the run is over",
+            twip_common::logs::log_path(&scenario.out_dir).display()
+        );
+        if let Ok(clone) = file.try_clone() {
+            twip_common::logs::divert(clone);
+        }
+    }
+    Ok(())
+}
+
+/// Records how a service exited.
+fn note_exit(obs: &mut Observations, role: Role, status: ExitStatus) {
+    let now = monotonic_now_ns();
+    tracing::info!("{} {}", role.name(), describe(status));
+    if let Some(s) = obs.services.iter_mut().find(|s| s.role == role) {
+        s.exit = Some((exit_of(status), now));
+    }
+}
+
+/// Watches the services until they have all exited, one failed (and the others had
+/// [`FAULT_SETTLE`] to reach their safe states), the user interrupted, or the run overran.
+fn supervise(
+    scenario: &Scenario,
+    children: &mut Children,
+    watch: &mut Watch,
+    obs: &mut Observations,
+    stop: &AtomicBool,
+) {
+    // Generous: connecting, the run, and finishing the records.
+    // Until stopped (rig.duration_s = 0): no deadline, only Ctrl-C or a fault ends the run.
+    let deadline = (!scenario.until_stopped()).then(|| {
+        Instant::now()
+            + Duration::from_nanos(scenario.realtime.connect_timeout_ns + scenario.duration_ns)
+            + Duration::from_secs(30)
+    });
+    let mut fault_clock = FaultClock::default();
+    let mut failed_at: Option<Instant> = None;
+    loop {
+        let now = monotonic_now_ns();
+        watch.poll(now, &mut obs.events);
+        for (role, status) in children.poll() {
+            note_exit(obs, role, status);
+        }
+        inject_kills(scenario, children, obs, &mut fault_clock, now);
+        note_stalls(children, watch, obs, now);
+        if children.all_exited() {
+            break;
+        }
+        // A service that failed stops the rig; a budget overrun only fails the verdict.
+        let verdict = judge(obs);
+        let failing = verdict.failure.as_ref().is_some_and(|f| f.how != "deadline_budget");
+        if failing {
+            let since = *failed_at.get_or_insert_with(|| {
+                tracing::error!(
+                    "{}; the others get {} s to reach their safe states before they are stopped",
+                    verdict.sentence(),
+                    FAULT_SETTLE.as_secs_f64()
+                );
+                Instant::now()
+            });
+            if since.elapsed() >= FAULT_SETTLE {
+                children.stop(report_time(&obs.events), &mut |role, status| {
+                    note_exit(obs, role, status)
+                });
+                break;
+            }
+        }
+        // Ctrl-C: to the launcher, or (a terminal's, to the whole process group) seen first as a
+        // service that stopped on request. Either way the rest are stopped the same way.
+        let interrupted = stop.load(Ordering::Relaxed);
+        if interrupted || verdict.outcome == LaunchOutcome::Interrupted {
+            if interrupted {
+                obs.interrupted_at_ns = Some(monotonic_now_ns());
+            }
+            tracing::warn!("interrupted: stopping the services");
+            children.stop(report_time(&obs.events), &mut |role, status| {
+                note_exit(obs, role, status)
+            });
+            break;
+        }
+        if deadline.is_some_and(|d| Instant::now() > d) {
+            obs.timed_out_at_ns = Some(monotonic_now_ns());
+            children.stop(report_time(&obs.events), &mut |role, status| {
+                note_exit(obs, role, status)
+            });
+            break;
+        }
+        std::thread::sleep(POLL);
+    }
+}
+
+/// The schedule's kills, on the motion's clock.
+fn inject_kills(
+    scenario: &Scenario,
+    children: &mut Children,
+    obs: &mut Observations,
+    fault_clock: &mut FaultClock,
+    now: twip_shared_types::TimeNs,
+) {
+    let Some(start) = motion_start(&obs.events) else {
+        return;
+    };
+    fault_clock.update(&scenario.faults, Role::Launcher, now.saturating_sub(start), |edge| {
+        if let FaultEdge::Began(i) = edge
+            && let Some(FaultKind::Kill { service, signal }) = scenario.faults.faults.get(i).map(|f| &f.kind)
+        {
+            tracing::warn!("fault {i}: sending signal {signal} to the {} process", service.name());
+            children.signal(*service, *signal);
+            obs.signalled.push((*service, *signal, now));
+            obs.events.push(RigEvent {
+                seq: i as u64,
+                t_ns: now,
+                kind: EventKind::FaultInjected as u32,
+                source: Role::Launcher as u32,
+                value: i as f64,
+            });
+        }
+    });
+}
+
+/// A service whose heartbeat stopped while it is alive: logged once, with its process state.
+fn note_stalls(children: &Children, watch: &Watch, obs: &mut Observations, now: twip_shared_types::TimeNs) {
+    for s in &mut obs.services {
+        if s.stall.is_none()
+            && s.exit.is_none()
+            && let Some(since) = watch.stalled_since(s.role, now)
+        {
+            let state = children.pid(s.role).and_then(process_state);
+            tracing::error!(
+                "the {} process (pid {}) has sent no heartbeat for {:.1} s{}",
+                s.role.name(),
+                children.pid(s.role).unwrap_or(0),
+                (now - since) as f64 / 1e9,
+                if matches!(state, Some('T' | 't')) {
+                    " and is stopped"
+                } else {
+                    ""
+                }
+            );
+            s.stall = Some((since, now, state));
+        }
+    }
 }
 
 /// How much longer than [`GRACE`] the monitor may take to finish after a stop: its report runs

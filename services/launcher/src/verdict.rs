@@ -279,335 +279,16 @@ fn disarm_cause(events: &[RigEvent]) -> Option<[u64; 2]> {
     }
 }
 
-/// Judges a run from what the launcher observed; `motion_start_ns` from the MotionStarted event.
+/// Judges a run from what the launcher observed.
 pub fn judge(obs: &Observations) -> Verdict {
-    let start = obs
-        .events
-        .iter()
-        .find(|e| EventKind::from_code(e.kind) == Some(EventKind::MotionStarted) && e.source == Role::Plant as u32)
-        .map(|e| e.t_ns);
-    let at = |t: TimeNs| start.map(|s| ns_to_seconds(t.saturating_sub(s)) * if t >= s { 1.0 } else { -1.0 });
-    let event_time = |kind: EventKind| {
-        obs.events
-            .iter()
-            .filter(|e| EventKind::from_code(e.kind) == Some(kind))
-            .map(|e| (e.t_ns, e))
-            .min_by_key(|(t, _)| *t)
-    };
-    let service = |role: Role| obs.services.iter().find(|s| s.role == role);
-    // A stop on request that the fault schedule's signal did not cause: the user's (or the
-    // launcher's own stop of the rest after a failure, which the failure precedes anyway).
-    let schedule_signal = |s: &ServiceObservation, t: TimeNs| {
-        obs.signalled
-            .iter()
-            .find(|(r, _, at)| *r == s.role && *at <= t)
-            .map(|(_, signal, _)| *signal)
-    };
-    let user_stop = |s: &ServiceObservation| s.stopped_on_request().filter(|&t| schedule_signal(s, t).is_none());
-    // When a service stopped on request: its own `stopped` event, else its exit.
-    let stopped_at = |role: Role| {
-        let s = service(role)?;
-        let exit = user_stop(s)?;
-        let event = obs
-            .events
-            .iter()
-            .filter(|e| EventKind::from_code(e.kind) == Some(EventKind::Stopped) && e.source == role as u32)
-            .map(|e| e.t_ns)
-            .min();
-        Some(event.map_or(exit, |t| t.min(exit)))
-    };
-    // The stop request the run ended by: whoever acted on it first, the launcher or a service.
-    let stop_request = obs
-        .interrupted_at_ns
-        .map(|t| (t, "launcher"))
-        .into_iter()
-        .chain(
-            obs.services
-                .iter()
-                .filter_map(|s| stopped_at(s.role).map(|t| (t, s.role.name()))),
-        )
-        .min_by_key(|(t, _)| *t);
-
-    // Candidates for the root cause: (when the fault began, failure).
-    let mut candidates: Vec<(TimeNs, Failure)> = Vec::new();
-    for s in &obs.services {
-        if let Some(error) = &s.error {
-            let t = s.exit.map_or(0, |(_, t)| t);
-            candidates.push((
-                event_time(EventKind::RecordingFailed).map_or(t, |(t, _)| t),
-                Failure {
-                    service: s.role.name(),
-                    how: "recording_failed",
-                    detail: format!("could not record: {error}"),
-                    at_s: None,
-                },
-            ));
-            continue;
-        }
-        if let Some((began, noticed, state)) = s.stall
-            && s.exit.is_none_or(|(_, t)| t > noticed)
-        {
-            let how = match state {
-                Some('T') | Some('t') => "was stopped (SIGSTOP or a debugger) and stalled".to_string(),
-                Some(c) => format!("stalled (heartbeat silent, process state {c})"),
-                None => "stalled (heartbeat silent)".to_string(),
-            };
-            candidates.push((
-                began,
-                Failure {
-                    service: s.role.name(),
-                    how: "stalled",
-                    detail: how,
-                    at_s: None,
-                },
-            ));
-        }
-        if !s.exited_normally()
-            && user_stop(s).is_none()
-            && let Some((exit, t)) = s.exit
-        {
-            let detail = match (exit, schedule_signal(s, t)) {
-                (Exit::Signal(sig), _) => format!("process was killed by {}", signal_name(sig)),
-                (Exit::Code(c), Some(sig)) => {
-                    format!(
-                        "process stopped (exit code {c}) on the fault schedule's {}",
-                        signal_name(sig)
-                    )
-                }
-                (Exit::Code(c), None) => format!("process exited with code {c}{}", code_name(c)),
-            };
-            candidates.push((
-                t,
-                Failure {
-                    service: s.role.name(),
-                    how: "died",
-                    detail,
-                    at_s: None,
-                },
-            ));
-        }
-    }
-    // Silence seen by a peer: the fault began at the last sign of life the event names.
-    if let Some((t, e)) = event_time(EventKind::ControllerLost) {
-        let began = t.saturating_sub((e.value.max(0.0) * 1e9) as u64);
-        candidates.push((
-            began,
-            Failure {
-                service: "controller",
-                how: "silent",
-                detail: format!(
-                    "got no command through to the plant for {:.1} ms (plant.controller_timeout_s)",
-                    1e3 * e.value.max(0.0)
-                ),
-                at_s: None,
-            },
-        ));
-    }
-    if let Some((t, e)) = event_time(EventKind::PlantLost) {
-        let began = t.saturating_sub((e.value.max(0.0) * 1e9) as u64);
-        candidates.push((
-            began,
-            Failure {
-                service: "plant",
-                how: "silent",
-                detail: format!(
-                    "got no state through to the controller for {:.1} ms (controller.plant_timeout_s)",
-                    1e3 * e.value.max(0.0)
-                ),
-                at_s: None,
-            },
-        ));
-    }
-    if let Some((t, e)) = event_time(EventKind::Disarmed) {
-        candidates.push((
-            t,
-            Failure {
-                service: "plant",
-                how: "disarmed",
-                detail: format!(
-                    "bridge disarmed the motors: {}",
-                    twip_bridge::cause::describe(e.value as u32, disarm_cause(&obs.events))
-                ),
-                at_s: None,
-            },
-        ));
-    }
-    if let Some((t, _)) = event_time(EventKind::FrozenSensor) {
-        candidates.push((
-            t,
-            Failure {
-                service: "plant",
-                how: "frozen_sensor",
-                detail: "sent the same state sample after sample (a frozen sensor); the controller stopped commanding"
-                    .into(),
-                at_s: None,
-            },
-        ));
-    }
-    if let Some((t, e)) = event_time(EventKind::ForeignSample) {
-        candidates.push((
-            t,
-            Failure {
-                service: "rig",
-                how: "foreign_publisher",
-                detail: format!(
-                    "received samples from a process that holds no role (seen by the {}; rejected, never applied)",
-                    source_name(e)
-                ),
-                at_s: None,
-            },
-        ));
-    }
-    if let Some((t, e)) = event_time(EventKind::DeadlineBudgetExceeded) {
-        candidates.push((
-            t,
-            Failure {
-                service: "controller",
-                how: "deadline_budget",
-                detail: format!(
-                    "left {:.2} % of the run's control periods without a fresh command (over \
-                     rig.max_deadline_miss_fraction)",
-                    100.0 * e.value
-                ),
-                at_s: None,
-            },
-        ));
-    }
-    if let Some(t) = obs.timed_out_at_ns {
-        candidates.push((
-            t,
-            Failure {
-                service: "rig",
-                how: "timed_out",
-                detail: "did not end in time and was stopped".into(),
-                at_s: None,
-            },
-        ));
-    }
-    // A fault that began after the stop request is a consequence of the stop, and so is the
-    // silence of a service that stopped on request, which begins with its stop.
-    if let Some((stop, _)) = stop_request {
-        candidates.retain(|(t, _)| *t < stop);
-    }
-    candidates.retain(|(t, f)| {
-        f.how != "silent"
-            || obs
-                .services
-                .iter()
-                .filter(|s| s.role.name() == f.service)
-                .filter_map(|s| stopped_at(s.role))
-                .all(|stopped| t.saturating_add(STALL_MATCH_NS) < stopped)
-    });
-    // Prefer the earliest; a budget overrun only when nothing else failed (it is a degraded run,
-    // not a broken one); at equal times a death or stall over its symptom (silence).
-    candidates.sort_by_key(|(t, f)| (f.how == "deadline_budget", *t, f.how == "silent"));
-    // A silence a peer saw is a symptom: a death, stall or self-reported fault of the silent
-    // service that begins with it is the cause.
-    if let Some(first) = candidates.first()
-        && first.1.how == "silent"
-        && let Some(i) = candidates
-            .iter()
-            .position(|(t, f)| f.how != "silent" && f.how != "deadline_budget" && t.abs_diff(first.0) <= STALL_MATCH_NS)
-    {
-        let cause = candidates.remove(i);
-        candidates.insert(0, cause);
-    }
-    let failure = candidates.into_iter().next().map(|(mut t, mut f)| {
-        // A silence that a stall of the same service explains is that stall.
-        if f.how == "silent"
-            && let Some(stall) = obs.events.iter().find(|e| {
-                let began = e.t_ns.saturating_sub((e.value.max(0.0) * 1e9) as u64);
-                EventKind::from_code(e.kind) == Some(EventKind::Stalled)
-                    && source_name(e) == f.service
-                    && began <= t + STALL_MATCH_NS
-                    && e.t_ns + STALL_MATCH_NS >= t
-            })
-        {
-            t = t.min(stall.t_ns.saturating_sub((stall.value.max(0.0) * 1e9) as u64));
-            f.how = "stalled";
-            f.detail = format!(
-                "stalled for {:.1} ms (its loop woke that late), so it {}",
-                1e3 * stall.value,
-                f.detail
-            );
-        }
-        f.at_s = at(t);
-        f
-    });
-
-    let mut timeline: Vec<Moment> = obs
-        .events
-        .iter()
-        .filter_map(|e| {
-            let kind = EventKind::from_code(e.kind)?;
-            let what = match kind {
-                // A hardware run that drove nothing says so.
-                EventKind::MotionStarted if e.source == Role::Plant as u32 && e.value == 1.0 => {
-                    "dry run: the device was never armed, zero torque sent".to_string()
-                }
-                EventKind::MotionStarted if e.source == Role::Plant as u32 && e.value == 2.0 => {
-                    "no-drive run (plant.hardware.armed = false): the device was never armed, no torque sent"
-                        .to_string()
-                }
-                EventKind::ControllerLost => "safe state: zero torque latched".to_string(),
-                EventKind::PlantLost => "stopped commanding (plant silent)".to_string(),
-                EventKind::Fell => format!("the pendulum fell (φ = {:.3} rad)", e.value),
-                EventKind::LauncherLost => "safe state: launcher lost".to_string(),
-                EventKind::RecordingFailed => format!("recording failed (OS error {})", e.value),
-                EventKind::ForeignSample => format!("rejected foreign samples ({} so far)", e.value),
-                EventKind::DeadlineBudgetExceeded => "control-period budget exceeded".to_string(),
-                EventKind::FrozenSensor => format!("frozen sensor detected ({} equal samples)", e.value),
-                EventKind::FaultInjected => format!("fault {} injected", e.value),
-                EventKind::FaultCleared => format!("fault {} cleared", e.value),
-                EventKind::Stalled if e.value >= TIMELINE_STALL_S => format!("loop stalled {:.1} ms", 1e3 * e.value),
-                EventKind::Stopped if e.source == Role::Plant as u32 => {
-                    "stopped: zero torque, the run ends".to_string()
-                }
-                _ => return None,
-            };
-            Some(Moment {
-                at_s: at(e.t_ns)?,
-                service: source_name(e),
-                what,
-            })
-        })
-        .collect();
-    for s in &obs.services {
-        if let Some((exit, t)) = s.exit
-            && !s.exited_normally()
-            && user_stop(s).is_none()
-            && let Some(at_s) = at(t)
-        {
-            let what = match exit {
-                Exit::Signal(sig) => format!("process killed by {}", signal_name(sig)),
-                Exit::Code(c) => format!("process exited with code {c}"),
-            };
-            timeline.push(Moment {
-                at_s,
-                service: s.role.name(),
-                what,
-            });
-        }
-    }
-    if failure.is_none()
-        && let Some((t, by)) = stop_request
-        && let Some(at_s) = at(t)
-    {
-        // First among equals: what it caused happened at the same instant.
-        timeline.insert(
-            0,
-            Moment {
-                at_s,
-                service: by,
-                what: STOP_REQUESTED.to_string(),
-            },
-        );
-    }
-    timeline.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-
-    let faults = report_faults(obs, &at);
-    let fell = event_time(EventKind::Fell).is_some()
-        || service(Role::Plant).is_some_and(|s| s.exit_code() == Some(RigExit::Fell));
+    let judge = Judge::new(obs);
+    let stop_request = judge.stop_request();
+    let failure = judge.failure(stop_request);
+    let timeline = judge.timeline(failure.is_none(), stop_request);
+    let fell = judge.event_time(EventKind::Fell).is_some()
+        || judge
+            .service(Role::Plant)
+            .is_some_and(|s| s.exit_code() == Some(RigExit::Fell));
     let outcome = match &failure {
         Some(f) if f.how == "foreign_publisher" => LaunchOutcome::ForeignPublisher,
         Some(f) if f.how == "deadline_budget" => LaunchOutcome::DeadlineBudgetExceeded,
@@ -616,7 +297,7 @@ pub fn judge(obs: &Observations) -> Verdict {
         None if fell => LaunchOutcome::Fell,
         None => LaunchOutcome::Completed,
     };
-    let faults = faults
+    let faults = report_faults(obs, &|t| judge.at(t))
         .into_iter()
         .map(|mut f| {
             if f.outcome == "safe_state" || (f.outcome == "detected" && outcome != LaunchOutcome::Completed) {
@@ -631,6 +312,388 @@ pub fn judge(obs: &Observations) -> Verdict {
         failure,
         timeline,
         faults,
+    }
+}
+
+/// The observations with the motion start they are timed against.
+struct Judge<'a> {
+    obs: &'a Observations,
+    /// The plant's `MotionStarted` instant.
+    start: Option<TimeNs>,
+}
+
+impl<'a> Judge<'a> {
+    fn new(obs: &'a Observations) -> Self {
+        let start = obs
+            .events
+            .iter()
+            .find(|e| EventKind::from_code(e.kind) == Some(EventKind::MotionStarted) && e.source == Role::Plant as u32)
+            .map(|e| e.t_ns);
+        Self { obs, start }
+    }
+
+    /// s since the motion started (negative before it).
+    fn at(&self, t: TimeNs) -> Option<f64> {
+        self.start
+            .map(|s| ns_to_seconds(t.saturating_sub(s)) * if t >= s { 1.0 } else { -1.0 })
+    }
+
+    /// The first event of a kind.
+    fn event_time(&self, kind: EventKind) -> Option<(TimeNs, &'a RigEvent)> {
+        self.obs
+            .events
+            .iter()
+            .filter(|e| EventKind::from_code(e.kind) == Some(kind))
+            .map(|e| (e.t_ns, e))
+            .min_by_key(|(t, _)| *t)
+    }
+
+    fn service(&self, role: Role) -> Option<&'a ServiceObservation> {
+        self.obs.services.iter().find(|s| s.role == role)
+    }
+
+    /// The fault schedule's signal that stopped `s` by `t`, if one did.
+    fn schedule_signal(&self, s: &ServiceObservation, t: TimeNs) -> Option<i32> {
+        self.obs
+            .signalled
+            .iter()
+            .find(|(r, _, at)| *r == s.role && *at <= t)
+            .map(|(_, signal, _)| *signal)
+    }
+
+    /// A stop on request that the fault schedule's signal did not cause: the user's (or the
+    /// launcher's own stop of the rest after a failure, which the failure precedes anyway).
+    fn user_stop(&self, s: &ServiceObservation) -> Option<TimeNs> {
+        s.stopped_on_request().filter(|&t| self.schedule_signal(s, t).is_none())
+    }
+
+    /// When a service stopped on request: its own `stopped` event, else its exit.
+    fn stopped_at(&self, role: Role) -> Option<TimeNs> {
+        let s = self.service(role)?;
+        let exit = self.user_stop(s)?;
+        let event = self
+            .obs
+            .events
+            .iter()
+            .filter(|e| EventKind::from_code(e.kind) == Some(EventKind::Stopped) && e.source == role as u32)
+            .map(|e| e.t_ns)
+            .min();
+        Some(event.map_or(exit, |t| t.min(exit)))
+    }
+
+    /// The stop request the run ended by: whoever acted on it first, the launcher or a service.
+    fn stop_request(&self) -> Option<(TimeNs, &'static str)> {
+        self.obs
+            .interrupted_at_ns
+            .map(|t| (t, "launcher"))
+            .into_iter()
+            .chain(
+                self.obs
+                    .services
+                    .iter()
+                    .filter_map(|s| self.stopped_at(s.role).map(|t| (t, s.role.name()))),
+            )
+            .min_by_key(|(t, _)| *t)
+    }
+
+    /// Candidates for the root cause from what each process did: (when it began, failure).
+    fn service_candidates(&self, candidates: &mut Vec<(TimeNs, Failure)>) {
+        for s in &self.obs.services {
+            if let Some(error) = &s.error {
+                let t = s.exit.map_or(0, |(_, t)| t);
+                candidates.push((
+                    self.event_time(EventKind::RecordingFailed).map_or(t, |(t, _)| t),
+                    Failure {
+                        service: s.role.name(),
+                        how: "recording_failed",
+                        detail: format!("could not record: {error}"),
+                        at_s: None,
+                    },
+                ));
+                continue;
+            }
+            if let Some((began, noticed, state)) = s.stall
+                && s.exit.is_none_or(|(_, t)| t > noticed)
+            {
+                let how = match state {
+                    Some('T') | Some('t') => "was stopped (SIGSTOP or a debugger) and stalled".to_string(),
+                    Some(c) => format!("stalled (heartbeat silent, process state {c})"),
+                    None => "stalled (heartbeat silent)".to_string(),
+                };
+                candidates.push((
+                    began,
+                    Failure {
+                        service: s.role.name(),
+                        how: "stalled",
+                        detail: how,
+                        at_s: None,
+                    },
+                ));
+            }
+            if !s.exited_normally()
+                && self.user_stop(s).is_none()
+                && let Some((exit, t)) = s.exit
+            {
+                let detail = match (exit, self.schedule_signal(s, t)) {
+                    (Exit::Signal(sig), _) => format!("process was killed by {}", signal_name(sig)),
+                    (Exit::Code(c), Some(sig)) => {
+                        format!(
+                            "process stopped (exit code {c}) on the fault schedule's {}",
+                            signal_name(sig)
+                        )
+                    }
+                    (Exit::Code(c), None) => format!("process exited with code {c}{}", code_name(c)),
+                };
+                candidates.push((
+                    t,
+                    Failure {
+                        service: s.role.name(),
+                        how: "died",
+                        detail,
+                        at_s: None,
+                    },
+                ));
+            }
+        }
+    }
+
+    /// Candidates for the root cause from the events the services reported.
+    fn event_candidates(&self, candidates: &mut Vec<(TimeNs, Failure)>) {
+        // Silence seen by a peer: the fault began at the last sign of life the event names.
+        if let Some((t, e)) = self.event_time(EventKind::ControllerLost) {
+            let began = t.saturating_sub((e.value.max(0.0) * 1e9) as u64);
+            candidates.push((
+                began,
+                Failure {
+                    service: "controller",
+                    how: "silent",
+                    detail: format!(
+                        "got no command through to the plant for {:.1} ms (plant.controller_timeout_s)",
+                        1e3 * e.value.max(0.0)
+                    ),
+                    at_s: None,
+                },
+            ));
+        }
+        if let Some((t, e)) = self.event_time(EventKind::PlantLost) {
+            let began = t.saturating_sub((e.value.max(0.0) * 1e9) as u64);
+            candidates.push((
+                began,
+                Failure {
+                    service: "plant",
+                    how: "silent",
+                    detail: format!(
+                        "got no state through to the controller for {:.1} ms (controller.plant_timeout_s)",
+                        1e3 * e.value.max(0.0)
+                    ),
+                    at_s: None,
+                },
+            ));
+        }
+        if let Some((t, e)) = self.event_time(EventKind::Disarmed) {
+            candidates.push((
+                t,
+                Failure {
+                    service: "plant",
+                    how: "disarmed",
+                    detail: format!(
+                        "bridge disarmed the motors: {}",
+                        twip_bridge::cause::describe(e.value as u32, disarm_cause(&self.obs.events))
+                    ),
+                    at_s: None,
+                },
+            ));
+        }
+        if let Some((t, _)) = self.event_time(EventKind::FrozenSensor) {
+            candidates.push((
+                t,
+                Failure {
+                    service: "plant",
+                    how: "frozen_sensor",
+                    detail:
+                        "sent the same state sample after sample (a frozen sensor); the controller stopped commanding"
+                            .into(),
+                    at_s: None,
+                },
+            ));
+        }
+        if let Some((t, e)) = self.event_time(EventKind::ForeignSample) {
+            candidates.push((
+                t,
+                Failure {
+                    service: "rig",
+                    how: "foreign_publisher",
+                    detail: format!(
+                        "received samples from a process that holds no role (seen by the {}; rejected, never applied)",
+                        source_name(e)
+                    ),
+                    at_s: None,
+                },
+            ));
+        }
+        if let Some((t, e)) = self.event_time(EventKind::DeadlineBudgetExceeded) {
+            candidates.push((
+                t,
+                Failure {
+                    service: "controller",
+                    how: "deadline_budget",
+                    detail: format!(
+                        "left {:.2} % of the run's control periods without a fresh command (over \
+                     rig.max_deadline_miss_fraction)",
+                        100.0 * e.value
+                    ),
+                    at_s: None,
+                },
+            ));
+        }
+        if let Some(t) = self.obs.timed_out_at_ns {
+            candidates.push((
+                t,
+                Failure {
+                    service: "rig",
+                    how: "timed_out",
+                    detail: "did not end in time and was stopped".into(),
+                    at_s: None,
+                },
+            ));
+        }
+    }
+
+    /// The root cause: the earliest candidate before the stop request, a symptom replaced by
+    /// its cause.
+    fn failure(&self, stop_request: Option<(TimeNs, &'static str)>) -> Option<Failure> {
+        let mut candidates: Vec<(TimeNs, Failure)> = Vec::new();
+        self.service_candidates(&mut candidates);
+        self.event_candidates(&mut candidates);
+        // A fault that began after the stop request is a consequence of the stop, and so is the
+        // silence of a service that stopped on request, which begins with its stop.
+        if let Some((stop, _)) = stop_request {
+            candidates.retain(|(t, _)| *t < stop);
+        }
+        candidates.retain(|(t, f)| {
+            f.how != "silent"
+                || self
+                    .obs
+                    .services
+                    .iter()
+                    .filter(|s| s.role.name() == f.service)
+                    .filter_map(|s| self.stopped_at(s.role))
+                    .all(|stopped| t.saturating_add(STALL_MATCH_NS) < stopped)
+        });
+        // Prefer the earliest; a budget overrun only when nothing else failed (it is a degraded run,
+        // not a broken one); at equal times a death or stall over its symptom (silence).
+        candidates.sort_by_key(|(t, f)| (f.how == "deadline_budget", *t, f.how == "silent"));
+        // A silence a peer saw is a symptom: a death, stall or self-reported fault of the silent
+        // service that begins with it is the cause.
+        if let Some(first) = candidates.first()
+            && first.1.how == "silent"
+            && let Some(i) = candidates.iter().position(|(t, f)| {
+                f.how != "silent" && f.how != "deadline_budget" && t.abs_diff(first.0) <= STALL_MATCH_NS
+            })
+        {
+            let cause = candidates.remove(i);
+            candidates.insert(0, cause);
+        }
+        candidates.into_iter().next().map(|(mut t, mut f)| {
+            // A silence that a stall of the same service explains is that stall.
+            if f.how == "silent"
+                && let Some(stall) = self.obs.events.iter().find(|e| {
+                    let began = e.t_ns.saturating_sub((e.value.max(0.0) * 1e9) as u64);
+                    EventKind::from_code(e.kind) == Some(EventKind::Stalled)
+                        && source_name(e) == f.service
+                        && began <= t + STALL_MATCH_NS
+                        && e.t_ns + STALL_MATCH_NS >= t
+                })
+            {
+                t = t.min(stall.t_ns.saturating_sub((stall.value.max(0.0) * 1e9) as u64));
+                f.how = "stalled";
+                f.detail = format!(
+                    "stalled for {:.1} ms (its loop woke that late), so it {}",
+                    1e3 * stall.value,
+                    f.detail
+                );
+            }
+            f.at_s = self.at(t);
+            f
+        })
+    }
+
+    /// The safety-relevant moments of the run, in time order.
+    fn timeline(&self, no_failure: bool, stop_request: Option<(TimeNs, &'static str)>) -> Vec<Moment> {
+        let mut timeline: Vec<Moment> = self
+            .obs
+            .events
+            .iter()
+            .filter_map(|e| {
+                let kind = EventKind::from_code(e.kind)?;
+                let what = match kind {
+                    // A hardware run that drove nothing says so.
+                    EventKind::MotionStarted if e.source == Role::Plant as u32 && e.value == 1.0 => {
+                        "dry run: the device was never armed, zero torque sent".to_string()
+                    }
+                    EventKind::MotionStarted if e.source == Role::Plant as u32 && e.value == 2.0 => {
+                        "no-drive run (plant.hardware.armed = false): the device was never armed, no torque sent"
+                            .to_string()
+                    }
+                    EventKind::ControllerLost => "safe state: zero torque latched".to_string(),
+                    EventKind::PlantLost => "stopped commanding (plant silent)".to_string(),
+                    EventKind::Fell => format!("the pendulum fell (φ = {:.3} rad)", e.value),
+                    EventKind::LauncherLost => "safe state: launcher lost".to_string(),
+                    EventKind::RecordingFailed => format!("recording failed (OS error {})", e.value),
+                    EventKind::ForeignSample => format!("rejected foreign samples ({} so far)", e.value),
+                    EventKind::DeadlineBudgetExceeded => "control-period budget exceeded".to_string(),
+                    EventKind::FrozenSensor => format!("frozen sensor detected ({} equal samples)", e.value),
+                    EventKind::FaultInjected => format!("fault {} injected", e.value),
+                    EventKind::FaultCleared => format!("fault {} cleared", e.value),
+                    EventKind::Stalled if e.value >= TIMELINE_STALL_S => {
+                        format!("loop stalled {:.1} ms", 1e3 * e.value)
+                    }
+                    EventKind::Stopped if e.source == Role::Plant as u32 => {
+                        "stopped: zero torque, the run ends".to_string()
+                    }
+                    _ => return None,
+                };
+                Some(Moment {
+                    at_s: self.at(e.t_ns)?,
+                    service: source_name(e),
+                    what,
+                })
+            })
+            .collect();
+        for s in &self.obs.services {
+            if let Some((exit, t)) = s.exit
+                && !s.exited_normally()
+                && self.user_stop(s).is_none()
+                && let Some(at_s) = self.at(t)
+            {
+                let what = match exit {
+                    Exit::Signal(sig) => format!("process killed by {}", signal_name(sig)),
+                    Exit::Code(c) => format!("process exited with code {c}"),
+                };
+                timeline.push(Moment {
+                    at_s,
+                    service: s.role.name(),
+                    what,
+                });
+            }
+        }
+        if no_failure
+            && let Some((t, by)) = stop_request
+            && let Some(at_s) = self.at(t)
+        {
+            // First among equals: what it caused happened at the same instant.
+            timeline.insert(
+                0,
+                Moment {
+                    at_s,
+                    service: by,
+                    what: STOP_REQUESTED.to_string(),
+                },
+            );
+        }
+        timeline.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+
+        timeline
     }
 }
 

@@ -170,6 +170,23 @@ pub fn report_markdown(
         scenario.source.display(),
     );
 
+    motion_section(&mut o, scenario, summary, motion, lockstep);
+    timing_section(&mut o, summary);
+    cpu_table(&mut o, summary);
+    received_section(&mut o, rec);
+    events_section(&mut o, summary);
+    o
+}
+
+/// "Motion": the rig's figures beside the lockstep twin's.
+fn motion_section(
+    o: &mut String,
+    scenario: &Scenario,
+    summary: &RigSummary,
+    motion: &MotionTracker,
+    lockstep: &Result<SimSummary, String>,
+) {
+    let m = &summary.motion;
     let _ = writeln!(o, "## Motion: rig vs lockstep simulation\n");
     let _ = writeln!(o, "{}\n", span_note(scenario, summary));
     match lockstep {
@@ -226,7 +243,10 @@ pub fn report_markdown(
             let _ = writeln!(o, "The lockstep simulation of this scenario failed: {e}\n");
         }
     }
+}
 
+/// "Timing": each process's latency table and counters, and sensor-to-actuation beyond τ.
+fn timing_section(o: &mut String, summary: &RigSummary) {
     let _ = writeln!(o, "## Timing\n");
     let _ = writeln!(
         o,
@@ -306,9 +326,10 @@ pub fn report_markdown(
             us(b.max_ns)
         );
     }
+}
 
-    cpu_table(&mut o, summary);
-
+/// "What the monitor received": per stream, what arrived and what was rejected.
+fn received_section(o: &mut String, rec: &Recording) {
     let _ = writeln!(o, "## What the monitor received\n");
     let _ = writeln!(o, "| stream | received | rejected | sequence gaps | reordered |");
     let _ = writeln!(o, "|---|---:|---:|---:|---:|");
@@ -330,7 +351,10 @@ pub fn report_markdown(
         "\nRejected: NaN or infinite values, or codes that do not decode; reordered samples are recorded but not \
          analysed. Everything received is in the CSV files and `run.mcap` (log time = receive time).\n"
     );
+}
 
+/// "Events": every event of the run.
+fn events_section(o: &mut String, summary: &RigSummary) {
     let _ = writeln!(o, "## Events\n");
     if summary.events.is_empty() {
         let _ = writeln!(o, "None.");
@@ -347,7 +371,6 @@ pub fn report_markdown(
             );
         }
     }
-    o
 }
 
 /// The "CPU" section: each process's CPU time since the motion started, per second of run.
