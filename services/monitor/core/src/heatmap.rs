@@ -79,15 +79,15 @@ fn edges(grid: &[f64]) -> Vec<f64> {
     }
 }
 
-/// Renders `map` into a PNG of `size_px` = (width, height) at `path`.
-pub fn render_heatmap(path: &Path, map: &Heatmap, size_px: (u32, u32)) -> Result<(), PlotError> {
+/// The map's shape and the figure's size, before anything is drawn.
+fn check(
+    path: &Path,
+    map: &Heatmap,
+    size_px: (u32, u32),
+    draw_err: &dyn Fn(String) -> PlotError,
+) -> Result<(), PlotError> {
     let (w, h) = size_px;
     let cells = map.x.len() * map.y.len();
-    let draw_err = |message: String| PlotError::Draw {
-        path: path.to_path_buf(),
-        panel: map.title.clone(),
-        message,
-    };
     if !crate::plot::font_registered() {
         return Err(draw_err("the embedded DejaVu Sans font did not parse".into()));
     }
@@ -119,18 +119,56 @@ pub fn render_heatmap(path: &Path, map: &Heatmap, size_px: (u32, u32)) -> Result
             height: u64::from(h),
         });
     }
+    Ok(())
+}
+
+/// The colour scale's range: the shown (unmarked, finite) values', widened when they are one.
+fn value_range(map: &Heatmap) -> (f64, f64) {
+    let cells = map.x.len() * map.y.len();
     let shown = |k: usize| !map.marked[k] && map.values[k].is_finite();
     let (lo, hi) = (0..cells)
         .filter(|&k| shown(k))
         .map(|k| map.values[k])
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
-    let (lo, hi) = if lo > hi {
+    if lo > hi {
         (0.0, 1.0)
     } else if hi > lo {
         (lo, hi)
     } else {
         (lo - 0.5, hi + 0.5)
+    }
+}
+
+/// The boundary: every cell edge with a marked cell on one side and not on the other.
+fn boundary_segments(map: &Heatmap, xe: &[f64], ye: &[f64]) -> Vec<[(f64, f64); 2]> {
+    let nx = map.x.len();
+    let marked = |i: usize, j: usize| map.marked[j * nx + i];
+    let mut segments = Vec::new();
+    for j in 0..map.y.len() {
+        for i in 0..nx {
+            if i + 1 < nx && marked(i, j) != marked(i + 1, j) {
+                segments.push([(xe[i + 1], ye[j]), (xe[i + 1], ye[j + 1])]);
+            }
+            if j + 1 < map.y.len() && marked(i, j) != marked(i, j + 1) {
+                segments.push([(xe[i], ye[j + 1]), (xe[i + 1], ye[j + 1])]);
+            }
+        }
+    }
+    segments
+}
+
+/// Renders `map` into a PNG of `size_px` = (width, height) at `path`.
+pub fn render_heatmap(path: &Path, map: &Heatmap, size_px: (u32, u32)) -> Result<(), PlotError> {
+    let (w, h) = size_px;
+    let cells = map.x.len() * map.y.len();
+    let draw_err = |message: String| PlotError::Draw {
+        path: path.to_path_buf(),
+        panel: map.title.clone(),
+        message,
     };
+    check(path, map, size_px, &draw_err)?;
+    let shown = |k: usize| !map.marked[k] && map.values[k].is_finite();
+    let (lo, hi) = value_range(map);
 
     let mut rgb = vec![0u8; w as usize * h as usize * 3];
     {
@@ -184,19 +222,7 @@ pub fn render_heatmap(path: &Path, map: &Heatmap, size_px: (u32, u32)) -> Result
             }))
             .map_err(|e| draw_err(e.to_string()))?;
 
-        // The boundary: every cell edge with a marked cell on one side and not on the other.
-        let marked = |i: usize, j: usize| map.marked[j * nx + i];
-        let mut segments = Vec::new();
-        for j in 0..map.y.len() {
-            for i in 0..nx {
-                if i + 1 < nx && marked(i, j) != marked(i + 1, j) {
-                    segments.push([(xe[i + 1], ye[j]), (xe[i + 1], ye[j + 1])]);
-                }
-                if j + 1 < map.y.len() && marked(i, j) != marked(i, j + 1) {
-                    segments.push([(xe[i], ye[j + 1]), (xe[i + 1], ye[j + 1])]);
-                }
-            }
-        }
+        let segments = boundary_segments(map, &xe, &ye);
         let line = BLACK.stroke_width(3);
         let drawn = chart
             .draw_series(segments.into_iter().map(|s| PathElement::new(s.to_vec(), line)))
