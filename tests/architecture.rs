@@ -2,6 +2,8 @@
 //! (pure cores free of OS and transport crates and of I/O in their sources; no iceoryx2 below the
 //! shells), and the size rules (functions and files outside tests).
 
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
