@@ -303,10 +303,20 @@ fn base_dir(uid: u32, create: bool) -> anyhow::Result<PathBuf> {
 /// `/dev/shm`): a connection segment, `<root>/<prefix><40-char service hash>_<id>_<id>.connection`
 /// with 128-bit ids of up to 39 digits. Its length is `len(base) + 12 + len(prefix) + 131`.
 pub fn longest_iceoryx2_path(base: &Path, uid: u32, rig_name: &str) -> usize {
+    longest_path_len(base.as_os_str().len(), uid.to_string().len(), rig_name.len())
+}
+
+/// [`longest_iceoryx2_path`] from the lengths of its parts (const, for [`RIG_NAME_MAX_LEN`]).
+const fn longest_path_len(base_len: usize, uid_digits: usize, rig_name_len: usize) -> usize {
     const SERVICE_HASH: usize = 40;
     const ID_DIGITS: usize = 39;
-    let root = base.as_os_str().len() + "/i.".len() + TOKEN_LEN + "/".len();
-    root + prefix(uid, rig_name, "").len() + TOKEN_LEN + SERVICE_HASH + 2 * (1 + ID_DIGITS) + ".connection".len()
+    let root = base_len + "/i.".len() + TOKEN_LEN + "/".len();
+    root + prefix_len(uid_digits, rig_name_len) + SERVICE_HASH + 2 * (1 + ID_DIGITS) + ".connection".len()
+}
+
+/// The length of [`prefix`]: `twip_u<uid>_<rig>.<token>_`.
+const fn prefix_len(uid_digits: usize, rig_name_len: usize) -> usize {
+    "twip_u".len() + uid_digits + "_".len() + rig_name_len + ".".len() + TOKEN_LEN + "_".len()
 }
 
 /// The longest rig name whose iceoryx2 paths fit (255 bytes) for this user, where its rigs live
@@ -318,8 +328,29 @@ pub fn max_rig_name_len() -> usize {
     })
 }
 
-/// The longest path iceoryx2 0.10 accepts (`iceoryx2_pal_configuration::PATH_LENGTH`).
+/// The longest path iceoryx2 0.10 accepts (`iceoryx2_pal_configuration::PATH_LENGTH`, also the
+/// capacity of its `FileName`); a longer one makes `NamedConceptConfiguration::path_for` panic.
 pub const ICEORYX2_PATH_MAX: usize = 255;
+
+/// The longest private directory the rig picks by itself: `$XDG_RUNTIME_DIR/twip-rig` at
+/// `/run/user/<uid>` with a 10-digit uid (`/tmp/twip-rig-<uid>` is shorter). The fallback
+/// `$HOME/.cache/twip-rig` may be longer: [`prepare`] checks the name against it.
+pub const LONGEST_BASE_DIR: &str = "/run/user/4294967295/twip-rig";
+
+/// The most digits a uid has (`u32::MAX`).
+const UID_DIGITS_MAX: usize = 10;
+
+/// The longest `rig.name` any user's rig fits in iceoryx2's paths, wherever the rig picks its
+/// directory itself: 255 − (29 + 12 + 17 + 10 + 131) = 56 ([`longest_iceoryx2_path`] with
+/// [`LONGEST_BASE_DIR`] and a 10-digit uid). The name occurs once, in the prefix. Measured with
+/// the earlier naming (the name in the root path too, the first port ids of 30 digits): 58
+/// characters ran and 59 panicked in `path_for`, as this count predicts.
+pub const RIG_NAME_MAX_LEN: usize = ICEORYX2_PATH_MAX - longest_path_len(LONGEST_BASE_DIR.len(), UID_DIGITS_MAX, 0);
+
+// Node names are `twip-<rig>-<role>` (`transport.rs`), "remote-monitor" the longest role part:
+// they fit iceoryx2's 128 bytes for every name the path allows.
+const _: () =
+    assert!("twip-".len() + RIG_NAME_MAX_LEN + "-remote-monitor".len() <= iceoryx2::constants::MAX_NODE_NAME_LENGTH);
 
 /// The rig's place as it stands (its token read, nothing created), or `None` if it has none yet.
 pub fn current(rig_name: &str) -> Option<RigShm> {
@@ -642,6 +673,20 @@ mod tests {
         assert_eq!(longest_iceoryx2_path(base, 65534, "rig-1"), path.len());
         // The rig-name budget for that user and base: 95 - 19 - 5.
         assert_eq!(ICEORYX2_PATH_MAX - longest_iceoryx2_path(base, 65534, ""), 71);
+    }
+
+    #[test]
+    fn the_rig_name_limit_is_the_longest_base_and_uid() {
+        assert_eq!(RIG_NAME_MAX_LEN, 56);
+        let base = Path::new(LONGEST_BASE_DIR);
+        let longest = "n".repeat(RIG_NAME_MAX_LEN);
+        assert_eq!(longest_iceoryx2_path(base, u32::MAX, &longest), ICEORYX2_PATH_MAX);
+        assert_eq!(
+            prefix_len(u32::MAX.to_string().len(), 7),
+            prefix(u32::MAX, "rig-one", "abcdefgh").len()
+        );
+        // The rig's own choices are no longer: /tmp/twip-rig-<uid> is shorter.
+        assert!(format!("/tmp/twip-rig-{}", u32::MAX).len() <= LONGEST_BASE_DIR.len());
     }
 
     #[test]

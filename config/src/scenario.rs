@@ -1,0 +1,122 @@
+//! [`Scenario`]: a validated configuration in the cores' own types, what every service and the
+//! lockstep simulation run from. Reading one is `load.rs`'s; checking, `validate`'s.
+
+use crate::faults::FaultSchedule;
+use crate::hardware::{Hardware, PlantBackend};
+use crate::schema::{LaunchFile, WakeName};
+use serde::Serialize;
+use std::path::PathBuf;
+use twip_controller::{Controller, Design, DesignParams, LawOptions, MeasuredDelayOptions};
+use twip_plant::PlantConfig;
+use twip_runtime::rt_setup::RtRequest;
+use twip_shared_types::TimeNs;
+
+/// A validated configuration, in the cores' own types.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    /// Where it came from (for messages).
+    pub source: PathBuf,
+    /// The file as read, overrides applied.
+    pub file: LaunchFile,
+    /// The controller's design inputs.
+    pub design: DesignParams,
+    /// The controller's run-time options.
+    pub law: LawOptions,
+    /// `controller.delay = "measured"`: the estimator and re-design settings (`None`: the
+    /// design's delay, the paper's controller).
+    pub measured_delay: Option<MeasuredDelayOptions>,
+    /// The plant.
+    pub plant: PlantConfig,
+    /// Length of the run, ns; 0: until stopped ([`Scenario::until_stopped`]).
+    pub duration_ns: TimeNs,
+    /// Control period, ns.
+    pub period_ns: TimeNs,
+    /// Where outputs go.
+    pub out_dir: PathBuf,
+    /// The real-time rig's timing and scheduling.
+    pub realtime: RealTime,
+    /// The fault schedule.
+    pub faults: FaultSchedule,
+    /// The hardware bridge and its emulator (`plant.backend`, `[plant.hardware]`, `[emulator]`).
+    pub hardware: Hardware,
+    /// The monitor's live outputs (`[monitor]`).
+    pub monitor: MonitorConfig,
+}
+
+/// What the real-time processes need beyond the cores' parameters.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RealTime {
+    /// The rig's name (prefixes its iceoryx2 resources and services).
+    pub rig_name: String,
+    /// State sample period, ns.
+    pub sensor_period_ns: TimeNs,
+    /// Plant watchdog on torque commands, ns.
+    pub controller_timeout_ns: TimeNs,
+    /// Controller watchdog on state samples, ns.
+    pub plant_timeout_ns: TimeNs,
+    /// Lateness + compute beyond this is a deadline miss, ns.
+    pub lateness_budget_ns: TimeNs,
+    /// How long a controller cycle waits for the state of its deadline, ns.
+    pub sample_wait_ns: TimeNs,
+    /// How the controller waits for it.
+    pub wake: WakeName,
+    /// How long before the sample instant a controller cycle wakes, ns.
+    pub wake_lead_ns: TimeNs,
+    /// How long processes wait for their peers, ns.
+    pub connect_timeout_ns: TimeNs,
+    /// A larger fraction of missed cycles fails the run.
+    pub max_deadline_miss_fraction: f64,
+    /// Start the motion only with the monitor connected.
+    pub wait_for_monitor: bool,
+    /// The controller's scheduling.
+    pub controller_rt: RtRequest,
+    /// The plant's scheduling.
+    pub plant_rt: RtRequest,
+}
+
+/// The monitor's validated options.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct MonitorConfig {
+    /// Where the live Foxglove server listens (None: off).
+    pub foxglove: Option<std::net::SocketAddr>,
+    /// The extra web origins allowed (lower case, as a browser writes them).
+    pub foxglove_origins: Vec<String>,
+}
+
+impl Scenario {
+    /// The run goes on until it is stopped (`rig.duration_s = 0`): the real-time rig only, the
+    /// lockstep simulation needs a length.
+    pub fn until_stopped(&self) -> bool {
+        self.duration_ns == 0
+    }
+
+    /// How long before each sample instant a controller cycle wakes, ns: `controller.wake_lead_s`
+    /// with the simulated plant, whose samples are on the controller's grid; 0 with a hardware
+    /// bridge, whose samples come at the device's phase (waking early would only spin longer).
+    pub fn controller_wake_lead_ns(&self) -> TimeNs {
+        match self.hardware.backend {
+            PlantBackend::Simulation => self.realtime.wake_lead_ns,
+            PlantBackend::Hardware => 0,
+        }
+    }
+
+    /// The controller of this scenario for `design`, its target time 0 at `start_ns`: with the
+    /// measured delay when `controller.delay = "measured"`. The lockstep simulation and the
+    /// controller process build theirs here.
+    pub fn controller(&self, design: Design, start_ns: TimeNs) -> Controller {
+        let controller = Controller::new(design, self.law, start_ns);
+        match self.measured_delay {
+            Some(options) => controller.with_measured_delay(options),
+            None => controller,
+        }
+    }
+
+    /// The instant a run whose motion starts at `start_ns` is over (never when until stopped).
+    pub fn run_end_ns(&self, start_ns: TimeNs) -> TimeNs {
+        if self.until_stopped() {
+            TimeNs::MAX
+        } else {
+            start_ns.saturating_add(self.duration_ns)
+        }
+    }
+}

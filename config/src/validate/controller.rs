@@ -1,0 +1,172 @@
+//! `[model]`, `[target]` and `[controller]`: the design's inputs and the control law's options.
+
+use super::cross_keys::Grid;
+use crate::checker::Checker;
+use crate::error::ConfigError;
+use crate::schema::{ControllerSection, DelaySourceName, LaunchFile, PlantSection, SwitchingLawName};
+use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, MeasuredDelayOptions, SwitchingLaw};
+use twip_shared_types::seconds_to_ns;
+
+/// The `[model]`, `[target]` and `[controller]` keys, each on its own.
+pub(super) fn check(check: &Checker<'_>, file: &LaunchFile) -> Result<(), ConfigError> {
+    for (name, value) in file.model.named() {
+        check.positive(&format!("model.{name}"), value)?;
+    }
+    check.finite("target.a", file.target.a)?;
+    check.range(
+        "target.alpha",
+        file.target.alpha,
+        0.0,
+        false,
+        100.0,
+        "(0, 100] per second",
+    )?;
+    let c = &file.controller;
+    check.range(
+        "controller.period_s",
+        c.period_s,
+        1e-5,
+        true,
+        0.1,
+        "[0.00001, 0.1] seconds",
+    )?;
+    check.range(
+        "controller.design_delay_s",
+        c.design_delay_s,
+        0.0,
+        true,
+        1.0,
+        "[0, 1] seconds",
+    )?;
+    for (i, &q) in c.q.iter().enumerate() {
+        check.range(&format!("controller.q[{i}]"), q, 0.0, true, 1e12, "[0, 1e12]")?;
+    }
+    check.positive("controller.r", c.r)?;
+    for (i, &g) in c.g.iter().enumerate() {
+        check.finite(&format!("controller.g[{i}]"), g)?;
+    }
+    check.positive("controller.mu", c.mu)?;
+    check.range("controller.d", c.d, 0.0, true, 1e9, "[0, 1e9]")?;
+    check.range(
+        "controller.redesign_tolerance_s",
+        c.redesign_tolerance_s,
+        0.0,
+        false,
+        1.0,
+        "(0, 1] seconds",
+    )?;
+    check.range(
+        "controller.delay_window",
+        c.delay_window as f64,
+        1.0,
+        true,
+        10_000.0,
+        "1..=10000 observations",
+    )?;
+    check.range(
+        "controller.max_delay_s",
+        c.max_delay_s,
+        0.0,
+        true,
+        1.0,
+        "[0, 1] seconds",
+    )?;
+    check.range(
+        "controller.boundary_width",
+        c.boundary_width,
+        0.0,
+        true,
+        1e6,
+        "[0, 1e6]",
+    )?;
+    check.range(
+        "controller.torque_slew_limit_nm_per_s",
+        c.torque_slew_limit_nm_per_s,
+        0.0,
+        true,
+        1e9,
+        "[0, 1e9] N·m/s (0 = no limit)",
+    )?;
+    check_realtime(check, c)
+}
+
+/// The real-time rig's `[controller]` keys.
+fn check_realtime(check: &Checker<'_>, c: &ControllerSection) -> Result<(), ConfigError> {
+    check.range(
+        "controller.plant_timeout_s",
+        c.plant_timeout_s,
+        0.0,
+        false,
+        10.0,
+        "(0, 10] seconds",
+    )?;
+    check.range(
+        "controller.lateness_budget_s",
+        c.lateness_budget_s,
+        0.0,
+        false,
+        1.0,
+        "(0, 1] seconds",
+    )?;
+    check.range(
+        "controller.sample_wait_s",
+        c.sample_wait_s,
+        0.0,
+        true,
+        1.0,
+        "[0, 1] seconds",
+    )?;
+    check.range(
+        "controller.wake_lead_s",
+        c.wake_lead_s,
+        0.0,
+        true,
+        1.0,
+        "[0, 1] seconds",
+    )
+}
+
+/// The design's inputs.
+pub(super) fn design(file: &LaunchFile) -> DesignParams {
+    let c = &file.controller;
+    DesignParams {
+        model: file.model,
+        delay_s: c.design_delay_s,
+        q_diag: c.q,
+        r: c.r,
+        g: c.g,
+        mu: c.mu,
+        d: c.d,
+        target: BackAndForthTarget {
+            a: file.target.a,
+            alpha: file.target.alpha,
+        },
+    }
+}
+
+/// The control law's run-time options.
+pub(super) fn law(c: &ControllerSection, p: &PlantSection, grid: &Grid) -> LawOptions {
+    LawOptions {
+        switching: c.switching,
+        switching_law: match c.switching_law {
+            SwitchingLawName::Sign => SwitchingLaw::Sign,
+            SwitchingLawName::Saturation => SwitchingLaw::Saturation {
+                width: c.boundary_width,
+            },
+        },
+        torque_slew_limit_nm_per_s: c.torque_slew_limit_nm_per_s,
+        predictor: c.predictor,
+        torque_limit_nm: p.torque_limit_nm,
+        period_ns: grid.period_ns,
+        max_measurement_age_ns: seconds_to_ns(c.plant_timeout_s).max(grid.period_ns) + grid.sensor_period_ns,
+    }
+}
+
+/// `controller.delay = "measured"`: the estimator's and re-design's settings.
+pub(super) fn measured_delay(c: &ControllerSection) -> Option<MeasuredDelayOptions> {
+    (c.delay == DelaySourceName::Measured).then(|| MeasuredDelayOptions {
+        window: c.delay_window,
+        redesign_tolerance_s: c.redesign_tolerance_s,
+        max_delay_ns: seconds_to_ns(c.max_delay_s),
+    })
+}
