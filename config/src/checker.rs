@@ -114,21 +114,49 @@ impl<'a> Checker<'a> {
         }
     }
 
-    /// `value` in `[low, high]` (`(low, high]` unless `low_inclusive`); `allowed` says so.
-    pub(crate) fn range(
-        &self,
-        key: &str,
-        value: f64,
-        low: f64,
-        low_inclusive: bool,
-        high: f64,
-        allowed: &str,
-    ) -> Result<(), ConfigError> {
-        let above = if low_inclusive { value >= low } else { value > low };
-        if value.is_finite() && above && value <= high {
+    /// `value` in `span`; `allowed` says so.
+    pub(crate) fn range(&self, key: &str, value: f64, span: Span, allowed: &str) -> Result<(), ConfigError> {
+        let above = if span.open_low {
+            value > span.low
+        } else {
+            value >= span.low
+        };
+        if value.is_finite() && above && value <= span.high {
             Ok(())
         } else {
             Err(self.error(key, &value.to_string(), &format!("allowed {allowed}")))
         }
+    }
+
+    /// [`Self::range`] for each row `(key, value, span, allowed)`, in order.
+    pub(crate) fn ranges(&self, rows: &[(&str, f64, Span, &str)]) -> Result<(), ConfigError> {
+        rows.iter()
+            .try_for_each(|&(key, value, span, allowed)| self.range(key, value, span, allowed))
+    }
+}
+
+/// The numbers a key allows: `[low, high]`, or `(low, high]`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Span {
+    low: f64,
+    open_low: bool,
+    high: f64,
+}
+
+/// `[low, high]`.
+pub(crate) const fn closed(low: f64, high: f64) -> Span {
+    Span {
+        low,
+        open_low: false,
+        high,
+    }
+}
+
+/// `(low, high]`.
+pub(crate) const fn left_open(low: f64, high: f64) -> Span {
+    Span {
+        low,
+        open_low: true,
+        high,
     }
 }

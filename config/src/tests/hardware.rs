@@ -1,32 +1,40 @@
 //! `[plant.hardware]`, `[plant.hardware.can]` and `[emulator]`: ranges, the rules between their
 //! keys, and who is blamed.
 
-use super::{error_text, load};
+use super::{assert_blamed, error_text, load};
 use crate::hardware::{CanInterface, CanMotors};
 
 #[test]
 fn bad_hardware_values_from_set_blame_the_set() {
-    let message = error_text("", &["plant.hardware.baud=5"]);
-    assert!(
-        message.starts_with("--set plant.hardware.baud=5: key `plant.hardware.baud` = 5 is out of range"),
-        "{message}"
-    );
-    let message = error_text("[plant.hardware]\nbaud = 5\n", &[]);
-    assert!(message.starts_with("test.toml: key `plant.hardware.baud`"), "{message}");
-    // A driver's own check and a rule between CAN keys, too.
-    let message = error_text(
-        "[plant.hardware]\nprofile = \"can\"\n",
-        &["plant.hardware.can.node_ids=[0, 64]"],
-    );
-    assert!(
-        message.starts_with("--set plant.hardware.can.node_ids=[0, 64]: key `plant.hardware.can.node_ids`"),
-        "{message}"
-    );
-    let message = error_text("", &["emulator.fault_node=2"]);
-    assert!(
-        message.starts_with("--set emulator.fault_node=2: key `emulator.fault_node` = 2"),
-        "{message}"
-    );
+    let can = "[plant.hardware]\nprofile = \"can\"\n";
+    assert_blamed(&[
+        (
+            "",
+            &["plant.hardware.baud=5"],
+            "--set plant.hardware.baud=5: key `plant.hardware.baud` = 5 is out of range",
+        ),
+        (
+            "[plant.hardware]\nbaud = 5\n",
+            &[],
+            "test.toml: key `plant.hardware.baud`",
+        ),
+        // A driver's own check, and a rule between keys: the --set of either key is blamed.
+        (
+            can,
+            &["plant.hardware.can.node_ids=[0, 64]"],
+            "--set plant.hardware.can.node_ids=[0, 64]: key `plant.hardware.can.node_ids`",
+        ),
+        (
+            can,
+            &["plant.hardware.can.heartbeat_rate_hz=10"],
+            "--set plant.hardware.can.heartbeat_rate_hz=10: key `plant.hardware.can.heartbeat_timeout_s`",
+        ),
+        (
+            "",
+            &["emulator.fault_node=2"],
+            "--set emulator.fault_node=2: key `emulator.fault_node` = 2",
+        ),
+    ]);
 }
 
 #[test]

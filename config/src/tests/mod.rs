@@ -13,6 +13,14 @@ fn load(text: &str, overrides: &[&str]) -> Result<Scenario, ConfigError> {
     Scenario::from_toml(text, Path::new("test.toml"), &overrides)
 }
 
+/// Asserts that each `(file, overrides)` fails with a message that starts as given.
+fn assert_blamed(cases: &[(&str, &[&str], &str)]) {
+    for (text, overrides, start) in cases {
+        let message = error_text(text, overrides);
+        assert!(message.starts_with(start), "{text:?} {overrides:?}: {message}");
+    }
+}
+
 fn error_text(text: &str, overrides: &[&str]) -> String {
     match load(text, overrides) {
         Ok(_) => panic!("expected an error for {text:?} {overrides:?}"),
@@ -290,41 +298,48 @@ fn the_readme_states_the_rig_name_limit_the_validator_enforces() {
 
 #[test]
 fn out_of_range_values_from_set_blame_the_set() {
-    let message = error_text("[controller]\nperiod_s = 0.001\n", &["controller.period_s=0.2"]);
-    assert!(
-        message.starts_with("--set controller.period_s=0.2: key `controller.period_s` = 0.2 is out of range"),
-        "{message}"
-    );
-    // The same value in the file names the file.
-    let message = error_text("[controller]\nperiod_s = 0.2\n", &["plant.step_s=0.0001"]);
-    assert!(message.starts_with("test.toml: key `controller.period_s`"), "{message}");
-    // The last --set of a key is the one in effect; an element of an array given whole.
-    let message = error_text("", &["controller.r=1", "controller.r=-1"]);
-    assert!(
-        message.starts_with("--set controller.r=-1: key `controller.r`"),
-        "{message}"
-    );
-    let message = error_text("", &["controller.q=[1, -2, 3, 4]"]);
-    assert!(
-        message.starts_with("--set controller.q=[1, -2, 3, 4]: key `controller.q[1]`"),
-        "{message}"
-    );
-    // Wrong types and unknown keys too, but an unknown key in the file is the file's.
-    let message = error_text("", &["plant.step_s=fast"]);
-    assert!(
-        message.starts_with("--set plant.step_s=fast: key `plant.step_s`: invalid type"),
-        "{message}"
-    );
-    let message = error_text("", &["plant.stepp_s=0.001"]);
-    assert!(
-        message.starts_with("--set plant.stepp_s=0.001: key `plant.stepp_s`: unknown field"),
-        "{message}"
-    );
-    let message = error_text("[plant]\nstep_z = 1\n", &["plant.step_s=0.0001"]);
-    assert!(
-        message.starts_with("test.toml: key `plant.step_z`: unknown field `step_z`"),
-        "{message}"
-    );
+    // (file, overrides, how the message starts)
+    let cases: &[(&str, &[&str], &str)] = &[
+        (
+            "[controller]\nperiod_s = 0.001\n",
+            &["controller.period_s=0.2"],
+            "--set controller.period_s=0.2: key `controller.period_s` = 0.2 is out of range",
+        ),
+        // The same value in the file names the file.
+        (
+            "[controller]\nperiod_s = 0.2\n",
+            &["plant.step_s=0.0001"],
+            "test.toml: key `controller.period_s`",
+        ),
+        // The last --set of a key is the one in effect; an element of an array given whole.
+        (
+            "",
+            &["controller.r=1", "controller.r=-1"],
+            "--set controller.r=-1: key `controller.r`",
+        ),
+        (
+            "",
+            &["controller.q=[1, -2, 3, 4]"],
+            "--set controller.q=[1, -2, 3, 4]: key `controller.q[1]`",
+        ),
+        // Wrong types and unknown keys too, but an unknown key in the file is the file's.
+        (
+            "",
+            &["plant.step_s=fast"],
+            "--set plant.step_s=fast: key `plant.step_s`: invalid type",
+        ),
+        (
+            "",
+            &["plant.stepp_s=0.001"],
+            "--set plant.stepp_s=0.001: key `plant.stepp_s`: unknown field",
+        ),
+        (
+            "[plant]\nstep_z = 1\n",
+            &["plant.step_s=0.0001"],
+            "test.toml: key `plant.step_z`: unknown field `step_z`",
+        ),
+    ];
+    assert_blamed(cases);
     // with_overrides blames its arguments as well.
     let message = match Scenario::paper().with_overrides(&["rig.duration_s=86401".to_owned()]) {
         Ok(_) => panic!("a day and a second is out of range"),

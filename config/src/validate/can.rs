@@ -2,7 +2,7 @@
 //! emulated drives' configurations ([`CanProfile`]).
 
 use super::cross_keys;
-use crate::checker::Checker;
+use crate::checker::{Checker, closed};
 use crate::error::ConfigError;
 use crate::hardware::{CanInterface, CanMotors, CanProfile};
 use crate::schema::{
@@ -38,43 +38,19 @@ pub(super) fn validate(
         "10000..=1000000 bit/s (classic CAN)",
     )?;
     check.within(&key("slcan_baud"), c.slcan_baud, 1200..=12_000_000, "1200..=12000000")?;
-    check.range(
-        &key("encoder_rate_hz"),
-        c.encoder_rate_hz,
-        1.0,
-        true,
-        10_000.0,
-        "[1, 10000] Hz",
-    )?;
-    check.range(
-        &key("heartbeat_rate_hz"),
-        c.heartbeat_rate_hz,
-        0.1,
-        true,
-        1000.0,
-        "[0.1, 1000] Hz",
-    )?;
-    check.range(
-        &key("heartbeat_timeout_s"),
-        c.heartbeat_timeout_s,
-        1e-3,
-        true,
-        10.0,
-        "[0.001, 10] s",
-    )?;
-    cross_keys::heartbeats(check, c)?;
     let arm_timeout_s = c
         .arm_timeout_s
         .unwrap_or(if c.protocol == ProtocolName::Mit { 0.1 } else { 0.2 });
-    check.range(&key("arm_timeout_s"), arm_timeout_s, 1e-3, true, 10.0, "[0.001, 10] s")?;
-    check.range(
-        &key("reply_timeout_s"),
-        c.reply_timeout_s,
-        1e-3,
-        true,
-        10.0,
-        "[0.001, 10] s",
-    )?;
+    #[rustfmt::skip]
+    let ranges = [
+        ("plant.hardware.can.encoder_rate_hz", c.encoder_rate_hz, closed(1.0, 10_000.0), "[1, 10000] Hz"),
+        ("plant.hardware.can.heartbeat_rate_hz", c.heartbeat_rate_hz, closed(0.1, 1000.0), "[0.1, 1000] Hz"),
+        ("plant.hardware.can.heartbeat_timeout_s", c.heartbeat_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
+        ("plant.hardware.can.arm_timeout_s", arm_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
+        ("plant.hardware.can.reply_timeout_s", c.reply_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
+    ];
+    check.ranges(&ranges)?;
+    cross_keys::heartbeats(check, c)?;
     let drive = Drive {
         torque_limit_nm: limit[0].max(limit[1]),
         arm_timeout_ns: seconds_to_ns(arm_timeout_s),

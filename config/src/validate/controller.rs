@@ -1,7 +1,7 @@
 //! `[model]`, `[target]` and `[controller]`: the design's inputs and the control law's options.
 
 use super::cross_keys::Grid;
-use crate::checker::Checker;
+use crate::checker::{Checker, closed, left_open};
 use crate::error::ConfigError;
 use crate::schema::{ControllerSection, DelaySourceName, LaunchFile, PlantSection, SwitchingLawName};
 use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, MeasuredDelayOptions, SwitchingLaw};
@@ -13,117 +13,33 @@ pub(super) fn check(check: &Checker<'_>, file: &LaunchFile) -> Result<(), Config
         check.positive(&format!("model.{name}"), value)?;
     }
     check.finite("target.a", file.target.a)?;
-    check.range(
-        "target.alpha",
-        file.target.alpha,
-        0.0,
-        false,
-        100.0,
-        "(0, 100] per second",
-    )?;
     let c = &file.controller;
-    check.range(
-        "controller.period_s",
-        c.period_s,
-        1e-5,
-        true,
-        0.1,
-        "[0.00001, 0.1] seconds",
-    )?;
-    check.range(
-        "controller.design_delay_s",
-        c.design_delay_s,
-        0.0,
-        true,
-        1.0,
-        "[0, 1] seconds",
-    )?;
     for (i, &q) in c.q.iter().enumerate() {
-        check.range(&format!("controller.q[{i}]"), q, 0.0, true, 1e12, "[0, 1e12]")?;
+        check.range(&format!("controller.q[{i}]"), q, closed(0.0, 1e12), "[0, 1e12]")?;
     }
     check.positive("controller.r", c.r)?;
     for (i, &g) in c.g.iter().enumerate() {
         check.finite(&format!("controller.g[{i}]"), g)?;
     }
     check.positive("controller.mu", c.mu)?;
-    check.range("controller.d", c.d, 0.0, true, 1e9, "[0, 1e9]")?;
-    check.range(
-        "controller.redesign_tolerance_s",
-        c.redesign_tolerance_s,
-        0.0,
-        false,
-        1.0,
-        "(0, 1] seconds",
-    )?;
-    check.range(
-        "controller.delay_window",
-        c.delay_window as f64,
-        1.0,
-        true,
-        10_000.0,
-        "1..=10000 observations",
-    )?;
-    check.range(
-        "controller.max_delay_s",
-        c.max_delay_s,
-        0.0,
-        true,
-        1.0,
-        "[0, 1] seconds",
-    )?;
-    check.range(
-        "controller.boundary_width",
-        c.boundary_width,
-        0.0,
-        true,
-        1e6,
-        "[0, 1e6]",
-    )?;
-    check.range(
-        "controller.torque_slew_limit_nm_per_s",
-        c.torque_slew_limit_nm_per_s,
-        0.0,
-        true,
-        1e9,
-        "[0, 1e9] N·m/s (0 = no limit)",
-    )?;
-    check_realtime(check, c)
-}
-
-/// The real-time rig's `[controller]` keys.
-fn check_realtime(check: &Checker<'_>, c: &ControllerSection) -> Result<(), ConfigError> {
-    check.range(
-        "controller.plant_timeout_s",
-        c.plant_timeout_s,
-        0.0,
-        false,
-        10.0,
-        "(0, 10] seconds",
-    )?;
-    check.range(
-        "controller.lateness_budget_s",
-        c.lateness_budget_s,
-        0.0,
-        false,
-        1.0,
-        "(0, 1] seconds",
-    )?;
-    check.range(
-        "controller.sample_wait_s",
-        c.sample_wait_s,
-        0.0,
-        true,
-        1.0,
-        "[0, 1] seconds",
-    )?;
-    check.range(
-        "controller.wake_lead_s",
-        c.wake_lead_s,
-        0.0,
-        true,
-        1.0,
-        "[0, 1] seconds",
-    )
+    #[rustfmt::skip]
+    let ranges = [
+        ("target.alpha", file.target.alpha, left_open(0.0, 100.0), "(0, 100] per second"),
+        ("controller.period_s", c.period_s, closed(1e-5, 0.1), "[0.00001, 0.1] seconds"),
+        ("controller.design_delay_s", c.design_delay_s, closed(0.0, 1.0), "[0, 1] seconds"),
+        ("controller.d", c.d, closed(0.0, 1e9), "[0, 1e9]"),
+        ("controller.redesign_tolerance_s", c.redesign_tolerance_s, left_open(0.0, 1.0), "(0, 1] seconds"),
+        ("controller.delay_window", c.delay_window as f64, closed(1.0, 10_000.0), "1..=10000 observations"),
+        ("controller.max_delay_s", c.max_delay_s, closed(0.0, 1.0), "[0, 1] seconds"),
+        ("controller.boundary_width", c.boundary_width, closed(0.0, 1e6), "[0, 1e6]"),
+        ("controller.torque_slew_limit_nm_per_s", c.torque_slew_limit_nm_per_s, closed(0.0, 1e9), "[0, 1e9] N·m/s (0 = no limit)"),
+        // The real-time rig's.
+        ("controller.plant_timeout_s", c.plant_timeout_s, left_open(0.0, 10.0), "(0, 10] seconds"),
+        ("controller.lateness_budget_s", c.lateness_budget_s, left_open(0.0, 1.0), "(0, 1] seconds"),
+        ("controller.sample_wait_s", c.sample_wait_s, closed(0.0, 1.0), "[0, 1] seconds"),
+        ("controller.wake_lead_s", c.wake_lead_s, closed(0.0, 1.0), "[0, 1] seconds"),
+    ];
+    check.ranges(&ranges)
 }
 
 /// The design's inputs.

@@ -1,7 +1,7 @@
 //! `[emulator]`: the emulated microcontroller, built like the configured robot so that the two
 //! agree by construction.
 
-use crate::checker::Checker;
+use crate::checker::{Checker, closed};
 use crate::error::ConfigError;
 use crate::schema::{EmulatorSection, FaultName, HardwareSection};
 use twip_bridge::can::DriveFault;
@@ -17,22 +17,15 @@ pub(super) fn check(check: &Checker<'_>, e: &EmulatorSection) -> Result<(), Conf
     for (k, rate) in [("imu_rate_hz", e.imu_rate_hz), ("wheel_rate_hz", e.wheel_rate_hz)] {
         check.within(&key(k), rate, 1..=10_000, "1..=10000 Hz")?;
     }
-    for (k, v) in [
-        ("gyro_noise_rad_s", e.gyro_noise_rad_s),
-        ("gyro_bias_rad_s", e.gyro_bias_rad_s.abs()),
-        ("accel_noise_m_s2", e.accel_noise_m_s2),
-    ] {
-        check.range(&key(k), v, 0.0, true, 10.0, "[0, 10]")?;
-    }
-    check.range(
-        &key("clock_drift_ppm"),
-        e.clock_drift_ppm,
-        -1000.0,
-        true,
-        1000.0,
-        "[-1000, 1000] ppm",
-    )?;
-    check.range(&key("fault_at_s"), e.fault_at_s, 0.0, true, 3600.0, "[0, 3600] s")?;
+    #[rustfmt::skip]
+    let ranges = [
+        ("emulator.gyro_noise_rad_s", e.gyro_noise_rad_s, closed(0.0, 10.0), "[0, 10]"),
+        ("emulator.gyro_bias_rad_s", e.gyro_bias_rad_s.abs(), closed(0.0, 10.0), "[0, 10]"),
+        ("emulator.accel_noise_m_s2", e.accel_noise_m_s2, closed(0.0, 10.0), "[0, 10]"),
+        ("emulator.clock_drift_ppm", e.clock_drift_ppm, closed(-1000.0, 1000.0), "[-1000, 1000] ppm"),
+        ("emulator.fault_at_s", e.fault_at_s, closed(0.0, 3600.0), "[0, 3600] s"),
+    ];
+    check.ranges(&ranges)?;
     check.within(&key("fault_node"), e.fault_node, 0..=1, "0 (left) or 1 (right)")
 }
 

@@ -1,7 +1,7 @@
 //! `[[faults]]`: the fault schedule's entries into [`Fault`]s.
 
 use super::cross_keys::fault_start;
-use crate::checker::Checker;
+use crate::checker::{Checker, closed, left_open};
 use crate::error::ConfigError;
 use crate::faults::{Fault, FaultKind, FaultSchedule};
 use crate::schema::{FaultEntry, RigSection};
@@ -18,7 +18,7 @@ pub(super) fn validate(
     for (i, e) in entries.iter().enumerate() {
         let key = |k: &str| format!("faults[{i}].{k}");
         fault_start(check, i, e.at_s, rig)?;
-        check.range(&key("for_s"), e.for_s, 0.0, true, 3600.0, "[0, 3600] s")?;
+        check.range(&key("for_s"), e.for_s, closed(0.0, 3600.0), "[0, 3600] s")?;
         let required = |name: &str, present: bool| {
             if present {
                 Ok(())
@@ -43,7 +43,7 @@ pub(super) fn validate(
             "latency_spike" => {
                 required("extra_s", e.extra_s.is_some())?;
                 let extra = e.extra_s.unwrap_or_default();
-                check.range(&key("extra_s"), extra, 0.0, false, 1.0, "(0, 1] s")?;
+                check.range(&key("extra_s"), extra, left_open(0.0, 1.0), "(0, 1] s")?;
                 FaultKind::LatencySpike {
                     extra_ns: seconds_to_ns(extra),
                 }
@@ -61,7 +61,7 @@ pub(super) fn validate(
                 required("std", e.std.is_some())?;
                 let std = e.std.unwrap_or_default();
                 for (j, s) in std.iter().enumerate() {
-                    check.range(&format!("faults[{i}].std[{j}]"), *s, 0.0, true, 1e3, "[0, 1000]")?;
+                    check.range(&format!("faults[{i}].std[{j}]"), *s, closed(0.0, 1e3), "[0, 1000]")?;
                 }
                 FaultKind::SensorNoise {
                     std,

@@ -4,7 +4,7 @@
 
 use super::cross_keys;
 use super::{can, emulator};
-use crate::checker::Checker;
+use crate::checker::{Checker, closed};
 use crate::error::ConfigError;
 use crate::hardware::{CanInterface, CanMotors, Hardware, can_link};
 use crate::schema::{EmulatorSection, HardwareProfile, HardwareSection, PlantSection};
@@ -68,8 +68,9 @@ fn check_keys(check: &Checker<'_>, h: &HardwareSection, plant: &PlantConfig) -> 
     let key = |k: &str| format!("plant.hardware.{k}");
     check.within(&key("baud"), h.baud, 1200..=12_000_000, "1200..=12000000")?;
     let radius = h.wheel_radius_m.unwrap_or(plant.params.wheel_radius_m);
-    check.range(&key("wheel_radius_m"), radius, 1e-3, true, 10.0, "[0.001, 10] m")?;
-    check.range(&key("gear_ratio"), h.gear_ratio, 1e-3, true, 1e4, "[0.001, 10000]")?;
+    check.range(&key("wheel_radius_m"), radius, closed(1e-3, 10.0), "[0.001, 10] m")?;
+    // Before the torque limits, whose default it divides.
+    check.range(&key("gear_ratio"), h.gear_ratio, closed(1e-3, 1e4), "[0.001, 10000]")?;
     check.within(&key("counts_per_rev"), h.counts_per_rev, 1..=u32::MAX, "at least 1")?;
     for (i, &d) in h.direction.iter().enumerate() {
         check.sign(&format!("{}[{i}]", key("direction")), d)?;
@@ -79,28 +80,17 @@ fn check_keys(check: &Checker<'_>, h: &HardwareSection, plant: &PlantConfig) -> 
         .unwrap_or([plant.torque_limit_nm / 2.0 / h.gear_ratio; 2]);
     for (i, &l) in limit.iter().enumerate() {
         let k = format!("{}[{i}]", key("torque_limit_nm"));
-        check.range(&k, l, 0.0, true, 1e4, "[0, 10000] N·m")?;
+        check.range(&k, l, closed(0.0, 1e4), "[0, 10000] N·m")?;
     }
-    check.range(
-        &key("slew_nm_per_s"),
-        h.slew_nm_per_s,
-        1e-3,
-        true,
-        1e9,
-        "[0.001, 1e9] N·m/s",
-    )?;
     cross_keys::arm_angle(check, h, plant)?;
-    check.range(&key("arm_hold_s"), h.arm_hold_s, 0.0, true, 60.0, "[0, 60] s")?;
     check.within(&key("watchdog_ms"), h.watchdog_ms, 1..=1000, "1..=1000 ms")?;
-    for (k, v) in [
-        ("device_timeout_s", h.device_timeout_s),
-        ("stale_timeout_s", h.stale_timeout_s),
-        ("arm_ack_timeout_s", h.arm_ack_timeout_s),
-    ] {
-        check.range(&key(k), v, 1e-3, true, 10.0, "[0.001, 10] s")?;
-    }
     if let Some(rate) = h.max_wheel_rate_rad_s {
-        check.range(&key("max_wheel_rate_rad_s"), rate, 1.0, true, 1e5, "[1, 100000] rad/s")?;
+        check.range(
+            &key("max_wheel_rate_rad_s"),
+            rate,
+            closed(1.0, 1e5),
+            "[1, 100000] rad/s",
+        )?;
     }
     let imu = &h.imu;
     if imu.forward_axis == imu.up_axis || imu.gyro_axis == imu.forward_axis || imu.gyro_axis == imu.up_axis {
@@ -111,22 +101,17 @@ fn check_keys(check: &Checker<'_>, h: &HardwareSection, plant: &PlantConfig) -> 
         ));
     }
     check.sign(&key("imu.sign"), imu.sign)?;
-    check.range(
-        &key("imu.pitch_offset_rad"),
-        imu.pitch_offset_rad,
-        -1.0,
-        true,
-        1.0,
-        "[-1, 1] rad",
-    )?;
-    check.range(
-        &key("imu.filter_time_constant_s"),
-        imu.filter_time_constant_s,
-        1e-3,
-        true,
-        100.0,
-        "[0.001, 100] s",
-    )?;
+    #[rustfmt::skip]
+    let ranges = [
+        ("plant.hardware.slew_nm_per_s", h.slew_nm_per_s, closed(1e-3, 1e9), "[0.001, 1e9] N·m/s"),
+        ("plant.hardware.arm_hold_s", h.arm_hold_s, closed(0.0, 60.0), "[0, 60] s"),
+        ("plant.hardware.device_timeout_s", h.device_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
+        ("plant.hardware.stale_timeout_s", h.stale_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
+        ("plant.hardware.arm_ack_timeout_s", h.arm_ack_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
+        ("plant.hardware.imu.pitch_offset_rad", imu.pitch_offset_rad, closed(-1.0, 1.0), "[-1, 1] rad"),
+        ("plant.hardware.imu.filter_time_constant_s", imu.filter_time_constant_s, closed(1e-3, 100.0), "[0.001, 100] s"),
+    ];
+    check.ranges(&ranges)?;
     Ok((radius, limit))
 }
 

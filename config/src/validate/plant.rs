@@ -1,8 +1,9 @@
 //! `[plant]` and its subsections: the simulated TWIP, into the plant core's [`PlantConfig`].
 
-use crate::checker::Checker;
+use crate::checker::{Checker, closed, left_open};
 use crate::error::ConfigError;
 use crate::schema::{JitterName, LaunchFile, PlantModeName, PlantSection};
+use std::f64::consts::FRAC_PI_2;
 use twip_plant::{DelayVariation, Disturbance, Jitter, PlantConfig, PlantMode, Push};
 use twip_shared_types::{ModelParams, TimeNs, seconds_to_ns};
 
@@ -12,80 +13,31 @@ pub(super) fn check(check: &Checker<'_>, file: &LaunchFile) -> Result<(), Config
         check.positive(&format!("plant.params.{name}"), value)?;
     }
     let p = &file.plant;
-    check.range("plant.step_s", p.step_s, 1e-6, true, 0.01, "[0.000001, 0.01] seconds")?;
-    check.range("plant.input_delay_s", p.input_delay_s, 0.0, true, 1.0, "[0, 1] seconds")?;
-    check.range(
-        "plant.delay.jitter_s",
-        p.delay.jitter_s,
-        0.0,
-        true,
-        1.0,
-        "[0, 1] seconds",
-    )?;
-    check.range(
-        "plant.delay.drift_s_per_s",
-        p.delay.drift_s_per_s,
-        -0.1,
-        true,
-        0.1,
-        "[-0.1, 0.1] s per s",
-    )?;
-    check.range(
-        "plant.fall_angle_rad",
-        p.fall_angle_rad,
-        0.0,
-        false,
-        std::f64::consts::FRAC_PI_2,
-        "(0, π/2] rad: beyond horizontal the body is down",
-    )?;
+    let d = &p.disturbance;
     check.positive("plant.torque_limit_nm", p.torque_limit_nm)?;
     for (i, &x) in p.initial_state.iter().enumerate() {
         check.finite(&format!("plant.initial_state[{i}]"), x)?;
     }
-    check_disturbance(check, p)?;
-    check.range(
-        "plant.sensor_period_s",
-        p.sensor_period_s,
-        1e-6,
-        true,
-        1.0,
-        "[0.000001, 1] seconds",
-    )?;
-    check.range(
-        "plant.controller_timeout_s",
-        p.controller_timeout_s,
-        0.0,
-        false,
-        10.0,
-        "(0, 10] seconds",
-    )
-}
-
-/// `[plant.disturbance]`.
-fn check_disturbance(check: &Checker<'_>, p: &PlantSection) -> Result<(), ConfigError> {
-    let d = &p.disturbance;
     for (i, &f) in d.f.iter().enumerate() {
         check.finite(&format!("plant.disturbance.f[{i}]"), f)?;
     }
-    check.range("plant.disturbance.omega_hz", d.omega_hz, 0.0, true, 1e6, "[0, 1e6] Hz")?;
     check.finite("plant.disturbance.torque_bias_nm", d.torque_bias_nm)?;
     check.finite("plant.disturbance.push_nm", d.push_nm)?;
-    check.range(
-        "plant.disturbance.push_at_s",
-        d.push_at_s,
-        0.0,
-        true,
-        3600.0,
-        "[0, 3600] seconds",
-    )?;
-    check.range(
-        "plant.disturbance.push_for_s",
-        d.push_for_s,
-        0.0,
-        true,
-        3600.0,
-        "[0, 3600] seconds",
-    )
+    #[rustfmt::skip]
+    let ranges = [
+        ("plant.step_s", p.step_s, closed(1e-6, 0.01), "[0.000001, 0.01] seconds"),
+        ("plant.input_delay_s", p.input_delay_s, closed(0.0, 1.0), "[0, 1] seconds"),
+        ("plant.delay.jitter_s", p.delay.jitter_s, closed(0.0, 1.0), "[0, 1] seconds"),
+        ("plant.delay.drift_s_per_s", p.delay.drift_s_per_s, closed(-0.1, 0.1), "[-0.1, 0.1] s per s"),
+        ("plant.fall_angle_rad", p.fall_angle_rad, left_open(0.0, FRAC_PI_2), "(0, π/2] rad: beyond horizontal the body is down"),
+        ("plant.disturbance.omega_hz", d.omega_hz, closed(0.0, 1e6), "[0, 1e6] Hz"),
+        ("plant.disturbance.push_at_s", d.push_at_s, closed(0.0, 3600.0), "[0, 3600] seconds"),
+        ("plant.disturbance.push_for_s", d.push_for_s, closed(0.0, 3600.0), "[0, 3600] seconds"),
+        // The real-time rig's.
+        ("plant.sensor_period_s", p.sensor_period_s, closed(1e-6, 1.0), "[0.000001, 1] seconds"),
+        ("plant.controller_timeout_s", p.controller_timeout_s, left_open(0.0, 10.0), "(0, 10] seconds"),
+    ];
+    check.ranges(&ranges)
 }
 
 /// The plant core's configuration, from keys already checked; `step_ns` is `plant.step_s`.

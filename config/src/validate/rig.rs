@@ -2,7 +2,7 @@
 //! real-time processes need beyond the cores' parameters ([`RealTime`]).
 
 use super::cross_keys::Grid;
-use crate::checker::Checker;
+use crate::checker::{Checker, closed, left_open};
 use crate::error::ConfigError;
 use crate::scenario::RealTime;
 use crate::schema::{LaunchFile, RigSection, RtSection};
@@ -18,9 +18,7 @@ pub(super) fn check(check: &Checker<'_>, rig: &RigSection) -> Result<(), ConfigE
     check.range(
         "rig.duration_s",
         rig.duration_s,
-        0.0,
-        true,
-        MAX_DURATION_S,
+        closed(0.0, MAX_DURATION_S),
         "0 (until stopped, real-time rig only) or (0, 86400] seconds",
     )?;
     // The name becomes a directory and part of every iceoryx2 file name of the rig.
@@ -41,22 +39,12 @@ pub(super) fn check(check: &Checker<'_>, rig: &RigSection) -> Result<(), ConfigE
             ),
         ));
     }
-    check.range(
-        "rig.max_deadline_miss_fraction",
-        rig.max_deadline_miss_fraction,
-        0.0,
-        true,
-        1.0,
-        "[0, 1]",
-    )?;
-    check.range(
-        "rig.connect_timeout_s",
-        rig.connect_timeout_s,
-        0.0,
-        false,
-        600.0,
-        "(0, 600] seconds",
-    )
+    #[rustfmt::skip]
+    let ranges = [
+        ("rig.max_deadline_miss_fraction", rig.max_deadline_miss_fraction, closed(0.0, 1.0), "[0, 1]"),
+        ("rig.connect_timeout_s", rig.connect_timeout_s, left_open(0.0, 600.0), "(0, 600] seconds"),
+    ];
+    check.ranges(&ranges)
 }
 
 /// A process's `[<key>]` scheduling section, as the runtime's request.
