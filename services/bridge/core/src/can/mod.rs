@@ -11,6 +11,7 @@
 //! [`MotorDriver`]: crate::motors::MotorDriver
 
 pub mod bus;
+pub mod drive;
 pub mod load;
 pub mod loopback;
 pub mod slcan;
