@@ -524,12 +524,17 @@ impl<P: Protocol> MotorDriver for CanDriver<P> {
 /// The harness of the protocols' tests: a host driver and its two emulated drives on one bus.
 #[cfg(test)]
 pub(crate) mod testing {
-    use super::super::{CanFrame, EmulatedDrive, ShaftTruth};
+    use super::super::{CanFrame, EmulatedDrive, Frame, ShaftTruth};
     use crate::motors::MotorDriver;
     use twip_shared_types::TimeNs;
 
     /// One millisecond, ns.
     pub(crate) const MS: TimeNs = 1_000_000;
+
+    /// A frame's identifier, kind and data, to compare.
+    pub(crate) fn bytes(f: &CanFrame) -> (u32, bool, Vec<u8>) {
+        (f.raw_id(), f.is_remote_frame(), f.data().to_vec())
+    }
 
     /// A host driver and two emulated drives on one bus, stepped every millisecond.
     pub(crate) struct Rig<M, E> {

@@ -593,10 +593,7 @@ impl DriveMessage {
 mod tests {
     use super::*;
     use crate::can::Frame;
-
-    fn bytes(f: &CanFrame) -> (u32, bool, Vec<u8>) {
-        (f.raw_id(), f.is_remote_frame(), f.data().to_vec())
-    }
+    use crate::can::drive::testing::bytes;
 
     #[test]
     fn host_frames_match_the_documented_layouts() {

@@ -774,14 +774,10 @@ impl OdriveMotors {
 mod tests {
     use super::super::emulator::{EmulatedOdrive, EmulatedOdriveConfig};
     use super::*;
-    use crate::can::drive::testing::{MS, Rig};
+    use crate::can::drive::testing::{MS, Rig, bytes};
     use crate::can::{DriveFault, EmulatedDrive, ShaftTruth};
     use crate::motors::{MotorDriver, MotorHealth};
     use crate::plausibility::{Check, WheelLimits};
-
-    fn bytes(f: &CanFrame) -> (u32, bool, Vec<u8>) {
-        (f.raw_id(), f.is_remote_frame(), f.data().to_vec())
-    }
 
     /// Two emulated axes (set up by `tweak`) and the host driver on one bus.
     fn two_axes(

@@ -344,11 +344,7 @@ impl EmulatedDrive for EmulatedOdrive {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::can::drive::testing::MS;
-
-    fn bytes(f: &CanFrame) -> (u32, bool, Vec<u8>) {
-        (f.raw_id(), f.is_remote_frame(), f.data().to_vec())
-    }
+    use crate::can::drive::testing::{MS, bytes};
 
     #[test]
     fn the_emulated_drive_refuses_torque_outside_closed_loop_and_answers_requests() {
