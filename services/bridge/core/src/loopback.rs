@@ -11,7 +11,7 @@ use crate::arming::{DisarmReason, Transition};
 use crate::core::{BridgeConfig, BridgeCore, Inputs};
 use crate::emulator::{Emulator, EmulatorConfig, Fault};
 use crate::host::{LinkEvent, StateEstimate};
-use crate::motors::SerialMotors;
+use crate::motors::{MotorDriver, SerialMotors};
 use twip_shared_types::{StateVector, TimeNs};
 
 /// The loop's tick, ns.
@@ -86,57 +86,169 @@ impl LoopbackReport {
 /// `now_ns`, or `None` to stay silent (a dead controller).
 pub fn run(
     config: &LoopbackConfig,
-    mut controller: impl FnMut(TimeNs, StateVector, TimeNs) -> Option<f64>,
+    controller: impl FnMut(TimeNs, StateVector, TimeNs) -> Option<f64>,
 ) -> LoopbackReport {
-    let mut report = LoopbackReport::default();
-    let mut device = Emulator::new(config.device, T0_NS);
+    let mut device = SerialDevice {
+        device: Emulator::new(config.device, T0_NS),
+        to_device: Vec::with_capacity(1024),
+    };
     let motors = SerialMotors::new(config.bridge.link.estimator.wheels);
     let mut bridge = BridgeCore::new(config.bridge, motors, T0_NS);
+    let timing = timing_of!(config);
+    let (mut report, _) = run_loop(&timing, &config.faults, &mut device, &mut bridge, controller);
+    report.device_commands = device.device.counters().torque_applied;
+    report
+}
+
+/// The serial profile's hardware: the device drives the motors, all on the serial link.
+struct SerialDevice {
+    device: Emulator,
+    to_device: Vec<u8>,
+}
+
+impl Hardware<SerialMotors> for SerialDevice {
+    type Fault = Fault;
+
+    fn advance(&mut self, now_ns: TimeNs) {
+        self.device.advance(now_ns);
+    }
+
+    fn device(&self) -> &Emulator {
+        &self.device
+    }
+
+    fn device_mut(&mut self) -> &mut Emulator {
+        &mut self.device
+    }
+
+    fn inject(&mut self, fault: Fault) {
+        self.device.inject(fault);
+    }
+
+    fn tick(&mut self, now_ns: TimeNs, bridge: &mut BridgeCore<SerialMotors>, inputs: &Inputs) -> Option<Transition> {
+        self.to_device.clear();
+        let transition = bridge.tick(now_ns, inputs, |b| self.to_device.extend_from_slice(b));
+        self.device.receive(now_ns, &self.to_device);
+        transition
+    }
+
+    fn applied_nm(&self) -> [f64; 2] {
+        self.device.applied_nm()
+    }
+
+    fn armed(&self) -> bool {
+        self.device.is_armed()
+    }
+}
+
+/// The timing of a run, the serial and the CAN loop's alike.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Timing {
+    /// The controller's period, ns.
+    pub(crate) control_period_ns: TimeNs,
+    /// The motion's length, ns.
+    pub(crate) duration_ns: TimeNs,
+    /// From arming to the motion start, ns.
+    pub(crate) start_margin_ns: TimeNs,
+    /// No command for this long after the start: the controller is silent, ns.
+    pub(crate) controller_timeout_ns: TimeNs,
+    /// Give up if not armed by then (after the loop's start), ns.
+    pub(crate) arm_timeout_ns: TimeNs,
+}
+
+/// The [`Timing`] of a run's configuration (the serial and the CAN one name its fields alike).
+macro_rules! timing_of {
+    ($config:expr) => {
+        $crate::loopback::Timing {
+            control_period_ns: $config.control_period_ns,
+            duration_ns: $config.duration_ns,
+            start_margin_ns: $config.start_margin_ns,
+            controller_timeout_ns: $config.controller_timeout_ns,
+            arm_timeout_ns: $config.arm_timeout_ns,
+        }
+    };
+}
+pub(crate) use timing_of;
+
+/// The emulated hardware one loop drives: the serial device, or the CAN robot (the serial
+/// device as IMU, the drives on an emulated bus behind an adapter).
+pub(crate) trait Hardware<M: MotorDriver> {
+    /// A fault it can be told to have.
+    type Fault: Copy;
+    /// The plant and the devices advance to `now_ns`.
+    fn advance(&mut self, now_ns: TimeNs);
+    /// The serial device.
+    fn device(&self) -> &Emulator;
+    /// The serial device, mutably.
+    fn device_mut(&mut self) -> &mut Emulator;
+    /// What reached the bridge by `now_ns` besides the serial bytes (CAN frames).
+    fn deliver(&mut self, _now_ns: TimeNs, _bridge: &mut BridgeCore<M>) {}
+    /// Injects `fault` now.
+    fn inject(&mut self, fault: Self::Fault);
+    /// One bridge tick through this hardware's transports; what it sends reaches the hardware.
+    fn tick(&mut self, now_ns: TimeNs, bridge: &mut BridgeCore<M>, inputs: &Inputs) -> Option<Transition>;
+    /// The motor torques applied now, N·m.
+    fn applied_nm(&self) -> [f64; 2];
+    /// The motors apply commands.
+    fn armed(&self) -> bool;
+}
+
+/// The one loop of both profiles: every tick `hardware` advances, what it sent reaches
+/// `bridge`, `controller` runs on its grid from the motion start, `faults` (after the start)
+/// are injected and the bridge ticks. Until 50 ms after the disarm, or the arm timeout. The
+/// report and the loop's last instant.
+pub(crate) fn run_loop<M: MotorDriver, H: Hardware<M>>(
+    timing: &Timing,
+    faults: &[(TimeNs, H::Fault)],
+    hardware: &mut H,
+    bridge: &mut BridgeCore<M>,
+    mut controller: impl FnMut(TimeNs, StateVector, TimeNs) -> Option<f64>,
+) -> (LoopbackReport, TimeNs) {
+    let mut report = LoopbackReport::default();
     let mut newest: Option<StateEstimate> = None;
     let mut last_command_ns: Option<TimeNs> = None;
-    let mut faults = config.faults.clone();
+    let mut faults = faults.to_vec();
     faults.sort_by_key(|f| f.0);
     let mut faults = faults.into_iter().peekable();
     let mut now = T0_NS;
     let mut end_at: Option<TimeNs> = None;
     let mut disarmed_at: Option<TimeNs> = None;
     let mut from_device: Vec<u8> = Vec::with_capacity(1024);
-    let mut to_device: Vec<u8> = Vec::with_capacity(1024);
     loop {
         now += TICK_NS;
-        device.advance(now);
+        hardware.advance(now);
         from_device.clear();
-        device.take_output(now, |b| from_device.extend_from_slice(b));
+        hardware
+            .device_mut()
+            .take_output(now, |b| from_device.extend_from_slice(b));
         bridge.receive(now, &from_device, |e| {
             if let LinkEvent::State(s) = e {
                 report.sample_age_ns.push(now - s.measured_ns);
                 newest = Some(s);
             }
         });
+        hardware.deliver(now, bridge);
         let start = bridge.motion_start_ns();
         if let (Some(start), Some(s)) = (start, newest)
             && now >= start
         {
-            let truth = device.state();
+            let truth = hardware.device().state();
             for ((worst, est), real) in report.max_estimate_error.iter_mut().zip(s.state).zip(truth) {
                 *worst = worst.max((est - real).abs());
             }
-        }
-        // The controller, on its grid from the start.
-        if let (Some(start), Some(s)) = (start, newest)
-            && now >= start
-            && (now - start).is_multiple_of(config.control_period_ns)
-        {
-            report.truth.push((now - start, device.state()));
-            if let Some(u) = controller(s.measured_ns, s.state, now) {
-                bridge.command(now, u);
-                last_command_ns = Some(now);
+            // The controller, on its grid from the start.
+            if (now - start).is_multiple_of(timing.control_period_ns) {
+                report.truth.push((now - start, truth));
+                if let Some(u) = controller(s.measured_ns, s.state, now) {
+                    bridge.command(now, u);
+                    last_command_ns = Some(now);
+                }
             }
         }
         while let Some(&(at, fault)) = faults.peek() {
             match start {
                 Some(s) if now >= s + at => {
-                    device.inject(fault);
+                    hardware.inject(fault);
                     faults.next();
                 }
                 _ => break,
@@ -144,19 +256,16 @@ pub fn run(
         }
         let controller_alive = match (start, last_command_ns) {
             (None, _) => true,
-            (Some(s), None) => now < s + config.controller_timeout_ns,
-            (Some(_), Some(t)) => now - t <= config.controller_timeout_ns,
+            (Some(s), None) => now < s + timing.controller_timeout_ns,
+            (Some(_), Some(t)) => now - t <= timing.controller_timeout_ns,
         };
         let inputs = Inputs {
-            finished: start.is_some_and(|s| now >= s + config.duration_ns),
+            finished: start.is_some_and(|s| now >= s + timing.duration_ns),
             ..Inputs::nominal(controller_alive)
         };
-        to_device.clear();
-        let transition = bridge.tick(now, &inputs, |b| to_device.extend_from_slice(b));
-        device.receive(now, &to_device);
-        match transition {
+        match hardware.tick(now, bridge, &inputs) {
             Some(Transition::Armed) => {
-                let s = now + config.start_margin_ns;
+                let s = now + timing.start_margin_ns;
                 bridge.start_motion(s);
                 report.start_ns = Some(s);
             }
@@ -168,24 +277,23 @@ pub fn run(
             }
             None => {}
         }
-        let applied = device.applied_nm();
+        let applied = hardware.applied_nm();
         report.max_applied_nm = report.max_applied_nm.max(applied[0].abs()).max(applied[1].abs());
-        report.device_ever_armed |= device.is_armed();
+        report.device_ever_armed |= hardware.armed();
         if let Some(at) = disarmed_at
             && report.zero_torque_after_ns.is_none()
             && applied == [0.0; 2]
         {
             report.zero_torque_after_ns = Some(now - at);
         }
-        if end_at.is_some_and(|e| now >= e) || (start.is_none() && now - T0_NS > config.arm_timeout_ns) {
+        if end_at.is_some_and(|e| now >= e) || (start.is_none() && now - T0_NS > timing.arm_timeout_ns) {
             break;
         }
     }
     report.bad_frames = bridge.link().counters().bad_frames;
-    report.device_bad_frames = device.counters().rx_bad_frames;
-    report.device_commands = device.counters().torque_applied;
-    report.fell = device.plant().fall().is_some();
-    report
+    report.device_bad_frames = hardware.device().counters().rx_bad_frames;
+    report.fell = hardware.device().plant().fall().is_some();
+    (report, now)
 }
 
 #[cfg(test)]

@@ -1,16 +1,17 @@
 //! The CAN profile in one process on a simulated clock: the bridge with a CAN motor driver, the
 //! SLCAN line codec on the host's side, and the [`CanEmulator`] (IMU on the serial link, drives
-//! on the emulated bus behind an SLCAN adapter), for tests and the benchmark. Like
-//! [`crate::loopback`], every 0.1 ms of simulated time the robot advances, what it sent reaches
-//! the bridge, the controller runs on its grid, and the bridge ticks.
+//! on the emulated bus behind an SLCAN adapter), for tests and the benchmark. The loop is
+//! [`crate::loopback`]'s with this robot as its hardware: every 0.1 ms of simulated time the
+//! robot advances, what it sent reaches the bridge, the controller runs on its grid, and the
+//! bridge ticks.
 
 use super::bus::{CanEmulator, CanEmulatorConfig, CanFault};
 use super::slcan::{self, AdapterHealth, MAX_LINE, Reply, SlcanDecoder};
 use super::{CanFrame, EmulatedDrive};
 use crate::arming::{DisarmReason, Transition};
 use crate::core::{BridgeConfig, BridgeCore, Inputs};
-use crate::host::{LinkEvent, StateEstimate};
-use crate::loopback::{LoopbackReport, T0_NS, TICK_NS};
+use crate::emulator::Emulator;
+use crate::loopback::{Hardware, LoopbackReport, T0_NS, run_loop, timing_of};
 use crate::motors::MotorDriver;
 use twip_shared_types::TimeNs;
 
@@ -73,173 +74,163 @@ pub fn run_described<M: MotorDriver>(
     config: &CanLoopbackConfig,
     motors: M,
     drives: Vec<Box<dyn EmulatedDrive + Send>>,
-    mut controller: impl FnMut(TimeNs, twip_shared_types::StateVector, TimeNs) -> Option<f64>,
+    controller: impl FnMut(TimeNs, twip_shared_types::StateVector, TimeNs) -> Option<f64>,
     describe: impl Fn(&M) -> Option<String>,
 ) -> CanLoopbackReport {
-    let mut out = CanLoopbackReport::default();
-    let report = &mut out.run;
-    let mut robot = CanEmulator::new(config.robot, drives, T0_NS);
+    let mut robot = CanRobot::new(config, drives);
     let mut bridge = BridgeCore::new(config.bridge, motors, T0_NS);
-    let mut decoder = SlcanDecoder::new();
-    let mut health = AdapterHealth::default();
-    // The adapter's start-up, as the shell does it.
-    let mut line = [0u8; MAX_LINE];
-    let digit = config.robot.dialect.setup_digit(config.robot.bit_rate).unwrap_or(b'8') - b'0';
-    for c in [
-        slcan::Command::Close,
-        slcan::Command::Setup(digit),
-        slcan::Command::Open,
-    ] {
-        let n = slcan::encode_command(c, &mut line);
-        robot.receive_slcan(T0_NS, &line[..n]);
+    let timing = timing_of!(config);
+    let (run, end) = run_loop(&timing, &config.faults, &mut robot, &mut bridge, controller);
+    CanLoopbackReport {
+        run,
+        adapter: robot.health,
+        frames_sent: robot.frames_sent,
+        command_on_wire_ns: robot.command_on_wire_ns,
+        bus_load: robot.robot.bus().counters().busy_ns as f64 / (end - T0_NS) as f64,
+        final_health: Some(bridge.link().motors().health()),
+        final_arm_state: Some(bridge.link().arm_state()),
+        fault_text: describe(bridge.link().motors()),
     }
-    // The start-up's replies (a BEL to `C` on a closed channel is normal) are not the run's.
-    robot.take_slcan(T0_NS + config.robot.usb_latency_ns * 2, |b| decoder.push(b, |_| {}));
-    let mut newest: Option<StateEstimate> = None;
-    let mut last_command_ns: Option<TimeNs> = None;
-    let mut faults = config.faults.clone();
-    faults.sort_by_key(|f| f.0);
-    let mut faults = faults.into_iter().peekable();
-    let mut now = T0_NS;
-    let mut end_at: Option<TimeNs> = None;
-    let mut disarmed_at: Option<TimeNs> = None;
-    let mut from_device: Vec<u8> = Vec::with_capacity(1024);
-    let mut to_device: Vec<u8> = Vec::with_capacity(1024);
-    let mut from_adapter: Vec<u8> = Vec::with_capacity(1024);
-    let mut to_adapter: Vec<u8> = Vec::with_capacity(1024);
-    let mut heard: Vec<CanFrame> = Vec::with_capacity(64);
-    let mut last_acting = None;
-    let mut acting_wire: Option<(TimeNs, u64)> = None; // (acted at, host frames by then)
-    loop {
-        now += TICK_NS;
-        robot.advance(now);
-        from_device.clear();
-        robot
-            .serial_mut()
-            .take_output(now, |b| from_device.extend_from_slice(b));
-        bridge.receive(now, &from_device, |e| {
-            if let LinkEvent::State(s) = e {
-                report.sample_age_ns.push(now - s.measured_ns);
-                newest = Some(s);
-            }
-        });
-        from_adapter.clear();
-        robot.take_slcan(now, |b| from_adapter.extend_from_slice(b));
-        heard.clear();
-        decoder.push(&from_adapter, |r| {
+}
+
+/// The CAN profile's hardware as the host reaches it: the robot, and the host's side of the
+/// SLCAN adapter (its line codec, its health, the commands' frames followed onto the wire).
+struct CanRobot {
+    robot: CanEmulator,
+    decoder: SlcanDecoder,
+    health: AdapterHealth,
+    line: [u8; MAX_LINE],
+    to_device: Vec<u8>,
+    from_adapter: Vec<u8>,
+    to_adapter: Vec<u8>,
+    heard: Vec<CanFrame>,
+    frames_sent: u64,
+    last_acting: Option<TimeNs>,
+    /// (acted at, host frames by then).
+    acting_wire: Option<(TimeNs, u64)>,
+    command_on_wire_ns: Vec<TimeNs>,
+}
+
+impl CanRobot {
+    /// The robot of `config` with its adapter started as the shell does it.
+    fn new(config: &CanLoopbackConfig, drives: Vec<Box<dyn EmulatedDrive + Send>>) -> Self {
+        let mut robot = CanEmulator::new(config.robot, drives, T0_NS);
+        let mut decoder = SlcanDecoder::new();
+        let mut line = [0u8; MAX_LINE];
+        let digit = config.robot.dialect.setup_digit(config.robot.bit_rate).unwrap_or(b'8') - b'0';
+        for c in [
+            slcan::Command::Close,
+            slcan::Command::Setup(digit),
+            slcan::Command::Open,
+        ] {
+            let n = slcan::encode_command(c, &mut line);
+            robot.receive_slcan(T0_NS, &line[..n]);
+        }
+        // The start-up's replies (a BEL to `C` on a closed channel is normal) are not the run's.
+        robot.take_slcan(T0_NS + config.robot.usb_latency_ns * 2, |b| decoder.push(b, |_| {}));
+        Self {
+            robot,
+            decoder,
+            health: AdapterHealth::default(),
+            line,
+            to_device: Vec::with_capacity(1024),
+            from_adapter: Vec::with_capacity(1024),
+            to_adapter: Vec::with_capacity(1024),
+            heard: Vec::with_capacity(64),
+            frames_sent: 0,
+            last_acting: None,
+            acting_wire: None,
+            command_on_wire_ns: Vec::new(),
+        }
+    }
+
+    /// A new command acting: follow its frames to the end of the last one on the wire.
+    fn follow_acting(&mut self, issued: Option<TimeNs>, now_ns: TimeNs, frames: u64) {
+        let bus = self.robot.bus();
+        if issued.is_some() && issued != self.last_acting && frames > 0 {
+            self.last_acting = issued;
+            self.acting_wire = Some((now_ns, bus.counters().from_host));
+        }
+        if let Some((acted, sent)) = self.acting_wire
+            && bus.host_frames_delivered() >= sent
+        {
+            self.command_on_wire_ns
+                .push(bus.last_host_frame_end_ns().saturating_sub(acted));
+            self.acting_wire = None;
+        }
+    }
+}
+
+impl<M: MotorDriver> Hardware<M> for CanRobot {
+    type Fault = CanFault;
+
+    fn advance(&mut self, now_ns: TimeNs) {
+        self.robot.advance(now_ns);
+    }
+
+    fn device(&self) -> &Emulator {
+        self.robot.serial()
+    }
+
+    fn device_mut(&mut self) -> &mut Emulator {
+        self.robot.serial_mut()
+    }
+
+    /// The frames the adapter passed on.
+    fn deliver(&mut self, now_ns: TimeNs, bridge: &mut BridgeCore<M>) {
+        self.from_adapter.clear();
+        self.robot
+            .take_slcan(now_ns, |b| self.from_adapter.extend_from_slice(b));
+        self.heard.clear();
+        let (health, heard) = (&mut self.health, &mut self.heard);
+        self.decoder.push(&self.from_adapter, |r| {
             health.note(&r);
             if let Reply::Frame(f, _) = r {
                 heard.push(f);
             }
         });
-        for f in &heard {
-            bridge.receive_can(now, f, |_| {});
+        for f in &self.heard {
+            bridge.receive_can(now_ns, f, |_| {});
         }
-        let start = bridge.motion_start_ns();
-        if let (Some(start), Some(s)) = (start, newest)
-            && now >= start
-        {
-            let truth = robot.serial().state();
-            for ((worst, est), real) in report.max_estimate_error.iter_mut().zip(s.state).zip(truth) {
-                *worst = worst.max((est - real).abs());
-            }
-        }
-        if let (Some(start), Some(s)) = (start, newest)
-            && now >= start
-            && (now - start).is_multiple_of(config.control_period_ns)
-        {
-            report.truth.push((now - start, robot.serial().state()));
-            if let Some(u) = controller(s.measured_ns, s.state, now) {
-                bridge.command(now, u);
-                last_command_ns = Some(now);
-            }
-        }
-        while let Some(&(at, fault)) = faults.peek() {
-            match start {
-                Some(s) if now >= s + at => {
-                    robot.inject(fault);
-                    faults.next();
-                }
-                _ => break,
-            }
-        }
-        let controller_alive = match (start, last_command_ns) {
-            (None, _) => true,
-            (Some(s), None) => now < s + config.controller_timeout_ns,
-            (Some(_), Some(t)) => now - t <= config.controller_timeout_ns,
-        };
-        let inputs = Inputs {
-            finished: start.is_some_and(|s| now >= s + config.duration_ns),
-            ..Inputs::nominal(controller_alive)
-        };
-        // The adapter refusing frames (bus-off) is a fault of its own: disarm.
+    }
+
+    fn inject(&mut self, fault: CanFault) {
+        self.robot.inject(fault);
+    }
+
+    /// The adapter refusing frames (bus-off) is a fault of its own: disarm.
+    fn tick(&mut self, now_ns: TimeNs, bridge: &mut BridgeCore<M>, inputs: &Inputs) -> Option<Transition> {
         let mut transition = None;
-        if health.bus_off() {
-            transition = bridge.link_mut().trip(now, DisarmReason::BusOff);
+        if self.health.bus_off() {
+            transition = bridge.link_mut().trip(now_ns, DisarmReason::BusOff);
         }
-        to_device.clear();
-        to_adapter.clear();
+        self.to_device.clear();
+        self.to_adapter.clear();
         let mut frames = 0u64;
+        let (line, to_device, to_adapter) = (&mut self.line, &mut self.to_device, &mut self.to_adapter);
         let t = bridge.tick_can(
-            now,
-            &inputs,
+            now_ns,
+            inputs,
             |b| to_device.extend_from_slice(b),
             |f| {
-                let n = slcan::encode_frame(f, None, &mut line);
+                let n = slcan::encode_frame(f, None, line);
                 to_adapter.extend_from_slice(&line[..n]);
                 frames += 1;
             },
         );
-        transition = transition.or(t);
-        out.frames_sent += frames;
-        robot.serial_mut().receive(now, &to_device);
-        robot.receive_slcan(now, &to_adapter);
-        // A new command acting: follow its frames to the end of the last one on the wire.
-        let issued = bridge.acting_issued_ns();
-        if issued.is_some() && issued != last_acting && frames > 0 {
-            last_acting = issued;
-            acting_wire = Some((now, robot.bus().counters().from_host));
-        }
-        if let Some((acted, sent)) = acting_wire
-            && robot.bus().host_frames_delivered() >= sent
-        {
-            out.command_on_wire_ns
-                .push(robot.bus().last_host_frame_end_ns().saturating_sub(acted));
-            acting_wire = None;
-        }
-        match transition {
-            Some(Transition::Armed) => {
-                let s = now + config.start_margin_ns;
-                bridge.start_motion(s);
-                report.start_ns = Some(s);
-            }
-            Some(Transition::Disarmed(reason)) => {
-                report.disarmed = Some((reason, now.saturating_sub(start.unwrap_or(now))));
-                disarmed_at = Some(now);
-                end_at = Some(now + 50_000_000);
-            }
-            None => {}
-        }
-        let applied = robot.applied_nm();
-        report.max_applied_nm = report.max_applied_nm.max(applied[0].abs()).max(applied[1].abs());
-        report.device_ever_armed |= applied != [0.0; 2];
-        if let Some(at) = disarmed_at
-            && report.zero_torque_after_ns.is_none()
-            && applied == [0.0; 2]
-        {
-            report.zero_torque_after_ns = Some(now - at);
-        }
-        if end_at.is_some_and(|e| now >= e) || (start.is_none() && now - T0_NS > config.arm_timeout_ns) {
-            break;
-        }
+        self.frames_sent += frames;
+        self.robot.serial_mut().receive(now_ns, &self.to_device);
+        self.robot.receive_slcan(now_ns, &self.to_adapter);
+        self.follow_acting(bridge.acting_issued_ns(), now_ns, frames);
+        transition.or(t)
     }
-    report.bad_frames = bridge.link().counters().bad_frames;
-    report.device_bad_frames = robot.serial().counters().rx_bad_frames;
-    report.fell = robot.serial().plant().fall().is_some();
-    out.adapter = health;
-    out.final_health = Some(bridge.link().motors().health());
-    out.final_arm_state = Some(bridge.link().arm_state());
-    out.fault_text = describe(bridge.link().motors());
-    out.bus_load = robot.bus().counters().busy_ns as f64 / (now - T0_NS) as f64;
-    out
+
+    fn applied_nm(&self) -> [f64; 2] {
+        self.robot.applied_nm()
+    }
+
+    /// Torque at a drive.
+    fn armed(&self) -> bool {
+        self.robot.applied_nm() != [0.0; 2]
+    }
 }
