@@ -5,7 +5,7 @@
 //! the drives' health. [`SerialMotors`] is the all-serial profile (docs/serial-protocol.md: the
 //! microcontroller drives the motors and reads the encoders); a CAN driver (ODrive CANSimple,
 //! MIT mode) implements the same trait and does its own bus I/O through its shell, so a new
-//! motor protocol is a new file, not a change elsewhere.
+//! motor protocol is a new module under [`crate::can`], not a change elsewhere.
 
 use crate::can::CanFrame;
 use crate::cause::Detail;

@@ -85,8 +85,10 @@ pub struct Settings {
 }
 
 /// One motor protocol's half of a [`CanDriver`]: its configuration, what it tracks per wheel,
-/// and its state machine. The hooks that see frames get the whole driver, to read the phase,
-/// queue frames, trip and hand over readings.
+/// and its state machine. The hooks that see frames get the whole driver: they read its
+/// `phase`, queue into its `outbox`, and report through it — a drive heard (`heard`), ready
+/// while arming (`set_ready`), a reading checked and taken (`check_sample`, then `accept` and
+/// `read_wheel`, or `reject`), a fault (`trip`).
 pub trait Protocol: Sized + Clone + Debug {
     /// The driver's configuration.
     type Config: Copy + Debug;

@@ -6,7 +6,9 @@
 //! [`flush_can`](crate::motors::MotorDriver::flush_can)); an emulated drive
 //! ([`EmulatedDrive`]) answers frames and applies torque to the emulator's plant. The transports
 //! (SocketCAN, SLCAN adapters) and the emulated bus move [`CanFrame`]s and know nothing of the
-//! protocols. A third motor protocol is a new file here.
+//! protocols. Each protocol is a folder of its codec, its host driver (its state machine in
+//! the shared skeleton, [`drive::CanDriver`]) and its emulated drive: a third one is a new
+//! folder here.
 //!
 //! [`MotorDriver`]: crate::motors::MotorDriver
 
