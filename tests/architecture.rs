@@ -44,18 +44,21 @@ const MAX_FILE_LINES: usize = 1500;
 struct Row {
     folder: String,
     kind: String,
+    layer: u32,
     depends_on: BTreeSet<String>,
 }
 
 fn table() -> BTreeMap<String, Row> {
     let text = std::fs::read_to_string(Path::new(ROOT).join("ARCHITECTURE.md")).unwrap();
     let start = text
-        .find("| crate | folder | kind | depends on |")
+        .find("| crate | folder | kind | layer | depends on |")
         .expect("ARCHITECTURE.md has the crate table");
+    // The first `code` of each comma-separated item.
     let names = |cell: &str| -> BTreeSet<String> {
         cell.split(',')
-            .map(|c| c.trim().trim_matches('`').to_string())
+            .filter_map(|c| c.split('`').nth(1))
             .filter(|c| c.starts_with("twip-"))
+            .map(str::to_string)
             .collect()
     };
     text[start..]
@@ -64,13 +67,14 @@ fn table() -> BTreeMap<String, Row> {
         .take_while(|l| l.starts_with('|'))
         .map(|l| {
             let cells: Vec<&str> = l.trim_matches('|').split('|').map(str::trim).collect();
-            assert_eq!(cells.len(), 4, "a row of four cells: {l}");
+            assert_eq!(cells.len(), 5, "a row of five cells: {l}");
             (
                 cells[0].trim_matches('`').to_string(),
                 Row {
                     folder: cells[1].trim_matches('`').to_string(),
                     kind: cells[2].to_string(),
-                    depends_on: names(cells[3]),
+                    layer: cells[3].parse().expect("a layer number"),
+                    depends_on: names(cells[4]),
                 },
             )
         })
@@ -140,11 +144,20 @@ fn the_crate_table_is_the_crate_graph() {
     for (name, (folder, deps)) in &packages {
         let row = &table[name];
         assert_eq!(&row.folder, folder, "{name}'s folder");
-        let workspace_deps: BTreeSet<String> = deps.iter().filter(|d| ours.contains(d)).cloned().collect();
-        if row.kind == "cli" {
-            continue; // "every crate above"
-        }
+        let workspace_deps: BTreeSet<String> = deps
+            .iter()
+            .map(|d| d.trim_end_matches('?').to_string())
+            .filter(|d| ours.contains(d))
+            .collect();
         assert_eq!(row.depends_on, workspace_deps, "{name}'s workspace dependencies");
+        for d in &workspace_deps {
+            assert!(
+                table[d].layer <= row.layer,
+                "{name} (layer {}) depends on {d} (layer {}): a crate never depends on a higher layer",
+                row.layer,
+                table[d].layer
+            );
+        }
     }
 }
 

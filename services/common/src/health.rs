@@ -1,4 +1,4 @@
-//! Checks on what arrives from another process: sequence order and silence.
+//! Silence of a peer: the watchdogs (sequence order and finiteness are `twip_shared_types::check`).
 
 use twip_shared_types::TimeNs;
 pub use twip_shared_types::check::{SequenceTracker, all_finite};

@@ -1,6 +1,6 @@
 //! The hardware bridge's pure core: everything between the serial bytes of a microcontroller and
-//! the rig's state samples and torque commands, with no I/O (the process shells in the
-//! `twip-rig` package do the reading, writing and sleeping).
+//! the rig's state samples and torque commands, with no I/O (the bridge process,
+//! `twip-bridge-service`, does the reading, writing and sleeping).
 //!
 //! - [`cobs`], [`crc`], [`message`], [`stream`]: the protocol of docs/serial-protocol.md.
 //! - [`estimator`]: X = [φ, φ̇, x, ẋ] from the IMU and the wheel encoders.
