@@ -8,7 +8,7 @@
 //! - **bare**: the loop doing no work, the kernel's own floor (what `cyclictest` shows). The
 //!   baseline of every controller series of the same rate and conditions.
 //! - **controller**: the loop doing what one cycle of the real controller process does
-//!   (`src/rig/controller.rs`) without the transport: one [`Controller::step`] of the paper's
+//!   (`services/controller`) without the transport: one [`Controller::step`] of the paper's
 //!   design on the state of a recorded lockstep trajectory sampled at this deadline, then writing
 //!   a [`TorqueSample`].
 //!

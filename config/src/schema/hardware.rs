@@ -13,7 +13,7 @@ pub enum PlantBackend {
     /// The simulated TWIP (`twip-rig plant`).
     #[default]
     Simulation,
-    /// The hardware bridge to a microcontroller on a serial port (`src/rig/bridge.rs`).
+    /// The hardware bridge to a microcontroller on a serial port (`services/bridge`).
     Hardware,
 }
 

@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 /// iceoryx2's shared default root, where versions before the private directory kept rigs.
 const LEGACY_ROOT: &str = "/tmp/iceoryx2";
 
-/// The roles whose claims (`<rig>/roles/<role>.lock`, see `rig::roles`) a rig directory holds.
+/// The roles whose claims (`<rig>/roles/<role>.lock`, see `twip_common::roles`) a rig directory holds.
 const ROLES: [&str; 4] = ["launcher", "plant", "controller", "monitor"];
 
 /// What a rig file is.
