@@ -22,11 +22,11 @@ mod schema;
 mod validate;
 
 pub use error::ConfigError;
-pub use scenario::{MonitorConfig, RealTime, Scenario};
+pub use scenario::{ExternalConfig, MonitorConfig, RealTime, Scenario};
 pub use schema::{
-    ControllerSection, DelaySection, DelaySourceName, DisturbanceSection, FaultEntry, JitterName, LaunchFile,
-    MonitorSection, ParamsOverride, PlantModeName, PlantSection, RigSection, RtSection, SwitchingLawName, TargetKind,
-    TargetSection, WakeName,
+    ControllerSection, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection, FaultEntry, JitterName,
+    LaunchFile, LawName, MonitorSection, ParamsOverride, PlantModeName, PlantSection, RigSection, RtSection,
+    SwitchingLawName, TargetKind, TargetSection, WakeName,
 };
 /// The longest `rig.name`: see [`twip_common::shm::RIG_NAME_MAX_LEN`].
 pub use twip_common::shm::RIG_NAME_MAX_LEN;

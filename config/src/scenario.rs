@@ -3,7 +3,7 @@
 
 use crate::faults::FaultSchedule;
 use crate::hardware::{Hardware, PlantBackend};
-use crate::schema::{LaunchFile, WakeName};
+use crate::schema::{LaunchFile, LawName, WakeName};
 use serde::Serialize;
 use std::path::PathBuf;
 use twip_controller::{Controller, Design, DesignParams, LawOptions, MeasuredDelayOptions};
@@ -20,8 +20,12 @@ pub struct Scenario {
     pub file: LaunchFile,
     /// The controller's design inputs.
     pub design: DesignParams,
-    /// The controller's run-time options.
+    /// Which control law runs (`controller.law`).
+    pub law_name: LawName,
+    /// The control law's run-time options.
     pub law: LawOptions,
+    /// `controller.law = "external"`: the user's controller process (`None` otherwise).
+    pub external: Option<ExternalConfig>,
     /// `controller.delay = "measured"`: the estimator and re-design settings (`None`: the
     /// design's delay, the paper's controller).
     pub measured_delay: Option<MeasuredDelayOptions>,
@@ -72,6 +76,32 @@ pub struct RealTime {
     pub controller_rt: RtRequest,
     /// The plant's scheduling.
     pub plant_rt: RtRequest,
+}
+
+/// `[controller.external]`, validated (`controller.law = "external"`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ExternalConfig {
+    /// The program and its arguments; empty: started by hand.
+    pub command: Vec<String>,
+    /// How long after the state is sent a command may arrive, ns.
+    pub reply_timeout_ns: TimeNs,
+    /// No accepted command for this long: the external controller is silent, ns.
+    pub timeout_ns: TimeNs,
+    /// Lockstep: the wait for each command, ns.
+    pub lockstep_timeout_ns: TimeNs,
+    /// A larger fraction of periods with a late or rejected command fails the run.
+    pub max_bad_fraction: f64,
+}
+
+impl ExternalConfig {
+    /// The command as one line for messages (`"python3 my_ctrl.py"`), or `"(started by hand)"`.
+    pub fn describe(&self) -> String {
+        if self.command.is_empty() {
+            "(started by hand)".into()
+        } else {
+            self.command.join(" ")
+        }
+    }
 }
 
 /// The monitor's validated options.

@@ -7,6 +7,8 @@ use twip_controller::DesignParams;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerSection {
+    /// Which control law runs: the paper's, a built-in baseline, or the user's own process.
+    pub law: LawName,
     /// Control period, s.
     pub period_s: f64,
     /// The input delay the design assumes, s.
@@ -56,12 +58,15 @@ pub struct ControllerSection {
     pub wake_lead_s: f64,
     /// `[controller.rt]`.
     pub rt: RtSection,
+    /// `[controller.external]`: the user's controller process (`law = "external"`).
+    pub external: ExternalSection,
 }
 
 impl Default for ControllerSection {
     fn default() -> Self {
         let p = DesignParams::paper();
         Self {
+            law: LawName::Paper,
             period_s: 0.001,
             design_delay_s: p.delay_s,
             delay: DelaySourceName::Design,
@@ -89,6 +94,69 @@ impl Default for ControllerSection {
                 lock_memory: true,
                 cpu_dma_latency_us: 0,
             },
+            external: ExternalSection::default(),
+        }
+    }
+}
+
+/// `controller.law`, as written in the file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LawName {
+    /// The paper's controller: optimal tracking plus ISMC on the predictor state (Theorem 1).
+    #[default]
+    Paper,
+    /// The textbook baseline: infinite-horizon LQR on (A, B) with the same Q and R, tracking
+    /// X̄, on the raw delayed state (no predictor, no switching, no delay in the design).
+    Lqr,
+    /// A cascaded PID: pitch inner loop, position outer loop (`[controller.pid]`).
+    Pid,
+    /// The user's own process over iceoryx2 (`[controller.external]`, docs/external-controller.md).
+    External,
+}
+
+impl LawName {
+    /// The name as written in the file.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Lqr => "lqr",
+            Self::Pid => "pid",
+            Self::External => "external",
+        }
+    }
+}
+
+/// `[controller.external]`: the user's controller process.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExternalSection {
+    /// The program and its arguments (no shell), spawned and supervised by the launcher and by
+    /// `twip-rig sim`; `[]`: started by hand (the launcher prints its environment and waits for
+    /// it for `rig.connect_timeout_s`).
+    pub command: Vec<String>,
+    /// Real-time rig: how long after the state is sent a command may arrive, s; a later one is
+    /// rejected as late. At most the period less `sample_wait_s`.
+    pub reply_timeout_s: f64,
+    /// Real-time rig: no accepted command for this long is a silent external controller: zero
+    /// torque, the run ends, s.
+    pub timeout_s: f64,
+    /// Lockstep: how long the simulated clock waits for each command before the client counts
+    /// as silent, s (the first also waits `rig.connect_timeout_s` for the client to start).
+    pub lockstep_timeout_s: f64,
+    /// A larger fraction of the run's control periods with a late or rejected command fails
+    /// the run.
+    pub max_bad_fraction: f64,
+}
+
+impl Default for ExternalSection {
+    fn default() -> Self {
+        Self {
+            command: Vec::new(),
+            reply_timeout_s: 0.0005,
+            timeout_s: 0.05,
+            lockstep_timeout_s: 1.0,
+            max_bad_fraction: 0.01,
         }
     }
 }

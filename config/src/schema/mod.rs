@@ -6,7 +6,9 @@ mod emulator;
 mod hardware;
 mod plant;
 
-pub use controller::{ControllerSection, DelaySourceName, RtSection, SwitchingLawName, WakeName};
+pub use controller::{
+    ControllerSection, DelaySourceName, ExternalSection, LawName, RtSection, SwitchingLawName, WakeName,
+};
 pub use emulator::{EmulatorSection, FaultName, MitFirmwareName, ReplyStyleName};
 pub use hardware::{
     AxisName, CanSection, DialectName, HardwareProfile, HardwareSection, ImuSection, MitRangesSection, PlantBackend,

@@ -3,7 +3,8 @@
 use super::cross_keys::Grid;
 use crate::checker::{Checker, closed, left_open};
 use crate::error::ConfigError;
-use crate::schema::{ControllerSection, DelaySourceName, LaunchFile, PlantSection, SwitchingLawName};
+use crate::scenario::ExternalConfig;
+use crate::schema::{ControllerSection, DelaySourceName, LaunchFile, LawName, PlantSection, SwitchingLawName};
 use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, MeasuredDelayOptions, SwitchingLaw};
 use twip_shared_types::seconds_to_ns;
 
@@ -85,4 +86,56 @@ pub(super) fn measured_delay(c: &ControllerSection) -> Option<MeasuredDelayOptio
         redesign_tolerance_s: c.redesign_tolerance_s,
         max_delay_ns: seconds_to_ns(c.max_delay_s),
     })
+}
+
+/// `[controller.external]` on its own, and `law = "external"` against the keys it needs.
+pub(super) fn external(check: &Checker<'_>, c: &ControllerSection) -> Result<Option<ExternalConfig>, ConfigError> {
+    let e = &c.external;
+    #[rustfmt::skip]
+    let ranges = [
+        ("controller.external.reply_timeout_s", e.reply_timeout_s, left_open(0.0, 1.0), "(0, 1] seconds"),
+        ("controller.external.timeout_s", e.timeout_s, left_open(0.0, 10.0), "(0, 10] seconds"),
+        ("controller.external.lockstep_timeout_s", e.lockstep_timeout_s, left_open(0.0, 600.0), "(0, 600] seconds"),
+        ("controller.external.max_bad_fraction", e.max_bad_fraction, closed(0.0, 1.0), "[0, 1]"),
+    ];
+    check.ranges(&ranges)?;
+    if let Some((i, arg)) = e
+        .command
+        .iter()
+        .enumerate()
+        .find(|(_, a)| a.is_empty() || a.contains('\0'))
+    {
+        return Err(check.error(
+            &format!("controller.external.command[{i}]"),
+            &format!("{arg:?}"),
+            "a non-empty argument without NUL bytes (argv, no shell)",
+        ));
+    }
+    if c.law != LawName::External {
+        return Ok(None);
+    }
+    if e.reply_timeout_s + c.sample_wait_s >= c.period_s {
+        return Err(check.inconsistent_with(
+            ("controller.external.reply_timeout_s", e.reply_timeout_s),
+            ("controller.period_s", c.period_s),
+            &["controller.sample_wait_s"],
+            "the reply must come within the period, after the wait for the sample: \
+             reply_timeout_s + sample_wait_s < period_s",
+        ));
+    }
+    if c.delay == DelaySourceName::Measured {
+        return Err(check.error_with(
+            "controller.delay",
+            &["controller.law"],
+            "\"measured\"",
+            "\"design\" with controller.law = \"external\" (the predictor is the external controller's own)",
+        ));
+    }
+    Ok(Some(ExternalConfig {
+        command: e.command.clone(),
+        reply_timeout_ns: seconds_to_ns(e.reply_timeout_s),
+        timeout_ns: seconds_to_ns(e.timeout_s),
+        lockstep_timeout_ns: seconds_to_ns(e.lockstep_timeout_s),
+        max_bad_fraction: e.max_bad_fraction,
+    }))
 }

@@ -38,11 +38,14 @@ pub(crate) fn scenario(file: LaunchFile, path: &Path, set: &[SetKey]) -> Result<
     let faults = faults::validate(&check, &file.faults, &file.rig)?;
     let hardware = hardware::validate(&check, p, &file.emulator, &plant, grid.period_ns)?;
     let monitor = monitor::validate(&check, &file.monitor)?;
+    let external = controller::external(&check, c)?;
     Ok(Scenario {
         source: path.to_owned(),
         design: controller::design(&file),
         law: controller::law(c, p, &grid),
         measured_delay: controller::measured_delay(c),
+        law_name: c.law,
+        external,
         realtime: rig::realtime(&file, &grid, controller_rt, plant_rt),
         duration_ns: seconds_to_ns(file.rig.duration_s),
         out_dir: file.rig.out_dir.clone(),
