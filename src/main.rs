@@ -1,6 +1,7 @@
 //! The `twip-rig` binary: parses the command line and dispatches to the library.
 
 mod cli;
+mod external_sim;
 
 use anyhow::Context;
 use clap::Parser;
@@ -164,7 +165,13 @@ fn needs_a_length(scenario: &Scenario, command: &str) -> anyhow::Result<()> {
 fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     let scenario = load(&args.config)?;
     needs_a_length(&scenario, "sim")?;
-    let run = sim::run(&scenario).with_context(|| format!("no design for {}", scenario.source.display()))?;
+    let (run, external_outcome) = match scenario.external {
+        Some(_) => external_sim::run(&scenario)?,
+        None => (
+            sim::run(&scenario).with_context(|| format!("no design for {}", scenario.source.display()))?,
+            None,
+        ),
+    };
     let out_dir = args.out.unwrap_or_else(|| scenario.out_dir.clone());
     let files = report::write_sim_outputs(&run, &out_dir, "sim")?;
     let s = &run.summary;
@@ -192,7 +199,11 @@ fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
             println!("  wrote {}", f.display());
         }
     }
-    Ok(if s.fell { ExitCode::from(2) } else { ExitCode::SUCCESS })
+    Ok(match external_outcome {
+        Some(outcome) => ExitCode::from(outcome),
+        None if s.fell => ExitCode::from(2),
+        None => ExitCode::SUCCESS,
+    })
 }
 
 fn run_paper(args: PaperArgs) -> anyhow::Result<ExitCode> {

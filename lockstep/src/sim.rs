@@ -9,7 +9,7 @@ use serde::Serialize;
 use twip_config::Scenario;
 use twip_config::faults::SensorFaults;
 use twip_controller::exp_poly::GridSampler;
-use twip_controller::{Controller, Design, DesignError, DesignParams, Measurement, StepStatus};
+use twip_controller::{ControlOutput, Controller, Design, DesignError, DesignParams, Measurement, StepStatus};
 use twip_plant::Plant;
 use twip_shared_types::{TimeNs, ns_to_seconds};
 
@@ -24,6 +24,37 @@ pub fn redesign_in_lockstep(controller: &mut Controller, base: &DesignParams) {
         && let Ok(design) = Design::new(DesignParams { delay_s, ..*base })
     {
         drop(controller.install_design(Box::new(design)));
+    }
+}
+
+/// What the lockstep simulation steps: the rig's own [`Controller`], or a controller of the
+/// user's in another process behind a transport (`controller.law = "external"`, stepped by the
+/// `twip-rig sim` shell). One trait, so both run the same loop, plant, faults and metrics.
+pub trait LockstepLaw {
+    /// The command at `now_ns` from the newest `measurement` (the rig's [`Controller::step`]).
+    fn step(&mut self, measurement: &Measurement, now_ns: TimeNs) -> ControlOutput;
+    /// The plant's report that the command stamped `issued_ns` started acting at `acting_ns`.
+    fn observe_acting(&mut self, issued_ns: TimeNs, acting_ns: TimeNs);
+    /// Between two steps: a design the law asks for, solved at once (see
+    /// [`redesign_in_lockstep`]).
+    fn at_cycle_boundary(&mut self, base: &DesignParams);
+    /// The law can go on no longer (an external controller went silent): the run ends here.
+    fn halted(&self) -> bool {
+        false
+    }
+}
+
+impl LockstepLaw for Controller {
+    fn step(&mut self, measurement: &Measurement, now_ns: TimeNs) -> ControlOutput {
+        Controller::step(self, measurement, now_ns)
+    }
+
+    fn observe_acting(&mut self, issued_ns: TimeNs, acting_ns: TimeNs) {
+        Controller::observe_acting(self, issued_ns, acting_ns);
+    }
+
+    fn at_cycle_boundary(&mut self, base: &DesignParams) {
+        redesign_in_lockstep(self, base);
     }
 }
 
@@ -133,7 +164,17 @@ pub struct SimRun {
 pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
     let design = Design::new(scenario.design)?;
     let mut rows = Vec::with_capacity((scenario.duration_ns / scenario.period_ns) as usize + 1);
-    let summary = lockstep(scenario, design.clone(), |row, _| rows.push(*row));
+    let mut controller = scenario.controller(design.clone(), 0);
+    let summary = lockstep(scenario, &mut controller, |row, _| rows.push(*row));
+    Ok(SimRun { design, rows, summary })
+}
+
+/// Runs `scenario` in lockstep like [`run`] with `law` computing the commands (an external
+/// controller), keeping every row; the run ends early when the law halts.
+pub fn run_with<L: LockstepLaw>(scenario: &Scenario, law: &mut L) -> Result<SimRun, DesignError> {
+    let design = Design::new(scenario.design)?;
+    let mut rows = Vec::with_capacity((scenario.duration_ns / scenario.period_ns) as usize + 1);
+    let summary = lockstep(scenario, law, |row, _| rows.push(*row));
     Ok(SimRun { design, rows, summary })
 }
 
@@ -141,7 +182,7 @@ pub fn run(scenario: &Scenario) -> Result<SimRun, DesignError> {
 /// computed it (its measured delay, the design in use).
 pub fn run_observed(scenario: &Scenario, observe: impl FnMut(&SimRow, &Controller)) -> Result<SimSummary, DesignError> {
     let design = Design::new(scenario.design)?;
-    Ok(lockstep(scenario, design, observe))
+    Ok(lockstep(scenario, &mut scenario.controller(design, 0), observe))
 }
 
 /// [`run`] by the plain computation: the plant by [`Plant::advance_plain`] (library sin and cos
@@ -151,7 +192,8 @@ pub fn run_observed(scenario: &Scenario, observe: impl FnMut(&SimRow, &Controlle
 pub fn run_plain(scenario: &Scenario) -> Result<SimRun, DesignError> {
     let design = Design::new(scenario.design)?;
     let mut rows = Vec::with_capacity((scenario.duration_ns / scenario.period_ns) as usize + 1);
-    let summary = lockstep_by(scenario, design.clone(), |row, _| rows.push(*row), Computation::Plain);
+    let mut controller = scenario.controller(design.clone(), 0);
+    let summary = lockstep_by(scenario, &mut controller, |row, _| rows.push(*row), Computation::Plain);
     Ok(SimRun { design, rows, summary })
 }
 
@@ -167,24 +209,23 @@ enum Computation {
 /// run many points. The summary is the one [`run`] reports, bit for bit.
 pub fn run_metrics(scenario: &Scenario) -> Result<SimSummary, DesignError> {
     let design = Design::new(scenario.design)?;
-    Ok(lockstep(scenario, design, |_, _| {}))
+    Ok(lockstep(scenario, &mut scenario.controller(design, 0), |_, _| {}))
 }
 
 /// The lockstep loop: one [`SimRow`] per control step and one at the end go to `on_row` and
 /// into the summary.
-fn lockstep(scenario: &Scenario, design: Design, on_row: impl FnMut(&SimRow, &Controller)) -> SimSummary {
-    lockstep_by(scenario, design, on_row, Computation::Fast)
+fn lockstep<L: LockstepLaw>(scenario: &Scenario, law: &mut L, on_row: impl FnMut(&SimRow, &L)) -> SimSummary {
+    lockstep_by(scenario, law, on_row, Computation::Fast)
 }
 
 /// [`lockstep`] by `computation`.
-fn lockstep_by(
+fn lockstep_by<L: LockstepLaw>(
     scenario: &Scenario,
-    design: Design,
-    mut on_row: impl FnMut(&SimRow, &Controller),
+    controller: &mut L,
+    mut on_row: impl FnMut(&SimRow, &L),
     computation: Computation,
 ) -> SimSummary {
     let plain = computation == Computation::Plain;
-    let mut controller = scenario.controller(design, 0);
     let mut plant = Plant::new(scenario.plant, 0);
     let target = scenario.design.target;
     let target_state = target.state();
@@ -265,7 +306,7 @@ fn lockstep_by(
             cost_j: cost,
         };
         metrics.add(&row);
-        on_row(&row, &controller);
+        on_row(&row, controller);
         last = Some(out);
         // J of eq. (21): trapezoid on YᵀQY, exact on R u(t − τ)² (held over the step).
         let mut add_cost = |state: &[f64; 4], t_ns: TimeNs, motor_torque_nm: f64| {
@@ -287,11 +328,11 @@ fn lockstep_by(
         while let Some((issued, since)) = plant.pop_started() {
             controller.observe_acting(issued, since);
         }
-        if plant.fall().is_some() {
+        if plant.fall().is_some() || controller.halted() {
             break;
         }
         // At the cycle boundary: a design the measured delay asks for, solved at once.
-        redesign_in_lockstep(&mut controller, &scenario.design);
+        controller.at_cycle_boundary(&scenario.design);
     }
     let end = plant.time_ns();
     let final_out = last.map(|o| (o.u0, o.u1, o.torque_nm, o.s)).unwrap_or_default();
@@ -306,7 +347,7 @@ fn lockstep_by(
         cost_j: cost,
     };
     metrics.add(&row);
-    on_row(&row, &controller);
+    on_row(&row, controller);
     metrics.summary(&plant, plant_steps, saturated_steps, rejected)
 }
 

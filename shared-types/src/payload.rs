@@ -237,6 +237,19 @@ pub struct TimingStats {
     pub voluntary_switches: u64,
     /// Involuntary context switches since the motion started (the process was preempted).
     pub involuntary_switches: u64,
+    /// Controller with an external law: from the state sent to the external controller to its
+    /// accepted command received (its compute and the two hops).
+    pub external_latency: LatencySummary,
+    /// Controller with an external law: commands passed on to the plant.
+    pub external_accepted: u64,
+    /// Controller with an external law: commands rejected as late.
+    pub external_late: u64,
+    /// Controller with an external law: commands rejected as invalid (non-finite, beyond the
+    /// limit, wrong echo or token, duplicate) or from another process.
+    pub external_rejected: u64,
+    /// Controller with an external law: periods in which no command passed (late, rejected or
+    /// none).
+    pub external_missed: u64,
 }
 
 /// What happened in the rig. Each event names the service that reports it ([`RigEvent::source`]).
@@ -290,11 +303,15 @@ pub enum EventKind {
     /// The hardware bridge: the detail of the `Disarmed` event that follows, in two events
     /// (`value`: one word of `twip_bridge::cause::Detail::to_words`, an integer below 2⁵²).
     DisarmCause = 17,
+    /// Controller: the external controller failed (`value`: the exit code that follows: 34 it
+    /// could not start, exited or never connected; 35 silent; 36 too many late or rejected
+    /// commands).
+    ExternalFault = 18,
 }
 
 impl EventKind {
     /// Every kind, in code order.
-    pub const ALL: [EventKind; 17] = [
+    pub const ALL: [EventKind; 18] = [
         Self::MotionStarted,
         Self::Fell,
         Self::ControllerLost,
@@ -312,6 +329,7 @@ impl EventKind {
         Self::Stalled,
         Self::Disarmed,
         Self::DisarmCause,
+        Self::ExternalFault,
     ];
 
     /// Decodes a wire code.
@@ -339,6 +357,7 @@ impl EventKind {
             Self::Stalled => "stalled",
             Self::Disarmed => "disarmed",
             Self::DisarmCause => "disarm_cause",
+            Self::ExternalFault => "external_fault",
         }
     }
 }
@@ -449,7 +468,7 @@ mod tests {
         // seq, sent_ns; role, is_final; 9 counters; 6 latency summaries; 5 CPU figures.
         assert_eq!(
             std::mem::size_of::<TimingStats>(),
-            2 * 8 + 2 * 4 + 9 * 8 + 6 * std::mem::size_of::<LatencySummary>() + 5 * 8
+            2 * 8 + 2 * 4 + 9 * 8 + 7 * std::mem::size_of::<LatencySummary>() + 9 * 8
         );
     }
 }

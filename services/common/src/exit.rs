@@ -57,13 +57,21 @@ pub enum RigExit {
     StaleLink = 32,
     /// Bridge: not armed within `rig.connect_timeout_s` (no Hello, no controller, not upright).
     NotArmed = 33,
+    /// Controller: the external controller could not start, exited, or never connected.
+    ExternalFailed = 34,
+    /// Controller: no accepted command from the external controller for
+    /// `controller.external.timeout_s`; zero torque, the run ended.
+    ExternalSilent = 35,
+    /// Controller: more late or rejected external commands than
+    /// `controller.external.max_bad_fraction` of the run's periods.
+    ExternalRejected = 36,
     /// Stopped on request (SIGINT or SIGTERM; Ctrl-C); the run folder is complete to that point.
     Stopped = 130,
 }
 
 impl RigExit {
     /// Every code, in ascending order.
-    pub const ALL: [Self; 23] = [
+    pub const ALL: [Self; 26] = [
         Self::Finished,
         Self::Error,
         Self::Fell,
@@ -86,6 +94,9 @@ impl RigExit {
         Self::ProtocolViolation,
         Self::StaleLink,
         Self::NotArmed,
+        Self::ExternalFailed,
+        Self::ExternalSilent,
+        Self::ExternalRejected,
         Self::Stopped,
     ];
 
@@ -124,6 +135,9 @@ impl RigExit {
             Self::ProtocolViolation => "protocol_violation",
             Self::StaleLink => "stale_link",
             Self::NotArmed => "not_armed",
+            Self::ExternalFailed => "external_failed",
+            Self::ExternalSilent => "external_silent",
+            Self::ExternalRejected => "external_rejected",
             Self::Stopped => "stopped",
         }
     }
@@ -137,7 +151,9 @@ impl RigExit {
             Self::ForeignPublisher => "plant, controller, launcher",
             Self::RecordingFailed => "plant, monitor",
             Self::LauncherLost => "plant, bridge, controller",
-            Self::SensorFrozen => "controller",
+            Self::SensorFrozen | Self::ExternalFailed | Self::ExternalSilent | Self::ExternalRejected => {
+                "controller, sim"
+            }
             _ => "bridge",
         }
     }
@@ -174,6 +190,15 @@ impl RigExit {
             Self::ProtocolViolation => "a protocol violation, e.g. a Status claiming ARMED before any Arm",
             Self::StaleLink => "Status or Pong stopped while armed",
             Self::NotArmed => "not armed within `rig.connect_timeout_s`: no Hello, no controller, or not held upright",
+            Self::ExternalFailed => {
+                "the external controller (`controller.external.command`) could not start, exited, or never connected"
+            }
+            Self::ExternalSilent => {
+                "no accepted command from the external controller for `controller.external.timeout_s`; zero torque"
+            }
+            Self::ExternalRejected => {
+                "more late or rejected external commands than `controller.external.max_bad_fraction` of the periods"
+            }
             Self::Stopped => "stopped on request (Ctrl-C, SIGINT or SIGTERM); the run folder is complete",
         }
     }

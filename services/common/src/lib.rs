@@ -5,9 +5,10 @@
 //! heartbeats, dead-node cleanup) in a private place of the user's ([`shm`]); each role has one
 //! owner ([`roles`]); a service that outlives its launcher stops ([`supervision`]); what peers
 //! send is checked ([`health`]); loops report their timing ([`timing`]); logs go to stderr or
-//! the run's `rig.log` ([`logs`]).
+//! the run's `rig.log` ([`logs`]); a controller of the user's own joins through [`external`].
 
 pub mod exit;
+pub mod external;
 pub mod health;
 pub mod logs;
 pub mod roles;

@@ -7,6 +7,19 @@ use twip_runtime::periodic::Tick;
 use twip_runtime::stats::LatencyStats;
 use twip_shared_types::payload::{Role, TimingStats};
 
+/// An external controller's commands, counted by the controller process.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ExternalCounts {
+    /// Passed on to the plant.
+    pub accepted: u64,
+    /// Rejected as late.
+    pub late: u64,
+    /// Rejected as invalid or foreign.
+    pub rejected: u64,
+    /// Periods in which no command passed.
+    pub missed: u64,
+}
+
 /// Everything a loop measures about itself, cumulative since the motion started.
 pub struct LoopStats {
     role: Role,
@@ -44,6 +57,10 @@ pub struct LoopStats {
     pub sensor_to_actuation: LatencyStats,
     /// Command stamp to the instant it acted.
     pub achieved_delay: LatencyStats,
+    /// Controller with an external law: state sent → accepted command received.
+    pub external_latency: LatencyStats,
+    /// Controller with an external law: commands passed on, late, rejected; periods missed.
+    pub external: ExternalCounts,
 }
 
 impl LoopStats {
@@ -69,6 +86,8 @@ impl LoopStats {
             sample_age: LatencyStats::new(),
             sensor_to_actuation: LatencyStats::new(),
             achieved_delay: LatencyStats::new(),
+            external_latency: LatencyStats::new(),
+            external: ExternalCounts::default(),
         }
     }
 
@@ -124,6 +143,11 @@ impl LoopStats {
             sample_age: self.sample_age.summary(),
             sensor_to_actuation: self.sensor_to_actuation.summary(),
             achieved_delay: self.achieved_delay.summary(),
+            external_latency: self.external_latency.summary(),
+            external_accepted: self.external.accepted,
+            external_late: self.external.late,
+            external_rejected: self.external.rejected,
+            external_missed: self.external.missed,
             cpu_user_ns: cpu.usage.user_ns,
             cpu_system_ns: cpu.usage.system_ns,
             cpu_wall_ns: cpu.wall_ns,

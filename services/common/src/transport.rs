@@ -172,7 +172,10 @@ impl RigNode {
             .with_context(|| format!("cannot write the role claim of rig {:?}", self.rig_name))
     }
 
-    fn service<T: ZeroCopySend + Debug + Copy + 'static>(&self, name: &str) -> anyhow::Result<PubSubFactory<T>> {
+    pub(crate) fn service<T: ZeroCopySend + Debug + Copy + 'static>(
+        &self,
+        name: &str,
+    ) -> anyhow::Result<PubSubFactory<T>> {
         open_service(&self.node, name)
     }
 

@@ -1,6 +1,7 @@
 //! One control period: the sample of this deadline waited for, the checks on it, one
 //! [`Controller::step`], the torque published and the period's timing booked.
 
+use crate::external::{ExternalLaw, Reply, StateIn};
 use crate::ports::Ports;
 use crate::redesign::Redesigner;
 use crate::{FROZEN_SENSOR_SAMPLES, stop_outcome};
@@ -42,6 +43,10 @@ pub(crate) struct Control<'a> {
     frozen: FrozenSensorCheck,
     /// In a burst of rejected samples (one event per burst).
     rejecting: bool,
+    /// `controller.law = "external"`: the user's controller, behind this process's checks.
+    pub(crate) external: Option<ExternalLaw>,
+    /// When the external controller's last command passed (the motion start before the first).
+    last_external_ns: u64,
 }
 
 /// What one wait for the sample brought in.
@@ -65,6 +70,7 @@ impl<'a> Control<'a> {
         start_ns: u64,
         stats: LoopStats,
         redesigner: Option<Redesigner>,
+        external: Option<ExternalLaw>,
     ) -> anyhow::Result<Self> {
         let rt = &scenario.realtime;
         let period = scenario.period_ns;
@@ -92,6 +98,8 @@ impl<'a> Control<'a> {
             fault_clock: FaultClock::default(),
             frozen: FrozenSensorCheck::default(),
             rejecting: false,
+            external,
+            last_external_ns: start_ns,
         })
     }
 
@@ -144,9 +152,120 @@ impl<'a> Control<'a> {
                 .send(now, EventKind::FrozenSensor, FROZEN_SENSOR_SAMPLES as f64);
             return Some(RigExit::SensorFrozen);
         }
+        if self.external.is_some() {
+            let (outcome, done) = self.relay(ports, &sample, now, nan_torque);
+            self.book(ports, &tick, &sample, now, done);
+            return outcome;
+        }
         self.command(ports, &sample, now, nan_torque);
-        self.book(ports, &tick, &sample, now);
+        self.book(ports, &tick, &sample, now, monotonic_now_ns());
         None
+    }
+
+    /// `controller.law = "external"`: the state to the external controller, its command (if one
+    /// passes the checks by the reply deadline) to the plant. Returns the run's outcome when the
+    /// client failed, and when this process's own work ended (the state sent: the lateness
+    /// budget is the rig's, the client's time is its own statistic).
+    fn relay(
+        &mut self,
+        ports: &Ports<impl Fn(u64) -> bool>,
+        sample: &StateSample,
+        now: u64,
+        nan_torque: bool,
+    ) -> (Option<RigExit>, u64) {
+        let (Some(law), Some(config)) = (self.external.as_mut(), self.scenario.external.as_ref()) else {
+            return (None, monotonic_now_ns());
+        };
+        if let Some(status) = law.client_exited() {
+            tracing::error!(
+                "controller: the external controller `{}` exited ({status}) at t = {:.3} s; commanding stops",
+                law.describe(),
+                (now.saturating_sub(self.start_ns)) as f64 / 1e9
+            );
+            ports
+                .events
+                .send(now, EventKind::ExternalFault, f64::from(RigExit::ExternalFailed.code()));
+            return (Some(RigExit::ExternalFailed), monotonic_now_ns());
+        }
+        let input = StateIn {
+            sampled_ns: sample.sampled_ns,
+            state: sample.state,
+            applied_torque_nm: sample.applied_torque_nm,
+            acting: (sample.acting_issued_ns, sample.acting_since_ns),
+        };
+        let deadline = now + config.reply_timeout_ns;
+        let sent_at = monotonic_now_ns();
+        let reply = law.exchange(&input, now, deadline, monotonic_now_ns, || {
+            monotonic_now_ns() >= deadline
+        });
+        if std::mem::take(&mut law.foreign_first) {
+            self.foreign_samples = true;
+            ports.events.send(now, EventKind::ForeignSample, law.foreign as f64);
+        }
+        let stats = &mut self.stats;
+        match reply {
+            Reply::Accepted { torque_nm, received_ns } => {
+                stats.external_latency.record(received_ns.saturating_sub(sent_at));
+                stats.external.accepted += 1;
+                self.last_external_ns = received_ns;
+                let acts_at_ns = now + twip_shared_types::seconds_to_ns(self.scenario.file.controller.design_delay_s);
+                let command = TorqueSample {
+                    seq: self.seq,
+                    issued_ns: now,
+                    acts_at_ns,
+                    sent_ns: monotonic_now_ns(),
+                    state_seq: sample.seq,
+                    state_sampled_ns: sample.sampled_ns,
+                    torque_nm: if nan_torque { f64::NAN } else { torque_nm },
+                    u0_nm: torque_nm,
+                    u1_nm: 0.0,
+                    s: 0.0,
+                    status: status_code(StepStatus::Ok),
+                    reserved: 0,
+                };
+                publish(&ports.torque_pub, command);
+                self.seq += 1;
+            }
+            Reply::Missed => {
+                stats.external.missed += 1;
+                stats.periods_without_command += 1;
+            }
+        }
+        stats.external.late = law.check.rejected.of(twip_controller::external::Rejection::Late);
+        stats.external.rejected = law.check.rejected.invalid() + law.foreign;
+        let done = sent_at;
+        let now = monotonic_now_ns();
+        if law.silent(self.last_external_ns, now) {
+            tracing::error!(
+                "controller: external controller `{}` silent at t = {:.3} s: no accepted command for {:.1} ms                  (controller.external.timeout_s); zero torque, the run ends",
+                law.describe(),
+                (self.last_external_ns.saturating_sub(self.start_ns)) as f64 / 1e9,
+                (now - self.last_external_ns) as f64 / 1e6
+            );
+            self.send_zero_torque(ports, sample, now);
+            ports
+                .events
+                .send(now, EventKind::ExternalFault, f64::from(RigExit::ExternalSilent.code()));
+            return (Some(RigExit::ExternalSilent), done);
+        }
+        (None, done)
+    }
+
+    /// An explicit zero command: the safe state on a failed external controller.
+    fn send_zero_torque(&mut self, ports: &Ports<impl Fn(u64) -> bool>, sample: &StateSample, now: u64) {
+        publish(
+            &ports.torque_pub,
+            TorqueSample {
+                seq: self.seq,
+                issued_ns: now,
+                acts_at_ns: now,
+                sent_ns: now,
+                state_seq: sample.seq,
+                state_sampled_ns: sample.sampled_ns,
+                ..TorqueSample::default()
+            },
+        );
+        self.seq += 1;
     }
 
     /// The plant samples on the same grid: waits (busy-polling or asleep on the plant's event,
@@ -255,9 +374,15 @@ impl<'a> Control<'a> {
 
     /// Books the period: the sample's age, its lateness against the budget, the miss budget,
     /// the heartbeat and the periodic report.
-    fn book(&mut self, ports: &mut Ports<impl Fn(u64) -> bool>, tick: &Tick, sample: &StateSample, now: u64) {
+    fn book(
+        &mut self,
+        ports: &mut Ports<impl Fn(u64) -> bool>,
+        tick: &Tick,
+        sample: &StateSample,
+        now: u64,
+        done: u64,
+    ) {
         let rt = self.rt;
-        let done = monotonic_now_ns();
         self.stats.sample_age.record(now.saturating_sub(sample.sampled_ns));
         if self.stats.done(tick, done, rt.lateness_budget_ns) {
             self.stats.periods_without_command += 1; // the command came too late for its period

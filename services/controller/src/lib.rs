@@ -10,10 +10,12 @@
 
 mod arming;
 mod cycle;
+pub mod external;
 mod ports;
 pub mod redesign;
 
 use crate::cycle::Control;
+use crate::external::ExternalLaw;
 use crate::ports::Ports;
 use crate::redesign::Redesigner;
 use std::sync::atomic::AtomicBool;
@@ -36,6 +38,16 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let rt = &scenario.realtime;
     let design = Design::new(scenario.design)?;
     let mut ports = ports::open(rt)?;
+    // `controller.law = "external"`: the client starts before the scheduling below, so it
+    // inherits neither the loop's CPU nor its priority, and is connected before the plant may
+    // start the motion (the ready heartbeat waits for it).
+    let mut external = match &scenario.external {
+        Some(config) => match start_external(&ports, scenario, config, stop) {
+            Ok(law) => Some(law),
+            Err(outcome) => return Ok(outcome),
+        },
+        None => None,
+    };
     // `controller.delay = "measured"`: designs are re-solved on a worker thread, started before
     // the scheduling below (per thread) so it never runs at the loop's priority.
     let redesigner = match scenario.measured_delay {
@@ -48,10 +60,16 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     tracing::info!("controller scheduling: {report}");
 
     let Some(start_ns) = arming::arm(&mut ports, rt, stop)? else {
+        if let Some(law) = external.as_mut() {
+            law.finish();
+        }
         return Ok(stop_outcome());
     };
     ports.connect();
-    let mut control = Control::new(scenario, stop, design, start_ns, stats, redesigner)?;
+    if let Some(law) = external.as_mut() {
+        law.set_motion_start(start_ns);
+    }
+    let mut control = Control::new(scenario, stop, design, start_ns, stats, redesigner, external)?;
 
     let outcome = loop {
         let tick = control.timer.wait_next();
@@ -72,6 +90,9 @@ fn finish(
     stop: &AtomicBool,
 ) -> RigExit {
     let now = monotonic_now_ns();
+    if let Some(law) = control.external.as_mut() {
+        law.finish();
+    }
     publish(&ports.stats_pub, control.stats.report(now, true));
     let outcome = verdict(scenario, control, outcome);
     if let Some(estimate) = control.controller.delay_estimate_ns() {
@@ -112,6 +133,12 @@ fn verdict(scenario: &Scenario, control: &Control, outcome: RigExit) -> RigExit 
     let rt = &scenario.realtime;
     let stats = &control.stats;
     let elapsed_periods = stats.cycles + stats.skipped_cycles;
+    if let Some(law) = control.external.as_ref()
+        && let Some(failed) = law.verdict(stats.external.missed, elapsed_periods)
+        && outcome == RigExit::Finished
+    {
+        return failed;
+    }
     let allowed = rt.max_deadline_miss_fraction * elapsed_periods as f64;
     if outcome == RigExit::Finished && stats.periods_without_command as f64 > allowed {
         tracing::error!(
@@ -131,6 +158,30 @@ fn verdict(scenario: &Scenario, control: &Control, outcome: RigExit) -> RigExit 
         return RigExit::ForeignPublisher;
     }
     outcome
+}
+
+/// Starts the external controller and waits for it to connect; the outcome when it cannot.
+fn start_external(
+    ports: &Ports<impl Fn(u64) -> bool>,
+    scenario: &Scenario,
+    config: &twip_config::ExternalConfig,
+    stop: &AtomicBool,
+) -> Result<ExternalLaw, RigExit> {
+    let failed = |message: String| {
+        tracing::error!("controller: {message}");
+        ports.events.send(
+            monotonic_now_ns(),
+            twip_shared_types::payload::EventKind::ExternalFault,
+            f64::from(RigExit::ExternalFailed.code()),
+        );
+        RigExit::ExternalFailed
+    };
+    let mut law = ExternalLaw::start(&ports.node, scenario, config).map_err(|e| failed(format!("{e:#}")))?;
+    match law.wait_connected(scenario.realtime.connect_timeout_ns, stop) {
+        Ok(()) => Ok(law),
+        Err(_) if stop.load(std::sync::atomic::Ordering::Relaxed) => Err(stop_outcome()),
+        Err(message) => Err(failed(message)),
+    }
 }
 
 /// Why a stop was requested: the launcher died, or Ctrl-C / SIGTERM.

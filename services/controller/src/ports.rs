@@ -21,7 +21,7 @@ pub(crate) struct Ports<W: Fn(u64) -> bool> {
     pub(crate) torque_pub: Pub<TorqueSample>,
     pub(crate) state_sub: Sub<StateSample>,
     /// The node the ports live on, kept as long as they are.
-    _node: RigNode,
+    pub(crate) node: RigNode,
 }
 
 /// Creates the controller's node and ports and announces its publishers in the role claim.
@@ -50,7 +50,7 @@ pub(crate) fn open(rt: &RealTime) -> anyhow::Result<Ports<impl Fn(u64) -> bool>>
         stats_pub,
         torque_pub,
         state_sub,
-        _node: node,
+        node,
     })
 }
 

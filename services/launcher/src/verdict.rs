@@ -504,6 +504,18 @@ impl<'a> Judge<'a> {
                 },
             ));
         }
+        if let Some((t, e)) = self.event_time(EventKind::ExternalFault) {
+            let code = RigExit::from_code(e.value as i32);
+            candidates.push((
+                t,
+                Failure {
+                    service: "external controller",
+                    how: code.map_or("external_fault", RigExit::name),
+                    detail: code.map_or("failed".into(), |c| c.meaning().to_owned()),
+                    at_s: None,
+                },
+            ));
+        }
         if let Some((t, _)) = self.event_time(EventKind::FrozenSensor) {
             candidates.push((
                 t,

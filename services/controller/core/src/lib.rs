@@ -9,6 +9,7 @@
 //! - [`design`]: everything computed once: B0, Q̃, P_z, b_z, the switching gain.
 //! - [`predictor`]: the predictor buffer and the exact ZOH prediction of Theorem 1.
 //! - [`delay_estimator`]: the measured input delay, a windowed median of the plant's reports.
+//! - [`external`]: the checks on an external controller's commands before the plant sees them.
 //! - [`printed`]: the numbers the paper prints, to check against.
 //! - [`law`]: [`Controller::step`], the one step function the lockstep simulation and the
 //!   real-time controller process share.
@@ -35,6 +36,7 @@
 pub mod delay_estimator;
 pub mod design;
 pub mod exp_poly;
+pub mod external;
 pub mod law;
 pub mod linearization;
 pub mod predictor;

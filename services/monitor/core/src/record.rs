@@ -172,18 +172,19 @@ macro_rules! latency_names {
     };
 }
 
-/// Column names of the six latency summaries in `stats.csv`, in [`LATENCY_LABELS`] order.
-pub const LATENCY_COLUMNS: [[&str; 9]; 6] = [
+/// Column names of the seven latency summaries in `stats.csv`, in [`LATENCY_LABELS`] order.
+pub const LATENCY_COLUMNS: [[&str; 9]; 7] = [
     latency_names!("wake_lateness"),
     latency_names!("period"),
     latency_names!("compute"),
     latency_names!("sample_age"),
     latency_names!("sensor_to_actuation"),
     latency_names!("achieved_delay"),
+    latency_names!("external_latency"),
 ];
 
-/// The six latency summaries of a report, in [`LATENCY_COLUMNS`] order.
-pub fn latencies(st: &TimingStats) -> [&LatencySummary; 6] {
+/// The seven latency summaries of a report, in [`LATENCY_COLUMNS`] order.
+pub fn latencies(st: &TimingStats) -> [&LatencySummary; 7] {
     [
         &st.wake_lateness,
         &st.period,
@@ -191,21 +192,24 @@ pub fn latencies(st: &TimingStats) -> [&LatencySummary; 6] {
         &st.sample_age,
         &st.sensor_to_actuation,
         &st.achieved_delay,
+        &st.external_latency,
     ]
 }
 
-/// Human names of the six latency summaries.
-pub const LATENCY_LABELS: [&str; 6] = [
+/// Human names of the seven latency summaries.
+pub const LATENCY_LABELS: [&str; 7] = [
     "wake-up lateness",
     "period",
     "compute",
     "sample age",
     "sensor-to-actuation",
     "achieved delay",
+    "external controller",
 ];
 
-/// The fields of a timing report received at `recv_ns`: 20 scalars (the last five the process's
-/// CPU use since the motion start) and 6 latency summaries.
+/// The fields of a timing report received at `recv_ns`: 24 scalars (five of them the process's
+/// CPU use since the motion start, four the external controller's commands) and 7 latency
+/// summaries.
 pub fn stats_fields(
     st: &TimingStats,
     recv_ns: TimeNs,
@@ -236,6 +240,10 @@ pub fn stats_fields(
         ("cpu_wall_ns", Val::U(st.cpu_wall_ns)),
         ("voluntary_switches", Val::U(st.voluntary_switches)),
         ("involuntary_switches", Val::U(st.involuntary_switches)),
+        ("external_accepted", Val::U(st.external_accepted)),
+        ("external_late", Val::U(st.external_late)),
+        ("external_rejected", Val::U(st.external_rejected)),
+        ("external_missed", Val::U(st.external_missed)),
     ];
     for (names, l) in LATENCY_COLUMNS.iter().zip(latencies(st)) {
         let values = [
