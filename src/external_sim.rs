@@ -31,8 +31,10 @@ struct LockstepExternal {
     last_accepted_ns: TimeNs,
     missed: u64,
     steps: u64,
-    /// Why the law halted.
-    halted: Option<String>,
+    /// A step got no answer at all within the real-time bound.
+    silent: bool,
+    /// Why the law halted: the outcome and the message.
+    halted: Option<(RigExit, String)>,
 }
 
 impl LockstepLaw for LockstepExternal {
@@ -46,27 +48,51 @@ impl LockstepLaw for LockstepExternal {
         let until = Instant::now() + self.wait;
         let reply = self
             .law
-            .exchange(&input, now_ns, now_ns, || now_ns, || Instant::now() >= until);
+            .exchange(&input, now_ns, now_ns, || now_ns, || Instant::now() >= until, true);
         self.steps += 1;
         let torque_nm = match reply {
             Reply::Accepted { torque_nm, .. } => {
                 self.last_accepted_ns = now_ns;
                 torque_nm
             }
-            Reply::Missed => {
+            Reply::Rejected => {
                 self.missed += 1;
                 self.held_nm
             }
+            Reply::Missed => {
+                self.missed += 1;
+                self.silent = true;
+                self.held_nm
+            }
         };
-        if now_ns.saturating_sub(self.last_accepted_ns) > self.timeout_ns || self.law.client_exited().is_some() {
+        // No answer within the real-time bound, or none accepted for timeout_s of simulated
+        // time: the client is silent (or gone).
+        let starved = now_ns.saturating_sub(self.last_accepted_ns) > self.timeout_ns;
+        if self.silent || starved || self.law.client_exited().is_some() {
+            let name = self.law.describe();
             self.halted = Some(match self.law.client_exited() {
-                Some(status) => format!("the external controller `{}` exited ({status})", self.law.describe()),
-                None => format!(
-                    "the external controller `{}` is silent at t = {:.3} s: no accepted command within \
-                     controller.external.lockstep_timeout_s = {:.1} s per step",
-                    self.law.describe(),
-                    ns_to_seconds(now_ns),
-                    self.wait.as_secs_f64()
+                Some(status) => (
+                    RigExit::ExternalFailed,
+                    format!("the external controller `{name}` exited ({status})"),
+                ),
+                None if self.silent => (
+                    RigExit::ExternalSilent,
+                    format!(
+                        "the external controller `{name}` is silent at t = {:.3} s: no answer within \
+                         controller.external.lockstep_timeout_s = {:.1} s",
+                        ns_to_seconds(now_ns),
+                        self.wait.as_secs_f64()
+                    ),
+                ),
+                None => (
+                    RigExit::ExternalRejected,
+                    format!(
+                        "the external controller `{name}` sent no acceptable command for \
+                         controller.external.timeout_s = {:.3} s up to t = {:.3} s (rejected: {})",
+                        ns_to_seconds(self.timeout_ns),
+                        ns_to_seconds(now_ns),
+                        self.law.check.rejected.describe()
+                    ),
                 ),
             });
         }
@@ -130,14 +156,15 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<(SimRun, Option<RigExit>)> {
             last_accepted_ns: 0,
             missed: 0,
             steps: 0,
+            silent: false,
             halted: None,
         };
         let run = sim::run_with(scenario, &mut external)?;
         external.law.finish();
         let outcome = match &external.halted {
-            Some(why) => {
+            Some((outcome, why)) => {
                 tracing::error!("sim: {why}");
-                Some(RigExit::ExternalSilent)
+                Some(*outcome)
             }
             None => external.law.verdict(external.missed, external.steps),
         };

@@ -91,6 +91,16 @@ pub struct TimingReport {
     pub sensor_to_actuation: LatencySummary,
     /// Plant: command stamp to actuation.
     pub achieved_delay: LatencySummary,
+    /// Controller, `controller.law = "external"`: state sent → accepted command received.
+    pub external_latency: LatencySummary,
+    /// Controller, external law: commands passed on to the plant.
+    pub external_accepted: u64,
+    /// Controller, external law: commands rejected as late.
+    pub external_late: u64,
+    /// Controller, external law: commands rejected as invalid or from another process.
+    pub external_rejected: u64,
+    /// Controller, external law: periods in which no command passed.
+    pub external_missed: u64,
 }
 
 impl TimingReport {
@@ -115,6 +125,11 @@ impl TimingReport {
             sample_age: st.sample_age,
             sensor_to_actuation: st.sensor_to_actuation,
             achieved_delay: st.achieved_delay,
+            external_latency: st.external_latency,
+            external_accepted: st.external_accepted,
+            external_late: st.external_late,
+            external_rejected: st.external_rejected,
+            external_missed: st.external_missed,
         }
     }
 }

@@ -90,9 +90,15 @@ impl Client {
             name: ENV_TOKEN,
             problem: format!("not a decimal u64: {e}"),
         })?;
+        Self::connect_with_file(&config_path, &rig_name, token)
+    }
+
+    /// Joins the rig `rig_name` with the iceoryx2 configuration file at `config_path` and the
+    /// session `token` (what [`Client::from_env`] reads from the environment).
+    pub fn connect_with_file(config_path: &str, rig_name: &str, token: u64) -> Result<Self, ClientError> {
         let path = FilePath::new(config_path.as_bytes()).map_err(|e| iox("the configuration path", e))?;
         let config = Config::from_file(&path).map_err(|e| iox(&format!("reading {config_path}"), e))?;
-        Self::connect(&config, &rig_name, token)
+        Self::connect(&config, rig_name, token)
     }
 
     /// Joins the rig `rig_name` with an iceoryx2 `config` and the session `token`.

@@ -47,6 +47,8 @@ pub(crate) struct Control<'a> {
     pub(crate) external: Option<ExternalLaw>,
     /// When the external controller's last command passed (the motion start before the first).
     last_external_ns: u64,
+    /// States sent to the external controller since its last command passed.
+    external_misses_in_row: u64,
 }
 
 /// What one wait for the sample brought in.
@@ -100,6 +102,7 @@ impl<'a> Control<'a> {
             rejecting: false,
             external,
             last_external_ns: start_ns,
+            external_misses_in_row: 0,
         })
     }
 
@@ -195,9 +198,8 @@ impl<'a> Control<'a> {
         };
         let deadline = now + config.reply_timeout_ns;
         let sent_at = monotonic_now_ns();
-        let reply = law.exchange(&input, now, deadline, monotonic_now_ns, || {
-            monotonic_now_ns() >= deadline
-        });
+        let until_deadline = || monotonic_now_ns() >= deadline;
+        let reply = law.exchange(&input, now, deadline, monotonic_now_ns, until_deadline, false);
         if std::mem::take(&mut law.foreign_first) {
             self.foreign_samples = true;
             ports.events.send(now, EventKind::ForeignSample, law.foreign as f64);
@@ -208,6 +210,7 @@ impl<'a> Control<'a> {
                 stats.external_latency.record(received_ns.saturating_sub(sent_at));
                 stats.external.accepted += 1;
                 self.last_external_ns = received_ns;
+                self.external_misses_in_row = 0;
                 let acts_at_ns = now + twip_shared_types::seconds_to_ns(self.scenario.file.controller.design_delay_s);
                 let command = TorqueSample {
                     seq: self.seq,
@@ -226,16 +229,17 @@ impl<'a> Control<'a> {
                 publish(&ports.torque_pub, command);
                 self.seq += 1;
             }
-            Reply::Missed => {
+            Reply::Missed | Reply::Rejected => {
+                self.external_misses_in_row += 1;
                 stats.external.missed += 1;
                 stats.periods_without_command += 1;
             }
         }
-        stats.external.late = law.check.rejected.of(twip_controller::external::Rejection::Late);
+        stats.external.late = law.check.rejected.late();
         stats.external.rejected = law.check.rejected.invalid() + law.foreign;
         let done = sent_at;
         let now = monotonic_now_ns();
-        if law.silent(self.last_external_ns, now) {
+        if law.silent(self.last_external_ns, now, self.external_misses_in_row) {
             tracing::error!(
                 "controller: external controller `{}` silent at t = {:.3} s: no accepted command for {:.1} ms                  (controller.external.timeout_s); zero torque, the run ends",
                 law.describe(),
@@ -243,9 +247,10 @@ impl<'a> Control<'a> {
                 (now - self.last_external_ns) as f64 / 1e6
             );
             self.send_zero_torque(ports, sample, now);
-            ports
-                .events
-                .send(now, EventKind::ExternalFault, f64::from(RigExit::ExternalSilent.code()));
+            // Stamped when the silence began, as a peer's silence is.
+            let began = self.last_external_ns;
+            let code = f64::from(RigExit::ExternalSilent.code());
+            ports.events.send(began, EventKind::ExternalFault, code);
             return (Some(RigExit::ExternalSilent), done);
         }
         (None, done)

@@ -47,6 +47,8 @@ pub enum Reply {
     },
     /// None passed before the deadline.
     Missed,
+    /// Lockstep: the first answer to the state was rejected (counted); no other is waited for.
+    Rejected,
 }
 
 /// The external controller: its process, its ports, and the check of its commands.
@@ -166,6 +168,8 @@ impl ExternalLaw {
     /// One exchange: `input` goes out stamped `issued_ns`, due back by `deadline_ns` on the
     /// clock `now`; the wait for it ends at `now() >= wait_until_ns` (the deadline in a real-time
     /// run; a bound on real time in lockstep, where `now` is the simulated clock and stands still).
+    /// With `first_answer_only` (lockstep) the exchange ends with the first answer to the state,
+    /// accepted or not; in real time a valid answer may follow a rejected one until the deadline.
     pub fn exchange(
         &mut self,
         input: &StateIn,
@@ -173,9 +177,10 @@ impl ExternalLaw {
         deadline_ns: TimeNs,
         now: impl Fn() -> TimeNs,
         wait_until: impl Fn() -> bool,
+        first_answer_only: bool,
     ) -> Reply {
         // Answers to the previous state that came after its wait: judged against it (late).
-        self.collect(&now);
+        self.collect(&now, false);
         let t_s = ns_to_seconds(input.sampled_ns.saturating_sub(self.motion_start_ns));
         let target = self.target.state_at(t_s);
         let state = ExternalState {
@@ -199,7 +204,7 @@ impl ExternalLaw {
         self.check.sent(&state);
         self.ports.send(state);
         loop {
-            if let Some(reply) = self.collect(&now) {
+            if let Some(reply) = self.collect(&now, first_answer_only) {
                 return reply;
             }
             if wait_until() {
@@ -211,9 +216,11 @@ impl ExternalLaw {
         }
     }
 
-    /// Judges every command received; the first accepted one.
-    fn collect(&mut self, now: &impl Fn() -> TimeNs) -> Option<Reply> {
+    /// Judges every command received; the first accepted one (or, with `first_answer_only`,
+    /// the first answer to the newest state, rejected or not).
+    fn collect(&mut self, now: &impl Fn() -> TimeNs, first_answer_only: bool) -> Option<Reply> {
         let mut reply = None;
+        let newest = self.seq.wrapping_sub(1);
         let check = &mut self.check;
         let mut foreign_first = false;
         self.ports.drain(
@@ -224,7 +231,12 @@ impl ExternalLaw {
                         reply = Some(Reply::Accepted { torque_nm, received_ns });
                     }
                     Ok(_) => {}
-                    Err(why) => log_rejection(why, &command),
+                    Err(why) => {
+                        log_rejection(why, &command);
+                        if first_answer_only && command.state_seq == newest && reply.is_none() {
+                            reply = Some(Reply::Rejected);
+                        }
+                    }
                 }
             },
             |first| foreign_first |= first,
@@ -261,7 +273,7 @@ impl ExternalLaw {
              from another process: {}",
             self.describe(),
             self.check.accepted,
-            counts.of(Rejection::Late),
+            counts.late(),
             counts.invalid(),
             counts.describe(),
             self.foreign,
@@ -277,9 +289,12 @@ impl ExternalLaw {
         None
     }
 
-    /// No command passed for `controller.external.timeout_s` since `last_ns`.
-    pub fn silent(&self, last_ns: TimeNs, now_ns: TimeNs) -> bool {
+    /// No command passed for `controller.external.timeout_s` since `last_ns`, over at least as
+    /// many states sent (`missed_in_row`) as the timeout has periods: a stall of the rig's own
+    /// loop, which sent no state meanwhile, is not the client's silence.
+    pub fn silent(&self, last_ns: TimeNs, now_ns: TimeNs, missed_in_row: u64) -> bool {
         now_ns.saturating_sub(last_ns) > self.config.timeout_ns
+            && missed_in_row >= (self.config.timeout_ns / self.period_ns.max(1)).max(1)
     }
 }
 

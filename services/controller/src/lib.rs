@@ -27,7 +27,7 @@ use twip_common::transport::publish;
 use twip_config::Scenario;
 use twip_controller::Design;
 use twip_runtime::monotonic_now_ns;
-use twip_shared_types::payload::{Phase, Role};
+use twip_shared_types::payload::{EventKind, Phase, Role};
 
 /// This many fresh samples in a row with an identical state of non-zero velocity is a frozen
 /// sensor: a moving pendulum never repeats its state exactly.
@@ -44,7 +44,12 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let mut external = match &scenario.external {
         Some(config) => match start_external(&ports, scenario, config, stop) {
             Ok(law) => Some(law),
-            Err(outcome) => return Ok(outcome),
+            Err(outcome) => {
+                // Long enough for the launcher to read the event that names the failure.
+                ports.beacon.send(monotonic_now_ns(), Phase::Faulted);
+                linger(&mut ports.beacon, Phase::Faulted, stop);
+                return Ok(outcome);
+            }
         },
         None => None,
     };
@@ -95,6 +100,11 @@ fn finish(
     }
     publish(&ports.stats_pub, control.stats.report(now, true));
     let outcome = verdict(scenario, control, outcome);
+    if outcome == RigExit::ExternalRejected {
+        ports
+            .events
+            .send(now, EventKind::ExternalFault, f64::from(outcome.code()));
+    }
     if let Some(estimate) = control.controller.delay_estimate_ns() {
         tracing::info!(
             "controller: measured delay {:.3} ms at the end; {} designs re-solved, {} swapped in, design τ {:.3} ms",
@@ -171,7 +181,7 @@ fn start_external(
         tracing::error!("controller: {message}");
         ports.events.send(
             monotonic_now_ns(),
-            twip_shared_types::payload::EventKind::ExternalFault,
+            EventKind::ExternalFault,
             f64::from(RigExit::ExternalFailed.code()),
         );
         RigExit::ExternalFailed

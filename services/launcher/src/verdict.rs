@@ -506,12 +506,25 @@ impl<'a> Judge<'a> {
         }
         if let Some((t, e)) = self.event_time(EventKind::ExternalFault) {
             let code = RigExit::from_code(e.value as i32);
+            let detail = match code {
+                Some(RigExit::ExternalFailed) => {
+                    "could not start, exited, or never connected (controller.external.command; the controller's \
+                     log line says which)"
+                }
+                Some(RigExit::ExternalSilent) => {
+                    "went silent: no accepted command for controller.external.timeout_s; zero torque, the run ended"
+                }
+                Some(RigExit::ExternalRejected) => {
+                    "sent too many late or rejected commands (over controller.external.max_bad_fraction of the periods)"
+                }
+                _ => "failed",
+            };
             candidates.push((
                 t,
                 Failure {
                     service: "external controller",
                     how: code.map_or("external_fault", RigExit::name),
-                    detail: code.map_or("failed".into(), |c| c.meaning().to_owned()),
+                    detail: detail.into(),
                     at_s: None,
                 },
             ));

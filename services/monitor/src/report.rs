@@ -284,8 +284,14 @@ fn timing_section(o: &mut String, summary: &RigSummary) {
             &t.sample_age,
             &t.sensor_to_actuation,
             &t.achieved_delay,
+            &t.external_latency,
         ];
+        // The external controller's row only where one ran (`controller.law = "external"`).
+        let external = t.external_latency.count > 0 || t.external_missed > 0;
         for (label, l) in LATENCY_LABELS.iter().zip(all) {
+            if std::ptr::eq(l, &t.external_latency) && !external {
+                continue;
+            }
             if l.count == 0 {
                 let _ = writeln!(o, "| {label} | 0 | — | — | — | — | — | — | — | — |");
             } else {
@@ -315,6 +321,19 @@ fn timing_section(o: &mut String, summary: &RigSummary) {
             t.reordered_samples,
             t.stale_cycles
         );
+        if external {
+            let _ = writeln!(
+                o,
+                "External controller (`controller.law = \"external\"`; its row above runs from the state sent to its \
+                 accepted command received): {} commands passed on, late commands: {} of {} periods, rejected {}, \
+                 periods without a command {}.\n",
+                t.external_accepted,
+                t.external_late,
+                t.cycles + t.skipped_cycles,
+                t.external_rejected,
+                t.external_missed
+            );
+        }
     }
     if let Some(b) = &summary.sensor_to_actuation_beyond_tau_ns {
         let _ = writeln!(

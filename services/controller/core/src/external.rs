@@ -82,9 +82,15 @@ impl RejectionCounts {
         self.0.iter().sum()
     }
 
+    /// Commands that came too late: after their state's deadline, or after a newer state was
+    /// sent (stale).
+    pub fn late(&self) -> u64 {
+        self.of(Rejection::Late) + self.of(Rejection::Stale)
+    }
+
     /// Late ones aside: commands that were wrong, not slow.
     pub fn invalid(&self) -> u64 {
-        self.total() - self.of(Rejection::Late)
+        self.total() - self.late()
     }
 
     /// `"late 312, non_finite 4"`: the non-zero counts, or `"none"`.
@@ -278,7 +284,8 @@ mod tests {
         assert_eq!(check.judge(&answer(&s, 0.5), 0), Err(Rejection::Stale));
         assert_eq!(check.accepted, 1);
         assert_eq!(check.rejected.total(), 3);
-        assert_eq!(check.rejected.invalid(), 3);
+        assert_eq!(check.rejected.invalid(), 2, "a stale answer is a late one");
+        assert_eq!(check.rejected.late(), 1);
         assert_eq!(check.rejected.describe(), "unknown_state 1, stale 1, duplicate 1");
     }
 }

@@ -362,6 +362,7 @@ impl Recording {
             &st.sample_age,
             &st.sensor_to_actuation,
             &st.achieved_delay,
+            &st.external_latency,
         ]
         .into_iter()
         .all(latency_finite);
