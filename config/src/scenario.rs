@@ -6,7 +6,7 @@ use crate::hardware::{Hardware, PlantBackend};
 use crate::schema::{LaunchFile, LawName, WakeName};
 use serde::Serialize;
 use std::path::PathBuf;
-use twip_controller::{Controller, Design, DesignParams, LawOptions, MeasuredDelayOptions};
+use twip_controller::{ControlLaw, Controller, Design, DesignParams, LawOptions, MeasuredDelayOptions};
 use twip_plant::PlantConfig;
 use twip_runtime::rt_setup::RtRequest;
 use twip_shared_types::TimeNs;
@@ -22,6 +22,10 @@ pub struct Scenario {
     pub design: DesignParams,
     /// Which control law runs (`controller.law`).
     pub law_name: LawName,
+    /// The built-in law of `controller.law` (`None` for `"external"`). [`Scenario::design`] and
+    /// [`Scenario::law`] are already its effective ones (the baselines' τ = 0, no predictor, no
+    /// switching); [`Scenario::controller`] adds the PID.
+    pub control_law: Option<ControlLaw>,
     /// The control law's run-time options.
     pub law: LawOptions,
     /// `controller.law = "external"`: the user's controller process (`None` otherwise).
@@ -130,11 +134,14 @@ impl Scenario {
         }
     }
 
-    /// The controller of this scenario for `design`, its target time 0 at `start_ns`: with the
-    /// measured delay when `controller.delay = "measured"`. The lockstep simulation and the
-    /// controller process build theirs here.
+    /// The controller of this scenario for `design`, its target time 0 at `start_ns`: the law
+    /// of `controller.law`, with the measured delay when `controller.delay = "measured"`. The
+    /// lockstep simulation and the controller process build theirs here.
     pub fn controller(&self, design: Design, start_ns: TimeNs) -> Controller {
-        let controller = Controller::new(design, self.law, start_ns);
+        let controller = match self.control_law {
+            Some(law) => law.controller(design, self.law, start_ns),
+            None => Controller::new(design, self.law, start_ns),
+        };
         match self.measured_delay {
             Some(options) => controller.with_measured_delay(options),
             None => controller,

@@ -1,7 +1,7 @@
 //! `[controller]` and the `[*.rt]` scheduling sections.
 
 use serde::{Deserialize, Serialize};
-use twip_controller::DesignParams;
+use twip_controller::{DesignParams, PidGains};
 
 /// `[controller]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -60,6 +60,8 @@ pub struct ControllerSection {
     pub rt: RtSection,
     /// `[controller.external]`: the user's controller process (`law = "external"`).
     pub external: ExternalSection,
+    /// `[controller.pid]`: the cascaded PID's gains and limits (`law = "pid"`).
+    pub pid: PidSection,
 }
 
 impl Default for ControllerSection {
@@ -95,6 +97,7 @@ impl Default for ControllerSection {
                 cpu_dma_latency_us: 0,
             },
             external: ExternalSection::default(),
+            pid: PidSection::default(),
         }
     }
 }
@@ -157,6 +160,65 @@ impl Default for ExternalSection {
             timeout_s: 0.05,
             lockstep_timeout_s: 1.0,
             max_bad_fraction: 0.01,
+        }
+    }
+}
+
+/// `[controller.pid]`: the cascaded PID (`law = "pid"`, `twip_controller::pid`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PidSection {
+    /// Inner loop, proportional: N·m per rad of φ − φ_ref.
+    pub pitch_kp: f64,
+    /// Inner loop, integral: N·m per rad·s.
+    pub pitch_ki: f64,
+    /// Inner loop, derivative on the measured φ: N·m per rad/s.
+    pub pitch_kd: f64,
+    /// Outer loop, proportional: rad of lean per m of x̄ − x.
+    pub position_kp: f64,
+    /// Outer loop, integral: rad per m·s.
+    pub position_ki: f64,
+    /// Outer loop, derivative on the measured x: rad per m/s.
+    pub position_kd: f64,
+    /// Time constant of both derivatives' first-order filter, s.
+    pub derivative_filter_s: f64,
+    /// Largest lean angle the outer loop asks for, rad.
+    pub max_pitch_rad: f64,
+}
+
+impl Default for PidSection {
+    fn default() -> Self {
+        Self::from(PidGains::baseline())
+    }
+}
+
+impl From<PidGains> for PidSection {
+    fn from(g: PidGains) -> Self {
+        Self {
+            pitch_kp: g.pitch_kp,
+            pitch_ki: g.pitch_ki,
+            pitch_kd: g.pitch_kd,
+            position_kp: g.position_kp,
+            position_ki: g.position_ki,
+            position_kd: g.position_kd,
+            derivative_filter_s: g.derivative_filter_s,
+            max_pitch_rad: g.max_pitch_rad,
+        }
+    }
+}
+
+impl PidSection {
+    /// The gains, in the core's type.
+    pub fn gains(&self) -> PidGains {
+        PidGains {
+            pitch_kp: self.pitch_kp,
+            pitch_ki: self.pitch_ki,
+            pitch_kd: self.pitch_kd,
+            position_kp: self.position_kp,
+            position_ki: self.position_ki,
+            position_kd: self.position_kd,
+            derivative_filter_s: self.derivative_filter_s,
+            max_pitch_rad: self.max_pitch_rad,
         }
     }
 }

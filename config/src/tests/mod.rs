@@ -1,6 +1,7 @@
 //! The crate's behaviour from the outside: files and `--set`s in, scenarios or errors out.
 
 mod hardware;
+mod laws;
 
 use crate::{ConfigError, RIG_NAME_MAX_LEN, Scenario};
 use std::path::Path;

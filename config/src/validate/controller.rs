@@ -5,7 +5,7 @@ use crate::checker::{Checker, closed, left_open};
 use crate::error::ConfigError;
 use crate::scenario::ExternalConfig;
 use crate::schema::{ControllerSection, DelaySourceName, LaunchFile, LawName, PlantSection, SwitchingLawName};
-use twip_controller::{BackAndForthTarget, DesignParams, LawOptions, MeasuredDelayOptions, SwitchingLaw};
+use twip_controller::{BackAndForthTarget, ControlLaw, DesignParams, LawOptions, MeasuredDelayOptions, SwitchingLaw};
 use twip_shared_types::seconds_to_ns;
 
 /// The `[model]`, `[target]` and `[controller]` keys, each on its own.
@@ -40,13 +40,54 @@ pub(super) fn check(check: &Checker<'_>, file: &LaunchFile) -> Result<(), Config
         ("controller.sample_wait_s", c.sample_wait_s, closed(0.0, 1.0), "[0, 1] seconds"),
         ("controller.wake_lead_s", c.wake_lead_s, closed(0.0, 1.0), "[0, 1] seconds"),
     ];
+    check.ranges(&ranges)?;
+    pid(check, c)?;
+    if matches!(c.law, LawName::Lqr | LawName::Pid) && c.delay == DelaySourceName::Measured {
+        return Err(check.error_with(
+            "controller.delay",
+            &["controller.law"],
+            "\"measured\"",
+            &format!(
+                "\"design\" with controller.law = \"{}\" (a baseline without delay compensation has no \
+                 predictor to follow a measured delay)",
+                c.law.as_str()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// `[controller.pid]` on its own (checked whichever law runs, so a later switch to it works).
+fn pid(check: &Checker<'_>, c: &ControllerSection) -> Result<(), ConfigError> {
+    let p = &c.pid;
+    #[rustfmt::skip]
+    let ranges = [
+        ("controller.pid.pitch_kp", p.pitch_kp, closed(0.0, 1e6), "[0, 1e6] N·m/rad"),
+        ("controller.pid.pitch_ki", p.pitch_ki, closed(0.0, 1e6), "[0, 1e6] N·m/(rad·s)"),
+        ("controller.pid.pitch_kd", p.pitch_kd, closed(0.0, 1e6), "[0, 1e6] N·m·s/rad"),
+        ("controller.pid.position_kp", p.position_kp, closed(0.0, 100.0), "[0, 100] rad/m"),
+        ("controller.pid.position_ki", p.position_ki, closed(0.0, 100.0), "[0, 100] rad/(m·s)"),
+        ("controller.pid.position_kd", p.position_kd, closed(0.0, 100.0), "[0, 100] rad·s/m"),
+        ("controller.pid.derivative_filter_s", p.derivative_filter_s, closed(0.0, 1.0), "[0, 1] seconds"),
+        ("controller.pid.max_pitch_rad", p.max_pitch_rad, left_open(0.0, 1.5), "(0, 1.5] rad"),
+    ];
     check.ranges(&ranges)
 }
 
-/// The design's inputs.
+/// The built-in law `controller.law` names (`None` for `"external"`, the user's process).
+pub(super) fn control_law(c: &ControllerSection) -> Option<ControlLaw> {
+    match c.law {
+        LawName::Paper => Some(ControlLaw::Paper),
+        LawName::Lqr => Some(ControlLaw::Lqr),
+        LawName::Pid => Some(ControlLaw::Pid(c.pid.gains())),
+        LawName::External => None,
+    }
+}
+
+/// The design's inputs, as the law runs them (the baselines' without delay).
 pub(super) fn design(file: &LaunchFile) -> DesignParams {
     let c = &file.controller;
-    DesignParams {
+    let params = DesignParams {
         model: file.model,
         delay_s: c.design_delay_s,
         q_diag: c.q,
@@ -58,12 +99,14 @@ pub(super) fn design(file: &LaunchFile) -> DesignParams {
             a: file.target.a,
             alpha: file.target.alpha,
         },
-    }
+    };
+    control_law(c).map_or(params, |law| law.design_params(params))
 }
 
-/// The control law's run-time options.
+/// The control law's run-time options, as the law runs them (the baselines' without predictor
+/// and switching).
 pub(super) fn law(c: &ControllerSection, p: &PlantSection, grid: &Grid) -> LawOptions {
-    LawOptions {
+    let options = LawOptions {
         switching: c.switching,
         switching_law: match c.switching_law {
             SwitchingLawName::Sign => SwitchingLaw::Sign,
@@ -76,7 +119,8 @@ pub(super) fn law(c: &ControllerSection, p: &PlantSection, grid: &Grid) -> LawOp
         torque_limit_nm: p.torque_limit_nm,
         period_ns: grid.period_ns,
         max_measurement_age_ns: seconds_to_ns(c.plant_timeout_s).max(grid.period_ns) + grid.sensor_period_ns,
-    }
+    };
+    control_law(c).map_or(options, |law| law.options(options))
 }
 
 /// `controller.delay = "measured"`: the estimator's and re-design's settings.

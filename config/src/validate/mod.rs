@@ -45,6 +45,7 @@ pub(crate) fn scenario(file: LaunchFile, path: &Path, set: &[SetKey]) -> Result<
         law: controller::law(c, p, &grid),
         measured_delay: controller::measured_delay(c),
         law_name: c.law,
+        control_law: controller::control_law(c),
         external,
         realtime: rig::realtime(&file, &grid, controller_rt, plant_rt),
         duration_ns: seconds_to_ns(file.rig.duration_s),

@@ -5,8 +5,9 @@
 //! its input are answered with zero torque and a [`StepStatus`].
 
 use crate::delay_estimator::DelayEstimator;
-use crate::design::Design;
+use crate::design::{Design, DesignParams};
 use crate::exp_poly::ExpPoly;
+use crate::pid::{CascadedPid, PidGains};
 use crate::predictor::{IssuedCommand, Predictor};
 use nalgebra::{RowVector4, Vector4};
 use twip_shared_types::{StateVector, TimeNs, ns_to_seconds};
@@ -54,6 +55,54 @@ pub struct LawOptions {
     pub period_ns: TimeNs,
     /// Oldest measurement age the predictor buffer must cover, ns.
     pub max_measurement_age_ns: TimeNs,
+}
+
+/// Which built-in law runs (`controller.law`), as what it makes of the design's inputs and of
+/// the law's options: the configuration applies these, so a scenario's design and options are
+/// the effective ones.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ControlLaw {
+    /// Theorem 1 as configured: optimal tracking plus ISMC on the predictor state.
+    Paper,
+    /// The textbook baseline the paper improves on: infinite-horizon LQR on (A, B) with the
+    /// same Q and R, tracking X̄ on the raw delayed state. It is the paper's design at τ = 0
+    /// (B0 = B, Q̃ = Q: eq. 15 is the CARE on (A, B), b_z the tracking feed-forward of eq. 16),
+    /// without the predictor and without u1.
+    Lqr,
+    /// The cascaded PID of [`crate::pid`] (u0 = its torque, u1 = s = 0).
+    Pid(PidGains),
+}
+
+impl ControlLaw {
+    /// The design inputs this law runs on: τ = 0 for the baselines (no delay compensation).
+    pub fn design_params(&self, params: DesignParams) -> DesignParams {
+        match self {
+            Self::Paper => params,
+            Self::Lqr | Self::Pid(_) => DesignParams { delay_s: 0.0, ..params },
+        }
+    }
+
+    /// The options this law runs with: no predictor and no switching for the baselines.
+    pub fn options(&self, options: LawOptions) -> LawOptions {
+        match self {
+            Self::Paper => options,
+            Self::Lqr | Self::Pid(_) => LawOptions {
+                predictor: false,
+                switching: false,
+                ..options
+            },
+        }
+    }
+
+    /// The controller of this law for `design` (made from [`Self::design_params`]) and
+    /// `options` (from [`Self::options`]), its target time 0 at `start_ns`.
+    pub fn controller(&self, design: Design, options: LawOptions, start_ns: TimeNs) -> Controller {
+        let controller = Controller::new(design, options, start_ns);
+        match *self {
+            Self::Pid(gains) => controller.with_pid(gains),
+            Self::Paper | Self::Lqr => controller,
+        }
+    }
 }
 
 /// `controller.delay = "measured"`: the predictor bridges the delay estimated from when
@@ -214,6 +263,8 @@ pub struct Controller {
     last_issued: Option<IssuedCommand>,
     /// `controller.delay = "measured"`.
     measured: Option<MeasuredDelay>,
+    /// `controller.law = "pid"`: the cascaded PID replaces eqs. (14)–(19).
+    pid: Option<CascadedPid>,
 }
 
 impl Controller {
@@ -232,7 +283,21 @@ impl Controller {
             sliding: None,
             last_issued: None,
             measured: None,
+            pid: None,
         }
+    }
+
+    /// The same controller running the cascaded PID of [`crate::pid`] with `gains` instead of
+    /// eqs. (14)–(19): the same start, checks, torque limit, slew limit and record of commands.
+    /// Call before the first step.
+    pub fn with_pid(mut self, gains: PidGains) -> Self {
+        self.pid = Some(CascadedPid::new(gains, self.options.torque_limit_nm));
+        self
+    }
+
+    /// The cascaded PID's state, with `controller.law = "pid"`.
+    pub fn pid(&self) -> Option<&CascadedPid> {
+        self.pid.as_ref()
     }
 
     /// A predictor buffer that covers horizons up to `largest_delay_ns` plus the oldest
@@ -373,6 +438,16 @@ impl Controller {
             return self.issue(out);
         }
         let measured = Vector4::from(measurement.state);
+        if self.pid.is_some() {
+            let sampled_s = self.target_time_s(measurement.sampled_ns);
+            let target = self.target.eval(sampled_s);
+            let [phi, _, x, _] = measurement.state;
+            if let Some(pid) = self.pid.as_mut() {
+                out.u0 = pid.step(phi, x, target[2], sampled_s).torque_nm;
+            }
+            out.error_used = (measured - target).into();
+            return self.command(out, now_ns);
+        }
         let t_s = self.target_time_s(now_ns);
         let error = if self.options.predictor {
             let prediction = self.predictor.predict(&measured, measurement.sampled_ns, acts_at_ns);
@@ -421,6 +496,11 @@ impl Controller {
         if self.options.switching {
             out.u1 = -self.design.switching_gain * self.options.switching_law.factor(out.s);
         }
+        self.command(out, now_ns)
+    }
+
+    /// The command of `out`'s u0 + u1: clamped to the torque limit, slew-limited, issued.
+    fn command(&mut self, mut out: ControlOutput, now_ns: TimeNs) -> ControlOutput {
         let total = out.u0 + out.u1;
         let limit = self.options.torque_limit_nm;
         let clamped = total.clamp(-limit, limit);

@@ -11,7 +11,9 @@
 //! - [`delay_estimator`]: the measured input delay, a windowed median of the plant's reports.
 //! - [`printed`]: the numbers the paper prints, to check against.
 //! - [`law`]: [`Controller::step`], the one step function the lockstep simulation and the
-//!   real-time controller process share.
+//!   real-time controller process share; [`ControlLaw`], the built-in laws (the paper's, the
+//!   textbook LQR baseline, the cascaded PID).
+//! - [`pid`]: the cascaded PID baseline (pitch inner loop, position outer loop).
 //!
 //! This crate never does I/O, never reads configuration files and never imports a transport.
 //!
@@ -37,6 +39,7 @@ pub mod design;
 pub mod exp_poly;
 pub mod law;
 pub mod linearization;
+pub mod pid;
 pub mod predictor;
 pub mod printed;
 pub mod riccati;
@@ -44,6 +47,9 @@ pub mod target;
 
 pub use delay_estimator::DelayEstimator;
 pub use design::{Design, DesignError, DesignParams};
-pub use law::{ControlOutput, Controller, LawOptions, MeasuredDelayOptions, Measurement, StepStatus, SwitchingLaw};
+pub use law::{
+    ControlLaw, ControlOutput, Controller, LawOptions, MeasuredDelayOptions, Measurement, StepStatus, SwitchingLaw,
+};
 pub use linearization::LinearModel;
+pub use pid::PidGains;
 pub use target::BackAndForthTarget;
