@@ -91,6 +91,14 @@ pub enum Command {
     /// largest value that does not fall (the delay margin for plant.input_delay_s), assuming
     /// the run falls above it and stands below it; both brackets are checked.
     Sweep(SweepArgs),
+    /// Compare the built-in control laws: a lockstep run of each law at each input delay.
+    ///
+    /// `--law paper --law lqr --law pid` (the default: all three) at each delay of `--delays`;
+    /// each cell is the launch file with `--set`, `controller.law`, and both
+    /// `plant.input_delay_s` and `controller.design_delay_s` set to the delay, run like `sim`.
+    /// Prints a table (max |φ|, travel, J, chattering, fell) and writes compare.md,
+    /// compare.csv and compare.png (the metrics against the delay, a line per law).
+    Compare(CompareArgs),
     /// The peer process of `bench`'s transport measurements (started by `bench`, not by hand).
     #[command(hide = true)]
     BenchPeer(BenchPeerArgs),
@@ -327,6 +335,29 @@ pub struct SweepArgs {
     #[arg(long)]
     pub json: bool,
     /// Output folder (default: `sweep` beside `rig.out_dir`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// `compare`.
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// A law to compare: paper, lqr or pid (repeatable; default: all three).
+    #[arg(long = "law", value_name = "LAW")]
+    pub laws: Vec<String>,
+    /// The input delays, s, comma-separated.
+    #[arg(long, value_name = "S,S,…", default_value = twip_rig::compare::DEFAULT_DELAYS)]
+    pub delays: String,
+    /// Threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Output folder (default: `compare` beside `rig.out_dir`).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 }

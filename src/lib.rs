@@ -2,7 +2,8 @@
 //!
 //! This crate is the command line: `src/main.rs` parses it (`src/cli.rs`) and dispatches to the
 //! crates that do the work (ARCHITECTURE.md has the map). What lives here is what only the
-//! command line uses: [`paper`] (the paper's Sect. 4 reproduced: `twip-rig paper`) and
+//! command line uses: [`paper`] (the paper's Sect. 4 reproduced: `twip-rig paper`),
+//! [`compare`] (`twip-rig compare`: the built-in laws side by side over the input delay) and
 //! [`doctor`] (`twip-rig doctor`: the machine's readiness and the rig's leftovers).
 //!
 //! ```
@@ -16,5 +17,6 @@
 //! assert_eq!(run.summary.steps, 500);
 //! ```
 
+pub mod compare;
 pub mod doctor;
 pub mod paper;

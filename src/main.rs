@@ -5,8 +5,8 @@ mod cli;
 use anyhow::Context;
 use clap::Parser;
 use cli::{
-    BenchArgs, BenchPeerArgs, CleanArgs, Cli, Command, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs, HwArgs,
-    HwCommand, LaunchArgs, MonitorArgs, PaperArgs, ServiceArgs, SimArgs, SweepArgs, TunnelArgs,
+    BenchArgs, BenchPeerArgs, CleanArgs, Cli, Command, CompareArgs, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs,
+    HwArgs, HwCommand, LaunchArgs, MonitorArgs, PaperArgs, ServiceArgs, SimArgs, SweepArgs, TunnelArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -19,7 +19,7 @@ use twip_launcher as launch;
 use twip_lockstep::{report, sim, sweep};
 use twip_monitor_service as monitor;
 use twip_plant_service as plant;
-use twip_rig::{doctor, paper};
+use twip_rig::{compare, doctor, paper};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -56,6 +56,7 @@ fn main() -> ExitCode {
         Command::Paper(args) => run_paper(args),
         Command::Bench(args) => run_bench(args),
         Command::Sweep(args) => run_sweep(args),
+        Command::Compare(args) => run_compare(args),
         Command::BenchPeer(args) => run_bench_peer(args),
         Command::Doctor(args) => run_doctor(args),
         Command::Clean(args) => run_clean(args),
@@ -316,6 +317,34 @@ fn run_sweep(args: SweepArgs) -> anyhow::Result<ExitCode> {
             result.elapsed_s,
             result.threads
         );
+        for f in files {
+            println!("wrote {}", f.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_compare(args: CompareArgs) -> anyhow::Result<ExitCode> {
+    let scenario = load(&args.config)?;
+    needs_a_length(&scenario, "compare")?;
+    let laws = if args.laws.is_empty() {
+        compare::DEFAULT_LAWS.to_vec()
+    } else {
+        args.laws
+            .iter()
+            .map(|l| compare::parse_law(l))
+            .collect::<anyhow::Result<Vec<_>>>()?
+    };
+    let delays = compare::parse_delays(&args.delays)?;
+    let threads = args.threads.unwrap_or_else(sweep::default_threads).max(1);
+    let result = compare::run(&scenario, &laws, &delays, threads)?;
+    let out_dir = args.out.unwrap_or_else(|| scenario.out_dir.with_file_name("compare"));
+    let files = compare::write_outputs(&result, &out_dir)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        print!("{}", compare::markdown(&result));
+        println!("{} runs in {:.2} s", result.cells.len(), result.elapsed_s);
         for f in files {
             println!("wrote {}", f.display());
         }

@@ -154,7 +154,8 @@ fn point_scenario(base: &Scenario, argument: &str, keys: &[String], value: &str)
 
 /// Runs `work` on every item on `threads` threads (each takes the next item when done), and
 /// calls `progress` with the number done on the calling thread after each. Results in order.
-fn parallel<T: Sync, R: Send>(
+/// `twip-rig compare` runs its cells on it too.
+pub fn parallel<T: Sync, R: Send>(
     items: &[T],
     threads: usize,
     work: impl Fn(&T) -> R + Sync,
