@@ -38,19 +38,19 @@ pub struct PidGains {
 }
 
 impl PidGains {
-    /// The default gains: the pole placement of docs/pid-tuning.md (inner pair ω = 6 rad/s,
-    /// ζ = 0.7; outer pair ω = 0.5 rad/s, ζ = 0.9 on the linear model of eq. 4), then refined by
-    /// `twip-rig sweep` runs of the shipped scenario.
+    /// The default gains: the PD parts by the pole placement of docs/pid-tuning.md (inner pair
+    /// ω = 6 rad/s, ζ = 0.7; outer pair ω = 0.5 rad/s, ζ = 0.9 on the linear model of eq. 4),
+    /// the lean limit and the integral gains by `twip-rig sweep` runs of the shipped scenario.
     pub fn baseline() -> Self {
         Self {
             pitch_kp: 241.7,
-            pitch_ki: 0.0,
+            pitch_ki: 100.0,
             pitch_kd: 88.2,
             position_kp: 0.0251,
             position_ki: 0.0,
             position_kd: 0.0964,
             derivative_filter_s: 0.002,
-            max_pitch_rad: 0.15,
+            max_pitch_rad: 0.1,
         }
     }
 }
@@ -285,7 +285,7 @@ mod tests {
             assert!(out.torque_limited && out.pitch_limited);
         }
         assert_eq!((pid.position_integral(), pid.pitch_integral()), held);
-        // Without the limits the same errors integrate: 1 s of e_x = 500 m, e_φ = 0.2 − 0.15.
+        // Without the limits the same error integrates: 1 s of e_x = 500 m.
         let mut free = CascadedPid::new(
             PidGains {
                 max_pitch_rad: 1e9,

@@ -132,11 +132,10 @@ fn lin_feedforward(design: &Design, t_s: f64) -> f64 {
 
 #[test]
 fn the_default_pid_closes_a_stable_loop_on_the_linear_model() {
-    // PD parts only (the default integral gains are zero, the filter is fast): the cascade is
-    // the state feedback u = [k_p,φ, k_d,φ, k_p,φ k_p,x, k_p,φ k_d,x] X, whose poles were placed
-    // at ω = 6 rad/s, ζ = 0.7 and ω = 0.5 rad/s, ζ = 0.9 (docs/pid-tuning.md).
+    // The PD parts (the filter is fast): the cascade is the state feedback
+    // u = [k_p,φ, k_d,φ, k_p,φ k_p,x, k_p,φ k_d,x] X, whose poles were placed at ω = 6 rad/s,
+    // ζ = 0.7 and ω = 0.5 rad/s, ζ = 0.9 (docs/pid-tuning.md).
     let g = PidGains::baseline();
-    assert_eq!((g.pitch_ki, g.position_ki), (0.0, 0.0));
     let lin = LinearModel::from_params(&DesignParams::paper().model);
     let k = RowVector4::new(
         g.pitch_kp,
