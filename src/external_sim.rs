@@ -133,18 +133,26 @@ impl LockstepLaw for LockstepExternal {
 }
 
 /// Runs `scenario` in lockstep with its external controller; the run and the outcome the
-/// external controller's part gives it (`None`: it did its part).
-pub fn run(scenario: &Scenario) -> anyhow::Result<(SimRun, Option<RigExit>)> {
+/// external controller's part gives it (`None`: it did its part). A client that cannot start,
+/// exits or never connects is no run: [`RigExit::ExternalFailed`], the message logged.
+pub fn run(scenario: &Scenario) -> anyhow::Result<(Option<SimRun>, Option<RigExit>)> {
     let Some(config) = scenario.external.as_ref() else {
         anyhow::bail!("controller.law is not \"external\"");
     };
     let rig_name = sim_rig_name(&scenario.realtime.rig_name);
     let result = (|| {
         let node = RigNode::observer(&rig_name, "sim")?;
-        let mut law = ExternalLaw::start(&node, scenario, config)?;
-        if let Err(message) = law.wait_connected(scenario.realtime.connect_timeout_ns, &AtomicBool::new(false)) {
-            anyhow::bail!("{message}");
-        }
+        let started = ExternalLaw::start(&node, scenario, config).map_err(|e| format!("{e:#}"));
+        let law = match started.and_then(|mut law| {
+            law.wait_connected(scenario.realtime.connect_timeout_ns, &AtomicBool::new(false))
+                .map(|()| law)
+        }) {
+            Ok(law) => law,
+            Err(message) => {
+                tracing::error!("sim: {message}");
+                return Ok((None, Some(RigExit::ExternalFailed)));
+            }
+        };
         let mut external = LockstepExternal {
             law,
             wait: Duration::from_nanos(config.lockstep_timeout_ns),
@@ -170,7 +178,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<(SimRun, Option<RigExit>)> {
         };
         drop(external);
         drop(node);
-        Ok((run, outcome))
+        Ok((Some(run), outcome))
     })();
     remove_rig_files(&rig_name);
     result

@@ -13,6 +13,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_bench as bench;
 use twip_bridge_service as bridge;
+use twip_common::exit::RigExit;
 use twip_config::Scenario;
 use twip_config::hardware::PlantBackend;
 use twip_controller_service as controller;
@@ -167,7 +168,10 @@ fn run_sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     let scenario = load(&args.config)?;
     needs_a_length(&scenario, "sim")?;
     let (run, external_outcome) = match scenario.external {
-        Some(_) => external_sim::run(&scenario)?,
+        Some(_) => match external_sim::run(&scenario)? {
+            (Some(run), outcome) => (run, outcome),
+            (None, outcome) => return Ok(ExitCode::from(outcome.unwrap_or(RigExit::ExternalFailed))),
+        },
         None => (
             sim::run(&scenario).with_context(|| format!("no design for {}", scenario.source.display()))?,
             None,

@@ -264,7 +264,7 @@ fn a_command_that_cannot_start_or_exits_at_once_is_named() {
             .args(rig.sets(&refs(&external_sets(command))))
             .output()
             .unwrap();
-        assert!(!sim.status.success());
+        assert_eq!(sim.status.code(), Some(34), "external_failed");
         assert!(String::from_utf8_lossy(&sim.stderr).contains(says));
     }
 }

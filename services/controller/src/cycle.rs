@@ -241,7 +241,8 @@ impl<'a> Control<'a> {
         let now = monotonic_now_ns();
         if law.silent(self.last_external_ns, now, self.external_misses_in_row) {
             tracing::error!(
-                "controller: external controller `{}` silent at t = {:.3} s: no accepted command for {:.1} ms                  (controller.external.timeout_s); zero torque, the run ends",
+                "controller: external controller `{}` silent at t = {:.3} s: no accepted command for {:.1} ms \
+                 (controller.external.timeout_s); zero torque, the run ends",
                 law.describe(),
                 (self.last_external_ns.saturating_sub(self.start_ns)) as f64 / 1e9,
                 (now - self.last_external_ns) as f64 / 1e6

@@ -269,13 +269,13 @@ impl ExternalLaw {
         let allowed = self.config.max_bad_fraction * periods as f64;
         let counts = &self.check.rejected;
         let summary = format!(
-            "external controller `{}`: {} commands accepted, late commands: {} of {periods}, rejected: {} ({}), \
-             from another process: {}",
+            "external controller `{}`: {} commands accepted, late commands: {} of {periods}, rejected as invalid: \
+             {}{}, from another process: {}",
             self.describe(),
             self.check.accepted,
             counts.late(),
             counts.invalid(),
-            counts.describe(),
+            counts.describe_invalid(),
             self.foreign,
         );
         if missed as f64 > allowed {

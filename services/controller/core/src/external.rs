@@ -93,6 +93,20 @@ impl RejectionCounts {
         self.total() - self.late()
     }
 
+    /// `" (non_finite 4, duplicate 1)"`: the non-zero counts of the invalid reasons, or `""`.
+    pub fn describe_invalid(&self) -> String {
+        let parts: Vec<String> = Rejection::ALL
+            .iter()
+            .filter(|r| !matches!(r, Rejection::Late | Rejection::Stale) && self.of(**r) > 0)
+            .map(|r| format!("{} {}", r.name(), self.of(*r)))
+            .collect();
+        if parts.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", parts.join(", "))
+        }
+    }
+
     /// `"late 312, non_finite 4"`: the non-zero counts, or `"none"`.
     pub fn describe(&self) -> String {
         let parts: Vec<String> = Rejection::ALL
