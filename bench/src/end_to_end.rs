@@ -16,6 +16,11 @@ use twip_shared_types::payload::LatencySummary;
 ///
 /// A third run polls without waking early (`controller.wake_lead_s = 0`): the poll run's sample
 /// age against it shows what the lead takes out (the controller's own wake-up lateness).
+///
+/// A fourth runs `examples/external_lqr` as an external controller (`controller.law =
+/// "external"`), when it is built: its sensor-to-actuation against the poll run's is the hop
+/// an external controller adds (state → client → checked command), with the client's latency
+/// on its own.
 pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
     let mut rows = run_variant(scenario, opts, "", &["controller.wake=poll".to_string()])?;
     let no_lead = run_variant(
@@ -52,7 +57,73 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
         };
         rows.push(row);
     }
+    rows.extend(external(scenario, opts, &rows)?);
     Ok(rows)
+}
+
+/// The prefix of the external controller's run.
+const EXTERNAL_VARIANT: &str = "external-";
+
+/// The external-controller run against the poll run's `rows` (none when the example is not
+/// built: the bench says how to build it).
+fn external(scenario: &Scenario, opts: &BenchOptions, rows: &[Series]) -> anyhow::Result<Vec<Series>> {
+    let client = opts
+        .exe
+        .parent()
+        .map(|dir| dir.join("examples").join("external_lqr"))
+        .filter(|p| p.exists());
+    let Some(client) = client else {
+        tracing::warn!(
+            "bench: no examples/external_lqr next to {}: the external controller's hop is not measured \
+             (cargo build --release --example external_lqr)",
+            opts.exe.display()
+        );
+        return Ok(Vec::new());
+    };
+    let sets = [
+        "controller.wake=poll".to_string(),
+        "controller.law=\"external\"".to_string(),
+        format!("controller.external.command=[\"{}\"]", client.display()),
+        // Stalls of a shared machine are not what this run measures.
+        "controller.external.max_bad_fraction=1".to_string(),
+        "controller.external.timeout_s=0.5".to_string(),
+    ];
+    let mut external = run_variant(scenario, opts, EXTERNAL_VARIANT, &sets)?;
+    for row in external.iter_mut() {
+        let poll_name = row.name.replacen(EXTERNAL_VARIANT, "", 1);
+        if let Some(poll) = rows
+            .iter()
+            .find(|r| r.name == poll_name && r.p50_ns > 0.0 && r.p99_ns > 0.0)
+        {
+            *row = row.clone().against(poll);
+        }
+    }
+    // The client's latency: its wake-up, compute and the two hops.
+    let out = opts.scratch.join(format!("{EXTERNAL_VARIANT}end-to-end"));
+    let text = std::fs::read_to_string(out.join("summary.json")).context("the external run left no summary.json")?;
+    let summary: serde_json::Value = serde_json::from_str(&text)?;
+    let latency: LatencySummary = serde_json::from_value(
+        summary
+            .pointer("/timing/controller/external_latency")
+            .cloned()
+            .context("summary.json has no timing.controller.external_latency")?,
+    )?;
+    let rate = 1e9 / scenario.period_ns as f64;
+    let mut row = Series::from_summary(
+        format!("end-to-end/{EXTERNAL_VARIANT}client-latency/{}Hz", rate.round()),
+        "end-to-end",
+        "state sent -> command received",
+        &latency,
+    );
+    row.transport = "iceoryx2-event".into();
+    row.rate_hz = rate;
+    // Absolute: the built-in law has no such hop (its step is inside the controller's cycle);
+    // the hop's cost against the built-in path is the sensor-to-actuation row's ratio above.
+    row.conditions = "full rig, examples/external_lqr as controller.law = \"external\": its wake-up, its \
+                      compute and both transfers"
+        .into();
+    external.push(row);
+    Ok(external)
 }
 
 /// The prefix of the event-wake run's series.

@@ -144,12 +144,22 @@ fn decimals_of(text: &str) -> usize {
 /// The base scenario with `keys` set to `value` through the `--set` path.
 fn point_scenario(base: &Scenario, argument: &str, keys: &[String], value: &str) -> Result<Scenario, SweepError> {
     let overrides: Vec<String> = keys.iter().map(|k| format!("{k}={value}")).collect();
-    base.with_overrides(&overrides).map_err(|source| SweepError::Point {
+    let scenario = base.with_overrides(&overrides).map_err(|source| SweepError::Point {
         argument: argument.to_owned(),
         keys: keys.join(","),
         value: value.to_owned(),
         source: Box::new(source),
-    })
+    })?;
+    // A point runs in-process; an external controller needs a client process per run.
+    if scenario.external.is_some() {
+        return Err(SweepError::Param {
+            argument: argument.to_owned(),
+            reason: "controller.law = \"external\" runs its client in `twip-rig sim`, one run at a time; sweep \
+                     and --find-max run the built-in laws (paper, lqr, pid)"
+                .into(),
+        });
+    }
+    Ok(scenario)
 }
 
 /// Runs `work` on every item on `threads` threads (each takes the next item when done), and

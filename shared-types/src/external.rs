@@ -34,8 +34,10 @@ pub struct ExternalState {
     /// When the state was sampled, ns (the rig's clock: CLOCK_MONOTONIC in a real-time run, the
     /// simulated clock in lockstep; never compare it with the client's own clock).
     pub sampled_ns: u64,
-    /// The command's stamp, ns: the plant applies it from `issued_ns` + the real delay. The
-    /// command echoes it.
+    /// When the state was sent, ns; the command echoes it. The rig stamps the command when it
+    /// passes it on (at or after this instant, by the deadline) and the plant applies it the real
+    /// delay after that stamp, so the client's own time adds to the delay, as on a robot. In
+    /// lockstep the clock stands still: the stamp is this instant.
     pub issued_ns: u64,
     /// The command must reach the rig before this instant, ns (the rig's clock); a later one is
     /// rejected as late. In lockstep the rig waits for it instead (bounded).

@@ -211,10 +211,13 @@ impl<'a> Control<'a> {
                 stats.external.accepted += 1;
                 self.last_external_ns = received_ns;
                 self.external_misses_in_row = 0;
-                let acts_at_ns = now + twip_shared_types::seconds_to_ns(self.scenario.file.controller.design_delay_s);
+                // Stamped when it passes, not when the state went out: the client's time is in
+                // the delay the plant applies, as a real robot's computation would be.
+                let acts_at_ns =
+                    received_ns + twip_shared_types::seconds_to_ns(self.scenario.file.controller.design_delay_s);
                 let command = TorqueSample {
                     seq: self.seq,
-                    issued_ns: now,
+                    issued_ns: received_ns,
                     acts_at_ns,
                     sent_ns: monotonic_now_ns(),
                     state_seq: sample.seq,

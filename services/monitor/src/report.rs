@@ -5,7 +5,7 @@
 use anyhow::Context;
 use std::fmt::Write as _;
 use std::path::PathBuf;
-use twip_config::Scenario;
+use twip_config::{LawName, Scenario};
 use twip_lockstep::report;
 use twip_lockstep::sim::{self, SimSummary};
 use twip_lockstep::summary::{CpuFigures, MotionTracker, RigSummary, SummaryParams, summarize};
@@ -51,10 +51,21 @@ pub fn write_outputs(
 
     keep((|| {
         let twin = lockstep_twin(scenario, summary.motion.duration_s);
-        let lockstep = sim::run_metrics(&twin).map_err(|e| e.to_string());
+        let lockstep = match scenario.law_name {
+            // Its lockstep twin runs the client: `twip-rig sim`, which starts one.
+            LawName::External => Err(
+                "an external controller's lockstep twin runs its client: `twip-rig sim` with this configuration \
+                 (the simulated clock waits for each command)"
+                    .to_owned(),
+            ),
+            _ => sim::run_metrics(&twin).map_err(|e| e.to_string()),
+        };
+        let mut text = report_markdown(scenario, &summary, rec, motion, &lockstep);
+        if scenario.law_name != LawName::Paper {
+            paper_law_section(&mut text, scenario, &twin, &lockstep);
+        }
         let path = dir.join("report.md");
-        std::fs::write(&path, report_markdown(scenario, &summary, rec, motion, &lockstep))
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
         Ok(path)
     })());
 
@@ -243,6 +254,52 @@ fn motion_section(
             let _ = writeln!(o, "The lockstep simulation of this scenario failed: {e}\n");
         }
     }
+}
+
+/// "Beside the paper's law": a run of another law (`controller.law`) beside the paper's on the
+/// same scenario over the same span, in lockstep (the twin's figures repeated for reference).
+fn paper_law_section(o: &mut String, scenario: &Scenario, twin: &Scenario, lockstep: &Result<SimSummary, String>) {
+    let law = scenario.law_name.as_str();
+    let _ = writeln!(
+        o,
+        "## Beside the paper's law
+"
+    );
+    let paper = twin
+        .with_overrides(&["controller.law=\"paper\"".to_string()])
+        .map_err(|e| e.to_string())
+        .and_then(|s| sim::run_metrics(&s).map_err(|e| e.to_string()));
+    let paper = match paper {
+        Ok(p) => p,
+        Err(e) => {
+            let _ = writeln!(o, "The paper's law on this scenario could not be run: {e}\n");
+            return;
+        }
+    };
+    let twin_of = |f: fn(&SimSummary) -> String| lockstep.as_ref().map_or("—".to_owned(), f);
+    let _ = writeln!(
+        o,
+        "The same scenario and span in lockstep with `controller.law = \"paper\"` (Theorem 1: the predictor and \
+         the integral sliding mode), beside this run's law `{law}`.\n"
+    );
+    let _ = writeln!(o, "| quantity | `{law}`, lockstep | paper's law, lockstep |");
+    let _ = writeln!(o, "|---|---:|---:|");
+    let rows: [(&str, fn(&SimSummary) -> String); 5] = [
+        ("φ_max [rad]", |s| format!("{:.5}", s.phi_max_rad)),
+        ("travel x_peak [m]", |s| format!("{:.4}", s.x_peak_m)),
+        ("J (eq. 21)", |s| format!("{:.3}", s.cost_j)),
+        ("chattering of φ̇ [rad/s]", |s| {
+            format!("{:.5}", s.chatter_phi_dot_rad_s)
+        }),
+        ("fell", |s| match s.fell_at_s {
+            Some(t) => format!("yes, t = {t:.3} s"),
+            None => "no".into(),
+        }),
+    ];
+    for (name, f) in rows {
+        let _ = writeln!(o, "| {name} | {} | {} |", twin_of(f), f(&paper));
+    }
+    o.push('\n');
 }
 
 /// "Timing": each process's latency table and counters, and sensor-to-actuation beyond τ.
@@ -438,6 +495,22 @@ mod tests {
     use super::*;
     use twip_monitor::fixtures::{MS, state, stats};
     use twip_shared_types::payload::Role;
+
+    /// A baseline law's report runs the paper's law on the same span: its J is the paper
+    /// scenario's own lockstep J (an independent run of `sim::run_metrics`), not the baseline's.
+    #[test]
+    fn a_baseline_run_is_reported_beside_the_papers_law() {
+        let sets = ["controller.law=\"lqr\"".to_string(), "rig.duration_s=1".to_string()];
+        let scenario = Scenario::paper().with_overrides(&sets).unwrap();
+        let lqr = sim::run_metrics(&scenario).unwrap();
+        let paper = sim::run_metrics(&Scenario::paper().with_overrides(&sets[1..]).unwrap()).unwrap();
+        assert_ne!(lqr.cost_j, paper.cost_j, "two laws, two runs");
+        let mut text = String::new();
+        paper_law_section(&mut text, &scenario, &scenario, &Ok(lqr.clone()));
+        let row = format!("| J (eq. 21) | {:.3} | {:.3} |", lqr.cost_j, paper.cost_j);
+        assert!(text.contains(&row), "{row:?} not in:\n{text}");
+        assert!(text.contains("`lqr`, lockstep"));
+    }
 
     #[test]
     fn report_names_the_measurement_and_the_comparison() {
