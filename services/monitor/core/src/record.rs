@@ -572,9 +572,9 @@ mod tests {
                 }
             }
         }
-        // 20 scalars and 6 latency summaries of 9 values, one of them (role_name) not in the CSV.
-        assert_eq!(checks[2].len(), 20 + 54);
-        assert_eq!(checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(), 19 + 54);
+        // 24 scalars and 7 latency summaries of 9 values, one of them (role_name) not in the CSV.
+        assert_eq!(checks[2].len(), 24 + 63);
+        assert_eq!(checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(), 23 + 63);
         assert!(checks[2].contains(&("cpu_wall_ns", Val::U(2000 * MS))));
         let s = &checks[0];
         assert!(s.contains(&("recv_age_ns", Val::U(MS))));
