@@ -256,6 +256,9 @@ fn motion_section(
     }
 }
 
+/// One cell of a lockstep summary, formatted.
+type Cell = fn(&SimSummary) -> String;
+
 /// "Beside the paper's law": a run of another law (`controller.law`) beside the paper's on the
 /// same scenario over the same span, in lockstep (the twin's figures repeated for reference).
 fn paper_law_section(o: &mut String, scenario: &Scenario, twin: &Scenario, lockstep: &Result<SimSummary, String>) {
@@ -276,7 +279,7 @@ fn paper_law_section(o: &mut String, scenario: &Scenario, twin: &Scenario, locks
             return;
         }
     };
-    let twin_of = |f: fn(&SimSummary) -> String| lockstep.as_ref().map_or("—".to_owned(), f);
+    let twin_of = |f: Cell| lockstep.as_ref().map_or("—".to_owned(), f);
     let _ = writeln!(
         o,
         "The same scenario and span in lockstep with `controller.law = \"paper\"` (Theorem 1: the predictor and \
@@ -284,7 +287,7 @@ fn paper_law_section(o: &mut String, scenario: &Scenario, twin: &Scenario, locks
     );
     let _ = writeln!(o, "| quantity | `{law}`, lockstep | paper's law, lockstep |");
     let _ = writeln!(o, "|---|---:|---:|");
-    let rows: [(&str, fn(&SimSummary) -> String); 5] = [
+    let rows: [(&str, Cell); 5] = [
         ("φ_max [rad]", |s| format!("{:.5}", s.phi_max_rad)),
         ("travel x_peak [m]", |s| format!("{:.4}", s.x_peak_m)),
         ("J (eq. 21)", |s| format!("{:.3}", s.cost_j)),
