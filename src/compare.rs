@@ -1,5 +1,6 @@
-//! `twip-rig compare`: the built-in control laws side by side, one lockstep run of each law at
-//! each input delay.
+//! `twip-rig compare`: control laws side by side, one lockstep run of each law at each input
+//! delay: the built-in ones, and an external controller (`--law external`, the configured
+//! `controller.external.command`, started for each delay as `twip-rig sim` starts it).
 //!
 //! A cell is the configured scenario (`--config`, `--set`) with `controller.law` and both
 //! `plant.input_delay_s` and `controller.design_delay_s` set to the cell's delay through the
@@ -23,17 +24,14 @@ pub const DEFAULT_DELAYS: &str = "0,0.005,0.01,0.02,0.05,0.1,0.15,0.2";
 /// The laws compared when no `--law` is given.
 pub const DEFAULT_LAWS: [LawName; 3] = [LawName::Paper, LawName::Lqr, LawName::Pid];
 
-/// `--law NAME`: a built-in law; `external` is refused (compare runs the rig's own laws).
+/// `--law NAME`: a built-in law, or `external` (the configured `controller.external.command`).
 pub fn parse_law(text: &str) -> anyhow::Result<LawName> {
     match text.trim() {
         "paper" => Ok(LawName::Paper),
         "lqr" => Ok(LawName::Lqr),
         "pid" => Ok(LawName::Pid),
-        "external" => anyhow::bail!(
-            "--law external: compare runs the built-in laws only (paper, lqr, pid); run an external \
-             controller with `twip-rig sim --set controller.law=\"external\"`"
-        ),
-        other => anyhow::bail!("--law {other:?}: expected paper, lqr or pid"),
+        "external" => Ok(LawName::External),
+        other => anyhow::bail!("--law {other:?}: expected paper, lqr, pid or external"),
     }
 }
 
@@ -80,14 +78,18 @@ impl Comparison {
     }
 }
 
-/// Runs every law of `laws` at every delay of `delays` on `base`, on `threads` threads.
+/// Runs every law of `laws` at every delay of `delays` on `base`: the built-in laws on `threads`
+/// threads, an external one a cell at a time (a client process per cell, as `sim` starts it).
 pub fn run(base: &Scenario, laws: &[LawName], delays: &[String], threads: usize) -> anyhow::Result<Comparison> {
+    if laws.contains(&LawName::External) && base.file.controller.external.command.is_empty() {
+        anyhow::bail!(
+            "--law external: set controller.external.command (argv of your controller): compare starts it once \
+             per delay, as `twip-rig sim` does"
+        );
+    }
     let mut cells = Vec::with_capacity(laws.len() * delays.len());
     for delay in delays {
         for &law in laws {
-            if law == LawName::External {
-                anyhow::bail!("compare runs the built-in laws only (paper, lqr, pid), not \"external\"");
-            }
             let overrides = [
                 format!("controller.law=\"{}\"", law.as_str()),
                 format!("plant.input_delay_s={delay}"),
@@ -101,13 +103,24 @@ pub fn run(base: &Scenario, laws: &[LawName], delays: &[String], threads: usize)
     }
     let start = Instant::now();
     let mut progress = sweep::terminal_progress("compare");
-    let results = sweep::parallel(&cells, threads, |(_, _, s)| sim::run_metrics(s), &mut progress);
+    let built_in = |(law, _, s): &(LawName, f64, Scenario)| match law {
+        LawName::External => None,
+        _ => Some(sim::run_metrics(s).map_err(|e| anyhow::anyhow!("no controller design: {e}"))),
+    };
+    let mut results = sweep::parallel(&cells, threads, built_in, &mut progress);
+    for (result, (_, _, scenario)) in results.iter_mut().zip(&cells) {
+        if result.is_none() {
+            *result = Some(external_cell(scenario));
+        }
+    }
     let elapsed_s = start.elapsed().as_secs_f64();
     let cells = cells
         .iter()
         .zip(results)
         .map(|((law, delay_s, _), r)| {
-            let summary = r.with_context(|| format!("{} at {delay_s} s: no controller design", law.as_str()))?;
+            let summary = r
+                .unwrap_or_else(|| Err(anyhow::anyhow!("not run")))
+                .with_context(|| format!("{} at {delay_s} s", law.as_str()))?;
             Ok(Cell {
                 law: law.as_str(),
                 delay_s: *delay_s,
@@ -121,6 +134,20 @@ pub fn run(base: &Scenario, laws: &[LawName], delays: &[String], threads: usize)
         cells,
         elapsed_s,
     })
+}
+
+/// One external cell: the client started, the run in lockstep; an error when the client failed
+/// (the run is then no comparison).
+fn external_cell(scenario: &Scenario) -> anyhow::Result<SimSummary> {
+    match crate::external_sim::run(scenario)? {
+        (Some(run), None) => Ok(run.summary),
+        (_, Some(outcome)) => anyhow::bail!(
+            "the external controller failed: {} (exit code {}; the log above says why)",
+            outcome.name(),
+            outcome.code()
+        ),
+        (None, None) => anyhow::bail!("the external controller did not run"),
+    }
 }
 
 /// The table: one row per delay and law.

@@ -3,8 +3,9 @@
 //! This crate is the command line: `src/main.rs` parses it (`src/cli.rs`) and dispatches to the
 //! crates that do the work (ARCHITECTURE.md has the map). What lives here is what only the
 //! command line uses: [`paper`] (the paper's Sect. 4 reproduced: `twip-rig paper`),
-//! [`compare`] (`twip-rig compare`: the built-in laws side by side over the input delay) and
-//! [`doctor`] (`twip-rig doctor`: the machine's readiness and the rig's leftovers).
+//! [`compare`] (`twip-rig compare`: the laws side by side over the input delay),
+//! [`external_sim`] (an external controller in lockstep: `sim`, `compare`) and [`doctor`]
+//! (`twip-rig doctor`: the machine's readiness and the rig's leftovers).
 //!
 //! ```
 //! use twip_config::Scenario;
@@ -19,4 +20,5 @@
 
 pub mod compare;
 pub mod doctor;
+pub mod external_sim;
 pub mod paper;

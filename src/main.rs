@@ -1,7 +1,6 @@
 //! The `twip-rig` binary: parses the command line and dispatches to the library.
 
 mod cli;
-mod external_sim;
 
 use anyhow::Context;
 use clap::Parser;
@@ -21,7 +20,7 @@ use twip_launcher as launch;
 use twip_lockstep::{report, sim, sweep};
 use twip_monitor_service as monitor;
 use twip_plant_service as plant;
-use twip_rig::{compare, doctor, paper};
+use twip_rig::{compare, doctor, external_sim, paper};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
 static STOP: AtomicBool = AtomicBool::new(false);

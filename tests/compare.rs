@@ -78,14 +78,68 @@ fn compare_runs_each_law_at_each_delay_as_sim_would() {
     assert!(table.contains("| 0.2 | lqr |") && table.contains("at "), "{table}");
 }
 
+/// An external controller's cell is `sim` of it with the same keys: lockstep waits for every
+/// command, so the run repeats bit for bit (examples/external_lqr, built by `cargo test`).
 #[test]
-fn compare_refuses_the_external_law_and_bad_delays() {
+fn compare_runs_an_external_controller_as_sim_would() {
+    let dir = match tempfile::tempdir() {
+        Ok(d) => d,
+        Err(e) => panic!("{e}"),
+    };
+    let config = launch_toml();
+    let config = config.to_string_lossy();
+    let out = dir.path().to_string_lossy().into_owned();
+    let exe = Path::new(env!("CARGO_BIN_EXE_twip-rig"));
+    let client = exe.parent().map(|d| d.join("examples").join("external_lqr"));
+    let Some(client) = client.filter(|c| c.exists()) else {
+        panic!("examples/external_lqr is not built next to {}", exe.display());
+    };
+    let command = format!("controller.external.command=[\"{}\"]", client.display());
+    let keys = [
+        "--set",
+        &command,
+        "--set",
+        "rig.duration_s=3",
+        "--set",
+        "rig.name=cmp_ext",
+    ];
+    let mut args = vec!["compare", "-c", &config, "--law", "external", "--law", "paper"];
+    args.extend(["--delays", "0.01", "--out", &out, "--json"]);
+    args.extend(keys);
+    let output = run(&args);
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let result = json(&output);
+    let external = result["cells"]
+        .as_array()
+        .and_then(|cells| cells.iter().find(|c| c["law"] == "external").cloned());
+    let Some(external) = external else {
+        panic!("no external cell: {result}");
+    };
+    let sim_out = format!("{out}/sim");
+    let mut sim_args = vec!["sim", "-c", &config, "--set", "controller.law=\"external\""];
+    sim_args.extend([
+        "--set",
+        "plant.input_delay_s=0.01",
+        "--set",
+        "controller.design_delay_s=0.01",
+    ]);
+    sim_args.extend(["--out", &sim_out, "--json"]);
+    sim_args.extend(keys);
+    let sim = run(&sim_args);
+    assert!(sim.status.success(), "{}", String::from_utf8_lossy(&sim.stderr));
+    assert_eq!(json(&sim), external["summary"]);
+    assert_eq!(external["summary"]["steps"], 3000);
+    assert_eq!(external["summary"]["fell"], false);
+}
+
+#[test]
+fn compare_refuses_an_external_law_without_a_command_and_bad_delays() {
     let config = launch_toml();
     let config = config.to_string_lossy();
     let output = run(&["compare", "-c", &config, "--law", "external"]);
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("external") && stderr.contains("built-in"), "{stderr}");
+    assert!(stderr.contains("controller.external.command"), "{stderr}");
     let output = run(&["compare", "-c", &config, "--delays", "0.01,-1"]);
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);
