@@ -7,12 +7,14 @@
 //! descendants (by the pid iceoryx2 records for the publisher's node), and carries the session's
 //! token, which only the client's environment holds.
 
-use crate::transport::{PubSubFactory, RigNode, Sub, connect_now, notify, rig_config, wait_notified};
+use crate::transport::{
+    PubSubFactory, RigNode, Sub, connect_now, drain_with_origin, notify, rig_config, wait_notified,
+};
 use anyhow::{Context, anyhow};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
-use std::io::{Read, Write};
+use std::io::Write;
 use std::os::unix::fs::OpenOptionsExt;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -82,10 +84,7 @@ fn write_private(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 }
 
 fn random_token() -> anyhow::Result<u64> {
-    let mut bytes = [0u8; 8];
-    std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| f.read_exact(&mut bytes))
-        .context("cannot read /dev/urandom for the external controller's token")?;
+    let bytes = crate::shm::random_bytes::<8>().context("for the external controller's token")?;
     // Zero is what a zeroed command carries: never a token.
     Ok(u64::from_le_bytes(bytes).max(1))
 }
@@ -209,15 +208,20 @@ pub struct ExternalPorts {
     state_ready: Notifier<ipc::Service>,
     command_sub: Sub<ExternalCommand>,
     command_ready: Listener<ipc::Service>,
-    command_service: PubSubFactory<ExternalCommand>,
     state_service: PubSubFactory<ExternalState>,
+    origin: CommandOrigin,
+}
+
+/// Who may send commands: the client's process tree, armed with its first publisher.
+struct CommandOrigin {
+    command_service: PubSubFactory<ExternalCommand>,
     /// The client's pid when the rig started it (`None`: started by hand, any local process of
     /// this user may answer, the token decides).
     client_pid: Option<u32>,
     armed: Option<u128>,
     last_foreign: Option<u128>,
     /// Commands from a publisher that is not the client's.
-    pub foreign: u64,
+    foreign: u64,
 }
 
 impl ExternalPorts {
@@ -242,36 +246,36 @@ impl ExternalPorts {
             state_ready: node.notifier(&names.state_ready)?,
             command_sub,
             command_ready: node.listener(&names.command_ready)?,
-            command_service,
-            client_pid,
-            armed: None,
-            last_foreign: None,
-            foreign: 0,
+            origin: CommandOrigin {
+                command_service,
+                client_pid,
+                armed: None,
+                last_foreign: None,
+                foreign: 0,
+            },
         })
     }
 
     /// Takes commands only from `pid` and its descendants from now on (the client the rig started).
     pub fn set_client_pid(&mut self, pid: u32) {
-        self.client_pid = Some(pid);
+        self.origin.client_pid = Some(pid);
+    }
+
+    /// Commands from a publisher that is not the client's so far (rejected, never used).
+    pub fn foreign(&self) -> u64 {
+        self.origin.foreign
     }
 
     /// True once the client has a subscriber on the state and a publisher on the commands.
     pub fn client_connected(&self) -> bool {
         let mut publisher = false;
-        self.command_service.dynamic_config().list_publishers(|d| {
-            publisher |= self.is_client(d.node_id.pid::<ipc::Service>().ok().map(|p| p.value() as u32));
+        let origin = &self.origin;
+        origin.command_service.dynamic_config().list_publishers(|d| {
+            publisher |= origin.is_client(d.node_id.pid::<ipc::Service>().ok().map(|p| p.value() as u32));
             CallbackProgression::Continue
         });
         // The rig holds no subscriber on the state: any subscriber there is a client's.
         publisher && self.state_service.dynamic_config().number_of_subscribers() > 0
-    }
-
-    fn is_client(&self, pid: Option<u32>) -> bool {
-        match (self.client_pid, pid) {
-            (None, _) => true,
-            (Some(client), Some(pid)) => is_descendant(pid, client),
-            (Some(_), None) => false,
-        }
     }
 
     /// Connects the state publisher and notifier before the first state.
@@ -289,27 +293,32 @@ impl ExternalPorts {
     /// Every command received so far from the client: `each` gets it, `foreign(first)` counts
     /// one from any other publisher (never used).
     pub fn drain(&mut self, mut each: impl FnMut(ExternalCommand), mut foreign: impl FnMut(bool)) -> usize {
-        let mut n = 0;
-        loop {
-            match self.command_sub.receive() {
-                Ok(Some(sample)) => {
-                    n += 1;
-                    let publisher = sample.header().publisher_id().value();
-                    if self.accepts(publisher) {
-                        each(*sample);
-                    } else {
-                        self.foreign += 1;
-                        let first = self.last_foreign != Some(publisher);
-                        self.last_foreign = Some(publisher);
-                        foreign(first);
-                    }
-                }
-                Ok(None) => return n,
-                Err(e) => {
-                    tracing::debug!("receive failed: {e:?}");
-                    return n;
-                }
+        let origin = &mut self.origin;
+        drain_with_origin(&self.command_sub, |command, publisher| {
+            if origin.accepts(publisher) {
+                each(command);
+            } else {
+                origin.foreign += 1;
+                let first = origin.last_foreign != Some(publisher);
+                origin.last_foreign = Some(publisher);
+                foreign(first);
             }
+        })
+    }
+
+    /// Sleeps until the client says a command is out, at most `timeout_ns`; false at once when
+    /// the wait failed (the caller then polls).
+    pub fn wait(&self, timeout_ns: u64) -> bool {
+        wait_notified(&self.command_ready, timeout_ns)
+    }
+}
+
+impl CommandOrigin {
+    fn is_client(&self, pid: Option<u32>) -> bool {
+        match (self.client_pid, pid) {
+            (None, _) => true,
+            (Some(client), Some(pid)) => is_descendant(pid, client),
+            (Some(_), None) => false,
         }
     }
 
@@ -342,11 +351,5 @@ impl ExternalPorts {
             );
         }
         ok
-    }
-
-    /// Sleeps until the client says a command is out, at most `timeout_ns`; false at once when
-    /// the wait failed (the caller then polls).
-    pub fn wait(&self, timeout_ns: u64) -> bool {
-        wait_notified(&self.command_ready, timeout_ns)
     }
 }

@@ -108,6 +108,15 @@ fn rig_stem(uid: u32, rig_name: &str) -> String {
     format!("twip_u{uid}_{rig_name}.")
 }
 
+/// `N` bytes from /dev/urandom.
+pub fn random_bytes<const N: usize>() -> anyhow::Result<[u8; N]> {
+    let mut bytes = [0u8; N];
+    File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .context("cannot read /dev/urandom")?;
+    Ok(bytes)
+}
+
 /// A token from 5 random bytes.
 pub fn token_from_bytes(bytes: [u8; 5]) -> String {
     let bits = bytes.iter().fold(0u64, |acc, &b| (acc << 8) | u64::from(b));
@@ -579,11 +588,7 @@ fn read_token(dir: &Path) -> Option<String> {
 /// Writes a new random token into the rig's directory `dir` (atomically: a reader sees the old or
 /// the new one).
 fn write_token(dir: &Path) -> anyhow::Result<String> {
-    let mut bytes = [0u8; 5];
-    File::open("/dev/urandom")
-        .and_then(|mut f| f.read_exact(&mut bytes))
-        .context("cannot read /dev/urandom for a rig token")?;
-    let token = token_from_bytes(bytes);
+    let token = token_from_bytes(random_bytes::<5>().context("for a rig token")?);
     let tmp = dir.join(format!("token.{}", std::process::id()));
     let _ = std::fs::remove_file(&tmp);
     let mut file = OpenOptions::new()

@@ -142,13 +142,14 @@ impl ExternalLaw {
                 return Err("stopped while waiting for the external controller".into());
             }
             if monotonic_now_ns() - begun > timeout_ns {
+                let names = twip_shared_types::external::ExternalServices::for_rig(self.rig_name());
                 return Err(format!(
                     "the external controller `{}` did not connect within {:.1} s (rig.connect_timeout_s): it must \
                      subscribe to {} and publish on {}",
                     self.describe(),
                     ns_to_seconds(timeout_ns),
-                    twip_shared_types::external::ExternalServices::for_rig(self.rig_name()).state,
-                    twip_shared_types::external::ExternalServices::for_rig(self.rig_name()).command,
+                    names.state,
+                    names.command,
                 ));
             }
             std::thread::sleep(Duration::from_millis(2));
@@ -241,7 +242,7 @@ impl ExternalLaw {
             },
             |first| foreign_first |= first,
         );
-        self.foreign = self.ports.foreign;
+        self.foreign = self.ports.foreign();
         self.foreign_first |= foreign_first;
         reply
     }

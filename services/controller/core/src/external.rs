@@ -95,30 +95,28 @@ impl RejectionCounts {
 
     /// `" (non_finite 4, duplicate 1)"`: the non-zero counts of the invalid reasons, or `""`.
     pub fn describe_invalid(&self) -> String {
-        let parts: Vec<String> = Rejection::ALL
-            .iter()
-            .filter(|r| !matches!(r, Rejection::Late | Rejection::Stale) && self.of(**r) > 0)
-            .map(|r| format!("{} {}", r.name(), self.of(*r)))
-            .collect();
+        let parts = self.listed(|r| !matches!(r, Rejection::Late | Rejection::Stale));
         if parts.is_empty() {
             String::new()
         } else {
-            format!(" ({})", parts.join(", "))
+            format!(" ({parts})")
         }
     }
 
     /// `"late 312, non_finite 4"`: the non-zero counts, or `"none"`.
     pub fn describe(&self) -> String {
+        let parts = self.listed(|_| true);
+        if parts.is_empty() { "none".into() } else { parts }
+    }
+
+    /// `"name count"` of every reason `which` keeps with a non-zero count, comma-separated.
+    fn listed(&self, which: impl Fn(Rejection) -> bool) -> String {
         let parts: Vec<String> = Rejection::ALL
-            .iter()
-            .filter(|r| self.of(**r) > 0)
-            .map(|r| format!("{} {}", r.name(), self.of(*r)))
+            .into_iter()
+            .filter(|r| which(*r) && self.of(*r) > 0)
+            .map(|r| format!("{} {}", r.name(), self.of(r)))
             .collect();
-        if parts.is_empty() {
-            "none".into()
-        } else {
-            parts.join(", ")
-        }
+        parts.join(", ")
     }
 }
 
