@@ -125,3 +125,57 @@ fn a_measured_delay_needs_the_papers_law() {
     let paper = load("[controller]\ndelay = \"measured\"\n", &[]);
     assert!(paper.is_ok_and(|s| s.measured_delay.is_some()));
 }
+
+/// `[controller.external]`: every key checked by name, value and range, with its argv and the
+/// timing rule it must keep; the validated values in the scenario.
+#[test]
+fn every_external_key_is_checked_by_name_value_and_range() {
+    let external = "controller.law=\"external\"";
+    for (set, words) in [
+        (
+            "controller.external.reply_timeout_s=0",
+            ["controller.external.reply_timeout_s", "0", "(0, 1]"],
+        ),
+        (
+            "controller.external.timeout_s=-1",
+            ["controller.external.timeout_s", "-1", "(0, 10]"],
+        ),
+        (
+            "controller.external.lockstep_timeout_s=inf",
+            ["controller.external.lockstep_timeout_s", "inf", "(0, 600]"],
+        ),
+        (
+            "controller.external.max_bad_fraction=1.5",
+            ["controller.external.max_bad_fraction", "1.5", "[0, 1]"],
+        ),
+        (
+            "controller.external.command=[\"python3\", \"\"]",
+            ["controller.external.command[1]", "\"\"", "argv"],
+        ),
+    ] {
+        let message = error_text("", &[external, set]);
+        for word in words {
+            assert!(message.contains(word), "{set}: {message}");
+        }
+    }
+    // The reply must come within the period, after the wait for the sample.
+    let message = error_text("", &[external, "controller.external.reply_timeout_s=0.0008"]);
+    for word in [
+        "controller.external.reply_timeout_s",
+        "controller.period_s",
+        "sample_wait_s",
+    ] {
+        assert!(message.contains(word), "{message}");
+    }
+    let message = error_text("[controller]\ndelay = \"measured\"\n", &[external]);
+    assert!(
+        message.contains("controller.delay") && message.contains("external"),
+        "{message}"
+    );
+    let s = scenario(&[external, "controller.external.command=[\"python3\", \"ctl.py\"]"]);
+    let config = s.external.unwrap_or_else(|| panic!("an external law has its config"));
+    assert_eq!(config.command, ["python3", "ctl.py"]);
+    assert_eq!(config.reply_timeout_ns, 500_000);
+    assert_eq!(config.describe(), "python3 ctl.py");
+    assert!(scenario(&[]).external.is_none());
+}
