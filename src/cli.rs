@@ -99,6 +99,18 @@ pub enum Command {
     /// Prints a table (max |φ|, travel, J, chattering, fell) and writes compare.md,
     /// compare.csv and compare.png (the metrics against the delay, a line per law).
     Compare(CompareArgs),
+    /// Feed a recorded run's states through the controller again and compare the commands.
+    ///
+    /// RUN is a run folder (`rig.out_dir`) or its `run.mcap`. The run's own configuration (which
+    /// it records) builds the controller; `--with FILE` (a TOML fragment, e.g. from `identify
+    /// --out`) and `--set` change it. Each recorded command is recomputed from its recorded state
+    /// sample at its recorded instant: with no changes the commands match bit for bit (the first
+    /// divergence is reported otherwise); with changes, the difference (RMS, max) and a plot.
+    /// Open loop: the states are the recorded ones. `--resimulate` instead runs the lockstep
+    /// simulation of the changed configuration from the run's initial state and compares it with
+    /// the recorded states. Exit 1 when `--max-diff` is exceeded, or when a replay without
+    /// changes is not exact.
+    Replay(ReplayArgs),
     /// The peer process of `bench`'s transport measurements (started by `bench`, not by hand).
     #[command(hide = true)]
     BenchPeer(BenchPeerArgs),
@@ -302,6 +314,35 @@ pub struct CleanArgs {
     /// Only this rig's files (repeatable); every rig of this user's without it.
     #[arg(long = "rig", value_name = "NAME")]
     pub rigs: Vec<String>,
+}
+
+/// `replay`.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The run folder or its `run.mcap`.
+    #[arg(value_name = "RUN")]
+    pub run: PathBuf,
+    /// Change one key of the run's configuration: `dotted.key=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// A TOML fragment of keys to change (repeatable; before the `--set`s).
+    #[arg(long = "with", value_name = "FILE")]
+    pub fragments: Vec<PathBuf>,
+    /// The launch file of a run recorded by an older build that kept no configuration.
+    #[arg(long, short = 'c', value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Re-simulate (closed loop, lockstep) instead of replaying the recorded states.
+    #[arg(long)]
+    pub resimulate: bool,
+    /// Fail (exit 1) when some |replayed − recorded| command exceeds this, N·m.
+    #[arg(long, value_name = "NM")]
+    pub max_diff: Option<f64>,
+    /// Print JSON (for scripts) instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Where the plot goes (default: `replay/` in the run folder).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 /// `sweep`.

@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::Parser;
 use cli::{
     BenchArgs, BenchPeerArgs, CleanArgs, Cli, Command, CompareArgs, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs,
-    HwArgs, HwCommand, LaunchArgs, MonitorArgs, PaperArgs, ServiceArgs, SimArgs, SweepArgs, TunnelArgs,
+    HwArgs, HwCommand, LaunchArgs, MonitorArgs, PaperArgs, ReplayArgs, ServiceArgs, SimArgs, SweepArgs, TunnelArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -20,7 +20,7 @@ use twip_launcher as launch;
 use twip_lockstep::{report, sim, sweep};
 use twip_monitor_service as monitor;
 use twip_plant_service as plant;
-use twip_rig::{compare, doctor, external_sim, paper};
+use twip_rig::{compare, doctor, external_sim, paper, replay};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -58,6 +58,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => run_bench(args),
         Command::Sweep(args) => run_sweep(args),
         Command::Compare(args) => run_compare(args),
+        Command::Replay(args) => run_replay(args),
         Command::BenchPeer(args) => run_bench_peer(args),
         Command::Doctor(args) => run_doctor(args),
         Command::Clean(args) => run_clean(args),
@@ -364,6 +365,72 @@ fn run_compare(args: CompareArgs) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn run_replay(args: ReplayArgs) -> anyhow::Result<ExitCode> {
+    if let Some(limit) = args.max_diff
+        && !(limit.is_finite() && limit >= 0.0)
+    {
+        anyhow::bail!("--max-diff {limit}: expected a finite value ≥ 0 N·m");
+    }
+    let changes = replay::Changes {
+        overrides: args.overrides,
+        fragments: args.fragments,
+        config: args.config,
+    };
+    let loaded = replay::load(&args.run, &changes)?;
+    let folder = loaded.playback.path.parent().unwrap_or(std::path::Path::new("."));
+    let out_dir = args.out.unwrap_or_else(|| folder.join("replay"));
+    let source = &loaded.source;
+    let (mut text, plot, json, passed) = if args.resimulate {
+        let r = twip_lockstep::replay::resimulate(&loaded.scenario, &loaded.playback)?;
+        let json = replay::ReplayJson {
+            source,
+            mode: "closed loop (lockstep)",
+            replay: None,
+            resimulation: Some(&r),
+            passed: true,
+        };
+        let plot = replay::write_resimulation_plot(&r, &out_dir)?;
+        (
+            replay::resimulation_text(source, &r),
+            plot,
+            serde_json::to_string_pretty(&json)?,
+            true,
+        )
+    } else {
+        let r = twip_lockstep::replay::replay(&loaded.scenario, &loaded.playback)?;
+        let passed = match args.max_diff {
+            Some(limit) => r.max_abs_diff_nm <= limit,
+            None => !source.changes.is_empty() || r.exact(),
+        };
+        let mut text = replay::replay_text(source, &r);
+        if !passed {
+            text.push_str(&match args.max_diff {
+                Some(limit) => format!(
+                    "FAILED: max |Δu| {:.6} N·m > --max-diff {limit} N·m\n",
+                    r.max_abs_diff_nm
+                ),
+                None => "FAILED: the run's own configuration does not reproduce its commands\n".to_owned(),
+            });
+        }
+        let json = replay::ReplayJson {
+            source,
+            mode: "open loop",
+            replay: Some(&r),
+            resimulation: None,
+            passed,
+        };
+        let plot = replay::write_replay_plot(&r, &out_dir)?;
+        (text, plot, serde_json::to_string_pretty(&json)?, passed)
+    };
+    text.push_str(&format!("wrote {}\n", plot.display()));
+    if args.json {
+        println!("{json}");
+    } else {
+        print!("{text}");
+    }
+    Ok(if passed { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 
 fn run_emulate(args: EmulateArgs) -> anyhow::Result<ExitCode> {

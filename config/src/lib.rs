@@ -9,7 +9,8 @@
 //! Where things are: `schema` (what a user writes), `overrides` (`--set`), `load` (the three
 //! steps), `validate` (one module per section, the rules between keys in `validate/cross_keys`),
 //! `checker` (the errors every validator raises), `scenario` and `hardware` (the validated
-//! types), `faults` (the fault schedule the services run).
+//! types), `faults` (the fault schedule the services run), `provenance` (the effective configuration
+//! and the build a run records, to be read back by replay).
 
 mod checker;
 mod error;
@@ -17,11 +18,13 @@ pub mod faults;
 pub mod hardware;
 mod load;
 mod overrides;
+pub mod provenance;
 mod scenario;
 mod schema;
 mod validate;
 
 pub use error::ConfigError;
+pub use overrides::fragment_overrides;
 pub use scenario::{ExternalConfig, MonitorConfig, RealTime, Scenario};
 pub use schema::{
     ControllerSection, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection, FaultEntry, JitterName,

@@ -83,3 +83,57 @@ fn apply_override(table: &mut toml::Table, argument: &str) -> Result<String, Con
     node.insert(last.to_owned(), value);
     Ok(key.to_owned())
 }
+
+/// A TOML fragment (e.g. what `twip-rig identify --out` writes) as `--set` arguments, one per
+/// value it holds (`plant.params.body_mass_kg=8.4`); arrays of tables go whole. `path` names the
+/// fragment in messages.
+pub fn fragment_overrides(text: &str, path: &std::path::Path) -> Result<Vec<String>, ConfigError> {
+    let table: toml::Table = text.parse().map_err(|e: toml::de::Error| ConfigError::Syntax {
+        path: path.to_owned(),
+        message: e.to_string().trim_end().to_owned(),
+    })?;
+    let mut out = Vec::new();
+    flatten(&table, "", &mut out);
+    Ok(out)
+}
+
+fn flatten(table: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+    for (key, value) in table {
+        let dotted = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        match value {
+            toml::Value::Table(t) => flatten(t, &dotted, out),
+            v => out.push(format!("{dotted}={v}")),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fragment_becomes_one_set_per_value() {
+        let text = "[plant.params]\nbody_mass_kg = 8.5\n\n[plant]\ninput_delay_s = 0.012\n\n[plant.disturbance]\n\
+                    torque_bias_nm = -0.25\n\n[[faults]]\nkind = \"push\"\nat_s = 1.0\n";
+        let mut sets = fragment_overrides(text, std::path::Path::new("fit.toml")).unwrap();
+        sets.sort();
+        assert_eq!(
+            sets,
+            [
+                "faults=[{ at_s = 1.0, kind = \"push\" }]",
+                "plant.disturbance.torque_bias_nm=-0.25",
+                "plant.input_delay_s=0.012",
+                "plant.params.body_mass_kg=8.5",
+            ]
+        );
+        let mut table = toml::Table::new();
+        apply_overrides(&mut table, &sets).unwrap();
+        assert_eq!(table["plant"]["params"]["body_mass_kg"].as_float(), Some(8.5));
+        let bad = fragment_overrides("[plant\n", std::path::Path::new("fit.toml")).unwrap_err();
+        assert!(bad.to_string().contains("fit.toml"), "{bad}");
+    }
+}

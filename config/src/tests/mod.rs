@@ -2,6 +2,7 @@
 
 mod hardware;
 mod laws;
+mod provenance;
 
 use crate::{ConfigError, RIG_NAME_MAX_LEN, Scenario};
 use std::path::Path;

@@ -36,6 +36,7 @@ use twip_common::roles::{Origin, OriginCheck, RoleOrigins};
 use twip_common::service::EventLog;
 use twip_common::transport::{self, Pub, RigNode, SUBSCRIBER_BUFFER, Sub, drain_with_origin};
 use twip_config::Scenario;
+use twip_config::provenance::{self, Provenance};
 use twip_lockstep::summary::{MotionTracker, SummaryParams};
 use twip_monitor::ingest::{Lifecycle, Verdict, event_name};
 use twip_monitor::intake::Intake;
@@ -101,6 +102,12 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create the run folder {}", dir.display()))?;
     let reserve = Reserve::create(dir)?;
     let mut recorder = Recorder::create(dir)?;
+    // What replay needs to read the run back: the effective configuration and the build.
+    let provenance = Provenance::of(scenario)?;
+    let config_path = dir.join(provenance::CONFIG_FILE);
+    std::fs::write(&config_path, provenance.config_file_text())
+        .with_context(|| format!("cannot write {}", config_path.display()))?;
+    recorder.write_metadata(provenance::METADATA_NAME, &provenance.metadata())?;
     // Live in Foxglove: the recorder hands each message to the server's queue as well.
     let foxglove = match scenario.monitor.foxglove {
         Some(addr) => match foxglove::FoxgloveServer::start_with(

@@ -18,6 +18,8 @@
 //!   samples the monitor process receives, and the [`Lifecycle`](ingest::Lifecycle) that ends it.
 //! - [`intake`]: each received sample checked, recorded and noted for the lifecycle.
 //! - [`record`]: the run's files as samples arrive (CSV and MCAP from one field list per stream).
+//! - [`playback`]: a run read back from its `run.mcap` (samples, events, metadata), for replay
+//!   and identification.
 //! - [`live`]: the live view's log line (when the output is not a terminal).
 //! - [`tui`]: the live view on a terminal (ratatui): charts, timing, streams and events.
 //!
@@ -62,6 +64,7 @@ pub mod ingest;
 pub mod intake;
 pub mod live;
 pub mod mcap;
+pub mod playback;
 pub mod plot;
 pub mod record;
 pub mod tui;

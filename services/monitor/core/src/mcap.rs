@@ -319,6 +319,20 @@ impl McapRecorder {
         Ok(())
     }
 
+    /// Writes a metadata record `name` (string pairs: the run's configuration and build). It
+    /// closes the open chunk first and is written at once, so a killed run keeps it.
+    pub fn write_metadata(&mut self, name: &str, entries: &BTreeMap<String, String>) -> Result<(), McapError> {
+        let metadata = mcap::records::Metadata {
+            name: name.to_owned(),
+            metadata: entries.clone(),
+        };
+        let writer = live(&mut self.writer);
+        writer
+            .write_metadata(&metadata)
+            .and_then(|()| writer.flush())
+            .map_err(|e| McapError::from_mcap(&self.path, "write metadata to", e))
+    }
+
     /// Serializes `value` to JSON (into a buffer the recorder reuses, so this
     /// does not allocate once the buffer has grown) and writes it as
     /// [`write_json`](Self::write_json) does.

@@ -487,6 +487,15 @@ impl Recorder {
         Ok(())
     }
 
+    /// Writes a metadata record into `run.mcap` (see [`McapRecorder::write_metadata`]).
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        entries: &std::collections::BTreeMap<String, String>,
+    ) -> Result<(), RecorderError> {
+        Ok(self.mcap.write_metadata(name, entries)?)
+    }
+
     /// Flushes every file (a crash then loses only what came after).
     pub fn flush(&mut self) -> Result<(), RecorderError> {
         for ch in [&mut self.state, &mut self.torque, &mut self.stats, &mut self.events] {
