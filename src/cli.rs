@@ -111,6 +111,17 @@ pub enum Command {
     /// the recorded states. Exit 1 when `--max-diff` is exceeded, or when a replay without
     /// changes is not exact.
     Replay(ReplayArgs),
+    /// Read or change a live parameter of a running rig (by `rig.name`).
+    ///
+    /// `param get [KEY]` prints a live parameter's value (all of them without KEY); `param set
+    /// KEY=VALUE` changes one: validated exactly as launch.toml is (same ranges, same rules, same
+    /// messages) and refused as a whole if invalid; a new design is solved off the control thread
+    /// and takes effect at a control period boundary, which the answer names. Each change is an
+    /// event of the run (events.csv, run.mcap `/params`, report.md). Exit 1 when refused.
+    Param(ParamArgs),
+    /// Stop a running rig (by `rig.name`): the plant (or the bridge) goes to zero torque and the
+    /// run ends, exit code 37 (`operator_stop`); with `--estop` an emergency stop, 38.
+    Stop(StopArgs),
     /// The peer process of `bench`'s transport measurements (started by `bench`, not by hand).
     #[command(hide = true)]
     BenchPeer(BenchPeerArgs),
@@ -314,6 +325,50 @@ pub struct CleanArgs {
     /// Only this rig's files (repeatable); every rig of this user's without it.
     #[arg(long = "rig", value_name = "NAME")]
     pub rigs: Vec<String>,
+}
+
+/// `param`.
+#[derive(Debug, Args)]
+pub struct ParamArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// The rig (default: `rig.name` of the launch file).
+    #[arg(long, value_name = "NAME")]
+    pub rig: Option<String>,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: ParamCommand,
+}
+
+/// `param` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum ParamCommand {
+    /// Print a live parameter's value, or every live parameter without KEY.
+    Get {
+        /// The dotted key, e.g. `controller.q`.
+        key: Option<String>,
+    },
+    /// Change a live parameter: `KEY=VALUE` as `--set` takes it.
+    Set {
+        /// `dotted.key=value`, e.g. `controller.switching=false`.
+        #[arg(value_name = "KEY=VALUE")]
+        assignment: String,
+    },
+}
+
+/// `stop`.
+#[derive(Debug, Args)]
+pub struct StopArgs {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub config: ConfigArgs,
+    /// The rig (default: `rig.name` of the launch file).
+    #[arg(long, value_name = "NAME")]
+    pub rig: Option<String>,
+    /// An emergency stop: zero torque at once, the bridge disarms.
+    #[arg(long)]
+    pub estop: bool,
 }
 
 /// `replay`.

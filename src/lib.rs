@@ -4,7 +4,8 @@
 //! crates that do the work (ARCHITECTURE.md has the map). What lives here is what only the
 //! command line uses: [`paper`] (the paper's Sect. 4 reproduced: `twip-rig paper`),
 //! [`compare`] (`twip-rig compare`: the laws side by side over the input delay),
-//! [`external_sim`] (an external controller in lockstep: `sim`, `compare`), [`replay`]
+//! [`external_sim`] (an external controller in lockstep: `sim`, `compare`), [`operate`] (`twip-rig param`,
+//! `twip-rig stop`: a running rig operated by its name), [`replay`]
 //! (`twip-rig replay`: a recorded run through the controller again, or re-simulated) and [`doctor`]
 //! (`twip-rig doctor`: the machine's readiness and the rig's leftovers).
 //!
@@ -22,5 +23,6 @@
 pub mod compare;
 pub mod doctor;
 pub mod external_sim;
+pub mod operate;
 pub mod paper;
 pub mod replay;

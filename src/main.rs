@@ -6,7 +6,8 @@ use anyhow::Context;
 use clap::Parser;
 use cli::{
     BenchArgs, BenchPeerArgs, CleanArgs, Cli, Command, CompareArgs, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs,
-    HwArgs, HwCommand, LaunchArgs, MonitorArgs, PaperArgs, ReplayArgs, ServiceArgs, SimArgs, SweepArgs, TunnelArgs,
+    HwArgs, HwCommand, LaunchArgs, MonitorArgs, PaperArgs, ParamArgs, ParamCommand, ReplayArgs, ServiceArgs, SimArgs,
+    StopArgs, SweepArgs, TunnelArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -20,7 +21,7 @@ use twip_launcher as launch;
 use twip_lockstep::{report, sim, sweep};
 use twip_monitor_service as monitor;
 use twip_plant_service as plant;
-use twip_rig::{compare, doctor, external_sim, paper, replay};
+use twip_rig::{compare, doctor, external_sim, operate, paper, replay};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -59,6 +60,8 @@ fn main() -> ExitCode {
         Command::Sweep(args) => run_sweep(args),
         Command::Compare(args) => run_compare(args),
         Command::Replay(args) => run_replay(args),
+        Command::Param(args) => run_param(args),
+        Command::Stop(args) => run_stop(args),
         Command::BenchPeer(args) => run_bench_peer(args),
         Command::Doctor(args) => run_doctor(args),
         Command::Clean(args) => run_clean(args),
@@ -364,6 +367,32 @@ fn run_compare(args: CompareArgs) -> anyhow::Result<ExitCode> {
             println!("wrote {}", f.display());
         }
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The rig a command addresses: `--rig`, else `rig.name` of the launch file.
+fn rig_name_of(rig: Option<String>, config: &ConfigArgs) -> anyhow::Result<String> {
+    match rig {
+        Some(name) => Ok(name),
+        None => Ok(load(config)?.realtime.rig_name),
+    }
+}
+
+fn run_param(args: ParamArgs) -> anyhow::Result<ExitCode> {
+    let rig = rig_name_of(args.rig, &args.config)?;
+    let what = match args.command {
+        ParamCommand::Get { key } => operate::Ask::Get(key),
+        ParamCommand::Set { assignment } => operate::Ask::set(&assignment)?,
+    };
+    let reply = operate::run(&rig, &what)?;
+    println!("{}", reply.text.text().unwrap_or_default());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_stop(args: StopArgs) -> anyhow::Result<ExitCode> {
+    let rig = rig_name_of(args.rig, &args.config)?;
+    let reply = operate::run(&rig, &operate::Ask::Stop { emergency: args.estop })?;
+    println!("rig {rig:?}: {}", reply.text.text().unwrap_or_default());
     Ok(ExitCode::SUCCESS)
 }
 

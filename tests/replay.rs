@@ -7,17 +7,10 @@
 
 mod common;
 
-use common::{TestRig, turn, wait_with_limit};
+use common::{TestRig, text, turn, twip, wait_with_limit};
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 use std::time::Duration;
-
-fn twip(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_twip-rig"))
-        .args(args)
-        .output()
-        .unwrap()
-}
 
 fn json(o: &Output) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
@@ -27,14 +20,6 @@ fn json(o: &Output) -> serde_json::Value {
             String::from_utf8_lossy(&o.stderr)
         )
     })
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 /// `run.mcap` of `from` copied to `to` without its metadata records (what a build before the

@@ -16,6 +16,7 @@ mod checker;
 mod error;
 pub mod faults;
 pub mod hardware;
+pub mod live;
 mod load;
 mod overrides;
 pub mod provenance;
@@ -27,9 +28,9 @@ pub use error::ConfigError;
 pub use overrides::fragment_overrides;
 pub use scenario::{ExternalConfig, MonitorConfig, RealTime, Scenario};
 pub use schema::{
-    ControllerSection, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection, FaultEntry, JitterName,
-    LaunchFile, LawName, MonitorSection, ParamsOverride, PidSection, PlantModeName, PlantSection, RigSection,
-    RtSection, SwitchingLawName, TargetKind, TargetSection, WakeName,
+    ControlPolicyName, ControllerSection, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection,
+    FaultEntry, JitterName, LaunchFile, LawName, MonitorSection, ParamsOverride, PidSection, PlantModeName,
+    PlantSection, RigSection, RtSection, SwitchingLawName, TargetKind, TargetSection, WakeName,
 };
 /// The longest `rig.name`: see [`twip_common::shm::RIG_NAME_MAX_LEN`].
 pub use twip_common::shm::RIG_NAME_MAX_LEN;

@@ -3,7 +3,7 @@
 
 use crate::faults::FaultSchedule;
 use crate::hardware::{Hardware, PlantBackend};
-use crate::schema::{LaunchFile, LawName, WakeName};
+use crate::schema::{ControlPolicyName, LaunchFile, LawName, WakeName};
 use serde::Serialize;
 use std::path::PathBuf;
 use twip_controller::{ControlLaw, Controller, Design, DesignParams, LawOptions, MeasuredDelayOptions};
@@ -115,6 +115,8 @@ pub struct MonitorConfig {
     pub foxglove: Option<std::net::SocketAddr>,
     /// The extra web origins allowed (lower case, as a browser writes them).
     pub foxglove_origins: Vec<String>,
+    /// Whether live parameter changes are accepted (`monitor.control`).
+    pub control: ControlPolicyName,
 }
 
 impl Scenario {

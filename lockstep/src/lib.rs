@@ -7,6 +7,7 @@
 //! files a lockstep run leaves; [`replay`] feeds a recorded run through the controller again and
 //! re-simulates it with changes.
 
+pub mod live;
 pub mod replay;
 pub mod report;
 pub mod sim;

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod check;
 pub mod external;
+pub mod operate;
 pub mod payload;
 
 /// Number of state variables: X = [φ, φ̇, x, ẋ] (Sect. 2, after eq. 3).

@@ -307,11 +307,35 @@ pub enum EventKind {
     /// could not start, exited or never connected; 35 silent; 36 too many late or rejected
     /// commands).
     ExternalFault = 18,
+    /// Plant or bridge: an operator asked the run to end (`twip-rig stop`, the terminal view,
+    /// Foxglove); zero torque, the run ends (`value`: [`operator_code`] of who asked).
+    StopRequested = 19,
+    /// Plant or bridge: an operator's emergency stop: zero torque at once (the bridge disarms),
+    /// the run ends (`value`: [`operator_code`] of who asked).
+    EmergencyStop = 20,
+    /// Controller: a live parameter changed from this instant, a period boundary (`value`: the
+    /// change's `ParamChange::seq`; the change itself is on `twip/<rig>/params`).
+    ParamChanged = 21,
+}
+
+/// The value of a [`EventKind::StopRequested`] or [`EventKind::EmergencyStop`] event: who asked,
+/// as `requester_pid × 16 + Requester` code (exact in an f64 for any pid below 2⁴⁸).
+pub fn operator_code(requester: u32, requester_pid: u32) -> f64 {
+    f64::from(requester_pid) * 16.0 + f64::from(requester & 15)
+}
+
+/// [`operator_code`] decoded: (requester code, pid); `None` for a value no rig sends.
+pub fn operator_of(value: f64) -> Option<(u32, u32)> {
+    if !(value.is_finite() && value >= 0.0 && value.fract() == 0.0 && value < 16.0 * f64::from(u32::MAX)) {
+        return None;
+    }
+    let v = value as u64;
+    Some(((v % 16) as u32, u32::try_from(v / 16).ok()?))
 }
 
 impl EventKind {
     /// Every kind, in code order.
-    pub const ALL: [EventKind; 18] = [
+    pub const ALL: [EventKind; 21] = [
         Self::MotionStarted,
         Self::Fell,
         Self::ControllerLost,
@@ -330,6 +354,9 @@ impl EventKind {
         Self::Disarmed,
         Self::DisarmCause,
         Self::ExternalFault,
+        Self::StopRequested,
+        Self::EmergencyStop,
+        Self::ParamChanged,
     ];
 
     /// Decodes a wire code.
@@ -358,6 +385,9 @@ impl EventKind {
             Self::Disarmed => "disarmed",
             Self::DisarmCause => "disarm_cause",
             Self::ExternalFault => "external_fault",
+            Self::StopRequested => "stop_requested",
+            Self::EmergencyStop => "emergency_stop",
+            Self::ParamChanged => "param_changed",
         }
     }
 }

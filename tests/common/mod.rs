@@ -220,3 +220,20 @@ pub fn assert_agrees_with_lockstep(label: &str, phi_max: f64, x_final: f64, lock
         lockstep.x_final_m
     );
 }
+
+/// `twip-rig ARGS`, its output captured.
+pub fn twip(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_twip-rig"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// stdout and stderr of `o`, for messages.
+pub fn text(o: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}

@@ -54,6 +54,20 @@ pub struct MonitorSection {
     /// Web origins allowed to open the live stream besides `https://app.foxglove.dev` and pages
     /// on this machine (e.g. `["https://lichtblick.example:8443"]`); native apps send none.
     pub foxglove_origins: Vec<String>,
+    /// Who may change live parameters of the running rig: `"loopback"` (this user's processes on
+    /// this machine: `twip-rig param`, the terminal view) or `"off"`. An e-stop is never refused.
+    pub control: ControlPolicyName,
+}
+
+/// `monitor.control`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControlPolicyName {
+    /// This user's processes on this machine (the rig's shared memory is private to the user).
+    #[default]
+    Loopback,
+    /// No parameter changes (reads and stops still work).
+    Off,
 }
 
 /// One `[[faults]]` entry as written; validated into a [`crate::faults::Fault`].

@@ -32,6 +32,7 @@ pub(super) fn validate(check: &Checker<'_>, m: &MonitorSection) -> Result<Monito
                 })
             })
             .collect::<Result<_, _>>()?,
+        control: m.control,
     })
 }
 

@@ -19,12 +19,15 @@ use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::host::{LinkEvent, wire_time_ns};
 use twip_common::exit::RigExit;
 use twip_common::health::{Watchdog, all_finite};
+use twip_common::operate::RequestPort;
 use twip_common::roles::Origin;
 use twip_common::service::{EventLog, STATS_PERIOD_NS, linger};
 use twip_common::timing::LoopStats;
 use twip_common::transport::{Beacon, Peers, Pub, RigNode, Sub, publish};
 use twip_config::Scenario;
 use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
+use twip_shared_types::operate::{OperatorRequest, OperatorServices, ReplyStatus, RequestKind};
+use twip_shared_types::payload::operator_code;
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample,
     TimingStats, TorqueSample,
@@ -58,6 +61,8 @@ struct RigPorts {
     peers: Peers,
     /// Commands only from the controller that holds the role (`twip_common::roles`).
     torque_origin: Origin,
+    /// Operators' stop and e-stop requests (`twip-rig stop`), and the replies.
+    stops: RequestPort,
     /// Keeps the ports' node alive.
     _node: RigNode,
 }
@@ -93,6 +98,8 @@ struct Bridge<'a, M: ShellMotors> {
     torque_wire_ns: u64,
     /// A transition of an early act, handled with the next tick's.
     pending: Option<Transition>,
+    /// The operator's stop or e-stop the run ends by, if one did.
+    operator: Option<(RequestKind, OperatorRequest)>,
 }
 
 impl<'a, M: ShellMotors> Bridge<'a, M> {
@@ -107,6 +114,11 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         let torque = node.subscriber::<TorqueSample>(&node.names.torque, 64)?;
         let beacon = Beacon::new(&node, Role::Plant)?;
         let peers = Peers::new(&node)?;
+        let stops = RequestPort::open(
+            &node,
+            &OperatorServices::for_rig(&rt.rig_name).stop_request,
+            Role::Plant,
+        )?;
         node.announce(&[
             ("state", state.id().value()),
             ("events", events.publisher_id()),
@@ -121,6 +133,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             beacon,
             peers,
             torque_origin: Origin::new(&rt.rig_name, Role::Controller, "torque"),
+            stops,
             _node: node,
         };
         let report = twip_runtime::rt_setup::apply(&rt.plant_rt);
@@ -169,6 +182,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             failed_io: Detail::None,
             torque_wire_ns,
             pending: None,
+            operator: None,
         })
     }
 
@@ -182,7 +196,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         self.ports.peers.update(now);
         self.take_commands(now, start);
         let (inputs, controller_alive) = self.inputs(now, start, stop);
-        let not_armed = self.not_armed(now, start, controller_alive);
+        let not_armed = self
+            .operator_stop(now)
+            .or_else(|| self.not_armed(now, start, controller_alive));
         // Bus-off: nothing reaches the drives (their own watchdogs stop them); disarm.
         let bus_off = self
             .can
@@ -458,7 +474,13 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             DisarmReason::Finished => (EventKind::Finished, scenario.duration_ns as f64 / 1e9),
             DisarmReason::FallAngle => (EventKind::Fell, phi),
             DisarmReason::ControllerSilence => (EventKind::ControllerLost, self.watchdog.silence_ns(now) as f64 / 1e9),
-            DisarmReason::StopRequested => (EventKind::Stopped, 0.0),
+            DisarmReason::StopRequested => match self.operator {
+                Some((RequestKind::EmergencyStop, r)) => {
+                    (EventKind::EmergencyStop, operator_code(r.requester, r.requester_pid))
+                }
+                Some((_, r)) => (EventKind::StopRequested, operator_code(r.requester, r.requester_pid)),
+                None => (EventKind::Stopped, 0.0),
+            },
             _ => (EventKind::Disarmed, f64::from(reason as u32)),
         };
         if reason == DisarmReason::Finished {
@@ -598,7 +620,54 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 e.context(format!("bridge disarmed ({})", reason.name()))
             );
         }
-        Ok(exit_of(reason))
+        Ok(match (reason, self.operator) {
+            (DisarmReason::StopRequested, Some((RequestKind::EmergencyStop, _))) => RigExit::EmergencyStop,
+            (DisarmReason::StopRequested, Some(_)) => RigExit::OperatorStop,
+            _ => exit_of(reason),
+        })
+    }
+
+    /// An operator's stop or emergency stop (`twip-rig stop [--estop]`), if one came: the
+    /// disarm (zero torque, the drives stopped), the requester answered. An e-stop among the
+    /// requests wins; anything else is answered as invalid.
+    fn operator_stop(&mut self, now: u64) -> Option<Transition> {
+        if self.outcome.is_some() {
+            return None;
+        }
+        let mut asked: Option<(RequestKind, OperatorRequest)> = None;
+        let stops = &self.ports.stops;
+        stops.poll(|r| match RequestKind::from_code(r.kind) {
+            Some(kind @ (RequestKind::Stop | RequestKind::EmergencyStop)) => {
+                if asked.is_none_or(|(k, _)| k != RequestKind::EmergencyStop) {
+                    asked = Some((kind, r));
+                }
+            }
+            _ => stops.reply(
+                &r,
+                ReplyStatus::Invalid,
+                0,
+                "the bridge takes stop and e-stop requests only",
+            ),
+        });
+        let (kind, request) = asked?;
+        self.operator = Some((kind, request));
+        let transition = self.core.link_mut().trip(now, DisarmReason::StopRequested);
+        let what = if kind == RequestKind::EmergencyStop {
+            "emergency stop"
+        } else {
+            "stop"
+        };
+        tracing::warn!(
+            "bridge: {what} requested by an operator (pid {}): disarmed",
+            request.requester_pid
+        );
+        stops.reply(
+            &request,
+            ReplyStatus::Done,
+            now,
+            &format!("{what}: the bridge disarmed, zero torque, the run ends"),
+        );
+        transition
     }
 
     /// A last sample tells the controller and the monitor that the run is over.

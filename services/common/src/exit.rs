@@ -65,13 +65,19 @@ pub enum RigExit {
     /// Controller: more late or rejected external commands than
     /// `controller.external.max_bad_fraction` of the run's periods.
     ExternalRejected = 36,
+    /// Plant, bridge, launcher: an operator stopped the run (`twip-rig stop`, the terminal
+    /// view, Foxglove); zero torque, the run folder is complete.
+    OperatorStop = 37,
+    /// Plant, bridge, launcher: an operator's emergency stop; zero torque at once (the bridge
+    /// disarmed), the run ended.
+    EmergencyStop = 38,
     /// Stopped on request (SIGINT or SIGTERM; Ctrl-C); the run folder is complete to that point.
     Stopped = 130,
 }
 
 impl RigExit {
     /// Every code, in ascending order.
-    pub const ALL: [Self; 26] = [
+    pub const ALL: [Self; 28] = [
         Self::Finished,
         Self::Error,
         Self::Fell,
@@ -97,6 +103,8 @@ impl RigExit {
         Self::ExternalFailed,
         Self::ExternalSilent,
         Self::ExternalRejected,
+        Self::OperatorStop,
+        Self::EmergencyStop,
         Self::Stopped,
     ];
 
@@ -138,6 +146,8 @@ impl RigExit {
             Self::ExternalFailed => "external_failed",
             Self::ExternalSilent => "external_silent",
             Self::ExternalRejected => "external_rejected",
+            Self::OperatorStop => "operator_stop",
+            Self::EmergencyStop => "emergency_stop",
             Self::Stopped => "stopped",
         }
     }
@@ -151,6 +161,7 @@ impl RigExit {
             Self::ForeignPublisher => "plant, controller, launcher",
             Self::RecordingFailed => "plant, monitor",
             Self::LauncherLost => "plant, bridge, controller",
+            Self::OperatorStop | Self::EmergencyStop => "plant, bridge, launcher",
             Self::SensorFrozen | Self::ExternalFailed | Self::ExternalSilent | Self::ExternalRejected => {
                 "controller, sim"
             }
@@ -198,6 +209,12 @@ impl RigExit {
             }
             Self::ExternalRejected => {
                 "more late or rejected external commands than `controller.external.max_bad_fraction` of the periods"
+            }
+            Self::OperatorStop => {
+                "an operator stopped the run (`twip-rig stop`); zero torque, the run folder is complete"
+            }
+            Self::EmergencyStop => {
+                "an operator's emergency stop (`twip-rig stop --estop`); zero torque at once, the bridge disarmed"
             }
             Self::Stopped => "stopped on request (Ctrl-C, SIGINT or SIGTERM); the run folder is complete",
         }

@@ -11,6 +11,7 @@ pub mod exit;
 pub mod external;
 pub mod health;
 pub mod logs;
+pub mod operate;
 pub mod roles;
 pub mod service;
 pub mod shm;

@@ -462,6 +462,19 @@ pub fn prepare(rig_name: &str) -> anyhow::Result<(RigShm, Config)> {
     Ok((rig, config))
 }
 
+/// Whether a process of the rig `rig_name` of this user runs now: one holds the shared lease
+/// every rig process takes. Creates nothing.
+pub fn is_running(rig_name: &str) -> bool {
+    let Some(dir) = rig_dir(rig_name, false) else {
+        return false;
+    };
+    match File::open(dir.join("lease")) {
+        // Free for an exclusive lock this instant: nobody holds the shared one.
+        Ok(lease) => lease.try_lock().is_err(),
+        Err(_) => false,
+    }
+}
+
 /// Makes the rig's directory `dir` and takes its set-up lock. `twip-rig clean --all` may remove
 /// the directory while this process waits for the lock: then the lock is on a file no longer at
 /// its path, and it is taken again in the directory made anew.

@@ -2,6 +2,7 @@
 //! [`Controller::step`], the torque published and the period's timing booked.
 
 use crate::external::{ExternalLaw, Reply, StateIn};
+use crate::operate::LiveParams;
 use crate::ports::Ports;
 use crate::redesign::Redesigner;
 use crate::{FROZEN_SENSOR_SAMPLES, stop_outcome};
@@ -45,6 +46,8 @@ pub(crate) struct Control<'a> {
     rejecting: bool,
     /// `controller.law = "external"`: the user's controller, behind this process's checks.
     pub(crate) external: Option<ExternalLaw>,
+    /// Live parameters (`twip-rig param`) of a built-in law.
+    live: Option<LiveParams>,
     /// When the external controller's last command passed (the motion start before the first).
     last_external_ns: u64,
     /// States sent to the external controller since its last command passed.
@@ -101,9 +104,16 @@ impl<'a> Control<'a> {
             frozen: FrozenSensorCheck::default(),
             rejecting: false,
             external,
+            live: None,
             last_external_ns: start_ns,
             external_misses_in_row: 0,
         })
+    }
+
+    /// The same loop taking live parameter changes from `live` (`twip-rig param`).
+    pub(crate) fn with_live_params(mut self, live: Option<LiveParams>) -> Self {
+        self.live = live;
+        self
     }
 
     /// One control period woken at `tick`; the run's outcome when it was the last.
@@ -355,6 +365,13 @@ impl<'a> Control<'a> {
         }
         if let Some(redesigner) = self.redesigner.as_mut() {
             redesigner.at_cycle_boundary(&mut self.controller);
+        }
+        if let Some(seq) = self
+            .live
+            .as_mut()
+            .and_then(|l| l.at_cycle_boundary(&mut self.controller, now))
+        {
+            ports.events.send(now, EventKind::ParamChanged, seq as f64);
         }
         let out = self.controller.step(
             &Measurement {

@@ -11,11 +11,13 @@
 mod arming;
 mod cycle;
 pub mod external;
+mod operate;
 mod ports;
 pub mod redesign;
 
 use crate::cycle::Control;
 use crate::external::ExternalLaw;
+use crate::operate::LiveParams;
 use crate::ports::Ports;
 use crate::redesign::Redesigner;
 use std::sync::atomic::AtomicBool;
@@ -37,7 +39,16 @@ pub const FROZEN_SENSOR_SAMPLES: u64 = 20;
 pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let rt = &scenario.realtime;
     let design = Design::new(scenario.design)?;
-    let mut ports = ports::open(rt)?;
+    // Live parameters (`twip-rig param`) of a built-in law: a worker thread with its own node,
+    // started before the scheduling below (per thread), its publisher in the role claim.
+    let (live, extra) = match scenario.control_law {
+        Some(_) => {
+            let (live, changes_id) = LiveParams::spawn(scenario)?;
+            (Some(live), vec![("params", changes_id)])
+        }
+        None => (None, Vec::new()),
+    };
+    let mut ports = ports::open(rt, &extra)?;
     // `controller.law = "external"`: the client starts before the scheduling below, so it
     // inherits neither the loop's CPU nor its priority, and is connected before the plant may
     // start the motion (the ready heartbeat waits for it).
@@ -74,7 +85,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     if let Some(law) = external.as_mut() {
         law.set_motion_start(start_ns);
     }
-    let mut control = Control::new(scenario, stop, design, start_ns, stats, redesigner, external)?;
+    let mut control =
+        Control::new(scenario, stop, design, start_ns, stats, redesigner, external)?.with_live_params(live);
 
     let outcome = loop {
         let tick = control.timer.wait_next();

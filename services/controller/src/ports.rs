@@ -24,8 +24,9 @@ pub(crate) struct Ports<W: Fn(u64) -> bool> {
     pub(crate) node: RigNode,
 }
 
-/// Creates the controller's node and ports and announces its publishers in the role claim.
-pub(crate) fn open(rt: &RealTime) -> anyhow::Result<Ports<impl Fn(u64) -> bool>> {
+/// Creates the controller's node and ports and announces its publishers in the role claim, with
+/// the `extra` ones of its worker threads (the live parameters' changes).
+pub(crate) fn open(rt: &RealTime, extra: &[(&str, u128)]) -> anyhow::Result<Ports<impl Fn(u64) -> bool>> {
     let mut node = RigNode::create(&rt.rig_name, Role::Controller)?;
     let state_sub = node.subscriber::<StateSample>(&node.names.state, 16)?;
     let torque_pub = node.publisher::<TorqueSample>(&node.names.torque)?;
@@ -36,12 +37,14 @@ pub(crate) fn open(rt: &RealTime) -> anyhow::Result<Ports<impl Fn(u64) -> bool>>
         WakeName::Event => Some(node.listener(&node.names.state_ready)?),
         WakeName::Poll => None,
     };
-    node.announce(&[
+    let mut publishers = vec![
         ("torque", torque_pub.id().value()),
         ("stats", stats_pub.id().value()),
         ("events", events.publisher_id()),
         ("heartbeat", beacon.publisher_id()),
-    ])?;
+    ];
+    publishers.extend_from_slice(extra);
+    node.announce(&publishers)?;
     Ok(Ports {
         state_origin: Origin::new(&rt.rig_name, Role::Plant, "state"),
         state_ready: move |timeout_ns| state_ready.as_ref().is_some_and(|l| wait_notified(l, timeout_ns)),

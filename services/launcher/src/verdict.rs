@@ -42,6 +42,10 @@ pub enum LaunchOutcome {
     ForeignPublisher,
     /// Stopped by Ctrl-C / SIGTERM; the run folder is complete up to that point.
     Interrupted,
+    /// An operator stopped the run (`twip-rig stop`); zero torque, the run folder is complete.
+    OperatorStop,
+    /// An operator's emergency stop (`twip-rig stop --estop`); zero torque at once.
+    EmergencyStop,
 }
 
 impl LaunchOutcome {
@@ -54,6 +58,8 @@ impl LaunchOutcome {
             Self::DeadlineBudgetExceeded => RigExit::DeadlineBudgetExceeded,
             Self::ForeignPublisher => RigExit::ForeignPublisher,
             Self::Interrupted => RigExit::Stopped,
+            Self::OperatorStop => RigExit::OperatorStop,
+            Self::EmergencyStop => RigExit::EmergencyStop,
         }
     }
 
@@ -66,6 +72,8 @@ impl LaunchOutcome {
             Self::DeadlineBudgetExceeded => "deadline_budget_exceeded",
             Self::ForeignPublisher => "foreign_publisher",
             Self::Interrupted => "interrupted",
+            Self::OperatorStop => "operator_stop",
+            Self::EmergencyStop => "emergency_stop",
         }
     }
 }
@@ -127,7 +135,10 @@ impl ServiceObservation {
             || matches!(
                 (self.role, self.exit_code()),
                 (_, Some(RigExit::Finished))
-                    | (Role::Plant, Some(RigExit::Fell))
+                    | (
+                        Role::Plant,
+                        Some(RigExit::Fell | RigExit::OperatorStop | RigExit::EmergencyStop)
+                    )
                     | (Role::Controller, Some(RigExit::DeadlineBudgetExceeded))
             )
     }
@@ -289,10 +300,14 @@ pub fn judge(obs: &Observations) -> Verdict {
         || judge
             .service(Role::Plant)
             .is_some_and(|s| s.exit_code() == Some(RigExit::Fell));
+    let operator = judge.operator_stop();
     let outcome = match &failure {
+        // An operator's stop ends the run by intent: what it cut short is no failure.
+        _ if operator == Some(EventKind::EmergencyStop) => LaunchOutcome::EmergencyStop,
         Some(f) if f.how == "foreign_publisher" => LaunchOutcome::ForeignPublisher,
         Some(f) if f.how == "deadline_budget" => LaunchOutcome::DeadlineBudgetExceeded,
         Some(_) => LaunchOutcome::ServiceFailed,
+        None if operator.is_some() => LaunchOutcome::OperatorStop,
         None if stop_request.is_some() => LaunchOutcome::Interrupted,
         None if fell => LaunchOutcome::Fell,
         None => LaunchOutcome::Completed,
@@ -336,6 +351,13 @@ impl<'a> Judge<'a> {
     fn at(&self, t: TimeNs) -> Option<f64> {
         self.start
             .map(|s| ns_to_seconds(t.saturating_sub(s)) * if t >= s { 1.0 } else { -1.0 })
+    }
+
+    /// An operator's stop or e-stop the plant (or bridge) acted on, if one did (e-stop first).
+    fn operator_stop(&self) -> Option<EventKind> {
+        [EventKind::EmergencyStop, EventKind::StopRequested]
+            .into_iter()
+            .find(|k| self.event_time(*k).is_some_and(|(_, e)| e.source == Role::Plant as u32))
     }
 
     /// The first event of a kind.
@@ -676,6 +698,17 @@ impl<'a> Judge<'a> {
                     EventKind::Stopped if e.source == Role::Plant as u32 => {
                         "stopped: zero torque, the run ends".to_string()
                     }
+                    EventKind::StopRequested => format!(
+                        "stop requested by {}: zero torque, the run ends",
+                        operator_name(e.value)
+                    ),
+                    EventKind::EmergencyStop => {
+                        format!(
+                            "EMERGENCY STOP by {}: zero torque at once, the run ends",
+                            operator_name(e.value)
+                        )
+                    }
+                    EventKind::ParamChanged => format!("live parameter change #{} in effect", e.value),
                     _ => return None,
                 };
                 Some(Moment {
@@ -816,6 +849,17 @@ fn report_faults(obs: &Observations, at: &impl Fn(TimeNs) -> Option<f64>) -> Vec
             }
         })
         .collect()
+}
+
+/// Who asked, from an operator event's value (`twip_shared_types::payload::operator_code`).
+fn operator_name(value: f64) -> String {
+    match twip_shared_types::payload::operator_of(value) {
+        Some((code, pid)) => {
+            let who = twip_shared_types::operate::Requester::from_code(code).map_or("an operator", |r| r.name());
+            format!("{who} (pid {pid})")
+        }
+        None => "an operator".to_owned(),
+    }
 }
 
 #[cfg(test)]

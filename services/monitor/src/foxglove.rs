@@ -245,6 +245,7 @@ fn channel_id(stream: Stream) -> u32 {
         Stream::Stats => 3,
         Stream::Events => 4,
         Stream::Heartbeat => 5,
+        Stream::Params => 6,
     }
 }
 
@@ -1067,7 +1068,10 @@ mod tests {
         assert_eq!(advertise["op"], "advertise");
         let channels = advertise["channels"].as_array().cloned().unwrap_or_default();
         let topics: Vec<&str> = channels.iter().filter_map(|c| c["topic"].as_str()).collect();
-        assert_eq!(topics, ["/state", "/torque", "/stats", "/events", "/heartbeat"]);
+        assert_eq!(
+            topics,
+            ["/state", "/torque", "/stats", "/events", "/heartbeat", "/params"]
+        );
         let state_channel = channels
             .iter()
             .find(|c| c["topic"] == "/state")

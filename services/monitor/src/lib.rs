@@ -43,6 +43,7 @@ use twip_monitor::intake::Intake;
 use twip_monitor::record::Recorder;
 use twip_runtime::clock::{monotonic_now_ns, sleep_until_ns};
 use twip_runtime::cpu::CpuClock;
+use twip_shared_types::operate::{OperatorServices, ParamChange};
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role, StateSample, TimingStats, TorqueSample,
 };
@@ -239,6 +240,8 @@ struct Ports {
     stats: Sub<TimingStats>,
     events: Sub<RigEvent>,
     heartbeat: Sub<Heartbeat>,
+    /// The controller's live parameter changes.
+    params: Sub<ParamChange>,
     /// `None` for a remote monitor, which publishes nothing.
     heartbeat_pub: Option<Pub<Heartbeat>>,
     /// `None` for a remote monitor.
@@ -257,6 +260,7 @@ impl Ports {
             stats: node.subscriber(&n.stats, SUBSCRIBER_BUFFER)?,
             events: node.subscriber(&n.events, SUBSCRIBER_BUFFER)?,
             heartbeat: node.subscriber(&n.heartbeat, SUBSCRIBER_BUFFER)?,
+            params: node.subscriber(&OperatorServices::for_rig(node.rig_name()).changes, 64)?,
             heartbeat_pub: if publishing {
                 Some(node.publisher(&n.heartbeat)?)
             } else {
@@ -410,6 +414,11 @@ impl Session<'_> {
                 intake.heartbeat(&h, monotonic_now_ns());
             }
         });
+        drain_with_origin(&ports.params, |c: ParamChange, p| {
+            if o.params.check(p) == OriginCheck::Accepted {
+                intake.param_change(&c, monotonic_now_ns());
+            }
+        });
     }
 
     /// Leaves the terminal view and shows the state at the end once more.
@@ -470,6 +479,7 @@ struct Origins {
     stats: RoleOrigins,
     events: RoleOrigins,
     heartbeat: RoleOrigins,
+    params: Origin,
 }
 
 impl Origins {
@@ -480,6 +490,7 @@ impl Origins {
             stats: RoleOrigins::new(rig, "stats"),
             events: RoleOrigins::new(rig, "events"),
             heartbeat: RoleOrigins::new(rig, "heartbeat"),
+            params: Origin::new(rig, Role::Controller, "params"),
         }
     }
 
@@ -490,6 +501,7 @@ impl Origins {
         self.stats.arm_pending(now_ns);
         self.events.arm_pending(now_ns);
         self.heartbeat.arm_pending(now_ns);
+        self.params.arm_pending(now_ns);
     }
 
     fn foreign(&self) -> u64 {
@@ -498,6 +510,7 @@ impl Origins {
             + self.stats.foreign()
             + self.events.foreign()
             + self.heartbeat.foreign()
+            + self.params.foreign
     }
 }
 

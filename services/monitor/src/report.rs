@@ -6,9 +6,9 @@ use anyhow::Context;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use twip_config::{LawName, Scenario};
-use twip_lockstep::report;
 use twip_lockstep::sim::{self, SimSummary};
 use twip_lockstep::summary::{CpuFigures, MotionTracker, RigSummary, SummaryParams, summarize};
+use twip_lockstep::{live, report};
 use twip_monitor::ingest::{MonitorOutcome, Recording, event_name};
 use twip_monitor::live::us;
 use twip_monitor::record::LATENCY_LABELS;
@@ -58,9 +58,14 @@ pub fn write_outputs(
                  (the simulated clock waits for each command)"
                     .to_owned(),
             ),
+            // The twin applies the run's live parameter changes at their instants.
+            _ if !rec.param_changes.is_empty() => {
+                live::run_with_changes(&twin, &timed_changes(rec)).map(|run| run.summary)
+            }
             _ => sim::run_metrics(&twin).map_err(|e| e.to_string()),
         };
         let mut text = report_markdown(scenario, &summary, rec, motion, &lockstep);
+        param_changes_section(&mut text, rec);
         if scenario.law_name != LawName::Paper {
             paper_law_section(&mut text, scenario, &twin, &lockstep);
         }
@@ -79,6 +84,66 @@ pub fn write_outputs(
     match first_error {
         Some(e) => Err(e),
         None => Ok(written),
+    }
+}
+
+/// The run's live parameter changes as the lockstep twin applies them (a change answered as
+/// pending, before the motion started, from the start).
+pub fn timed_changes(rec: &Recording) -> Vec<live::TimedChange> {
+    let start = rec.motion_start_ns.unwrap_or(0);
+    rec.param_changes
+        .iter()
+        .filter_map(|c| {
+            Some(live::TimedChange {
+                at_ns: c.effective_ns.saturating_sub(start),
+                key: c.key.text()?.to_owned(),
+                value: c.new.text()?.to_owned(),
+            })
+        })
+        .collect()
+}
+
+/// `report.md`'s section of the run's live parameter changes (none: no section).
+fn param_changes_section(o: &mut String, rec: &Recording) {
+    if rec.param_changes.is_empty() && rec.param_changes_rejected == 0 {
+        return;
+    }
+    let start = rec.motion_start_ns.unwrap_or(0);
+    let _ = writeln!(o, "\n## Live parameter changes\n");
+    let _ = writeln!(
+        o,
+        "Each changed by an operator while the rig ran (`twip-rig param set`), validated as launch.toml is and in \
+         effect from a control period boundary; the lockstep twin above applies the same changes at the same \
+         instants.\n"
+    );
+    let _ = writeln!(
+        o,
+        "| # | in effect at t [s] | key | old | new | by |\n|---:|---:|---|---|---|---|"
+    );
+    for c in &rec.param_changes {
+        let text = |t: Option<&str>| t.unwrap_or("?").replace('|', "\\|");
+        let who = twip_shared_types::operate::Requester::from_code(c.requester).map_or("unknown", |r| r.name());
+        let at = if c.effective_ns == 0 {
+            "pending".to_owned()
+        } else {
+            format!("{:.4}", ns_to_seconds(c.effective_ns.saturating_sub(start)))
+        };
+        let _ = writeln!(
+            o,
+            "| {} | {at} | `{}` | `{}` | `{}` | {who} (pid {}) |",
+            c.seq,
+            text(c.key.text()),
+            text(c.old.text()),
+            text(c.new.text()),
+            c.requester_pid
+        );
+    }
+    if rec.param_changes_rejected > 0 {
+        let _ = writeln!(
+            o,
+            "\n{} changes arrived with a key or value that is not text: rejected.",
+            rec.param_changes_rejected
+        );
     }
 }
 

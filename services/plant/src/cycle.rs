@@ -16,7 +16,10 @@ use twip_config::Scenario;
 use twip_config::faults::{FaultClock, FaultSchedule, SensorFaults, command_stamp};
 use twip_plant::Plant;
 use twip_runtime::{LatencyStats, PeriodicLoop, Tick, monotonic_now_ns};
-use twip_shared_types::payload::{EventKind, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE};
+use twip_shared_types::operate::{OperatorRequest, ReplyStatus, RequestKind};
+use twip_shared_types::payload::{
+    EventKind, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, operator_code,
+};
 
 /// What the motion loop keeps, made before the memory is locked (so it is resident when the
 /// loop first touches it) and long before the start instant: made at the start instant, it
@@ -131,6 +134,9 @@ impl<'a> Motion<'a> {
             ports.events.send(now, supervision::stop_event(), 0.0);
             return Some(self.outcome);
         }
+        if let Some(outcome) = self.operator_stop(ports, now) {
+            return Some(outcome);
+        }
         if let Some(code) = recording_failure(ports, now) {
             self.plant.zero_torque();
             tracing::error!("plant: the monitor cannot record (OS error {code}): zero torque, the run stops");
@@ -149,6 +155,53 @@ impl<'a> Motion<'a> {
             self.next_stats_ns = done + STATS_PERIOD_NS;
         }
         finished.then_some(self.outcome)
+    }
+
+    /// An operator's stop or emergency stop (`twip-rig stop [--estop]`), if one came: zero torque
+    /// latched at once, the last sample says the run is over, the requester is answered; the run's
+    /// outcome. An e-stop among the requests wins; anything else is answered as invalid.
+    fn operator_stop(&mut self, ports: &mut Ports, now: u64) -> Option<RigExit> {
+        let mut asked: Option<(RequestKind, OperatorRequest)> = None;
+        ports.stops.poll(|r| match RequestKind::from_code(r.kind) {
+            Some(kind @ (RequestKind::Stop | RequestKind::EmergencyStop)) => {
+                if asked.is_none_or(|(k, _)| k != RequestKind::EmergencyStop) {
+                    asked = Some((kind, r));
+                }
+            }
+            _ => ports.stops.reply(
+                &r,
+                ReplyStatus::Invalid,
+                0,
+                "the plant takes stop and e-stop requests only",
+            ),
+        });
+        let (kind, request) = asked?;
+        self.plant.zero_torque();
+        self.zero_torque_latched = true;
+        let who = operator_code(request.requester, request.requester_pid);
+        let (event, outcome, what) = match kind {
+            RequestKind::EmergencyStop => (EventKind::EmergencyStop, RigExit::EmergencyStop, "emergency stop"),
+            _ => (EventKind::StopRequested, RigExit::OperatorStop, "stop"),
+        };
+        ports.events.send(now, event, who);
+        ports
+            .states
+            .send(now, self.plant.state(), 0.0, STATE_FINISHED | STATE_ZERO_TORQUE);
+        ports.stops.reply(
+            &request,
+            ReplyStatus::Done,
+            now,
+            &format!(
+                "{what} at t = {:.3} s: zero torque from this instant, the run ends",
+                now.saturating_sub(self.start_ns) as f64 / 1e9
+            ),
+        );
+        tracing::warn!(
+            "plant: {what} requested by an operator (pid {}): zero torque, the run ends",
+            request.requester_pid
+        );
+        self.outcome = outcome;
+        Some(outcome)
     }
 
     /// Queues the commands that arrived, under their own stamps, from the armed controller

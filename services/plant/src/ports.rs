@@ -1,11 +1,13 @@
 //! The plant's iceoryx2 ports, made and announced before arming, connected before the start.
 
 use std::collections::VecDeque;
+use twip_common::operate::RequestPort;
 use twip_common::roles::Origin;
 use twip_common::service::EventLog;
 use twip_common::transport::{Beacon, Peers, Pub, RigNode, Sub, connect_now, notify, publish};
 use twip_config::{RealTime, WakeName};
 use twip_runtime::monotonic_now_ns;
+use twip_shared_types::operate::OperatorServices;
 use twip_shared_types::payload::{RigEvent, Role, StateSample, TimingStats, TorqueSample};
 
 /// Every port of the plant process, and the checks of who may send to it. Fields are declared
@@ -22,6 +24,8 @@ pub(crate) struct Ports {
     pub(crate) event_sub: Sub<RigEvent>,
     pub(crate) torque_sub: Sub<TorqueSample>,
     pub(crate) stats_pub: Pub<TimingStats>,
+    /// Operators' stop and e-stop requests (`twip-rig stop`), and the replies.
+    pub(crate) stops: RequestPort,
     /// The node the ports live on, kept as long as they are.
     _node: RigNode,
 }
@@ -44,6 +48,11 @@ impl Ports {
         };
         let states = StateOut::new(state_pub, state_ready);
         let events = EventLog::new(event_pub, Role::Plant);
+        let stops = RequestPort::open(
+            &node,
+            &OperatorServices::for_rig(&rt.rig_name).stop_request,
+            Role::Plant,
+        )?;
         node.announce(&[
             ("state", states.publisher.id().value()),
             ("events", events.publisher_id()),
@@ -60,6 +69,7 @@ impl Ports {
             event_sub,
             torque_sub,
             stats_pub,
+            stops,
             _node: node,
         })
     }

@@ -380,6 +380,32 @@ impl Controller {
         old
     }
 
+    /// A live change of the tunables (`twip-rig param set`): `design` solved off the control
+    /// thread for the changed weights, gains or target, the changed `options` (switching, its
+    /// law and boundary, the slew limit) and, for the PID, its `pid_gains`. Call between steps:
+    /// the change acts from the next one. The predictor's buffer, the last command (for the slew
+    /// limit) and the PID's integrals carry over; the sliding manifold of eq. (17) restarts there
+    /// as in [`Controller::install_design`]. Returns the replaced design, for its builder to
+    /// free. Never allocates.
+    pub fn retune(&mut self, design: Box<Design>, options: LawOptions, pid_gains: Option<PidGains>) -> Box<Design> {
+        self.target = design.params.target.state();
+        self.options = LawOptions {
+            // Not live: the buffer and the clamp were sized for these.
+            period_ns: self.options.period_ns,
+            torque_limit_nm: self.options.torque_limit_nm,
+            predictor: self.options.predictor,
+            max_measurement_age_ns: self.options.max_measurement_age_ns,
+            ..options
+        };
+        if let (Some(pid), Some(gains)) = (self.pid.as_mut(), pid_gains) {
+            pid.set_gains(gains);
+        }
+        let old = std::mem::replace(&mut self.design, design);
+        self.terms = DesignTerms::of(&self.design);
+        self.sliding = None;
+        old
+    }
+
     /// The delay the predictor bridges now, ns: the design's, or the measured estimate.
     pub fn delay_ns(&self) -> TimeNs {
         self.delay_ns

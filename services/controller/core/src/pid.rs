@@ -176,6 +176,14 @@ impl CascadedPid {
         self.pitch_integral
     }
 
+    /// New gains from the next step on (a live change), keeping the integrals and the filters'
+    /// state, so the command does not jump by more than the gains' change makes it.
+    pub fn set_gains(&mut self, gains: PidGains) {
+        self.gains = gains;
+        self.speed.time_constant_s = gains.derivative_filter_s;
+        self.pitch_rate.time_constant_s = gains.derivative_filter_s;
+    }
+
     /// The gains.
     pub fn gains(&self) -> &PidGains {
         &self.gains

@@ -186,6 +186,9 @@ pub const RECENT_SPAN_NS: TimeNs = 130_000_000_000;
 pub const RECENT_MAX_SAMPLES: usize = 1 << 18;
 /// The events listed in the summary: the first this many of the run (all are in the files).
 pub const LISTED_EVENTS: usize = 10_000;
+
+/// Live parameter changes kept in the recording for the report.
+pub const LISTED_PARAM_CHANGES: usize = 256;
 /// The newest events kept for the live view.
 pub const RECENT_EVENTS: usize = 256;
 
@@ -204,6 +207,11 @@ pub struct Recording {
     pub recent_events: VecDeque<RigEvent>,
     /// Accepted events beyond [`LISTED_EVENTS`] (in the files, not in the list).
     pub events_not_listed: u64,
+    /// The first [`LISTED_PARAM_CHANGES`] live parameter changes, in arrival order (the rest are
+    /// in `run.mcap` only).
+    pub param_changes: Vec<twip_shared_types::operate::ParamChange>,
+    /// Changes received with a key or value that is not text (rejected).
+    pub param_changes_rejected: u64,
     /// The time of the plant's first `Fell` event, CLOCK_MONOTONIC ns.
     pub fell_event_ns: Option<TimeNs>,
     /// Samples rejected because their publisher does not hold the role that sends the stream.
@@ -301,6 +309,17 @@ impl Recording {
             accepted,
             ..Ingest::default()
         }
+    }
+
+    /// A live parameter change from the controller: kept when its texts decode.
+    pub fn on_param_change(&mut self, c: &twip_shared_types::operate::ParamChange) -> bool {
+        let decodes = c.key.text().is_some() && c.old.text().is_some() && c.new.text().is_some();
+        if !decodes {
+            self.param_changes_rejected += 1;
+        } else if self.param_changes.len() < LISTED_PARAM_CHANGES {
+            self.param_changes.push(*c);
+        }
+        decodes
     }
 
     /// A plant event arrived. Its value may be non-finite (a rejected torque) and is kept.

@@ -92,6 +92,20 @@ impl Intake {
         );
     }
 
+    /// A live parameter change received at `now` (recorded whether or not its texts decode, as
+    /// every stream's rejected samples are).
+    pub fn param_change(&mut self, c: &twip_shared_types::operate::ParamChange, now: TimeNs) {
+        self.rec.on_param_change(c);
+        if self.error.is_some() {
+            return;
+        }
+        if let Some(r) = self.recorder.as_mut()
+            && let Err(e) = r.write_param_change(c, now, self.rec.motion_start_ns)
+        {
+            self.error = Some(e);
+        }
+    }
+
     /// The channels recorded (none after [`Self::finish`]).
     pub fn channels(&self) -> Vec<crate::record::ChannelInfo> {
         self.recorder.as_ref().map_or_else(Vec::new, Recorder::channels)

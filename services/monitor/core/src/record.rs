@@ -9,6 +9,7 @@ use crate::{ChannelId, CsvWriter, JsonType, McapError, McapRecorder, RecordError
 use serde::Serialize;
 use serde::ser::SerializeMap;
 use std::path::{Path, PathBuf};
+use twip_shared_types::operate::{ParamChange, Requester};
 use twip_shared_types::payload::{
     EventKind, Heartbeat, LatencySummary, Phase, RigEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StateSample,
     TimingStats, TorqueSample,
@@ -132,6 +133,44 @@ pub fn event_fields(e: &RigEvent, recv_ns: TimeNs, start: Option<TimeNs>, accept
         ("accepted", Val::U(u64::from(accepted))),
         ("source", Val::U(u64::from(e.source))),
     ]
+}
+
+/// The schema's fields of a live parameter change (its texts are strings).
+fn param_schema_fields() -> Fields<11> {
+    [
+        ("recv_ns", Val::U(0)),
+        ("t_s", Val::F(0.0)),
+        ("seq", Val::U(0)),
+        ("effective_ns", Val::U(0)),
+        ("requested_ns", Val::U(0)),
+        ("requester", Val::S("")),
+        ("requester_pid", Val::U(0)),
+        ("key", Val::S("")),
+        ("old", Val::S("")),
+        ("new", Val::S("")),
+        ("origin", Val::S("")),
+    ]
+}
+
+/// A live parameter change received at `recv_ns` as its `/params` message (t_s of its effect from
+/// the motion start `start`); its texts as the controller sent them (`?` when not UTF-8).
+pub fn param_json(c: &ParamChange, recv_ns: TimeNs, start: Option<TimeNs>) -> Vec<u8> {
+    let text = |t: Option<&str>| t.unwrap_or("?").to_owned();
+    let t_s = start.map(|s| since_s(c.effective_ns, s)).filter(|t| t.is_finite());
+    let value = serde_json::json!({
+        "recv_ns": recv_ns,
+        "t_s": t_s,
+        "seq": c.seq,
+        "effective_ns": c.effective_ns,
+        "requested_ns": c.requested_ns,
+        "requester": Requester::from_code(c.requester).map_or("unknown", Requester::name),
+        "requester_pid": c.requester_pid,
+        "key": text(c.key.text()),
+        "old": text(c.old.text()),
+        "new": text(c.new.text()),
+        "origin": text(c.origin.text()),
+    });
+    value.to_string().into_bytes()
 }
 
 /// The fields of a heartbeat received at `recv_ns`.
@@ -307,6 +346,8 @@ pub enum Stream {
     Events,
     /// `/heartbeat` (MCAP only).
     Heartbeat,
+    /// `/params`: live parameter changes (MCAP only: their values are text).
+    Params,
 }
 
 /// One stream's files: its CSV (if any) and MCAP channel.
@@ -381,16 +422,24 @@ pub struct Recorder {
     stats: Channel,
     events: Channel,
     heartbeat: Channel,
+    params: Channel,
     live: Option<LiveSink>,
 }
 
 impl Recorder {
     /// Every channel, in stream order (as `run.mcap` declares them).
     pub fn channels(&self) -> Vec<ChannelInfo> {
-        [&self.state, &self.torque, &self.stats, &self.events, &self.heartbeat]
-            .iter()
-            .map(|c| c.info.clone())
-            .collect()
+        [
+            &self.state,
+            &self.torque,
+            &self.stats,
+            &self.events,
+            &self.heartbeat,
+            &self.params,
+        ]
+        .iter()
+        .map(|c| c.info.clone())
+        .collect()
     }
 
     /// Hands every message written from now on to `sink` as well (a live viewer).
@@ -441,6 +490,14 @@ impl Recorder {
             "twip.Heartbeat",
             &heartbeat_fields(&Heartbeat::default(), 0, true),
         )?;
+        let params = Channel::open(
+            &mut mcap,
+            Stream::Params,
+            None,
+            "/params",
+            "twip.ParamChange",
+            &param_schema_fields(),
+        )?;
         Ok(Self {
             mcap,
             state,
@@ -448,6 +505,7 @@ impl Recorder {
             stats,
             events,
             heartbeat,
+            params,
             live: None,
         })
     }
@@ -459,6 +517,7 @@ impl Recorder {
             Stream::Stats => &mut self.stats,
             Stream::Events => &mut self.events,
             Stream::Heartbeat => &mut self.heartbeat,
+            Stream::Params => &mut self.params,
         };
         (&mut self.mcap, ch, self.live.as_mut())
     }
@@ -496,6 +555,22 @@ impl Recorder {
         Ok(self.mcap.write_metadata(name, entries)?)
     }
 
+    /// Records one live parameter change (MCAP `/params`, log time = receive time).
+    pub fn write_param_change(
+        &mut self,
+        c: &ParamChange,
+        recv_ns: TimeNs,
+        start: Option<TimeNs>,
+    ) -> Result<(), RecorderError> {
+        let json = param_json(c, recv_ns, start);
+        if let Some(live) = self.live.as_mut() {
+            live(Stream::Params, recv_ns, &json);
+        }
+        self.mcap
+            .write_json(self.params.id, c.seq as u32, recv_ns, c.effective_ns, &json)?;
+        Ok(())
+    }
+
     /// Flushes every file (a crash then loses only what came after).
     pub fn flush(&mut self) -> Result<(), RecorderError> {
         for ch in [&mut self.state, &mut self.torque, &mut self.stats, &mut self.events] {
@@ -511,7 +586,14 @@ impl Recorder {
     pub fn finish(self) -> Result<Vec<PathBuf>, RecorderError> {
         let mut paths = Vec::new();
         let mut first_error: Option<RecorderError> = None;
-        for ch in [self.state, self.torque, self.events, self.stats, self.heartbeat] {
+        for ch in [
+            self.state,
+            self.torque,
+            self.events,
+            self.stats,
+            self.heartbeat,
+            self.params,
+        ] {
             if let Some(csv) = ch.csv {
                 match csv.finish() {
                     Ok(p) => paths.push(p),

@@ -1,0 +1,135 @@
+//! The operator services of a running rig (`twip_shared_types::operate`): the rig's ports that
+//! take requests ([`RequestPort`]) and the operator's side, [`ask`], which sends one request
+//! and waits for its reply.
+//!
+//! Only this user's processes can reach a rig's services (its iceoryx2 files live in the user's
+//! private directory, `shm`), so another user can neither change nor stop it. Every request is
+//! decoded fallibly: an unknown kind or corrupt text is answered as invalid, never trusted.
+
+use crate::shm;
+use crate::transport::{Peers, Pub, RigNode, Sub, drain, publish};
+use anyhow::bail;
+use std::time::{Duration, Instant};
+use twip_runtime::monotonic_now_ns;
+use twip_shared_types::operate::{FixedText, OperatorReply, OperatorRequest, OperatorServices, ReplyStatus};
+use twip_shared_types::payload::Role;
+
+/// Requests taken from one service per cycle at most: a flood cannot hold a loop.
+pub const MAX_REQUESTS_PER_POLL: usize = 4;
+
+/// A process's port for operator requests on one service, and its replies.
+pub struct RequestPort {
+    requests: Sub<OperatorRequest>,
+    replies: Pub<OperatorReply>,
+    role: Role,
+}
+
+impl RequestPort {
+    /// The port on `service` (one of [`OperatorServices`]) for the process of `role`.
+    pub fn open(node: &RigNode, service: &str, role: Role) -> anyhow::Result<Self> {
+        let names = OperatorServices::for_rig(node.rig_name());
+        Ok(Self {
+            requests: node.subscriber::<OperatorRequest>(service, 16)?,
+            replies: node.publisher::<OperatorReply>(&names.reply)?,
+            role,
+        })
+    }
+
+    /// The requests waiting, at most [`MAX_REQUESTS_PER_POLL`], oldest first, without waiting
+    /// (the rest stay for the next poll). Never allocates.
+    pub fn poll(&self, mut each: impl FnMut(OperatorRequest)) {
+        for _ in 0..MAX_REQUESTS_PER_POLL {
+            match self.requests.receive() {
+                Ok(Some(sample)) => each(*sample),
+                Ok(None) => return,
+                Err(e) => {
+                    tracing::debug!("operator request receive failed: {e:?}");
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Answers `request`.
+    pub fn reply(&self, request: &OperatorRequest, status: ReplyStatus, effective_ns: u64, text: &str) {
+        publish(
+            &self.replies,
+            OperatorReply {
+                id: request.id,
+                effective_ns,
+                status: status as u32,
+                source: self.role as u32,
+                text: FixedText::new(text),
+            },
+        );
+    }
+
+    /// Answers with a prepared reply.
+    pub fn send(&self, reply: OperatorReply) {
+        publish(&self.replies, reply);
+    }
+}
+
+/// Sends `request` to the rig `rig_name` on `service` and waits up to `timeout` for its reply,
+/// after checking that `answerer` (the process that answers this kind) is running.
+pub fn ask(
+    rig_name: &str,
+    service: &str,
+    answerer: Role,
+    mut request: OperatorRequest,
+    timeout: Duration,
+) -> anyhow::Result<OperatorReply> {
+    if !shm::is_running(rig_name) {
+        bail!(
+            "no rig named {rig_name:?} of this user is running on this machine (rig.name names it; another \
+             user's rigs are out of reach)"
+        );
+    }
+    let node = RigNode::observer(rig_name, &format!("operator-{}", std::process::id()))?;
+    let names = OperatorServices::for_rig(rig_name);
+    let mut peers = Peers::new(&node)?;
+    let replies: Sub<OperatorReply> = node.subscriber(&names.reply, 16)?;
+    let requests: Pub<OperatorRequest> = node.publisher(service)?;
+    // A running rig's processes send a heartbeat every 100 ms.
+    let heard_by = Instant::now() + Duration::from_millis(400);
+    loop {
+        let now = monotonic_now_ns();
+        peers.update(now);
+        if peers.is_up(answerer, now, 300_000_000) {
+            break;
+        }
+        if Instant::now() > heard_by {
+            bail!(
+                "rig {rig_name:?} is not running: no heartbeat of its {} within 0.4 s",
+                answerer.name()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    request.id = u64::from_le_bytes(shm::random_bytes::<8>()?);
+    request.sent_ns = monotonic_now_ns();
+    request.requester_pid = std::process::id();
+    let deadline = Instant::now() + timeout;
+    if !publish(&requests, request) {
+        bail!("cannot send the request to rig {rig_name:?}");
+    }
+    loop {
+        let mut answer = None;
+        drain(&replies, |r| {
+            if r.id == request.id {
+                answer = Some(r);
+            }
+        });
+        if let Some(r) = answer {
+            return Ok(r);
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "rig {rig_name:?}: its {} did not answer within {:.1} s",
+                answerer.name(),
+                timeout.as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}

@@ -1,0 +1,136 @@
+//! Operating a running rig from the command line: live parameters read and changed (validated as
+//! launch.toml is, refused as a whole, recorded with their instants and applied by the lockstep
+//! twin), an orderly stop and an emergency stop, each with its own outcome and exit code; control
+//! off refuses changes but never a stop; a rig that is not running is named.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use common::{TestRig, text, turn, twip, wait_with_limit};
+use std::time::Duration;
+
+/// The messages of `topic` in `run.mcap`, as JSON.
+fn mcap_messages(path: &std::path::Path, topic: &str) -> Vec<serde_json::Value> {
+    let bytes = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == topic)
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .collect()
+}
+
+#[test]
+fn live_changes_from_the_cli_are_validated_recorded_and_twinned_and_an_estop_ends_the_run() {
+    let _turn = turn();
+    let rig = TestRig::new("operate");
+    let mut launcher = rig.spawn(&["rig.duration_s=30"]);
+    rig.wait_for_motion(Duration::from_secs(30));
+    let name = rig.name.as_str();
+    let get = twip(&["param", "--rig", name, "get", "controller.q"]);
+    assert!(get.status.success(), "{}", text(&get));
+    assert_eq!(String::from_utf8_lossy(&get.stdout).trim(), "[10000.0, 0.0, 5.0, 0.0]");
+    let all = twip(&["param", "--rig", name, "get"]);
+    assert!(
+        text(&all).contains("controller.switching = true") && text(&all).contains("target.alpha"),
+        "{}",
+        text(&all)
+    );
+
+    let q = twip(&["param", "--rig", name, "set", "controller.q=[800, 10, 10, 10]"]);
+    assert!(
+        q.status.success() && text(&q).contains("in effect from"),
+        "{}",
+        text(&q)
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let sw = twip(&["param", "--rig", name, "set", "controller.switching=false"]);
+    assert!(sw.status.success(), "{}", text(&sw));
+    let after = twip(&["param", "--rig", name, "get", "controller.switching"]);
+    assert_eq!(String::from_utf8_lossy(&after.stdout).trim(), "false");
+    // Refused as a whole, with the key and the rule; nothing changes.
+    let bad = twip(&["param", "--rig", name, "set", "controller.r=-1"]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(
+        text(&bad).contains("controller.r") && text(&bad).contains("> 0"),
+        "{}",
+        text(&bad)
+    );
+    let restart = twip(&["param", "--rig", name, "set", "plant.input_delay_s=0.02"]);
+    assert!(
+        !restart.status.success() && text(&restart).contains("not a live parameter"),
+        "{}",
+        text(&restart)
+    );
+    let garbage = twip(&["param", "--rig", name, "set", "controller.q"]);
+    assert!(
+        !garbage.status.success() && text(&garbage).contains("KEY=VALUE"),
+        "{}",
+        text(&garbage)
+    );
+
+    std::thread::sleep(Duration::from_millis(300));
+    let estop = twip(&["stop", "--rig", name, "--estop"]);
+    assert!(
+        estop.status.success() && text(&estop).contains("emergency stop"),
+        "{}",
+        text(&estop)
+    );
+    let status = wait_with_limit(&mut launcher, Duration::from_secs(30));
+    assert_eq!(status.code(), Some(38), "emergency_stop");
+
+    let summary = rig.summary();
+    let verdict = &summary["verdict"];
+    assert_eq!(verdict["outcome"], "emergency_stop", "{verdict}");
+    let timeline = verdict["timeline"].to_string();
+    assert!(timeline.contains("EMERGENCY STOP by cli (pid"), "{timeline}");
+    assert_eq!(rig.events("param_changed").len(), 2, "{}", summary["events"]);
+    assert_eq!(rig.events("emergency_stop").len(), 1);
+    let changes = mcap_messages(&rig.out().join("run.mcap"), "/params");
+    assert_eq!(changes.len(), 2, "{changes:?}");
+    assert_eq!(changes[0]["key"], "controller.q");
+    assert_eq!(changes[0]["new"], "[800.0, 10.0, 10.0, 10.0]");
+    assert_eq!(changes[1]["old"], "true");
+    assert_eq!(changes[0]["requester"], "cli");
+    let t0 = changes[0]["t_s"].as_f64().unwrap();
+    let t1 = changes[1]["t_s"].as_f64().unwrap();
+    assert!(0.0 < t0 && t0 + 0.25 < t1, "{t0} {t1}");
+    let report = std::fs::read_to_string(rig.out().join("report.md")).unwrap();
+    assert!(report.contains("## Live parameter changes"), "{report}");
+    assert!(
+        report.contains("`controller.switching` | `true` | `false` | cli"),
+        "{report}"
+    );
+    // The twin ran (with the changes): the comparison table has its lockstep column.
+    assert!(
+        report.contains("| φ_max [rad] |") && !report.contains("lockstep twin could not"),
+        "{report}"
+    );
+}
+
+#[test]
+fn a_stop_ends_the_run_as_stopped_and_control_off_refuses_changes_only() {
+    let _turn = turn();
+    let rig = TestRig::new("opstop");
+    let mut launcher = rig.spawn(&["rig.duration_s=30", "monitor.control=off"]);
+    rig.wait_for_motion(Duration::from_secs(30));
+    let name = rig.name.as_str();
+    let refused = twip(&["param", "--rig", name, "set", "controller.switching=false"]);
+    assert_eq!(refused.status.code(), Some(1));
+    assert!(text(&refused).contains("control is off"), "{}", text(&refused));
+    let get = twip(&["param", "--rig", name, "get", "controller.switching"]);
+    assert_eq!(String::from_utf8_lossy(&get.stdout).trim(), "true", "{}", text(&get));
+    let stop = twip(&["stop", "--rig", name]);
+    assert!(stop.status.success(), "{}", text(&stop));
+    assert_eq!(wait_with_limit(&mut launcher, Duration::from_secs(30)).code(), Some(37));
+    assert_eq!(rig.summary()["verdict"]["outcome"], "operator_stop");
+    assert!(rig.events("param_changed").is_empty());
+    // The rig is gone now: named, exit 1.
+    let gone = twip(&["stop", "--rig", name, "--estop"]);
+    assert!(
+        !gone.status.success() && text(&gone).contains("is running"),
+        "{}",
+        text(&gone)
+    );
+}
