@@ -6,12 +6,13 @@
 //! against a bare absolute-deadline sleep), end to end (sensor-to-actuation in the full rig), and
 //! [`bridge`] (the hardware bridge per sample against its link's wire time), and [`monitor`] (the
 //! monitor's resident memory over a long run against keeping every sample, and its CPU per
-//! second of run).
+//! second of run), and [`identify`] (fitting a recorded run against one lockstep run of it).
 //! Every result is a [`Series`]: one row of the CSV, one object of the JSON.
 
 pub mod bridge;
 pub mod compute;
 pub mod end_to_end;
+pub mod identify;
 pub mod loops;
 pub mod monitor;
 pub mod transport;
@@ -137,6 +138,8 @@ pub enum Group {
     Bridge,
     /// The monitor's memory over a long run and its CPU per second of run.
     Monitor,
+    /// Fitting a recorded run (`twip-rig identify`) against one lockstep run of it.
+    Identify,
 }
 
 /// What a bench run produced.
@@ -196,6 +199,10 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
             }
         }
         series.extend(e2e);
+    }
+    if wanted(Group::Identify) {
+        tracing::info!("bench: identify");
+        series.extend(identify::run(scenario, opts.quick)?);
     }
     let monitor = match wanted(Group::Monitor) {
         true => {

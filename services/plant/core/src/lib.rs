@@ -171,6 +171,25 @@ impl Plant {
         }
     }
 
+    /// A plant whose motion started at `motion_start_ns` (ω(t)'s phase, a push's window and the
+    /// step grid count from it), resumed at `at_ns` in `state` with an empty delay line: the
+    /// restart of a recorded run at one of its samples (system identification's shooting
+    /// segments). Commands acting from `at_ns` on are queued as usual, older ones included.
+    pub fn resume(config: PlantConfig, motion_start_ns: TimeNs, at_ns: TimeNs, state: StateVector) -> Self {
+        let mut plant = Self::new(
+            PlantConfig {
+                initial_state: state,
+                ..config
+            },
+            motion_start_ns,
+        );
+        let step_ns = config.step_ns.max(1);
+        let at_ns = at_ns.max(motion_start_ns);
+        plant.time_ns = at_ns;
+        plant.grid_end_ns = motion_start_ns + ((at_ns - motion_start_ns) / step_ns + 1) * step_ns;
+        plant
+    }
+
     /// The configuration this plant runs.
     pub fn config(&self) -> &PlantConfig {
         &self.config
@@ -463,6 +482,44 @@ mod tests {
         PlantConfig {
             disturbance: Disturbance::none(),
             ..PlantConfig::paper()
+        }
+    }
+
+    #[test]
+    fn a_resumed_plant_continues_the_run() {
+        // A run from 0 with commands every ms; the same run resumed at 50 ms (on the grid) and
+        // at 50.03 ms (off it) from the state there, the commands replayed, ends in the same state.
+        let config = PlantConfig {
+            initial_state: [0.02, 0.0, 0.0, 0.0],
+            ..PlantConfig::paper()
+        };
+        let torque = |k: u64| 3.0 * (k as f64 * 0.37).sin();
+        let run_to = |plant: &mut Plant, t_ns: TimeNs, first_command: u64| {
+            let mut k = first_command;
+            while plant.time_ns() < t_ns {
+                while k * 1_000_000 <= plant.time_ns() {
+                    plant.command(k * 1_000_000, torque(k));
+                    k += 1;
+                }
+                plant.advance_until(t_ns.min(k * 1_000_000));
+            }
+        };
+        let mut whole = Plant::new(config, 7_000);
+        for at_ns in [50_007_000, 50_037_000] {
+            let mut first = Plant::new(config, 7_000);
+            run_to(&mut first, at_ns, 0);
+            let mut resumed = Plant::resume(config, 7_000, at_ns, first.state());
+            // The commands still acting or pending at the resume instant (τ = 10 ms).
+            for k in 39..=50 {
+                resumed.command(k * 1_000_000, torque(k));
+            }
+            run_to(&mut resumed, 120_007_000, 51);
+            run_to(&mut whole, 120_007_000, 0);
+            for i in 0..4 {
+                let (a, b) = (resumed.state()[i], whole.state()[i]);
+                assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{at_ns}: {i}: {a} vs {b}");
+            }
+            assert_ne!(whole.state(), config.initial_state);
         }
     }
 

@@ -1,0 +1,44 @@
+//! The fit recovers a known mismatch injected into the rig's own lockstep runs.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
+
+mod common;
+
+use common::*;
+use twip_identify::{Options, ParamKey, identify};
+
+#[test]
+fn recovers_the_excited_keys_and_the_delay_without_noise() {
+    let nominal = nominal(4.0, &[]);
+    // The truth: l, I_B, I_w off by +20 %, −25 %, +35 %, τ = 17.3 ms, a bias of 0.2 N·m.
+    let truth = [
+        ("plant.params.com_height_m", 1.2),
+        ("plant.params.body_inertia_kg_m2", 9.0),
+        ("plant.params.wheel_inertia_kg_m2", 0.16875),
+        ("plant.input_delay_s", 0.0173),
+        ("plant.disturbance.torque_bias_nm", 0.2),
+    ];
+    let trace = recorded(&nominal, &sets(&truth));
+    let fit = identify(&trace, &nominal, &Options::default()).unwrap();
+    println!("{}", fit.report());
+    println!("{}", fit.toml_block());
+    for (key, value) in truth {
+        let key: ParamKey = key.parse().unwrap();
+        let got = fit.value(key);
+        match key {
+            ParamKey::InputDelay => assert!((got - value).abs() < 0.5e-3, "τ {got} vs {value}"),
+            ParamKey::TorqueBias => assert!((got - value).abs() < 0.01, "bias {got} vs {value}"),
+            _ => assert!(rel(got, value) < 0.03, "{key}: {got} vs {value}"),
+        }
+        assert!(fit.estimate(key).is_some(), "{key} fitted");
+    }
+    // M and M_w are not separable from l, I_B, I_w: held at the run's values, with a warning.
+    for key in [ParamKey::BodyMass, ParamKey::WheelMass] {
+        let held = fit.held.iter().find(|h| h.key == key).expect("held");
+        assert!(held.why.contains("not separable"), "{}", held.why);
+    }
+    let v = fit.validation.as_ref().expect("validated");
+    for i in 0..4 {
+        assert!(v.rms_after[i] < 0.1 * v.rms_before[i], "channel {i}: {v:?}");
+    }
+}
