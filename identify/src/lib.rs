@@ -20,6 +20,7 @@
 //! 5. **Validation** ([`Validation`]): the run's scenario in lockstep with the run's and with the
 //!    fitted plant, each against the recording.
 
+mod delay;
 pub mod keys;
 mod lm;
 mod report;
@@ -256,17 +257,38 @@ pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result
         shooting.free = Vec::new();
         rms(&shooting, &residuals(&shooting, &[], &zero_locals(&shooting)))
     };
-    let delay_search_s = if candidates.contains(&ParamKey::InputDelay) {
-        search_delay(&mut shooting, options.max_delay_s)
-    } else {
-        run.input_delay_s
-    };
+    let fits_delay = candidates.contains(&ParamKey::InputDelay);
+    let mut starts = vec![run.input_delay_s];
+    if fits_delay {
+        let max = options.max_delay_s;
+        let by_equation = delay::equation_error(states, &trace.commands, trace.motion_start_ns, &scenario.plant, max);
+        let by_shooting = delay::shooting_grid(&mut shooting, max);
+        starts = vec![by_equation];
+        if (by_shooting - by_equation).abs() > 0.5e-3 {
+            starts.push(by_shooting);
+        }
+    }
+    let delay_search_s = starts[0];
     let start = PlantValues {
         input_delay_s: delay_search_s,
         ..run
     };
-    let (fitted_keys, mut held) = choose_keys(&mut shooting, &candidates, &start)?;
-    let (fit, free, warnings) = fit_keys(&mut shooting, fitted_keys, &start, options, &mut held)?;
+    let (fitted_keys, held_at_start) = choose_keys(&mut shooting, &candidates, &start)?;
+    // From each start, keep the fit of least cost.
+    let mut best: Option<(lm::Fit, Vec<ParamKey>, Vec<String>, Vec<Held>)> = None;
+    for &tau in &starts {
+        let start = PlantValues {
+            input_delay_s: tau,
+            ..run
+        };
+        let mut held = held_at_start.clone();
+        let (fit, free, warnings) = fit_keys(&mut shooting, fitted_keys.clone(), &start, options, &mut held)?;
+        if best.as_ref().is_none_or(|b| lm::sum_sq(&fit.r) < lm::sum_sq(&b.0.r)) {
+            best = Some((fit, free, warnings, held));
+        }
+    }
+    let (fit, free, warnings, held) = best.ok_or_else(|| IdentifyError::FitFailed("no start for the delay".into()))?;
+    shooting.free = free.clone();
     let covariance = covariance(&fit)?;
     let fitted = shooting.values(&fit.theta);
     let estimates = free
@@ -361,30 +383,6 @@ fn residuals(shooting: &Shooting, theta: &[f64], locals: &[Local]) -> Vec<f64> {
 fn rms(shooting: &Shooting, r: &[f64]) -> [f64; 4] {
     let n = (r.len() / 4).max(1) as f64;
     std::array::from_fn(|i| (r.iter().skip(i).step_by(4).map(|v| v * v).sum::<f64>() / n).sqrt() * shooting.scale[i])
-}
-
-/// τ where the shooting cost at the run's parameters is least, on a grid over [0, max]
-/// (1 ms apart, at most 201 points), refined to a quarter of the grid around the best.
-fn search_delay(shooting: &mut Shooting, max_delay_s: f64) -> f64 {
-    shooting.free = vec![ParamKey::InputDelay];
-    let locals = zero_locals(shooting);
-    let step_ms = (max_delay_s * 1e3 / 200.0).max(1.0);
-    let points = (max_delay_s * 1e3 / step_ms).floor() as usize + 1;
-    let best = |grid: Vec<f64>| {
-        let costs = shooting::par_map(grid.clone(), |t| shooting.cost_at(&[t], &locals));
-        grid.into_iter()
-            .zip(costs)
-            .filter(|(_, c)| c.is_finite())
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .map_or(0.0, |(t, _)| t)
-    };
-    let coarse = best((0..points).map(|k| k as f64 * step_ms).collect());
-    let fine = best(
-        (-4..=4)
-            .map(|k| (coarse + f64::from(k) * step_ms / 4.0).max(0.0))
-            .collect(),
-    );
-    fine * 1e-3
 }
 
 /// The selection's verdicts at `start`: the keys to fit, and the held ones with why.

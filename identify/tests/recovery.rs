@@ -41,4 +41,12 @@ fn recovers_the_excited_keys_and_the_delay_without_noise() {
     for i in 0..4 {
         assert!(v.rms_after[i] < 0.1 * v.rms_before[i], "channel {i}: {v:?}");
     }
+    assert!(fit.report().contains("Validation"));
+    // The plot of recording, run's plant and fitted plant.
+    let dir = std::env::temp_dir().join(format!("twip-identify-plot-{}", std::process::id()));
+    let paths = fit.write_plots(&dir).unwrap();
+    assert_eq!(paths.len(), 1);
+    let bytes = std::fs::read(&paths[0]).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    std::fs::remove_dir_all(&dir).unwrap();
 }
