@@ -137,7 +137,7 @@ impl ParamKey {
 
     /// The fit's coordinate of the key: the `[plant.params]` keys relative to the run's value
     /// (1 = unchanged), the bias in N·m, τ in ms; all of order one.
-    pub(crate) fn to_theta(self, value: f64, run: &PlantValues) -> f64 {
+    pub(crate) fn theta_of(self, value: f64, run: &PlantValues) -> f64 {
         match self {
             Self::InputDelay => value * 1e3,
             Self::TorqueBias => value,
@@ -145,8 +145,8 @@ impl ParamKey {
         }
     }
 
-    /// The inverse of [`Self::to_theta`].
-    pub(crate) fn from_theta(self, theta: f64, run: &PlantValues) -> f64 {
+    /// The inverse of [`Self::theta_of`].
+    pub(crate) fn value_of_theta(self, theta: f64, run: &PlantValues) -> f64 {
         match self {
             Self::InputDelay => theta * 1e-3,
             Self::TorqueBias => theta,
@@ -214,8 +214,8 @@ mod tests {
         };
         for key in ALL_KEYS {
             let v = key.get(&run) * 1.3 + 0.01;
-            assert!((key.from_theta(key.to_theta(v, &run), &run) - v).abs() < 1e-12);
+            assert!((key.value_of_theta(key.theta_of(v, &run), &run) - v).abs() < 1e-12);
         }
-        assert_eq!(ParamKey::ComHeight.to_theta(1.2, &run), 1.2);
+        assert_eq!(ParamKey::ComHeight.theta_of(1.2, &run), 1.2);
     }
 }

@@ -32,7 +32,7 @@ mod validation;
 pub use keys::{ALL_KEYS, DEFAULT_KEYS, ParamKey, PlantValues, UnknownKey};
 pub use select::Verdict;
 pub use trace::{Trace, TracedCommand, TracedState};
-pub use validation::Validation;
+pub use validation::{Validation, ValidationPoint};
 
 use nalgebra::DMatrix;
 use shooting::{Local, Shooting};
@@ -162,7 +162,7 @@ impl Options {
         if self.max_iterations == 0 {
             return bad("max_iterations = 0: must be at least 1".into());
         }
-        if !(self.max_relative_se > 0.0) {
+        if self.max_relative_se.is_nan() || self.max_relative_se <= 0.0 {
             return bad(format!("max_relative_se = {}: must be > 0", self.max_relative_se));
         }
         Ok(())
@@ -227,6 +227,14 @@ pub struct Identification {
     pub validation: Option<Validation>,
 }
 
+/// The fit from one start of τ, with what it held and warned.
+struct Candidate {
+    fit: lm::Fit,
+    free: Vec<ParamKey>,
+    warnings: Vec<String>,
+    held: Vec<Held>,
+}
+
 /// Fits the plant of `scenario` (the run's own configuration) to `trace`.
 pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result<Identification, IdentifyError> {
     options.check()?;
@@ -275,7 +283,7 @@ pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result
     };
     let (fitted_keys, held_at_start) = choose_keys(&mut shooting, &candidates, &start)?;
     // From each start, keep the fit of least cost.
-    let mut best: Option<(lm::Fit, Vec<ParamKey>, Vec<String>, Vec<Held>)> = None;
+    let mut best: Option<Candidate> = None;
     for &tau in &starts {
         let start = PlantValues {
             input_delay_s: tau,
@@ -283,11 +291,21 @@ pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result
         };
         let mut held = held_at_start.clone();
         let (fit, free, warnings) = fit_keys(&mut shooting, fitted_keys.clone(), &start, options, &mut held)?;
-        if best.as_ref().is_none_or(|b| lm::sum_sq(&fit.r) < lm::sum_sq(&b.0.r)) {
-            best = Some((fit, free, warnings, held));
+        if best.as_ref().is_none_or(|b| lm::sum_sq(&fit.r) < lm::sum_sq(&b.fit.r)) {
+            best = Some(Candidate {
+                fit,
+                free,
+                warnings,
+                held,
+            });
         }
     }
-    let (fit, free, warnings, held) = best.ok_or_else(|| IdentifyError::FitFailed("no start for the delay".into()))?;
+    let Candidate {
+        fit,
+        free,
+        warnings,
+        held,
+    } = best.ok_or_else(|| IdentifyError::FitFailed("no start for the delay".into()))?;
     shooting.free = free.clone();
     let covariance = covariance(&fit)?;
     let fitted = shooting.values(&fit.theta);
@@ -297,7 +315,7 @@ pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result
         .map(|(k, &key)| Estimate {
             key,
             value: key.get(&fitted),
-            std_error: (key.from_theta(1.0, &run) - key.from_theta(0.0, &run)).abs()
+            std_error: (key.value_of_theta(1.0, &run) - key.value_of_theta(0.0, &run)).abs()
                 * covariance[(k, k)].max(0.0).sqrt(),
             run_value: key.get(&run),
         })
@@ -354,7 +372,8 @@ fn check_excitation(trace: &Trace, states: &[TracedState], span_s: f64) -> Resul
         .iter()
         .map(|s| s.state[0])
         .fold(0.0_f64, |m, p| m.max((p - states[0].state[0]).abs()));
-    if !(hi - lo > 1e-9) {
+    let spread = hi - lo;
+    if spread.is_nan() || spread <= 1e-9 {
         let held_at = if lo.is_finite() {
             format!("{lo} N·m")
         } else {
@@ -394,7 +413,7 @@ fn choose_keys(
     shooting.free = candidates.to_vec();
     let theta: Vec<f64> = candidates
         .iter()
-        .map(|k| k.to_theta(k.get(start), &shooting.run))
+        .map(|k| k.theta_of(k.get(start), &shooting.run))
         .collect();
     let locals = zero_locals(shooting);
     let r = residuals(shooting, &theta, &locals);
@@ -437,7 +456,7 @@ fn fit_keys(
     let mut warnings = Vec::new();
     loop {
         shooting.free = keys.clone();
-        let theta: Vec<f64> = keys.iter().map(|k| k.to_theta(k.get(start), &shooting.run)).collect();
+        let theta: Vec<f64> = keys.iter().map(|k| k.theta_of(k.get(start), &shooting.run)).collect();
         let max_delay_ms = 1.5e3 * options.max_delay_s;
         let limit = 10.0 * shooting.run.torque_bias_nm.abs().max(1.0);
         let admissible = |t: &[f64]| {
@@ -454,7 +473,7 @@ fn fit_keys(
             .enumerate()
             .filter(|(_, k)| k.is_model_param())
             .map(|(i, _)| (i, covariance[(i, i)].max(0.0).sqrt() / fit.theta[i].abs()))
-            .filter(|&(_, rel)| !(rel <= options.max_relative_se))
+            .filter(|&(_, rel)| rel.is_nan() || rel > options.max_relative_se)
             .collect();
         if poor.is_empty() {
             if let Some(i) = keys.iter().position(|k| *k == ParamKey::InputDelay) {

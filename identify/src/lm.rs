@@ -10,6 +10,9 @@
 use crate::shooting::{Jacobian, Local, Shooting};
 use nalgebra::{DMatrix, DVector, Matrix4, Vector4};
 
+/// The Schur complement, its right-hand side and the damped blocks' inverses.
+type Schur = (DMatrix<f64>, DVector<f64>, Vec<Matrix4<f64>>);
+
 /// The normal equations of one Jacobian, in arrow form.
 pub(crate) struct Normal {
     /// Σ Jθᵀ Jθ.
@@ -80,7 +83,7 @@ impl Normal {
     /// The Schur complement of the corrections, S = U* − Σ W_j V_j*⁻¹ W_jᵀ, and its right-hand
     /// side −e_u + Σ W_j V_j*⁻¹ e_j, with the diagonals damped by (1 + λ); None when a block
     /// is singular.
-    fn schur(&self, lambda: f64) -> Option<(DMatrix<f64>, DVector<f64>, Vec<Matrix4<f64>>)> {
+    fn schur(&self, lambda: f64) -> Option<Schur> {
         let mut s = self.u.clone();
         for a in 0..s.nrows() {
             s[(a, a)] *= 1.0 + lambda;

@@ -81,7 +81,7 @@ impl<'a> Shooting<'a> {
     pub fn values(&self, theta: &[f64]) -> PlantValues {
         let mut values = self.run;
         for (key, &t) in self.free.iter().zip(theta) {
-            key.set(&mut values, key.from_theta(t, &self.run));
+            key.set(&mut values, key.value_of_theta(t, &self.run));
         }
         values
     }

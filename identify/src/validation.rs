@@ -24,9 +24,21 @@ pub struct Validation {
     pub fell_before: bool,
     /// The fitted plant fell in lockstep.
     pub fell_after: bool,
-    /// The compared instants (s since the motion start) and the recorded, before and after
-    /// states there.
-    pub series: Vec<(f64, [f64; 4], [f64; 4], [f64; 4])>,
+    /// The compared instants.
+    pub series: Vec<ValidationPoint>,
+}
+
+/// One compared instant.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ValidationPoint {
+    /// Since the motion start, s.
+    pub t_s: f64,
+    /// The recorded state.
+    pub recorded: [f64; 4],
+    /// The lockstep state with the run's plant.
+    pub before: [f64; 4],
+    /// The lockstep state with the fitted plant.
+    pub after: [f64; 4],
 }
 
 /// `run`'s state at `t_s`, linear between its rows (None outside them).
@@ -69,7 +81,12 @@ impl Identification {
                 sums.0[i] += (b[i] - s.state[i]).powi(2);
                 sums.1[i] += (a[i] - s.state[i]).powi(2);
             }
-            series.push((t, s.state, b, a));
+            series.push(ValidationPoint {
+                t_s: t,
+                recorded: s.state,
+                before: b,
+                after: a,
+            });
         }
         if series.is_empty() {
             return Err(IdentifyError::Validation(
@@ -81,7 +98,7 @@ impl Identification {
             rms_before: sums.0.map(|s| (s / n).sqrt()),
             rms_after: sums.1.map(|s| (s / n).sqrt()),
             samples: series.len(),
-            span_s: series.last().map_or(0.0, |l| l.0) - series[0].0,
+            span_s: series.last().map_or(0.0, |l| l.t_s) - series[0].t_s,
             fell_before: before.summary.fell,
             fell_after: after.summary.fell,
             series,
@@ -104,11 +121,11 @@ impl Identification {
                 let pick = |which: usize| {
                     v.series.iter().map(move |row| {
                         let x = match which {
-                            0 => row.1,
-                            1 => row.2,
-                            _ => row.3,
+                            0 => row.recorded,
+                            1 => row.before,
+                            _ => row.after,
                         };
-                        (row.0, x[i])
+                        (row.t_s, x[i])
                     })
                 };
                 Panel::new(format!("{name}: recording, run's plant, fitted plant"), "t [s]", *unit)

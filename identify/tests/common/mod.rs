@@ -28,8 +28,8 @@ pub fn recorded(nominal: &Scenario, truth: &[String]) -> Trace {
 pub fn add_noise(trace: &mut Trace, std: [f64; 4], seed: u64) {
     let mut rng = twip_plant::SplitMix64(seed);
     for s in &mut trace.states {
-        for i in 0..4 {
-            s.state[i] += std[i] * rng.normal();
+        for (x, sd) in s.state.iter_mut().zip(std) {
+            *x += sd * rng.normal();
         }
     }
 }
