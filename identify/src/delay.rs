@@ -54,6 +54,18 @@ impl<'a> CommandIntegral<'a> {
     }
 }
 
+/// One sample interval of the equation error, all but the delayed torque.
+struct Interval {
+    from_ns: f64,
+    to_ns: f64,
+    /// 1 / its length, 1/s.
+    inv_dt: f64,
+    /// The two rows' regressors of (m11, m12, m22, bias).
+    rows: [Vector4<f64>; 2],
+    /// The push on the body, N·m.
+    push_nm: f64,
+}
+
 /// The equation-error residual of eq. (2) over the sample intervals at each delay of `grid_s`.
 fn equation_costs(
     states: &[TracedState],
@@ -66,12 +78,10 @@ fn equation_costs(
     let p = &plant.params;
     let (g, inv_r) = (p.gravity_m_s2, 1.0 / p.wheel_radius_m);
     let d = &plant.disturbance;
-    par_map(grid_s, |tau_s| {
-        let tau_ns = tau_s * 1e9;
-        let mut normal = Matrix4::zeros();
-        let mut rhs = Vector4::zeros();
-        let mut yy = 0.0;
-        for w in states.windows(2) {
+    // Everything but the delayed torque, once per interval.
+    let intervals: Vec<Interval> = states
+        .windows(2)
+        .map(|w| {
             let (a, b) = (&w[0], &w[1]);
             let dt = (b.sampled_ns - a.sampled_ns) as f64 * 1e-9;
             let x: [f64; 4] = std::array::from_fn(|i| 0.5 * (a.state[i] + b.state[i]));
@@ -79,17 +89,31 @@ fn equation_costs(
             let omega = d.state_rate(since_ns as f64 * 1e-9, &x);
             let a1 = (b.state[1] - a.state[1]) / dt - omega[1];
             let a2 = (b.state[3] - a.state[3]) / dt - omega[3];
-            let u = (integral.at(b.sampled_ns as f64 - tau_ns) - integral.at(a.sampled_ns as f64 - tau_ns)) / dt;
-            let push = d.body_torque_nm(since_ns);
             let (sin, cos, centripetal) = match plant.mode {
                 PlantMode::Nonlinear => (x[0].sin(), x[0].cos(), x[1] * x[1] * x[0].sin()),
                 PlantMode::Linear => (x[0], 1.0, 0.0),
             };
             let rows = [
-                (Vector4::new(a1, cos * a2 - g * sin, 0.0, 1.0), push - u),
-                (Vector4::new(0.0, cos * a1 - centripetal, a2, -inv_r), u * inv_r),
+                Vector4::new(a1, cos * a2 - g * sin, 0.0, 1.0),
+                Vector4::new(0.0, cos * a1 - centripetal, a2, -inv_r),
             ];
-            for (f, y) in rows {
+            Interval {
+                from_ns: a.sampled_ns as f64,
+                to_ns: b.sampled_ns as f64,
+                inv_dt: 1.0 / dt,
+                rows,
+                push_nm: d.body_torque_nm(since_ns),
+            }
+        })
+        .collect();
+    par_map(grid_s, |tau_s| {
+        let tau_ns = tau_s * 1e9;
+        let mut normal = Matrix4::zeros();
+        let mut rhs = Vector4::zeros();
+        let mut yy = 0.0;
+        for i in &intervals {
+            let u = (integral.at(i.to_ns - tau_ns) - integral.at(i.from_ns - tau_ns)) * i.inv_dt;
+            for (f, y) in [(&i.rows[0], i.push_nm - u), (&i.rows[1], u * inv_r)] {
                 normal += f * f.transpose();
                 rhs += f * y;
                 yy += y * y;
@@ -102,8 +126,8 @@ fn equation_costs(
     })
 }
 
-/// The delay of least equation error, s: a 0.5 ms grid over [0, `max_delay_s`], refined to
-/// 0.05 ms around its best.
+/// The delay of least equation error, s: a 1 ms grid over [0, `max_delay_s`], refined to
+/// 0.1 ms around its best.
 pub(crate) fn equation_error(
     states: &[TracedState],
     commands: &[TracedCommand],
@@ -115,8 +139,8 @@ pub(crate) fn equation_error(
         let costs = equation_costs(states, commands, motion_start_ns, plant, grid.clone());
         least(grid, costs)
     };
-    let coarse = best(grid(0.0, max_delay_s, 0.5e-3));
-    best(grid((coarse - 0.5e-3).max(0.0), coarse + 0.5e-3, 0.05e-3))
+    let coarse = best(grid(0.0, max_delay_s, 1e-3));
+    best(grid((coarse - 1e-3).max(0.0), coarse + 1e-3, 0.1e-3))
 }
 
 /// `from`, `from + step`, … up to `to`.
@@ -136,11 +160,25 @@ fn least(grid: Vec<f64>, costs: Vec<f64>) -> f64 {
 }
 
 /// The delay of least shooting cost at the run's parameters (initial states as recorded), s:
-/// a grid 1 ms apart (at most 201 points) over [0, `max_delay_s`], refined to a quarter of it.
+/// a grid 2 ms apart (at most 101 points) over [0, `max_delay_s`], refined to a quarter of it,
+/// on at most [`GRID_SEGMENTS`] of the segments.
 pub(crate) fn shooting_grid(shooting: &mut Shooting, max_delay_s: f64) -> f64 {
+    // At most GRID_SEGMENTS segments spread over the run: a start needs no more.
+    let all = std::mem::take(&mut shooting.segments);
+    let stride = all.len().div_ceil(GRID_SEGMENTS).max(1);
+    shooting.segments = all.iter().step_by(stride).cloned().collect();
+    let tau = shooting_grid_on(shooting, max_delay_s);
+    shooting.segments = all;
+    tau
+}
+
+/// The segments [`shooting_grid`] uses at most.
+const GRID_SEGMENTS: usize = 8;
+
+fn shooting_grid_on(shooting: &mut Shooting, max_delay_s: f64) -> f64 {
     shooting.free = vec![crate::ParamKey::InputDelay];
     let locals = vec![[0.0; 4]; shooting.segments.len()];
-    let step = (max_delay_s / 200.0).max(1e-3);
+    let step = (max_delay_s / 100.0).max(2e-3);
     let best = |grid: Vec<f64>| {
         let costs = par_map(grid.clone(), |t| shooting.cost_at(&[t * 1e3], &locals));
         least(grid, costs)

@@ -229,6 +229,8 @@ pub struct Identification {
 
 /// The fit from one start of τ, with what it held and warned.
 struct Candidate {
+    /// Where τ ended.
+    tau_s: f64,
     fit: lm::Fit,
     free: Vec<ParamKey>,
     warnings: Vec<String>,
@@ -285,6 +287,10 @@ pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result
     // From each start, keep the fit of least cost.
     let mut best: Option<Candidate> = None;
     for &tau in &starts {
+        // A later start the fits so far already reached (within the grid's 2 ms) adds nothing.
+        if best.as_ref().is_some_and(|b| (b.tau_s - tau).abs() < 2e-3) {
+            continue;
+        }
         let start = PlantValues {
             input_delay_s: tau,
             ..run
@@ -293,6 +299,7 @@ pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result
         let (fit, free, warnings) = fit_keys(&mut shooting, fitted_keys.clone(), &start, options, &mut held)?;
         if best.as_ref().is_none_or(|b| lm::sum_sq(&fit.r) < lm::sum_sq(&b.fit.r)) {
             best = Some(Candidate {
+                tau_s: shooting.values(&fit.theta).input_delay_s,
                 fit,
                 free,
                 warnings,
@@ -301,6 +308,7 @@ pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result
         }
     }
     let Candidate {
+        tau_s: _,
         fit,
         free,
         warnings,
@@ -342,9 +350,29 @@ pub fn identify(trace: &Trace, scenario: &Scenario, options: &Options) -> Result
             options.max_iterations
         ));
     }
+    // Values the configuration refuses are no fit to print.
+    if let Err(e) = identification.scenario(scenario) {
+        return Err(IdentifyError::FitFailed(format!(
+            "the fitted values are outside the configuration's ranges: {e}"
+        )));
+    }
     if options.validate {
         match identification.validate(trace, scenario) {
-            Ok(v) => identification.validation = Some(v),
+            Ok(v) => {
+                let worse: Vec<&str> = ["φ", "φ̇", "x", "ẋ"]
+                    .iter()
+                    .enumerate()
+                    .filter(|&(i, _)| v.rms_after[i] > 1.05 * v.rms_before[i])
+                    .map(|(_, c)| *c)
+                    .collect();
+                if !worse.is_empty() {
+                    identification.warnings.push(format!(
+                        "in lockstep the fitted plant follows the recording worse than the run's plant in {}:                          the model misses something this run shows (do not paste the block without looking at the plot)",
+                        worse.join(", ")
+                    ));
+                }
+                identification.validation = Some(v);
+            }
             Err(e) => identification.warnings.push(format!("no lockstep validation: {e}")),
         }
     }

@@ -129,7 +129,14 @@ impl<'a> Shooting<'a> {
             }
             plant.command(c.issued_ns, c.torque_nm);
         }
+        let step_ns = config.step_ns.max(1);
         for (k, sample) in self.states[range].iter().enumerate() {
+            // Whole grid steps by the lockstep loop's fast path, the rest (samples off the grid)
+            // step by step; both are `advance` bit for bit.
+            let t = plant.time_ns();
+            if (t - self.motion_start_ns).is_multiple_of(step_ns) && sample.sampled_ns > t {
+                plant.advance_steps((sample.sampled_ns - t) / step_ns, |_, _, _| {});
+            }
             while plant.time_ns() < sample.sampled_ns {
                 plant.advance_until(sample.sampled_ns);
             }

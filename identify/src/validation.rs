@@ -155,9 +155,14 @@ impl Validation {
         let channels = ["φ rad", "φ̇ rad/s", "x m", "ẋ m/s"];
         for (i, c) in channels.iter().enumerate() {
             let gain = self.rms_before[i] / self.rms_after[i];
+            let gain = match gain {
+                g if g > 1e3 => "more than 1000× smaller".to_owned(),
+                g if g >= 1.0 => format!("{g:.1}× smaller"),
+                g => format!("{:.1}× larger", 1.0 / g),
+            };
             let _ = writeln!(
                 out,
-                "  {c:<9} run's plant {:.3e}   fitted {:.3e}   ({gain:.1}× smaller)",
+                "  {c:<9} run's plant {:.3e}   fitted {:.3e}   ({gain})",
                 self.rms_before[i], self.rms_after[i]
             );
         }

@@ -50,3 +50,41 @@ fn recovers_the_excited_keys_and_the_delay_without_noise() {
     assert_eq!(&bytes[1..4], b"PNG");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn an_unperturbed_run_gives_back_the_run_values_without_warnings() {
+    let nominal = nominal(3.0, &[]);
+    let trace = recorded(&nominal, &[]);
+    let fit = identify(&trace, &nominal, &Options::default()).unwrap();
+    assert!(fit.warnings.is_empty(), "{:?}", fit.warnings);
+    for e in &fit.estimates {
+        assert!(
+            (e.value - e.run_value).abs() <= 1e-9 * (1.0 + e.run_value.abs()),
+            "{e:?}"
+        );
+    }
+}
+
+#[test]
+fn the_keys_to_fit_can_be_chosen_a_mass_among_them() {
+    // M +20 % and τ = 14 ms; asked for τ and M only, M is the one that moves.
+    let nominal = nominal(3.0, &[]);
+    let trace = recorded(
+        &nominal,
+        &sets(&[("plant.params.body_mass_kg", 9.6), ("plant.input_delay_s", 0.014)]),
+    );
+    let options = Options {
+        params: vec![ParamKey::InputDelay, ParamKey::BodyMass],
+        validate: false,
+        ..Options::default()
+    };
+    let fit = identify(&trace, &nominal, &options).unwrap();
+    assert_eq!(
+        fit.estimates.iter().map(|e| e.key).collect::<Vec<_>>(),
+        [ParamKey::InputDelay, ParamKey::BodyMass]
+    );
+    assert!(rel(fit.value(ParamKey::BodyMass), 9.6) < 1e-6, "{}", fit.report());
+    assert!((fit.value(ParamKey::InputDelay) - 0.014).abs() < 1e-7);
+    // The bias was not asked for: the block names only what was fitted.
+    assert!(!fit.toml_block().contains("torque_bias_nm ="));
+}
