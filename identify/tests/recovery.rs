@@ -88,3 +88,23 @@ fn the_keys_to_fit_can_be_chosen_a_mass_among_them() {
     // The bias was not asked for: the block names only what was fitted.
     assert!(!fit.toml_block().contains("torque_bias_nm ="));
 }
+
+#[test]
+fn a_push_the_scenario_knows_is_replayed_at_its_time() {
+    // A 30 N·m push at 1.5 s for 0.1 s, in the run's configuration; the truth off by 25 % in l.
+    let nominal = nominal(
+        3.0,
+        &["plant.disturbance.push_nm=30.0", "plant.disturbance.push_at_s=1.5"],
+    );
+    let trace = recorded(
+        &nominal,
+        &sets(&[("plant.params.com_height_m", 1.25), ("plant.input_delay_s", 0.009)]),
+    );
+    let options = Options {
+        validate: false,
+        ..Options::default()
+    };
+    let fit = identify(&trace, &nominal, &options).unwrap();
+    assert!(rel(fit.value(ParamKey::ComHeight), 1.25) < 1e-6, "{}", fit.report());
+    assert!((fit.value(ParamKey::InputDelay) - 0.009).abs() < 1e-7);
+}
