@@ -111,6 +111,17 @@ pub enum Command {
     /// the recorded states. Exit 1 when `--max-diff` is exceeded, or when a replay without
     /// changes is not exact.
     Replay(ReplayArgs),
+    /// Fit the plant, its motor torque bias and its input delay τ from a recorded run.
+    ///
+    /// RUN is a run folder or its `run.mcap` (the simulated plant's or the hardware bridge's).
+    /// τ comes from the commands' stamps and the states' answer alone. By default the
+    /// `[plant.params]` keys the run separates are fitted (the rest held, with a warning saying
+    /// why and what excitation would help); `--params` names the keys. Prints each value with its
+    /// standard error and a validation (the lockstep simulation with the run's and the fitted
+    /// plant against the recording); writes a `[plant]` block ready to paste (`identified.toml`
+    /// in the run folder, or `--out`) and the validation plot. `twip-rig replay RUN --resimulate
+    /// --with identified.toml` re-simulates the run with it.
+    Identify(IdentifyArgs),
     /// Read or change a live parameter of a running rig (by `rig.name`).
     ///
     /// `param get [KEY]` prints a live parameter's value (all of them without KEY); `param set
@@ -325,6 +336,31 @@ pub struct CleanArgs {
     /// Only this rig's files (repeatable); every rig of this user's without it.
     #[arg(long = "rig", value_name = "NAME")]
     pub rigs: Vec<String>,
+}
+
+/// `identify`.
+#[derive(Debug, Args)]
+pub struct IdentifyArgs {
+    /// The run folder or its `run.mcap`.
+    #[arg(value_name = "RUN")]
+    pub run: PathBuf,
+    /// The keys to fit, comma-separated or repeated (`input_delay_s`, `torque_bias_nm`,
+    /// `com_height_m`, `body_inertia_kg_m2`, `wheel_inertia_kg_m2`, `body_mass_kg`, ...).
+    #[arg(long = "params", value_name = "KEYS")]
+    pub params: Vec<String>,
+    /// Change a key of the run's configuration before the fit: `dotted.key=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// The launch file of a run recorded by an older build that kept no configuration.
+    #[arg(long, short = 'c', value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// What the fit starts from and compares with: `model` (what the controller was designed on:
+    /// `[model]`, `controller.design_delay_s`, no bias) or `run` (the run's `[plant]`).
+    #[arg(long, value_enum, default_value = "model")]
+    pub start: twip_rig::identify::Start,
+    /// Where the `[plant]` block goes (default: `identified.toml` in the run folder).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
 }
 
 /// `param`.

@@ -5,7 +5,8 @@
 //! command line uses: [`paper`] (the paper's Sect. 4 reproduced: `twip-rig paper`),
 //! [`compare`] (`twip-rig compare`: the laws side by side over the input delay),
 //! [`external_sim`] (an external controller in lockstep: `sim`, `compare`), [`operate`] (`twip-rig param`,
-//! `twip-rig stop`: a running rig operated by its name), [`replay`]
+//! `twip-rig stop`: a running rig operated by its name), [`identify`] (`twip-rig identify`: the
+//! plant and its delay fitted from a recorded run), [`replay`]
 //! (`twip-rig replay`: a recorded run through the controller again, or re-simulated) and [`doctor`]
 //! (`twip-rig doctor`: the machine's readiness and the rig's leftovers).
 //!
@@ -23,6 +24,7 @@
 pub mod compare;
 pub mod doctor;
 pub mod external_sim;
+pub mod identify;
 pub mod operate;
 pub mod paper;
 pub mod replay;

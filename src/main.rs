@@ -6,8 +6,8 @@ use anyhow::Context;
 use clap::Parser;
 use cli::{
     BenchArgs, BenchPeerArgs, CleanArgs, Cli, Command, CompareArgs, ConfigArgs, DesignArgs, DoctorArgs, EmulateArgs,
-    HwArgs, HwCommand, LaunchArgs, MonitorArgs, PaperArgs, ParamArgs, ParamCommand, ReplayArgs, ServiceArgs, SimArgs,
-    StopArgs, SweepArgs, TunnelArgs,
+    HwArgs, HwCommand, IdentifyArgs, LaunchArgs, MonitorArgs, PaperArgs, ParamArgs, ParamCommand, ReplayArgs,
+    ServiceArgs, SimArgs, StopArgs, SweepArgs, TunnelArgs,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,7 +21,7 @@ use twip_launcher as launch;
 use twip_lockstep::{report, sim, sweep};
 use twip_monitor_service as monitor;
 use twip_plant_service as plant;
-use twip_rig::{compare, doctor, external_sim, operate, paper, replay};
+use twip_rig::{compare, doctor, external_sim, identify, operate, paper, replay};
 
 /// Set by Ctrl-C / SIGTERM: every loop checks it and finishes cleanly.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -60,6 +60,7 @@ fn main() -> ExitCode {
         Command::Sweep(args) => run_sweep(args),
         Command::Compare(args) => run_compare(args),
         Command::Replay(args) => run_replay(args),
+        Command::Identify(args) => run_identify(args),
         Command::Param(args) => run_param(args),
         Command::Stop(args) => run_stop(args),
         Command::BenchPeer(args) => run_bench_peer(args),
@@ -376,6 +377,26 @@ fn rig_name_of(rig: Option<String>, config: &ConfigArgs) -> anyhow::Result<Strin
         Some(name) => Ok(name),
         None => Ok(load(config)?.realtime.rig_name),
     }
+}
+
+fn run_identify(args: IdentifyArgs) -> anyhow::Result<ExitCode> {
+    let keys = identify::parse_keys(&args.params)?;
+    let changes = replay::Changes {
+        overrides: args.overrides,
+        fragments: Vec::new(),
+        config: args.config,
+    };
+    let done = identify::run(&args.run, &changes, args.start, &keys, args.out)?;
+    for w in &done.warnings {
+        println!("warning: {w}");
+    }
+    print!("{}", done.fit.report());
+    println!("\n{}", done.fit.toml_block());
+    println!("wrote {}", done.toml_path.display());
+    for p in &done.plots {
+        println!("wrote {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run_param(args: ParamArgs) -> anyhow::Result<ExitCode> {

@@ -173,3 +173,81 @@ fn a_recorded_rig_run_replays_exactly_and_its_changes_show() {
         text(&bad_key)
     );
 }
+
+/// The `[plant]` block's value of `key` in `identified.toml`.
+fn identified(path: &Path, section: &str, key: &str) -> f64 {
+    let table: toml::Table = std::fs::read_to_string(path).unwrap().parse().unwrap();
+    let mut node = &table["plant"];
+    if !section.is_empty() {
+        node = &node[section];
+    }
+    node[key].as_float().unwrap()
+}
+
+#[test]
+fn identify_recovers_a_real_time_runs_plant_and_delay_and_resimulates_with_it() {
+    let _turn = turn();
+    let rig = TestRig::new("identify");
+    // The robot differs from the controller's model: l +20 %, I_B +25 %, τ 14 ms (the design
+    // knows the delay, not the plant).
+    let mut launcher = rig.spawn(&[
+        "rig.duration_s=4",
+        "plant.params.com_height_m=1.2",
+        "plant.params.body_inertia_kg_m2=15",
+        "plant.input_delay_s=0.014",
+        "controller.design_delay_s=0.014",
+    ]);
+    assert!(wait_with_limit(&mut launcher, Duration::from_secs(60)).success());
+    let run = rig.out();
+    let run_s = run.to_string_lossy().into_owned();
+    // From the controller's model (the default start): the truth is what the data says.
+    let fit = twip(&["identify", &run_s]);
+    assert!(fit.status.success(), "{}", text(&fit));
+    let block = run.join("identified.toml");
+    let close = |got: f64, truth: f64, tol: f64| {
+        assert!(
+            (got - truth).abs() <= tol * truth.abs(),
+            "{got} vs {truth}: {}",
+            text(&fit)
+        )
+    };
+    close(identified(&block, "params", "com_height_m"), 1.2, 0.02);
+    close(identified(&block, "params", "body_inertia_kg_m2"), 15.0, 0.02);
+    assert!(
+        (identified(&block, "", "input_delay_s") - 0.014).abs() <= 0.0005,
+        "{}",
+        text(&fit)
+    );
+    assert!(
+        text(&fit).contains("not separable"),
+        "the masses are held with a reason: {}",
+        text(&fit)
+    );
+    assert!(run.join("identify/identify-validation.png").is_file());
+    // The fitted plant re-simulates the run closer than the controller's model does.
+    let resim = |with: &[&str]| {
+        let mut args = vec!["replay", run_s.as_str(), "--resimulate", "--json"];
+        args.extend_from_slice(with);
+        let o = twip(&args);
+        assert!(o.status.success(), "{}", text(&o));
+        json(&o)["resimulation"]["rms_diff"][0].as_f64().unwrap()
+    };
+    let block_s = block.to_string_lossy().into_owned();
+    let fitted = resim(&["--with", &block_s]);
+    let model = resim(&[
+        "--set",
+        "plant.params.com_height_m=1.0",
+        "--set",
+        "plant.params.body_inertia_kg_m2=12",
+        "--set",
+        "plant.input_delay_s=0.01",
+    ]);
+    assert!(fitted * 10.0 < model, "RMS φ fitted {fitted} vs model {model}");
+    // An unknown key is refused, named.
+    let unsupported = twip(&["identify", &run_s, "--params", "bogus_key"]);
+    assert!(
+        !unsupported.status.success() && text(&unsupported).contains("bogus_key"),
+        "{}",
+        text(&unsupported)
+    );
+}

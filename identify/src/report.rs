@@ -40,12 +40,12 @@ pub(crate) fn verdict_text(key: ParamKey, verdict: &Verdict) -> String {
             key.name()
         ),
         Verdict::NotSeparable { from, separation } if from.is_empty() => format!(
-            "not separable from the keys fitted before it (only {:.2} % of its effect is its own); held at the run's value",
+            "not separable from the keys fitted before it (only {:.2} % of its effect is its own); held at its starting value",
             100.0 * separation
         ),
         Verdict::NotSeparable { from, separation } => format!(
             "not separable from {} ({:.3} % of its effect is its own): eq. (2) sees the [plant.params] only as \
-             M l² + I_B, M l and M_w + M + I_w/r², so no excitation separates it; held at the run's value \
+             M l² + I_B, M l and M_w + M + I_w/r², so no excitation separates it; held at its starting value \
              (measure it, or list it earlier in the keys)",
             from.iter().map(|k| k.name()).collect::<Vec<_>>().join(", "),
             100.0 * separation
@@ -67,7 +67,7 @@ impl Identification {
         let line = |out: &mut String, e: &Estimate| {
             let _ = writeln!(
                 out,
-                "{} = {}   # ± {} {} (the run had {})",
+                "{} = {}   # ± {} {} (the start had {})",
                 e.key.name(),
                 rounded(e.value, 7),
                 se_text(e.std_error),
@@ -116,7 +116,7 @@ impl Identification {
             };
             let _ = writeln!(
                 out,
-                "  {:<36} {:>12} ± {:<9} {:<6} ({:.2} %; the run had {})",
+                "  {:<36} {:>12} ± {:<9} {:<6} ({:.2} %; the start had {})",
                 e.key.key(),
                 rounded(e.value, 6),
                 se_text(e.std_error),
@@ -126,12 +126,12 @@ impl Identification {
             );
         }
         if !self.held.is_empty() {
-            let _ = writeln!(out, "\nHeld at the run's values:");
+            let _ = writeln!(out, "\nHeld at the starting values:");
             for h in &self.held {
                 let _ = writeln!(out, "  {} = {}: {}", h.key.key(), rounded(h.value, 6), h.why);
             }
         }
-        let _ = writeln!(out, "\nWhat eq. (2) sees of [plant.params] (run → fitted):");
+        let _ = writeln!(out, "\nWhat eq. (2) sees of [plant.params] (start → fitted):");
         for (name, run, fitted) in self.combinations() {
             let _ = writeln!(
                 out,
@@ -146,7 +146,7 @@ impl Identification {
         for (i, c) in channels.iter().enumerate() {
             let _ = writeln!(
                 out,
-                "  {c:<9} run's plant {:.3e}   fitted {:.3e}",
+                "  {c:<9} start {:.3e}   fitted {:.3e}",
                 self.residual_rms_run[i], self.residual_rms_fit[i]
             );
         }

@@ -128,13 +128,17 @@ impl Identification {
                         (row.t_s, x[i])
                     })
                 };
-                Panel::new(format!("{name}: recording, run's plant, fitted plant"), "t [s]", *unit)
-                    .with_series(Series::new("recording", pick(0)))
-                    .with_series(Series::new(
-                        format!("run's plant (RMS {:.2e})", v.rms_before[i]),
-                        pick(1),
-                    ))
-                    .with_series(Series::new(format!("fitted (RMS {:.2e})", v.rms_after[i]), pick(2)))
+                Panel::new(
+                    format!("{name}: recording, starting plant, fitted plant"),
+                    "t [s]",
+                    *unit,
+                )
+                .with_series(Series::new("recording", pick(0)))
+                .with_series(Series::new(
+                    format!("starting plant (RMS {:.2e})", v.rms_before[i]),
+                    pick(1),
+                ))
+                .with_series(Series::new(format!("fitted (RMS {:.2e})", v.rms_after[i]), pick(2)))
             })
             .collect();
         let path = dir.join("identify-validation.png");
@@ -162,7 +166,7 @@ impl Validation {
             };
             let _ = writeln!(
                 out,
-                "  {c:<9} run's plant {:.3e}   fitted {:.3e}   ({gain})",
+                "  {c:<9} start {:.3e}   fitted {:.3e}   ({gain})",
                 self.rms_before[i], self.rms_after[i]
             );
         }
