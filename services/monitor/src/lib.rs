@@ -43,7 +43,7 @@ use twip_monitor::intake::Intake;
 use twip_monitor::record::Recorder;
 use twip_runtime::clock::{monotonic_now_ns, sleep_until_ns};
 use twip_runtime::cpu::CpuClock;
-use twip_shared_types::operate::{OperatorServices, ParamChange};
+use twip_shared_types::operate::{FixedText, OperatorRequest, OperatorServices, ParamChange, RequestKind, Requester};
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role, StateSample, TimingStats, TorqueSample,
 };
@@ -246,6 +246,8 @@ struct Ports {
     heartbeat_pub: Option<Pub<Heartbeat>>,
     /// `None` for a remote monitor.
     events_pub: Option<EventLog>,
+    /// The terminal view's emergency stop to the plant (`None` for a remote monitor).
+    estop_pub: Option<Pub<OperatorRequest>>,
     /// Last, so that the ports are dropped before the node.
     node: RigNode,
 }
@@ -268,6 +270,11 @@ impl Ports {
             },
             events_pub: if publishing {
                 Some(EventLog::new(node.publisher(&n.events)?, Role::Monitor))
+            } else {
+                None
+            },
+            estop_pub: if publishing {
+                Some(node.publisher(&OperatorServices::for_rig(node.rig_name()).stop_request)?)
             } else {
                 None
             },
@@ -336,6 +343,23 @@ impl Session<'_> {
                 next_heartbeat = advance_grid(next_heartbeat, HEARTBEAT_PERIOD_NS, now);
             }
             self.live.tick(&self.intake.rec, self.intake.phase, now);
+            if self.live.take_estop()
+                && let Some(publisher) = &ports.estop_pub
+            {
+                tracing::warn!("monitor: EMERGENCY STOP from the terminal view");
+                transport::publish(
+                    publisher,
+                    OperatorRequest {
+                        id: now,
+                        sent_ns: now,
+                        kind: RequestKind::EmergencyStop as u32,
+                        requester: Requester::Tui as u32,
+                        requester_pid: std::process::id(),
+                        origin: FixedText::new("the monitor's terminal view"),
+                        ..OperatorRequest::default()
+                    },
+                );
+            }
             match self.intake.life.check(now, stop.load(Ordering::Relaxed)) {
                 Verdict::Continue => {}
                 Verdict::Done(outcome) => {

@@ -130,6 +130,11 @@ impl LiveView {
         }
     }
 
+    /// Whether `E` was pressed since the last call (an emergency stop to send).
+    pub(super) fn take_estop(&mut self) -> bool {
+        self.tui.as_mut().is_some_and(|t| std::mem::take(&mut t.state.estop))
+    }
+
     /// Leaves the terminal view and logs the final state once.
     pub(super) fn finish(&mut self, rec: &Recording) {
         self.tui = None;

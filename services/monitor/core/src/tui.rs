@@ -59,6 +59,8 @@ pub struct TuiState {
     pub paused_at_s: Option<f64>,
     /// `q` was pressed: the view is to be left (the rig keeps running).
     pub quit: bool,
+    /// `E` (shift-e) was pressed: an emergency stop is to be sent (taken by the shell).
+    pub estop: bool,
 }
 
 impl Default for TuiState {
@@ -68,6 +70,7 @@ impl Default for TuiState {
             window_s: 10.0,
             paused_at_s: None,
             quit: false,
+            estop: false,
         }
     }
 }
@@ -75,7 +78,7 @@ impl Default for TuiState {
 impl TuiState {
     /// Applies one key: `p` or space pauses and resumes the charts (at `now_s`, the newest motion
     /// time), `+`/`-` double and halve the window, Tab (`\t`) or `n` the next page, `1`–`3` a page,
-    /// `q` leaves the view. Other keys do nothing.
+    /// `q` leaves the view, `E` (shift-e) asks for an emergency stop. Other keys do nothing.
     pub fn on_key(&mut self, key: char, now_s: Option<f64>) {
         match key {
             'p' | ' ' => {
@@ -94,6 +97,7 @@ impl TuiState {
             '2' => self.page = Page::Timing,
             '3' => self.page = Page::Streams,
             'q' => self.quit = true,
+            'E' => self.estop = true,
             _ => {}
         }
     }
@@ -149,7 +153,7 @@ pub fn draw(frame: &mut Frame, state: &TuiState, inputs: &TuiInputs) {
         .collect();
     let mut help = tabs;
     help.push(Span::raw(
-        "  Tab/1-3 page · p pause · +/- window · q leave the view (the rig runs on) · Ctrl-C stop",
+        "  Tab/1-3 page · p pause · +/- window · q leave the view (the rig runs on) · E E-STOP · Ctrl-C stop",
     ));
     frame.render_widget(Paragraph::new(Line::from(help)), footer);
 }
@@ -587,6 +591,11 @@ mod tests {
         assert!(!s.quit);
         s.on_key('q', None);
         assert!(s.quit);
+        assert!(!s.estop);
+        s.on_key('e', None);
+        assert!(!s.estop, "a lower-case e is no e-stop");
+        s.on_key('E', None);
+        assert!(s.estop);
         // Paused at 1 s with a 0.5 s window: the header says so and the charts stop there.
         let mut paused = TuiState::default();
         paused.on_key('p', Some(1.0));
