@@ -140,19 +140,29 @@ fn launch_and_wait<'a>(sets: impl Iterator<Item = &'a str>) -> std::process::Exi
     }
 }
 
+/// A 2 s run on the emulator with `extra` that ends well, upright, the motors driven; its summary.
+fn balances_on_emulator(tag: &str, extra: &[&str]) -> serde_json::Value {
+    let mut sets = vec![
+        "plant.hardware.device_timeout_s=0.5",
+        "plant.hardware.stale_timeout_s=0.5",
+    ];
+    sets.extend_from_slice(extra);
+    let (status, summary) = launch_on_emulator(tag, 2.0, &[], &sets);
+    assert!(status.success(), "{tag}: {status}: {summary}");
+    let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(s["fell"], false, "{tag}");
+    assert!(
+        s["phi_max_rad"].as_f64().unwrap() > 0.05,
+        "{tag}: the emulated motors were driven"
+    );
+    s
+}
+
 #[test]
 fn the_rig_runs_on_the_bridge_and_a_dropped_link_ends_it_with_a_fault() {
     let _turn = common::turn();
     // Both real-time runs in one test: they take the machine in turn.
-    let patient = [
-        "plant.hardware.device_timeout_s=0.5",
-        "plant.hardware.stale_timeout_s=0.5",
-    ];
-    let (status, summary) = launch_on_emulator("hw_ok", 2.0, &[], &patient);
-    assert!(status.success(), "{status}: {summary}");
-    let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
-    assert_eq!(s["fell"], false);
-    assert!(s["phi_max_rad"].as_f64().unwrap() > 0.05); // it moved: the motors were driven
+    balances_on_emulator("hw_ok", &[]);
 
     // The link drops 1.5 s after the device starts (the run is armed by then): the bridge
     // disarms on the device's silence and the rig ends with a failure, not a completed run.
@@ -164,6 +174,30 @@ fn the_rig_runs_on_the_bridge_and_a_dropped_link_ends_it_with_a_fault() {
     );
     assert!(!status.success(), "{summary}");
     assert!(summary.contains("disarmed"), "{summary}");
+}
+
+#[test]
+fn the_rig_on_the_bridge_steps_on_each_device_sample() {
+    let _turn = common::turn();
+    // `controller.trigger = "sample"`: the controller asleep on the bridge's state event, one
+    // step per sample of the device, at the device's phase instead of the controller's grid.
+    let s = balances_on_emulator("hw_sample", &["controller.trigger=sample", "controller.wake=event"]);
+    // A cycle per device sample (1 kHz), about 1 ms apart, each answered soon after it was
+    // published.
+    let controller = &s["timing"]["controller"];
+    let cycles = controller["cycles"].as_u64().unwrap() + controller["skipped_cycles"].as_u64().unwrap();
+    assert!((1_800..=2_100).contains(&cycles), "{controller}");
+    let period = controller["period"]["p50_ns"].as_u64().unwrap();
+    assert!((800_000..=1_200_000).contains(&period), "{controller}");
+    assert!(
+        controller["wake_lateness"]["p50_ns"].as_u64().unwrap() < 500_000,
+        "{controller}"
+    );
+    let torques = s["samples"]["torque"].as_u64().unwrap();
+    assert!(
+        torques + 100 >= controller["cycles"].as_u64().unwrap(),
+        "{torques} commands: {controller}"
+    );
 }
 
 #[test]

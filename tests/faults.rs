@@ -312,27 +312,32 @@ for_s = 0.03
 #[test]
 fn lost_commands_or_states_end_in_a_safe_state_named_by_cause() {
     let _turn = turn();
+    // A silent plant is still one when the samples pace the controller (`trigger = "sample"`).
     let cases = [
-        ("drop_commands", "controller", "controller_lost (plant)"),
-        ("drop_state", "plant", "plant_lost (controller)"),
+        ("drop_commands", "controller", "controller_lost (plant)", "clock"),
+        ("drop_state", "plant", "plant_lost (controller)", "clock"),
+        ("drop_state", "plant", "plant_lost (controller)", "sample"),
     ];
-    for (kind, blamed, by) in cases {
+    for (kind, blamed, by, trigger) in cases {
         let rig = TestRig::with_extra(
-            &format!("lost_{kind}"),
+            &format!("lost_{kind}_{trigger}"),
             &format!("[[faults]]\nkind = \"{kind}\"\nat_s = 1.0\nfor_s = 0.5\n"),
         );
+        let case = format!("{kind}, trigger = {trigger}");
+        let trigger_set = format!("controller.trigger={trigger}");
         let mut child = rig.spawn(&[
             "rig.duration_s=4",
             "plant.controller_timeout_s=0.05",
             "controller.plant_timeout_s=0.05",
+            &trigger_set,
         ]);
         let status = wait_with_limit(&mut child, Duration::from_secs(40));
-        assert_eq!(status.code(), Some(3), "{kind}");
-        assert_eq!(failure(&rig), (blamed.into(), "silent".into()), "{kind}");
+        assert_eq!(status.code(), Some(3), "{case}");
+        assert_eq!(failure(&rig), (blamed.into(), "silent".into()), "{case}");
         let row = fault_row(&rig, 0);
         assert_eq!(row["detected_by"], by, "{row}");
         let detected = row["detected_at_s"].as_f64().unwrap();
-        assert!((1.04..1.2).contains(&detected), "{kind} detected at {detected}");
+        assert!((1.04..1.2).contains(&detected), "{case}: detected at {detected}");
         assert!(row["safe_state_at_s"].as_f64().is_some(), "{row}");
     }
 }

@@ -17,6 +17,11 @@
 //! Last, the CAN profile: the full rig with its motors on the emulated 1 Mbit/s bus (two
 //! ODrives behind an SLCAN adapter on a PTY), sensor-to-actuation beyond τ beside the bus's
 //! floor per control period (its frames back to back).
+//!
+//! Both full-rig measurements run twice, once per `controller.trigger`: on the controller's own
+//! 1 kHz deadlines (series `…/hardware-…`, `…/can-…`) and paced by the device's samples, the
+//! controller asleep on the bridge's state event (`…/hardware-sample-…`, `…/can-sample-…`), each
+//! against the same floor, with each run's CPU per second of run.
 
 use super::{BenchOptions, Series};
 use anyhow::Context;
@@ -110,9 +115,81 @@ fn on_the_simulated_bus(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<
     Ok(vec![floor, row])
 }
 
+/// The controller's pacings compared on the hardware paths, each a run of its own: its own
+/// deadlines (`controller.trigger = "clock"`, the default, busy-polling for the sample) and each
+/// device sample as it arrives (`"sample"`, asleep on the bridge's state event). The prefix of
+/// each run's series, and its overrides.
+const TRIGGERS: [(&str, &[&str]); 2] = [
+    ("", &[]),
+    ("sample-", &["controller.trigger=sample", "controller.wake=event"]),
+];
+
+/// One rig run of `variant` with `extra` overrides against a fresh `twip-rig emulate` (with
+/// `emulator_sets`) on a pseudo-terminal at `link`.
+fn on_the_emulator(
+    scenario: &Scenario,
+    opts: &BenchOptions,
+    emulator_sets: &[String],
+    link: &std::path::Path,
+    variant: &str,
+    extra: &[String],
+) -> anyhow::Result<Vec<Series>> {
+    let mut emulator = twip_bridge_service::emulate::spawn(&opts.exe, &scenario.source, emulator_sets, link)
+        .context("the bridge benchmarks need twip-rig emulate")?;
+    let result = super::end_to_end::run_variant(scenario, opts, variant, extra);
+    let _ = emulator.kill();
+    let _ = emulator.wait();
+    result
+}
+
+/// Each trigger's run of `prefix` (`hardware-`, `can-`) on the emulator, its sensor-to-actuation
+/// rows against `floor`, which leads the rows.
+fn each_trigger(
+    scenario: &Scenario,
+    opts: &BenchOptions,
+    emulator_sets: &[String],
+    link: &std::path::Path,
+    prefix: &str,
+    extra: &[String],
+    floor: Series,
+) -> anyhow::Result<Vec<Series>> {
+    let mut rows = Vec::new();
+    for (tag, sets) in TRIGGERS {
+        let mut extra = extra.to_vec();
+        extra.extend(sets.iter().map(|s| s.to_string()));
+        rows.extend(on_the_emulator(
+            scenario,
+            opts,
+            emulator_sets,
+            link,
+            &format!("{prefix}{tag}"),
+            &extra,
+        )?);
+    }
+    for row in rows.iter_mut().filter(|r| r.name.contains("sensor-to-actuation")) {
+        *row = row.clone().against(&floor);
+    }
+    rows.insert(0, floor);
+    Ok(rows)
+}
+
+/// A latency measurement, not a safety test: on a loaded machine the emulator or the bridge may
+/// stall for tens of ms, which must not end the run.
+fn patient_hardware(link: &std::path::Path) -> Vec<String> {
+    vec![
+        "plant.backend=hardware".to_string(),
+        format!("plant.hardware.port=\"{}\"", link.display()),
+        "plant.hardware.device_timeout_s=0.5".to_string(),
+        "plant.hardware.stale_timeout_s=0.5".to_string(),
+        "plant.controller_timeout_s=0.5".to_string(),
+        "controller.plant_timeout_s=0.5".to_string(),
+    ]
+}
+
 /// The CAN profile at 1 Mbit/s with two emulated ODrives (0.6): the full rig's
 /// sensor-to-actuation beyond τ through the emulated bus, beside the bus's own floor per
-/// control period (two Set_Input_Torque and two encoder-estimate frames back to back).
+/// control period (two Set_Input_Torque and two encoder-estimate frames back to back), for each
+/// trigger.
 fn through_the_can_bus(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
     use twip_bridge::can::{CanFrame, frame_time_ns};
     const BIT_RATE: u32 = 1_000_000;
@@ -123,60 +200,24 @@ fn through_the_can_bus(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Resu
     ];
     std::fs::create_dir_all(&opts.scratch)?;
     let link = opts.scratch.join("emulator-can-tty");
-    let mut emulator = twip_bridge_service::emulate::spawn(&opts.exe, &scenario.source, &can_sets, &link)
-        .context("the CAN benchmark needs twip-rig emulate")?;
     let mut extra = can_sets.clone();
-    extra.extend([
-        "plant.backend=hardware".to_string(),
-        format!("plant.hardware.port=\"{}\"", link.display()),
-        format!(
-            "plant.hardware.can.interface=\"slcan:{}\"",
-            twip_bridge_service::emulate::can_link(&link).display()
-        ),
-        "plant.hardware.device_timeout_s=0.5".to_string(),
-        "plant.hardware.stale_timeout_s=0.5".to_string(),
-        "plant.controller_timeout_s=0.5".to_string(),
-        "controller.plant_timeout_s=0.5".to_string(),
-    ]);
-    let result = super::end_to_end::run_variant(scenario, opts, "can-", &extra);
-    let _ = emulator.kill();
-    let _ = emulator.wait();
-    let mut rows = result?;
+    extra.extend(patient_hardware(&link));
+    extra.push(format!(
+        "plant.hardware.can.interface=\"slcan:{}\"",
+        twip_bridge_service::emulate::can_link(&link).display()
+    ));
     let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
     let estimate = CanFrame::standard(0x009, &[0; 8]).context("an encoder-estimate frame")?;
     let floor_ns = 2 * (frame_time_ns(&torque, BIT_RATE) + frame_time_ns(&estimate, BIT_RATE));
     let mut floor = Series::from_summary("bridge/can-floor/1Mbit", "bridge", "wire-time", &constant(floor_ns));
     floor.conditions = "per period: 2 Set_Input_Torque + 2 encoder estimates on the wire, worst-case stuffing".into();
-    for row in rows.iter_mut() {
-        row.name = row.name.replace("hardware-", "can-");
-    }
-    for row in rows.iter_mut().filter(|r| r.name.contains("sensor-to-actuation")) {
-        *row = row.clone().against(&floor);
-    }
-    rows.insert(0, floor);
-    Ok(rows)
+    each_trigger(scenario, opts, &can_sets, &link, "can-", &extra, floor)
 }
 
-/// The full rig with the bridge against the emulator.
+/// The full rig with the bridge against the emulator, for each trigger.
 fn through_the_emulator(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
     std::fs::create_dir_all(&opts.scratch)?;
     let link = opts.scratch.join("emulator-tty");
-    let mut emulator = twip_bridge_service::emulate::spawn(&opts.exe, &scenario.source, &[], &link)
-        .context("the bridge benchmark needs twip-rig emulate")?;
-    let extra = [
-        "plant.backend=hardware".to_string(),
-        format!("plant.hardware.port=\"{}\"", link.display()),
-        // A latency measurement, not a safety test: on a loaded machine the emulator or the
-        // bridge may stall for tens of ms, which must not end the run.
-        "plant.hardware.device_timeout_s=0.5".to_string(),
-        "plant.hardware.stale_timeout_s=0.5".to_string(),
-        "plant.controller_timeout_s=0.5".to_string(),
-        "controller.plant_timeout_s=0.5".to_string(),
-    ];
-    let result = super::end_to_end::run_variant(scenario, opts, "hardware-", &extra);
-    let _ = emulator.kill();
-    let _ = emulator.wait();
-    let mut rows = result?;
     let baud = scenario.hardware.bridge.link.baud;
     let floor_ns = wire_time_ns(SAMPLE_WIRE_BYTES + TORQUE_WIRE_BYTES, baud);
     let mut floor = Series::from_summary(
@@ -187,11 +228,7 @@ fn through_the_emulator(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Res
     );
     floor.payload_bytes = (SAMPLE_WIRE_BYTES + TORQUE_WIRE_BYTES) as u64;
     floor.conditions = "a sample's two frames and a torque frame on the wire".into();
-    for row in rows.iter_mut().filter(|r| r.name.contains("sensor-to-actuation")) {
-        *row = row.clone().against(&floor);
-    }
-    rows.insert(0, floor);
-    Ok(rows)
+    each_trigger(scenario, opts, &[], &link, "hardware-", &patient_hardware(&link), floor)
 }
 
 fn constant(ns: u64) -> LatencySummary {

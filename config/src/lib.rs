@@ -29,7 +29,7 @@ pub use scenario::{ExternalConfig, MonitorConfig, RealTime, Scenario};
 pub use schema::{
     ControllerSection, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection, FaultEntry, JitterName,
     LaunchFile, LawName, MonitorSection, ParamsOverride, PidSection, PlantModeName, PlantSection, RigSection,
-    RtSection, SwitchingLawName, TargetKind, TargetSection, WakeName,
+    RtSection, SwitchingLawName, TargetKind, TargetSection, TriggerName, WakeName,
 };
 /// The longest `rig.name`: see [`twip_common::shm::RIG_NAME_MAX_LEN`].
 pub use twip_common::shm::RIG_NAME_MAX_LEN;

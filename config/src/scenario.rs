@@ -3,7 +3,7 @@
 
 use crate::faults::FaultSchedule;
 use crate::hardware::{Hardware, PlantBackend};
-use crate::schema::{LaunchFile, LawName, WakeName};
+use crate::schema::{LaunchFile, LawName, TriggerName, WakeName};
 use serde::Serialize;
 use std::path::PathBuf;
 use twip_controller::{ControlLaw, Controller, Design, DesignParams, LawOptions, MeasuredDelayOptions};
@@ -70,6 +70,8 @@ pub struct RealTime {
     pub wake: WakeName,
     /// How long before the sample instant a controller cycle wakes, ns.
     pub wake_lead_ns: TimeNs,
+    /// What paces the controller's step: its deadlines, or each state sample.
+    pub trigger: TriggerName,
     /// How long processes wait for their peers, ns.
     pub connect_timeout_ns: TimeNs,
     /// A larger fraction of missed cycles fails the run.
@@ -131,6 +133,16 @@ impl Scenario {
         match self.hardware.backend {
             PlantBackend::Simulation => self.realtime.wake_lead_ns,
             PlantBackend::Hardware => 0,
+        }
+    }
+
+    /// The controller's nominal cycle, ns: `controller.period_s` on its own deadlines; the
+    /// sample period (`plant.sensor_period_s`: the simulated plant's, or the device's rate)
+    /// when each state sample paces the step (`controller.trigger = "sample"`).
+    pub fn controller_cycle_ns(&self) -> TimeNs {
+        match self.realtime.trigger {
+            TriggerName::Clock => self.period_ns,
+            TriggerName::Sample => self.realtime.sensor_period_ns,
         }
     }
 

@@ -56,6 +56,9 @@ pub struct ControllerSection {
     /// controller's own wake-up lateness then stays out of the sample's age. The simulated
     /// plant's only: a hardware bridge's samples come at the device's phase.
     pub wake_lead_s: f64,
+    /// Real-time rig: what paces the control step: the controller's own absolute deadlines
+    /// (`"clock"`), or each state sample as it arrives (`"sample"`, woken as `wake` says).
+    pub trigger: TriggerName,
     /// `[controller.rt]`.
     pub rt: RtSection,
     /// `[controller.external]`: the user's controller process (`law = "external"`).
@@ -90,6 +93,7 @@ impl Default for ControllerSection {
             sample_wait_s: 0.0003,
             wake: WakeName::Poll,
             wake_lead_s: 0.0001,
+            trigger: TriggerName::Clock,
             rt: RtSection {
                 fifo_priority: 80,
                 cpu: 1,
@@ -259,6 +263,30 @@ pub enum WakeName {
     /// Sleep on an iceoryx2 event the plant notifies after each state sample, for up to
     /// `sample_wait_s` (a wake-up's latency more, the core free).
     Event,
+}
+
+/// What paces the controller's step (`controller.trigger`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TriggerName {
+    /// A `period_s` loop on absolute deadlines; each cycle waits for the state sampled at its
+    /// deadline (`wake`, `wake_lead_s`, `sample_wait_s`).
+    #[default]
+    Clock,
+    /// One step per state sample, as soon as it arrives (the plant's or the device's rate,
+    /// `plant.sensor_period_s` nominal), woken by the plant's event (`wake = "event"`) or by
+    /// busy polling (`wake = "poll"`).
+    Sample,
+}
+
+impl TriggerName {
+    /// The name as written in the file.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Clock => "clock",
+            Self::Sample => "sample",
+        }
+    }
 }
 
 /// The switching law of u1, as written in the file.

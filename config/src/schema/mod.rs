@@ -7,7 +7,8 @@ mod hardware;
 mod plant;
 
 pub use controller::{
-    ControllerSection, DelaySourceName, ExternalSection, LawName, PidSection, RtSection, SwitchingLawName, WakeName,
+    ControllerSection, DelaySourceName, ExternalSection, LawName, PidSection, RtSection, SwitchingLawName, TriggerName,
+    WakeName,
 };
 pub use emulator::{EmulatorSection, FaultName, MitFirmwareName, ReplyStyleName};
 pub use hardware::{

@@ -4,7 +4,7 @@ mod hardware;
 mod laws;
 mod provenance;
 
-use crate::{ConfigError, RIG_NAME_MAX_LEN, Scenario};
+use crate::{ConfigError, RIG_NAME_MAX_LEN, Scenario, TriggerName, WakeName};
 use std::path::Path;
 use twip_controller::{DesignParams, MeasuredDelayOptions, SwitchingLaw};
 use twip_plant::{Jitter, PlantMode, Push};
@@ -59,6 +59,28 @@ fn empty_file_means_all_defaults() {
     assert_eq!(s.plant.input_delay_ns, 10_000_000);
     assert_eq!(s.period_ns, 1_000_000);
     assert!(s.plant.delay.is_constant());
+}
+
+#[test]
+fn the_trigger_reaches_the_controller_and_sizes_the_predictor_for_the_sample_rate() {
+    let clock = match load("", &[]) {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
+    };
+    assert_eq!(clock.realtime.trigger, TriggerName::Clock);
+    let sample = match load(
+        "[controller]\ntrigger = \"sample\"\n",
+        &["plant.sensor_period_s=0.0005", "controller.wake=event"],
+    ) {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
+    };
+    assert_eq!(sample.realtime.trigger, TriggerName::Sample);
+    assert_eq!(sample.realtime.wake, WakeName::Event);
+    // A step per sample: the predictor's buffer is sized for the faster sample rate.
+    assert_eq!(sample.law.period_ns, 500_000);
+    assert_eq!(sample.period_ns, 1_000_000);
+    assert_eq!(clock.law.period_ns, 1_000_000);
 }
 
 #[test]
@@ -174,6 +196,16 @@ fn bad_configurations_name_the_problem() {
             "[controller]\nwake = \"sleep\"\n",
             &[],
             &["controller.wake", "poll", "event"],
+        ),
+        (
+            "[controller]\ntrigger = \"interrupt\"\n",
+            &[],
+            &["controller.trigger", "interrupt", "clock", "sample"],
+        ),
+        (
+            "",
+            &["controller.trigger=\"deadline\""],
+            &["controller.trigger", "deadline", "clock", "sample"],
         ),
         (
             "[controller]\nswitching_law = \"saturation\"\nboundary_width = 0\n",

@@ -4,7 +4,9 @@ use super::cross_keys::Grid;
 use crate::checker::{Checker, closed, left_open};
 use crate::error::ConfigError;
 use crate::scenario::ExternalConfig;
-use crate::schema::{ControllerSection, DelaySourceName, LaunchFile, LawName, PlantSection, SwitchingLawName};
+use crate::schema::{
+    ControllerSection, DelaySourceName, LaunchFile, LawName, PlantSection, SwitchingLawName, TriggerName,
+};
 use twip_controller::{BackAndForthTarget, ControlLaw, DesignParams, LawOptions, MeasuredDelayOptions, SwitchingLaw};
 use twip_shared_types::seconds_to_ns;
 
@@ -117,7 +119,12 @@ pub(super) fn law(c: &ControllerSection, p: &PlantSection, grid: &Grid) -> LawOp
         torque_slew_limit_nm_per_s: c.torque_slew_limit_nm_per_s,
         predictor: c.predictor,
         torque_limit_nm: p.torque_limit_nm,
-        period_ns: grid.period_ns,
+        // Paced by the samples, the step runs at their rate: the predictor's buffer holds a
+        // command per sample period when that is the shorter.
+        period_ns: match c.trigger {
+            TriggerName::Clock => grid.period_ns,
+            TriggerName::Sample => grid.period_ns.min(grid.sensor_period_ns),
+        },
         max_measurement_age_ns: seconds_to_ns(c.plant_timeout_s).max(grid.period_ns) + grid.sensor_period_ns,
     };
     control_law(c).map_or(options, |law| law.options(options))

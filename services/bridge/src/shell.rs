@@ -22,8 +22,8 @@ use twip_common::health::{Watchdog, all_finite};
 use twip_common::roles::Origin;
 use twip_common::service::{EventLog, STATS_PERIOD_NS, linger};
 use twip_common::timing::LoopStats;
-use twip_common::transport::{Beacon, Peers, Pub, RigNode, Sub, publish};
-use twip_config::Scenario;
+use twip_common::transport::{Beacon, Notify, Peers, Pub, RigNode, Sub, notify, publish};
+use twip_config::{Scenario, WakeName};
 use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample,
@@ -51,6 +51,9 @@ pub(crate) fn run_with<M: ShellMotors>(
 /// The rig's side of the bridge: its iceoryx2 ports.
 struct RigPorts {
     state: Pub<StateSample>,
+    /// `controller.wake = "event"`: tells the controller of each state sample, as the
+    /// simulated plant does.
+    state_ready: Option<Notify>,
     events: EventLog,
     stats: Pub<TimingStats>,
     torque: Sub<TorqueSample>,
@@ -107,6 +110,10 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         let torque = node.subscriber::<TorqueSample>(&node.names.torque, 64)?;
         let beacon = Beacon::new(&node, Role::Plant)?;
         let peers = Peers::new(&node)?;
+        let state_ready = match rt.wake {
+            WakeName::Event => Some(node.notifier(&node.names.state_ready)?),
+            WakeName::Poll => None,
+        };
         node.announce(&[
             ("state", state.id().value()),
             ("events", events.publisher_id()),
@@ -115,6 +122,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         ])?;
         let ports = RigPorts {
             state,
+            state_ready,
             events,
             stats,
             torque,
@@ -276,6 +284,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                         reserved: 0,
                     },
                 );
+                if let Some(notifier) = &ports.state_ready {
+                    notify(notifier);
+                }
                 *samples += 1;
             }
             LinkEvent::Hello(h) => {
@@ -625,6 +636,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 reserved: 0,
             },
         );
+        if let Some(notifier) = &self.ports.state_ready {
+            notify(notifier);
+        }
     }
 }
 

@@ -43,6 +43,8 @@ pub fn open_service<T: ZeroCopySend + Debug + Copy + 'static>(
 pub type Pub<T> = Publisher<ipc::Service, T, ()>;
 /// iceoryx2 subscriber of `T` between processes.
 pub type Sub<T> = Subscriber<ipc::Service, T, ()>;
+/// A notifier of the rig's event services (`state-ready`).
+pub type Notify = Notifier<ipc::Service>;
 
 /// Samples a subscriber may hold before the oldest is dropped (safe overflow). It is also the
 /// buffer of the subscriber `twip-rig tunnel` holds on each service (iceoryx2 gives a subscriber

@@ -2,6 +2,7 @@
 //! [`Controller::step`], the torque published and the period's timing booked.
 
 use crate::external::{ExternalLaw, Reply, StateIn};
+use crate::pacing;
 use crate::ports::Ports;
 use crate::redesign::Redesigner;
 use crate::{FROZEN_SENSOR_SAMPLES, stop_outcome};
@@ -13,7 +14,7 @@ use twip_common::supervision;
 use twip_common::timing::LoopStats;
 use twip_common::transport::publish;
 use twip_config::faults::{FaultClock, FaultSchedule, controller_faults};
-use twip_config::{RealTime, Scenario};
+use twip_config::{RealTime, Scenario, TriggerName};
 use twip_controller::{Controller, Design, Measurement, StepStatus};
 use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{EventKind, Phase, Role, STATE_FINISHED, StateSample, TorqueSample};
@@ -24,8 +25,15 @@ pub(crate) struct Control<'a> {
     rt: &'a RealTime,
     faults: &'a FaultSchedule,
     stop: &'a AtomicBool,
+    /// The nominal cycle: the control period, or the sample period when samples pace the step.
     period: u64,
     start_ns: u64,
+    /// `controller.trigger`: the deadlines of `timer`, or each state sample, pace the step.
+    trigger: TriggerName,
+    /// `trigger = "sample"`: what the wait for the cycle's sample brought in, for the cycle.
+    paced: Inbox,
+    /// `trigger = "sample"`: the samples published before the start were dropped.
+    paced_started: bool,
     /// Each cycle wakes this long before its sample instant (the plant's, on the same grid)
     /// and waits for the sample there, so only the transport and the wait separate the two.
     lead: u64,
@@ -60,6 +68,8 @@ struct Inbox {
     foreign_first: bool,
     /// A non-finite value of a rejected sample.
     rejected: Option<f64>,
+    /// New state samples accepted (the newest is used, the others were superseded).
+    accepted: u64,
 }
 
 impl<'a> Control<'a> {
@@ -75,7 +85,7 @@ impl<'a> Control<'a> {
         external: Option<ExternalLaw>,
     ) -> anyhow::Result<Self> {
         let rt = &scenario.realtime;
-        let period = scenario.period_ns;
+        let period = scenario.controller_cycle_ns();
         let controller = scenario.controller(design, start_ns);
         let lead = scenario.controller_wake_lead_ns();
         let timer = PeriodicLoop::new(period, start_ns.saturating_sub(lead))?;
@@ -86,6 +96,9 @@ impl<'a> Control<'a> {
             stop,
             period,
             start_ns,
+            trigger: rt.trigger,
+            paced: Inbox::default(),
+            paced_started: false,
             lead,
             controller,
             redesigner,
@@ -133,10 +146,16 @@ impl<'a> Control<'a> {
             ports.events.send(tick.woke_ns, supervision::stop_event(), 0.0);
             return Some(outcome);
         }
-        let inbox = self.wait_for_sample(ports, &tick);
+        let inbox = match self.trigger {
+            TriggerName::Clock => self.wait_for_sample(ports, &tick),
+            TriggerName::Sample => std::mem::take(&mut self.paced),
+        };
         let now = monotonic_now_ns();
         if let Some(outcome) = self.check_inbox(ports, &inbox, now) {
             return Some(outcome);
+        }
+        if self.trigger == TriggerName::Sample && !inbox.fresh {
+            return None; // paced by the samples: no new one, no command
         }
         let Some(sample) = self.newest else {
             self.stats.periods_without_command += 1;
@@ -277,6 +296,73 @@ impl<'a> Control<'a> {
         self.seq += 1;
     }
 
+    /// The next cycle's wake-up: the next deadline of the grid, or (`trigger = "sample"`) the
+    /// next state sample's arrival.
+    pub(crate) fn next_tick(&mut self, ports: &mut Ports<impl Fn(u64) -> bool>) -> Tick {
+        match self.trigger {
+            TriggerName::Clock => self.timer.wait_next(),
+            TriggerName::Sample => self.wait_for_next_sample(ports),
+        }
+    }
+
+    /// `trigger = "sample"`: waits (busy-polling or asleep on the plant's event) until a state
+    /// sample arrives, a rejected or foreign one, the plant's silence trips the watchdog or a
+    /// stop is asked for; the tick's deadline is the sample's publication, so its lateness is
+    /// the controller's reaction, and superseded samples are its skipped cycles.
+    fn wait_for_next_sample(&mut self, ports: &mut Ports<impl Fn(u64) -> bool>) -> Tick {
+        if !self.paced_started {
+            // The first cycle as the clock's: at the start; what was published before is dropped.
+            sleep_until_ns(self.start_ns.saturating_sub(self.lead));
+            self.drain(ports, &mut Inbox::default());
+            self.paced_started = true;
+        }
+        let previous = self.newest.map(|s| s.sampled_ns);
+        let mut inbox = Inbox::default();
+        let now = loop {
+            self.drain(ports, &mut inbox);
+            let now = monotonic_now_ns();
+            let news = inbox.fresh || inbox.rejected.is_some() || inbox.foreign_first;
+            if news || self.watchdog.expired(now) || self.stop.load(Ordering::Relaxed) {
+                break now;
+            }
+            if !(ports.state_ready)(self.period) {
+                std::hint::spin_loop();
+            }
+        };
+        let sample = self.newest.filter(|_| inbox.fresh);
+        if let (Some(s), Some(previous)) = (sample, previous) {
+            // Sample periods the plant (or the device) let pass without a sample.
+            self.stats.stale_cycles += pacing::missed_periods(previous, s.sampled_ns, self.period);
+        }
+        let tick = pacing::sample_tick(self.stats.cycles, sample.map(|s| s.sent_ns), now, inbox.accepted);
+        self.paced = inbox;
+        tick
+    }
+
+    /// Takes the state samples that arrived into `inbox`: the armed plant's finite ones, in
+    /// sequence, the newest kept; rejected and foreign ones counted.
+    fn drain(&mut self, ports: &mut Ports<impl Fn(u64) -> bool>, inbox: &mut Inbox) {
+        ports.state_origin.drain(
+            &ports.state_sub,
+            |s| {
+                if !all_finite(&s.state) {
+                    self.stats.rejected_samples += 1;
+                    inbox.rejected = s.state.iter().copied().find(|v| !v.is_finite());
+                    return;
+                }
+                if self.stats.sequence.accept(s.seq) {
+                    self.newest = Some(s);
+                    inbox.fresh = true;
+                    inbox.accepted += 1;
+                }
+            },
+            |_, first| {
+                self.stats.foreign_samples += 1;
+                inbox.foreign_first |= first;
+            },
+        );
+    }
+
     /// The plant samples on the same grid: waits (busy-polling or asleep on the plant's event,
     /// bounded by `sample_wait_s` either way) for the sample of this deadline, so the command
     /// is computed from a state as fresh as the transport allows.
@@ -285,24 +371,7 @@ impl<'a> Control<'a> {
         let sample_due_ns = tick.deadline_ns + self.lead;
         let wait_until = sample_due_ns + self.rt.sample_wait_ns;
         loop {
-            ports.state_origin.drain(
-                &ports.state_sub,
-                |s| {
-                    if !all_finite(&s.state) {
-                        self.stats.rejected_samples += 1;
-                        inbox.rejected = s.state.iter().copied().find(|v| !v.is_finite());
-                        return;
-                    }
-                    if self.stats.sequence.accept(s.seq) {
-                        self.newest = Some(s);
-                        inbox.fresh = true;
-                    }
-                },
-                |_, first| {
-                    self.stats.foreign_samples += 1;
-                    inbox.foreign_first |= first;
-                },
-            );
+            self.drain(ports, &mut inbox);
             let current = self
                 .newest
                 .is_some_and(|s| s.sampled_ns >= sample_due_ns || s.flags & STATE_FINISHED != 0);
@@ -332,8 +401,8 @@ impl<'a> Control<'a> {
         }
         if inbox.fresh {
             self.watchdog.feed(now);
-        } else {
-            self.stats.stale_cycles += 1;
+        } else if self.trigger == TriggerName::Clock {
+            self.stats.stale_cycles += 1; // paced by samples: the missed sample periods count
         }
         if self.watchdog.expired(now) {
             let silence = self.watchdog.silence_ns(now) as f64 / 1e9;

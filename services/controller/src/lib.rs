@@ -1,5 +1,6 @@
 //! The controller process: [`Controller::step`](twip_controller::Controller::step) on a
-//! fixed-period loop with absolute deadlines.
+//! fixed-period loop with absolute deadlines, or (`controller.trigger = "sample"`) on each state
+//! sample as it arrives, the same cycle paced by the plant's or the device's samples.
 //!
 //! Each cycle takes the newest state sample, runs the same step function as the lockstep
 //! simulation (the predictor bridges the sample's age plus τ, from the sample's own time stamp
@@ -11,6 +12,7 @@
 mod arming;
 mod cycle;
 pub mod external;
+mod pacing;
 mod ports;
 pub mod redesign;
 
@@ -60,7 +62,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
         None => None,
     };
     // The loop's statistics before the memory is locked, so they are resident when first touched.
-    let stats = LoopStats::new(Role::Controller, scenario.period_ns);
+    let stats = LoopStats::new(Role::Controller, scenario.controller_cycle_ns());
     let report = twip_runtime::rt_setup::apply(&rt.controller_rt);
     tracing::info!("controller scheduling: {report}");
 
@@ -77,7 +79,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let mut control = Control::new(scenario, stop, design, start_ns, stats, redesigner, external)?;
 
     let outcome = loop {
-        let tick = control.timer.wait_next();
+        let tick = control.next_tick(&mut ports);
         if let Some(outcome) = control.cycle(&mut ports, tick) {
             break outcome;
         }

@@ -655,6 +655,84 @@ mod tests {
         }
     }
 
+    /// X at `to_ns` from `x` at `from_ns` under Ẋ = A X + B u, u the torque of the newest of
+    /// `acting` (acting instant, torque) that acts by then (0 before the first): RK4 in steps of
+    /// at most 10 µs, split at every acting instant. Independent of the predictor's algebra.
+    fn fine_integration(
+        a: &Matrix4<f64>,
+        b: &Vector4<f64>,
+        acting: &[(TimeNs, f64)],
+        x: Vector4<f64>,
+        from_ns: TimeNs,
+        to_ns: TimeNs,
+    ) -> Vector4<f64> {
+        let held = |t: TimeNs| acting.iter().rev().find(|(at, _)| *at <= t).map_or(0.0, |(_, u)| *u);
+        let f = |x: &Vector4<f64>, u: f64| a * x + b * u;
+        let (mut x, mut t) = (x, from_ns);
+        while t < to_ns {
+            let next_switch = acting.iter().map(|(at, _)| *at).find(|at| *at > t).unwrap_or(to_ns);
+            let end = next_switch.min(to_ns);
+            let u = held(t);
+            let steps = (end - t).div_ceil(10_000).max(1);
+            let h = twip_shared_types::ns_to_seconds(end - t) / steps as f64;
+            for _ in 0..steps {
+                let k1 = f(&x, u);
+                let k2 = f(&(x + k1 * (h / 2.0)), u);
+                let k3 = f(&(x + k2 * (h / 2.0)), u);
+                let k4 = f(&(x + k3 * h), u);
+                x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+            }
+            t = end;
+        }
+        x
+    }
+
+    #[test]
+    fn samples_arriving_with_jitter_are_predicted_exactly() {
+        // `controller.trigger = "sample"`: a step per sample as it arrives. Samples 0.6–1.4 ms
+        // apart (a 1 ms nominal rate), now and then one lost (a 2–3 ms gap), each step issued
+        // 20–400 µs after its sample: the prediction from the sample's own instant to the
+        // command's acting instant equals a fine integration of the model under the commands
+        // held, whatever the spacing.
+        let (a, b) = paper_model();
+        for delay_ns in [0, 2_500_000, 30_000_000] {
+            let mut p = Predictor::new(a, b, delay_ns, (delay_ns / 600_000) as usize + 64).with_chunk_len(4);
+            let mut rng = Lcg(delay_ns ^ 0x5eed);
+            let mut acting: Vec<(TimeNs, f64)> = Vec::new();
+            let mut sampled_ns: TimeNs = 1_000_000_000;
+            let mut worst: f64 = 0.0;
+            for k in 0..240u64 {
+                let gap = if rng.unit() < 0.03 {
+                    2.0 + rng.unit()
+                } else {
+                    0.6 + 0.8 * rng.unit()
+                };
+                sampled_ns += (gap * 1e6) as u64;
+                let issued_ns = sampled_ns + 20_000 + (380_000.0 * rng.unit()) as u64;
+                let acts_at = issued_ns + delay_ns;
+                let phase = 0.013 * k as f64;
+                let x = Vector4::new(0.1 * phase.sin(), 0.4 * phase.cos(), 1.5 * phase.sin(), -0.7);
+                let got = p.predict(&x, sampled_ns, acts_at);
+                assert!(got.history_covered);
+                assert_eq!(got.horizon_ns, acts_at - sampled_ns);
+                if k % 3 == 0 {
+                    let want = fine_integration(&a, &b, &acting, x, sampled_ns, acts_at);
+                    worst = worst.max((got.state - want).amax() / want.amax());
+                }
+                let torque = if rng.unit() < 0.5 { 6.0 } else { -6.0 } + phase.cos();
+                p.record(IssuedCommand {
+                    issued_ns,
+                    torque_nm: torque,
+                });
+                acting.push((acts_at, torque));
+            }
+            assert!(
+                worst < 1e-10,
+                "τ = {delay_ns} ns: relative difference {worst:e} from the fine integration"
+            );
+        }
+    }
+
     #[test]
     fn every_chunk_length_gives_the_same_prediction() {
         // 1 (no grouping), uneven ones, and longer than the horizon (one step per interval).
