@@ -49,22 +49,34 @@ fn a_sample_paced_controller_balances_and_answers_each_sample_as_it_arrives() {
         reference.phi_max_rad
     );
 
-    // Each command answers a sample of its own (no sample used twice, none answered before it
-    // was published), issued shortly after that sample's publication.
+    // Each command answers a sample of its own, issued shortly after that sample's publication
+    // (none before it); only a sample later than half a period gives a stale cycle, a second
+    // command on the newest sample, as the clock's loop would.
+    let controller = &s["timing"]["controller"];
+    let stale = controller["stale_cycles"].as_u64().unwrap();
     let (scols, states) = csv(&rig, "state.csv");
     let (seq, sent) = (col(&scols, "seq"), col(&scols, "sent_ns"));
     let published: HashMap<u64, f64> = states.iter().map(|r| (r[seq] as u64, r[sent])).collect();
     let (tcols, torques) = csv(&rig, "torque.csv");
     let (state_seq, issued) = (col(&tcols, "state_seq"), col(&tcols, "issued_ns"));
     assert!(torques.len() > 1_800, "{} commands in 2 s", torques.len());
-    let mut reactions: Vec<f64> = Vec::new();
+    let mut repeats = 0;
     for pair in torques.windows(2) {
         assert!(
-            pair[1][state_seq] > pair[0][state_seq],
-            "a sample answered twice: {pair:?}"
+            pair[1][state_seq] >= pair[0][state_seq],
+            "samples out of order: {pair:?}"
         );
+        repeats += u64::from(pair[1][state_seq] == pair[0][state_seq]);
     }
-    for row in &torques {
+    assert!(
+        repeats <= stale && stale < 100,
+        "{repeats} samples answered twice, {stale} stale cycles"
+    );
+    let mut reactions: Vec<f64> = Vec::new();
+    for (i, row) in torques.iter().enumerate() {
+        if i > 0 && torques[i - 1][state_seq] == row[state_seq] {
+            continue; // a stale cycle's command
+        }
         let Some(&at) = published.get(&(row[state_seq] as u64)) else {
             continue; // the monitor recorded the command, not (yet) its sample
         };
@@ -81,18 +93,16 @@ fn a_sample_paced_controller_balances_and_answers_each_sample_as_it_arrives() {
     let median = reactions[reactions.len() / 2];
     assert!(median < 500_000.0, "median publish → command {median} ns");
 
-    // The statistics are the sample-paced loop's: one cycle per sample at the 1 kHz rate, the
-    // period between samples about 1 ms, the lateness the reaction to a publication.
-    let controller = &s["timing"]["controller"];
+    // The statistics are the sample-paced loop's: one cycle per sample at the 1 kHz rate (and
+    // the stale ones), the period between samples about 1 ms, the lateness the reaction to a
+    // publication.
     let cycles = controller["cycles"].as_u64().unwrap();
     let skipped = controller["skipped_cycles"].as_u64().unwrap();
-    assert!((1_900..=2_010).contains(&(cycles + skipped)), "{controller}");
+    assert!((1_900..=2_010 + stale).contains(&(cycles + skipped)), "{controller}");
     let period = &controller["period"];
     let p50 = period["p50_ns"].as_u64().unwrap();
     assert!((900_000..=1_100_000).contains(&p50), "period between samples: {period}");
     let lateness = &controller["wake_lateness"];
     assert!(lateness["p50_ns"].as_u64().unwrap() < 500_000, "{lateness}");
-    // Samples came at the plant's rate: hardly any sample period passed without one.
-    assert!(controller["stale_cycles"].as_u64().unwrap() < 100, "{controller}");
     assert!(controller["compute"]["count"].as_u64().unwrap() > 1_800, "{controller}");
 }

@@ -34,6 +34,8 @@ pub(crate) struct Control<'a> {
     paced: Inbox,
     /// `trigger = "sample"`: the samples published before the start were dropped.
     paced_started: bool,
+    /// `trigger = "sample"`: without a sample by then the cycle runs on the newest (stale) one.
+    paced_due_ns: u64,
     /// Each cycle wakes this long before its sample instant (the plant's, on the same grid)
     /// and waits for the sample there, so only the transport and the wait separate the two.
     lead: u64,
@@ -99,6 +101,7 @@ impl<'a> Control<'a> {
             trigger: rt.trigger,
             paced: Inbox::default(),
             paced_started: false,
+            paced_due_ns: 0,
             lead,
             controller,
             redesigner,
@@ -153,9 +156,6 @@ impl<'a> Control<'a> {
         let now = monotonic_now_ns();
         if let Some(outcome) = self.check_inbox(ports, &inbox, now) {
             return Some(outcome);
-        }
-        if self.trigger == TriggerName::Sample && !inbox.fresh {
-            return None; // paced by the samples: no new one, no command
         }
         let Some(sample) = self.newest else {
             self.stats.periods_without_command += 1;
@@ -306,35 +306,32 @@ impl<'a> Control<'a> {
     }
 
     /// `trigger = "sample"`: waits (busy-polling or asleep on the plant's event) until a state
-    /// sample arrives, a rejected or foreign one, the plant's silence trips the watchdog or a
-    /// stop is asked for; the tick's deadline is the sample's publication, so its lateness is
-    /// the controller's reaction, and superseded samples are its skipped cycles.
+    /// sample arrives, a rejected or foreign one, or a stop is asked for. A sample later than
+    /// [`pacing::next_due_ns`] gives a stale cycle on the newest one, as the clock's would: the
+    /// plant is commanded on until the watchdog says it is lost.
     fn wait_for_next_sample(&mut self, ports: &mut Ports<impl Fn(u64) -> bool>) -> Tick {
         if !self.paced_started {
             // The first cycle as the clock's: at the start; what was published before is dropped.
             sleep_until_ns(self.start_ns.saturating_sub(self.lead));
             self.drain(ports, &mut Inbox::default());
             self.paced_started = true;
+            self.paced_due_ns = pacing::next_due_ns(self.start_ns, self.period, true);
         }
-        let previous = self.newest.map(|s| s.sampled_ns);
         let mut inbox = Inbox::default();
         let now = loop {
             self.drain(ports, &mut inbox);
             let now = monotonic_now_ns();
             let news = inbox.fresh || inbox.rejected.is_some() || inbox.foreign_first;
-            if news || self.watchdog.expired(now) || self.stop.load(Ordering::Relaxed) {
+            if news || now >= self.paced_due_ns || self.stop.load(Ordering::Relaxed) {
                 break now;
             }
-            if !(ports.state_ready)(self.period) {
+            if !(ports.state_ready)(self.paced_due_ns - now) {
                 std::hint::spin_loop();
             }
         };
-        let sample = self.newest.filter(|_| inbox.fresh);
-        if let (Some(s), Some(previous)) = (sample, previous) {
-            // Sample periods the plant (or the device) let pass without a sample.
-            self.stats.stale_cycles += pacing::missed_periods(previous, s.sampled_ns, self.period);
-        }
-        let tick = pacing::sample_tick(self.stats.cycles, sample.map(|s| s.sent_ns), now, inbox.accepted);
+        let published = self.newest.filter(|_| inbox.fresh).map(|s| s.sent_ns);
+        let tick = pacing::sample_tick(self.stats.cycles, published, now, inbox.accepted);
+        self.paced_due_ns = pacing::next_due_ns(now, self.period, inbox.fresh);
         self.paced = inbox;
         tick
     }
@@ -401,8 +398,8 @@ impl<'a> Control<'a> {
         }
         if inbox.fresh {
             self.watchdog.feed(now);
-        } else if self.trigger == TriggerName::Clock {
-            self.stats.stale_cycles += 1; // paced by samples: the missed sample periods count
+        } else {
+            self.stats.stale_cycles += 1;
         }
         if self.watchdog.expired(now) {
             let silence = self.watchdog.silence_ns(now) as f64 / 1e9;
