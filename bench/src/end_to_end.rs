@@ -141,7 +141,12 @@ pub fn run_variant(
 ) -> anyhow::Result<Vec<Series>> {
     let out = opts.scratch.join(format!("{variant}end-to-end"));
     let duration_s = if opts.quick { 2.0 } else { 20.0 };
-    let rig_name = format!("{}_{}e2e", opts.run_id, variant.replace('-', "_"));
+    // Short: with `controller.wake = "event"` the rig's name is part of a listener's socket path.
+    let short: String = variant
+        .split_terminator('-')
+        .map(|word| format!("{}_", word.get(..3).unwrap_or(word)))
+        .collect();
+    let rig_name = format!("{}_{short}e2e", opts.run_id);
     let mut sets = vec![
         format!("rig.name={rig_name}"),
         format!("rig.out_dir=\"{}\"", out.display()),
