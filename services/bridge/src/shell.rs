@@ -23,8 +23,8 @@ use twip_common::operate::RequestPort;
 use twip_common::roles::Origin;
 use twip_common::service::{EventLog, STATS_PERIOD_NS, linger};
 use twip_common::timing::LoopStats;
-use twip_common::transport::{Beacon, Peers, Pub, RigNode, Sub, publish};
-use twip_config::Scenario;
+use twip_common::transport::{Beacon, Notify, Peers, Pub, RigNode, Sub, notify, publish};
+use twip_config::{Scenario, WakeName};
 use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::operate::{OperatorRequest, OperatorServices, ReplyStatus, RequestKind};
 use twip_shared_types::payload::operator_code;
@@ -54,6 +54,9 @@ pub(crate) fn run_with<M: ShellMotors>(
 /// The rig's side of the bridge: its iceoryx2 ports.
 struct RigPorts {
     state: Pub<StateSample>,
+    /// `controller.wake = "event"`: tells the controller of each state sample, as the
+    /// simulated plant does.
+    state_ready: Option<Notify>,
     events: EventLog,
     stats: Pub<TimingStats>,
     torque: Sub<TorqueSample>,
@@ -119,6 +122,10 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             &OperatorServices::for_rig(&rt.rig_name).stop_request,
             Role::Plant,
         )?;
+        let state_ready = match rt.wake {
+            WakeName::Event => Some(node.notifier(&node.names.state_ready)?),
+            WakeName::Poll => None,
+        };
         node.announce(&[
             ("state", state.id().value()),
             ("events", events.publisher_id()),
@@ -127,6 +134,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         ])?;
         let ports = RigPorts {
             state,
+            state_ready,
             events,
             stats,
             torque,
@@ -292,6 +300,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                         reserved: 0,
                     },
                 );
+                if let Some(notifier) = &ports.state_ready {
+                    notify(notifier);
+                }
                 *samples += 1;
             }
             LinkEvent::Hello(h) => {
@@ -694,6 +705,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 reserved: 0,
             },
         );
+        if let Some(notifier) = &self.ports.state_ready {
+            notify(notifier);
+        }
     }
 }
 

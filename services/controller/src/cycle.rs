@@ -3,6 +3,7 @@
 
 use crate::external::{ExternalLaw, Reply, StateIn};
 use crate::operate::LiveParams;
+use crate::pacing;
 use crate::ports::Ports;
 use crate::redesign::Redesigner;
 use crate::{FROZEN_SENSOR_SAMPLES, stop_outcome};
@@ -14,7 +15,7 @@ use twip_common::supervision;
 use twip_common::timing::LoopStats;
 use twip_common::transport::publish;
 use twip_config::faults::{FaultClock, FaultSchedule, controller_faults};
-use twip_config::{RealTime, Scenario};
+use twip_config::{RealTime, Scenario, TriggerName};
 use twip_controller::{Controller, Design, Measurement, StepStatus};
 use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{EventKind, Phase, Role, STATE_FINISHED, StateSample, TorqueSample};
@@ -25,8 +26,17 @@ pub(crate) struct Control<'a> {
     rt: &'a RealTime,
     faults: &'a FaultSchedule,
     stop: &'a AtomicBool,
+    /// The nominal cycle: the control period, or the sample period when samples pace the step.
     period: u64,
     start_ns: u64,
+    /// `controller.trigger`: the deadlines of `timer`, or each state sample, pace the step.
+    trigger: TriggerName,
+    /// `trigger = "sample"`: what the wait for the cycle's sample brought in, for the cycle.
+    paced: Inbox,
+    /// `trigger = "sample"`: the samples published before the start were dropped.
+    paced_started: bool,
+    /// `trigger = "sample"`: without a sample by then the cycle runs on the newest (stale) one.
+    paced_due_ns: u64,
     /// Each cycle wakes this long before its sample instant (the plant's, on the same grid)
     /// and waits for the sample there, so only the transport and the wait separate the two.
     lead: u64,
@@ -63,6 +73,8 @@ struct Inbox {
     foreign_first: bool,
     /// A non-finite value of a rejected sample.
     rejected: Option<f64>,
+    /// New state samples accepted (the newest is used, the others were superseded).
+    accepted: u64,
 }
 
 impl<'a> Control<'a> {
@@ -78,7 +90,7 @@ impl<'a> Control<'a> {
         external: Option<ExternalLaw>,
     ) -> anyhow::Result<Self> {
         let rt = &scenario.realtime;
-        let period = scenario.period_ns;
+        let period = scenario.controller_cycle_ns();
         let controller = scenario.controller(design, start_ns);
         let lead = scenario.controller_wake_lead_ns();
         let timer = PeriodicLoop::new(period, start_ns.saturating_sub(lead))?;
@@ -89,6 +101,10 @@ impl<'a> Control<'a> {
             stop,
             period,
             start_ns,
+            trigger: rt.trigger,
+            paced: Inbox::default(),
+            paced_started: false,
+            paced_due_ns: 0,
             lead,
             controller,
             redesigner,
@@ -143,7 +159,10 @@ impl<'a> Control<'a> {
             ports.events.send(tick.woke_ns, supervision::stop_event(), 0.0);
             return Some(outcome);
         }
-        let inbox = self.wait_for_sample(ports, &tick);
+        let inbox = match self.trigger {
+            TriggerName::Clock => self.wait_for_sample(ports, &tick),
+            TriggerName::Sample => std::mem::take(&mut self.paced),
+        };
         let now = monotonic_now_ns();
         if let Some(outcome) = self.check_inbox(ports, &inbox, now) {
             return Some(outcome);
@@ -287,6 +306,70 @@ impl<'a> Control<'a> {
         self.seq += 1;
     }
 
+    /// The next cycle's wake-up: the next deadline of the grid, or (`trigger = "sample"`) the
+    /// next state sample's arrival.
+    pub(crate) fn next_tick(&mut self, ports: &mut Ports<impl Fn(u64) -> bool>) -> Tick {
+        match self.trigger {
+            TriggerName::Clock => self.timer.wait_next(),
+            TriggerName::Sample => self.wait_for_next_sample(ports),
+        }
+    }
+
+    /// `trigger = "sample"`: waits (busy-polling or asleep on the plant's event) until a state
+    /// sample arrives, a rejected or foreign one, or a stop is asked for. A sample later than
+    /// [`pacing::next_due_ns`] gives a stale cycle on the newest one, as the clock's would: the
+    /// plant is commanded on until the watchdog says it is lost.
+    fn wait_for_next_sample(&mut self, ports: &mut Ports<impl Fn(u64) -> bool>) -> Tick {
+        if !self.paced_started {
+            // The first cycle as the clock's: at the start; what was published before is dropped.
+            sleep_until_ns(self.start_ns.saturating_sub(self.lead));
+            self.drain(ports, &mut Inbox::default());
+            self.paced_started = true;
+            self.paced_due_ns = pacing::next_due_ns(self.start_ns, self.period, true);
+        }
+        let mut inbox = Inbox::default();
+        let now = loop {
+            self.drain(ports, &mut inbox);
+            let now = monotonic_now_ns();
+            let news = inbox.fresh || inbox.rejected.is_some() || inbox.foreign_first;
+            if news || now >= self.paced_due_ns || self.stop.load(Ordering::Relaxed) {
+                break now;
+            }
+            if !(ports.state_ready)(self.paced_due_ns - now) {
+                std::hint::spin_loop();
+            }
+        };
+        let published = self.newest.filter(|_| inbox.fresh).map(|s| s.sent_ns);
+        let tick = pacing::sample_tick(self.stats.cycles, published, now, inbox.accepted);
+        self.paced_due_ns = pacing::next_due_ns(now, self.period, inbox.fresh);
+        self.paced = inbox;
+        tick
+    }
+
+    /// Takes the state samples that arrived into `inbox`: the armed plant's finite ones, in
+    /// sequence, the newest kept; rejected and foreign ones counted.
+    fn drain(&mut self, ports: &mut Ports<impl Fn(u64) -> bool>, inbox: &mut Inbox) {
+        ports.state_origin.drain(
+            &ports.state_sub,
+            |s| {
+                if !all_finite(&s.state) {
+                    self.stats.rejected_samples += 1;
+                    inbox.rejected = s.state.iter().copied().find(|v| !v.is_finite());
+                    return;
+                }
+                if self.stats.sequence.accept(s.seq) {
+                    self.newest = Some(s);
+                    inbox.fresh = true;
+                    inbox.accepted += 1;
+                }
+            },
+            |_, first| {
+                self.stats.foreign_samples += 1;
+                inbox.foreign_first |= first;
+            },
+        );
+    }
+
     /// The plant samples on the same grid: waits (busy-polling or asleep on the plant's event,
     /// bounded by `sample_wait_s` either way) for the sample of this deadline, so the command
     /// is computed from a state as fresh as the transport allows.
@@ -295,24 +378,7 @@ impl<'a> Control<'a> {
         let sample_due_ns = tick.deadline_ns + self.lead;
         let wait_until = sample_due_ns + self.rt.sample_wait_ns;
         loop {
-            ports.state_origin.drain(
-                &ports.state_sub,
-                |s| {
-                    if !all_finite(&s.state) {
-                        self.stats.rejected_samples += 1;
-                        inbox.rejected = s.state.iter().copied().find(|v| !v.is_finite());
-                        return;
-                    }
-                    if self.stats.sequence.accept(s.seq) {
-                        self.newest = Some(s);
-                        inbox.fresh = true;
-                    }
-                },
-                |_, first| {
-                    self.stats.foreign_samples += 1;
-                    inbox.foreign_first |= first;
-                },
-            );
+            self.drain(ports, &mut inbox);
             let current = self
                 .newest
                 .is_some_and(|s| s.sampled_ns >= sample_due_ns || s.flags & STATE_FINISHED != 0);
