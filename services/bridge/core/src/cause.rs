@@ -132,6 +132,8 @@ pub enum DriveProtocol {
     Odrive = 1,
     /// MIT mode.
     Mit = 2,
+    /// moteus (register protocol over CAN-FD).
+    Moteus = 3,
 }
 
 /// The detail of a disarm.
@@ -314,7 +316,7 @@ impl Detail {
             6 => Self::DeviceDisarmed,
             7 => Self::ArmNotConfirmed { timeout_ms: p0 },
             8 => Self::Drive {
-                protocol: [DriveProtocol::Odrive, DriveProtocol::Mit]
+                protocol: [DriveProtocol::Odrive, DriveProtocol::Mit, DriveProtocol::Moteus]
                     .into_iter()
                     .find(|p| *p as u8 == a)?,
                 code: p0 as u16,
@@ -466,11 +468,22 @@ impl std::fmt::Display for Detail {
                         crate::can::mit::cubemars_error_name(word as u8)
                     ),
                     (DriveProtocol::Mit, 4) => "applied no torque".into(),
+                    (DriveProtocol::Moteus, 1) => {
+                        format!("fault {word} ({})", crate::can::moteus::fault_name(word.min(255) as u8))
+                    }
+                    (DriveProtocol::Moteus, 2) => "lost (no reply within its timeout)".into(),
+                    (DriveProtocol::Moteus, 3) => "did not enter position mode".into(),
+                    (DriveProtocol::Moteus, 4) => "its watchdog expired (position timeout mode)".into(),
+                    (DriveProtocol::Moteus, 5) => format!(
+                        "left position mode (mode {word}: {})",
+                        crate::can::moteus::mode_name(word.min(255) as u8)
+                    ),
                     _ => format!("fault code {code:#x}"),
                 };
                 let name = match protocol {
                     DriveProtocol::Odrive => "ODrive",
                     DriveProtocol::Mit => "MIT motor",
+                    DriveProtocol::Moteus => "moteus",
                 };
                 write!(f, "the {wheel} {name}: {what}")
             }

@@ -102,6 +102,19 @@ pub enum Field {
     MitPosition(u8),
     /// MIT reply velocity, rad/s.
     MitVelocity(u8),
+    /// moteus reply position (register 0x001), revolutions of the output shaft.
+    MoteusPosition(u8),
+    /// moteus reply velocity (0x002), Hz.
+    MoteusVelocity(u8),
+    /// moteus reply voltage (0x00d), V.
+    MoteusVoltage(u8),
+    /// moteus reply board temperature (0x00e), °C.
+    MoteusTemperature(u8),
+    /// moteus reply torque (0x003), N·m.
+    MoteusTorque(u8),
+    /// A moteus reply whose subframes do not read to their end, or that lacks a register of the
+    /// query (the value: the byte where it stopped, or the register).
+    MoteusReply(u8),
 }
 
 const AXES: [&str; 3] = ["x", "y", "z"];
@@ -130,11 +143,17 @@ impl Field {
             Self::OdriveTorque(w) => (24 + w.min(1), format!("ODrive torque setpoint[{}]", wheel(w)), "N·m"),
             Self::MitPosition(w) => (26 + w.min(1), format!("MIT position[{}]", wheel(w)), "rad"),
             Self::MitVelocity(w) => (28 + w.min(1), format!("MIT velocity[{}]", wheel(w)), "rad/s"),
+            Self::MoteusPosition(w) => (30 + w.min(1), format!("moteus position[{}]", wheel(w)), "rev"),
+            Self::MoteusVelocity(w) => (32 + w.min(1), format!("moteus velocity[{}]", wheel(w)), "Hz"),
+            Self::MoteusVoltage(w) => (34 + w.min(1), format!("moteus voltage[{}]", wheel(w)), "V"),
+            Self::MoteusTemperature(w) => (36 + w.min(1), format!("moteus temperature[{}]", wheel(w)), "°C"),
+            Self::MoteusTorque(w) => (38 + w.min(1), format!("moteus torque[{}]", wheel(w)), "N·m"),
+            Self::MoteusReply(w) => (40 + w.min(1), format!("moteus reply[{}]", wheel(w)), ""),
         }
     }
 
     /// Every field (for decoding and per-field counters).
-    pub const ALL: [Self; 29] = [
+    pub const ALL: [Self; 41] = [
         Self::ImuTime,
         Self::Gyro(0),
         Self::Gyro(1),
@@ -164,9 +183,21 @@ impl Field {
         Self::MitPosition(1),
         Self::MitVelocity(0),
         Self::MitVelocity(1),
+        Self::MoteusPosition(0),
+        Self::MoteusPosition(1),
+        Self::MoteusVelocity(0),
+        Self::MoteusVelocity(1),
+        Self::MoteusVoltage(0),
+        Self::MoteusVoltage(1),
+        Self::MoteusTemperature(0),
+        Self::MoteusTemperature(1),
+        Self::MoteusTorque(0),
+        Self::MoteusTorque(1),
+        Self::MoteusReply(0),
+        Self::MoteusReply(1),
     ];
 
-    /// Its code (1…29).
+    /// Its code (1…41).
     pub fn code(self) -> u8 {
         self.table().0
     }

@@ -1,5 +1,5 @@
 //! Property tests of every decoder of device input (issue 22): COBS, whole frames, the frame
-//! stream, each message's body, SLCAN lines, the ODrive and MIT payloads, and the host link as a
+//! stream, each message's body, SLCAN and fdcanusb lines, the ODrive, MIT and moteus payloads, and the host link as a
 //! whole: over generated inputs, well-formed and not, nothing panics and no implausible value
 //! reaches the estimator or the rig.
 //!
@@ -9,9 +9,10 @@
 
 use proptest::prelude::*;
 use twip_bridge::can::mit::{MitConfig, MitMotors, MitRanges, MitReply};
+use twip_bridge::can::moteus::{self, MoteusConfig, MoteusMotors};
 use twip_bridge::can::odrive::{DriveMessage, Heartbeat, OdriveConfig, OdriveGeneration, OdriveMotors};
 use twip_bridge::can::slcan::{self, MAX_LINE, Reply, SlcanDecoder};
-use twip_bridge::can::{CanFrame, ExtendedId, Frame, StandardId};
+use twip_bridge::can::{CanFrame, ExtendedId, Frame, StandardId, fd_length, fdcanusb};
 use twip_bridge::cobs;
 use twip_bridge::core::BridgeConfig;
 use twip_bridge::emulator::{Emulator, EmulatorConfig};
@@ -240,15 +241,24 @@ fn drive_frames() -> impl Strategy<Value = Vec<(u8, u16, Vec<u8>)>> {
 
 /// Feeds `frames` to `m` and checks every reading it makes: finite, rates within the bound.
 fn readings_stay_plausible(
-    mut m: impl MotorDriver,
+    m: impl MotorDriver,
     frames: &[(u8, u16, Vec<u8>)],
     ids: &dyn Fn(u16) -> u16,
 ) -> Result<(), TestCaseError> {
+    let frames: Vec<(u8, CanFrame)> = frames
+        .iter()
+        .map(|(dt, id, data)| (*dt, CanFrame::standard(ids(*id), data).unwrap()))
+        .collect();
+    frames_give_plausible_readings(m, &frames)
+}
+
+/// Feeds `frames` (ms after the last, frame) to `m` and checks every reading it makes.
+fn frames_give_plausible_readings(mut m: impl MotorDriver, frames: &[(u8, CanFrame)]) -> Result<(), TestCaseError> {
     m.set_wheel_limits(WHEELS);
     let mut now = 0;
-    for (dt, id, data) in frames {
+    for (dt, frame) in frames {
         now += u64::from(*dt) * MS;
-        m.on_can(now, &CanFrame::standard(ids(*id), data).unwrap());
+        m.on_can(now, frame);
         let _ = m.take_rejection();
         if let Some(r) = m.take_wheels() {
             for k in 0..2 {
@@ -289,6 +299,70 @@ proptest! {
             })
             .collect();
         readings_stay_plausible(MitMotors::new(MitConfig::defaults(MitRanges::AK80_9)).unwrap(), &frames, &|id| id)?;
+    }
+}
+
+/// A moteus reply's bytes: a well-formed status of any values (mode, position, velocity,
+/// torque as any f32 bits, voltage, temperature, fault as any int8), or any bytes.
+fn moteus_reply_bytes() -> impl Strategy<Value = Vec<u8>> {
+    prop_oneof![
+        (any::<u8>(), f32_bits(), f32_bits(), f32_bits(), any::<[u8; 3]>()).prop_map(|(m, p, v, t, tail)| {
+            let mut b = vec![0x21, 0x00, m, 0x2f, 0x01];
+            for x in [p, v, t] {
+                b.extend_from_slice(&x.to_le_bytes());
+            }
+            b.extend_from_slice(&[0x23, 0x0d]);
+            b.extend_from_slice(&tail);
+            b
+        }),
+        prop::collection::vec(any::<u8>(), 0..=64),
+    ]
+}
+
+/// `data` as a moteus reply from controller `from` to the host (padded with NOPs to an FD length).
+fn moteus_frame(from: u8, mut data: Vec<u8>) -> CanFrame {
+    data.resize(fd_length(data.len()).unwrap(), moteus::NOP);
+    CanFrame::fd_auto(moteus::frame_id(from, 0, false), &data, true).unwrap()
+}
+
+proptest! {
+    #[test]
+    fn moteus_subframes_of_any_bytes_never_panic(data in prop::collection::vec(any::<u8>(), 0..=64)) {
+        let status = moteus::Status::decode(&data);
+        prop_assert_eq!(status.is_ok(), moteus::parse(&data, |_| {}).is_ok());
+    }
+
+    #[test]
+    fn moteus_readings_from_any_replies_are_plausible(
+        replies in prop::collection::vec((0u8..3, 1u8..=3, moteus_reply_bytes()), 0..200),
+    ) {
+        let frames: Vec<(u8, CanFrame)> = replies.into_iter().map(|(dt, from, b)| (dt, moteus_frame(from, b))).collect();
+        frames_give_plausible_readings(MoteusMotors::new(MoteusConfig::defaults()).unwrap(), &frames)?;
+    }
+
+    #[test]
+    fn fdcanusb_lines_of_any_bytes_never_panic_and_frames_round_trip(
+        noise in prop::collection::vec(any::<u8>(), 0..300),
+        id in 0u32..0x2000_0000,
+        data in prop::collection::vec(any::<u8>(), 0..=64),
+        brs in any::<bool>(),
+    ) {
+        let mut d = fdcanusb::LineDecoder::new();
+        d.push(&noise, |line| {
+            let _ = fdcanusb::parse_adapter_line(line);
+            let _ = fdcanusb::parse_host_line(line);
+        });
+        let mut padded = data.clone();
+        padded.resize(fd_length(data.len()).unwrap(), 0x50);
+        let frame = CanFrame::fd_auto(id, &padded, brs).unwrap();
+        let mut line = [0u8; fdcanusb::MAX_LINE];
+        let n = fdcanusb::encode_rcv(&frame, &mut line);
+        let mut got = Vec::new();
+        d.push(b"\n", |_| {});
+        d.push(&line[..n], |l| got.push(fdcanusb::parse_adapter_line(l)));
+        prop_assert_eq!(got, vec![fdcanusb::AdapterLine::Rcv(frame)]);
+        let n = fdcanusb::encode_send(&frame, &mut line);
+        prop_assert_eq!(fdcanusb::parse_host_line(&line[..n]), fdcanusb::HostLine::Send(frame));
     }
 }
 

@@ -123,6 +123,13 @@ pub trait Protocol: Sized + Clone + Debug {
     /// `wheel`, its key, and the torque it commands (N·m, wheel direction, after the drive's
     /// own range).
     fn torque(&self, wheel: usize, nm: f64) -> (f64, Self::Key, CanFrame);
+    /// The frame that keeps the drive of `wheel` fed while the driver is disarmed or tripped, and
+    /// its key: by default the zero-torque command; a protocol whose zero torque keeps the drive
+    /// engaged (moteus: position mode) sends its stop instead.
+    fn idle(&self, wheel: usize) -> (Self::Key, CanFrame) {
+        let (_, key, frame) = self.torque(wheel, 0.0);
+        (key, frame)
+    }
     /// True when a frame queued under `key` already keeps the drive of `wheel` fed.
     fn feeds(&self, wheel: usize, key: &Self::Key) -> bool;
     /// Queues the disarm of `wheel`'s drive (zero torque, idle).
@@ -448,7 +455,12 @@ impl<P: Protocol> MotorDriver for CanDriver<P> {
             } else {
                 0.0
             };
-            let (commanded, key, frame) = self.proto.torque(k, t);
+            let (commanded, key, frame) = if live {
+                self.proto.torque(k, t)
+            } else {
+                let (key, frame) = self.proto.idle(k);
+                (0.0, key, frame)
+            };
             self.previous_nm[k] = self.commanded_nm[k];
             self.commanded_nm[k] = commanded;
             self.outbox.queue(key, frame);
@@ -470,7 +482,7 @@ impl<P: Protocol> MotorDriver for CanDriver<P> {
             self.next_idle_ns = now_ns + self.settings.idle_period_ns;
             for k in 0..2 {
                 if !self.outbox.any(|key| self.proto.feeds(k, key)) {
-                    let (_, key, f) = self.proto.torque(k, 0.0);
+                    let (key, f) = self.proto.idle(k);
                     self.outbox.queue(key, f);
                 }
             }
@@ -532,6 +544,14 @@ pub(crate) mod testing {
 
     /// One millisecond, ns.
     pub(crate) const MS: TimeNs = 1_000_000;
+
+    /// The bytes of a hex string ("01000a"), for golden frames.
+    pub(crate) fn hex(s: &str) -> Vec<u8> {
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap_or_else(|e| panic!("{s}: {e}")))
+            .collect()
+    }
 
     /// A frame's identifier, kind and data, to compare.
     pub(crate) fn bytes(f: &CanFrame) -> (u32, bool, Vec<u8>) {
