@@ -1,6 +1,7 @@
 //! The CAN profile without hardware: the paper's controller balancing the emulated robot (IMU on
 //! the serial link, two ODrives or two MIT motors on an emulated 1 Mbit/s bus behind an SLCAN
-//! adapter) in process on a simulated clock (repeatable, not timed); the faults that must
+//! adapter, or two moteus on a 1 / 5 Mbit/s CAN-FD bus behind an fdcanusb) in process on a
+//! simulated clock (repeatable, not timed); the faults that must
 //! disarm; and `twip-rig emulate` + `hw probe --can` through real pseudo-terminals.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed unwrap is a failed test
@@ -13,6 +14,7 @@ use twip_bridge::can::DriveFault;
 use twip_bridge::can::bus::CanFault;
 use twip_bridge::can::loopback::{self, CanLoopbackConfig, CanLoopbackReport};
 use twip_bridge::can::mit::MitMotors;
+use twip_bridge::can::moteus::MoteusMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::slcan::ReplyStyle;
 use twip_config::Scenario;
@@ -29,6 +31,10 @@ fn can_scenario(protocol: &str, extra: &[&str]) -> Scenario {
         // ±65 N·m: the paper's 50 N·m per wheel fits (AK80-9's ±18 would not).
         "plant.hardware.can.mit_model=\"AK10-9\"".to_string(),
     ];
+    if protocol == "moteus" {
+        // CAN-FD: an fdcanusb (the emulator replaces the path with its own link).
+        sets.push("plant.hardware.can.interface=\"fdcanusb:/dev/ttyACM1\"".to_string());
+    }
     sets.extend(extra.iter().map(|s| s.to_string()));
     Scenario::paper().with_overrides(&sets).unwrap()
 }
@@ -60,6 +66,7 @@ fn can_run(scenario: &Scenario, faults: Vec<(u64, CanFault)>, duration_ns: Optio
     match can.motors {
         CanMotors::Odrive(c, _) => loopback::run(&config, OdriveMotors::new(c).unwrap(), can.emulated_drives(), step),
         CanMotors::Mit(c, _) => loopback::run(&config, MitMotors::new(c).unwrap(), can.emulated_drives(), step),
+        CanMotors::Moteus(c, _) => loopback::run(&config, MoteusMotors::new(c).unwrap(), can.emulated_drives(), step),
     }
 }
 
@@ -75,8 +82,15 @@ fn balances_like_lockstep(protocol: &str) {
     );
     assert!(!r.run.fell);
     assert_eq!(r.run.bad_frames, 0);
-    assert_eq!(r.adapter.bad_lines, 0);
-    assert_eq!(r.adapter.errors, 0, "the adapter refused frames");
+    assert_eq!(r.adapter.bad_lines + r.fdcanusb.other, 0);
+    assert_eq!(r.adapter.errors + r.fdcanusb.err, 0, "the adapter refused frames");
+    eprintln!(
+        "{protocol}: max |φ| {:.6} rad (lockstep {:.6}), final x {:.4} m, bus {:.1} % busy",
+        r.run.max_abs_phi(),
+        lockstep.phi_max_rad,
+        r.run.final_x(),
+        r.bus_load * 100.0
+    );
     common::assert_agrees_with_lockstep(protocol, r.run.max_abs_phi(), r.run.final_x(), &lockstep);
     // The drives were driven, and stopped at the end.
     assert!(r.run.max_applied_nm > 0.1, "{}", r.run.max_applied_nm);
@@ -93,6 +107,16 @@ fn the_paper_scenario_balances_on_the_emulated_odrive_pair_like_lockstep() {
 fn the_paper_scenario_balances_on_the_emulated_mit_pair_like_lockstep() {
     let _turn = common::turn();
     balances_like_lockstep("mit");
+}
+
+#[test]
+fn the_paper_scenario_balances_on_the_emulated_moteus_pair_like_lockstep() {
+    let _turn = common::turn();
+    balances_like_lockstep("moteus");
+    // Every command frame is CAN-FD through the fdcanusb, each answered OK.
+    let r = can_run(&can_scenario("moteus", &[]), Vec::new(), Some(500 * MS));
+    let c = r.fdcanusb;
+    assert!(c.frames > 0 && c.ok > 0 && c.err == 0 && c.ok <= r.frames_sent, "{c:?}");
 }
 
 /// A fault 0.5 s into the motion must disarm for `reason` and leave the drives at zero torque.
@@ -115,7 +139,7 @@ fn fault_disarms(protocol: &str, fault: CanFault, reason: DisarmReason, within_n
 #[test]
 fn a_motor_error_disarms_with_a_device_fault_and_zero_torque() {
     let _turn = common::turn();
-    for p in ["odrive-0.5", "odrive-0.6", "mit"] {
+    for p in ["odrive-0.5", "odrive-0.6", "mit", "moteus"] {
         fault_disarms(
             p,
             CanFault::Drive(1, DriveFault::MotorError),
@@ -142,6 +166,33 @@ fn a_lost_node_disarms_with_a_device_fault_and_zero_torque() {
         DisarmReason::DeviceFault,
         40 * MS,
     );
+    // moteus: no reply for plant.hardware.can.reply_timeout_s (20 ms).
+    fault_disarms(
+        "moteus",
+        CanFault::Drive(0, DriveFault::Lost),
+        DisarmReason::DeviceFault,
+        40 * MS,
+    );
+}
+
+#[test]
+fn a_moteus_watchdog_timeout_disarms_with_its_fault_named() {
+    use twip_bridge::motors::MotorHealth;
+    let _turn = common::turn();
+    // The right controller's watchdog fires (as if the commands had stopped reaching it): it
+    // latches the position timeout mode (11); the host hears it in the next reply, stops both,
+    // and names it: kind 4 (timeout) of wheel 1.
+    let scenario = can_scenario("moteus", &[]);
+    let r = can_run(
+        &scenario,
+        vec![(500 * MS, CanFault::Drive(1, DriveFault::Timeout))],
+        Some(3_000 * MS),
+    );
+    let (reason, at) = r.run.disarmed.expect("disarmed");
+    assert_eq!(reason, DisarmReason::DeviceFault);
+    assert!((500 * MS..=510 * MS).contains(&at), "at {at}");
+    assert_eq!(r.final_health, Some(MotorHealth::Fault(0x41)));
+    assert!(r.run.zero_torque_after_ns.is_some_and(|z| z <= 20 * MS));
 }
 
 #[test]
@@ -149,7 +200,8 @@ fn bus_off_disarms_with_its_own_reason_and_the_drives_stop_on_their_watchdogs() 
     let _turn = common::turn();
     // The adapter refuses every frame (BEL): the host sees three refusals and disarms; the
     // drives hear nothing more and stop on their own timeouts (ODrive watchdog 50 ms, MIT 25 ms).
-    for p in ["odrive-0.6", "mit"] {
+    // moteus: the fdcanusb answers ERR; the controllers time out after moteus_watchdog_s (50 ms).
+    for p in ["odrive-0.6", "mit", "moteus"] {
         fault_disarms(p, CanFault::BusOff, DisarmReason::BusOff, 10 * MS);
     }
 }
@@ -177,6 +229,23 @@ fn the_can_profile_is_refused_above_70_percent_bus_load() {
     // MIT at 1 kHz: 2 × (135 + 135) × 1000 = 540 000 bit/s of 1 Mbit/s.
     let mit = can_scenario("mit", &[]).hardware.can.unwrap().bus_load;
     assert!((mit - 0.54).abs() < 1e-9, "{mit}");
+    // moteus at 1 kHz on CAN-FD (ISO 11898-1:2015 lengths, worst-case stuffing): the 32-byte
+    // command with an extended id is 56 bits at 1 Mbit/s and 360 at 5 Mbit/s (128 µs), the
+    // 24-byte reply 33 + 280 bits (89 µs): 2 × 217 µs per ms = 43.4 %. At 500 k / 2 M each
+    // period takes 996 µs: refused.
+    let moteus = can_scenario("moteus", &[]).hardware.can.unwrap().bus_load;
+    assert!((moteus - 0.434).abs() < 1e-9, "{moteus}");
+    let err = Scenario::paper()
+        .with_overrides(&[
+            "plant.hardware.profile=\"can\"".into(),
+            "plant.hardware.can.protocol=\"moteus\"".into(),
+            "plant.hardware.can.interface=\"fdcanusb:/dev/ttyACM0\"".into(),
+            "plant.hardware.can.bit_rate=500000".into(),
+            "plant.hardware.can.data_bit_rate=2000000".into(),
+        ])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("99.6 %") && err.contains("data_bit_rate"), "{err}");
 }
 
 #[test]
@@ -203,6 +272,29 @@ fn can_keys_are_validated_by_name() {
     let mit = err(&["plant.hardware.can.protocol=\"mit\""]);
     assert!(mit.contains("plant.hardware.torque_limit_nm"), "{mit}");
     assert!(err(&["emulator.fault=\"bus-off\"", "plant.hardware.profile=\"serial\""]).contains("emulator.fault"));
+    // moteus: CAN-FD needs an FD interface; its own keys by name.
+    let slcan = err(&[
+        "plant.hardware.can.protocol=\"moteus\"",
+        "plant.hardware.can.interface=\"slcan:/dev/ttyACM0\"",
+    ]);
+    assert!(
+        slcan.contains("plant.hardware.can.interface") && slcan.contains("fdcanusb:"),
+        "{slcan}"
+    );
+    let m = |k: &str| {
+        err(&[
+            "plant.hardware.can.protocol=\"moteus\"",
+            "plant.hardware.can.interface=\"fdcanusb:/dev/ttyACM0\"",
+            k,
+        ])
+    };
+    assert!(m("plant.hardware.can.data_bit_rate=10000000").contains("plant.hardware.can.data_bit_rate"));
+    assert!(m("plant.hardware.can.moteus_watchdog_s=40").contains("plant.hardware.can.moteus_watchdog_s"));
+    let ids = m("plant.hardware.can.node_ids=[0, 2]");
+    assert!(
+        ids.contains("plant.hardware.can.node_ids") && ids.contains("1..=127"),
+        "{ids}"
+    );
     // S7 is 800 kbit/s on a Lawicel adapter.
     let s = Scenario::paper()
         .with_overrides(&[

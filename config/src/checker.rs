@@ -88,7 +88,7 @@ impl<'a> Checker<'a> {
         let (field, rest) = why.split_once(" = ").unwrap_or(("", why));
         let field = field.split('[').next().unwrap_or(field);
         let key = match field {
-            "node_ids" | "motor_ids" => format!("{section}.node_ids"),
+            "node_ids" | "motor_ids" | "ids" => format!("{section}.node_ids"),
             "" => section.to_owned(),
             f => format!("{section}.{f}"),
         };

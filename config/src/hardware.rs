@@ -7,8 +7,9 @@ pub use crate::schema::{
 };
 use std::path::{Path, PathBuf};
 use twip_bridge::can::EmulatedDrive;
-use twip_bridge::can::bus::{CanEmulatorConfig, CanFault};
+use twip_bridge::can::bus::{AdapterKind, CanEmulatorConfig, CanFault};
 use twip_bridge::can::mit::{EmulatedMit, EmulatedMitConfig, MitConfig};
+use twip_bridge::can::moteus::{EmulatedMoteus, EmulatedMoteusConfig, MoteusConfig};
 use twip_bridge::can::odrive::{EmulatedOdrive, EmulatedOdriveConfig, OdriveConfig};
 use twip_bridge::can::slcan::{Dialect, ReplyStyle};
 use twip_bridge::core::BridgeConfig;
@@ -22,19 +23,23 @@ pub enum CanInterface {
     Slcan(PathBuf),
     /// A Linux CAN network interface (can0).
     SocketCan(String),
+    /// An mjbots fdcanusb (CAN-FD) on this serial port.
+    Fdcanusb(PathBuf),
 }
 
 impl CanInterface {
-    /// Parses `slcan:/dev/ttyACM0` or `socketcan:can0`.
+    /// Parses `slcan:/dev/ttyACM0`, `socketcan:can0` or `fdcanusb:/dev/ttyACM0`.
     pub fn parse(text: &str) -> Result<Self, String> {
         match text.split_once(':') {
             Some(("slcan", path)) if !path.is_empty() => Ok(Self::Slcan(PathBuf::from(path))),
+            Some(("fdcanusb", path)) if !path.is_empty() => Ok(Self::Fdcanusb(PathBuf::from(path))),
             Some(("socketcan", name)) if !name.is_empty() && name.len() < 16 && !name.contains('/') => {
                 Ok(Self::SocketCan(name.to_owned()))
             }
             _ => Err(format!(
-                "\"{text}\" is not a CAN interface: \"slcan:<serial port>\" (e.g. slcan:/dev/ttyACM0) or \
-                 \"socketcan:<interface>\" (e.g. socketcan:can0, at most 15 characters)"
+                "\"{text}\" is not a CAN interface: \"slcan:<serial port>\" (e.g. slcan:/dev/ttyACM0), \
+                 \"socketcan:<interface>\" (e.g. socketcan:can0, at most 15 characters) or \
+                 \"fdcanusb:<serial port>\" (e.g. fdcanusb:/dev/ttyACM0)"
             )),
         }
     }
@@ -45,11 +50,13 @@ impl std::fmt::Display for CanInterface {
         match self {
             Self::Slcan(p) => write!(f, "slcan:{}", p.display()),
             Self::SocketCan(n) => write!(f, "socketcan:{n}"),
+            Self::Fdcanusb(p) => write!(f, "fdcanusb:{}", p.display()),
         }
     }
 }
 
-/// Where the CAN profile's SLCAN adapter is linked: beside the serial link, `<link>.can`.
+/// Where the CAN profile's emulated adapter (SLCAN or fdcanusb) is linked: beside the serial
+/// link, `<link>.can`.
 pub fn can_link(link: &Path) -> PathBuf {
     let mut name = link.as_os_str().to_owned();
     name.push(".can");
@@ -86,6 +93,15 @@ pub enum CanMotors {
     Odrive(OdriveConfig, [EmulatedOdriveConfig; 2]),
     /// MIT mode.
     Mit(MitConfig, [EmulatedMitConfig; 2]),
+    /// moteus over CAN-FD.
+    Moteus(MoteusConfig, [EmulatedMoteusConfig; 2]),
+}
+
+impl CanMotors {
+    /// CAN-FD frames: the adapter must be an FD one (fdcanusb, SocketCAN with FD).
+    pub fn needs_fd(&self) -> bool {
+        matches!(self, Self::Moteus(..))
+    }
 }
 
 /// The validated CAN profile.
@@ -93,8 +109,10 @@ pub enum CanMotors {
 pub struct CanProfile {
     /// Where the bus is.
     pub interface: CanInterface,
-    /// Bit/s.
+    /// Bit/s (CAN-FD: the nominal rate).
     pub bit_rate: u32,
+    /// CAN-FD's data phase, bit/s.
+    pub data_bit_rate: u32,
     /// The SLCAN dialect.
     pub dialect: Dialect,
     /// The SLCAN port's baud.
@@ -119,6 +137,10 @@ impl CanProfile {
                 .iter()
                 .map(|c| Box::new(EmulatedMit::new(*c)) as Box<dyn EmulatedDrive + Send>)
                 .collect(),
+            CanMotors::Moteus(_, d) => d
+                .iter()
+                .map(|c| Box::new(EmulatedMoteus::new(*c)) as Box<dyn EmulatedDrive + Send>)
+                .collect(),
         }
     }
 
@@ -130,6 +152,13 @@ impl CanProfile {
             reply_style: self.reply_style,
             dialect: self.dialect,
             usb_latency_ns: 0,
+            // The emulator gives an FD protocol an fdcanusb, the others an SLCAN adapter.
+            adapter: if self.motors.needs_fd() {
+                AdapterKind::Fdcanusb
+            } else {
+                AdapterKind::Slcan
+            },
+            data_bit_rate: self.data_bit_rate,
         }
     }
 }

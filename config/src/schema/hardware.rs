@@ -177,6 +177,9 @@ pub enum ProtocolName {
     /// MIT mode (mini-cheetah firmware, CubeMars AK and clones).
     #[serde(rename = "mit")]
     Mit,
+    /// mjbots moteus (r4, n1, c1): the register protocol over CAN-FD.
+    #[serde(rename = "moteus")]
+    Moteus,
 }
 
 /// `plant.hardware.can.dialect`: what the adapter's `S7` means.
@@ -220,18 +223,23 @@ pub struct MitRangesSection {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CanSection {
-    /// "slcan:/dev/ttyACM0" or "socketcan:can0".
+    /// "slcan:/dev/ttyACM0", "socketcan:can0" or (CAN-FD) "fdcanusb:/dev/ttyACM0".
     pub interface: String,
-    /// The bus's bit rate, bit/s (set on the drives the same).
+    /// The bus's bit rate, bit/s (set on the drives the same); CAN-FD's nominal rate.
     pub bit_rate: u32,
+    /// moteus: the CAN-FD data phase's bit rate, bit/s (moteus and the fdcanusb: 5 Mbit/s).
+    pub data_bit_rate: u32,
+    /// moteus: the watchdog each command sets (register 0x027), s; overrides
+    /// `servo.default_timeout_s`.
+    pub moteus_watchdog_s: f64,
     /// The SLCAN adapter's dialect (what S7 means).
     pub dialect: DialectName,
     /// The SLCAN adapter's serial baud (ignored by USB CDC adapters).
     pub slcan_baud: u32,
-    /// "odrive-0.5", "odrive-0.6" or "mit".
+    /// "odrive-0.5", "odrive-0.6", "mit" or "moteus".
     pub protocol: ProtocolName,
-    /// The wheels' node (ODrive) or motor (MIT) ids, [left, right] (default [0, 1] for ODrive,
-    /// [1, 2] for MIT).
+    /// The wheels' node (ODrive), motor (MIT) or controller (moteus `id.id`) ids, [left, right]
+    /// (default [0, 1] for ODrive, [1, 2] for MIT and moteus).
     pub node_ids: Option<[u8; 2]>,
     /// ODrive: encoder estimates per second each drive is set to send
     /// (`axis.config.can.encoder_rate_ms` on 0.5, `encoder_msg_rate_ms` on 0.6).
@@ -256,7 +264,7 @@ pub struct CanSection {
     pub mit_ranges: Option<MitRangesSection>,
     /// MIT: the id the motors reply to.
     pub mit_master_id: u16,
-    /// MIT: a motor silent for this long is lost, s.
+    /// MIT and moteus: a motor silent for this long is lost, s.
     pub reply_timeout_s: f64,
 }
 
@@ -265,6 +273,8 @@ impl Default for CanSection {
         Self {
             interface: "slcan:/dev/ttyACM0".into(),
             bit_rate: 1_000_000,
+            data_bit_rate: 5_000_000,
+            moteus_watchdog_s: 0.05,
             dialect: DialectName::Canable,
             slcan_baud: 115_200,
             protocol: ProtocolName::Odrive06,

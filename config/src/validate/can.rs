@@ -1,5 +1,5 @@
-//! `[plant.hardware.can]`: the motors on a CAN bus, into the ODrive or MIT drivers' and their
-//! emulated drives' configurations ([`CanProfile`]).
+//! `[plant.hardware.can]`: the motors on a CAN bus, into the ODrive, MIT or moteus drivers' and
+//! their emulated drives' configurations ([`CanProfile`]).
 
 use super::cross_keys;
 use crate::checker::{Checker, closed};
@@ -9,6 +9,7 @@ use crate::schema::{
     CanSection, DialectName, EmulatorSection, HardwareSection, MitFirmwareName, ProtocolName, ReplyStyleName,
 };
 use twip_bridge::can::mit::{EmulatedMitConfig, MitConfig, MitFirmware, MitRanges};
+use twip_bridge::can::moteus::{EmulatedMoteusConfig, MoteusConfig};
 use twip_bridge::can::odrive::{EmulatedOdriveConfig, OdriveConfig, OdriveGeneration};
 use twip_bridge::can::slcan::{Dialect, ReplyStyle};
 use twip_shared_types::{TimeNs, seconds_to_ns};
@@ -38,9 +39,16 @@ pub(super) fn validate(
         "10000..=1000000 bit/s (classic CAN)",
     )?;
     check.within(&key("slcan_baud"), c.slcan_baud, 1200..=12_000_000, "1200..=12000000")?;
-    let arm_timeout_s = c
-        .arm_timeout_s
-        .unwrap_or(if c.protocol == ProtocolName::Mit { 0.1 } else { 0.2 });
+    check.within(
+        &key("data_bit_rate"),
+        c.data_bit_rate,
+        1_000_000..=8_000_000,
+        "1000000..=8000000 bit/s",
+    )?;
+    let arm_timeout_s = c.arm_timeout_s.unwrap_or(match c.protocol {
+        ProtocolName::Mit | ProtocolName::Moteus => 0.1,
+        _ => 0.2,
+    });
     #[rustfmt::skip]
     let ranges = [
         ("plant.hardware.can.encoder_rate_hz", c.encoder_rate_hz, closed(1.0, 10_000.0), "[1, 10000] Hz"),
@@ -48,6 +56,7 @@ pub(super) fn validate(
         ("plant.hardware.can.heartbeat_timeout_s", c.heartbeat_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
         ("plant.hardware.can.arm_timeout_s", arm_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
         ("plant.hardware.can.reply_timeout_s", c.reply_timeout_s, closed(1e-3, 10.0), "[0.001, 10] s"),
+        ("plant.hardware.can.moteus_watchdog_s", c.moteus_watchdog_s, closed(1e-3, 32.767), "[0.001, 32.767] s"),
     ];
     check.ranges(&ranges)?;
     cross_keys::heartbeats(check, c)?;
@@ -60,11 +69,14 @@ pub(super) fn validate(
         ProtocolName::Odrive05 => odrive(check, h, OdriveGeneration::Odrive05, &drive)?,
         ProtocolName::Odrive06 => odrive(check, h, OdriveGeneration::Odrive06, &drive)?,
         ProtocolName::Mit => mit(check, h, e, &drive)?,
+        ProtocolName::Moteus => moteus(check, h, &drive)?,
     };
+    cross_keys::fd_interface(check, &interface, &motors)?;
     let bus_load = cross_keys::bus_capacity(check, c, &motors, control_period_ns)?;
     Ok(CanProfile {
         interface,
         bit_rate: c.bit_rate,
+        data_bit_rate: c.data_bit_rate,
         dialect,
         slcan_baud: c.slcan_baud,
         motors,
@@ -145,6 +157,31 @@ fn mit(check: &Checker<'_>, h: &HardwareSection, e: &EmulatorSection, drive: &Dr
         x
     });
     Ok(CanMotors::Mit(d, emulated))
+}
+
+/// moteus: the host driver and the two emulated controllers (their torque range the limit's 1.5×,
+/// as the emulated ODrives'; `servo.timeout_mode` = 0).
+fn moteus(check: &Checker<'_>, h: &HardwareSection, drive: &Drive) -> Result<CanMotors, ConfigError> {
+    let c = &h.can;
+    let mut d = MoteusConfig::defaults();
+    d.ids = c.node_ids.unwrap_or([1, 2]);
+    d.direction = h.direction;
+    d.gear_ratio = h.gear_ratio;
+    d.reply_timeout_ns = seconds_to_ns(c.reply_timeout_s);
+    d.reply_period_ns = drive.control_period_ns;
+    d.arm_timeout_ns = drive.arm_timeout_ns;
+    d.torque_limit_nm = drive.torque_limit_nm;
+    d.max_reported_torque_nm = drive.torque_limit_nm * 2.0;
+    d.watchdog_ns = seconds_to_ns(c.moteus_watchdog_s);
+    d.data_bit_rate = c.data_bit_rate;
+    d.validate()
+        .map_err(|why| check.driver_error("plant.hardware.can", &why))?;
+    let emulated = d.ids.map(|id| {
+        let mut x = EmulatedMoteusConfig::new(id);
+        x.max_torque_nm = drive.torque_limit_nm * 1.5;
+        x
+    });
+    Ok(CanMotors::Moteus(d, emulated))
 }
 
 /// The MIT motors' value ranges: `mit_ranges` when given, else `mit_model`'s preset.

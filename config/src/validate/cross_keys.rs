@@ -19,7 +19,8 @@
 //! | heartbeats are not lost by jitter | `can.heartbeat_timeout_s` ≥ 2 / `can.heartbeat_rate_hz` |
 //! | one Set_Limits frame | `can.vel_limit_turn_s` and `can.current_limit_a` both or neither |
 //! | MIT motors can give the torque | `plant.hardware.torque_limit_nm` ≤ the `can.mit_model`'s range |
-//! | the bus carries the traffic | `can.bit_rate` against the command and cyclic message rates |
+//! | the bus carries the traffic | `can.bit_rate` (and `can.data_bit_rate` for CAN-FD) against the command and cyclic message rates |
+//! | CAN-FD needs an FD adapter | `can.protocol = "moteus"` needs `can.interface` fdcanusb or socketcan |
 //! | CAN faults need CAN | `emulator.fault` = motor-error, node-lost, bus-off need `profile = "can"` |
 
 use super::rig::MAX_DURATION_S;
@@ -266,6 +267,25 @@ pub(super) fn slcan_bit_rate(
     Ok(())
 }
 
+/// `plant.hardware.can.interface`: CAN-FD frames need an FD adapter (an SLCAN adapter speaks
+/// classic CAN only).
+pub(super) fn fd_interface(
+    check: &Checker<'_>,
+    interface: &CanInterface,
+    motors: &CanMotors,
+) -> Result<(), ConfigError> {
+    if motors.needs_fd() && matches!(interface, CanInterface::Slcan(_)) {
+        return Err(check.error_with(
+            "plant.hardware.can.interface",
+            &["plant.hardware.can.protocol"],
+            &interface.to_string(),
+            "a CAN-FD interface for protocol = \"moteus\": \"fdcanusb:<serial port>\" or \"socketcan:<interface>\" \
+             with FD enabled (SLCAN carries classic CAN only)",
+        ));
+    }
+    Ok(())
+}
+
 /// `plant.hardware.can.heartbeat_timeout_s`: at least two heartbeat periods.
 pub(super) fn heartbeats(check: &Checker<'_>, c: &CanSection) -> Result<(), ConfigError> {
     if c.heartbeat_timeout_s * c.heartbeat_rate_hz < 2.0 {
@@ -335,23 +355,28 @@ pub(super) fn bus_capacity(
     control_period_ns: TimeNs,
 ) -> Result<f64, ConfigError> {
     let control_hz = 1e9 / control_period_ns.max(1) as f64;
-    let (bits_per_s, what) = match motors {
+    let (load, what) = match motors {
         CanMotors::Odrive(d, emulated) => (
-            d.bus_load_bits_per_s(emulated[0].heartbeat_period_ns),
+            bus_load(d.bus_load_bits_per_s(emulated[0].heartbeat_period_ns), c.bit_rate),
             "two axes × (Set_Input_Torque per command + encoder estimates at plant.hardware.can.encoder_rate_hz \
              + heartbeats at plant.hardware.can.heartbeat_rate_hz + the torque check)",
         ),
         CanMotors::Mit(d, _) => (
-            d.bus_load_bits_per_s(control_period_ns, 8),
+            bus_load(d.bus_load_bits_per_s(control_period_ns, 8), c.bit_rate),
             "two motors × (a command and its 8-byte reply per command)",
         ),
+        CanMotors::Moteus(d, _) => (
+            d.bus_load(control_period_ns, c.bit_rate),
+            "two controllers × (a 32-byte CAN-FD command with its query and a 24-byte reply per command, the \
+             data phase at plant.hardware.can.data_bit_rate)",
+        ),
     };
-    let load = bus_load(bits_per_s, c.bit_rate);
     if load > MAX_SAFE_LOAD {
         return Err(check.error_with(
             "plant.hardware.can.bit_rate",
             &[
                 "plant.hardware.can.protocol",
+                "plant.hardware.can.data_bit_rate",
                 "plant.hardware.can.encoder_rate_hz",
                 "plant.hardware.can.heartbeat_rate_hz",
                 "controller.period_s",

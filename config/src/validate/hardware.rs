@@ -40,10 +40,16 @@ pub(super) fn validate(
             let driver_arm_ns = match can.motors {
                 CanMotors::Odrive(d, _) => d.arm_timeout_ns,
                 CanMotors::Mit(d, _) => d.arm_timeout_ns,
+                CanMotors::Moteus(d, _) => d.arm_timeout_ns,
             };
             link.arm_ack_timeout_ns = link.arm_ack_timeout_ns.max(driver_arm_ns + 50_000_000);
             if e.enabled {
-                can.interface = CanInterface::Slcan(can_link(&e.link));
+                let link = can_link(&e.link);
+                can.interface = if can.motors.needs_fd() {
+                    CanInterface::Fdcanusb(link)
+                } else {
+                    CanInterface::Slcan(link)
+                };
             }
             Some(can)
         }

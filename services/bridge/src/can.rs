@@ -1,5 +1,6 @@
 //! The CAN transports of the bridge: SocketCAN (`socketcan:can0`) and SLCAN adapters on a serial
-//! port (`slcan:/dev/ttyACM0`), both behind the `embedded-can` non-blocking trait
+//! port (`slcan:/dev/ttyACM0`); for CAN-FD the fdcanusb and SocketCAN with FD frames
+//! ([`crate::can_fd`]); all behind the `embedded-can` non-blocking trait
 //! ([`embedded_can::nb::Can`]) with the bridge's [`CanFrame`], plus what the shell needs beyond
 //! it ([`CanPort`]: bus-off, a name for the logs).
 //!
@@ -53,11 +54,21 @@ pub trait CanPort: embedded_can::nb::Can<Frame = CanFrame, Error = TransportErro
 }
 
 /// Opens `interface` at `bit_rate` (SLCAN: sets the adapter's rate in `dialect`; SocketCAN: the
-/// interface's rate is the system's, set with `ip link`).
-pub fn open(interface: &CanInterface, bit_rate: u32, dialect: Dialect, baud: u32) -> anyhow::Result<Box<dyn CanPort>> {
-    match interface {
-        CanInterface::Slcan(path) => Ok(Box::new(SlcanPort::open(path, bit_rate, dialect, baud)?)),
-        CanInterface::SocketCan(name) => Ok(Box::new(SocketCanPort::open(name, bit_rate)?)),
+/// interface's rate is the system's, set with `ip link`); `fd_data_rate`: CAN-FD frames with
+/// their data phase at that rate (SocketCAN opens an FD socket; the fdcanusb always speaks FD).
+pub fn open(
+    interface: &CanInterface,
+    bit_rate: u32,
+    dialect: Dialect,
+    baud: u32,
+    fd_data_rate: Option<u32>,
+) -> anyhow::Result<Box<dyn CanPort>> {
+    use crate::can_fd::{FdcanusbPort, SocketCanFdPort};
+    match (interface, fd_data_rate) {
+        (CanInterface::Slcan(path), _) => Ok(Box::new(SlcanPort::open(path, bit_rate, dialect, baud)?)),
+        (CanInterface::SocketCan(name), None) => Ok(Box::new(SocketCanPort::open(name, bit_rate)?)),
+        (CanInterface::SocketCan(name), Some(d)) => Ok(Box::new(SocketCanFdPort::open(name, bit_rate, d)?)),
+        (CanInterface::Fdcanusb(path), _) => Ok(Box::new(FdcanusbPort::open(path)?)),
     }
 }
 

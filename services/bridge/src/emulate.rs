@@ -8,7 +8,8 @@
 //!
 //! In the CAN profile (`plant.hardware.profile = "can"`) the device is the IMU only and a second
 //! PTY, linked at `<link>.can`, is an SLCAN adapter with two emulated ODrives or MIT motors on
-//! its bus ([`CanEmulator`]): the same plant, driven by the drives' torques.
+//! its bus, or an fdcanusb with two emulated moteus ([`CanEmulator`]): the same plant, driven by
+//! the drives' torques.
 
 use crate::serial::{read_some, write_all};
 use anyhow::Context;
@@ -55,8 +56,8 @@ fn write_or_drop(master: &mut TTYPort, bytes: &[u8], dropped: &mut u64) -> std::
     }
 }
 
-/// The CAN profile's robot: the IMU on the serial PTY at `link`, an SLCAN adapter with the two
-/// emulated drives on its bus on a second PTY at `<link>.can`, one plant.
+/// The CAN profile's robot: the IMU on the serial PTY at `link`, an SLCAN adapter (fdcanusb for
+/// moteus) with the two emulated drives on its bus on a second PTY at `<link>.can`, one plant.
 fn run_can(scenario: &Scenario, can: &CanProfile, stop: &AtomicBool, link: &Path) -> anyhow::Result<()> {
     let hw = &scenario.hardware;
     let slcan_link = can_link(link);
@@ -69,12 +70,17 @@ fn run_can(scenario: &Scenario, can: &CanProfile, stop: &AtomicBool, link: &Path
     let drives = match can.motors {
         CanMotors::Odrive(c, _) => format!("two ODrives ({}, nodes {:?})", c.generation, c.node_ids),
         CanMotors::Mit(c, _) => format!("two MIT motors (ids {:?})", c.motor_ids),
+        CanMotors::Moteus(c, _) => format!("two moteus (ids {:?})", c.ids),
+    };
+    let adapter = if can.motors.needs_fd() {
+        format!("an fdcanusb (data phase {} bit/s)", can.data_bit_rate)
+    } else {
+        format!("an SLCAN adapter ({:?} replies)", can.reply_style)
     };
     tracing::info!(
-        "emulator: a TWIP with its IMU behind {slave_path} (linked at {}) and {drives} on a {} bit/s bus behind an SLCAN adapter ({:?} replies) at {can_path} (linked at {})",
+        "emulator: a TWIP with its IMU behind {slave_path} (linked at {}) and {drives} on a {} bit/s bus behind {adapter} at {can_path} (linked at {})",
         link.display(),
         can.bit_rate,
-        can.reply_style,
         slcan_link.display()
     );
     let rt = twip_runtime::rt_setup::RtRequest {
@@ -101,8 +107,10 @@ fn run_can(scenario: &Scenario, can: &CanProfile, stop: &AtomicBool, link: &Path
             Err(e) => break Err(anyhow::Error::new(e).context("emulator: reading the pseudo-terminal failed")),
         }
         match read_some(&mut can_master, &mut buf) {
-            Ok(n) => robot.receive_slcan(now, &buf[..n]),
-            Err(e) => break Err(anyhow::Error::new(e).context("emulator: reading the SLCAN pseudo-terminal failed")),
+            Ok(n) => robot.receive_adapter(now, &buf[..n]),
+            Err(e) => {
+                break Err(anyhow::Error::new(e).context("emulator: reading the CAN adapter's pseudo-terminal failed"));
+            }
         }
         if let Some((at, f)) = fault
             && now >= start + at
@@ -125,15 +133,15 @@ fn run_can(scenario: &Scenario, can: &CanProfile, stop: &AtomicBool, link: &Path
             break Err(anyhow::Error::new(e).context("emulator: writing the pseudo-terminal failed"));
         }
         pending.clear();
-        robot.take_slcan(now, |b| pending.extend_from_slice(b));
+        robot.take_adapter(now, |b| pending.extend_from_slice(b));
         if let Err(e) = write_or_drop(&mut can_master, &pending, &mut dropped) {
-            break Err(anyhow::Error::new(e).context("emulator: writing the SLCAN pseudo-terminal failed"));
+            break Err(anyhow::Error::new(e).context("emulator: writing the CAN adapter's pseudo-terminal failed"));
         }
         let next = robot
             .serial()
             .next_output_ns()
             .into_iter()
-            .chain(robot.next_slcan_ns())
+            .chain(robot.next_adapter_ns())
             .min()
             .unwrap_or(u64::MAX)
             .min(now + POLL_NS);

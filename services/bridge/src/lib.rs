@@ -10,13 +10,14 @@
 //! a [`DisarmReason`] becomes an event and a distinct exit code ([`exit_of`], [`RigExit`]).
 //!
 //! The CAN profile (`plant.hardware.profile = "can"`): the serial device is the IMU only; the
-//! motors are CAN drives (ODrive CANSimple or MIT mode) behind a [`CanPort`] (SLCAN adapter or
-//! SocketCAN). Each tick the frames heard go to the driver and the frames it wants sent go out;
+//! motors are CAN drives (ODrive CANSimple, MIT mode, or moteus over CAN-FD) behind a [`CanPort`]
+//! (SLCAN adapter, fdcanusb or SocketCAN). Each tick the frames heard go to the driver and the frames it wants sent go out;
 //! the acting instant includes the command frames' wire time; bus-off, a motor error and a lost
 //! node disarm (the driver's estop/idle or exit-motor-mode frames go out on every disarm path,
 //! and once more before the process exits).
 
 pub mod can;
+pub mod can_fd;
 pub mod emulate;
 pub mod probe;
 pub mod serial;
@@ -26,6 +27,7 @@ use crate::can::{CanPort, TransportError};
 use std::sync::atomic::AtomicBool;
 use twip_bridge::arming::DisarmReason;
 use twip_bridge::can::mit::MitMotors;
+use twip_bridge::can::moteus::MoteusMotors;
 use twip_bridge::can::odrive::OdriveMotors;
 use twip_bridge::can::{CanFrame, frame_time_ns};
 use twip_bridge::motors::{MotorDriver, SerialMotors};
@@ -122,6 +124,15 @@ impl ShellMotors for MitMotors {
     }
 }
 
+impl ShellMotors for MoteusMotors {
+    fn describe_fault(&self) -> Option<String> {
+        MoteusMotors::describe_fault(self)
+    }
+    fn take_warnings(&mut self) -> Vec<String> {
+        MoteusMotors::take_warnings(self)
+    }
+}
+
 /// The CAN side of a bridge run: the transport and the wire time of one period's command.
 struct CanLink {
     port: Box<dyn CanPort>,
@@ -156,7 +167,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let Some(can) = &hw.can else {
         return shell::run_with(scenario, stop, SerialMotors::new(hw.bridge.link.estimator.wheels), None);
     };
-    let port = crate::can::open(&can.interface, can.bit_rate, can.dialect, can.slcan_baud)?;
+    let fd = can.motors.needs_fd().then_some(can.data_bit_rate);
+    let port = crate::can::open(&can.interface, can.bit_rate, can.dialect, can.slcan_baud, fd)?;
     tracing::info!(
         "bridge: motors on {} at {} bit/s, configured bus load {:.1} %",
         can.interface,
@@ -164,11 +176,14 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
         can.bus_load * 100.0
     );
     // One period's command: a torque frame per wheel, back to back.
-    let command_frame = match can.motors {
-        CanMotors::Odrive(..) => CanFrame::standard(0, &[0; 4]),
-        CanMotors::Mit(..) => CanFrame::standard(0, &[0; 8]),
+    let command_wire_ns = match can.motors {
+        CanMotors::Odrive(..) => CanFrame::standard(0, &[0; 4]).map_or(0, |f| 2 * frame_time_ns(&f, can.bit_rate)),
+        CanMotors::Mit(..) => CanFrame::standard(0, &[0; 8]).map_or(0, |f| 2 * frame_time_ns(&f, can.bit_rate)),
+        CanMotors::Moteus(c, _) => {
+            let [command, _] = c.frames();
+            2 * twip_bridge::can::frame_time_fd_ns(&command, can.bit_rate, can.data_bit_rate)
+        }
     };
-    let command_wire_ns = command_frame.map_or(0, |f| 2 * frame_time_ns(&f, can.bit_rate));
     let link = CanLink {
         port,
         command_wire_ns,
@@ -185,6 +200,10 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
         }
         CanMotors::Mit(c, _) => {
             let motors = MitMotors::new(c).map_err(|e| anyhow::anyhow!("plant.hardware.can: {e}"))?;
+            shell::run_with(scenario, stop, motors, Some(link))
+        }
+        CanMotors::Moteus(c, _) => {
+            let motors = MoteusMotors::new(c).map_err(|e| anyhow::anyhow!("plant.hardware.can: {e}"))?;
             shell::run_with(scenario, stop, motors, Some(link))
         }
     }

@@ -160,7 +160,9 @@ pub fn run(
 
 /// Listens on the CAN bus at `interface` for `seconds` and lists the nodes heard with their
 /// state and errors. MIT motors speak only when spoken to: the configured MIT ids (or 1..=8) get
-/// an exit-motor-mode frame (their safe state, no motion) every 100 ms. Nothing is armed.
+/// an exit-motor-mode frame (their safe state, no motion) every 100 ms; on a CAN-FD interface
+/// (fdcanusb, or `protocol = "moteus"`) the moteus ids (configured, or 1..=8) get a query that
+/// writes nothing. Nothing is armed.
 pub fn run_can(
     scenario: &Scenario,
     interface: &str,
@@ -171,20 +173,35 @@ pub fn run_can(
     use crate::can::{CanInterface, TransportError};
     use twip_bridge::can::mit::MitRanges;
     use twip_bridge::can::odrive::OdriveGeneration;
-    use twip_bridge::can::probe::{Heard, mit_wake_frames};
+    use twip_bridge::can::probe::{Heard, mit_wake_frames, moteus_query_frames};
     use twip_config::hardware::CanMotors;
     let section = &scenario.file.plant.hardware.can;
     let interface = CanInterface::parse(interface).map_err(|e| anyhow::anyhow!("--can: {e}"))?;
     let bit_rate = bit_rate.unwrap_or(section.bit_rate);
     let profile = scenario.hardware.can.as_ref();
     let dialect = profile.map_or(twip_bridge::can::slcan::Dialect::Canable, |c| c.dialect);
+    let fd = matches!(interface, CanInterface::Fdcanusb(_)) || profile.is_some_and(|c| c.motors.needs_fd());
     let (generation, ranges, mit_ids): (Option<OdriveGeneration>, Option<MitRanges>, Vec<u8>) =
         match profile.map(|c| c.motors) {
             Some(CanMotors::Odrive(c, _)) => (Some(c.generation), None, Vec::new()),
             Some(CanMotors::Mit(c, _)) => (None, Some(c.ranges[0]), c.motor_ids.to_vec()),
+            Some(CanMotors::Moteus(..)) => (None, None, Vec::new()),
+            None if fd => (None, None, Vec::new()),
             None => (None, None, (1..=8).collect()),
         };
-    let mut port = crate::can::open(&interface, bit_rate, dialect, section.slcan_baud)?;
+    let moteus_ids: Vec<u8> = match profile.map(|c| c.motors) {
+        Some(CanMotors::Moteus(c, _)) => c.ids.to_vec(),
+        _ if fd => (1..=8).collect(),
+        _ => Vec::new(),
+    };
+    let data_rate = profile.map_or(section.data_bit_rate, |c| c.data_bit_rate);
+    let mut port = crate::can::open(
+        &interface,
+        bit_rate,
+        dialect,
+        section.slcan_baud,
+        fd.then_some(data_rate),
+    )?;
     println!("listening on {interface} at {bit_rate} bit/s for {seconds} s");
     let mut heard = Heard::new(generation, ranges);
     let start = monotonic_now_ns();
@@ -193,10 +210,11 @@ pub fn run_can(
     let mut bus_off = false;
     while monotonic_now_ns() < end && !stop.load(Ordering::Relaxed) {
         let now = monotonic_now_ns();
-        if now >= next_wake && !mit_ids.is_empty() {
+        if now >= next_wake && !(mit_ids.is_empty() && moteus_ids.is_empty()) {
             next_wake = now + 100_000_000;
-            for f in mit_wake_frames(mit_ids.iter().copied()) {
-                match port.transmit(&f) {
+            let wake = mit_wake_frames(mit_ids.iter().copied());
+            for f in wake.iter().chain(&moteus_query_frames(moteus_ids.iter().copied())) {
+                match port.transmit(f) {
                     Ok(_) | Err(nb::Error::WouldBlock) => {}
                     Err(nb::Error::Other(TransportError::BusOff)) => bus_off = true,
                     Err(nb::Error::Other(e)) => return Err(e.into()),

@@ -8,12 +8,13 @@
 //! from the host and passes none to it).
 //!
 //! [`CanEmulator`]: the whole robot of the CAN profile — the serial device as IMU only
-//! ([`Emulator`] with `imu_only`), the bus with its drives, and the SLCAN adapter — driven by
-//! one plant: every plant step the bus runs to the step's instant, the drives' shaft torques
+//! ([`Emulator`] with `imu_only`), the bus with its drives, and the host's adapter (SLCAN, or an
+//! fdcanusb for CAN-FD: [`AdapterKind`]) — driven by one plant: every plant step the bus runs to the step's instant, the drives' shaft torques
 //! drive the plant, and the plant's wheels are the drives' shaft truth.
 
-use super::slcan::{Dialect, HostRequest, MAX_LINE, ReplyStyle, STATUS_BUS_ERROR, SlcanAdapter, encode_frame};
-use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth, frame_time_ns};
+use super::fdcanusb::{self, HostLine, LineDecoder};
+use super::slcan::{self, Dialect, HostRequest, ReplyStyle, STATUS_BUS_ERROR, SlcanAdapter, encode_frame};
+use super::{CanFrame, DriveFault, EmulatedDrive, Frame, ShaftTruth, frame_time_fd_ns};
 use crate::emulator::{Emulator, EmulatorConfig};
 use std::collections::VecDeque;
 use twip_shared_types::TimeNs;
@@ -51,6 +52,7 @@ pub struct BusCounters {
 /// One CAN bus with the drives on it and the host's adapter.
 pub struct EmulatedBus {
     bit_rate: u32,
+    data_rate: u32,
     drives: Vec<Box<dyn EmulatedDrive + Send>>,
     pending: Vec<Pending>,
     in_flight: Option<(TimeNs, Pending)>,
@@ -77,10 +79,12 @@ impl std::fmt::Debug for EmulatedBus {
 }
 
 impl EmulatedBus {
-    /// A bus at `bit_rate` bit/s with `drives` on it (index = wheel: left, right).
+    /// A bus at `bit_rate` bit/s with `drives` on it (index = wheel: left, right); a CAN-FD
+    /// frame's data phase at the same rate until [`Self::set_data_rate`].
     pub fn new(bit_rate: u32, drives: Vec<Box<dyn EmulatedDrive + Send>>) -> Self {
         Self {
             bit_rate: bit_rate.max(1),
+            data_rate: bit_rate.max(1),
             drives,
             pending: Vec::with_capacity(64),
             in_flight: None,
@@ -99,6 +103,11 @@ impl EmulatedBus {
     /// The bit rate, bit/s.
     pub fn bit_rate(&self) -> u32 {
         self.bit_rate
+    }
+
+    /// CAN-FD frames with bit-rate switching send their data phase at `rate` bit/s.
+    pub fn set_data_rate(&mut self, rate: u32) {
+        self.data_rate = rate.max(1);
     }
 
     /// The counters.
@@ -213,7 +222,7 @@ impl EmulatedBus {
                 return;
             };
             let p = self.pending.swap_remove(k);
-            let wire = frame_time_ns(&p.frame, self.bit_rate);
+            let wire = frame_time_fd_ns(&p.frame, self.bit_rate, self.data_rate);
             self.busy_until_ns = start + wire;
             self.counters.busy_ns += wire;
             self.in_flight = Some((start + wire, p));
@@ -291,7 +300,24 @@ pub struct CanEmulatorConfig {
     /// USB latency between the adapter and the host, each way, ns (0: the frames' own wire
     /// time only).
     pub usb_latency_ns: TimeNs,
+    /// Which adapter the host talks to.
+    pub adapter: AdapterKind,
+    /// The CAN-FD data phase's bit rate, bit/s (classic frames ignore it).
+    pub data_bit_rate: u32,
 }
+
+/// The host's adapter on the emulated bus.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdapterKind {
+    /// A Lawicel SLCAN adapter (classic CAN): `reply_style` and `dialect` apply.
+    Slcan,
+    /// An mjbots fdcanusb (CAN-FD, its text lines; always open at the bus's rates): `OK` to each
+    /// line, `ERR` to a frame it cannot send, `rcv` for each frame heard.
+    Fdcanusb,
+}
+
+/// The longest line either adapter writes.
+const LINE: usize = fdcanusb::MAX_LINE;
 
 /// A fault of the CAN robot.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -311,9 +337,10 @@ pub struct CanEmulator {
     serial: Emulator,
     bus: EmulatedBus,
     adapter: SlcanAdapter,
+    fd_lines: LineDecoder,
     open: bool,
     setup_digit: Option<u8>,
-    to_host: VecDeque<(TimeNs, usize, [u8; MAX_LINE])>,
+    to_host: VecDeque<(TimeNs, usize, [u8; LINE])>,
     replies: Vec<(HostRequest, bool)>,
 }
 
@@ -326,11 +353,16 @@ impl CanEmulator {
         };
         let mut bus = EmulatedBus::new(config.bit_rate, drives);
         bus.busy_until_ns = now_ns;
+        if config.adapter == AdapterKind::Fdcanusb {
+            bus.set_data_rate(config.data_bit_rate);
+        }
         Self {
             serial: Emulator::new(device, now_ns),
             bus,
             adapter: SlcanAdapter::new(config.reply_style),
-            open: false,
+            fd_lines: LineDecoder::new(),
+            // An fdcanusb is on the bus from power-up.
+            open: config.adapter == AdapterKind::Fdcanusb,
             setup_digit: None,
             to_host: VecDeque::with_capacity(256),
             replies: Vec::with_capacity(16),
@@ -373,8 +405,35 @@ impl CanEmulator {
         [t.first().copied().unwrap_or(0.0), t.get(1).copied().unwrap_or(0.0)]
     }
 
+    /// The adapter's bytes from the host (SLCAN or fdcanusb lines), written at `now_ns`.
+    pub fn receive_adapter(&mut self, now_ns: TimeNs, bytes: &[u8]) {
+        match self.config.adapter {
+            AdapterKind::Slcan => self.receive_slcan(now_ns, bytes),
+            AdapterKind::Fdcanusb => self.receive_fdcanusb(now_ns, bytes),
+        }
+    }
+
+    /// fdcanusb lines: each `can send` onto the bus (`OK`, or `ERR` when bus-off), any other
+    /// command `OK`, a malformed send `ERR`.
+    fn receive_fdcanusb(&mut self, now_ns: TimeNs, bytes: &[u8]) {
+        let at = now_ns + self.config.usb_latency_ns;
+        let back = at + self.config.usb_latency_ns;
+        let (bus, to_host) = (&mut self.bus, &mut self.to_host);
+        self.fd_lines.push(bytes, |line| {
+            let reply: &[u8] = match fdcanusb::parse_host_line(line) {
+                HostLine::Send(f) if bus.transmit(at, f) => b"OK\r\n",
+                HostLine::Send(_) => b"ERR bus off\r\n",
+                HostLine::Other => b"OK\r\n",
+                HostLine::Bad => b"ERR parse\r\n",
+            };
+            let mut l = [0u8; LINE];
+            l[..reply.len()].copy_from_slice(reply);
+            to_host.push_back((back, reply.len(), l));
+        });
+    }
+
     /// SLCAN bytes from the host, written at `now_ns`.
-    pub fn receive_slcan(&mut self, now_ns: TimeNs, bytes: &[u8]) {
+    fn receive_slcan(&mut self, now_ns: TimeNs, bytes: &[u8]) {
         let at = now_ns + self.config.usb_latency_ns;
         let mut replies = std::mem::take(&mut self.replies);
         replies.clear();
@@ -406,10 +465,12 @@ impl CanEmulator {
                 _ => false,
             };
             let flags = if self.bus.is_bus_off() { STATUS_BUS_ERROR } else { 0 };
-            let mut line = [0u8; MAX_LINE];
+            let mut line = [0u8; slcan::MAX_LINE];
             let n = self.adapter.reply(request, *accepted, flags, &mut line);
             if n > 0 {
-                self.to_host.push_back((at + self.config.usb_latency_ns, n, line));
+                let mut l = [0u8; LINE];
+                l[..n].copy_from_slice(&line[..n]);
+                self.to_host.push_back((at + self.config.usb_latency_ns, n, l));
             }
         }
         self.replies = replies;
@@ -429,25 +490,33 @@ impl CanEmulator {
             self.serial.set_motor_torques_nm(self.applied_nm());
             self.serial.advance(t + step);
             let latency = self.config.usb_latency_ns;
-            let open = self.open;
+            let (open, kind) = (self.open, self.config.adapter);
             let to_host = &mut self.to_host;
             self.bus.take_heard(|at, f| {
                 if open {
-                    let mut line = [0u8; MAX_LINE];
-                    let n = encode_frame(&f, None, &mut line);
+                    let mut line = [0u8; LINE];
+                    let n = match kind {
+                        AdapterKind::Slcan => {
+                            let mut l = [0u8; slcan::MAX_LINE];
+                            let n = encode_frame(&f, None, &mut l);
+                            line[..n].copy_from_slice(&l[..n]);
+                            n
+                        }
+                        AdapterKind::Fdcanusb => fdcanusb::encode_rcv(&f, &mut line),
+                    };
                     to_host.push_back((at + latency, n, line));
                 }
             });
         }
     }
 
-    /// When the next SLCAN line for the host is due, if one is queued.
-    pub fn next_slcan_ns(&self) -> Option<TimeNs> {
+    /// When the next adapter line for the host is due, if one is queued.
+    pub fn next_adapter_ns(&self) -> Option<TimeNs> {
         self.to_host.iter().map(|l| l.0).min()
     }
 
-    /// Hands every SLCAN line due by `now_ns` to `out`, in order.
-    pub fn take_slcan(&mut self, now_ns: TimeNs, mut out: impl FnMut(&[u8])) {
+    /// Hands every adapter line due by `now_ns` to `out`, in order.
+    pub fn take_adapter(&mut self, now_ns: TimeNs, mut out: impl FnMut(&[u8])) {
         // Replies and frames are queued in order of their instants except across a latency
         // change, which there is none of: a FIFO in time order.
         while let Some(&(at, n, ref line)) = self.to_host.front() {
@@ -580,14 +649,16 @@ mod tests {
                 reply_style: style,
                 dialect: Dialect::Canable,
                 usb_latency_ns: 0,
+                adapter: AdapterKind::Slcan,
+                data_bit_rate: 1_000_000,
             };
             let mut robot = CanEmulator::new(config, vec![echo(1, 0), echo(2, 0)], 0);
             // A frame before `O` is refused.
-            robot.receive_slcan(0, b"t0010\r");
-            robot.receive_slcan(0, b"S8\rO\rt0010\r");
+            robot.receive_adapter(0, b"t0010\r");
+            robot.receive_adapter(0, b"S8\rO\rt0010\r");
             robot.advance(1_000_000);
             let mut out = Vec::new();
-            robot.take_slcan(1_000_000, |b| out.extend_from_slice(b));
+            robot.take_adapter(1_000_000, |b| out.extend_from_slice(b));
             let text = String::from_utf8(out).unwrap();
             if expect_ack {
                 assert_eq!(text, "\x07\r\rz\rt1018".to_owned() + "0000000000000000\r");
@@ -596,11 +667,47 @@ mod tests {
             }
             // Reading the status flags after bus-off.
             robot.inject(CanFault::BusOff);
-            robot.receive_slcan(1_000_000, b"t0010\rF\r");
+            robot.receive_adapter(1_000_000, b"t0010\rF\r");
             let mut out = Vec::new();
-            robot.take_slcan(1_000_000, |b| out.extend_from_slice(b));
+            robot.take_adapter(1_000_000, |b| out.extend_from_slice(b));
             assert_eq!(out, if expect_ack { b"\x07F80\r".to_vec() } else { Vec::new() });
         }
+    }
+
+    #[test]
+    fn an_fd_frame_takes_its_two_phases_and_the_fdcanusb_speaks_its_lines() {
+        // 64 bytes, standard id, BRS at 1 M / 5 M: 33 + 680 bits = 33 µs + 136 µs.
+        let mut bus = EmulatedBus::new(1_000_000, vec![]);
+        bus.set_data_rate(5_000_000);
+        bus.record_wire();
+        assert!(bus.transmit(0, CanFrame::fd_auto(0x100, &[0; 64], true).unwrap()));
+        bus.advance(0, &[]);
+        bus.advance(169_000, &[]);
+        assert_eq!(bus.wire_log(), &[(169_000, 0x100)]);
+        let config = CanEmulatorConfig {
+            device: EmulatorConfig::new(twip_plant::PlantConfig::paper()),
+            bit_rate: 1_000_000,
+            reply_style: ReplyStyle::Silent,
+            dialect: Dialect::Lawicel,
+            usb_latency_ns: 0,
+            adapter: AdapterKind::Fdcanusb,
+            data_bit_rate: 5_000_000,
+        };
+        let mut robot = CanEmulator::new(config, vec![echo(1, 0)], 0);
+        assert!(robot.is_open());
+        robot.receive_adapter(0, b"can send 0001 00 ebf\nconf get x\ncan send 0001 0\n");
+        robot.advance(1_000_000);
+        let mut out = Vec::new();
+        robot.take_adapter(1_000_000, |b| out.extend_from_slice(b));
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            "OK\r\nOK\r\nERR parse\r\nrcv 0101 0000000000000000 ebf\r\n"
+        );
+        robot.inject(CanFault::BusOff);
+        robot.receive_adapter(1_000_000, b"can send 0001 00\n");
+        let mut out = Vec::new();
+        robot.take_adapter(1_000_000, |b| out.extend_from_slice(b));
+        assert_eq!(out, b"ERR bus off\r\n");
     }
 
     #[test]
@@ -611,9 +718,11 @@ mod tests {
             reply_style: ReplyStyle::Lawicel,
             dialect: Dialect::Lawicel,
             usb_latency_ns: 0,
+            adapter: AdapterKind::Slcan,
+            data_bit_rate: 1_000_000,
         };
         let mut robot = CanEmulator::new(config, vec![echo(1, 0)], 0);
-        robot.receive_slcan(0, b"S6\rO\r");
+        robot.receive_adapter(0, b"S6\rO\r");
         assert!(robot.bus().is_bus_off());
     }
 }

@@ -1,11 +1,13 @@
 //! The CAN profile in one process on a simulated clock: the bridge with a CAN motor driver, the
-//! SLCAN line codec on the host's side, and the [`CanEmulator`] (IMU on the serial link, drives
-//! on the emulated bus behind an SLCAN adapter), for tests and the benchmark. The loop is
+//! adapter's line codec on the host's side (SLCAN, or fdcanusb for CAN-FD), and the
+//! [`CanEmulator`] (IMU on the serial link, drives on the emulated bus behind that adapter), for
+//! tests and the benchmark. The loop is
 //! [`crate::loopback`]'s with this robot as its hardware: every 0.1 ms of simulated time the
 //! robot advances, what it sent reaches the bridge, the controller runs on its grid, and the
 //! bridge ticks.
 
-use super::bus::{CanEmulator, CanEmulatorConfig, CanFault};
+use super::bus::{AdapterKind, CanEmulator, CanEmulatorConfig, CanFault};
+use super::fdcanusb::{self, AdapterCounts, AdapterLine, LineDecoder};
 use super::slcan::{self, AdapterHealth, MAX_LINE, Reply, SlcanDecoder};
 use super::{CanFrame, EmulatedDrive};
 use crate::arming::{DisarmReason, Transition};
@@ -41,8 +43,10 @@ pub struct CanLoopbackConfig {
 pub struct CanLoopbackReport {
     /// The common part (truth, disarm, zero torque at the drives).
     pub run: LoopbackReport,
-    /// The adapter's counters as the host saw them.
+    /// The SLCAN adapter's counters as the host saw them.
     pub adapter: AdapterHealth,
+    /// The fdcanusb's lines as the host counted them.
+    pub fdcanusb: AdapterCounts,
     /// CAN frames the host sent.
     pub frames_sent: u64,
     /// Per acting command: its instant of acting (when its frames were handed to the adapter)
@@ -84,6 +88,7 @@ pub fn run_described<M: MotorDriver>(
     CanLoopbackReport {
         run,
         adapter: robot.health,
+        fdcanusb: robot.fd_counts,
         frames_sent: robot.frames_sent,
         command_on_wire_ns: robot.command_on_wire_ns,
         bus_load: robot.robot.bus().counters().busy_ns as f64 / (end - T0_NS) as f64,
@@ -94,12 +99,16 @@ pub fn run_described<M: MotorDriver>(
 }
 
 /// The CAN profile's hardware as the host reaches it: the robot, and the host's side of the
-/// SLCAN adapter (its line codec, its health, the commands' frames followed onto the wire).
+/// adapter (its line codec, its health, the commands' frames followed onto the wire).
 struct CanRobot {
     robot: CanEmulator,
     decoder: SlcanDecoder,
     health: AdapterHealth,
+    fd_decoder: LineDecoder,
+    fd_counts: AdapterCounts,
+    kind: AdapterKind,
     line: [u8; MAX_LINE],
+    fd_line: [u8; fdcanusb::MAX_LINE],
     to_device: Vec<u8>,
     from_adapter: Vec<u8>,
     to_adapter: Vec<u8>,
@@ -118,21 +127,28 @@ impl CanRobot {
         let mut decoder = SlcanDecoder::new();
         let mut line = [0u8; MAX_LINE];
         let digit = config.robot.dialect.setup_digit(config.robot.bit_rate).unwrap_or(b'8') - b'0';
-        for c in [
+        let kind = config.robot.adapter;
+        // An SLCAN adapter is set up and opened; an fdcanusb is open from power-up.
+        let setup = [
             slcan::Command::Close,
             slcan::Command::Setup(digit),
             slcan::Command::Open,
-        ] {
+        ];
+        for c in setup.into_iter().filter(|_| kind == AdapterKind::Slcan) {
             let n = slcan::encode_command(c, &mut line);
-            robot.receive_slcan(T0_NS, &line[..n]);
+            robot.receive_adapter(T0_NS, &line[..n]);
         }
         // The start-up's replies (a BEL to `C` on a closed channel is normal) are not the run's.
-        robot.take_slcan(T0_NS + config.robot.usb_latency_ns * 2, |b| decoder.push(b, |_| {}));
+        robot.take_adapter(T0_NS + config.robot.usb_latency_ns * 2, |b| decoder.push(b, |_| {}));
         Self {
             robot,
             decoder,
             health: AdapterHealth::default(),
+            fd_decoder: LineDecoder::new(),
+            fd_counts: AdapterCounts::default(),
+            kind,
             line,
+            fd_line: [0; fdcanusb::MAX_LINE],
             to_device: Vec::with_capacity(1024),
             from_adapter: Vec::with_capacity(1024),
             to_adapter: Vec::with_capacity(1024),
@@ -180,15 +196,27 @@ impl<M: MotorDriver> Hardware<M> for CanRobot {
     fn deliver(&mut self, now_ns: TimeNs, bridge: &mut BridgeCore<M>) {
         self.from_adapter.clear();
         self.robot
-            .take_slcan(now_ns, |b| self.from_adapter.extend_from_slice(b));
+            .take_adapter(now_ns, |b| self.from_adapter.extend_from_slice(b));
         self.heard.clear();
         let (health, heard) = (&mut self.health, &mut self.heard);
-        self.decoder.push(&self.from_adapter, |r| {
-            health.note(&r);
-            if let Reply::Frame(f, _) = r {
-                heard.push(f);
+        match self.kind {
+            AdapterKind::Slcan => self.decoder.push(&self.from_adapter, |r| {
+                health.note(&r);
+                if let Reply::Frame(f, _) = r {
+                    heard.push(f);
+                }
+            }),
+            AdapterKind::Fdcanusb => {
+                let counts = &mut self.fd_counts;
+                self.fd_decoder.push(&self.from_adapter, |line| {
+                    let l = fdcanusb::parse_adapter_line(line);
+                    counts.note(&l);
+                    if let AdapterLine::Rcv(f) = l {
+                        heard.push(f);
+                    }
+                });
             }
-        });
+        }
         for f in &self.heard {
             bridge.receive_can(now_ns, f, |_| {});
         }
@@ -198,29 +226,38 @@ impl<M: MotorDriver> Hardware<M> for CanRobot {
         self.robot.inject(fault);
     }
 
-    /// The adapter refusing frames (bus-off) is a fault of its own: disarm.
+    /// The adapter refusing frames (bus-off; an fdcanusb's `ERR`) is a fault of its own: disarm.
     fn tick(&mut self, now_ns: TimeNs, bridge: &mut BridgeCore<M>, inputs: &Inputs) -> Option<Transition> {
         let mut transition = None;
-        if self.health.bus_off() {
+        if self.health.bus_off() || self.fd_counts.err > 0 {
             transition = bridge.link_mut().trip(now_ns, DisarmReason::BusOff);
         }
         self.to_device.clear();
         self.to_adapter.clear();
         let mut frames = 0u64;
-        let (line, to_device, to_adapter) = (&mut self.line, &mut self.to_device, &mut self.to_adapter);
+        let (line, fd_line, kind) = (&mut self.line, &mut self.fd_line, self.kind);
+        let (to_device, to_adapter) = (&mut self.to_device, &mut self.to_adapter);
         let t = bridge.tick_can(
             now_ns,
             inputs,
             |b| to_device.extend_from_slice(b),
             |f| {
-                let n = slcan::encode_frame(f, None, line);
-                to_adapter.extend_from_slice(&line[..n]);
+                match kind {
+                    AdapterKind::Slcan => {
+                        let n = slcan::encode_frame(f, None, line);
+                        to_adapter.extend_from_slice(&line[..n]);
+                    }
+                    AdapterKind::Fdcanusb => {
+                        let n = fdcanusb::encode_send(f, fd_line);
+                        to_adapter.extend_from_slice(&fd_line[..n]);
+                    }
+                }
                 frames += 1;
             },
         );
         self.frames_sent += frames;
         self.robot.serial_mut().receive(now_ns, &self.to_device);
-        self.robot.receive_slcan(now_ns, &self.to_adapter);
+        self.robot.receive_adapter(now_ns, &self.to_adapter);
         self.follow_acting(bridge.acting_issued_ns(), now_ns, frames);
         transition.or(t)
     }

@@ -230,6 +230,10 @@ pub enum DriveFault {
     MotorError,
     /// The node falls silent and ignores every frame (a cut wire, a brown-out).
     Lost,
+    /// The drive's command watchdog fires now, as if the host's commands had stopped reaching
+    /// it (moteus: the latched position timeout mode; ODrive: WATCHDOG_TIMER_EXPIRED; MIT: the
+    /// firmware's timeout zeroes the command).
+    Timeout,
     /// The fault's cause is gone (a latched error still needs the host to clear it).
     Restore,
 }

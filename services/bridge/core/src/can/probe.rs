@@ -3,9 +3,12 @@
 //!
 //! ODrive axes announce themselves (a heartbeat, command 0x01, every 100 ms by default). MIT
 //! motors speak only when spoken to: [`mit_wake_frames`] gives frames that make them reply
-//! without moving (exit motor mode, which is also their safe state).
+//! without moving (exit motor mode, which is also their safe state). moteus controllers too:
+//! [`moteus_query_frames`] asks them for mode, fault, voltage and the rest without writing a
+//! register (no mode change, so never an arm).
 
 use super::mit::{EXIT_MOTOR_MODE, MitRanges, MitReply, MitReplyExtra, cubemars_error_name};
+use super::moteus::{self, Status, Writer};
 use super::odrive::{
     self, AXIS_ERRORS_05, FlagNames, Heartbeat, ODRIVE_ERRORS_06, OdriveGeneration, PROCEDURE_RESULTS_06,
     axis_state_name,
@@ -22,6 +25,8 @@ pub enum Protocol {
     OdriveCanSimple,
     /// MIT mode (replies to the master id carrying the motor id in byte 0).
     Mit,
+    /// moteus (CAN-FD replies from `id << 8` to the host).
+    Moteus,
     /// Frames on an identifier neither protocol explains.
     Unknown,
 }
@@ -38,6 +43,7 @@ struct Seen {
     encoder: Option<(f32, f32)>,
     encoder_frames: u64,
     mit_reply: Option<([u8; 8], usize)>,
+    moteus: Option<Status>,
 }
 
 /// Frames heard on a bus, grouped by node.
@@ -73,6 +79,7 @@ impl fmt::Display for NodeSummary {
         match self.protocol {
             Protocol::OdriveCanSimple => write!(f, "ODrive node {}", self.node)?,
             Protocol::Mit => write!(f, "MIT motor id {}", self.node)?,
+            Protocol::Moteus => write!(f, "moteus id {}", self.node)?,
             Protocol::Unknown => write!(f, "unknown id 0x{:03X}", self.node)?,
         }
         write!(f, ": {} frames", self.frames)?;
@@ -97,6 +104,39 @@ pub fn mit_wake_frames(ids: impl IntoIterator<Item = u8>) -> Vec<CanFrame> {
     ids.into_iter()
         .filter_map(|id| CanFrame::standard(u16::from(id), &EXIT_MOTOR_MODE))
         .collect()
+}
+
+/// Frames that ask moteus controllers `ids` (from host id 0) for their mode, position, velocity,
+/// torque, voltage, temperature and fault, writing nothing.
+pub fn moteus_query_frames(ids: impl IntoIterator<Item = u8>) -> Vec<CanFrame> {
+    let mut w = Writer::new();
+    let query = moteus::query(&mut w).map(|w| *w);
+    ids.into_iter()
+        .filter_map(|id| query?.frame(moteus::frame_id(0, id, true)))
+        .collect()
+}
+
+/// A moteus reply's state and errors, in words.
+fn moteus_state(s: &Status) -> (String, String) {
+    let mut state = match s.mode_u8() {
+        Some(m) => format!("mode {m} ({})", moteus::mode_name(m)),
+        None => "mode ?".into(),
+    };
+    if let Some(v) = s.voltage {
+        state.push_str(&format!(", {v:.1} V"));
+    }
+    if let Some(t) = s.temperature {
+        state.push_str(&format!(", {t:.0} °C"));
+    }
+    if let (Some(p), Some(v)) = (s.position, s.velocity) {
+        state.push_str(&format!(", at {p:.4} rev, {v:.3} Hz"));
+    }
+    let errors = match s.fault_u8() {
+        Some(0) => "NONE".into(),
+        Some(f) => format!("fault {f} ({})", moteus::fault_name(f)),
+        None => String::new(),
+    };
+    (state, errors)
 }
 
 fn rate_hz(count: u64, first_ns: TimeNs, last_ns: TimeNs) -> Option<f64> {
@@ -133,6 +173,18 @@ impl Heard {
     pub fn push(&mut self, now_ns: TimeNs, frame: &CanFrame) {
         self.frames += 1;
         let data = frame.data();
+        if frame.is_fd() {
+            let status = Status::decode(data).ok().filter(|s| s.mode.is_some());
+            match (moteus::split_id(frame.raw_id()), status) {
+                (Some((source, 0, false)), Some(st)) => {
+                    self.seen((Protocol::Moteus, u16::from(source)), now_ns).moteus = Some(st);
+                }
+                _ => {
+                    self.seen((Protocol::Unknown, (frame.raw_id() & 0xFFFF) as u16), now_ns);
+                }
+            }
+            return;
+        }
         if frame.is_extended() {
             self.seen((Protocol::Unknown, 0x7FF), now_ns);
             return;
@@ -207,7 +259,7 @@ impl Heard {
         (state, errors)
     }
 
-    /// The nodes heard, ODrive axes first, then MIT motors, then unknown identifiers.
+    /// The nodes heard, ODrive axes first, then MIT motors, moteus, then unknown identifiers.
     pub fn nodes(&self) -> Vec<NodeSummary> {
         self.nodes
             .iter()
@@ -249,6 +301,7 @@ impl Heard {
                         ),
                         _ => (String::new(), String::new()),
                     },
+                    Protocol::Moteus => s.moteus.as_ref().map(moteus_state).unwrap_or_default(),
                     Protocol::Unknown => (String::new(), String::new()),
                 };
                 NodeSummary {
@@ -333,5 +386,38 @@ mod tests {
         heard.push(2, &CanFrame::standard(0x123, &[1, 2]).unwrap());
         assert_eq!(heard.nodes()[1].to_string(), "unknown id 0x123: 1 frames");
         assert_eq!(heard.frames(), 2);
+    }
+
+    #[test]
+    fn lists_moteus_with_mode_fault_and_voltage_and_never_arms() {
+        use crate::can::moteus::{EmulatedMoteus, EmulatedMoteusConfig, mode};
+        let mut drives = [1u8, 2].map(|id| EmulatedMoteus::new(EmulatedMoteusConfig::new(id)));
+        drives[1].inject(DriveFault::MotorError);
+        let query = moteus_query_frames([1, 2, 3]);
+        // "11 00 1f 01 13 0d": reads only (the client libraries' query), 6 bytes.
+        assert_eq!(query[0].data()[..6], [0x11, 0x00, 0x1f, 0x01, 0x13, 0x0d]);
+        assert_eq!(query[0].raw_id(), 0x8001);
+        let mut heard = Heard::new(None, None);
+        for f in &query {
+            for d in &mut drives {
+                d.on_frame(0, f);
+            }
+        }
+        for d in &mut drives {
+            d.poll(0, ShaftTruth::default(), &mut |f| heard.push(0, &f));
+        }
+        let nodes = heard.nodes();
+        assert_eq!(nodes.len(), 2, "{nodes:?}");
+        assert_eq!(
+            nodes[0].to_string(),
+            "moteus id 1: 1 frames, mode 0 (stopped), 24.0 V, 30 °C, at 0.0000 rev, 0.000 Hz, errors NONE"
+        );
+        assert_eq!(nodes[1].errors, "fault 33 (motor driver fault)");
+        assert!(nodes[1].state.starts_with("mode 1 (fault)"));
+        // The query changed nothing.
+        assert_eq!(drives[0].mode(), mode::STOPPED);
+        // An FD frame that is not a moteus reply is listed by identifier.
+        heard.push(1, &CanFrame::fd_auto(0x123, &[0x40; 12], true).unwrap());
+        assert_eq!(heard.nodes()[2].to_string(), "unknown id 0x123: 1 frames");
     }
 }

@@ -88,6 +88,11 @@ fn put_hex(out: &mut [u8], value: u32, digits: usize) {
 /// Writes `frame` as an SLCAN line with its CR, optionally with a timestamp (ms, modulo 60 000
 /// as the adapters count); returns the length.
 pub fn encode_frame(frame: &CanFrame, timestamp_ms: Option<u16>, out: &mut [u8; MAX_LINE]) -> usize {
+    // Lawicel SLCAN has no CAN-FD frames: nothing to write (the configuration refuses an FD
+    // protocol on an SLCAN adapter).
+    if frame.is_fd() {
+        return 0;
+    }
     let (tag, id_digits) = match (frame.is_extended(), frame.is_remote_frame()) {
         (false, false) => (b't', 3),
         (true, false) => (b'T', 8),

@@ -183,6 +183,8 @@ impl EmulatedDrive for EmulatedMit {
                 self.command = MitCommand::default();
             }
             DriveFault::Lost => self.lost = true,
+            // fsm.c MOTOR_MODE: the CAN timeout zeroes the commands.
+            DriveFault::Timeout => self.command = MitCommand::default(),
             DriveFault::Restore => {
                 self.lost = false;
                 self.error = 0;

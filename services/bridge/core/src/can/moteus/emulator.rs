@@ -328,6 +328,7 @@ impl EmulatedDrive for EmulatedMoteus {
         match fault {
             DriveFault::MotorError => (self.mode, self.fault) = (mode::FAULT, fault::MOTOR_DRIVER),
             DriveFault::Lost => self.lost = true,
+            DriveFault::Timeout => self.force_timeout(),
             DriveFault::Restore => self.lost = false,
         }
     }

@@ -333,6 +333,7 @@ impl EmulatedDrive for EmulatedOdrive {
                 self.motor_failure();
             }
             DriveFault::Lost => self.lost = true,
+            DriveFault::Timeout => self.fail(self.config.generation.watchdog_error()),
             DriveFault::Restore => {
                 self.lost = false;
                 self.motor_fault = false;
