@@ -334,9 +334,11 @@ fn the_socketcan_path_says_what_the_kernel_lacks() {
 
 #[test]
 fn probe_lists_both_nodes_of_an_emulated_bus() {
+    let _turn = common::turn();
     for (protocol, expect) in [
         ("odrive-0.6", ["ODrive node 0", "ODrive node 1"]),
         ("mit", ["MIT motor id 1", "MIT motor id 2"]),
+        ("moteus", ["moteus id 1: ", "moteus id 2: "]),
     ] {
         let dir = tempfile::tempdir().unwrap();
         let link = dir.path().join("tty");
@@ -354,9 +356,10 @@ fn probe_lists_both_nodes_of_an_emulated_bus() {
         for s in &sets {
             probe.arg("--set").arg(s);
         }
+        let adapter = if protocol == "moteus" { "fdcanusb" } else { "slcan" };
         let probe = probe
             .arg("--can")
-            .arg(format!("slcan:{}", can_link.display()))
+            .arg(format!("{adapter}:{}", can_link.display()))
             .output()
             .unwrap();
         let _ = emulator.kill();
@@ -372,12 +375,21 @@ fn probe_lists_both_nodes_of_an_emulated_bus() {
         }
         let named = stdout
             .lines()
-            .filter(|l| l.starts_with("ODrive node") || l.starts_with("MIT motor id"))
+            .filter(|l| l.starts_with("ODrive node") || l.starts_with("MIT motor id") || l.starts_with("moteus id"))
             .collect::<Vec<_>>();
         assert_eq!(named.len(), 2, "{stdout}");
         // Each with its state (an unfed ODrive 0.5/0.6 watchdog shows as WATCHDOG_TIMER_EXPIRED:
         // the probe never feeds it).
         assert!(named.iter().all(|l| l.contains("errors ")), "{stdout}");
+        if protocol == "moteus" {
+            // Mode, voltage and fault, and never armed: stopped.
+            assert!(
+                named
+                    .iter()
+                    .all(|l| l.contains("mode 0 (stopped), 24.0 V") && l.contains("errors NONE")),
+                "{stdout}"
+            );
+        }
     }
 }
 
@@ -423,16 +435,29 @@ fn launch_can(tag: &str, seconds: f64, extra: &[&str]) -> (std::process::ExitSta
 fn the_real_time_rig_balances_on_both_emulated_can_pairs_and_bus_off_ends_it() {
     let _turn = common::turn();
     // All real-time runs in one test: they take the machine in turn.
-    for protocol in ["odrive-0.5", "mit"] {
+    for protocol in ["odrive-0.5", "mit", "moteus"] {
         let p = format!("plant.hardware.can.protocol=\"{protocol}\"");
         let (status, summary) = launch_can(&format!("can_{}", protocol.replace(['-', '.'], "")), 2.0, &[&p]);
         assert!(status.success(), "{protocol}: {status}: {summary}");
         let s: serde_json::Value = serde_json::from_str(&summary).unwrap();
         assert_eq!(s["fell"], false, "{protocol}");
-        assert!(
-            s["phi_max_rad"].as_f64().unwrap() > 0.05,
-            "{protocol}: the emulated drives were driven"
-        );
+        let phi_max = s["phi_max_rad"].as_f64().unwrap();
+        assert!(phi_max > 0.05, "{protocol}: the emulated drives were driven");
+        if protocol == "moteus" {
+            // The same 2 s in lockstep: max |φ| within 10 %.
+            let lockstep = twip_lockstep::sim::run(&can_scenario("moteus", &["rig.duration_s=2"]))
+                .unwrap()
+                .summary;
+            eprintln!(
+                "moteus real-time: max |φ| {phi_max:.6} rad, lockstep {:.6}",
+                lockstep.phi_max_rad
+            );
+            assert!(
+                (phi_max - lockstep.phi_max_rad).abs() <= 0.1 * lockstep.phi_max_rad,
+                "moteus: max |φ| {phi_max} vs lockstep {}",
+                lockstep.phi_max_rad
+            );
+        }
     }
     // Bus-off 1.5 s after the emulator starts (armed by then): the bridge disarms with its own
     // exit code and the rig ends with a failure.

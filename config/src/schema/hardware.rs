@@ -223,8 +223,9 @@ pub struct MitRangesSection {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CanSection {
-    /// "slcan:/dev/ttyACM0", "socketcan:can0" or (CAN-FD) "fdcanusb:/dev/ttyACM0".
-    pub interface: String,
+    /// "slcan:/dev/ttyACM0", "socketcan:can0" or (CAN-FD) "fdcanusb:/dev/ttyACM0" (default:
+    /// "slcan:/dev/ttyACM0", for an FD protocol "fdcanusb:/dev/ttyACM0").
+    pub interface: Option<String>,
     /// The bus's bit rate, bit/s (set on the drives the same); CAN-FD's nominal rate.
     pub bit_rate: u32,
     /// moteus: the CAN-FD data phase's bit rate, bit/s (moteus and the fdcanusb: 5 Mbit/s).
@@ -271,7 +272,7 @@ pub struct CanSection {
 impl Default for CanSection {
     fn default() -> Self {
         Self {
-            interface: "slcan:/dev/ttyACM0".into(),
+            interface: None,
             bit_rate: 1_000_000,
             data_bit_rate: 5_000_000,
             moteus_watchdog_s: 0.05,

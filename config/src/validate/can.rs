@@ -25,8 +25,12 @@ pub(super) fn validate(
 ) -> Result<CanProfile, ConfigError> {
     let c = &h.can;
     let key = |k: &str| format!("plant.hardware.can.{k}");
-    let interface =
-        CanInterface::parse(&c.interface).map_err(|why| check.error(&key("interface"), &c.interface, &why))?;
+    let text = c.interface.as_deref().unwrap_or(if c.protocol == ProtocolName::Moteus {
+        "fdcanusb:/dev/ttyACM0"
+    } else {
+        "slcan:/dev/ttyACM0"
+    });
+    let interface = CanInterface::parse(text).map_err(|why| check.error(&key("interface"), text, &why))?;
     let dialect = match c.dialect {
         DialectName::Canable => Dialect::Canable,
         DialectName::Lawicel => Dialect::Lawicel,
@@ -71,7 +75,10 @@ pub(super) fn validate(
         ProtocolName::Mit => mit(check, h, e, &drive)?,
         ProtocolName::Moteus => moteus(check, h, &drive)?,
     };
-    cross_keys::fd_interface(check, &interface, &motors)?;
+    if !e.enabled {
+        // With the emulator the adapter is its own (an fdcanusb for an FD protocol).
+        cross_keys::fd_interface(check, &interface, &motors)?;
+    }
     let bus_load = cross_keys::bus_capacity(check, c, &motors, control_period_ns)?;
     Ok(CanProfile {
         interface,

@@ -223,9 +223,80 @@ pub const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
 /// A Linux CAN socket bound to one interface.
 pub struct SocketCanPort {
     socket: socketcan::CanSocket,
-    name: String,
-    bus_off: bool,
-    error_frames: u64,
+    state: SocketState,
+}
+
+/// What a classic and an FD socket keep the same way: the name, bus-off, the error frames.
+pub(crate) struct SocketState {
+    pub(crate) name: String,
+    pub(crate) bus_off: bool,
+    pub(crate) error_frames: u64,
+}
+
+impl SocketState {
+    /// A socket named `name`, on the bus.
+    pub(crate) fn new(name: String) -> Self {
+        Self {
+            name,
+            bus_off: false,
+            error_frames: 0,
+        }
+    }
+
+    /// Writes `frame` with `write` (`None`: a frame the socket cannot carry, skipped).
+    pub(crate) fn transmit(
+        &self,
+        write: impl FnOnce() -> Option<std::io::Result<()>>,
+    ) -> nb::Result<Option<CanFrame>, TransportError> {
+        use socketcan::ShouldRetry;
+        if self.bus_off {
+            return Err(nb::Error::Other(TransportError::BusOff));
+        }
+        match write() {
+            None | Some(Ok(())) => Ok(None),
+            Some(Err(e)) if e.should_retry() => Err(nb::Error::WouldBlock),
+            Some(Err(e)) => Err(nb::Error::Other(e.into())),
+        }
+    }
+
+    /// The next frame `read` gives: error frames counted (bus-off remembered), nothing to read
+    /// `WouldBlock`.
+    pub(crate) fn receive(
+        &mut self,
+        mut read: impl FnMut() -> std::io::Result<Received>,
+    ) -> nb::Result<CanFrame, TransportError> {
+        use socketcan::ShouldRetry;
+        loop {
+            match read() {
+                Ok(Received::Frame(f)) => return Ok(f),
+                Ok(Received::BusOff) => {
+                    self.bus_off = true;
+                    return Err(nb::Error::Other(TransportError::BusOff));
+                }
+                Ok(Received::Error(why)) => {
+                    self.error_frames += 1;
+                    if self.error_frames.is_power_of_two() {
+                        tracing::warn!("{}: error frame #{}: {why}", self.name, self.error_frames);
+                    }
+                }
+                Err(e) if e.should_retry() => return Err(nb::Error::WouldBlock),
+                Err(e) => return Err(nb::Error::Other(e.into())),
+            }
+        }
+    }
+
+    /// For the logs.
+    pub(crate) fn describe(&self) -> String {
+        format!("{}: {} error frames", self.name, self.error_frames)
+    }
+}
+
+/// An identifier as the bridge's (embedded-can's, through socketcan's re-export).
+pub(crate) fn bridge_id(id: Id) -> Id {
+    match id {
+        Id::Standard(s) => StandardId::new(s.as_raw()).map_or(Id::Standard(StandardId::ZERO), Id::Standard),
+        Id::Extended(e) => ExtendedId::new(e.as_raw()).map_or(Id::Standard(StandardId::ZERO), Id::Extended),
+    }
 }
 
 /// The message for a kernel without CAN sockets.
@@ -262,9 +333,7 @@ impl SocketCanPort {
         );
         Ok(Self {
             socket,
-            name: format!("socketcan:{interface}"),
-            bus_off: false,
-            error_frames: 0,
+            state: SocketState::new(format!("socketcan:{interface}")),
         })
     }
 }
@@ -302,10 +371,7 @@ pub fn from_socketcan(frame: &socketcan::CanFrame) -> Received {
             }
         }
         f => {
-            let id: Id = match f.id() {
-                Id::Standard(s) => StandardId::new(s.as_raw()).map_or(Id::Standard(StandardId::ZERO), Id::Standard),
-                Id::Extended(e) => ExtendedId::new(e.as_raw()).map_or(Id::Standard(StandardId::ZERO), Id::Extended),
-            };
+            let id = bridge_id(f.id());
             let frame = if f.is_remote_frame() {
                 CanFrame::new_remote(id, f.dlc())
             } else {
@@ -324,51 +390,26 @@ impl embedded_can::nb::Can for SocketCanPort {
     type Error = TransportError;
 
     fn transmit(&mut self, frame: &CanFrame) -> nb::Result<Option<CanFrame>, TransportError> {
-        use socketcan::{ShouldRetry, Socket};
-        if self.bus_off {
-            return Err(nb::Error::Other(TransportError::BusOff));
-        }
-        let Some(f) = to_socketcan(frame) else {
-            return Ok(None);
-        };
-        match self.socket.write_frame(&f) {
-            Ok(()) => Ok(None),
-            Err(e) if e.should_retry() => Err(nb::Error::WouldBlock),
-            Err(e) => Err(nb::Error::Other(e.into())),
-        }
+        use socketcan::Socket;
+        let socket = &self.socket;
+        self.state
+            .transmit(|| to_socketcan(frame).map(|f| socket.write_frame(&f)))
     }
 
     fn receive(&mut self) -> nb::Result<CanFrame, TransportError> {
-        use socketcan::{ShouldRetry, Socket};
-        loop {
-            match self.socket.read_frame() {
-                Ok(f) => match from_socketcan(&f) {
-                    Received::Frame(f) => return Ok(f),
-                    Received::BusOff => {
-                        self.bus_off = true;
-                        return Err(nb::Error::Other(TransportError::BusOff));
-                    }
-                    Received::Error(why) => {
-                        self.error_frames += 1;
-                        if self.error_frames.is_power_of_two() {
-                            tracing::warn!("{}: error frame #{}: {why}", self.name, self.error_frames);
-                        }
-                    }
-                },
-                Err(e) if e.should_retry() => return Err(nb::Error::WouldBlock),
-                Err(e) => return Err(nb::Error::Other(e.into())),
-            }
-        }
+        use socketcan::Socket;
+        let socket = &self.socket;
+        self.state.receive(|| socket.read_frame().map(|f| from_socketcan(&f)))
     }
 }
 
 impl CanPort for SocketCanPort {
     fn is_bus_off(&self) -> bool {
-        self.bus_off
+        self.state.bus_off
     }
 
     fn describe(&self) -> String {
-        format!("{}: {} error frames", self.name, self.error_frames)
+        self.state.describe()
     }
 }
 
@@ -398,6 +439,11 @@ mod tests {
             assert!(CanInterface::parse(bad).is_err(), "{bad}");
         }
         assert_eq!(CanInterface::SocketCan("can1".into()).to_string(), "socketcan:can1");
+        assert_eq!(
+            CanInterface::parse("fdcanusb:/dev/ttyACM1"),
+            Ok(CanInterface::Fdcanusb("/dev/ttyACM1".into()))
+        );
+        assert!(CanInterface::parse("fdcanusb:").is_err());
     }
 
     #[test]

@@ -8,14 +8,14 @@
 //! each `can send` with `OK`, or `ERR` when it cannot send (bus-off, a full queue): the bridge
 //! takes an `ERR` for the adapter refusing frames, as an SLCAN adapter's bus-off.
 
-use crate::can::{CanPort, TransportError, no_af_can_message};
+use crate::can::{CanPort, SocketState, TransportError, bridge_id, no_af_can_message};
 use crate::serial;
 use anyhow::Context;
 use serialport::TTYPort;
 use std::collections::VecDeque;
 use std::path::Path;
+use twip_bridge::can::CanFrame;
 use twip_bridge::can::fdcanusb::{self, AdapterCounts, AdapterLine, LineDecoder};
-use twip_bridge::can::{CanFrame, ExtendedId, Id, StandardId};
 
 /// An fdcanusb on a serial port (a PTY too).
 pub struct FdcanusbPort {
@@ -110,9 +110,7 @@ impl CanPort for FdcanusbPort {
 /// A Linux CAN socket with FD frames on one interface.
 pub struct SocketCanFdPort {
     socket: socketcan::CanFdSocket,
-    name: String,
-    bus_off: bool,
-    error_frames: u64,
+    state: SocketState,
 }
 
 /// What an FD interface needs beyond a classic one, for the messages.
@@ -152,9 +150,7 @@ impl SocketCanFdPort {
             .with_context(|| format!("socketcan:{interface}: error frames"))?;
         Ok(Self {
             socket,
-            name: format!("socketcan:{interface} (CAN-FD)"),
-            bus_off: false,
-            error_frames: 0,
+            state: SocketState::new(format!("socketcan:{interface} (CAN-FD)")),
         })
     }
 }
@@ -175,16 +171,10 @@ pub fn from_socketcan_any(frame: &socketcan::CanAnyFrame) -> crate::can::Receive
     use crate::can::{Received, from_socketcan};
     use socketcan::EmbeddedFrame;
     match frame {
-        socketcan::CanAnyFrame::Fd(f) => {
-            let id: Id = match f.id() {
-                Id::Standard(s) => StandardId::new(s.as_raw()).map_or(Id::Standard(StandardId::ZERO), Id::Standard),
-                Id::Extended(e) => ExtendedId::new(e.as_raw()).map_or(Id::Standard(StandardId::ZERO), Id::Extended),
-            };
-            CanFrame::fd(id, f.data(), f.is_brs()).map_or_else(
-                || Received::Error("a CAN-FD frame of a length CAN-FD does not have".into()),
-                Received::Frame,
-            )
-        }
+        socketcan::CanAnyFrame::Fd(f) => CanFrame::fd(bridge_id(f.id()), f.data(), f.is_brs()).map_or_else(
+            || Received::Error("a CAN-FD frame of a length CAN-FD does not have".into()),
+            Received::Frame,
+        ),
         socketcan::CanAnyFrame::Normal(f) => from_socketcan(&socketcan::CanFrame::Data(*f)),
         socketcan::CanAnyFrame::Remote(f) => from_socketcan(&socketcan::CanFrame::Remote(*f)),
         socketcan::CanAnyFrame::Error(f) => from_socketcan(&socketcan::CanFrame::Error(*f)),
@@ -196,52 +186,27 @@ impl embedded_can::nb::Can for SocketCanFdPort {
     type Error = TransportError;
 
     fn transmit(&mut self, frame: &CanFrame) -> nb::Result<Option<CanFrame>, TransportError> {
-        use socketcan::{ShouldRetry, Socket};
-        if self.bus_off {
-            return Err(nb::Error::Other(TransportError::BusOff));
-        }
-        let Some(f) = to_socketcan_any(frame) else {
-            return Ok(None);
-        };
-        match self.socket.write_frame(&f) {
-            Ok(()) => Ok(None),
-            Err(e) if e.should_retry() => Err(nb::Error::WouldBlock),
-            Err(e) => Err(nb::Error::Other(e.into())),
-        }
+        use socketcan::Socket;
+        let socket = &self.socket;
+        self.state
+            .transmit(|| to_socketcan_any(frame).map(|f| socket.write_frame(&f)))
     }
 
     fn receive(&mut self) -> nb::Result<CanFrame, TransportError> {
-        use crate::can::Received;
-        use socketcan::{ShouldRetry, Socket};
-        loop {
-            match self.socket.read_frame() {
-                Ok(f) => match from_socketcan_any(&f) {
-                    Received::Frame(f) => return Ok(f),
-                    Received::BusOff => {
-                        self.bus_off = true;
-                        return Err(nb::Error::Other(TransportError::BusOff));
-                    }
-                    Received::Error(why) => {
-                        self.error_frames += 1;
-                        if self.error_frames.is_power_of_two() {
-                            tracing::warn!("{}: error frame #{}: {why}", self.name, self.error_frames);
-                        }
-                    }
-                },
-                Err(e) if e.should_retry() => return Err(nb::Error::WouldBlock),
-                Err(e) => return Err(nb::Error::Other(e.into())),
-            }
-        }
+        use socketcan::Socket;
+        let socket = &self.socket;
+        self.state
+            .receive(|| socket.read_frame().map(|f| from_socketcan_any(&f)))
     }
 }
 
 impl CanPort for SocketCanFdPort {
     fn is_bus_off(&self) -> bool {
-        self.bus_off
+        self.state.bus_off
     }
 
     fn describe(&self) -> String {
-        format!("{}: {} error frames", self.name, self.error_frames)
+        self.state.describe()
     }
 }
 

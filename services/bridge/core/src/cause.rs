@@ -453,40 +453,7 @@ impl std::fmt::Display for Detail {
                 f,
                 "the device did not confirm the arm within plant.hardware.arm_ack_timeout_s = {timeout_ms} ms"
             ),
-            Self::Drive { protocol, code, word } => {
-                let kind = code >> 4;
-                let wheel = if code & 0xF == 0 { "left" } else { "right" };
-                let what = match (protocol, kind) {
-                    (DriveProtocol::Odrive, 1) => format!("axis error {word:#x}"),
-                    (DriveProtocol::Odrive, 2) => "left closed-loop control".into(),
-                    (DriveProtocol::Odrive, 3) | (DriveProtocol::Mit, 2) => {
-                        "lost (no message within its timeout)".into()
-                    }
-                    (DriveProtocol::Odrive, 4) | (DriveProtocol::Mit, 3) => "did not confirm the arm".into(),
-                    (DriveProtocol::Mit, 1) => format!(
-                        "error code {word} ({})",
-                        crate::can::mit::cubemars_error_name(word as u8)
-                    ),
-                    (DriveProtocol::Mit, 4) => "applied no torque".into(),
-                    (DriveProtocol::Moteus, 1) => {
-                        format!("fault {word} ({})", crate::can::moteus::fault_name(word.min(255) as u8))
-                    }
-                    (DriveProtocol::Moteus, 2) => "lost (no reply within its timeout)".into(),
-                    (DriveProtocol::Moteus, 3) => "did not enter position mode".into(),
-                    (DriveProtocol::Moteus, 4) => "its watchdog expired (position timeout mode)".into(),
-                    (DriveProtocol::Moteus, 5) => format!(
-                        "left position mode (mode {word}: {})",
-                        crate::can::moteus::mode_name(word.min(255) as u8)
-                    ),
-                    _ => format!("fault code {code:#x}"),
-                };
-                let name = match protocol {
-                    DriveProtocol::Odrive => "ODrive",
-                    DriveProtocol::Mit => "MIT motor",
-                    DriveProtocol::Moteus => "moteus",
-                };
-                write!(f, "the {wheel} {name}: {what}")
-            }
+            Self::Drive { protocol, code, word } => write!(f, "{}", drive_fault_text(protocol, code, word)),
             Self::NoClockSync { pongs, last } => match last {
                 Some(v) if pongs > 0 => write!(
                     f,
@@ -558,6 +525,40 @@ pub fn describe(reason_code: u32, words: Option<[u64; 2]>) -> String {
         Some(Detail::None) | None => name,
         Some(d) => format!("{name}: {d}"),
     }
+}
+
+/// A CAN drive's fault in words: "the right moteus: fault 33 (motor driver fault)".
+fn drive_fault_text(protocol: DriveProtocol, code: u16, word: u32) -> String {
+    let kind = code >> 4;
+    let wheel = if code & 0xF == 0 { "left" } else { "right" };
+    let what = match (protocol, kind) {
+        (DriveProtocol::Odrive, 1) => format!("axis error {word:#x}"),
+        (DriveProtocol::Odrive, 2) => "left closed-loop control".into(),
+        (DriveProtocol::Odrive, 3) | (DriveProtocol::Mit, 2) => "lost (no message within its timeout)".into(),
+        (DriveProtocol::Odrive, 4) | (DriveProtocol::Mit, 3) => "did not confirm the arm".into(),
+        (DriveProtocol::Mit, 1) => format!(
+            "error code {word} ({})",
+            crate::can::mit::cubemars_error_name(word as u8)
+        ),
+        (DriveProtocol::Mit, 4) => "applied no torque".into(),
+        (DriveProtocol::Moteus, 1) => {
+            format!("fault {word} ({})", crate::can::moteus::fault_name(word.min(255) as u8))
+        }
+        (DriveProtocol::Moteus, 2) => "lost (no reply within its timeout)".into(),
+        (DriveProtocol::Moteus, 3) => "did not enter position mode".into(),
+        (DriveProtocol::Moteus, 4) => "its watchdog expired (position timeout mode)".into(),
+        (DriveProtocol::Moteus, 5) => format!(
+            "left position mode (mode {word}: {})",
+            crate::can::moteus::mode_name(word.min(255) as u8)
+        ),
+        _ => format!("fault code {code:#x}"),
+    };
+    let name = match protocol {
+        DriveProtocol::Odrive => "ODrive",
+        DriveProtocol::Mit => "MIT motor",
+        DriveProtocol::Moteus => "moteus",
+    };
+    format!("the {wheel} {name}: {what}")
 }
 
 #[cfg(test)]
