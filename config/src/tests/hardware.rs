@@ -195,6 +195,52 @@ fn bad_hardware_values_name_the_key_and_the_range() {
             &["plant.hardware.can.encoder_rate_hz=10000"],
             &["plant.hardware.can.bit_rate` = 1000000", "a bus load of at most"],
         ),
+        (
+            can,
+            &[
+                "plant.hardware.can.protocol=\"moteus\"",
+                "plant.hardware.can.interface=\"slcan:/dev/ttyACM1\"",
+            ],
+            &[
+                "plant.hardware.can.interface",
+                "CAN-FD",
+                "fdcanusb:",
+                "classic CAN only",
+            ],
+        ),
+        (
+            can,
+            &[
+                "plant.hardware.can.protocol=\"moteus\"",
+                "plant.hardware.can.data_bit_rate=500000",
+            ],
+            &["plant.hardware.can.data_bit_rate", "1000000..=8000000"],
+        ),
+        (
+            can,
+            &[
+                "plant.hardware.can.protocol=\"moteus\"",
+                "plant.hardware.can.moteus_watchdog_s=0",
+            ],
+            &["plant.hardware.can.moteus_watchdog_s", "[0.001, 32.767] s"],
+        ),
+        (
+            can,
+            &[
+                "plant.hardware.can.protocol=\"moteus\"",
+                "plant.hardware.can.node_ids=[1, 200]",
+            ],
+            &["plant.hardware.can.node_ids", "1..=127"],
+        ),
+        (
+            can,
+            &[
+                "plant.hardware.can.protocol=\"moteus\"",
+                "plant.hardware.can.bit_rate=500000",
+                "plant.hardware.can.data_bit_rate=2000000",
+            ],
+            &["plant.hardware.can.bit_rate", "99.6 %", "data_bit_rate"],
+        ),
     ];
     for (text, overrides, words) in cases {
         let message = error_text(text, overrides);
@@ -229,4 +275,22 @@ fn hardware_defaults_validate_for_both_profiles() {
     assert!(can.hardware.emulator.imu_only);
     assert_eq!(can.hardware.bridge.link.torque.direction, [1.0, 1.0]);
     assert!(can.hardware.can_fault.is_some());
+    // moteus: an fdcanusb by default, the emulator's beside its link.
+    let moteus = |e: &str| {
+        load(
+            &format!("[plant]\nbackend = \"hardware\"\n[plant.hardware]\nprofile = \"can\"\n[plant.hardware.can]\nprotocol = \"moteus\"\n[emulator]\nenabled = {e}\n"),
+            &[],
+        )
+        .unwrap_or_else(|err| panic!("{err}"))
+    };
+    let hw = moteus("false").hardware.can.unwrap_or_else(|| panic!("no CAN profile"));
+    assert_eq!(hw.interface, CanInterface::Fdcanusb("/dev/ttyACM0".into()));
+    assert!(matches!(hw.motors, CanMotors::Moteus(c, _) if c.ids == [1, 2] && c.watchdog_ns == 50_000_000));
+    assert_eq!(hw.data_bit_rate, 5_000_000);
+    let emulated = moteus("true").hardware.can.unwrap_or_else(|| panic!("no CAN profile"));
+    assert!(
+        matches!(&emulated.interface, CanInterface::Fdcanusb(link) if link.ends_with("twip-emulator.can")),
+        "{:?}",
+        emulated.interface
+    );
 }
