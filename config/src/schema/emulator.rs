@@ -24,6 +24,9 @@ pub enum FaultName {
     NodeLost,
     /// CAN profile: the adapter's controller goes bus-off.
     BusOff,
+    /// CAN profile: drive `emulator.fault_node`'s command watchdog fires (moteus: the position
+    /// timeout mode).
+    DriveTimeout,
 }
 
 /// `[emulator]`.

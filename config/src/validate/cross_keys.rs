@@ -21,7 +21,7 @@
 //! | MIT motors can give the torque | `plant.hardware.torque_limit_nm` ≤ the `can.mit_model`'s range |
 //! | the bus carries the traffic | `can.bit_rate` (and `can.data_bit_rate` for CAN-FD) against the command and cyclic message rates |
 //! | CAN-FD needs an FD adapter | `can.protocol = "moteus"` needs `can.interface` fdcanusb or socketcan |
-//! | CAN faults need CAN | `emulator.fault` = motor-error, node-lost, bus-off need `profile = "can"` |
+//! | CAN faults need CAN | `emulator.fault` = motor-error, node-lost, bus-off, drive-timeout need `profile = "can"` |
 
 use super::rig::MAX_DURATION_S;
 use crate::checker::Checker;
@@ -396,13 +396,16 @@ pub(super) fn bus_capacity(
 
 /// `emulator.fault`: the CAN robot's faults need the CAN profile.
 pub(super) fn can_fault(check: &Checker<'_>, e: &EmulatorSection, can_profile: bool) -> Result<(), ConfigError> {
-    let needs_can = matches!(e.fault, FaultName::MotorError | FaultName::NodeLost | FaultName::BusOff);
+    let needs_can = matches!(
+        e.fault,
+        FaultName::MotorError | FaultName::NodeLost | FaultName::BusOff | FaultName::DriveTimeout
+    );
     if needs_can && !can_profile {
         return Err(check.error_with(
             "emulator.fault",
             &["plant.hardware.profile"],
             &format!("{:?}", e.fault),
-            "motor-error, node-lost and bus-off need plant.hardware.profile = \"can\"",
+            "motor-error, node-lost, bus-off and drive-timeout need plant.hardware.profile = \"can\"",
         ));
     }
     Ok(())

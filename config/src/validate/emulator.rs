@@ -60,7 +60,9 @@ pub(super) fn config(
 /// The serial device's fault, and when (ns after the device starts).
 pub(super) fn serial_fault(e: &EmulatorSection) -> Option<(TimeNs, Fault)> {
     match e.fault {
-        FaultName::None | FaultName::MotorError | FaultName::NodeLost | FaultName::BusOff => None,
+        FaultName::None | FaultName::MotorError | FaultName::NodeLost | FaultName::BusOff | FaultName::DriveTimeout => {
+            None
+        }
         FaultName::LinkDrop => Some(Fault::LinkDrop),
         FaultName::Corrupt => Some(Fault::Corrupt { frames: 20 }),
         FaultName::Driver => Some(Fault::Driver),
@@ -74,6 +76,7 @@ pub(super) fn can_fault(e: &EmulatorSection) -> Option<(TimeNs, CanFault)> {
         FaultName::MotorError => Some(CanFault::Drive(e.fault_node, DriveFault::MotorError)),
         FaultName::NodeLost => Some(CanFault::Drive(e.fault_node, DriveFault::Lost)),
         FaultName::BusOff => Some(CanFault::BusOff),
+        FaultName::DriveTimeout => Some(CanFault::Drive(e.fault_node, DriveFault::Timeout)),
         _ => None,
     }
     .map(|f| (seconds_to_ns(e.fault_at_s), f))
