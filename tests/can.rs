@@ -469,4 +469,20 @@ fn the_real_time_rig_balances_on_both_emulated_can_pairs_and_bus_off_ends_it() {
     assert!(!status.success(), "{summary}");
     assert!(summary.contains("disarmed"), "{summary}");
     assert!(summary.contains("bus_off"), "the verdict names the reason: {summary}");
+    // A moteus watchdog timeout 1.5 s in: the bridge hears the timeout mode and disarms as a
+    // device fault.
+    let (status, summary) = launch_can(
+        "can_moteus_timeout",
+        10.0,
+        &[
+            "plant.hardware.can.protocol=\"moteus\"",
+            "emulator.fault=\"drive-timeout\"",
+            "emulator.fault_at_s=1.5",
+        ],
+    );
+    assert!(!status.success(), "{summary}");
+    assert!(
+        summary.contains("device_fault"),
+        "the verdict names the reason: {summary}"
+    );
 }
