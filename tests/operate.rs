@@ -9,6 +9,9 @@ mod common;
 
 use common::{TestRig, text, turn, twip, wait_with_limit};
 use std::time::Duration;
+use twip_common::operate::ask;
+use twip_shared_types::operate::{FixedText, KEY_BYTES, OperatorRequest, OperatorServices, ReplyStatus, RequestKind};
+use twip_shared_types::payload::Role;
 
 /// The messages of `topic` in `run.mcap`, as JSON.
 fn mcap_messages(path: &std::path::Path, topic: &str) -> Vec<serde_json::Value> {
@@ -121,16 +124,59 @@ fn a_stop_ends_the_run_as_stopped_and_control_off_refuses_changes_only() {
     assert!(text(&refused).contains("control is off"), "{}", text(&refused));
     let get = twip(&["param", "--rig", name, "get", "controller.switching"]);
     assert_eq!(String::from_utf8_lossy(&get.stdout).trim(), "true", "{}", text(&get));
+    // A hostile local peer: unknown kinds, lengths beyond the array, bytes that are not UTF-8,
+    // a request on the wrong service. Each is answered as invalid; the rig runs on.
+    let names = OperatorServices::for_rig(name);
+    let hostile = |service: &str, answerer: Role, kind: u32, key: FixedText<KEY_BYTES>| {
+        let request = OperatorRequest {
+            kind,
+            key,
+            ..OperatorRequest::default()
+        };
+        ask(name, service, answerer, request, Duration::from_secs(3)).unwrap()
+    };
+    let invalid = ReplyStatus::Invalid as u32;
+    let r = hostile(
+        &names.param_request,
+        Role::Controller,
+        99,
+        FixedText::new("controller.q"),
+    );
+    assert_eq!((r.status, r.text.text()), (invalid, Some("unknown request kind 99")));
+    let r = hostile(
+        &names.param_request,
+        Role::Controller,
+        RequestKind::Set as u32,
+        FixedText::raw(9999, [b'x'; KEY_BYTES]),
+    );
+    assert_eq!(r.status, invalid, "{:?}", r.text.text());
+    let r = hostile(
+        &names.param_request,
+        Role::Controller,
+        RequestKind::Get as u32,
+        FixedText::raw(2, [0xff; KEY_BYTES]),
+    );
+    assert_eq!(r.status, invalid, "{:?}", r.text.text());
+    let r = hostile(
+        &names.stop_request,
+        Role::Plant,
+        RequestKind::Get as u32,
+        FixedText::new(""),
+    );
+    assert_eq!(r.status, invalid, "{:?}", r.text.text());
+    let alive = twip(&["param", "--rig", name, "get", "controller.r"]);
+    assert!(alive.status.success(), "{}", text(&alive));
     let stop = twip(&["stop", "--rig", name]);
     assert!(stop.status.success(), "{}", text(&stop));
     assert_eq!(wait_with_limit(&mut launcher, Duration::from_secs(30)).code(), Some(37));
     assert_eq!(rig.summary()["verdict"]["outcome"], "operator_stop");
     assert!(rig.events("param_changed").is_empty());
-    // The rig is gone now: named, exit 1.
+    // The rig is gone now: named, exit 1 ("no rig … is running", or "is not running" from a
+    // process that still holds a lease on the rig's place, as this test's own asks above do).
     let gone = twip(&["stop", "--rig", name, "--estop"]);
+    let said = text(&gone);
     assert!(
-        !gone.status.success() && text(&gone).contains("is running"),
-        "{}",
-        text(&gone)
+        !gone.status.success() && (said.contains("is running") || said.contains("is not running")),
+        "{said}"
     );
 }

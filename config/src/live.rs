@@ -35,6 +35,23 @@ pub fn is_live(key: &str) -> bool {
     LIVE_KEYS.contains(&key)
 }
 
+/// The live keys that change the design (B0, P_z, b_z, the switching gain): a change of one is
+/// solved again; the others change only the law's options or the PID's gains.
+pub const DESIGN_KEYS: [&str; 7] = [
+    "controller.q",
+    "controller.r",
+    "controller.g",
+    "controller.mu",
+    "controller.d",
+    "target.a",
+    "target.alpha",
+];
+
+/// Whether a change of `key` needs a new design.
+pub fn is_design_key(key: &str) -> bool {
+    DESIGN_KEYS.contains(&key)
+}
+
 /// The value of `key` in `scenario`, as TOML text (`[500.0, 10.0, 10.0, 10.0]`).
 pub fn value_of(scenario: &Scenario, key: &str) -> Option<String> {
     let table = toml::Table::try_from(&scenario.file).ok()?;
@@ -63,6 +80,15 @@ pub fn changed(scenario: &Scenario, key: &str, value: &str) -> Result<Scenario, 
             reason: format!(
                 "`{key}` is not a live parameter (it needs a restart of the rig); live parameters: {}",
                 LIVE_KEYS.join(", ")
+            ),
+        });
+    }
+    if scenario.measured_delay.is_some() && is_design_key(key) {
+        return Err(ConfigError::Override {
+            argument: format!("{key}={value}"),
+            reason: format!(
+                "with controller.delay = \"measured\" the design is re-solved from the launch file's weights and \
+                 target at each re-design, which would undo a live `{key}`: restart the rig with it instead"
             ),
         });
     }
@@ -97,5 +123,12 @@ mod tests {
         assert!(typo.contains("not a live parameter"), "{typo}");
         let wrong_type = changed(&s, "controller.switching", "\"yes\"").unwrap_err().to_string();
         assert!(wrong_type.contains("controller.switching"), "{wrong_type}");
+        // A measured delay re-solves the design from the file's weights: a live q would not last.
+        let measured = s.with_overrides(&["controller.delay=measured".into()]).unwrap();
+        let undone = changed(&measured, "controller.q", "[800, 10, 10, 10]")
+            .unwrap_err()
+            .to_string();
+        assert!(undone.contains("measured") && undone.contains("restart"), "{undone}");
+        assert!(changed(&measured, "controller.switching", "false").is_ok());
     }
 }

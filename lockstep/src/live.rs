@@ -22,7 +22,8 @@ pub struct TimedChange {
 /// A change ready to install at a step.
 struct Ready {
     at_ns: TimeNs,
-    design: Box<Design>,
+    /// `None`: the change keeps the design in use (as the rig's loop does).
+    design: Option<Box<Design>>,
     options: LawOptions,
     pid_gains: Option<PidGains>,
 }
@@ -42,8 +43,10 @@ impl LockstepLaw for Retuned {
         while let Some(change) = self.ready.get_mut(self.next)
             && now_ns >= change.at_ns - change.at_ns % self.period_ns
         {
-            let design = std::mem::replace(&mut change.design, Box::new(self.controller.design().clone()));
-            drop(self.controller.retune(design, change.options, change.pid_gains));
+            match change.design.take() {
+                Some(design) => drop(self.controller.retune(design, change.options, change.pid_gains)),
+                None => self.controller.retune_law(change.options, change.pid_gains),
+            }
             self.next += 1;
         }
         self.controller.step(measurement, now_ns)
@@ -65,10 +68,15 @@ pub fn run_with_changes(scenario: &Scenario, changes: &[TimedChange]) -> Result<
     let mut ready = Vec::with_capacity(changes.len());
     for c in changes {
         current = live::changed(&current, &c.key, &c.value).map_err(|e| format!("change of {}: {e}", c.key))?;
-        let design = Design::new(current.design).map_err(|e| format!("change of {}: {e}", c.key))?;
+        let design = match live::is_design_key(&c.key) {
+            true => Some(Box::new(
+                Design::new(current.design).map_err(|e| format!("change of {}: {e}", c.key))?,
+            )),
+            false => None,
+        };
         ready.push(Ready {
             at_ns: c.at_ns,
-            design: Box::new(design),
+            design,
             options: current.law,
             pid_gains: match current.control_law {
                 Some(ControlLaw::Pid(g)) => Some(g),

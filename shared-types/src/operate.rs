@@ -71,6 +71,11 @@ impl<const N: usize> FixedText<N> {
         Self { len: end as u32, bytes }
     }
 
+    /// Any length and bytes, as a corrupt or hostile peer may send them (its tests).
+    pub fn raw(len: u32, bytes: [u8; N]) -> Self {
+        Self { len, bytes }
+    }
+
     /// The text; `None` when the length is out of range or the bytes are not UTF-8 (a corrupt
     /// or hostile peer).
     pub fn text(&self) -> Option<&str> {

@@ -90,8 +90,9 @@ pub fn ask(
     let mut peers = Peers::new(&node)?;
     let replies: Sub<OperatorReply> = node.subscriber(&names.reply, 16)?;
     let requests: Pub<OperatorRequest> = node.publisher(service)?;
-    // A running rig's processes send a heartbeat every 100 ms.
-    let heard_by = Instant::now() + Duration::from_millis(400);
+    // A running rig's processes send a heartbeat every 100 ms; the wait ends at the first one
+    // (2 s: this process may be slow to start its node on a loaded machine).
+    let heard_by = Instant::now() + Duration::from_secs(2);
     loop {
         let now = monotonic_now_ns();
         peers.update(now);
@@ -100,7 +101,7 @@ pub fn ask(
         }
         if Instant::now() > heard_by {
             bail!(
-                "rig {rig_name:?} is not running: no heartbeat of its {} within 0.4 s",
+                "rig {rig_name:?} is not running: no heartbeat of its {} within 2 s",
                 answerer.name()
             );
         }

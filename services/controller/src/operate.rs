@@ -29,7 +29,8 @@ pub const INSTALL_WAIT: Duration = Duration::from_millis(500);
 /// How often the worker looks for requests.
 const POLL: Duration = Duration::from_millis(2);
 
-/// A change ready to install: the new design and options and, for the PID, its gains.
+/// A change ready to install: the new design (for a weight, gain or target; `None` keeps the
+/// design in use), the options and, for the PID, its gains.
 pub(crate) struct Retune {
     design: Option<Box<Design>>,
     options: LawOptions,
@@ -100,8 +101,10 @@ impl LiveParams {
             self.retiring = self.shared.slot.try_retire(old).err();
         }
         let mut change = self.shared.slot.try_take()?;
-        let design = change.design.take()?;
-        change.design = Some(controller.retune(design, change.options, change.pid_gains));
+        match change.design.take() {
+            Some(design) => change.design = Some(controller.retune(design, change.options, change.pid_gains)),
+            None => controller.retune_law(change.options, change.pid_gains),
+        }
         let seq = change.seq;
         self.shared.installed_ns.store(now_ns, Ordering::Release);
         self.shared.installed.store(seq + 1, Ordering::Release);
@@ -236,9 +239,14 @@ impl Worker {
             Ok(next) => next,
             Err(e) => return refuse(e.to_string()),
         };
-        let design = match Design::new(next.design) {
-            Ok(d) => d,
-            Err(e) => return refuse(format!("{key}={value}: the design does not solve: {e}")),
+        // Only a weight, gain or target needs a new design; the rest keep the one in use (with a
+        // measured delay, the one solved for the estimate).
+        let design = match live::is_design_key(key) {
+            false => None,
+            true => match Design::new(next.design) {
+                Ok(d) => Some(Box::new(d)),
+                Err(e) => return refuse(format!("{key}={value}: the design does not solve: {e}")),
+            },
         };
         let pid_gains = match next.control_law {
             Some(ControlLaw::Pid(gains)) => Some(gains),
@@ -247,7 +255,7 @@ impl Worker {
         let old = live::value_of(current, key).unwrap_or_default();
         let new = live::value_of(&next, key).unwrap_or_default();
         drop(shared.slot.offer(Box::new(Retune {
-            design: Some(Box::new(design)),
+            design,
             options: next.law,
             pid_gains,
             seq,

@@ -388,7 +388,17 @@ impl Controller {
     /// as in [`Controller::install_design`]. Returns the replaced design, for its builder to
     /// free. Never allocates.
     pub fn retune(&mut self, design: Box<Design>, options: LawOptions, pid_gains: Option<PidGains>) -> Box<Design> {
+        self.retune_law(options, pid_gains);
         self.target = design.params.target.state();
+        let old = std::mem::replace(&mut self.design, design);
+        self.terms = DesignTerms::of(&self.design);
+        self.sliding = None;
+        old
+    }
+
+    /// A live change of the law's options (switching, its law and boundary, the slew limit) and,
+    /// for the PID, its gains, on the design in use. Call between steps. Never allocates.
+    pub fn retune_law(&mut self, options: LawOptions, pid_gains: Option<PidGains>) {
         self.options = LawOptions {
             // Not live: the buffer and the clamp were sized for these.
             period_ns: self.options.period_ns,
@@ -400,10 +410,6 @@ impl Controller {
         if let (Some(pid), Some(gains)) = (self.pid.as_mut(), pid_gains) {
             pid.set_gains(gains);
         }
-        let old = std::mem::replace(&mut self.design, design);
-        self.terms = DesignTerms::of(&self.design);
-        self.sliding = None;
-        old
     }
 
     /// The delay the predictor bridges now, ns: the design's, or the measured estimate.
