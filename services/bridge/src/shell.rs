@@ -645,22 +645,8 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         if self.outcome.is_some() {
             return None;
         }
-        let mut asked: Option<(RequestKind, OperatorRequest)> = None;
         let stops = &self.ports.stops;
-        stops.poll(|r| match RequestKind::from_code(r.kind) {
-            Some(kind @ (RequestKind::Stop | RequestKind::EmergencyStop)) => {
-                if asked.is_none_or(|(k, _)| k != RequestKind::EmergencyStop) {
-                    asked = Some((kind, r));
-                }
-            }
-            _ => stops.reply(
-                &r,
-                ReplyStatus::Invalid,
-                0,
-                "the bridge takes stop and e-stop requests only",
-            ),
-        });
-        let (kind, request) = asked?;
+        let (kind, request) = stops.poll_stop("the bridge takes stop and e-stop requests only")?;
         self.operator = Some((kind, request));
         let transition = self.core.link_mut().trip(now, DisarmReason::StopRequested);
         let what = if kind == RequestKind::EmergencyStop {

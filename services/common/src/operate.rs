@@ -11,7 +11,9 @@ use crate::transport::{Peers, Pub, RigNode, Sub, drain, publish};
 use anyhow::bail;
 use std::time::{Duration, Instant};
 use twip_runtime::monotonic_now_ns;
-use twip_shared_types::operate::{FixedText, OperatorReply, OperatorRequest, OperatorServices, ReplyStatus};
+use twip_shared_types::operate::{
+    FixedText, OperatorReply, OperatorRequest, OperatorServices, ReplyStatus, RequestKind,
+};
 use twip_shared_types::payload::Role;
 
 /// Requests taken from one service per cycle at most: a flood cannot hold a loop.
@@ -48,6 +50,21 @@ impl RequestPort {
                 }
             }
         }
+    }
+
+    /// The stop or emergency stop waiting, if one is (an e-stop among them wins); every other
+    /// request is answered as invalid with `others`. For the plant and the bridge, once a cycle.
+    pub fn poll_stop(&self, others: &str) -> Option<(RequestKind, OperatorRequest)> {
+        let mut asked: Option<(RequestKind, OperatorRequest)> = None;
+        self.poll(|r| match RequestKind::from_code(r.kind) {
+            Some(kind @ (RequestKind::Stop | RequestKind::EmergencyStop)) => {
+                if asked.is_none_or(|(k, _)| k != RequestKind::EmergencyStop) {
+                    asked = Some((kind, r));
+                }
+            }
+            _ => self.reply(&r, ReplyStatus::Invalid, 0, others),
+        });
+        asked
     }
 
     /// Answers `request`.

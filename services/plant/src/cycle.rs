@@ -16,7 +16,7 @@ use twip_config::Scenario;
 use twip_config::faults::{FaultClock, FaultSchedule, SensorFaults, command_stamp};
 use twip_plant::Plant;
 use twip_runtime::{LatencyStats, PeriodicLoop, Tick, monotonic_now_ns};
-use twip_shared_types::operate::{OperatorRequest, ReplyStatus, RequestKind};
+use twip_shared_types::operate::{ReplyStatus, RequestKind};
 use twip_shared_types::payload::{
     EventKind, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, operator_code,
 };
@@ -161,21 +161,7 @@ impl<'a> Motion<'a> {
     /// latched at once, the last sample says the run is over, the requester is answered; the run's
     /// outcome. An e-stop among the requests wins; anything else is answered as invalid.
     fn operator_stop(&mut self, ports: &mut Ports, now: u64) -> Option<RigExit> {
-        let mut asked: Option<(RequestKind, OperatorRequest)> = None;
-        ports.stops.poll(|r| match RequestKind::from_code(r.kind) {
-            Some(kind @ (RequestKind::Stop | RequestKind::EmergencyStop)) => {
-                if asked.is_none_or(|(k, _)| k != RequestKind::EmergencyStop) {
-                    asked = Some((kind, r));
-                }
-            }
-            _ => ports.stops.reply(
-                &r,
-                ReplyStatus::Invalid,
-                0,
-                "the plant takes stop and e-stop requests only",
-            ),
-        });
-        let (kind, request) = asked?;
+        let (kind, request) = ports.stops.poll_stop("the plant takes stop and e-stop requests only")?;
         self.plant.zero_torque();
         self.zero_torque_latched = true;
         let who = operator_code(request.requester, request.requester_pid);

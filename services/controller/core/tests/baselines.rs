@@ -3,19 +3,10 @@
 //! linear model against its placed poles.
 
 use nalgebra::{Matrix4, RowVector4, SMatrix, SVector, Vector4};
-use twip_controller::{ControlLaw, Design, DesignParams, LawOptions, LinearModel, Measurement, PidGains, SwitchingLaw};
+mod common;
 
-fn options() -> LawOptions {
-    LawOptions {
-        switching: true,
-        switching_law: SwitchingLaw::Sign,
-        torque_slew_limit_nm_per_s: 0.0,
-        predictor: true,
-        torque_limit_nm: 1e6,
-        period_ns: 1_000_000,
-        max_measurement_age_ns: 5_000_000,
-    }
-}
+use common::options;
+use twip_controller::{ControlLaw, Design, DesignParams, LinearModel, Measurement, PidGains};
 
 /// P of the Lyapunov equation Fᵀ P + P F + W = 0, by the Kronecker form (16 unknowns).
 fn lyapunov(f: &Matrix4<f64>, w: &Matrix4<f64>) -> Matrix4<f64> {

@@ -3,19 +3,10 @@
 //! must carry over (the last command for the slew limit, the PID's integrals) does.
 
 use nalgebra::Vector4;
-use twip_controller::{ControlLaw, Design, DesignParams, LawOptions, Measurement, PidGains, SwitchingLaw};
+mod common;
 
-fn options() -> LawOptions {
-    LawOptions {
-        switching: true,
-        switching_law: SwitchingLaw::Sign,
-        torque_slew_limit_nm_per_s: 0.0,
-        predictor: true,
-        torque_limit_nm: 1e6,
-        period_ns: 1_000_000,
-        max_measurement_age_ns: 5_000_000,
-    }
-}
+use common::options;
+use twip_controller::{ControlLaw, Design, DesignParams, LawOptions, Measurement, PidGains};
 
 fn design(params: DesignParams) -> Design {
     match Design::new(params) {
