@@ -30,7 +30,7 @@ fn col(cols: &[String], name: &str) -> usize {
 #[test]
 fn a_sample_paced_controller_balances_and_answers_each_sample_as_it_arrives() {
     let _turn = turn();
-    let rig = TestRig::new("trigger_sample");
+    let rig = TestRig::new("trig_s");
     let sets = ["rig.duration_s=2", "controller.trigger=sample", "controller.wake=event"];
     let mut child = rig.spawn(&sets);
     let status = wait_with_limit(&mut child, Duration::from_secs(60));

@@ -12,7 +12,7 @@ use std::time::Duration;
 #[test]
 fn an_event_woken_controller_holds_the_pendulum_up_like_lockstep_and_sleeps_for_its_state() {
     let _turn = turn();
-    let rig = TestRig::new("wake_event");
+    let rig = TestRig::new("wake_ev");
     let mut child = rig.spawn(&["rig.duration_s=3", "controller.wake=event"]);
     let status = wait_with_limit(&mut child, Duration::from_secs(60));
     assert_eq!(status.code(), Some(0));
@@ -41,4 +41,31 @@ fn an_event_woken_controller_holds_the_pendulum_up_like_lockstep_and_sleeps_for_
         switches > cycles + cycles / 10,
         "{switches} voluntary switches in {cycles} cycles"
     );
+}
+
+#[test]
+fn a_rig_name_too_long_for_an_event_sockets_path_is_refused_before_anything_starts() {
+    // 50 characters fit iceoryx2's 255-byte file names (the limit is 56) but no Unix socket path
+    // (108 bytes) wherever the rig's directory is: `<root>/<prefix><id>.event` has 58 more.
+    let rig = TestRig::new("wake_long");
+    let name = format!("rig.name={}", "n".repeat(50));
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_twip-rig"))
+        .arg("launch")
+        .arg(rig.config())
+        .args(rig.sets(&["rig.duration_s=1", "controller.wake=event", &name]))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_ne!(output.status.code(), Some(0), "{stderr}");
+    for part in [
+        "rig.name",
+        "50 characters",
+        "Unix socket",
+        "at most 108",
+        "controller.wake = \"poll\"",
+    ] {
+        assert!(stderr.contains(part), "{part:?} missing from: {stderr}");
+    }
+    // Refused before any process started: nothing was recorded.
+    assert!(!rig.out().join("events.csv").exists());
 }

@@ -337,6 +337,47 @@ pub fn max_rig_name_len() -> usize {
     })
 }
 
+/// The longest Unix socket path (`sun_path`; iceoryx2-bb-posix `UNIX_DOMAIN_SOCKET_PATH_LENGTH`).
+/// An iceoryx2 0.10 event listener is a Unix datagram socket at `<root>/<prefix><id>.event`.
+pub const UNIX_SOCKET_PATH_MAX: usize = 108;
+
+/// Digits of an event listener's id: iceoryx2 0.10 makes it the u128 of (pid, seconds,
+/// nanoseconds, counter), the process's count of ids so far in the top 32 bits, so it has at
+/// most 32 digits while a process has made fewer than 2^8 ids (a rig process makes a few dozen).
+/// Measured: 29–31 digits.
+const LISTENER_ID_DIGITS: usize = 32;
+
+/// The longest path of an event listener's socket of the rig `rig_name` with its directory in
+/// `base`: `len(base) + 12 + len(prefix) + 32 + 6`.
+pub fn longest_event_socket_path(base: &Path, uid: u32, rig_name: &str) -> usize {
+    let root = base.as_os_str().len() + "/i.".len() + TOKEN_LEN + "/".len();
+    root + prefix_len(uid.to_string().len(), rig_name.len()) + LISTENER_ID_DIGITS + ".event".len()
+}
+
+/// Why the rig `rig_name` cannot have event listeners here (`controller.wake = "event"`, an
+/// external controller): its sockets' paths would not fit [`UNIX_SOCKET_PATH_MAX`]. `None` when
+/// they fit, or when this user has no private directory ([`prepare`] reports that).
+pub fn event_socket_problem(rig_name: &str) -> Option<String> {
+    let uid = euid();
+    let base = base_dir(uid, false).ok()?;
+    event_socket_problem_in(&base, uid, rig_name)
+}
+
+fn event_socket_problem_in(base: &Path, uid: u32, rig_name: &str) -> Option<String> {
+    let longest = longest_event_socket_path(base, uid, rig_name);
+    (longest > UNIX_SOCKET_PATH_MAX).then(|| {
+        let fits = UNIX_SOCKET_PATH_MAX.saturating_sub(longest_event_socket_path(base, uid, ""));
+        format!(
+            "rig.name = {rig_name:?} ({} characters) is too long for iceoryx2 events in this user's rig directory {}: \
+             an event listener is a Unix socket <root>/<prefix><id>.event, whose path would reach {longest} bytes \
+             (at most {UNIX_SOCKET_PATH_MAX}); use a name of at most {fits} characters, or controller.wake = \"poll\" \
+             (an external controller needs events)",
+            rig_name.len(),
+            base.display(),
+        )
+    })
+}
+
 /// The longest path iceoryx2 0.10 accepts (`iceoryx2_pal_configuration::PATH_LENGTH`, also the
 /// capacity of its `FileName`); a longer one makes `NamedConceptConfiguration::path_for` panic.
 pub const ICEORYX2_PATH_MAX: usize = 255;
@@ -691,6 +732,20 @@ mod tests {
         assert_eq!(longest_iceoryx2_path(base, 65534, "rig-1"), path.len());
         // The rig-name budget for that user and base: 95 - 19 - 5.
         assert_eq!(ICEORYX2_PATH_MAX - longest_iceoryx2_path(base, 65534, ""), 71);
+    }
+
+    #[test]
+    fn an_event_socket_path_fits_sun_path_for_names_up_to_the_limit_it_names() {
+        // /tmp/twip-rig-0, uid 0: 27 (root) + 18 + n (prefix) + 32 (id) + 6 (".event") <= 108.
+        let base = Path::new("/tmp/twip-rig-0");
+        assert_eq!(longest_event_socket_path(base, 0, ""), 83);
+        assert!(event_socket_problem_in(base, 0, &"n".repeat(25)).is_none());
+        let problem = event_socket_problem_in(base, 0, &"n".repeat(26)).unwrap();
+        assert!(problem.contains("at most 25 characters"), "{problem}");
+        assert!(problem.contains("108"), "{problem}");
+        // The longest base the rig picks leaves 2 characters: the message says so.
+        let longest = event_socket_problem_in(Path::new(LONGEST_BASE_DIR), u32::MAX, "abc").unwrap();
+        assert!(longest.contains("at most 2 characters"), "{longest}");
     }
 
     #[test]

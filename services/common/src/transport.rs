@@ -225,8 +225,12 @@ impl RigNode {
             .map_err(|e| anyhow!("cannot create a notifier on {service:?}: {e:?}"))
     }
 
-    /// A listener on the event service `service`.
+    /// A listener on the event service `service`; a rig name too long for its socket's path is
+    /// named as such ([`shm::event_socket_problem`]).
     pub fn listener(&self, service: &str) -> anyhow::Result<Listener<ipc::Service>> {
+        if let Some(problem) = shm::event_socket_problem(&self.rig_name) {
+            anyhow::bail!("cannot create a listener on {service:?}: {problem}");
+        }
         self.event_service(service)?
             .listener_builder()
             .create()

@@ -25,8 +25,8 @@ use std::time::{Duration, Instant};
 use twip_common::roles::{RoleOrigins, held_roles};
 use twip_common::supervision::LAUNCHER_PID_ENV;
 use twip_common::transport::{Peers, RigNode, Sub, drain_with_origin};
-use twip_config::Scenario;
 use twip_config::faults::{FaultClock, FaultEdge, FaultKind};
+use twip_config::{Scenario, WakeName};
 use twip_runtime::monotonic_now_ns;
 use twip_shared_types::payload::{EventKind, HEARTBEAT_PERIOD_NS, Phase, RigEvent, Role};
 
@@ -247,6 +247,10 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
     let scenario = Scenario::load(config_path, overrides)?;
     let rig = scenario.realtime.rig_name.clone();
     twip_monitor_service::preflight::preflight(&scenario)?;
+    let uses_events = scenario.realtime.wake == WakeName::Event || scenario.external.is_some();
+    if uses_events && let Some(problem) = twip_common::shm::event_socket_problem(&rig) {
+        anyhow::bail!("{}: {problem}", config_path.display());
+    }
     refuse_held_roles(&rig)?;
     let mut watch = Watch::open(&rig)?;
     // A summary left by an earlier run in the same folder must not pass for this run's.
