@@ -139,6 +139,14 @@ fn the_rust_example_balances_in_lockstep_and_in_the_real_time_rig() {
     let mut child = rig.spawn(&refs(
         &[external_sets(&command), vec!["rig.duration_s=3".into()]].concat(),
     ));
+    // The rig's live parameters are the built-in laws': an external law's rig says so, at once.
+    rig.wait_for_motion(Duration::from_secs(30));
+    for args in [&["get"][..], &["set", "controller.q=[1,1,1,1]"]] {
+        let asked = common::twip(&[&["param", "--rig", &rig.name][..], args].concat());
+        let said = common::text(&asked);
+        assert_eq!(asked.status.code(), Some(1), "{said}");
+        assert!(said.contains("controller.law = \"external\""), "{said}");
+    }
     let status = wait_with_limit(&mut child, Duration::from_secs(60));
     assert!(status.success(), "{status}");
     let timing = &rig.summary()["timing"]["controller"];

@@ -180,3 +180,30 @@ fn a_stop_ends_the_run_as_stopped_and_control_off_refuses_changes_only() {
         "{said}"
     );
 }
+
+#[test]
+fn an_estop_before_the_motion_starts_ends_the_resting_plant_at_once_and_is_answered() {
+    let _turn = turn();
+    let rig = TestRig::new("opearly");
+    // The plant alone: it rests, waiting up to 30 s for a controller that never comes.
+    let mut plant = std::process::Command::new(env!("CARGO_BIN_EXE_twip-rig"))
+        .arg("plant")
+        .arg("--config")
+        .arg(rig.config())
+        .args(rig.sets(&["rig.connect_timeout_s=30"]))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = std::time::Instant::now();
+    while !twip_common::shm::is_running(&rig.name) && started.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let asked = std::time::Instant::now();
+    let stop = twip(&["stop", "--rig", &rig.name, "--estop"]);
+    assert!(stop.status.success(), "{}", text(&stop));
+    assert!(text(&stop).contains("before the motion started"), "{}", text(&stop));
+    // Ended by the e-stop, long before its connect timeout would have ended it.
+    assert_eq!(wait_with_limit(&mut plant, Duration::from_secs(20)).code(), Some(38));
+    assert!(asked.elapsed() < Duration::from_secs(25));
+}

@@ -41,15 +41,12 @@ pub const FROZEN_SENSOR_SAMPLES: u64 = 20;
 pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let rt = &scenario.realtime;
     let design = Design::new(scenario.design)?;
-    // Live parameters (`twip-rig param`) of a built-in law: a worker thread with its own node,
-    // started before the scheduling below (per thread), its publisher in the role claim.
-    let (live, extra) = match scenario.control_law {
-        Some(_) => {
-            let (live, changes_id) = LiveParams::spawn(scenario)?;
-            (Some(live), vec![("params", changes_id)])
-        }
-        None => (None, Vec::new()),
-    };
+    // Live parameters (`twip-rig param`): a worker thread with its own node, started before the
+    // scheduling below (per thread), its publisher in the role claim. An external law has none:
+    // the worker answers so (and never offers the loop a change).
+    let (live, changes_id) = LiveParams::spawn(scenario)?;
+    let extra = vec![("params", changes_id)];
+    let live = Some(live);
     let mut ports = ports::open(rt, &extra)?;
     // `controller.law = "external"`: the client starts before the scheduling below, so it
     // inherits neither the loop's CPU nor its priority, and is connected before the plant may

@@ -185,7 +185,18 @@ impl Worker {
         let (Some(key), Some(value)) = (r.key.text(), r.value.text()) else {
             return invalid("the request's key or value is not text (UTF-8 within its length)");
         };
-        match RequestKind::from_code(r.kind) {
+        let kind = RequestKind::from_code(r.kind);
+        if current.control_law.is_none() && matches!(kind, Some(RequestKind::Get | RequestKind::Set)) {
+            self.requests.reply(
+                r,
+                ReplyStatus::Refused,
+                0,
+                "controller.law = \"external\": the law is the user's own process (controller.external.command), \
+                 its parameters are its own; the rig has no live parameters to read or change",
+            );
+            return None;
+        }
+        match kind {
             Some(RequestKind::Get) if key.is_empty() => {
                 let all: Vec<String> = live::values(current)
                     .iter()

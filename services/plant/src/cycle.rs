@@ -16,7 +16,7 @@ use twip_config::Scenario;
 use twip_config::faults::{FaultClock, FaultSchedule, SensorFaults, command_stamp};
 use twip_plant::Plant;
 use twip_runtime::{LatencyStats, PeriodicLoop, Tick, monotonic_now_ns};
-use twip_shared_types::operate::{ReplyStatus, RequestKind};
+use twip_shared_types::operate::{OperatorRequest, ReplyStatus, RequestKind};
 use twip_shared_types::payload::{
     EventKind, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, operator_code,
 };
@@ -161,33 +161,12 @@ impl<'a> Motion<'a> {
     /// latched at once, the last sample says the run is over, the requester is answered; the run's
     /// outcome. An e-stop among the requests wins; anything else is answered as invalid.
     fn operator_stop(&mut self, ports: &mut Ports, now: u64) -> Option<RigExit> {
-        let (kind, request) = ports.stops.poll_stop("the plant takes stop and e-stop requests only")?;
+        let (kind, request) = ports.stops.poll_stop(STOPS_ONLY)?;
         self.plant.zero_torque();
         self.zero_torque_latched = true;
-        let who = operator_code(request.requester, request.requester_pid);
-        let (event, outcome, what) = match kind {
-            RequestKind::EmergencyStop => (EventKind::EmergencyStop, RigExit::EmergencyStop, "emergency stop"),
-            _ => (EventKind::StopRequested, RigExit::OperatorStop, "stop"),
-        };
-        ports.events.send(now, event, who);
-        ports
-            .states
-            .send(now, self.plant.state(), 0.0, STATE_FINISHED | STATE_ZERO_TORQUE);
-        ports.stops.reply(
-            &request,
-            ReplyStatus::Done,
-            now,
-            &format!(
-                "{what} at t = {:.3} s: zero torque from this instant, the run ends",
-                now.saturating_sub(self.start_ns) as f64 / 1e9
-            ),
-        );
-        tracing::warn!(
-            "plant: {what} requested by an operator (pid {}): zero torque, the run ends",
-            request.requester_pid
-        );
-        self.outcome = outcome;
-        Some(outcome)
+        let when = format!("at t = {:.3} s", now.saturating_sub(self.start_ns) as f64 / 1e9);
+        self.outcome = answer_stop(ports, kind, &request, now, self.plant.state(), &when);
+        Some(self.outcome)
     }
 
     /// Queues the commands that arrived, under their own stamps, from the armed controller
@@ -358,4 +337,38 @@ fn recording_failure(ports: &mut Ports, now: u64) -> Option<f64> {
         }
     });
     recording_failed
+}
+
+/// What the plant answers a request on the stop service that is not a stop.
+pub(crate) const STOPS_ONLY: &str = "the plant takes stop and e-stop requests only";
+
+/// Ends the run on an operator's stop or e-stop (`kind`, from `request`) at `now`, `when` in
+/// words: the event naming who asked, a last sample of `state` under zero torque that says the
+/// run is over, the requester's answer; the run's outcome (operator_stop or emergency_stop).
+pub(crate) fn answer_stop(
+    ports: &mut Ports,
+    kind: RequestKind,
+    request: &OperatorRequest,
+    now: u64,
+    state: [f64; 4],
+    when: &str,
+) -> RigExit {
+    let who = operator_code(request.requester, request.requester_pid);
+    let (event, outcome, what) = match kind {
+        RequestKind::EmergencyStop => (EventKind::EmergencyStop, RigExit::EmergencyStop, "emergency stop"),
+        _ => (EventKind::StopRequested, RigExit::OperatorStop, "stop"),
+    };
+    ports.events.send(now, event, who);
+    ports.states.send(now, state, 0.0, STATE_FINISHED | STATE_ZERO_TORQUE);
+    ports.stops.reply(
+        request,
+        ReplyStatus::Done,
+        now,
+        &format!("{what} {when}: zero torque from this instant, the run ends"),
+    );
+    tracing::warn!(
+        "plant: {what} {when} requested by an operator (pid {}): zero torque, the run ends",
+        request.requester_pid
+    );
+    outcome
 }

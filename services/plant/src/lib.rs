@@ -39,12 +39,15 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     let report = twip_runtime::rt_setup::apply(&scenario.realtime.plant_rt);
     tracing::info!("plant scheduling: {report}");
 
-    let Some(start_ns) = arming::arm(&mut ports, scenario, stop)? else {
-        return Ok(stop_outcome());
+    let start_ns = match arming::arm(&mut ports, scenario, stop)? {
+        Ok(start_ns) => start_ns,
+        Err(operator) => return Ok(before_motion(&mut ports, operator, stop)),
     };
     ports.connect();
     let mut motion = Motion::new(scenario, stop, start_ns, records)?;
-    arming::announce_start(&mut ports, scenario, start_ns);
+    if let Some(outcome) = arming::announce_start(&mut ports, scenario, start_ns) {
+        return Ok(before_motion(&mut ports, Some(outcome), stop));
+    }
     ports.events.send(start_ns, EventKind::MotionStarted, 0.0);
 
     let outcome = loop {
@@ -54,6 +57,17 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
         }
     };
     Ok(finish(scenario, &mut ports, &mut motion, outcome, stop))
+}
+
+/// The end of a run stopped before its motion: by a signal, or by an operator (the last
+/// heartbeat then says faulted, and the peers have the finished sample).
+fn before_motion(ports: &mut Ports, operator: Option<RigExit>, stop: &AtomicBool) -> RigExit {
+    let Some(outcome) = operator else {
+        return stop_outcome();
+    };
+    ports.beacon.send(monotonic_now_ns(), Phase::Faulted);
+    linger(&mut ports.beacon, Phase::Faulted, stop);
+    outcome
 }
 
 /// Teardown: the final verdict and report, the last heartbeat, and the linger that lets the
