@@ -55,7 +55,8 @@ pub fn run(rig_name: &str, what: &Ask) -> anyhow::Result<OperatorReply> {
     }
     let (service, answerer) = match kind {
         RequestKind::Get | RequestKind::Set => (&names.param_request, Role::Controller),
-        RequestKind::Stop | RequestKind::EmergencyStop => (&names.stop_request, Role::Plant),
+        RequestKind::Stop => (&names.stop_request, Role::Plant),
+        RequestKind::EmergencyStop => (&names.estop_request, Role::Plant),
     };
     let request = OperatorRequest {
         kind: kind as u32,

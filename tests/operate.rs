@@ -207,3 +207,68 @@ fn an_estop_before_the_motion_starts_ends_the_resting_plant_at_once_and_is_answe
     assert_eq!(wait_with_limit(&mut plant, Duration::from_secs(20)).code(), Some(38));
     assert!(asked.elapsed() < Duration::from_secs(25));
 }
+
+#[test]
+fn a_flood_of_requests_and_forged_changes_hides_no_estop_and_records_nothing() {
+    use twip_common::transport::{RigNode, publish};
+    use twip_shared_types::operate::ParamChange;
+    let _turn = turn();
+    let rig = TestRig::new("opflood");
+    let mut launcher = rig.spawn(&["rig.duration_s=30"]);
+    rig.wait_for_motion(Duration::from_secs(30));
+    let name = rig.name.clone();
+    let names = OperatorServices::for_rig(&name);
+    // A local process of the same user floods the stop and parameter services with requests
+    // (more per millisecond than the loops take) and forges applied changes on `params`.
+    let flooding = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let flood = {
+        let (flooding, name, names) = (flooding.clone(), name.clone(), names.clone());
+        std::thread::spawn(move || {
+            let node = RigNode::observer(&name, "flooder").unwrap();
+            let stops = node.publisher::<OperatorRequest>(&names.stop_request).unwrap();
+            let params = node.publisher::<OperatorRequest>(&names.param_request).unwrap();
+            let forged = node.publisher::<ParamChange>(&names.changes).unwrap();
+            let (mut sent, began) = (0u64, std::time::Instant::now());
+            while flooding.load(std::sync::atomic::Ordering::Relaxed) {
+                let junk = OperatorRequest {
+                    kind: 99,
+                    key: FixedText::new("controller.q"),
+                    ..OperatorRequest::default()
+                };
+                // In bursts longer than the services' queues (16): each burst flushes them.
+                for _ in 0..32 {
+                    publish(&stops, junk);
+                    publish(&params, junk);
+                }
+                publish(
+                    &forged,
+                    ParamChange {
+                        key: FixedText::new("controller.q"),
+                        old: FixedText::new("[1,1,1,1]"),
+                        new: FixedText::new("[666,0,0,0]"),
+                        effective_ns: sent,
+                        ..ParamChange::default()
+                    },
+                );
+                sent += 32;
+                std::thread::yield_now();
+            }
+            sent as f64 / began.elapsed().as_secs_f64() / 1e3
+        })
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    // The e-stop gets through the flood, and ends the run as an e-stop.
+    let estop = twip(&["stop", "--rig", &name, "--estop"]);
+    flooding.store(false, std::sync::atomic::Ordering::Relaxed);
+    let per_ms = flood.join().unwrap();
+    assert!(estop.status.success(), "{}", text(&estop));
+    assert_eq!(wait_with_limit(&mut launcher, Duration::from_secs(30)).code(), Some(38));
+    assert_eq!(rig.summary()["verdict"]["outcome"], "emergency_stop");
+    // More requests came than the loops take (four per cycle), and not one forged change was
+    // recorded or applied.
+    assert!(per_ms > 2.0 * 4.0, "the flood sent {per_ms:.1} of each per ms");
+    assert!(mcap_messages(&rig.out().join("run.mcap"), "/params").is_empty());
+    assert!(rig.events("param_changed").is_empty());
+    let report = std::fs::read_to_string(rig.out().join("report.md")).unwrap();
+    assert!(!report.contains("666"), "{report}");
+}

@@ -23,8 +23,11 @@ pub const REPLY_BYTES: usize = 1024;
 pub struct OperatorServices {
     /// Operator → controller: [`OperatorRequest`]s to read or change live parameters.
     pub param_request: String,
-    /// Operator → plant or bridge: [`OperatorRequest`]s to stop or e-stop.
+    /// Operator → plant or bridge: [`OperatorRequest`]s to stop (or e-stop).
     pub stop_request: String,
+    /// Operator → plant or bridge: every sample an emergency stop, whatever it holds, so that a
+    /// flood of requests can hide no e-stop: a flood here stops the rig.
+    pub estop_request: String,
     /// Controller, plant, bridge → operator: [`OperatorReply`]s.
     pub reply: String,
     /// Controller → monitor: each applied [`ParamChange`].
@@ -38,6 +41,7 @@ impl OperatorServices {
         Self {
             param_request: name("operator/param"),
             stop_request: name("operator/stop"),
+            estop_request: name("operator/estop"),
             reply: name("operator/reply"),
             changes: name("params"),
         }

@@ -26,7 +26,7 @@ use twip_common::timing::LoopStats;
 use twip_common::transport::{Beacon, Notify, Peers, Pub, RigNode, Sub, notify, publish};
 use twip_config::{Scenario, WakeName};
 use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
-use twip_shared_types::operate::{OperatorRequest, OperatorServices, ReplyStatus, RequestKind};
+use twip_shared_types::operate::{OperatorRequest, ReplyStatus, RequestKind};
 use twip_shared_types::payload::operator_code;
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample,
@@ -117,11 +117,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         let torque = node.subscriber::<TorqueSample>(&node.names.torque, 64)?;
         let beacon = Beacon::new(&node, Role::Plant)?;
         let peers = Peers::new(&node)?;
-        let stops = RequestPort::open(
-            &node,
-            &OperatorServices::for_rig(&rt.rig_name).stop_request,
-            Role::Plant,
-        )?;
+        let stops = RequestPort::open_stops(&node, Role::Plant)?;
         let state_ready = match rt.wake {
             WakeName::Event => Some(node.notifier(&node.names.state_ready)?),
             WakeName::Poll => None,

@@ -24,6 +24,8 @@ pub struct RequestPort {
     requests: Sub<OperatorRequest>,
     replies: Pub<OperatorReply>,
     role: Role,
+    /// The e-stop service, for the plant's and the bridge's port ([`Self::open_stops`]).
+    estops: Option<Sub<OperatorRequest>>,
 }
 
 impl RequestPort {
@@ -34,7 +36,17 @@ impl RequestPort {
             requests: node.subscriber::<OperatorRequest>(service, 16)?,
             replies: node.publisher::<OperatorReply>(&names.reply)?,
             role,
+            estops: None,
         })
+    }
+
+    /// The plant's or the bridge's port: the stop service and the e-stop service, on which
+    /// anything is an emergency stop ([`OperatorServices::estop_request`]).
+    pub fn open_stops(node: &RigNode, role: Role) -> anyhow::Result<Self> {
+        let names = OperatorServices::for_rig(node.rig_name());
+        let mut port = Self::open(node, &names.stop_request, role)?;
+        port.estops = Some(node.subscriber::<OperatorRequest>(&names.estop_request, 16)?);
+        Ok(port)
     }
 
     /// The requests waiting, at most [`MAX_REQUESTS_PER_POLL`], oldest first, without waiting
@@ -52,9 +64,19 @@ impl RequestPort {
         }
     }
 
-    /// The stop or emergency stop waiting, if one is (an e-stop among them wins); every other
-    /// request is answered as invalid with `others`. For the plant and the bridge, once a cycle.
+    /// The stop or emergency stop waiting, if one is (one on the e-stop service first, then an
+    /// e-stop among the stop service's requests); every other request is answered as invalid
+    /// with `others`. For the plant and the bridge, once a cycle.
     pub fn poll_stop(&self, others: &str) -> Option<(RequestKind, OperatorRequest)> {
+        // A sample on the e-stop service is an e-stop whatever its kind says: a flood of
+        // requests on the stop service cannot push it out of a queue.
+        if let Some(estops) = &self.estops
+            && let Ok(Some(sample)) = estops.receive()
+        {
+            let mut request = *sample;
+            request.kind = RequestKind::EmergencyStop as u32;
+            return Some((RequestKind::EmergencyStop, request));
+        }
         let mut asked: Option<(RequestKind, OperatorRequest)> = None;
         self.poll(|r| match RequestKind::from_code(r.kind) {
             Some(kind @ (RequestKind::Stop | RequestKind::EmergencyStop)) => {
@@ -105,7 +127,9 @@ pub fn ask(
     let node = RigNode::observer(rig_name, &format!("operator-{}", std::process::id()))?;
     let names = OperatorServices::for_rig(rig_name);
     let mut peers = Peers::new(&node)?;
-    let replies: Sub<OperatorReply> = node.subscriber(&names.reply, 16)?;
+    // Room for the replies to others' requests (a flood of them: up to four per cycle of each
+    // answerer) that arrive between two looks, so this one's is not pushed out.
+    let replies: Sub<OperatorReply> = node.subscriber(&names.reply, crate::transport::SUBSCRIBER_BUFFER)?;
     let requests: Pub<OperatorRequest> = node.publisher(service)?;
     // A running rig's processes send a heartbeat every 100 ms; the wait ends at the first one
     // (2 s: this process may be slow to start its node on a loaded machine).

@@ -274,7 +274,7 @@ impl Ports {
                 None
             },
             estop_pub: if publishing {
-                Some(node.publisher(&OperatorServices::for_rig(node.rig_name()).stop_request)?)
+                Some(node.publisher(&OperatorServices::for_rig(node.rig_name()).estop_request)?)
             } else {
                 None
             },

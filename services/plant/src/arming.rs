@@ -16,7 +16,11 @@ const START_MARGIN_NS: u64 = 50_000_000;
 /// Publishes the resting state until the controller (and the monitor) are up; the start
 /// instant, [`START_MARGIN_NS`] ahead, or the outcome when the run ended first: `None` on a
 /// signal, an operator's stop or e-stop (answered: the run ends before any motion).
-pub(crate) fn arm(ports: &mut Ports, scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<Result<u64, Option<RigExit>>> {
+pub(crate) fn arm(
+    ports: &mut Ports,
+    scenario: &Scenario,
+    stop: &AtomicBool,
+) -> anyhow::Result<Result<u64, Option<RigExit>>> {
     let rt = &scenario.realtime;
     let initial = scenario.plant.initial_state;
     let armed_at = monotonic_now_ns();
@@ -59,7 +63,14 @@ pub(crate) fn arm(ports: &mut Ports, scenario: &Scenario, stop: &AtomicBool) -> 
 /// run's outcome.
 fn stopped_before_motion(ports: &mut Ports, resting: [f64; 4], now: u64) -> Option<RigExit> {
     let (kind, request) = ports.stops.poll_stop(STOPS_ONLY)?;
-    Some(answer_stop(ports, kind, &request, now, resting, "before the motion started"))
+    Some(answer_stop(
+        ports,
+        kind,
+        &request,
+        now,
+        resting,
+        "before the motion started",
+    ))
 }
 
 /// Keeps announcing the resting state, now with the start instant, until it comes; the outcome

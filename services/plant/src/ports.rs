@@ -7,7 +7,6 @@ use twip_common::service::EventLog;
 use twip_common::transport::{Beacon, Peers, Pub, RigNode, Sub, connect_now, notify, publish};
 use twip_config::{RealTime, WakeName};
 use twip_runtime::monotonic_now_ns;
-use twip_shared_types::operate::OperatorServices;
 use twip_shared_types::payload::{RigEvent, Role, StateSample, TimingStats, TorqueSample};
 
 /// Every port of the plant process, and the checks of who may send to it. Fields are declared
@@ -48,11 +47,7 @@ impl Ports {
         };
         let states = StateOut::new(state_pub, state_ready);
         let events = EventLog::new(event_pub, Role::Plant);
-        let stops = RequestPort::open(
-            &node,
-            &OperatorServices::for_rig(&rt.rig_name).stop_request,
-            Role::Plant,
-        )?;
+        let stops = RequestPort::open_stops(&node, Role::Plant)?;
         node.announce(&[
             ("state", states.publisher.id().value()),
             ("events", events.publisher_id()),
