@@ -5,11 +5,12 @@
 //!
 //! Pages: **charts** (φ; x against x̄; u with u0 and u1; s, over a sliding window of the newest
 //! samples), **timing** (per process: wake-up lateness and sensor-to-actuation percentiles with
-//! their budget, misses, skipped periods) and **streams** (counts, rejects, gaps of every stream,
-//! and the events).
+//! their budget, misses, skipped periods), **streams** (counts, rejects, gaps of every stream,
+//! and the events) and **parameters** (the live keys and their values in effect; a few are
+//! edited here and sent to the controller, see [`ParamsPage`]).
 
 use crate::ingest::{Recording, RoleStats, StreamCounts, event_name, phase_name, since_s};
-use crate::live::us;
+use crate::live::{ParamKey, ParamsPage, step_of, us};
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
@@ -34,22 +35,39 @@ pub enum Page {
     Timing,
     /// What the monitor received, and the events.
     Streams,
+    /// The live parameters: their values, and edits sent to the controller.
+    Params,
 }
 
 impl Page {
-    const ALL: [Page; 3] = [Page::Charts, Page::Timing, Page::Streams];
+    const ALL: [Page; 4] = [Page::Charts, Page::Timing, Page::Streams, Page::Params];
 
     fn title(self) -> &'static str {
         match self {
             Page::Charts => "1 charts",
             Page::Timing => "2 timing",
             Page::Streams => "3 streams & events",
+            Page::Params => "4 parameters",
         }
     }
 }
 
-/// What the view shows and how: changed by keys only.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// A key as the view takes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Key {
+    /// A character (Tab is `'\t'`).
+    Char(char),
+    /// Arrow up.
+    Up,
+    /// Arrow down.
+    Down,
+    /// Enter.
+    Enter,
+}
+
+/// What the view shows and how: changed by keys only (and the parameters page by the replies
+/// and changes the shell feeds it).
+#[derive(Clone, Debug, PartialEq)]
 pub struct TuiState {
     /// The page shown.
     pub page: Page,
@@ -61,6 +79,8 @@ pub struct TuiState {
     pub quit: bool,
     /// `E` (shift-e) was pressed: an emergency stop is to be sent (taken by the shell).
     pub estop: bool,
+    /// The parameters page.
+    pub params: ParamsPage,
 }
 
 impl Default for TuiState {
@@ -71,15 +91,41 @@ impl Default for TuiState {
             paused_at_s: None,
             quit: false,
             estop: false,
+            params: ParamsPage::default(),
         }
     }
 }
 
 impl TuiState {
-    /// Applies one key: `p` or space pauses and resumes the charts (at `now_s`, the newest motion
-    /// time), `+`/`-` double and halve the window, Tab (`\t`) or `n` the next page, `1`–`3` a page,
-    /// `q` leaves the view, `E` (shift-e) asks for an emergency stop. Other keys do nothing.
+    /// Applies one character key (see [`Self::on`]).
     pub fn on_key(&mut self, key: char, now_s: Option<f64>) {
+        self.on(Key::Char(key), now_s);
+    }
+
+    /// Applies one key: `p` or space pauses and resumes the charts (at `now_s`, the newest motion
+    /// time), `+`/`-` double and halve the window, Tab (`\t`) or `n` the next page, `1`–`4` a page,
+    /// `q` leaves the view, `E` (shift-e) asks for an emergency stop. On the parameters page the
+    /// arrows select a row, `+`/`-` step its value, space toggles it and Enter sends it
+    /// ([`ParamsPage::on_key`]). Other keys do nothing.
+    pub fn on(&mut self, key: Key, now_s: Option<f64>) {
+        if self.page == Page::Params {
+            let param = match key {
+                Key::Up => Some(ParamKey::Up),
+                Key::Down => Some(ParamKey::Down),
+                Key::Enter => Some(ParamKey::Send),
+                Key::Char('+' | '=') => Some(ParamKey::Increase),
+                Key::Char('-' | '_') => Some(ParamKey::Decrease),
+                Key::Char(' ') => Some(ParamKey::Toggle),
+                Key::Char(_) => None,
+            };
+            if let Some(k) = param {
+                self.params.on_key(k);
+                return;
+            }
+        }
+        let Key::Char(key) = key else {
+            return;
+        };
         match key {
             'p' | ' ' => {
                 self.paused_at_s = match self.paused_at_s {
@@ -96,6 +142,7 @@ impl TuiState {
             '1' => self.page = Page::Charts,
             '2' => self.page = Page::Timing,
             '3' => self.page = Page::Streams,
+            '4' => self.page = Page::Params,
             'q' => self.quit = true,
             'E' => self.estop = true,
             _ => {}
@@ -139,6 +186,7 @@ pub fn draw(frame: &mut Frame, state: &TuiState, inputs: &TuiInputs) {
         Page::Charts => draw_charts(frame, body, state, inputs),
         Page::Timing => draw_timing(frame, body, inputs),
         Page::Streams => draw_streams(frame, body, inputs.rec),
+        Page::Params => draw_params(frame, body, &state.params),
     }
     let tabs: Vec<Span> = Page::ALL
         .iter()
@@ -153,7 +201,10 @@ pub fn draw(frame: &mut Frame, state: &TuiState, inputs: &TuiInputs) {
         .collect();
     let mut help = tabs;
     help.push(Span::raw(
-        "  Tab/1-3 page · p pause · +/- window · q leave the view (the rig runs on) · E E-STOP · Ctrl-C stop",
+        match state.page {
+            Page::Params => "  Tab/1-4 page · ↑↓ select · +/- step · space toggle · Enter send · E E-STOP · Ctrl-C stop",
+            _ => "  Tab/1-4 page · p pause · +/- window · q leave the view (the rig runs on) · E E-STOP · Ctrl-C stop",
+        },
     ));
     frame.render_widget(Paragraph::new(Line::from(help)), footer);
 }
@@ -399,6 +450,40 @@ fn draw_timing(frame: &mut Frame, area: Rect, inputs: &TuiInputs) {
     );
 }
 
+fn draw_params(frame: &mut Frame, area: Rect, page: &ParamsPage) {
+    let [table, status] = Layout::vertical([Constraint::Min(0), Constraint::Length(3)]).areas(area);
+    let rows = page.rows.iter().enumerate().map(|(i, row)| {
+        let edit = match (step_of(&row.key), &row.draft) {
+            (_, Some(draft)) => format!("→ {draft}  (Enter sends)"),
+            (Some(_), None) => "editable".into(),
+            (None, None) => String::new(),
+        };
+        let style = if i == page.selected {
+            Style::default().add_modifier(Modifier::REVERSED)
+        } else {
+            Style::default()
+        };
+        Row::new([row.key.clone(), row.value.clone(), edit]).style(style)
+    });
+    let widths = [Constraint::Length(40), Constraint::Length(36), Constraint::Min(20)];
+    let title = match page.control {
+        true => "Live parameters (values in effect)".to_string(),
+        false => "Live parameters (values in effect) · control is off (monitor.control = \"off\"): nothing is sent"
+            .to_string(),
+    };
+    frame.render_widget(
+        Table::new(rows, widths)
+            .header(Row::new(["key", "value", "edit"]).style(Style::default().add_modifier(Modifier::BOLD)))
+            .block(Block::bordered().title(title)),
+        table,
+    );
+    let line = page.answer.as_ref().map_or(String::new(), |a| a.line());
+    frame.render_widget(
+        Paragraph::new(line).block(Block::bordered().title("Last request")),
+        status,
+    );
+}
+
 fn draw_streams(frame: &mut Frame, area: Rect, rec: &Recording) {
     let [top, bottom] = Layout::vertical([Constraint::Length(9), Constraint::Min(0)]).areas(area);
     let streams: [(&str, StreamCounts); 5] = [
@@ -605,5 +690,43 @@ mod tests {
             text.contains(&format!("φ = {:+.5} rad", 0.01 * 3.0_f64.sin())),
             "{text}"
         );
+    }
+
+    #[test]
+    fn the_parameters_page_routes_its_keys_and_shows_values_drafts_and_answers() {
+        let values = [("controller.q", "[10000.0, 0.0, 5.0, 0.0]"), ("controller.r", "1.0")];
+        let mut s = TuiState {
+            params: ParamsPage::new(values.map(|(k, v)| (k.to_string(), v.to_string())), true),
+            ..TuiState::default()
+        };
+        // Elsewhere + widens the window and Enter does nothing.
+        s.on(Key::Char('+'), None);
+        s.on(Key::Enter, None);
+        assert_eq!(s.window_s, 20.0);
+        assert_eq!(s.params.take_request(), None);
+        s.on_key('4', None);
+        assert_eq!(s.page, Page::Params);
+        s.on(Key::Down, None);
+        s.on(Key::Char('+'), None);
+        assert_eq!(s.window_s, 20.0, "+ steps the value here, not the window");
+        let text = screen(&s, &known_recording());
+        println!("{text}");
+        for needle in ["4 parameters", "controller.q", "[10000.0, 0.0, 5.0, 0.0]", "controller.r", "→ 1.1"] {
+            assert!(text.contains(needle), "{needle:?} not on the screen:\n{text}");
+        }
+        s.on(Key::Enter, None);
+        let edit = s.params.take_request();
+        assert_eq!(edit.as_ref().map(|e| (e.key.as_str(), e.value.as_str())), Some(("controller.r", "1.1")));
+        // Tab leaves the page (to the charts: the first page).
+        s.on_key('\t', None);
+        assert_eq!(s.page, Page::Charts);
+        // Control off: the page says so.
+        let mut off = TuiState {
+            params: ParamsPage::new([("controller.r".to_string(), "1.0".to_string())], false),
+            ..TuiState::default()
+        };
+        off.on_key('4', None);
+        let text = screen(&off, &known_recording());
+        assert!(text.contains("control is off"), "{text}");
     }
 }
