@@ -40,10 +40,13 @@ use twip_config::provenance::{self, Provenance};
 use twip_lockstep::summary::{MotionTracker, SummaryParams};
 use twip_monitor::ingest::{Lifecycle, Verdict, event_name};
 use twip_monitor::intake::Intake;
+use twip_monitor::live::{ParamEdit, ParamsPage};
 use twip_monitor::record::Recorder;
 use twip_runtime::clock::{monotonic_now_ns, sleep_until_ns};
 use twip_runtime::cpu::CpuClock;
-use twip_shared_types::operate::{FixedText, OperatorRequest, OperatorServices, ParamChange, RequestKind, Requester};
+use twip_shared_types::operate::{
+    FixedText, OperatorReply, OperatorRequest, OperatorServices, ParamChange, RequestKind, Requester,
+};
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role, StateSample, TimingStats, TorqueSample,
 };
@@ -248,6 +251,9 @@ struct Ports {
     events_pub: Option<EventLog>,
     /// The terminal view's emergency stop to the plant (`None` for a remote monitor).
     estop_pub: Option<Pub<OperatorRequest>>,
+    /// The parameters page's requests to the controller, and the replies (`None` for a remote
+    /// monitor).
+    param_pub: Option<(Pub<OperatorRequest>, Sub<OperatorReply>)>,
     /// Last, so that the ports are dropped before the node.
     node: RigNode,
 }
@@ -275,6 +281,15 @@ impl Ports {
             },
             estop_pub: if publishing {
                 Some(node.publisher(&OperatorServices::for_rig(node.rig_name()).stop_request)?)
+            } else {
+                None
+            },
+            param_pub: if publishing {
+                let names = OperatorServices::for_rig(node.rig_name());
+                Some((
+                    node.publisher(&names.param_request)?,
+                    node.subscriber(&names.reply, 16)?,
+                ))
             } else {
                 None
             },
@@ -355,11 +370,12 @@ impl Session<'_> {
                         kind: RequestKind::EmergencyStop as u32,
                         requester: Requester::Tui as u32,
                         requester_pid: std::process::id(),
-                        origin: FixedText::new("the monitor's terminal view"),
+                        origin: FixedText::new(TUI_ORIGIN),
                         ..OperatorRequest::default()
                     },
                 );
             }
+            self.parameter_requests(ports, now);
             match self.intake.life.check(now, stop.load(Ordering::Relaxed)) {
                 Verdict::Continue => {}
                 Verdict::Done(outcome) => {
@@ -380,6 +396,14 @@ impl Session<'_> {
             }
             next_poll = advance_grid(next_poll, POLL_PERIOD_NS, monotonic_now_ns());
             sleep_until_ns(next_poll);
+        }
+    }
+
+    /// The parameters page's side of the loop (see [`serve_params`]).
+    fn parameter_requests(&mut self, ports: &Ports, now: TimeNs) {
+        let start = self.intake.rec.motion_start_ns;
+        if let (Some((requests, replies)), Some(page)) = (&ports.param_pub, self.live.params()) {
+            serve_params(page, requests, replies, now, start);
         }
     }
 
@@ -408,7 +432,7 @@ impl Session<'_> {
     /// that does not hold the sending role are counted and dropped.
     fn drain(&mut self, ports: &Ports) {
         self.origins.arm_pending(monotonic_now_ns());
-        let (intake, motion, o) = (&mut self.intake, &mut self.motion, &mut self.origins);
+        let (intake, motion, o, live) = (&mut self.intake, &mut self.motion, &mut self.origins, &mut self.live);
         drain_with_origin(&ports.state, |s: StateSample, p| {
             if o.state.check(p) == OriginCheck::Accepted && intake.state(&s, monotonic_now_ns()).accepted {
                 motion.state(&s, &intake.rec);
@@ -440,6 +464,7 @@ impl Session<'_> {
         });
         drain_with_origin(&ports.params, |c: ParamChange, p| {
             if o.params.check(p) == OriginCheck::Accepted {
+                live.on_change(&c);
                 intake.param_change(&c, monotonic_now_ns());
             }
         });
@@ -466,6 +491,58 @@ impl Session<'_> {
         transport::publish(publisher, beat);
     }
 }
+
+/// The parameters page's exchange with the controller, once a poll and never waiting: sends
+/// the change the page asks for, hands it the replies that arrived (it takes its own), and
+/// gives up on a request past its deadline.
+fn serve_params(
+    page: &mut ParamsPage,
+    requests: &Pub<OperatorRequest>,
+    replies: &Sub<OperatorReply>,
+    now: TimeNs,
+    motion_start_ns: Option<TimeNs>,
+) {
+    if let Some(edit) = page.take_request() {
+        let id = request_id(now);
+        tracing::info!("monitor: the terminal view asks {} = {}", edit.key, edit.value);
+        if transport::publish(requests, param_request(id, now, &edit)) {
+            page.sent(id, edit, now);
+        } else {
+            tracing::warn!(
+                "monitor: cannot send the parameter request {} = {}",
+                edit.key,
+                edit.value
+            );
+        }
+    }
+    transport::drain(replies, |r| {
+        page.on_reply(&r, motion_start_ns);
+    });
+    page.tick(now);
+}
+
+/// A request id no other requester picks: random, or (without randomness) the send instant.
+fn request_id(now: TimeNs) -> u64 {
+    twip_common::shm::random_bytes::<8>().map_or(now, u64::from_le_bytes)
+}
+
+/// The terminal view's parameter request for `edit`: a set, from the TUI, sent at `now`.
+fn param_request(id: u64, now: TimeNs, edit: &ParamEdit) -> OperatorRequest {
+    OperatorRequest {
+        id,
+        sent_ns: now,
+        kind: RequestKind::Set as u32,
+        requester: Requester::Tui as u32,
+        requester_pid: std::process::id(),
+        key: FixedText::new(&edit.key),
+        value: FixedText::new(&edit.value),
+        origin: FixedText::new(TUI_ORIGIN),
+        ..OperatorRequest::default()
+    }
+}
+
+/// Where the terminal view's requests come from (their `origin`).
+const TUI_ORIGIN: &str = "the monitor's terminal view";
 
 /// Disk space held back for the end of a run: freed when a recording fails, so that the MCAP
 /// index, `summary.json` and `report.md` can still be written on a full disk.
@@ -552,6 +629,49 @@ fn advance_grid(previous: TimeNs, period: TimeNs, now: TimeNs) -> TimeNs {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use twip_common::operate::RequestPort;
+    use twip_monitor::live::{ParamAnswer, ParamKey};
+    use twip_shared_types::operate::ReplyStatus;
+
+    /// The monitor's request path over iceoryx2: the page's change reaches a controller-side
+    /// port as a TUI set with its key and value, and the reply comes back to the page, without
+    /// the loop ever waiting.
+    #[test]
+    fn the_parameters_page_sends_a_tui_set_and_takes_its_reply() {
+        let rig = format!("tuiparam{}", std::process::id());
+        let names = OperatorServices::for_rig(&rig);
+        let monitor = RigNode::observer(&rig, "test-monitor").unwrap();
+        let controller = RigNode::observer(&rig, "test-controller").unwrap();
+        let port = RequestPort::open(&controller, &names.param_request, Role::Controller).unwrap();
+        let requests: Pub<OperatorRequest> = monitor.publisher(&names.param_request).unwrap();
+        let replies: Sub<OperatorReply> = monitor.subscriber(&names.reply, 16).unwrap();
+        let mut page = ParamsPage::new([("controller.r".to_string(), "1.0".to_string())], true);
+        page.on_key(ParamKey::Increase);
+        page.on_key(ParamKey::Send);
+        let t0 = monotonic_now_ns();
+        serve_params(&mut page, &requests, &replies, t0, Some(t0));
+        assert!(page.waiting());
+        let mut asked = Vec::new();
+        port.poll(|r| asked.push(r));
+        assert_eq!(asked.len(), 1);
+        let r = asked[0];
+        assert_eq!(RequestKind::from_code(r.kind), Some(RequestKind::Set));
+        assert_eq!(Requester::from_code(r.requester), Some(Requester::Tui));
+        assert_eq!((r.key.text(), r.value.text()), (Some("controller.r"), Some("1.1")));
+        assert_eq!(r.requester_pid, std::process::id());
+        // Nothing answered yet: the page goes on waiting, the call returns at once.
+        serve_params(&mut page, &requests, &replies, t0 + 1, Some(t0));
+        assert!(page.waiting());
+        port.reply(&r, ReplyStatus::Done, t0 + 2_000_000_000, "controller.r: 1.0 → 1.1");
+        serve_params(&mut page, &requests, &replies, t0 + 2, Some(t0));
+        assert!(!page.waiting());
+        assert!(
+            matches!(&page.answer, Some(ParamAnswer::Applied { at_s: Some(t), .. }) if (t - 2.0).abs() < 1e-9),
+            "{:?}",
+            page.answer
+        );
+    }
 
     #[test]
     fn grid_skips_missed_points() {

@@ -7,13 +7,14 @@
 use std::time::Duration;
 use twip_controller::exp_poly::ExpPoly;
 use twip_monitor::ingest::Recording;
-use twip_monitor::live::log_line;
-use twip_monitor::tui::{self, TuiInputs, TuiState};
+use twip_monitor::live::{ParamsPage, log_line};
+use twip_monitor::tui::{self, Key, TuiInputs, TuiState};
+use twip_shared_types::operate::ParamChange;
 use twip_shared_types::payload::Phase;
 use twip_shared_types::{TimeNs, state as sx};
 
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
-use twip_config::Scenario;
+use twip_config::{ControlPolicyName, Scenario};
 
 /// Redraw period of the terminal view, ns (keys are read as often).
 const TUI_PERIOD_NS: u64 = 200_000_000;
@@ -67,7 +68,15 @@ impl LiveView {
             match ratatui::try_init() {
                 Ok(terminal) => Some(Tui {
                     terminal,
-                    state: TuiState::default(),
+                    state: TuiState {
+                        params: ParamsPage::new(
+                            twip_config::live::values(scenario)
+                                .into_iter()
+                                .map(|(k, v)| (k.to_string(), v)),
+                            scenario.monitor.control != ControlPolicyName::Off,
+                        ),
+                        ..TuiState::default()
+                    },
                     next_clear_ns: 0,
                 }),
                 Err(e) => {
@@ -123,8 +132,8 @@ impl LiveView {
             input_delay_ns: self.input_delay_ns,
             x_target: &x_target,
         };
-        let state = tui.state;
-        if let Err(e) = tui.terminal.draw(|f| tui::draw(f, &state, &inputs)) {
+        let Tui { terminal, state, .. } = tui;
+        if let Err(e) = terminal.draw(|f| tui::draw(f, state, &inputs)) {
             self.tui = None;
             tracing::warn!("the terminal view failed ({e}); logging instead");
         }
@@ -133,6 +142,18 @@ impl LiveView {
     /// Whether `E` was pressed since the last call (an emergency stop to send).
     pub(super) fn take_estop(&mut self) -> bool {
         self.tui.as_mut().is_some_and(|t| std::mem::take(&mut t.state.estop))
+    }
+
+    /// The parameters page of the terminal view, while it is shown.
+    pub(super) fn params(&mut self) -> Option<&mut ParamsPage> {
+        self.tui.as_mut().map(|t| &mut t.state.params)
+    }
+
+    /// Feeds an applied change to the parameters page.
+    pub(super) fn on_change(&mut self, change: &ParamChange) {
+        if let Some(p) = self.params() {
+            p.on_change(change);
+        }
     }
 
     /// Leaves the terminal view and logs the final state once.
@@ -155,6 +176,9 @@ fn read_keys(state: &mut TuiState, rec: &Recording) {
             KeyCode::Char('c') if key.modifiers.contains(KeyModifiers::CONTROL) => interrupt_process_group(),
             KeyCode::Char(c) => state.on_key(c, tui::newest_s(rec)),
             KeyCode::Tab => state.on_key('\t', None),
+            KeyCode::Up => state.on(Key::Up, None),
+            KeyCode::Down => state.on(Key::Down, None),
+            KeyCode::Enter => state.on(Key::Enter, None),
             _ => {}
         }
     }

@@ -203,11 +203,28 @@ pub enum ParamAnswer {
     Waiting(ParamEdit),
     /// Applied from `at_s` (s since the motion start; `None` before it), with the controller's
     /// text.
-    Applied { key: String, at_s: Option<f64>, text: String },
+    Applied {
+        /// The key.
+        key: String,
+        /// When it took effect, s since the motion start.
+        at_s: Option<f64>,
+        /// The controller's text.
+        text: String,
+    },
     /// Accepted but not in effect yet (the motion has not started).
-    Pending { key: String, text: String },
+    Pending {
+        /// The key.
+        key: String,
+        /// The controller's text.
+        text: String,
+    },
     /// Refused: the controller's text names the key, the value and the rule.
-    Refused { key: String, text: String },
+    Refused {
+        /// The key.
+        key: String,
+        /// The controller's text.
+        text: String,
+    },
     /// No reply by [`ANSWER_DEADLINE_NS`].
     NoAnswer(ParamEdit),
     /// `[monitor] control = "off"`: nothing was sent.
@@ -223,7 +240,11 @@ impl ParamAnswer {
     pub fn line(&self) -> String {
         match self {
             Self::Waiting(e) => format!("sent {} = {}: waiting for the controller", e.key, e.value),
-            Self::Applied { key, at_s: Some(t), text } => format!("{key} applied at t = {t:.3} s ({text})"),
+            Self::Applied {
+                key,
+                at_s: Some(t),
+                text,
+            } => format!("{key} applied at t = {t:.3} s ({text})"),
             Self::Applied { key, at_s: None, text } => format!("{key} applied ({text})"),
             Self::Pending { key, text } => format!("{key} accepted, not in effect yet: {text}"),
             Self::Refused { key, text } => format!("{key} refused: {text}"),
@@ -286,7 +307,11 @@ impl ParamsPage {
         Self {
             rows: values
                 .into_iter()
-                .map(|(key, value)| ParamRow { key, value, draft: None })
+                .map(|(key, value)| ParamRow {
+                    key,
+                    value,
+                    draft: None,
+                })
                 .collect(),
             control,
             ..Self::default()
@@ -527,7 +552,10 @@ mod params_tests {
         p.on_key(ParamKey::Increase);
         p.on_key(ParamKey::Increase);
         assert_eq!(p.rows[0].draft.as_deref(), Some("[12100.0, 0.0, 6.05, 0.0]"));
-        assert_eq!(p.rows[0].value, "[10000.0, 0.0, 5.0, 0.0]", "the value in effect is unchanged");
+        assert_eq!(
+            p.rows[0].value, "[10000.0, 0.0, 5.0, 0.0]",
+            "the value in effect is unchanged"
+        );
         p.on_key(ParamKey::Send);
         let edit = p.take_request();
         assert_eq!(
@@ -582,7 +610,13 @@ mod params_tests {
         assert!(!p.on_reply(&reply(42, ReplyStatus::Done, 7, Role::Plant, "x"), Some(start)));
         assert!(p.waiting());
         // Ours: applied 2.5 s after the motion start.
-        let ok = reply(42, ReplyStatus::Done, start + 2_500_000_000, Role::Controller, "0.005 → 0.0055");
+        let ok = reply(
+            42,
+            ReplyStatus::Done,
+            start + 2_500_000_000,
+            Role::Controller,
+            "0.005 → 0.0055",
+        );
         assert!(p.on_reply(&ok, Some(start)));
         assert!(!p.waiting());
         let line = p.answer.as_ref().map(ParamAnswer::line).unwrap_or_default();
@@ -609,7 +643,13 @@ mod params_tests {
         p.on_key(ParamKey::Send);
         let edit = p.take_request().unwrap();
         p.sent(43, edit, 6 * start);
-        let no = reply(43, ReplyStatus::Invalid, 0, Role::Controller, "boundary_width: allowed > 0");
+        let no = reply(
+            43,
+            ReplyStatus::Invalid,
+            0,
+            Role::Controller,
+            "boundary_width: allowed > 0",
+        );
         assert!(p.on_reply(&no, Some(start)));
         let line = p.answer.as_ref().map(ParamAnswer::line).unwrap_or_default();
         assert!(line.contains("refused: boundary_width: allowed > 0"), "{line}");

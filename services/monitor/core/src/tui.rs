@@ -200,12 +200,10 @@ pub fn draw(frame: &mut Frame, state: &TuiState, inputs: &TuiInputs) {
         })
         .collect();
     let mut help = tabs;
-    help.push(Span::raw(
-        match state.page {
-            Page::Params => "  Tab/1-4 page · ↑↓ select · +/- step · space toggle · Enter send · E E-STOP · Ctrl-C stop",
-            _ => "  Tab/1-4 page · p pause · +/- window · q leave the view (the rig runs on) · E E-STOP · Ctrl-C stop",
-        },
-    ));
+    help.push(Span::raw(match state.page {
+        Page::Params => "  Tab/1-4 page · ↑↓ select · +/- step · space toggle · Enter send · E E-STOP · Ctrl-C stop",
+        _ => "  Tab/1-4 page · p pause · +/- window · q leave the view (the rig runs on) · E E-STOP · Ctrl-C stop",
+    }));
     frame.render_widget(Paragraph::new(Line::from(help)), footer);
 }
 
@@ -711,12 +709,21 @@ mod tests {
         assert_eq!(s.window_s, 20.0, "+ steps the value here, not the window");
         let text = screen(&s, &known_recording());
         println!("{text}");
-        for needle in ["4 parameters", "controller.q", "[10000.0, 0.0, 5.0, 0.0]", "controller.r", "→ 1.1"] {
+        for needle in [
+            "4 parameters",
+            "controller.q",
+            "[10000.0, 0.0, 5.0, 0.0]",
+            "controller.r",
+            "→ 1.1",
+        ] {
             assert!(text.contains(needle), "{needle:?} not on the screen:\n{text}");
         }
         s.on(Key::Enter, None);
         let edit = s.params.take_request();
-        assert_eq!(edit.as_ref().map(|e| (e.key.as_str(), e.value.as_str())), Some(("controller.r", "1.1")));
+        assert_eq!(
+            edit.as_ref().map(|e| (e.key.as_str(), e.value.as_str())),
+            Some(("controller.r", "1.1"))
+        );
         // Tab leaves the page (to the charts: the first page).
         s.on_key('\t', None);
         assert_eq!(s.page, Page::Charts);
