@@ -15,13 +15,15 @@
 //! the wire.
 //!
 //! Last, the CAN profile: the full rig with its motors on the emulated 1 Mbit/s bus (two
-//! ODrives behind an SLCAN adapter on a PTY), sensor-to-actuation beyond τ beside the bus's
-//! floor per control period (its frames back to back).
+//! ODrives behind an SLCAN adapter on a PTY; two moteus on CAN-FD behind an fdcanusb),
+//! sensor-to-actuation beyond τ beside the floor per control period: the IMU's frame on its
+//! serial link plus the bus's frames back to back.
 //!
 //! Both full-rig measurements run twice, once per `controller.trigger`: on the controller's own
-//! 1 kHz deadlines (series `…/hardware-…`, `…/can-…`) and paced by the device's samples, the
-//! controller asleep on the bridge's state event (`…/hardware-sample-…`, `…/can-sample-…`), each
-//! against the same floor, with each run's CPU per second of run.
+//! 1 kHz deadlines (series `…/hardware-…`, `…/can-…`, `…/moteus-…`) and paced by the device's
+//! samples, the controller asleep on the bridge's state event (`…/hardware-sample-…`,
+//! `…/can-sample-…`, `…/moteus-sample-…`), each against the same floor, with each run's CPU per
+//! second of run.
 
 use super::{BenchOptions, Series};
 use anyhow::Context;
@@ -175,7 +177,7 @@ fn each_trigger(
 
 /// A latency measurement, not a safety test: on a loaded machine the emulator or the bridge may
 /// stall for tens of ms, which must not end the run.
-fn patient_hardware(link: &std::path::Path) -> Vec<String> {
+pub(crate) fn patient_hardware(link: &std::path::Path) -> Vec<String> {
     vec![
         "plant.backend=hardware".to_string(),
         format!("plant.hardware.port=\"{}\"", link.display()),
@@ -186,32 +188,125 @@ fn patient_hardware(link: &std::path::Path) -> Vec<String> {
     ]
 }
 
-/// The CAN profile at 1 Mbit/s with two emulated ODrives (0.6): the full rig's
-/// sensor-to-actuation beyond τ through the emulated bus, beside the bus's own floor per
-/// control period (two Set_Input_Torque and two encoder-estimate frames back to back), for each
-/// trigger.
+/// The CAN profile's motor protocols the full rig runs on: its name in the series, its
+/// `plant.hardware.can.protocol`, and the adapter the emulator gives it (SLCAN for classic CAN,
+/// an fdcanusb for CAN-FD).
+const CAN_PROTOCOLS: [(&str, &str, &str); 2] = [("can-", "odrive-0.6", "slcan"), ("moteus-", "moteus", "fdcanusb")];
+
+/// Bytes on the wire per IMU sample (an ImuSample frame): the CAN profile's IMU stays on its
+/// serial link.
+const IMU_WIRE_BYTES: usize = 38;
+
+/// The CAN profile at 1 Mbit/s, with two emulated ODrives (0.6, behind an SLCAN adapter) and
+/// with two emulated moteus (CAN-FD, data phase at `plant.hardware.can.data_bit_rate`, behind an
+/// fdcanusb): the full rig's sensor-to-actuation beyond τ, for each trigger, beside the floor
+/// per control period: the IMU sample's frame on its serial link, then the bus's frames back to
+/// back (ODrive: 2 Set_Input_Torque + 2 encoder estimates; moteus: per controller the command
+/// with its query and the reply, at their CAN-FD lengths).
 fn through_the_can_bus(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
-    use twip_bridge::can::{CanFrame, frame_time_ns};
+    let mut rows = Vec::new();
+    for (prefix, protocol, adapter) in CAN_PROTOCOLS {
+        match on_the_can_bus(scenario, opts, prefix, protocol, adapter) {
+            Ok(r) => rows.extend(r),
+            Err(e) => tracing::warn!("bench: the rig on the emulated CAN bus ({protocol}) failed: {e:#}"),
+        }
+    }
+    Ok(rows)
+}
+
+/// One protocol's rows of [`through_the_can_bus`].
+fn on_the_can_bus(
+    scenario: &Scenario,
+    opts: &BenchOptions,
+    prefix: &str,
+    protocol: &str,
+    adapter: &str,
+) -> anyhow::Result<Vec<Series>> {
     const BIT_RATE: u32 = 1_000_000;
     let can_sets = vec![
         "plant.hardware.profile=\"can\"".to_string(),
-        "plant.hardware.can.protocol=\"odrive-0.6\"".to_string(),
+        format!("plant.hardware.can.protocol=\"{protocol}\""),
         format!("plant.hardware.can.bit_rate={BIT_RATE}"),
     ];
     std::fs::create_dir_all(&opts.scratch)?;
-    let link = opts.scratch.join("emulator-can-tty");
+    let link = opts.scratch.join(format!("emulator-{prefix}tty"));
     let mut extra = can_sets.clone();
     extra.extend(patient_hardware(&link));
     extra.push(format!(
-        "plant.hardware.can.interface=\"slcan:{}\"",
+        "plant.hardware.can.interface=\"{adapter}:{}\"",
         twip_bridge_service::emulate::can_link(&link).display()
     ));
-    let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
-    let estimate = CanFrame::standard(0x009, &[0; 8]).context("an encoder-estimate frame")?;
-    let floor_ns = 2 * (frame_time_ns(&torque, BIT_RATE) + frame_time_ns(&estimate, BIT_RATE));
-    let mut floor = Series::from_summary("bridge/can-floor/1Mbit", "bridge", "wire-time", &constant(floor_ns));
-    floor.conditions = "per period: 2 Set_Input_Torque + 2 encoder estimates on the wire, worst-case stuffing".into();
-    each_trigger(scenario, opts, &can_sets, &link, "can-", &extra, floor)
+    let floor = can_floor(&scenario.with_overrides(&extra)?)?.series();
+    each_trigger(scenario, opts, &can_sets, &link, prefix, &extra, floor)
+}
+
+/// The CAN profile's floor per control period: the IMU frame on its serial link and the bus's
+/// frames back to back.
+#[derive(Debug)]
+struct CanFloor {
+    /// The IMU frame's wire time, ns.
+    imu_ns: u64,
+    /// The bus's frames, ns.
+    bus_ns: u64,
+    name: String,
+    /// What is on the bus.
+    bus: String,
+    baud: u32,
+}
+
+/// The floor of the CAN profile of `s` (its motors' protocol, bit rates and the IMU's baud).
+fn can_floor(s: &Scenario) -> anyhow::Result<CanFloor> {
+    use twip_bridge::can::{CanFrame, frame_time_ns};
+    use twip_config::hardware::CanMotors;
+    let can = s.hardware.can.as_ref().context("the CAN profile")?;
+    let baud = s.hardware.bridge.link.baud;
+    let mbit = |b: u32| format!("{}Mbit", f64::from(b) / 1e6);
+    let (bus_ns, name, bus) = match can.motors {
+        CanMotors::Moteus(c, _) => (
+            2 * c.frames_ns(can.bit_rate),
+            format!("bridge/moteus-floor/{}-{}", mbit(can.bit_rate), mbit(can.data_bit_rate)),
+            format!(
+                "2 × (command with query + reply) at CAN-FD lengths, data phase {} bit/s",
+                can.data_bit_rate
+            ),
+        ),
+        _ => {
+            let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
+            let estimate = CanFrame::standard(0x009, &[0; 8]).context("an encoder-estimate frame")?;
+            (
+                2 * (frame_time_ns(&torque, can.bit_rate) + frame_time_ns(&estimate, can.bit_rate)),
+                format!("bridge/can-floor/{}", mbit(can.bit_rate)),
+                "2 Set_Input_Torque + 2 encoder estimates".to_string(),
+            )
+        }
+    };
+    Ok(CanFloor {
+        imu_ns: wire_time_ns(IMU_WIRE_BYTES, baud),
+        bus_ns,
+        name,
+        bus,
+        baud,
+    })
+}
+
+impl CanFloor {
+    fn series(&self) -> Series {
+        let mut floor = Series::from_summary(
+            self.name.clone(),
+            "bridge",
+            "wire-time",
+            &constant(self.imu_ns + self.bus_ns),
+        );
+        floor.conditions = format!(
+            "per period: the IMU frame on its serial link ({IMU_WIRE_BYTES} B at {} baud, {:.1} µs) + on the bus {}, \
+             back to back, worst-case stuffing ({:.1} µs)",
+            self.baud,
+            self.imu_ns as f64 / 1e3,
+            self.bus,
+            self.bus_ns as f64 / 1e3
+        );
+        floor
+    }
 }
 
 /// The full rig with the bridge against the emulator, for each trigger.
@@ -305,7 +400,7 @@ fn per_sample(scenario: &Scenario, quick: bool) -> anyhow::Result<Vec<Series>> {
 }
 
 /// Percentiles of `values`, ns.
-fn summary(values: &mut [u64]) -> LatencySummary {
+pub(crate) fn summary(values: &mut [u64]) -> LatencySummary {
     values.sort_unstable();
     let n = values.len();
     let at = |q: f64| {
@@ -326,5 +421,46 @@ fn summary(values: &mut [u64]) -> LatencySummary {
         max_ns: at(1.0),
         mean_ns: mean,
         stddev_ns: var.sqrt(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn can(protocol: &str, interface: &str) -> Scenario {
+        Scenario::paper()
+            .with_overrides(&[
+                "plant.hardware.profile=\"can\"".to_string(),
+                format!("plant.hardware.can.protocol=\"{protocol}\""),
+                "plant.hardware.can.bit_rate=1000000".to_string(),
+                format!("plant.hardware.can.interface=\"{interface}\""),
+            ])
+            .unwrap()
+    }
+
+    #[test]
+    fn the_can_floors_count_the_imu_on_its_serial_link_and_the_bus() {
+        for s in [
+            can("odrive-0.6", "slcan:/dev/ttyACM0"),
+            can("moteus", "fdcanusb:/dev/ttyACM0"),
+        ] {
+            let f = can_floor(&s).unwrap();
+            let baud = s.hardware.bridge.link.baud;
+            // 38 bytes of 10 bits (8N1) each.
+            assert_eq!(f.imu_ns, (380 * 1_000_000_000u64).div_ceil(u64::from(baud)), "{f:?}");
+            let row = f.series();
+            assert_eq!(row.p50_ns, (f.imu_ns + f.bus_ns) as f64);
+            assert!(
+                row.conditions.contains("IMU frame on its serial link"),
+                "{}",
+                row.conditions
+            );
+        }
+        // moteus at 1 kHz fills 43.4 % of the 1 / 5 Mbit/s bus (tests/can.rs, from the ISO
+        // 11898-1:2015 lengths): its two command-and-reply pairs take 434 µs of each period.
+        let m = can_floor(&can("moteus", "fdcanusb:/dev/ttyACM0")).unwrap();
+        assert!(m.bus_ns.abs_diff(434_000) < 1_000, "{m:?}");
+        assert_eq!(m.name, "bridge/moteus-floor/1Mbit-5Mbit");
     }
 }

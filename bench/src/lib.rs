@@ -6,7 +6,8 @@
 //! against a bare absolute-deadline sleep), end to end (sensor-to-actuation in the full rig), and
 //! [`bridge`] (the hardware bridge per sample against its link's wire time), and [`monitor`] (the
 //! monitor's resident memory over a long run against keeping every sample, and its CPU per
-//! second of run), and [`identify`] (fitting a recorded run against one lockstep run of it).
+//! second of run), [`identify`] (fitting a recorded run against one lockstep run of it), and
+//! [`operate`] (a stop request to zero torque, per path, against one iceoryx2 hop).
 //! Every result is a [`Series`]: one row of the CSV, one object of the JSON.
 
 pub mod bridge;
@@ -15,6 +16,7 @@ pub mod end_to_end;
 pub mod identify;
 pub mod loops;
 pub mod monitor;
+pub mod operate;
 pub mod transport;
 
 use anyhow::Context;
@@ -140,6 +142,8 @@ pub enum Group {
     Monitor,
     /// Fitting a recorded run (`twip-rig identify`) against one lockstep run of it.
     Identify,
+    /// A stop or e-stop request to zero torque in the plant and the bridge, per path.
+    Operate,
 }
 
 /// What a bench run produced.
@@ -200,6 +204,22 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
         }
         series.extend(e2e);
     }
+    if wanted(Group::Operate) {
+        tracing::info!("bench: the stop paths");
+        let hop = match one_hop(&series) {
+            Some(hop) => hop,
+            None => {
+                // Not measured in this run yet: the quick transport group, for its hop only.
+                let quick = BenchOptions {
+                    quick: true,
+                    ..opts.clone()
+                };
+                let measured = transport::run(&quick)?;
+                one_hop(&measured).context("the transport group measured no iceoryx2 one-way hop")?
+            }
+        };
+        series.extend(operate::run(scenario, opts, &hop)?);
+    }
     if wanted(Group::Identify) {
         tracing::info!("bench: identify");
         series.extend(identify::run(scenario, opts.quick)?);
@@ -221,6 +241,18 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
         series,
         monitor,
     })
+}
+
+/// One iceoryx2 hop between two processes, busy-polled as the plant polls its stop service:
+/// the rig's state sample (the full transport group) or 64 bytes (the quick one).
+fn one_hop(series: &[Series]) -> Option<Series> {
+    [
+        "transport/iceoryx2-poll/one-way/state-96B",
+        "transport/iceoryx2-poll/one-way/64B",
+    ]
+    .iter()
+    .find_map(|name| series.iter().find(|s| s.name == *name))
+    .cloned()
 }
 
 fn machine_description() -> String {

@@ -93,9 +93,21 @@ pub fn ask(
     rig_name: &str,
     service: &str,
     answerer: Role,
-    mut request: OperatorRequest,
+    request: OperatorRequest,
     timeout: Duration,
 ) -> anyhow::Result<OperatorReply> {
+    ask_timed(rig_name, service, answerer, request, timeout).map(|(reply, _)| reply)
+}
+
+/// [`ask`], with the instant the request was sent (its `sent_ns`): what the bench measures a
+/// stop from.
+pub fn ask_timed(
+    rig_name: &str,
+    service: &str,
+    answerer: Role,
+    mut request: OperatorRequest,
+    timeout: Duration,
+) -> anyhow::Result<(OperatorReply, u64)> {
     if !shm::is_running(rig_name) {
         bail!(
             "no rig named {rig_name:?} of this user is running on this machine (rig.name names it; another \
@@ -139,7 +151,7 @@ pub fn ask(
             }
         });
         if let Some(r) = answer {
-            return Ok(r);
+            return Ok((r, request.sent_ns));
         }
         if Instant::now() > deadline {
             bail!(
