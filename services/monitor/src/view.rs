@@ -1,6 +1,7 @@
 //! The monitor's live view, the I/O half: on a terminal the ratatui view of `twip_monitor::tui`
 //! (crossterm backend, alternate screen, keys read from the terminal), otherwise a log line per
-//! second. `q` leaves the view for log lines, the rig running on; Ctrl-C (a key in raw mode, so
+//! second. Keys are read every 5 ms (an `E` e-stop goes out within that), the view redrawn every
+//! 200 ms and after a key. `q` leaves the view for log lines, the rig running on; Ctrl-C (a key in raw mode, so
 //! no signal) is turned back into SIGINT to this process group, so it stops the rig as on a
 //! plain terminal.
 
@@ -16,8 +17,11 @@ use twip_shared_types::{TimeNs, state as sx};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use twip_config::{ControlPolicyName, Scenario};
 
-/// Redraw period of the terminal view, ns (keys are read as often).
+/// Redraw period of the terminal view, ns.
 const TUI_PERIOD_NS: u64 = 200_000_000;
+/// Keys are read this often, ns: an `E` (e-stop) leaves within this of its press, and a key
+/// redraws at once.
+const KEY_PERIOD_NS: u64 = 5_000_000;
 /// The terminal view is cleared and redrawn whole this often, ns: other processes' log lines
 /// that reached the terminal are wiped.
 const TUI_FULL_REDRAW_NS: u64 = 2_000_000_000;
@@ -43,6 +47,7 @@ impl Drop for Tui {
 pub(super) struct LiveView {
     tui: Option<Tui>,
     next_ns: TimeNs,
+    next_keys_ns: TimeNs,
     target: ExpPoly,
     rig_name: String,
     duration_s: f64,
@@ -92,6 +97,7 @@ impl LiveView {
         Self {
             tui,
             next_ns: 0,
+            next_keys_ns: 0,
             target: scenario.design.target.state(),
             rig_name: scenario.realtime.rig_name.clone(),
             duration_s: twip_shared_types::ns_to_seconds(scenario.duration_ns),
@@ -100,18 +106,24 @@ impl LiveView {
         }
     }
 
-    /// Reads keys and redraws (terminal) or logs a line (otherwise) when it is time.
+    /// Reads keys (every [`KEY_PERIOD_NS`]) and redraws (terminal: every [`TUI_PERIOD_NS`] and
+    /// after a key) or logs a line (otherwise) when it is time.
     pub(super) fn tick(&mut self, rec: &Recording, phase: Phase, now: TimeNs) {
-        if now < self.next_ns {
-            return;
-        }
         let Some(tui) = self.tui.as_mut() else {
-            self.next_ns = now + LOG_PERIOD_NS;
-            tracing::info!("{}", log_line(rec, phase));
+            if now >= self.next_ns {
+                self.next_ns = now + LOG_PERIOD_NS;
+                tracing::info!("{}", log_line(rec, phase));
+            }
             return;
         };
+        let keyed = now >= self.next_keys_ns && {
+            self.next_keys_ns = now + KEY_PERIOD_NS;
+            read_keys(&mut tui.state, rec)
+        };
+        if !keyed && now < self.next_ns {
+            return;
+        }
         self.next_ns = now + TUI_PERIOD_NS;
-        read_keys(&mut tui.state, rec);
         if tui.state.quit {
             self.tui = None; // restores the terminal
             tracing::info!("left the terminal view; the rig runs on (Ctrl-C stops it)");
@@ -163,8 +175,10 @@ impl LiveView {
     }
 }
 
-/// Applies the keys pressed since the last call; Ctrl-C interrupts the process group.
-fn read_keys(state: &mut TuiState, rec: &Recording) {
+/// Applies the keys pressed since the last call; Ctrl-C interrupts the process group. Whether
+/// a key was pressed.
+fn read_keys(state: &mut TuiState, rec: &Recording) -> bool {
+    let mut any = false;
     while let Ok(true) = event::poll(Duration::ZERO) {
         let Ok(Event::Key(key)) = event::read() else {
             continue;
@@ -172,6 +186,7 @@ fn read_keys(state: &mut TuiState, rec: &Recording) {
         if key.kind != KeyEventKind::Press {
             continue;
         }
+        any = true;
         match key.code {
             KeyCode::Char('c') if key.modifiers.contains(KeyModifiers::CONTROL) => interrupt_process_group(),
             KeyCode::Char(c) => state.on_key(c, tui::newest_s(rec)),
@@ -182,6 +197,7 @@ fn read_keys(state: &mut TuiState, rec: &Recording) {
             _ => {}
         }
     }
+    any
 }
 
 /// Sends SIGINT to this process's group: what the terminal does on Ctrl-C outside raw mode (the

@@ -674,3 +674,68 @@ mod params_tests {
         assert!(p.take_request().is_some());
     }
 }
+
+#[cfg(test)]
+mod params_properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn any_key() -> impl Strategy<Value = ParamKey> {
+        prop_oneof![
+            Just(ParamKey::Up),
+            Just(ParamKey::Down),
+            Just(ParamKey::Increase),
+            Just(ParamKey::Decrease),
+            Just(ParamKey::Toggle),
+            Just(ParamKey::Send),
+        ]
+    }
+
+    proptest! {
+        // PROPTEST_CASES sets the count (default 256).
+        #[test]
+        fn any_text_steps_without_panic_and_a_weight_scales_by_its_factor(
+            text in ".{0,40}",
+            x in 1e-6f64..1e6,
+            up in any::<bool>(),
+        ) {
+            for (_, step) in EDITABLE {
+                let _ = stepped(&text, step, up);
+            }
+            let y: f64 = stepped(&format!("{x:?}"), Step::Factor(1.1), up).unwrap().parse().unwrap();
+            let want = if up { x * 1.1 } else { x / 1.1 };
+            prop_assert!(((y - want) / want).abs() < 1e-5, "{x} → {y}, want {want}");
+        }
+
+        #[test]
+        fn any_keys_and_replies_keep_one_request_at_a_time_and_a_row_selected(
+            keys in proptest::collection::vec((any_key(), any::<u64>(), any::<u32>(), any::<u32>()), 0..60),
+        ) {
+            let values = [("controller.q", "[1.0, 0.0, 2.0, 0.0]"), ("controller.switching", "true"), ("controller.g", "[1.0]")];
+            let mut p = ParamsPage::new(values.map(|(k, v)| (k.to_string(), v.to_string())), true);
+            let mut now = 0;
+            let mut next_id = 0;
+            for (key, id, status, source) in keys {
+                p.on_key(key);
+                prop_assert!(p.selected < p.rows.len());
+                if let Some(edit) = p.take_request() {
+                    prop_assert!(!p.waiting(), "a second request while one is in flight");
+                    prop_assert!(step_of(&edit.key).is_some());
+                    next_id += 1;
+                    p.sent(next_id, edit, now);
+                }
+                let reply = OperatorReply {
+                    id: if id % 2 == 0 { next_id } else { id },
+                    effective_ns: id,
+                    status,
+                    source,
+                    text: twip_shared_types::operate::FixedText::raw(status, [0xff; 1024]),
+                };
+                let _ = p.on_reply(&reply, Some(id / 2));
+                now += id % 4_000_000_000;
+                p.tick(now);
+                let _ = p.answer.as_ref().map(ParamAnswer::line);
+            }
+        }
+    }
+}
