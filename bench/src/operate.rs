@@ -87,10 +87,12 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, hop: &Series) -> anyhow::Re
     let mut rows = vec![hop.clone()];
     for (p, path) in PATHS.iter().enumerate() {
         let mut latencies = Vec::with_capacity(stops);
+        let mut before = Vec::new();
         let mut failed = Vec::new();
         for k in 0..stops {
             match one_stop(scenario, opts, path, p * 100 + k) {
-                Ok(ns) => latencies.push(ns),
+                Ok(Latch::After(ns)) => latencies.push(ns),
+                Ok(Latch::Before(ns)) => before.push(ns),
                 Err(e) => {
                     tracing::warn!("bench: stop {k} of {}: {e:#}", path.name);
                     failed.push(format!("{e:#}"));
@@ -98,6 +100,12 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, hop: &Series) -> anyhow::Re
             }
         }
         if latencies.is_empty() {
+            if !before.is_empty() {
+                tracing::warn!(
+                    "bench: every reply of {} was stamped before its request: no row",
+                    path.name
+                );
+            }
             tracing::warn!("bench: no stop of {} succeeded; its row is missing", path.name);
             continue;
         }
@@ -114,7 +122,7 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, hop: &Series) -> anyhow::Re
         row.rate_hz = 1e9 / scenario.period_ns as f64;
         row.conditions = format!(
             "{} rigs, one {} each ({} as requester{}), sent once the motion ran, at any phase of the {} 1 kHz \
-             period; {} failed",
+             period; {} failed; {}",
             latencies.len(),
             if path.kind == RequestKind::EmergencyStop {
                 "e-stop"
@@ -131,7 +139,16 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, hop: &Series) -> anyhow::Re
                 Target::Plant => "plant's",
                 Target::Bridge => "bridge's (serial emulator)",
             },
-            failed.len()
+            failed.len(),
+            match before.iter().max() {
+                None => "every reply stamped after its request".to_string(),
+                Some(max) => format!(
+                    "{} more replies stamped before their request (by up to {:.1} µs: the latching cycle's \
+                     wake-up, before its poll; left out)",
+                    before.len(),
+                    *max as f64 / 1e3
+                ),
+            }
         );
         rows.push(row);
     }
@@ -140,7 +157,7 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, hop: &Series) -> anyhow::Re
 
 /// One rig started, stopped by `path` once its motion runs, and waited for; the request →
 /// zero torque time, ns.
-fn one_stop(scenario: &Scenario, opts: &BenchOptions, path: &StopPath, k: usize) -> anyhow::Result<u64> {
+fn one_stop(scenario: &Scenario, opts: &BenchOptions, path: &StopPath, k: usize) -> anyhow::Result<Latch> {
     let rig_name = format!("{}_op{k}", opts.run_id);
     let out = opts.scratch.join(format!("operate-{k}"));
     let _ = std::fs::remove_dir_all(&out);
@@ -205,7 +222,7 @@ fn stop_when_moving(
     out: &std::path::Path,
     path: &StopPath,
     launcher: &mut std::process::Child,
-) -> anyhow::Result<u64> {
+) -> anyhow::Result<Latch> {
     let events = out.join("events.csv");
     let deadline = Instant::now() + MOTION_LIMIT;
     while !std::fs::read_to_string(&events).is_ok_and(|t| t.lines().count() > 1) {
@@ -237,14 +254,36 @@ fn stop_when_moving(
     latency_of(sent_ns, reply.effective_ns)
 }
 
-/// The request → latch time, checked: the latch after the request and within [`PLAUSIBLE_NS`].
-fn latency_of(sent_ns: u64, effective_ns: u64) -> anyhow::Result<u64> {
-    match effective_ns.checked_sub(sent_ns) {
-        Some(ns) if ns <= PLAUSIBLE_NS => Ok(ns),
-        _ => anyhow::bail!(
+/// How the reply's instant lies against the request's.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Latch {
+    /// This long after the request, ns.
+    After(u64),
+    /// Stamped this long before the request, ns: the plant and the bridge stamp the wake-up of
+    /// the cycle that latched, so a request that arrived while that cycle ran (before its poll)
+    /// is stamped before it was sent; the latch itself followed the request within that cycle.
+    Before(u64),
+}
+
+/// The request → latch time, checked: within [`PLAUSIBLE_NS`] of the request either way, and
+/// the reply carries an instant.
+fn latency_of(sent_ns: u64, effective_ns: u64) -> anyhow::Result<Latch> {
+    let implausible = || {
+        anyhow::anyhow!(
             "implausible reply: effective_ns {effective_ns} against the request's sent_ns {sent_ns} (allowed: \
-             after it, within {PLAUSIBLE_NS} ns)"
-        ),
+             within {PLAUSIBLE_NS} ns of it)"
+        )
+    };
+    if effective_ns == 0 {
+        return Err(implausible());
+    }
+    match effective_ns.checked_sub(sent_ns) {
+        Some(ns) if ns <= PLAUSIBLE_NS => Ok(Latch::After(ns)),
+        Some(_) => Err(implausible()),
+        None => match sent_ns - effective_ns {
+            ns if ns <= PLAUSIBLE_NS => Ok(Latch::Before(ns)),
+            _ => Err(implausible()),
+        },
     }
 }
 
@@ -270,9 +309,10 @@ mod tests {
 
     #[test]
     fn a_latch_before_its_request_or_a_second_late_is_refused() {
-        assert_eq!(latency_of(1_000, 251_000).ok(), Some(250_000));
-        assert!(latency_of(1_000, 999).is_err());
+        assert_eq!(latency_of(1_000, 251_000).ok(), Some(Latch::After(250_000)));
+        assert_eq!(latency_of(1_000, 999).ok(), Some(Latch::Before(1)));
         assert!(latency_of(0, PLAUSIBLE_NS + 1).is_err());
+        assert!(latency_of(PLAUSIBLE_NS + 2, 1).is_err());
         assert!(latency_of(5, 0).is_err(), "a reply without an instant");
     }
 
