@@ -654,10 +654,11 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             "bridge: {what} requested by an operator (pid {}): disarmed",
             request.requester_pid
         );
+        // The disarm's own instant: `now` is the tick's wake-up, which may precede the request.
         stops.reply(
             &request,
             ReplyStatus::Done,
-            now,
+            monotonic_now_ns().max(now),
             &format!("{what}: the bridge disarmed, zero torque, the run ends"),
         );
         transition

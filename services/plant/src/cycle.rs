@@ -342,9 +342,10 @@ fn recording_failure(ports: &mut Ports, now: u64) -> Option<f64> {
 /// What the plant answers a request on the stop service that is not a stop.
 pub(crate) const STOPS_ONLY: &str = "the plant takes stop and e-stop requests only";
 
-/// Ends the run on an operator's stop or e-stop (`kind`, from `request`) at `now`, `when` in
-/// words: the event naming who asked, a last sample of `state` under zero torque that says the
-/// run is over, the requester's answer; the run's outcome (operator_stop or emergency_stop).
+/// Ends the run on an operator's stop or e-stop (`kind`, from `request`) in the cycle of `now`,
+/// `when` in words: the event naming who asked, a last sample of `state` under zero torque that
+/// says the run is over, the requester's answer stamped with the latch's instant; the run's
+/// outcome (operator_stop or emergency_stop).
 pub(crate) fn answer_stop(
     ports: &mut Ports,
     kind: RequestKind,
@@ -358,12 +359,14 @@ pub(crate) fn answer_stop(
         RequestKind::EmergencyStop => (EventKind::EmergencyStop, RigExit::EmergencyStop, "emergency stop"),
         _ => (EventKind::StopRequested, RigExit::OperatorStop, "stop"),
     };
-    ports.events.send(now, event, who);
+    // The latch's own instant: `now` is the cycle's wake-up, which may precede the request.
+    let latched_ns = monotonic_now_ns().max(now);
+    ports.events.send(latched_ns, event, who);
     ports.states.send(now, state, 0.0, STATE_FINISHED | STATE_ZERO_TORQUE);
     ports.stops.reply(
         request,
         ReplyStatus::Done,
-        now,
+        latched_ns,
         &format!("{what} {when}: zero torque from this instant, the run ends"),
     );
     tracing::warn!(
