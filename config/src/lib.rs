@@ -28,7 +28,7 @@ pub use error::ConfigError;
 pub use overrides::fragment_overrides;
 pub use scenario::{ExternalConfig, MonitorConfig, RealTime, Scenario};
 pub use schema::{
-    ControlPolicyName, ControllerSection, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection,
+    ControlPolicyName, ControllerSection, FoxgloveControlName, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection,
     FaultEntry, JitterName, LaunchFile, LawName, MonitorSection, ParamsOverride, PidSection, PlantModeName,
     PlantSection, RigSection, RtSection, SwitchingLawName, TargetKind, TargetSection, TriggerName, WakeName,
 };

@@ -3,7 +3,7 @@
 
 use crate::faults::FaultSchedule;
 use crate::hardware::{Hardware, PlantBackend};
-use crate::schema::{ControlPolicyName, LaunchFile, LawName, TriggerName, WakeName};
+use crate::schema::{ControlPolicyName, FoxgloveControlName, LaunchFile, LawName, TriggerName, WakeName};
 use serde::Serialize;
 use std::path::PathBuf;
 use twip_controller::{ControlLaw, Controller, Design, DesignParams, LawOptions, MeasuredDelayOptions};
@@ -119,6 +119,8 @@ pub struct MonitorConfig {
     pub foxglove_origins: Vec<String>,
     /// Whether live parameter changes are accepted (`monitor.control`).
     pub control: ControlPolicyName,
+    /// Who may change live parameters from Foxglove (`monitor.foxglove_control`).
+    pub foxglove_control: FoxgloveControlName,
 }
 
 impl Scenario {

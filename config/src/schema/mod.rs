@@ -58,6 +58,24 @@ pub struct MonitorSection {
     /// Who may change live parameters of the running rig: `"loopback"` (this user's processes on
     /// this machine: `twip-rig param`, the terminal view) or `"off"`. An e-stop is never refused.
     pub control: ControlPolicyName,
+    /// Who may change live parameters from Foxglove (the Foxglove server's Parameters
+    /// capability): `"off"` (the default), `"loopback"` (clients on this machine) or `"token"`
+    /// (clients that give the token of `TWIP_CONTROL_TOKEN` in the URL, `?token=…`). The token
+    /// itself is never in a file. A stop or an e-stop from Foxglove is never refused.
+    pub foxglove_control: FoxgloveControlName,
+}
+
+/// `monitor.foxglove_control`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FoxgloveControlName {
+    /// No parameter changes from Foxglove (reads, stops and e-stops still work).
+    #[default]
+    Off,
+    /// Changes from clients whose address is a loopback address.
+    Loopback,
+    /// Changes from clients that present the control token at the handshake.
+    Token,
 }
 
 /// `monitor.control`.

@@ -33,6 +33,7 @@ pub(super) fn validate(check: &Checker<'_>, m: &MonitorSection) -> Result<Monito
             })
             .collect::<Result<_, _>>()?,
         control: m.control,
+        foxglove_control: m.foxglove_control,
     })
 }
 

@@ -3,11 +3,23 @@
 //! `foxglove.websocket.v1` of PlotJuggler and older apps) serving the run's channels with the
 //! topics, schema names and JSON Schemas of `run.mcap` (`[monitor] foxglove = "host:port"`).
 //!
-//! View-only: `serverInfo` (no capabilities) and `advertise` on connect, `subscribe` and
-//! `unsubscribe` from the client, each recorded message a binary `messageData` frame; anything
-//! else a client sends is refused with a `status` error ([`protocol`]). The handshake
-//! ([`http`]) and the framing ([`ws`]) are our own pure codecs, so that every limit is the
-//! server's to enforce and to count.
+//! `serverInfo` and `advertise` on connect, `subscribe` and `unsubscribe` from the client, each
+//! recorded message a binary `messageData` frame ([`protocol`]). The handshake ([`http`]) and
+//! the framing ([`ws`]) are our own pure codecs, so that every limit is the server's to enforce
+//! and to count.
+//!
+//! Started with a control link ([`FoxgloveServer::start_operable`], the rig's own monitor), it
+//! also offers the capabilities `parameters` and `parametersSubscribe` (the live keys as
+//! `twip-rig param` names them, `controller.q`, with their values in force: [`params`]) and
+//! `services` (`/twip/estop` and `/twip/stop`, JSON, for Foxglove's Call Service panel). A
+//! `setParameters` is one parameter request to the controller's worker on the client's behalf
+//! (requester Foxglove, origin `foxglove client <address>`), sent through the link and never
+//! waited for: the client gets `parameterValues` of the value in force when the reply comes (or
+//! [`SET_DEADLINE`] passes), with a `status` carrying the refusal when refused. Who may change
+//! parameters is decided at the handshake ([`control`]: `monitor.foxglove_control`); every client
+//! may read them and subscribe to their updates (a `parameterValues` for each recorded `/params`
+//! change, whoever made it), and every client may stop or e-stop the rig: a stop is never refused.
+//! A client makes at most [`SETS_PER_S`] changes a second and one at a time.
 //!
 //! One thread, all sockets non-blocking, every client served in turn with bounded work per turn:
 //! no client can delay another by more than a turn's work, or the monitor at all. The monitor
@@ -18,10 +30,13 @@
 //! deadline, the bytes buffered for each client and for all, and how long a client may accept
 //! nothing before it is closed. A client gets at most one subscription per advertised channel.
 
+pub mod control;
 mod http;
+mod params;
 mod protocol;
 mod ws;
 
+pub use control::{Access, TOKEN_ENV};
 pub use http::{DEFAULT_ORIGINS, OriginPolicy, SUBPROTOCOLS};
 
 use anyhow::Context;
@@ -30,13 +45,16 @@ use protocol::{ClientOp, Status, Subscriptions};
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
-use std::sync::Arc;
+use control::Right;
+use params::ParamTable;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use twip_monitor::record::{ChannelInfo, LiveSink, Stream};
 use twip_shared_types::TimeNs;
+use twip_shared_types::operate::{FixedText, OperatorReply, OperatorRequest, ReplyStatus, RequestKind, Requester};
 use ws::{Decoder, Incoming, Kind};
 
 /// Messages waiting for the server thread; beyond, new ones are dropped (and counted).
@@ -57,6 +75,29 @@ const CLOSE_GRACE: Duration = Duration::from_secs(1);
 const LOG_BURST: u32 = 20;
 /// See [`LOG_BURST`].
 const LOG_WINDOW: Duration = Duration::from_secs(10);
+/// Parameter changes a client may ask for per second (and this many at once after a pause).
+pub const SETS_PER_S: usize = 5;
+/// Parameter changes waiting for the controller's answer, all clients.
+const MAX_IN_FLIGHT: usize = 8;
+/// A change the controller has not answered within this is answered to the client as unknown.
+pub const SET_DEADLINE: Duration = Duration::from_secs(2);
+/// Requests and replies the control link holds each way.
+const LINK_DEPTH: usize = 16;
+/// The services (id, name, type, what it does).
+const SERVICES: [(u32, &str, &str, &str); 2] = [
+    (
+        1,
+        "/twip/estop",
+        "twip.EmergencyStop",
+        "Emergency stop: zero torque at once (a hardware bridge disarms), the run ends as emergency_stop. Never refused.",
+    ),
+    (
+        2,
+        "/twip/stop",
+        "twip.Stop",
+        "Stop: the run ends now with zero torque (its resting end), as `twip-rig stop` does. Never refused.",
+    ),
+];
 
 /// The server's lines about connections, at most [`LOG_BURST`] each [`LOG_WINDOW`] (the rest
 /// counted in one line): hostile clients cannot fill the run's log or its disk.
@@ -166,6 +207,83 @@ struct Outgoing {
     json: Vec<u8>,
 }
 
+/// What a server with a control link starts from: who may change parameters, and the live
+/// parameters' values at the start of the run (`twip_config::live::values`).
+#[derive(Debug)]
+pub struct ControlSetup {
+    /// Who may change parameters.
+    pub access: Access,
+    /// Each live key and its value, TOML.
+    pub values: Vec<(&'static str, String)>,
+}
+
+/// The monitor's end of the control link: the requests the server's clients made, to publish,
+/// and the replies of the rig, to hand back. Neither side ever waits on it.
+pub struct ControlLink {
+    requests: Receiver<OperatorRequest>,
+    stop: Arc<Mutex<Option<OperatorRequest>>>,
+    replies: SyncSender<OperatorReply>,
+}
+
+impl ControlLink {
+    /// The stop or e-stop a client asked for since the last call, if any (an e-stop wins).
+    pub fn take_stop(&self) -> Option<OperatorRequest> {
+        match self.stop.lock() {
+            Ok(mut slot) => slot.take(),
+            Err(poisoned) => poisoned.into_inner().take(),
+        }
+    }
+
+    /// The parameter requests waiting, oldest first.
+    pub fn take_requests(&self, mut each: impl FnMut(OperatorRequest)) {
+        for _ in 0..LINK_DEPTH {
+            match self.requests.try_recv() {
+                Ok(r) => each(r),
+                Err(_) => return,
+            }
+        }
+    }
+
+    /// Hands a reply of the rig to the server (dropped if its queue is full: the request's
+    /// deadline then answers the client).
+    pub fn reply(&self, reply: OperatorReply) {
+        let _ = self.replies.try_send(reply);
+    }
+}
+
+/// The stop slot: puts `r` unless an e-stop is waiting already (an e-stop is never replaced).
+fn put_stop(slot: &Mutex<Option<OperatorRequest>>, r: OperatorRequest) {
+    let mut slot = match slot.lock() {
+        Ok(s) => s,
+        Err(poisoned) => poisoned.into_inner(),
+    };
+    let waiting_estop = slot.is_some_and(|w| w.kind == RequestKind::EmergencyStop as u32);
+    if !waiting_estop {
+        *slot = Some(r);
+    }
+}
+
+/// What the server thread holds of the control link.
+struct Operate {
+    access: Access,
+    table: ParamTable,
+    requests: SyncSender<OperatorRequest>,
+    stop: Arc<Mutex<Option<OperatorRequest>>>,
+    replies: Receiver<OperatorReply>,
+    in_flight: Vec<InFlight>,
+    next_id: u64,
+}
+
+/// A change sent to the controller and not answered yet.
+struct InFlight {
+    id: u64,
+    client: u64,
+    name: String,
+    text: String,
+    reply_to: Option<String>,
+    deadline: Instant,
+}
+
 /// What the server did and holds, kept by the server thread (read at any time).
 #[derive(Debug, Default)]
 pub struct FoxgloveCounts {
@@ -182,6 +300,10 @@ pub struct FoxgloveCounts {
     pub closed: AtomicU64,
     /// `status` messages sent for refused client messages.
     pub statuses: AtomicU64,
+    /// Parameter changes sent to the controller on a client's behalf.
+    pub changes_sent: AtomicU64,
+    /// Stops and e-stops asked for by clients.
+    pub stops: AtomicU64,
     /// Clients connected now.
     pub clients_now: AtomicU64,
     /// Handshakes in progress now.
@@ -256,13 +378,38 @@ impl FoxgloveServer {
         Self::start_with(addr, channels, Limits::default(), OriginPolicy::default())
     }
 
-    /// Listens on `addr` and serves `channels` within `limits` to clients of `origins`.
+    /// Listens on `addr` and serves `channels` within `limits` to clients of `origins`,
+    /// view-only.
     pub fn start_with(
         addr: SocketAddr,
         channels: &[ChannelInfo],
         limits: Limits,
         origins: OriginPolicy,
     ) -> anyhow::Result<Self> {
+        Self::start_inner(addr, channels, limits, origins, None).map(|(server, _)| server)
+    }
+
+    /// Like [`start_with`](Self::start_with), with the parameters and the stop services of
+    /// `control`; the monitor pumps the returned link every poll.
+    pub fn start_operable(
+        addr: SocketAddr,
+        channels: &[ChannelInfo],
+        limits: Limits,
+        origins: OriginPolicy,
+        control: ControlSetup,
+    ) -> anyhow::Result<(Self, ControlLink)> {
+        let (server, link) = Self::start_inner(addr, channels, limits, origins, Some(control))?;
+        let link = link.context("the control link was not made")?;
+        Ok((server, link))
+    }
+
+    fn start_inner(
+        addr: SocketAddr,
+        channels: &[ChannelInfo],
+        limits: Limits,
+        origins: OriginPolicy,
+        control: Option<ControlSetup>,
+    ) -> anyhow::Result<(Self, Option<ControlLink>)> {
         let listener = TcpListener::bind(addr)
             .with_context(|| format!("cannot listen on {addr} for Foxglove (monitor.foxglove)"))?;
         listener.set_nonblocking(true)?;
@@ -272,9 +419,40 @@ impl FoxgloveServer {
         let counts = Arc::new(FoxgloveCounts::default());
         let stop = Arc::new(AtomicBool::new(false));
         let mut welcome = Vec::new();
-        for text in [server_info_json(), advertise_json(channels)] {
+        let operable = control.is_some();
+        for text in [server_info_json(operable), advertise_json(channels)] {
             ws::encode(Kind::Text, text.as_bytes(), &mut welcome);
         }
+        if operable {
+            ws::encode(Kind::Text, protocol::advertise_services(&SERVICES).as_bytes(), &mut welcome);
+        }
+        let (operate, link) = match control {
+            None => (None, None),
+            Some(setup) => {
+                let (requests, requests_rx) = std::sync::mpsc::sync_channel(LINK_DEPTH);
+                let (replies_tx, replies) = std::sync::mpsc::sync_channel(LINK_DEPTH);
+                let stop = Arc::new(Mutex::new(None));
+                // Request ids: random, so that they do not meet another requester's.
+                let next_id = twip_common::shm::random_bytes::<8>()
+                    .map(u64::from_le_bytes)
+                    .unwrap_or_else(|_| twip_runtime::clock::monotonic_now_ns() ^ u64::from(std::process::id()) << 40);
+                let operate = Operate {
+                    access: setup.access,
+                    table: ParamTable::new(&setup.values),
+                    requests,
+                    stop: Arc::clone(&stop),
+                    replies,
+                    in_flight: Vec::new(),
+                    next_id,
+                };
+                let link = ControlLink {
+                    requests: requests_rx,
+                    stop,
+                    replies: replies_tx,
+                };
+                (Some(operate), Some(link))
+            }
+        };
         let server = Server {
             listener,
             rx,
@@ -287,6 +465,8 @@ impl FoxgloveServer {
             first: 0,
             counts: Arc::clone(&counts),
             log: Log::new(),
+            operate,
+            next_client: 0,
         };
         let stop_flag = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
@@ -296,14 +476,17 @@ impl FoxgloveServer {
                 let _ = ended_tx.send(());
             })
             .context("cannot start the Foxglove server thread")?;
-        Ok(Self {
-            addr,
-            queue: Some(queue),
-            counts,
-            stop,
-            thread: Some(thread),
-            ended,
-        })
+        Ok((
+            Self {
+                addr,
+                queue: Some(queue),
+                counts,
+                stop,
+                thread: Some(thread),
+                ended,
+            },
+            link,
+        ))
     }
 
     /// Where it listens.
@@ -371,13 +554,18 @@ impl Drop for FoxgloveServer {
     }
 }
 
-/// The `serverInfo` message: no capabilities (view-only).
-fn server_info_json() -> String {
+/// The `serverInfo` message: no capabilities (view-only), or, when `operable`, parameters
+/// (read by all, changed by the clients the policy allows) and services in JSON.
+fn server_info_json(operable: bool) -> String {
+    let (capabilities, encodings): (&[&str], &[&str]) = match operable {
+        true => (&["parameters", "parametersSubscribe", "services"], &["json"]),
+        false => (&[], &[]),
+    };
     serde_json::json!({
         "op": "serverInfo",
         "name": "twip-rig monitor",
-        "capabilities": [],
-        "supportedEncodings": [],
+        "capabilities": capabilities,
+        "supportedEncodings": encodings,
         "metadata": {},
         "sessionId": format!("{}", std::process::id()),
     })
@@ -482,8 +670,16 @@ struct Pending {
 
 /// A connected client.
 struct Client {
+    /// Its number, unique in this server's life (indices move).
+    key: u64,
     stream: TcpStream,
     peer: SocketAddr,
+    /// Whether it may change parameters, decided at its handshake.
+    right: Right,
+    /// The parameters whose updates it subscribed to.
+    param_subs: Vec<String>,
+    /// Its parameter changes (one token each).
+    sets: Bucket,
     decoder: Decoder,
     subscriptions: Subscriptions,
     out: OutBuf,
@@ -538,6 +734,10 @@ struct Server {
     first: usize,
     counts: Arc<FoxgloveCounts>,
     log: Log,
+    /// The control link (None: view-only).
+    operate: Option<Operate>,
+    /// The next client's [`Client::key`].
+    next_client: u64,
 }
 
 impl Server {
@@ -550,6 +750,7 @@ impl Server {
                 break;
             }
             progress |= self.serve(now);
+            progress |= self.answer_changes(now);
             self.publish_levels();
             if !progress {
                 std::thread::sleep(TICK);
@@ -732,9 +933,18 @@ impl Server {
         let message_burst = MESSAGES_PER_TURN.min(self.limits.client_messages_per_s.max(1));
         let mut out = http::switching(accepted);
         out.extend_from_slice(&self.welcome);
+        let right = match &self.operate {
+            Some(o) => o.access.right_of(p.peer, accepted.token.as_ref()),
+            None => Right::Refused("this server is view-only".into()),
+        };
+        self.next_client += 1;
         let client = Client {
+            key: self.next_client,
             stream: p.stream,
             peer: p.peer,
+            right,
+            param_subs: Vec::new(),
+            sets: Bucket::new(SETS_PER_S, SETS_PER_S, now),
             decoder,
             subscriptions: Subscriptions::default(),
             out: OutBuf { data: out, sent: 0 },
@@ -761,6 +971,11 @@ impl Server {
                 Err(TryRecvError::Empty) => break,
                 Err(TryRecvError::Disconnected) => return false,
             };
+            if m.channel == channel_id(Stream::Params)
+                && let Some(o) = self.operate.as_mut()
+            {
+                param_recorded(o, &mut self.clients, &m.json, share);
+            }
             let payload = protocol::MESSAGE_DATA_HEADER + m.json.len();
             let frame = ws::encoded_len(payload);
             let (mut sent, mut dropped) = (0, 0);
@@ -872,7 +1087,16 @@ impl Server {
                 Ok(Some(m)) => {
                     handled += 1;
                     c.partial_since = None;
-                    let statuses = handle(c, m, &self.advertised, share, now, &mut self.log);
+                    let statuses = handle(
+                        c,
+                        m,
+                        &self.advertised,
+                        share,
+                        now,
+                        &mut self.log,
+                        self.operate.as_mut(),
+                        &self.counts,
+                    );
                     FoxgloveCounts::add(&self.counts.statuses, statuses);
                 }
                 Ok(None) => {
@@ -930,30 +1154,51 @@ impl Server {
 }
 
 /// Handles one message or control frame of client `c`; returns the status messages sent.
-fn handle(c: &mut Client, m: Incoming, advertised: &[u32], share: usize, now: Instant, log: &mut Log) -> u64 {
+fn handle(
+    c: &mut Client,
+    m: Incoming,
+    advertised: &[u32],
+    share: usize,
+    now: Instant,
+    log: &mut Log,
+    operate: Option<&mut Operate>,
+    counts: &FoxgloveCounts,
+) -> u64 {
     let statuses: Vec<Status> = match m {
-        Incoming::Text(text) => match protocol::decode(&text) {
-            Ok(op) => {
-                let refused = matches!(op, ClientOp::Unsupported(_));
+        Incoming::Text(text) => match (protocol::decode(&text), operate) {
+            (Ok(op @ (ClientOp::Subscribe(_) | ClientOp::Unsubscribe(_))), _) => {
+                c.subscriptions.apply(op, |id| advertised.contains(&id))
+            }
+            (
+                Ok(
+                    op @ (ClientOp::GetParameters(..)
+                    | ClientOp::SetParameters(..)
+                    | ClientOp::SubscribeParameters(_)
+                    | ClientOp::UnsubscribeParameters(_)),
+                ),
+                Some(o),
+            ) => o.parameters(c, op, share, now, log, counts),
+            (Ok(op), _) => {
                 let s = c.subscriptions.apply(op, |id| advertised.contains(&id));
-                if refused {
-                    let why = s.first().map_or("", |s| &s.message);
-                    log.line(true, format_args!("client {}: {why}", c.peer));
-                }
+                let why = s.first().map_or("", |s| &s.message);
+                log.line(true, format_args!("client {}: {why}", c.peer));
                 s
             }
-            Err(e) => vec![protocol::refused(&format!("a text message that does not decode ({e})"))],
+            (Err(e), _) => vec![protocol::refused(&format!("a text message that does not decode ({e})"))],
         },
-        Incoming::Binary(b) => {
-            let what = match b.first() {
-                Some(1) => "a client publish (binary opcode 1)".to_owned(),
-                Some(2) => "a service call (binary opcode 2)".to_owned(),
-                Some(op) => format!("a binary message of opcode {op}"),
-                None => "an empty binary message".to_owned(),
-            };
-            log.line(true, format_args!("client {}: {what} refused", c.peer));
-            vec![protocol::refused(&what)]
-        }
+        Incoming::Binary(b) => match (b.first(), operate) {
+            (Some(2), Some(o)) => o.service_call(c, &b, share, log, counts),
+            (first, _) => {
+                let what = match first {
+                    Some(1) => "a client publish (binary opcode 1)".to_owned(),
+                    Some(2) => "a service call (binary opcode 2)".to_owned(),
+                    Some(op) => format!("a binary message of opcode {op}"),
+                    None => "an empty binary message".to_owned(),
+                };
+                log.line(true, format_args!("client {}: {what} refused", c.peer));
+                vec![protocol::refused(&what)]
+            }
+        },
         Incoming::Ping(payload) => {
             c.queue(share, ws::encoded_len(payload.len()), |out| {
                 ws::encode(Kind::Pong, &payload, out)
@@ -971,6 +1216,286 @@ fn handle(c: &mut Client, m: Incoming, advertised: &[u32], share: usize, now: In
         sent += u64::from(c.queue_text(share, &s.to_json()));
     }
     sent
+}
+
+impl Operate {
+    /// A parameter operation of client `c`; returns the statuses to send (the values are queued
+    /// here).
+    fn parameters(
+        &mut self,
+        c: &mut Client,
+        op: ClientOp,
+        share: usize,
+        now: Instant,
+        log: &mut Log,
+        counts: &FoxgloveCounts,
+    ) -> Vec<Status> {
+        match op {
+            ClientOp::GetParameters(names, id) => {
+                c.queue_text(share, &protocol::parameter_values(self.table.values(&names), id.as_deref()));
+                Vec::new()
+            }
+            ClientOp::SubscribeParameters(names) => {
+                let all = self.table.values(&[]);
+                let names: Vec<String> = match names.is_empty() {
+                    true => all.iter().filter_map(|p| p["name"].as_str().map(str::to_owned)).collect(),
+                    false => names,
+                };
+                let mut unknown = Vec::new();
+                for n in names {
+                    if !self.table.has(&n) {
+                        unknown.push(n.chars().take(80).collect::<String>());
+                    } else if !c.param_subs.contains(&n) {
+                        c.param_subs.push(n);
+                    }
+                }
+                match unknown.first() {
+                    None => Vec::new(),
+                    Some(first) => vec![Status {
+                        level: protocol::Level::Warning,
+                        message: format!(
+                            "subscribeParameterUpdates of `{first}`{} refused: not a live parameter of this rig",
+                            match unknown.len() {
+                                1 => String::new(),
+                                n => format!(" (and {} more)", n - 1),
+                            }
+                        ),
+                    }],
+                }
+            }
+            ClientOp::UnsubscribeParameters(names) => {
+                match names.is_empty() {
+                    true => c.param_subs.clear(),
+                    false => c.param_subs.retain(|n| !names.contains(n)),
+                }
+                Vec::new()
+            }
+            ClientOp::SetParameters(list, id) => {
+                let names: Vec<String> = list.iter().map(|(n, _, _)| n.clone()).collect();
+                match self.set(c, list, id.clone(), now) {
+                    Ok(()) => {
+                        FoxgloveCounts::add(&counts.changes_sent, 1);
+                        Vec::new()
+                    }
+                    Err(why) => {
+                        log.line(true, format_args!("client {}: {why}", c.peer));
+                        // The values in force, as the spec asks of a set with an id.
+                        if id.is_some() {
+                            c.queue_text(share, &protocol::parameter_values(self.table.values(&names), id.as_deref()));
+                        }
+                        vec![Status::error(why)]
+                    }
+                }
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    /// Sends client `c`'s change to the controller; Err: why not (nothing was sent).
+    fn set(
+        &mut self,
+        c: &mut Client,
+        list: Vec<(String, serde_json::Value, Option<String>)>,
+        reply_to: Option<String>,
+        now: Instant,
+    ) -> Result<(), String> {
+        if let Right::Refused(why) = &c.right {
+            return Err(format!("setParameters refused: {why}"));
+        }
+        let [(name, value, kind)] = <[_; 1]>::try_from(list).map_err(|list: Vec<_>| {
+            format!(
+                "setParameters of {} parameters refused: the rig changes one parameter per request (each validated \
+                 as launch.toml is, refused as a whole); send them one at a time",
+                list.len()
+            )
+        })?;
+        let text = self
+            .table
+            .request_text(&name, &value, kind.as_deref())
+            .map_err(|e| format!("setParameters refused: {e}"))?;
+        if let Some(waiting) = self.in_flight.iter().find(|f| f.client == c.key) {
+            return Err(format!(
+                "setParameters of `{name}` refused: one change at a time, and this client's change of `{}` is still \
+                 waiting for the controller's answer",
+                waiting.name
+            ));
+        }
+        if c.sets.available(now) < 1 {
+            return Err(format!(
+                "setParameters of `{name}` refused: at most {SETS_PER_S} changes a second per client; nothing changed"
+            ));
+        }
+        if self.in_flight.len() >= MAX_IN_FLIGHT {
+            return Err(format!(
+                "setParameters of `{name}` refused: {MAX_IN_FLIGHT} changes are waiting for the controller already; \
+                 try again in a moment"
+            ));
+        }
+        self.next_id = self.next_id.wrapping_add(1);
+        let request = OperatorRequest {
+            id: self.next_id,
+            sent_ns: twip_runtime::clock::monotonic_now_ns(),
+            kind: RequestKind::Set as u32,
+            requester: Requester::Foxglove as u32,
+            requester_pid: std::process::id(),
+            reserved: 0,
+            key: FixedText::new(&name),
+            value: FixedText::new(&text),
+            origin: FixedText::new(&origin_of(c.peer)),
+        };
+        match self.requests.try_send(request) {
+            Ok(()) => {}
+            Err(_) => {
+                return Err(format!(
+                    "setParameters of `{name}` refused: the monitor's queue of requests is full; try again in a moment"
+                ));
+            }
+        }
+        c.sets.take(1);
+        self.in_flight.push(InFlight {
+            id: request.id,
+            client: c.key,
+            name,
+            text,
+            reply_to,
+            deadline: now + SET_DEADLINE,
+        });
+        Ok(())
+    }
+
+    /// A service call of client `c`: a stop or an e-stop, never refused; answered at once.
+    fn service_call(&mut self, c: &mut Client, b: &[u8], share: usize, log: &mut Log, counts: &FoxgloveCounts) -> Vec<Status> {
+        let call = match protocol::decode_service_call(b) {
+            Ok(call) => call,
+            Err(e) => {
+                log.line(true, format_args!("client {}: {e}", c.peer));
+                return vec![Status::error(format!("service call refused: {e}"))];
+            }
+        };
+        let kind = match call.service {
+            1 => RequestKind::EmergencyStop,
+            2 => RequestKind::Stop,
+            other => {
+                c.queue_text(
+                    share,
+                    &protocol::service_failure(other, call.call, &format!("no service of id {other} (advertised: 1 /twip/estop, 2 /twip/stop)")),
+                );
+                return Vec::new();
+            }
+        };
+        // The request's payload is not read: a stop takes no argument and is never refused.
+        let origin = origin_of(c.peer);
+        put_stop(
+            &self.stop,
+            OperatorRequest {
+                id: self.next_id.wrapping_add(1 << 63),
+                sent_ns: twip_runtime::clock::monotonic_now_ns(),
+                kind: kind as u32,
+                requester: Requester::Foxglove as u32,
+                requester_pid: std::process::id(),
+                reserved: 0,
+                key: FixedText::default(),
+                value: FixedText::default(),
+                origin: FixedText::new(&origin),
+            },
+        );
+        self.next_id = self.next_id.wrapping_add(1);
+        FoxgloveCounts::add(&counts.stops, 1);
+        let message = match kind {
+            RequestKind::EmergencyStop => format!(
+                "EMERGENCY STOP requested by {origin}: the plant (or the hardware bridge, disarming) applies zero torque \
+                 at once and the run ends as emergency_stop"
+            ),
+            _ => format!("stop requested by {origin}: the run ends now with zero torque"),
+        };
+        let json = serde_json::json!({ "ok": true, "message": message }).to_string();
+        let frame = protocol::service_response(call.service, call.call, &json);
+        c.queue(share, ws::encoded_len(frame.len()), |out| ws::encode(Kind::Binary, &frame, out));
+        Vec::new()
+    }
+}
+
+/// The origin of a request from the client at `peer`, as the events and records show it.
+fn origin_of(peer: SocketAddr) -> String {
+    format!("foxglove client {peer}")
+}
+
+impl Server {
+    /// Answers the changes the controller replied to, and those past their deadline; true if
+    /// any was.
+    fn answer_changes(&mut self, now: Instant) -> bool {
+        let share = self.share();
+        let Some(o) = self.operate.as_mut() else {
+            return false;
+        };
+        let mut answered = Vec::new();
+        for _ in 0..LINK_DEPTH {
+            let Ok(reply) = o.replies.try_recv() else {
+                break;
+            };
+            if let Some(i) = o.in_flight.iter().position(|f| f.id == reply.id) {
+                answered.push((o.in_flight.swap_remove(i), Some(reply)));
+            }
+        }
+        let mut i = 0;
+        while i < o.in_flight.len() {
+            if now >= o.in_flight[i].deadline {
+                answered.push((o.in_flight.swap_remove(i), None));
+            } else {
+                i += 1;
+            }
+        }
+        let progress = !answered.is_empty();
+        for (f, reply) in answered {
+            let status = match reply.map(|r| (ReplyStatus::from_code(r.status), r.text)) {
+                Some((Some(ReplyStatus::Done), _)) => {
+                    o.table.set(&f.name, &f.text);
+                    None
+                }
+                Some((_, text)) => Some(Status::error(format!(
+                    "setParameters of `{}` refused by the rig's controller: {}",
+                    f.name,
+                    text.text().unwrap_or("(a reply that is not text)")
+                ))),
+                None => Some(Status {
+                    level: protocol::Level::Warning,
+                    message: format!(
+                        "setParameters of `{}`: no answer from the rig's controller within {SET_DEADLINE:?}; the change \
+                         may still take effect (watch /params)",
+                        f.name
+                    ),
+                }),
+            };
+            let Some(c) = self.clients.iter_mut().find(|c| c.key == f.client) else {
+                continue;
+            };
+            if let Some(s) = &status {
+                self.log.line(true, format_args!("client {}: {}", c.peer, s.message));
+                FoxgloveCounts::add(&self.counts.statuses, u64::from(c.queue_text(share, &s.to_json())));
+            }
+            let values = o.table.values(std::slice::from_ref(&f.name));
+            c.queue_text(share, &protocol::parameter_values(values, f.reply_to.as_deref()));
+        }
+        progress
+    }
+}
+
+/// A recorded `/params` change (`json`, as the recorder wrote it): the table takes the new
+/// value and each client subscribed to the key gets a `parameterValues` of it.
+fn param_recorded(o: &mut Operate, clients: &mut [Client], json: &[u8], share: usize) {
+    let Ok(v) = serde_json::from_slice::<serde_json::Value>(json) else {
+        return;
+    };
+    let (Some(key), Some(new)) = (v["key"].as_str(), v["new"].as_str()) else {
+        return;
+    };
+    if !o.table.set(key, new) {
+        return;
+    }
+    let text = protocol::parameter_values(o.table.values(&[key.to_owned()]), None);
+    for c in clients.iter_mut().filter(|c| c.param_subs.iter().any(|n| n == key)) {
+        c.queue_text(share, &text);
+    }
 }
 
 #[cfg(test)]

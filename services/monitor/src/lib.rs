@@ -43,7 +43,9 @@ use twip_monitor::intake::Intake;
 use twip_monitor::record::Recorder;
 use twip_runtime::clock::{monotonic_now_ns, sleep_until_ns};
 use twip_runtime::cpu::CpuClock;
-use twip_shared_types::operate::{FixedText, OperatorRequest, OperatorServices, ParamChange, RequestKind, Requester};
+use twip_shared_types::operate::{
+    FixedText, OperatorReply, OperatorRequest, OperatorServices, ParamChange, RequestKind, Requester,
+};
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Heartbeat, Phase, RigEvent, Role, StateSample, TimingStats, TorqueSample,
 };
@@ -109,29 +111,48 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
     std::fs::write(&config_path, provenance.config_file_text())
         .with_context(|| format!("cannot write {}", config_path.display()))?;
     recorder.write_metadata(provenance::METADATA_NAME, &provenance.metadata())?;
-    // Live in Foxglove: the recorder hands each message to the server's queue as well.
+    // Live in Foxglove: the recorder hands each message to the server's queue as well. The
+    // rig's own monitor offers parameters and stops through a control link; a remote one does
+    // not (it publishes nothing).
+    let control = match (scenario.monitor.foxglove, &ports.estop_pub) {
+        (Some(_), Some(_)) => Some(foxglove::ControlSetup {
+            access: foxglove::Access::from_env(scenario.monitor.foxglove_control).map_err(|e| anyhow!(e))?,
+            values: twip_config::live::values(scenario),
+        }),
+        _ => None,
+    };
+    let mut link = None;
     let foxglove = match scenario.monitor.foxglove {
-        Some(addr) => match foxglove::FoxgloveServer::start_with(
-            addr,
-            &recorder.channels(),
-            foxglove::Limits::default(),
-            foxglove::OriginPolicy::with_extra(&scenario.monitor.foxglove_origins),
-        ) {
-            Ok(server) => {
-                tracing::info!(
-                    "monitor: Foxglove live at ws://{} (open a connection to it in Foxglove)",
-                    server.addr()
-                );
-                if let Some(sink) = server.sink() {
-                    recorder.set_live(sink);
+        Some(addr) => {
+            let (channels, limits) = (recorder.channels(), foxglove::Limits::default());
+            let origins = foxglove::OriginPolicy::with_extra(&scenario.monitor.foxglove_origins);
+            let started = match control {
+                Some(setup) => foxglove::FoxgloveServer::start_operable(addr, &channels, limits, origins, setup)
+                    .map(|(server, l)| {
+                        link = Some(l);
+                        server
+                    }),
+                None => foxglove::FoxgloveServer::start_with(addr, &channels, limits, origins),
+            };
+            match started {
+                Ok(server) => {
+                    tracing::info!(
+                        "monitor: Foxglove live at ws://{} (open a connection to it in Foxglove; parameter changes: \
+                         monitor.foxglove_control = {:?})",
+                        server.addr(),
+                        scenario.monitor.foxglove_control
+                    );
+                    if let Some(sink) = server.sink() {
+                        recorder.set_live(sink);
+                    }
+                    Some(server)
                 }
-                Some(server)
+                Err(e) => {
+                    tracing::warn!("monitor: no Foxglove live view: {e:#}");
+                    None
+                }
             }
-            Err(e) => {
-                tracing::warn!("monitor: no Foxglove live view: {e:#}");
-                None
-            }
-        },
+        }
         None => None,
     };
     let life = Lifecycle::new(monotonic_now_ns(), scenario.realtime.connect_timeout_ns);
@@ -145,6 +166,7 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
         reserve: Some(reserve),
         recording_error: None,
         cpu: None,
+        link,
     };
     tracing::info!(
         "monitor of rig {rig:?} recording into {} (waiting up to {:.1} s for the plant)",
@@ -246,8 +268,12 @@ struct Ports {
     heartbeat_pub: Option<Pub<Heartbeat>>,
     /// `None` for a remote monitor.
     events_pub: Option<EventLog>,
-    /// The terminal view's emergency stop to the plant (`None` for a remote monitor).
+    /// The terminal view's and Foxglove's stops to the plant (`None` for a remote monitor).
     estop_pub: Option<Pub<OperatorRequest>>,
+    /// Foxglove's parameter requests to the controller (`None` for a remote monitor).
+    param_pub: Option<Pub<OperatorRequest>>,
+    /// The rig's replies to operator requests, for Foxglove's (`None` for a remote monitor).
+    replies: Option<Sub<OperatorReply>>,
     /// Last, so that the ports are dropped before the node.
     node: RigNode,
 }
@@ -278,6 +304,16 @@ impl Ports {
             } else {
                 None
             },
+            param_pub: if publishing {
+                Some(node.publisher(&OperatorServices::for_rig(node.rig_name()).param_request)?)
+            } else {
+                None
+            },
+            replies: if publishing {
+                Some(node.subscriber(&OperatorServices::for_rig(node.rig_name()).reply, 16)?)
+            } else {
+                None
+            },
             node,
         })
     }
@@ -298,6 +334,8 @@ struct Session<'a> {
     recording_error: Option<String>,
     /// The monitor's own CPU use, from the first poll at or after the motion start.
     cpu: Option<CpuClock>,
+    /// The Foxglove server's requests and the rig's replies (None: no Foxglove control).
+    link: Option<foxglove::ControlLink>,
 }
 
 impl Session<'_> {
@@ -360,6 +398,7 @@ impl Session<'_> {
                     },
                 );
             }
+            self.pump_control(ports);
             match self.intake.life.check(now, stop.load(Ordering::Relaxed)) {
                 Verdict::Continue => {}
                 Verdict::Done(outcome) => {
@@ -443,6 +482,28 @@ impl Session<'_> {
                 intake.param_change(&c, monotonic_now_ns());
             }
         });
+    }
+
+    /// Publishes the Foxglove clients' stop and parameter requests and hands the rig's replies
+    /// back to the server; never waits.
+    fn pump_control(&self, ports: &Ports) {
+        let (Some(link), Some(stops), Some(params), Some(replies)) =
+            (&self.link, &ports.estop_pub, &ports.param_pub, &ports.replies)
+        else {
+            return;
+        };
+        if let Some(r) = link.take_stop() {
+            let what = match RequestKind::from_code(r.kind) {
+                Some(RequestKind::EmergencyStop) => "EMERGENCY STOP",
+                _ => "stop",
+            };
+            tracing::warn!("monitor: {what} from {}", r.origin.text().unwrap_or("a Foxglove client"));
+            transport::publish(stops, r);
+        }
+        link.take_requests(|r| {
+            transport::publish(params, r);
+        });
+        transport::drain(replies, |r: OperatorReply| link.reply(r));
     }
 
     /// Leaves the terminal view and shows the state at the end once more.

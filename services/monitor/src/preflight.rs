@@ -1,5 +1,8 @@
 //! The launcher's preflight: what a run needs of its folder, checked before any process starts.
 //!
+//! A run whose Foxglove control is `"token"` without a usable `TWIP_CONTROL_TOKEN` is refused
+//! here too, with what the token needs.
+//!
 //! A run that cannot record is worse than no run: the services would move the pendulum (and,
 //! on hardware, the motors) with nothing written. So before it spawns anything the launcher
 //! calls [`preflight`]: `rig.out_dir` must be creatable and writable (a probe file is created
@@ -99,6 +102,10 @@ fn mib(bytes: u64) -> String {
 /// Checks that `scenario`'s run folder is writable and has room for its recording; creates the
 /// folder if needed. Call it before spawning any service.
 pub fn preflight(scenario: &Scenario) -> anyhow::Result<()> {
+    // Foxglove control by token needs the token before anything starts (never its value here).
+    if scenario.monitor.foxglove.is_some() {
+        crate::foxglove::Access::from_env(scenario.monitor.foxglove_control).map_err(|e| anyhow::anyhow!(e))?;
+    }
     let dir = &scenario.out_dir;
     std::fs::create_dir_all(dir).map_err(|e| PreflightError::NotWritable {
         path: dir.clone(),

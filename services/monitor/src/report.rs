@@ -112,7 +112,7 @@ fn param_changes_section(o: &mut String, rec: &Recording) {
     let _ = writeln!(o, "\n## Live parameter changes\n");
     let _ = writeln!(
         o,
-        "Each changed by an operator while the rig ran (`twip-rig param set`), validated as launch.toml is and in \
+        "Each changed by an operator while the rig ran (`twip-rig param set`, Foxglove's Parameters panel), validated as launch.toml is and in \
          effect from a control period boundary; the lockstep twin above applies the same changes at the same \
          instants.\n"
     );
@@ -122,7 +122,13 @@ fn param_changes_section(o: &mut String, rec: &Recording) {
     );
     for c in &rec.param_changes {
         let text = |t: Option<&str>| t.unwrap_or("?").replace('|', "\\|");
-        let who = twip_shared_types::operate::Requester::from_code(c.requester).map_or("unknown", |r| r.name());
+        let requester = twip_shared_types::operate::Requester::from_code(c.requester);
+        let who = requester.map_or("unknown", |r| r.name());
+        // A Foxglove change names its client (the pid is the monitor's).
+        let client = match requester {
+            Some(twip_shared_types::operate::Requester::Foxglove) => format!(", {}", text(c.origin.text())),
+            _ => String::new(),
+        };
         let at = if c.effective_ns == 0 {
             "pending".to_owned()
         } else {
@@ -130,7 +136,7 @@ fn param_changes_section(o: &mut String, rec: &Recording) {
         };
         let _ = writeln!(
             o,
-            "| {} | {at} | `{}` | `{}` | `{}` | {who} (pid {}) |",
+            "| {} | {at} | `{}` | `{}` | `{}` | {who} (pid {}{client}) |",
             c.seq,
             text(c.key.text()),
             text(c.old.text()),

@@ -106,6 +106,8 @@ pub struct Accepted {
     pub accept_key: String,
     /// Bytes of the request head (what follows is the client's first frames).
     pub head_len: usize,
+    /// The control token of the URL's query (`?token=…`), if it gave one.
+    pub token: Option<super::control::Secret>,
 }
 
 /// What the bytes received so far say.
@@ -148,6 +150,7 @@ pub fn decide(bytes: &[u8], origins: &OriginPolicy) -> Handshake {
             subprotocol,
             accept_key: tungstenite::handshake::derive_accept_key(key.as_bytes()),
             head_len,
+            token: request.path.and_then(super::control::token_in_target),
         }),
         Err(refusal) => Handshake::Refuse(refusal),
     }
