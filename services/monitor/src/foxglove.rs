@@ -1279,11 +1279,13 @@ impl Operate {
                     }
                     Err(why) => {
                         log.line(true, format_args!("client {}: {why}", c.peer));
-                        // The values in force, as the spec asks of a set with an id.
+                        // The refusal, then the values in force, as the spec asks of a set with an id.
+                        let sent = c.queue_text(share, &Status::error(why).to_json());
+                        FoxgloveCounts::add(&counts.statuses, u64::from(sent));
                         if id.is_some() {
                             c.queue_text(share, &protocol::parameter_values(self.table.values(&names), id.as_deref()));
                         }
-                        vec![Status::error(why)]
+                        Vec::new()
                     }
                 }
             }

@@ -110,7 +110,12 @@ impl ParamTable {
         };
         let wrong = |takes: &str| Err(format!("`{name}` = {}: {takes}; nothing changed", given()));
         let text = match (current, value) {
-            (_, Json::Null) => return wrong("a live parameter cannot be unset (takes a value)"),
+            (_, Json::Null) => {
+                return wrong(
+                    "a live parameter cannot be unset (null: no value, or a NaN or ∞ that JSON writes as null); it takes \
+                     a finite value",
+                );
+            }
             (toml::Value::Boolean(_), Json::Bool(b)) if kind.is_none() => b.to_string(),
             (toml::Value::Boolean(_), _) => return wrong("takes a boolean (true or false)"),
             (toml::Value::String(_), Json::String(s)) if kind.is_none() => toml::Value::String(s.clone()).to_string(),
@@ -171,7 +176,8 @@ mod tests {
         let t = table();
         assert_eq!(t.request_text("controller.q", &json!([800, 10, 10, 10.5]), None).as_deref(), Ok("[800.0, 10.0, 10.0, 10.5]"));
         assert_eq!(t.request_text("controller.switching", &json!(false), None).as_deref(), Ok("false"));
-        assert_eq!(t.request_text("controller.switching_law", &json!("sat\"x"), None).as_deref(), Ok("\"sat\\\"x\""));
+        let quoted = t.request_text("controller.switching_law", &json!("sat\"x"), None).unwrap();
+        assert_eq!(parse_toml(&quoted), Some(toml::Value::String("sat\"x".into())));
         assert_eq!(t.request_text("controller.r", &json!(2), Some("float64")).as_deref(), Ok("2.0"));
         for (name, value, kind, says) in [
             ("controller.switching", json!("yes"), None, "boolean"),

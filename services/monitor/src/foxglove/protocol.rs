@@ -135,7 +135,13 @@ fn checked_id(op: &str, id: Option<String>) -> Result<Option<String>, String> {
 
 /// Decodes a text message; the error says which field is wrong and why.
 pub fn decode(text: &str) -> Result<ClientOp, String> {
-    let head: RawOp = serde_json::from_str(text).map_err(|e| format!("not a Foxglove client message: {e}"))?;
+    let head: RawOp = serde_json::from_str(text).map_err(|e| {
+        let hint = match text.contains("NaN") || text.contains("Infinity") {
+            true => " (NaN and Infinity are not JSON numbers: a parameter takes finite numbers)",
+            false => "",
+        };
+        format!("not a Foxglove client message: {e}{hint}")
+    })?;
     match head.op.as_str() {
         "subscribe" => serde_json::from_str::<RawSubscribe>(text)
             .map(|s| ClientOp::Subscribe(s.subscriptions.into_iter().map(|s| (s.id, s.channel_id)).collect()))
@@ -503,8 +509,9 @@ mod tests {
             Ok(ClientOp::SetParameters(vec![("a".into(), serde_json::Value::Null, None)], None))
         );
         for (bad, says) in [
-            (r#"{"op":"setParameters","parameters":[{"name":"a","value":NaN}]}"#, "setParameters"),
-            (r#"{"op":"setParameters","parameters":[{"name":"a","value":1e999}]}"#, "setParameters"),
+            (r#"{"op":"setParameters","parameters":[{"name":"a","value":NaN}]}"#, "finite numbers"),
+            (r#"{"op":"setParameters","parameters":[{"name":"a","value":-Infinity}]}"#, "finite numbers"),
+            (r#"{"op":"setParameters","parameters":[{"name":"a","value":1e999}]}"#, "out of range"),
             (r#"{"op":"setParameters","parameters":{"name":"a"}}"#, "parameters"),
             (r#"{"op":"setParameters","parameters":[{"name":1,"value":1}]}"#, "setParameters"),
             (r#"{"op":"getParameters","parameterNames":["a"],"id":7}"#, "id"),
