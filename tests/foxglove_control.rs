@@ -277,17 +277,27 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
     for k in 0..40 {
         set(&mut a, "controller.r", json!(-1.0), &format!("f{k}"));
     }
+    // Each answered by its status, then its values (in the order the answers come).
     let (mut limited, mut by_controller) = (0, 0);
-    for k in 0..40 {
-        let (_, statuses) = values_of(&mut a, &format!("f{k}"));
-        let said = statuses.last().map(|s| s["message"].to_string()).unwrap_or_default();
-        if said.contains("one change at a time") || said.contains("changes a second") {
+    let mut answered = std::collections::HashSet::new();
+    let mut last_status = String::new();
+    while answered.len() < 40 {
+        let (m, _) = until(&mut a, |m| matches!(m, In::Json(v) if v["op"] == "status" || v["op"] == "parameterValues"));
+        let In::Json(v) = m else { unreachable!() };
+        if v["op"] == "status" {
+            last_status = v["message"].to_string();
+            continue;
+        }
+        let id = v["id"].as_str().unwrap_or_default().to_owned();
+        if last_status.contains("one change at a time") || last_status.contains("changes a second") {
             limited += 1;
-        } else if said.contains("refused by the rig's controller") {
+        } else if last_status.contains("refused by the rig's controller") {
             by_controller += 1;
         } else {
-            panic!("f{k}: {said}");
+            panic!("{id}: {last_status}");
         }
+        assert!(answered.insert(id), "{v}");
+        last_status.clear();
     }
     assert!(limited >= 30 && by_controller >= 1, "{limited} limited, {by_controller} sent");
     send(&mut a, &json!({"op": "getParameters", "parameterNames": ["controller.r"], "id": "r"}));

@@ -1515,6 +1515,136 @@ mod tests {
             other => panic!("expected a text message, got {other:?}"),
         }
     }
+    type Ws = WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>;
+
+    fn connect(addr: SocketAddr, path: &str) -> Ws {
+        let url = format!("ws://{addr}{path}");
+        let mut request = tungstenite::client::IntoClientRequest::into_client_request(url.as_str())
+            .unwrap_or_else(|e| panic!("{e}"));
+        request.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            "foxglove.sdk.v1".parse().unwrap_or_else(|_| panic!()),
+        );
+        let (mut ws, _) = tungstenite::connect(request).unwrap_or_else(|e| panic!("{e}"));
+        if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = ws.get_mut() {
+            tcp.set_read_timeout(Some(Duration::from_secs(5))).unwrap_or_else(|e| panic!("{e}"));
+        }
+        ws
+    }
+
+    /// A server with a control link to a fake rig, whose controller answers each change with
+    /// `status` after the link was pumped.
+    fn operable(access: Access) -> (FoxgloveServer, ControlLink) {
+        let setup = ControlSetup {
+            access,
+            values: vec![("controller.r", "1.0".into()), ("controller.switching", "true".into())],
+        };
+        let any_port = SocketAddr::from(([127, 0, 0, 1], 0));
+        FoxgloveServer::start_operable(any_port, &[], Limits::default(), OriginPolicy::default(), setup)
+            .unwrap_or_else(|e| panic!("{e:#}"))
+    }
+
+    /// Answers every request waiting on `link` with `status` and `text`; the requests.
+    fn answer(link: &ControlLink, status: ReplyStatus, text: &str) -> Vec<OperatorRequest> {
+        let mut asked = Vec::new();
+        link.take_requests(|r| asked.push(r));
+        for r in &asked {
+            link.reply(OperatorReply {
+                id: r.id,
+                status: status as u32,
+                text: FixedText::new(text),
+                ..OperatorReply::default()
+            });
+        }
+        asked
+    }
+
+    /// Text messages until `want` matches one (within the read timeout); the others are returned.
+    fn until(ws: &mut Ws, want: impl Fn(&serde_json::Value) -> bool) -> (serde_json::Value, Vec<serde_json::Value>) {
+        let mut passed = Vec::new();
+        loop {
+            let v = text(ws);
+            if want(&v) {
+                return (v, passed);
+            }
+            passed.push(v);
+        }
+    }
+
+    #[test]
+    fn a_flood_of_sets_is_one_at_a_time_and_each_refusal_answered() {
+        let (server, link) = operable(Access::Loopback);
+        let mut ws = connect(server.addr(), "/");
+        let info = text(&mut ws);
+        assert_eq!(info["capabilities"], serde_json::json!(["parameters", "parametersSubscribe", "services"]));
+        for k in 0..40 {
+            let m = serde_json::json!({"op": "setParameters", "parameters": [{"name": "controller.r", "value": 2.0}], "id": format!("f{k}")});
+            if let Err(e) = ws.send(Message::Text(m.to_string())) {
+                panic!("{e}");
+            }
+        }
+        // The refusals of f1.. come at once; f0 waits for the controller.
+        let (last, _) = until(&mut ws, |v| v["id"] == "f39");
+        assert_eq!(last["op"], "parameterValues");
+        let sent = loop {
+            let asked = answer(&link, ReplyStatus::Done, "ok");
+            if !asked.is_empty() {
+                break asked;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        assert_eq!(sent.len(), 1, "one change at a time");
+        assert_eq!((sent[0].key.text(), sent[0].value.text()), (Some("controller.r"), Some("2.0")));
+        assert_eq!(sent[0].requester, Requester::Foxglove as u32);
+        assert_eq!(sent[0].origin.text().map(|o| o.starts_with("foxglove client 127.0.0.1:")), Some(true));
+        let (f0, statuses) = until(&mut ws, |v| v["id"] == "f0");
+        assert!(statuses.is_empty(), "{statuses:?}");
+        assert_eq!(f0["parameters"][0]["value"], 2.0);
+        assert_eq!(FoxgloveCounts::get(&server.counts().changes_sent), 1);
+    }
+
+    #[test]
+    fn the_estop_service_is_never_refused_and_an_estop_is_never_replaced_by_a_stop() {
+        let (server, link) = operable(Access::Off);
+        let mut ws = connect(server.addr(), "/");
+        let services = until(&mut ws, |v| v["op"] == "advertiseServices").0;
+        assert_eq!(services["services"][0]["name"], "/twip/estop");
+        let call = |ws: &mut Ws, service: u32| {
+            let mut b = vec![2];
+            for w in [service, 9, 4] {
+                b.extend_from_slice(&w.to_le_bytes());
+            }
+            b.extend_from_slice(b"json{}");
+            if let Err(e) = ws.send(Message::Binary(b)) {
+                panic!("{e}");
+            }
+            match ws.read() {
+                Ok(Message::Binary(r)) => r,
+                other => panic!("{other:?}"),
+            }
+        };
+        let r = call(&mut ws, 1);
+        assert_eq!((r[0], &r[13..17]), (3, &b"json"[..]));
+        let r = call(&mut ws, 2);
+        assert_eq!(r[0], 3);
+        let stop = link.take_stop().unwrap_or_else(|| panic!("no stop"));
+        assert_eq!(stop.kind, RequestKind::EmergencyStop as u32, "the stop after it did not replace it");
+        assert_eq!(stop.requester, Requester::Foxglove as u32);
+        assert!(link.take_stop().is_none());
+        let _ = call(&mut ws, 2);
+        assert_eq!(link.take_stop().map(|s| s.kind), Some(RequestKind::Stop as u32));
+        // An unknown service: a serviceCallFailure, nothing asked.
+        let mut b = vec![2];
+        for w in [7u32, 1, 0] {
+            b.extend_from_slice(&w.to_le_bytes());
+        }
+        if let Err(e) = ws.send(Message::Binary(b)) {
+            panic!("{e}");
+        }
+        assert_eq!(text(&mut ws)["op"], "serviceCallFailure");
+        assert!(link.take_stop().is_none());
+    }
+
     #[test]
     fn the_shipped_layout_plots_only_recorded_fields() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/foxglove-layout.json");
