@@ -20,7 +20,11 @@ type Ws = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>
 
 /// A free port on every interface.
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("0.0.0.0:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("0.0.0.0:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 /// Connects to `addr` at `path` (`/?token=…`) offering `subprotocol`, after the monitor serves.
@@ -91,7 +95,10 @@ fn json_op(ws: &mut Ws, op: &str) -> Value {
 
 /// The `parameterValues` answering `id`, and the statuses that came before it.
 fn values_of(ws: &mut Ws, id: &str) -> (Value, Vec<Value>) {
-    let (m, passed) = until(ws, |m| matches!(m, In::Json(v) if v["op"] == "parameterValues" && v["id"] == id));
+    let (m, passed) = until(
+        ws,
+        |m| matches!(m, In::Json(v) if v["op"] == "parameterValues" && v["id"] == id),
+    );
     let In::Json(v) = m else { unreachable!() };
     (v, passed.into_iter().filter(|v| v["op"] == "status").collect())
 }
@@ -101,7 +108,10 @@ fn send(ws: &mut Ws, v: &Value) {
 }
 
 fn set(ws: &mut Ws, name: &str, value: Value, id: &str) {
-    send(ws, &json!({"op": "setParameters", "parameters": [{"name": name, "value": value}], "id": id}));
+    send(
+        ws,
+        &json!({"op": "setParameters", "parameters": [{"name": name, "value": value}], "id": id}),
+    );
 }
 
 /// The value of `name` in a `parameterValues`.
@@ -180,7 +190,11 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
     let rig = TestRig::new("fox_params");
     let port = free_port();
     let listen = format!("monitor.foxglove=\"0.0.0.0:{port}\"");
-    let mut launcher = launch(&rig, &["rig.duration_s=30", &listen, "monitor.foxglove_control=loopback"], None);
+    let mut launcher = launch(
+        &rig,
+        &["rig.duration_s=30", &listen, "monitor.foxglove_control=loopback"],
+        None,
+    );
     let addr = SocketAddr::from(([127, 0, 0, 1], port));
     // The Foxglove SDK's subprotocol, and the older one for a second client.
     let mut a = connect(addr, "/", "foxglove.sdk.v1");
@@ -195,7 +209,10 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
     welcome(&mut b);
     rig.wait_for_motion(Duration::from_secs(30));
 
-    send(&mut a, &json!({"op": "getParameters", "parameterNames": [], "id": "all"}));
+    send(
+        &mut a,
+        &json!({"op": "getParameters", "parameterNames": [], "id": "all"}),
+    );
     let (all, _) = values_of(&mut a, "all");
     assert_eq!(value_in(&all, "controller.q"), json!([10000.0, 0.0, 5.0, 0.0]), "{all}");
     assert_eq!(value_in(&all, "controller.switching"), json!(true), "{all}");
@@ -235,7 +252,10 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
     ))
     .unwrap();
     let status = json_op(&mut a, "status");
-    assert!(status["message"].as_str().unwrap().contains("finite numbers"), "{status}");
+    assert!(
+        status["message"].as_str().unwrap().contains("finite numbers"),
+        "{status}"
+    );
 
     // The changes: q, then switching, each answered with the value in force.
     set(&mut a, "controller.q", json!([800, 10, 10, 10]), "q");
@@ -249,9 +269,10 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
     assert_eq!(value_in(&sw, "controller.switching"), json!(false));
     // The subscriber sees each recorded change, whoever made it: these two, then the CLI's.
     let update = |ws: &mut Ws, name: &str, want: Value| {
-        until(ws, |m| {
-            matches!(m, In::Json(v) if v["op"] == "parameterValues" && v.get("id").is_none() && value_in(v, name) == want)
-        });
+        until(
+            ws,
+            |m| matches!(m, In::Json(v) if v["op"] == "parameterValues" && v.get("id").is_none() && value_in(v, name) == want),
+        );
     };
     update(&mut b, "controller.q", json!([800.0, 10.0, 10.0, 10.0]));
     update(&mut b, "controller.switching", json!(false));
@@ -267,7 +288,10 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
             set(&mut far, "controller.switching", json!(false), "far");
             let (_, statuses) = values_of(&mut far, "far");
             let said = statuses.last().map(|s| s["message"].to_string()).unwrap_or_default();
-            assert!(said.contains("this machine only") && said.contains(&ip.to_string()), "{said}");
+            assert!(
+                said.contains("this machine only") && said.contains(&ip.to_string()),
+                "{said}"
+            );
         }
         None => println!("no non-loopback address on this machine: the remote-client check is skipped"),
     }
@@ -282,7 +306,10 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
     let mut answered = std::collections::HashSet::new();
     let mut last_status = String::new();
     while answered.len() < 40 {
-        let (m, _) = until(&mut a, |m| matches!(m, In::Json(v) if v["op"] == "status" || v["op"] == "parameterValues"));
+        let (m, _) = until(
+            &mut a,
+            |m| matches!(m, In::Json(v) if v["op"] == "status" || v["op"] == "parameterValues"),
+        );
         let In::Json(v) = m else { unreachable!() };
         if v["op"] == "status" {
             last_status = v["message"].to_string();
@@ -299,8 +326,14 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
         assert!(answered.insert(id), "{v}");
         last_status.clear();
     }
-    assert!(limited >= 30 && by_controller >= 1, "{limited} limited, {by_controller} sent");
-    send(&mut a, &json!({"op": "getParameters", "parameterNames": ["controller.r"], "id": "r"}));
+    assert!(
+        limited >= 30 && by_controller >= 1,
+        "{limited} limited, {by_controller} sent"
+    );
+    send(
+        &mut a,
+        &json!({"op": "getParameters", "parameterNames": ["controller.r"], "id": "r"}),
+    );
     let (r, _) = values_of(&mut a, "r");
     assert_eq!(value_in(&r, "controller.r"), value_in(&all, "controller.r"));
 
@@ -320,12 +353,32 @@ fn q_and_switching_change_from_foxglove_and_an_estop_from_foxglove_ends_the_run(
     let changes = mcap_messages(&rig.out().join("run.mcap"), "/params");
     assert_eq!(changes.len(), 3, "{changes:?}");
     assert_eq!(
-        (&changes[0]["key"], &changes[0]["new"], &changes[0]["requester"], &changes[0]["origin"]),
-        (&json!("controller.q"), &json!("[800.0, 10.0, 10.0, 10.0]"), &json!("foxglove"), &json!(client))
+        (
+            &changes[0]["key"],
+            &changes[0]["new"],
+            &changes[0]["requester"],
+            &changes[0]["origin"]
+        ),
+        (
+            &json!("controller.q"),
+            &json!("[800.0, 10.0, 10.0, 10.0]"),
+            &json!("foxglove"),
+            &json!(client)
+        )
     );
     assert_eq!(
-        (&changes[1]["key"], &changes[1]["old"], &changes[1]["requester"], &changes[1]["origin"]),
-        (&json!("controller.switching"), &json!("true"), &json!("foxglove"), &json!(client))
+        (
+            &changes[1]["key"],
+            &changes[1]["old"],
+            &changes[1]["requester"],
+            &changes[1]["origin"]
+        ),
+        (
+            &json!("controller.switching"),
+            &json!("true"),
+            &json!("foxglove"),
+            &json!(client)
+        )
     );
     assert_eq!(changes[2]["requester"], "cli");
     let t0 = changes[0]["t_s"].as_f64().unwrap();
@@ -365,7 +418,10 @@ fn with_control_off_a_change_is_refused_and_a_stop_is_not() {
     assert_eq!(wait_with_limit(&mut launcher, Duration::from_secs(30)).code(), Some(37));
     let verdict = &rig.summary()["verdict"];
     assert_eq!(verdict["outcome"], "operator_stop", "{verdict}");
-    assert!(verdict["timeline"].to_string().contains("stop requested by foxglove"), "{verdict}");
+    assert!(
+        verdict["timeline"].to_string().contains("stop requested by foxglove"),
+        "{verdict}"
+    );
     assert!(rig.events("param_changed").is_empty());
 }
 
@@ -379,7 +435,10 @@ fn with_a_token_only_its_holder_changes_and_the_token_is_written_nowhere() {
     // Without a token (or with a short one) the rig does not start, and says what is needed.
     for token in [None, Some("short")] {
         let mut c = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
-        c.arg("launch").arg(rig.config()).args(rig.sets(&sets)).env_remove("TWIP_CONTROL_TOKEN");
+        c.arg("launch")
+            .arg(rig.config())
+            .args(rig.sets(&sets))
+            .env_remove("TWIP_CONTROL_TOKEN");
         if let Some(t) = token {
             c.env("TWIP_CONTROL_TOKEN", t);
         }
@@ -400,7 +459,10 @@ fn with_a_token_only_its_holder_changes_and_the_token_is_written_nowhere() {
         set(ws, "controller.switching", json!(false), "t");
         let (values, statuses) = values_of(ws, "t");
         let said = statuses.last().map(|s| s["message"].to_string()).unwrap_or_default();
-        assert!(said.contains("token") && said.contains(says) && !said.contains(token), "{said}");
+        assert!(
+            said.contains("token") && said.contains(says) && !said.contains(token),
+            "{said}"
+        );
         assert_eq!(value_in(&values, "controller.switching"), json!(true));
     }
     set(&mut holder, "controller.switching", json!(false), "t");

@@ -28,9 +28,10 @@ pub use error::ConfigError;
 pub use overrides::fragment_overrides;
 pub use scenario::{ExternalConfig, MonitorConfig, RealTime, Scenario};
 pub use schema::{
-    ControlPolicyName, ControllerSection, FoxgloveControlName, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection,
-    FaultEntry, JitterName, LaunchFile, LawName, MonitorSection, ParamsOverride, PidSection, PlantModeName,
-    PlantSection, RigSection, RtSection, SwitchingLawName, TargetKind, TargetSection, TriggerName, WakeName,
+    ControlPolicyName, ControllerSection, DelaySection, DelaySourceName, DisturbanceSection, ExternalSection,
+    FaultEntry, FoxgloveControlName, JitterName, LaunchFile, LawName, MonitorSection, ParamsOverride, PidSection,
+    PlantModeName, PlantSection, RigSection, RtSection, SwitchingLawName, TargetKind, TargetSection, TriggerName,
+    WakeName,
 };
 /// The longest `rig.name`: see [`twip_common::shm::RIG_NAME_MAX_LEN`].
 pub use twip_common::shm::RIG_NAME_MAX_LEN;

@@ -40,16 +40,16 @@ pub use control::{Access, TOKEN_ENV};
 pub use http::{DEFAULT_ORIGINS, OriginPolicy, SUBPROTOCOLS};
 
 use anyhow::Context;
+use control::Right;
 use http::Handshake;
+use params::ParamTable;
 use protocol::{ClientOp, Status, Subscriptions};
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
-use control::Right;
-use params::ParamTable;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use twip_monitor::record::{ChannelInfo, LiveSink, Stream};
@@ -424,7 +424,11 @@ impl FoxgloveServer {
             ws::encode(Kind::Text, text.as_bytes(), &mut welcome);
         }
         if operable {
-            ws::encode(Kind::Text, protocol::advertise_services(&SERVICES).as_bytes(), &mut welcome);
+            ws::encode(
+                Kind::Text,
+                protocol::advertise_services(&SERVICES).as_bytes(),
+                &mut welcome,
+            );
         }
         let (operate, link) = match control {
             None => (None, None),
@@ -1232,13 +1236,19 @@ impl Operate {
     ) -> Vec<Status> {
         match op {
             ClientOp::GetParameters(names, id) => {
-                c.queue_text(share, &protocol::parameter_values(self.table.values(&names), id.as_deref()));
+                c.queue_text(
+                    share,
+                    &protocol::parameter_values(self.table.values(&names), id.as_deref()),
+                );
                 Vec::new()
             }
             ClientOp::SubscribeParameters(names) => {
                 let all = self.table.values(&[]);
                 let names: Vec<String> = match names.is_empty() {
-                    true => all.iter().filter_map(|p| p["name"].as_str().map(str::to_owned)).collect(),
+                    true => all
+                        .iter()
+                        .filter_map(|p| p["name"].as_str().map(str::to_owned))
+                        .collect(),
                     false => names,
                 };
                 let mut unknown = Vec::new();
@@ -1283,7 +1293,10 @@ impl Operate {
                         let sent = c.queue_text(share, &Status::error(why).to_json());
                         FoxgloveCounts::add(&counts.statuses, u64::from(sent));
                         if id.is_some() {
-                            c.queue_text(share, &protocol::parameter_values(self.table.values(&names), id.as_deref()));
+                            c.queue_text(
+                                share,
+                                &protocol::parameter_values(self.table.values(&names), id.as_deref()),
+                            );
                         }
                         Vec::new()
                     }
@@ -1366,7 +1379,14 @@ impl Operate {
     }
 
     /// A service call of client `c`: a stop or an e-stop, never refused; answered at once.
-    fn service_call(&mut self, c: &mut Client, b: &[u8], share: usize, log: &mut Log, counts: &FoxgloveCounts) -> Vec<Status> {
+    fn service_call(
+        &mut self,
+        c: &mut Client,
+        b: &[u8],
+        share: usize,
+        log: &mut Log,
+        counts: &FoxgloveCounts,
+    ) -> Vec<Status> {
         let call = match protocol::decode_service_call(b) {
             Ok(call) => call,
             Err(e) => {
@@ -1380,7 +1400,11 @@ impl Operate {
             other => {
                 c.queue_text(
                     share,
-                    &protocol::service_failure(other, call.call, &format!("no service of id {other} (advertised: 1 /twip/estop, 2 /twip/stop)")),
+                    &protocol::service_failure(
+                        other,
+                        call.call,
+                        &format!("no service of id {other} (advertised: 1 /twip/estop, 2 /twip/stop)"),
+                    ),
                 );
                 return Vec::new();
             }
@@ -1412,7 +1436,9 @@ impl Operate {
         };
         let json = serde_json::json!({ "ok": true, "message": message }).to_string();
         let frame = protocol::service_response(call.service, call.call, &json);
-        c.queue(share, ws::encoded_len(frame.len()), |out| ws::encode(Kind::Binary, &frame, out));
+        c.queue(share, ws::encoded_len(frame.len()), |out| {
+            ws::encode(Kind::Binary, &frame, out)
+        });
         Vec::new()
     }
 }
@@ -1519,15 +1545,16 @@ mod tests {
 
     fn connect(addr: SocketAddr, path: &str) -> Ws {
         let url = format!("ws://{addr}{path}");
-        let mut request = tungstenite::client::IntoClientRequest::into_client_request(url.as_str())
-            .unwrap_or_else(|e| panic!("{e}"));
+        let mut request =
+            tungstenite::client::IntoClientRequest::into_client_request(url.as_str()).unwrap_or_else(|e| panic!("{e}"));
         request.headers_mut().insert(
             "Sec-WebSocket-Protocol",
             "foxglove.sdk.v1".parse().unwrap_or_else(|_| panic!()),
         );
         let (mut ws, _) = tungstenite::connect(request).unwrap_or_else(|e| panic!("{e}"));
         if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = ws.get_mut() {
-            tcp.set_read_timeout(Some(Duration::from_secs(5))).unwrap_or_else(|e| panic!("{e}"));
+            tcp.set_read_timeout(Some(Duration::from_secs(5)))
+                .unwrap_or_else(|e| panic!("{e}"));
         }
         ws
     }
@@ -1576,7 +1603,10 @@ mod tests {
         let (server, link) = operable(Access::Loopback);
         let mut ws = connect(server.addr(), "/");
         let info = text(&mut ws);
-        assert_eq!(info["capabilities"], serde_json::json!(["parameters", "parametersSubscribe", "services"]));
+        assert_eq!(
+            info["capabilities"],
+            serde_json::json!(["parameters", "parametersSubscribe", "services"])
+        );
         for k in 0..40 {
             let m = serde_json::json!({"op": "setParameters", "parameters": [{"name": "controller.r", "value": 2.0}], "id": format!("f{k}")});
             if let Err(e) = ws.send(Message::Text(m.to_string())) {
@@ -1594,9 +1624,18 @@ mod tests {
             std::thread::sleep(Duration::from_millis(5));
         };
         assert_eq!(sent.len(), 1, "one change at a time");
-        assert_eq!((sent[0].key.text(), sent[0].value.text()), (Some("controller.r"), Some("2.0")));
+        assert_eq!(
+            (sent[0].key.text(), sent[0].value.text()),
+            (Some("controller.r"), Some("2.0"))
+        );
         assert_eq!(sent[0].requester, Requester::Foxglove as u32);
-        assert_eq!(sent[0].origin.text().map(|o| o.starts_with("foxglove client 127.0.0.1:")), Some(true));
+        assert_eq!(
+            sent[0]
+                .origin
+                .text()
+                .map(|o| o.starts_with("foxglove client 127.0.0.1:")),
+            Some(true)
+        );
         let (f0, statuses) = until(&mut ws, |v| v["id"] == "f0");
         assert!(statuses.is_empty(), "{statuses:?}");
         assert_eq!(f0["parameters"][0]["value"], 2.0);
@@ -1628,7 +1667,11 @@ mod tests {
         let r = call(&mut ws, 2);
         assert_eq!(r[0], 3);
         let stop = link.take_stop().unwrap_or_else(|| panic!("no stop"));
-        assert_eq!(stop.kind, RequestKind::EmergencyStop as u32, "the stop after it did not replace it");
+        assert_eq!(
+            stop.kind,
+            RequestKind::EmergencyStop as u32,
+            "the stop after it did not replace it"
+        );
         assert_eq!(stop.requester, Requester::Foxglove as u32);
         assert!(link.take_stop().is_none());
         let _ = call(&mut ws, 2);

@@ -127,11 +127,12 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
             let (channels, limits) = (recorder.channels(), foxglove::Limits::default());
             let origins = foxglove::OriginPolicy::with_extra(&scenario.monitor.foxglove_origins);
             let started = match control {
-                Some(setup) => foxglove::FoxgloveServer::start_operable(addr, &channels, limits, origins, setup)
-                    .map(|(server, l)| {
+                Some(setup) => foxglove::FoxgloveServer::start_operable(addr, &channels, limits, origins, setup).map(
+                    |(server, l)| {
                         link = Some(l);
                         server
-                    }),
+                    },
+                ),
                 None => foxglove::FoxgloveServer::start_with(addr, &channels, limits, origins),
             };
             match started {
@@ -497,7 +498,10 @@ impl Session<'_> {
                 Some(RequestKind::EmergencyStop) => "EMERGENCY STOP",
                 _ => "stop",
             };
-            tracing::warn!("monitor: {what} from {}", r.origin.text().unwrap_or("a Foxglove client"));
+            tracing::warn!(
+                "monitor: {what} from {}",
+                r.origin.text().unwrap_or("a Foxglove client")
+            );
             transport::publish(stops, r);
         }
         link.take_requests(|r| {

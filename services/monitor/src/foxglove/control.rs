@@ -155,7 +155,11 @@ mod tests {
 
     #[test]
     fn a_token_policy_needs_a_long_token_and_says_so_without_the_value() {
-        for (token, what) in [(None, "is not set"), (Some("short"), "has 5 characters"), (Some("abcdefghijklmnop qr"), "outside")] {
+        for (token, what) in [
+            (None, "is not set"),
+            (Some("short"), "has 5 characters"),
+            (Some("abcdefghijklmnop qr"), "outside"),
+        ] {
             let e = Access::new(FoxgloveControlName::Token, token).unwrap_err();
             assert!(e.contains(TOKEN_ENV) && e.contains(what), "{e}");
             assert!(token.is_none_or(|t| !e.contains(t)), "the value leaks: {e}");
@@ -175,10 +179,20 @@ mod tests {
         assert!(why.contains("10.0.0.5:5555") && why.contains("loopback"), "{why}");
         assert!(matches!(Access::Off.right_of(at([127, 0, 0, 1]), None), Right::Refused(w) if w.contains("\"off\"")));
         let token = Access::new(FoxgloveControlName::Token, Some(GOOD)).unwrap();
-        assert_eq!(token.right_of(at([10, 0, 0, 5]), Some(&Secret::new(GOOD))), Right::Change);
-        for given in [None, Some(Secret::new("abcdefghijklmnop-_.~0124")), Some(Secret::new(""))] {
+        assert_eq!(
+            token.right_of(at([10, 0, 0, 5]), Some(&Secret::new(GOOD))),
+            Right::Change
+        );
+        for given in [
+            None,
+            Some(Secret::new("abcdefghijklmnop-_.~0124")),
+            Some(Secret::new("")),
+        ] {
             let right = token.right_of(at([127, 0, 0, 1]), given.as_ref());
-            assert!(matches!(&right, Right::Refused(w) if w.contains("token") && !w.contains(GOOD)), "{right:?}");
+            assert!(
+                matches!(&right, Right::Refused(w) if w.contains("token") && !w.contains(GOOD)),
+                "{right:?}"
+            );
         }
     }
 

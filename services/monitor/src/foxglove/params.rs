@@ -120,7 +120,9 @@ impl ParamTable {
             (toml::Value::Boolean(_), _) => return wrong("takes a boolean (true or false)"),
             (toml::Value::String(_), Json::String(s)) if kind.is_none() => toml::Value::String(s.clone()).to_string(),
             (toml::Value::String(_), _) => return wrong("takes a string"),
-            (toml::Value::Float(_) | toml::Value::Integer(_), Json::Number(_)) if kind.is_none_or(|k| k == "float64") => {
+            (toml::Value::Float(_) | toml::Value::Integer(_), Json::Number(_))
+                if kind.is_none_or(|k| k == "float64") =>
+            {
                 match toml_number(value) {
                     Some(t) => t,
                     None => return wrong("takes a finite number"),
@@ -163,7 +165,10 @@ mod tests {
         let t = table();
         let all = t.values(&[]);
         assert_eq!(all.len(), 4);
-        assert_eq!(all[0], json!({"name": "controller.q", "value": [10000.0, 0.0, 5.0, 0.0], "type": "float64_array"}));
+        assert_eq!(
+            all[0],
+            json!({"name": "controller.q", "value": [10000.0, 0.0, 5.0, 0.0], "type": "float64_array"})
+        );
         assert_eq!(all[1], json!({"name": "controller.switching", "value": true}));
         assert_eq!(all[2], json!({"name": "controller.switching_law", "value": "sign"}));
         assert_eq!(all[3], json!({"name": "controller.r", "value": 1.0, "type": "float64"}));
@@ -174,11 +179,23 @@ mod tests {
     #[test]
     fn a_new_value_of_the_wrong_type_an_unknown_key_or_null_is_refused_naming_the_key() {
         let t = table();
-        assert_eq!(t.request_text("controller.q", &json!([800, 10, 10, 10.5]), None).as_deref(), Ok("[800.0, 10.0, 10.0, 10.5]"));
-        assert_eq!(t.request_text("controller.switching", &json!(false), None).as_deref(), Ok("false"));
-        let quoted = t.request_text("controller.switching_law", &json!("sat\"x"), None).unwrap();
+        assert_eq!(
+            t.request_text("controller.q", &json!([800, 10, 10, 10.5]), None)
+                .as_deref(),
+            Ok("[800.0, 10.0, 10.0, 10.5]")
+        );
+        assert_eq!(
+            t.request_text("controller.switching", &json!(false), None).as_deref(),
+            Ok("false")
+        );
+        let quoted = t
+            .request_text("controller.switching_law", &json!("sat\"x"), None)
+            .unwrap();
         assert_eq!(parse_toml(&quoted), Some(toml::Value::String("sat\"x".into())));
-        assert_eq!(t.request_text("controller.r", &json!(2), Some("float64")).as_deref(), Ok("2.0"));
+        assert_eq!(
+            t.request_text("controller.r", &json!(2), Some("float64")).as_deref(),
+            Ok("2.0")
+        );
         for (name, value, kind, says) in [
             ("controller.switching", json!("yes"), None, "boolean"),
             ("controller.switching", json!(1), None, "boolean"),
@@ -193,14 +210,21 @@ mod tests {
             assert!(e.contains(name) && e.contains(says), "{name} {value}: {e}");
         }
         let long = json!("x".repeat(VALUE_BYTES));
-        assert!(t.request_text("controller.switching_law", &long, None).unwrap_err().contains("at most"));
+        assert!(
+            t.request_text("controller.switching_law", &long, None)
+                .unwrap_err()
+                .contains("at most")
+        );
     }
 
     #[test]
     fn a_recorded_change_updates_the_value_in_force() {
         let mut t = table();
         assert!(t.set("controller.q", "[800.0, 10.0, 10.0, 10.0]"));
-        assert_eq!(t.values(&["controller.q".into()])[0]["value"], json!([800.0, 10.0, 10.0, 10.0]));
+        assert_eq!(
+            t.values(&["controller.q".into()])[0]["value"],
+            json!([800.0, 10.0, 10.0, 10.0])
+        );
         assert!(!t.set("controller.qq", "1.0"));
         assert!(!t.set("controller.r", "[not toml"));
         assert_eq!(t.values(&["controller.r".into()])[0]["value"], json!(1.0));

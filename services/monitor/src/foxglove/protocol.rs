@@ -125,10 +125,7 @@ pub const MAX_ID: usize = 256;
 
 fn checked_id(op: &str, id: Option<String>) -> Result<Option<String>, String> {
     match id {
-        Some(id) if id.len() > MAX_ID => Err(format!(
-            "{op}: the id has {} bytes (at most {MAX_ID})",
-            id.len()
-        )),
+        Some(id) if id.len() > MAX_ID => Err(format!("{op}: the id has {} bytes (at most {MAX_ID})", id.len())),
         id => Ok(id),
     }
 }
@@ -150,9 +147,13 @@ pub fn decode(text: &str) -> Result<ClientOp, String> {
             .map(|u| ClientOp::Unsubscribe(u.subscription_ids))
             .map_err(|e| format!("unsubscribe: expected subscriptionIds [u32]: {e}")),
         "getParameters" => {
-            let g = serde_json::from_str::<RawGet>(text)
-                .map_err(|e| format!("getParameters: expected parameterNames [string] and an optional id string: {e}"))?;
-            Ok(ClientOp::GetParameters(g.parameter_names, checked_id("getParameters", g.id)?))
+            let g = serde_json::from_str::<RawGet>(text).map_err(|e| {
+                format!("getParameters: expected parameterNames [string] and an optional id string: {e}")
+            })?;
+            Ok(ClientOp::GetParameters(
+                g.parameter_names,
+                checked_id("getParameters", g.id)?,
+            ))
         }
         "setParameters" => {
             let s = serde_json::from_str::<RawSet>(text).map_err(|e| {
@@ -346,7 +347,9 @@ pub fn decode_service_call(b: &[u8]) -> Result<ServiceCall, String> {
     let (service, call, len) = (word(1)?, word(5)?, word(9)?);
     let len = usize::try_from(len).unwrap_or(usize::MAX);
     if len > MAX_ENCODING {
-        return Err(format!("a service call whose encoding name has {len} bytes (at most {MAX_ENCODING})"));
+        return Err(format!(
+            "a service call whose encoding name has {len} bytes (at most {MAX_ENCODING})"
+        ));
     }
     let encoding = b
         .get(13..13 + len)
@@ -486,7 +489,9 @@ mod tests {
             ))
         );
         assert_eq!(
-            decode(r#"{"op":"setParameters","parameters":[{"name":"/int_param","value":3},{"name":"/float_param","value":4.1,"type":"float64"}],"id":"r"}"#),
+            decode(
+                r#"{"op":"setParameters","parameters":[{"name":"/int_param","value":3},{"name":"/float_param","value":4.1,"type":"float64"}],"id":"r"}"#
+            ),
             Ok(ClientOp::SetParameters(
                 vec![
                     ("/int_param".into(), serde_json::json!(3), None),
@@ -506,22 +511,43 @@ mod tests {
         // A value left out is an unset (null), refused later by the table; NaN is not JSON.
         assert_eq!(
             decode(r#"{"op":"setParameters","parameters":[{"name":"a"}]}"#),
-            Ok(ClientOp::SetParameters(vec![("a".into(), serde_json::Value::Null, None)], None))
+            Ok(ClientOp::SetParameters(
+                vec![("a".into(), serde_json::Value::Null, None)],
+                None
+            ))
         );
         for (bad, says) in [
-            (r#"{"op":"setParameters","parameters":[{"name":"a","value":NaN}]}"#, "finite numbers"),
-            (r#"{"op":"setParameters","parameters":[{"name":"a","value":-Infinity}]}"#, "finite numbers"),
-            (r#"{"op":"setParameters","parameters":[{"name":"a","value":1e999}]}"#, "out of range"),
+            (
+                r#"{"op":"setParameters","parameters":[{"name":"a","value":NaN}]}"#,
+                "finite numbers",
+            ),
+            (
+                r#"{"op":"setParameters","parameters":[{"name":"a","value":-Infinity}]}"#,
+                "finite numbers",
+            ),
+            (
+                r#"{"op":"setParameters","parameters":[{"name":"a","value":1e999}]}"#,
+                "out of range",
+            ),
             (r#"{"op":"setParameters","parameters":{"name":"a"}}"#, "parameters"),
-            (r#"{"op":"setParameters","parameters":[{"name":1,"value":1}]}"#, "setParameters"),
+            (
+                r#"{"op":"setParameters","parameters":[{"name":1,"value":1}]}"#,
+                "setParameters",
+            ),
             (r#"{"op":"getParameters","parameterNames":["a"],"id":7}"#, "id"),
             (r#"{"op":"getParameters"}"#, "parameterNames"),
-            (r#"{"op":"subscribeParameterUpdates","parameterNames":"a"}"#, "parameterNames"),
+            (
+                r#"{"op":"subscribeParameterUpdates","parameterNames":"a"}"#,
+                "parameterNames",
+            ),
         ] {
             let e = decode(bad).err().unwrap_or_default();
             assert!(e.contains(says), "{bad}: {e}");
         }
-        let long = format!(r#"{{"op":"getParameters","parameterNames":[],"id":"{}"}}"#, "x".repeat(MAX_ID + 1));
+        let long = format!(
+            r#"{{"op":"getParameters","parameterNames":[],"id":"{}"}}"#,
+            "x".repeat(MAX_ID + 1)
+        );
         assert!(decode(&long).is_err());
     }
 
@@ -534,7 +560,12 @@ mod tests {
         call.extend_from_slice(b"json{}");
         assert_eq!(
             decode_service_call(&call),
-            Ok(ServiceCall { service: 1, call: 7, encoding: "json".into(), payload: b"{}".to_vec() })
+            Ok(ServiceCall {
+                service: 1,
+                call: 7,
+                encoding: "json".into(),
+                payload: b"{}".to_vec()
+            })
         );
         assert!(decode_service_call(&call[..12]).unwrap_err().contains("13"));
         assert!(decode_service_call(&call[..15]).unwrap_err().contains("needs 4"));
@@ -546,10 +577,17 @@ mod tests {
         assert_eq!(r[1..13], call[1..13]);
         assert_eq!(&r[13..], b"json{}");
         let ads: serde_json::Value =
-            serde_json::from_str(&advertise_services(&[(1, "/twip/estop", "twip.EmergencyStop", "x")])).unwrap_or_default();
+            serde_json::from_str(&advertise_services(&[(1, "/twip/estop", "twip.EmergencyStop", "x")]))
+                .unwrap_or_default();
         let s = &ads["services"][0];
-        assert_eq!((s["name"].as_str(), s["request"]["encoding"].as_str()), (Some("/twip/estop"), Some("json")));
-        assert!(s["requestSchema"].is_string() && s["response"]["schema"].is_string(), "{ads}");
+        assert_eq!(
+            (s["name"].as_str(), s["request"]["encoding"].as_str()),
+            (Some("/twip/estop"), Some("json"))
+        );
+        assert!(
+            s["requestSchema"].is_string() && s["response"]["schema"].is_string(),
+            "{ads}"
+        );
     }
 
     proptest! {
