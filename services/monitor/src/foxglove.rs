@@ -693,7 +693,8 @@ struct Client {
     partial_since: Option<Instant>,
     /// Since when its buffer has been at least half its share.
     stalled_since: Option<Instant>,
-    /// Since when it has held no subscription (None while it holds one).
+    /// Since when it has held no subscription, of a channel or a parameter (None while it holds
+    /// one).
     idle_since: Option<Instant>,
     /// Set when its close frame is queued: it is dropped once that is written or by then.
     closing: Option<Instant>,
@@ -1091,16 +1092,14 @@ impl Server {
                 Ok(Some(m)) => {
                     handled += 1;
                     c.partial_since = None;
-                    let statuses = handle(
-                        c,
-                        m,
-                        &self.advertised,
+                    let turn = Turn {
+                        advertised: &self.advertised,
                         share,
                         now,
-                        &mut self.log,
-                        self.operate.as_mut(),
-                        &self.counts,
-                    );
+                        log: &mut self.log,
+                        counts: &self.counts,
+                    };
+                    let statuses = handle(c, m, turn, self.operate.as_mut());
                     FoxgloveCounts::add(&self.counts.statuses, statuses);
                 }
                 Ok(None) => {
@@ -1132,7 +1131,7 @@ impl Server {
             }
         }
         c.messages.take(handled);
-        if c.subscriptions.count() > 0 {
+        if c.subscriptions.count() > 0 || !c.param_subs.is_empty() {
             c.idle_since = None;
         } else {
             c.idle_since.get_or_insert(now);
@@ -1157,17 +1156,24 @@ impl Server {
     }
 }
 
-/// Handles one message or control frame of client `c`; returns the status messages sent.
-fn handle(
-    c: &mut Client,
-    m: Incoming,
-    advertised: &[u32],
+/// What handling one client's message may use of the server.
+struct Turn<'a> {
+    advertised: &'a [u32],
     share: usize,
     now: Instant,
-    log: &mut Log,
-    operate: Option<&mut Operate>,
-    counts: &FoxgloveCounts,
-) -> u64 {
+    log: &'a mut Log,
+    counts: &'a FoxgloveCounts,
+}
+
+/// Handles one message or control frame of client `c`; returns the status messages sent.
+fn handle(c: &mut Client, m: Incoming, turn: Turn<'_>, operate: Option<&mut Operate>) -> u64 {
+    let Turn {
+        advertised,
+        share,
+        now,
+        log,
+        counts,
+    } = turn;
     let statuses: Vec<Status> = match m {
         Incoming::Text(text) => match (protocol::decode(&text), operate) {
             (Ok(op @ (ClientOp::Subscribe(_) | ClientOp::Unsubscribe(_))), _) => {
