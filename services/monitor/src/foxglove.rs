@@ -3,11 +3,23 @@
 //! `foxglove.websocket.v1` of PlotJuggler and older apps) serving the run's channels with the
 //! topics, schema names and JSON Schemas of `run.mcap` (`[monitor] foxglove = "host:port"`).
 //!
-//! View-only: `serverInfo` (no capabilities) and `advertise` on connect, `subscribe` and
-//! `unsubscribe` from the client, each recorded message a binary `messageData` frame; anything
-//! else a client sends is refused with a `status` error ([`protocol`]). The handshake
-//! ([`http`]) and the framing ([`ws`]) are our own pure codecs, so that every limit is the
-//! server's to enforce and to count.
+//! `serverInfo` and `advertise` on connect, `subscribe` and `unsubscribe` from the client, each
+//! recorded message a binary `messageData` frame ([`protocol`]). The handshake ([`http`]) and
+//! the framing ([`ws`]) are our own pure codecs, so that every limit is the server's to enforce
+//! and to count.
+//!
+//! Started with a control link ([`FoxgloveServer::start_operable`], the rig's own monitor), it
+//! also offers the capabilities `parameters` and `parametersSubscribe` (the live keys as
+//! `twip-rig param` names them, `controller.q`, with their values in force: [`params`]) and
+//! `services` (`/twip/estop` and `/twip/stop`, JSON, for Foxglove's Call Service panel). A
+//! `setParameters` is one parameter request to the controller's worker on the client's behalf
+//! (requester Foxglove, origin `foxglove client <address>`), sent through the link and never
+//! waited for: the client gets `parameterValues` of the value in force when the reply comes (or
+//! [`SET_DEADLINE`] passes), with a `status` carrying the refusal when refused. Who may change
+//! parameters is decided at the handshake ([`control`]: `monitor.foxglove_control`); every client
+//! may read them and subscribe to their updates (a `parameterValues` for each recorded `/params`
+//! change, whoever made it), and every client may stop or e-stop the rig: a stop is never refused.
+//! A client makes at most [`SETS_PER_S`] changes a second and one at a time.
 //!
 //! One thread, all sockets non-blocking, every client served in turn with bounded work per turn:
 //! no client can delay another by more than a turn's work, or the monitor at all. The monitor
@@ -18,14 +30,21 @@
 //! deadline, the bytes buffered for each client and for all, and how long a client may accept
 //! nothing before it is closed. A client gets at most one subscription per advertised channel.
 
+pub mod control;
 mod http;
+mod operate;
+mod params;
 mod protocol;
 mod ws;
 
+pub use control::{Access, TOKEN_ENV};
 pub use http::{DEFAULT_ORIGINS, OriginPolicy, SUBPROTOCOLS};
+pub use operate::{ControlLink, ControlSetup};
 
 use anyhow::Context;
+use control::Right;
 use http::Handshake;
+use operate::{Operate, param_recorded};
 use protocol::{ClientOp, Status, Subscriptions};
 use std::collections::VecDeque;
 use std::io::{ErrorKind, Read, Write};
@@ -57,6 +76,29 @@ const CLOSE_GRACE: Duration = Duration::from_secs(1);
 const LOG_BURST: u32 = 20;
 /// See [`LOG_BURST`].
 const LOG_WINDOW: Duration = Duration::from_secs(10);
+/// Parameter changes a client may ask for per second (and this many at once after a pause).
+pub const SETS_PER_S: usize = 5;
+/// Parameter changes waiting for the controller's answer, all clients.
+const MAX_IN_FLIGHT: usize = 8;
+/// A change the controller has not answered within this is answered to the client as unknown.
+pub const SET_DEADLINE: Duration = Duration::from_secs(2);
+/// Requests and replies the control link holds each way.
+const LINK_DEPTH: usize = 16;
+/// The services (id, name, type, what it does).
+const SERVICES: [(u32, &str, &str, &str); 2] = [
+    (
+        1,
+        "/twip/estop",
+        "twip.EmergencyStop",
+        "Emergency stop: zero torque at once (a hardware bridge disarms), the run ends as emergency_stop. Never refused.",
+    ),
+    (
+        2,
+        "/twip/stop",
+        "twip.Stop",
+        "Stop: the run ends now with zero torque (its resting end), as `twip-rig stop` does. Never refused.",
+    ),
+];
 
 /// The server's lines about connections, at most [`LOG_BURST`] each [`LOG_WINDOW`] (the rest
 /// counted in one line): hostile clients cannot fill the run's log or its disk.
@@ -182,6 +224,10 @@ pub struct FoxgloveCounts {
     pub closed: AtomicU64,
     /// `status` messages sent for refused client messages.
     pub statuses: AtomicU64,
+    /// Parameter changes sent to the controller on a client's behalf.
+    pub changes_sent: AtomicU64,
+    /// Stops and e-stops asked for by clients.
+    pub stops: AtomicU64,
     /// Clients connected now.
     pub clients_now: AtomicU64,
     /// Handshakes in progress now.
@@ -256,13 +302,38 @@ impl FoxgloveServer {
         Self::start_with(addr, channels, Limits::default(), OriginPolicy::default())
     }
 
-    /// Listens on `addr` and serves `channels` within `limits` to clients of `origins`.
+    /// Listens on `addr` and serves `channels` within `limits` to clients of `origins`,
+    /// view-only.
     pub fn start_with(
         addr: SocketAddr,
         channels: &[ChannelInfo],
         limits: Limits,
         origins: OriginPolicy,
     ) -> anyhow::Result<Self> {
+        Self::start_inner(addr, channels, limits, origins, None).map(|(server, _)| server)
+    }
+
+    /// Like [`start_with`](Self::start_with), with the parameters and the stop services of
+    /// `control`; the monitor pumps the returned link every poll.
+    pub fn start_operable(
+        addr: SocketAddr,
+        channels: &[ChannelInfo],
+        limits: Limits,
+        origins: OriginPolicy,
+        control: ControlSetup,
+    ) -> anyhow::Result<(Self, ControlLink)> {
+        let (server, link) = Self::start_inner(addr, channels, limits, origins, Some(control))?;
+        let link = link.context("the control link was not made")?;
+        Ok((server, link))
+    }
+
+    fn start_inner(
+        addr: SocketAddr,
+        channels: &[ChannelInfo],
+        limits: Limits,
+        origins: OriginPolicy,
+        control: Option<ControlSetup>,
+    ) -> anyhow::Result<(Self, Option<ControlLink>)> {
         let listener = TcpListener::bind(addr)
             .with_context(|| format!("cannot listen on {addr} for Foxglove (monitor.foxglove)"))?;
         listener.set_nonblocking(true)?;
@@ -272,9 +343,24 @@ impl FoxgloveServer {
         let counts = Arc::new(FoxgloveCounts::default());
         let stop = Arc::new(AtomicBool::new(false));
         let mut welcome = Vec::new();
-        for text in [server_info_json(), advertise_json(channels)] {
+        let operable = control.is_some();
+        for text in [server_info_json(operable), advertise_json(channels)] {
             ws::encode(Kind::Text, text.as_bytes(), &mut welcome);
         }
+        if operable {
+            ws::encode(
+                Kind::Text,
+                protocol::advertise_services(&SERVICES).as_bytes(),
+                &mut welcome,
+            );
+        }
+        let (operate, link) = match control {
+            None => (None, None),
+            Some(setup) => {
+                let (operate, link) = operate::link(setup);
+                (Some(operate), Some(link))
+            }
+        };
         let server = Server {
             listener,
             rx,
@@ -287,6 +373,8 @@ impl FoxgloveServer {
             first: 0,
             counts: Arc::clone(&counts),
             log: Log::new(),
+            operate,
+            next_client: 0,
         };
         let stop_flag = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
@@ -296,14 +384,17 @@ impl FoxgloveServer {
                 let _ = ended_tx.send(());
             })
             .context("cannot start the Foxglove server thread")?;
-        Ok(Self {
-            addr,
-            queue: Some(queue),
-            counts,
-            stop,
-            thread: Some(thread),
-            ended,
-        })
+        Ok((
+            Self {
+                addr,
+                queue: Some(queue),
+                counts,
+                stop,
+                thread: Some(thread),
+                ended,
+            },
+            link,
+        ))
     }
 
     /// Where it listens.
@@ -371,13 +462,18 @@ impl Drop for FoxgloveServer {
     }
 }
 
-/// The `serverInfo` message: no capabilities (view-only).
-fn server_info_json() -> String {
+/// The `serverInfo` message: no capabilities (view-only), or, when `operable`, parameters
+/// (read by all, changed by the clients the policy allows) and services in JSON.
+fn server_info_json(operable: bool) -> String {
+    let (capabilities, encodings): (&[&str], &[&str]) = match operable {
+        true => (&["parameters", "parametersSubscribe", "services"], &["json"]),
+        false => (&[], &[]),
+    };
     serde_json::json!({
         "op": "serverInfo",
         "name": "twip-rig monitor",
-        "capabilities": [],
-        "supportedEncodings": [],
+        "capabilities": capabilities,
+        "supportedEncodings": encodings,
         "metadata": {},
         "sessionId": format!("{}", std::process::id()),
     })
@@ -482,8 +578,16 @@ struct Pending {
 
 /// A connected client.
 struct Client {
+    /// Its number, unique in this server's life (indices move).
+    key: u64,
     stream: TcpStream,
     peer: SocketAddr,
+    /// Whether it may change parameters, decided at its handshake.
+    right: Right,
+    /// The parameters whose updates it subscribed to.
+    param_subs: Vec<String>,
+    /// Its parameter changes (one token each).
+    sets: Bucket,
     decoder: Decoder,
     subscriptions: Subscriptions,
     out: OutBuf,
@@ -493,7 +597,8 @@ struct Client {
     partial_since: Option<Instant>,
     /// Since when its buffer has been at least half its share.
     stalled_since: Option<Instant>,
-    /// Since when it has held no subscription (None while it holds one).
+    /// Since when it has held no subscription, of a channel or a parameter (None while it holds
+    /// one).
     idle_since: Option<Instant>,
     /// Set when its close frame is queued: it is dropped once that is written or by then.
     closing: Option<Instant>,
@@ -538,6 +643,10 @@ struct Server {
     first: usize,
     counts: Arc<FoxgloveCounts>,
     log: Log,
+    /// The control link (None: view-only).
+    operate: Option<Operate>,
+    /// The next client's [`Client::key`].
+    next_client: u64,
 }
 
 impl Server {
@@ -550,6 +659,7 @@ impl Server {
                 break;
             }
             progress |= self.serve(now);
+            progress |= self.answer_changes(now);
             self.publish_levels();
             if !progress {
                 std::thread::sleep(TICK);
@@ -732,9 +842,18 @@ impl Server {
         let message_burst = MESSAGES_PER_TURN.min(self.limits.client_messages_per_s.max(1));
         let mut out = http::switching(accepted);
         out.extend_from_slice(&self.welcome);
+        let right = match &self.operate {
+            Some(o) => o.access.right_of(p.peer, accepted.token.as_ref()),
+            None => Right::Refused("this server is view-only".into()),
+        };
+        self.next_client += 1;
         let client = Client {
+            key: self.next_client,
             stream: p.stream,
             peer: p.peer,
+            right,
+            param_subs: Vec::new(),
+            sets: Bucket::new(SETS_PER_S, SETS_PER_S, now),
             decoder,
             subscriptions: Subscriptions::default(),
             out: OutBuf { data: out, sent: 0 },
@@ -761,6 +880,11 @@ impl Server {
                 Err(TryRecvError::Empty) => break,
                 Err(TryRecvError::Disconnected) => return false,
             };
+            if m.channel == channel_id(Stream::Params)
+                && let Some(o) = self.operate.as_mut()
+            {
+                param_recorded(o, &mut self.clients, &m.json, share);
+            }
             let payload = protocol::MESSAGE_DATA_HEADER + m.json.len();
             let frame = ws::encoded_len(payload);
             let (mut sent, mut dropped) = (0, 0);
@@ -872,7 +996,14 @@ impl Server {
                 Ok(Some(m)) => {
                     handled += 1;
                     c.partial_since = None;
-                    let statuses = handle(c, m, &self.advertised, share, now, &mut self.log);
+                    let turn = Turn {
+                        advertised: &self.advertised,
+                        share,
+                        now,
+                        log: &mut self.log,
+                        counts: &self.counts,
+                    };
+                    let statuses = handle(c, m, turn, self.operate.as_mut());
                     FoxgloveCounts::add(&self.counts.statuses, statuses);
                 }
                 Ok(None) => {
@@ -904,7 +1035,7 @@ impl Server {
             }
         }
         c.messages.take(handled);
-        if c.subscriptions.count() > 0 {
+        if c.subscriptions.count() > 0 || !c.param_subs.is_empty() {
             c.idle_since = None;
         } else {
             c.idle_since.get_or_insert(now);
@@ -929,31 +1060,59 @@ impl Server {
     }
 }
 
+/// What handling one client's message may use of the server.
+struct Turn<'a> {
+    advertised: &'a [u32],
+    share: usize,
+    now: Instant,
+    log: &'a mut Log,
+    counts: &'a FoxgloveCounts,
+}
+
 /// Handles one message or control frame of client `c`; returns the status messages sent.
-fn handle(c: &mut Client, m: Incoming, advertised: &[u32], share: usize, now: Instant, log: &mut Log) -> u64 {
+fn handle(c: &mut Client, m: Incoming, turn: Turn<'_>, operate: Option<&mut Operate>) -> u64 {
+    let Turn {
+        advertised,
+        share,
+        now,
+        log,
+        counts,
+    } = turn;
     let statuses: Vec<Status> = match m {
-        Incoming::Text(text) => match protocol::decode(&text) {
-            Ok(op) => {
-                let refused = matches!(op, ClientOp::Unsupported(_));
+        Incoming::Text(text) => match (protocol::decode(&text), operate) {
+            (Ok(op @ (ClientOp::Subscribe(_) | ClientOp::Unsubscribe(_))), _) => {
+                c.subscriptions.apply(op, |id| advertised.contains(&id))
+            }
+            (
+                Ok(
+                    op @ (ClientOp::GetParameters(..)
+                    | ClientOp::SetParameters(..)
+                    | ClientOp::SubscribeParameters(_)
+                    | ClientOp::UnsubscribeParameters(_)),
+                ),
+                Some(o),
+            ) => o.parameters(c, op, share, now, log, counts),
+            (Ok(op), _) => {
                 let s = c.subscriptions.apply(op, |id| advertised.contains(&id));
-                if refused {
-                    let why = s.first().map_or("", |s| &s.message);
-                    log.line(true, format_args!("client {}: {why}", c.peer));
-                }
+                let why = s.first().map_or("", |s| &s.message);
+                log.line(true, format_args!("client {}: {why}", c.peer));
                 s
             }
-            Err(e) => vec![protocol::refused(&format!("a text message that does not decode ({e})"))],
+            (Err(e), _) => vec![protocol::refused(&format!("a text message that does not decode ({e})"))],
         },
-        Incoming::Binary(b) => {
-            let what = match b.first() {
-                Some(1) => "a client publish (binary opcode 1)".to_owned(),
-                Some(2) => "a service call (binary opcode 2)".to_owned(),
-                Some(op) => format!("a binary message of opcode {op}"),
-                None => "an empty binary message".to_owned(),
-            };
-            log.line(true, format_args!("client {}: {what} refused", c.peer));
-            vec![protocol::refused(&what)]
-        }
+        Incoming::Binary(b) => match (b.first(), operate) {
+            (Some(2), Some(o)) => o.service_call(c, &b, share, log, counts),
+            (first, _) => {
+                let what = match first {
+                    Some(1) => "a client publish (binary opcode 1)".to_owned(),
+                    Some(2) => "a service call (binary opcode 2)".to_owned(),
+                    Some(op) => format!("a binary message of opcode {op}"),
+                    None => "an empty binary message".to_owned(),
+                };
+                log.line(true, format_args!("client {}: {what} refused", c.peer));
+                vec![protocol::refused(&what)]
+            }
+        },
         Incoming::Ping(payload) => {
             c.queue(share, ws::encoded_len(payload.len()), |out| {
                 ws::encode(Kind::Pong, &payload, out)
@@ -981,6 +1140,7 @@ mod tests {
     use twip_monitor::ingest::Lifecycle;
     use twip_monitor::intake::Intake;
     use twip_monitor::record::Recorder;
+    use twip_shared_types::operate::{FixedText, OperatorReply, OperatorRequest, ReplyStatus, RequestKind, Requester};
 
     fn text(ws: &mut WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>) -> serde_json::Value {
         match ws.read() {
@@ -988,6 +1148,153 @@ mod tests {
             other => panic!("expected a text message, got {other:?}"),
         }
     }
+    type Ws = WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>;
+
+    fn connect(addr: SocketAddr, path: &str) -> Ws {
+        let url = format!("ws://{addr}{path}");
+        let mut request =
+            tungstenite::client::IntoClientRequest::into_client_request(url.as_str()).unwrap_or_else(|e| panic!("{e}"));
+        request.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            "foxglove.sdk.v1".parse().unwrap_or_else(|_| panic!()),
+        );
+        let (mut ws, _) = tungstenite::connect(request).unwrap_or_else(|e| panic!("{e}"));
+        if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = ws.get_mut() {
+            tcp.set_read_timeout(Some(Duration::from_secs(5)))
+                .unwrap_or_else(|e| panic!("{e}"));
+        }
+        ws
+    }
+
+    /// A server with a control link to a fake rig, whose controller answers each change with
+    /// `status` after the link was pumped.
+    fn operable(access: Access) -> (FoxgloveServer, ControlLink) {
+        let setup = ControlSetup {
+            access,
+            values: vec![("controller.r", "1.0".into()), ("controller.switching", "true".into())],
+        };
+        let any_port = SocketAddr::from(([127, 0, 0, 1], 0));
+        FoxgloveServer::start_operable(any_port, &[], Limits::default(), OriginPolicy::default(), setup)
+            .unwrap_or_else(|e| panic!("{e:#}"))
+    }
+
+    /// Answers every request waiting on `link` with `status` and `text`; the requests.
+    fn answer(link: &ControlLink, status: ReplyStatus, text: &str) -> Vec<OperatorRequest> {
+        let mut asked = Vec::new();
+        link.take_requests(|r| asked.push(r));
+        for r in &asked {
+            link.reply(OperatorReply {
+                id: r.id,
+                status: status as u32,
+                text: FixedText::new(text),
+                ..OperatorReply::default()
+            });
+        }
+        asked
+    }
+
+    /// Text messages until `want` matches one (within the read timeout); the others are returned.
+    fn until(ws: &mut Ws, want: impl Fn(&serde_json::Value) -> bool) -> (serde_json::Value, Vec<serde_json::Value>) {
+        let mut passed = Vec::new();
+        loop {
+            let v = text(ws);
+            if want(&v) {
+                return (v, passed);
+            }
+            passed.push(v);
+        }
+    }
+
+    #[test]
+    fn a_flood_of_sets_is_one_at_a_time_and_each_refusal_answered() {
+        let (server, link) = operable(Access::Loopback);
+        let mut ws = connect(server.addr(), "/");
+        let info = text(&mut ws);
+        assert_eq!(
+            info["capabilities"],
+            serde_json::json!(["parameters", "parametersSubscribe", "services"])
+        );
+        for k in 0..40 {
+            let m = serde_json::json!({"op": "setParameters", "parameters": [{"name": "controller.r", "value": 2.0}], "id": format!("f{k}")});
+            if let Err(e) = ws.send(Message::Text(m.to_string())) {
+                panic!("{e}");
+            }
+        }
+        // The refusals of f1.. come at once; f0 waits for the controller.
+        let (last, _) = until(&mut ws, |v| v["id"] == "f39");
+        assert_eq!(last["op"], "parameterValues");
+        let sent = loop {
+            let asked = answer(&link, ReplyStatus::Done, "ok");
+            if !asked.is_empty() {
+                break asked;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        assert_eq!(sent.len(), 1, "one change at a time");
+        assert_eq!(
+            (sent[0].key.text(), sent[0].value.text()),
+            (Some("controller.r"), Some("2.0"))
+        );
+        assert_eq!(sent[0].requester, Requester::Foxglove as u32);
+        assert_eq!(
+            sent[0]
+                .origin
+                .text()
+                .map(|o| o.starts_with("foxglove client 127.0.0.1:")),
+            Some(true)
+        );
+        let (f0, statuses) = until(&mut ws, |v| v["id"] == "f0");
+        assert!(statuses.is_empty(), "{statuses:?}");
+        assert_eq!(f0["parameters"][0]["value"], 2.0);
+        assert_eq!(FoxgloveCounts::get(&server.counts().changes_sent), 1);
+    }
+
+    #[test]
+    fn the_estop_service_is_never_refused_and_an_estop_is_never_replaced_by_a_stop() {
+        let (server, link) = operable(Access::Off);
+        let mut ws = connect(server.addr(), "/");
+        let services = until(&mut ws, |v| v["op"] == "advertiseServices").0;
+        assert_eq!(services["services"][0]["name"], "/twip/estop");
+        let call = |ws: &mut Ws, service: u32| {
+            let mut b = vec![2];
+            for w in [service, 9, 4] {
+                b.extend_from_slice(&w.to_le_bytes());
+            }
+            b.extend_from_slice(b"json{}");
+            if let Err(e) = ws.send(Message::Binary(b)) {
+                panic!("{e}");
+            }
+            match ws.read() {
+                Ok(Message::Binary(r)) => r,
+                other => panic!("{other:?}"),
+            }
+        };
+        let r = call(&mut ws, 1);
+        assert_eq!((r[0], &r[13..17]), (3, &b"json"[..]));
+        let r = call(&mut ws, 2);
+        assert_eq!(r[0], 3);
+        let stop = link.take_stop().unwrap_or_else(|| panic!("no stop"));
+        assert_eq!(
+            stop.kind,
+            RequestKind::EmergencyStop as u32,
+            "the stop after it did not replace it"
+        );
+        assert_eq!(stop.requester, Requester::Foxglove as u32);
+        assert!(link.take_stop().is_none());
+        let _ = call(&mut ws, 2);
+        assert_eq!(link.take_stop().map(|s| s.kind), Some(RequestKind::Stop as u32));
+        // An unknown service: a serviceCallFailure, nothing asked.
+        let mut b = vec![2];
+        for w in [7u32, 1, 0] {
+            b.extend_from_slice(&w.to_le_bytes());
+        }
+        if let Err(e) = ws.send(Message::Binary(b)) {
+            panic!("{e}");
+        }
+        assert_eq!(text(&mut ws)["op"], "serviceCallFailure");
+        assert!(link.take_stop().is_none());
+    }
+
     #[test]
     fn the_shipped_layout_plots_only_recorded_fields() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/foxglove-layout.json");

@@ -112,29 +112,49 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
     std::fs::write(&config_path, provenance.config_file_text())
         .with_context(|| format!("cannot write {}", config_path.display()))?;
     recorder.write_metadata(provenance::METADATA_NAME, &provenance.metadata())?;
-    // Live in Foxglove: the recorder hands each message to the server's queue as well.
+    // Live in Foxglove: the recorder hands each message to the server's queue as well. The
+    // rig's own monitor offers parameters and stops through a control link; a remote one does
+    // not (it publishes nothing).
+    let control = match (scenario.monitor.foxglove, &ports.estop_pub) {
+        (Some(_), Some(_)) => Some(foxglove::ControlSetup {
+            access: foxglove::Access::from_env(scenario.monitor.foxglove_control).map_err(|e| anyhow!(e))?,
+            values: twip_config::live::values(scenario),
+        }),
+        _ => None,
+    };
+    let mut link = None;
     let foxglove = match scenario.monitor.foxglove {
-        Some(addr) => match foxglove::FoxgloveServer::start_with(
-            addr,
-            &recorder.channels(),
-            foxglove::Limits::default(),
-            foxglove::OriginPolicy::with_extra(&scenario.monitor.foxglove_origins),
-        ) {
-            Ok(server) => {
-                tracing::info!(
-                    "monitor: Foxglove live at ws://{} (open a connection to it in Foxglove)",
-                    server.addr()
-                );
-                if let Some(sink) = server.sink() {
-                    recorder.set_live(sink);
+        Some(addr) => {
+            let (channels, limits) = (recorder.channels(), foxglove::Limits::default());
+            let origins = foxglove::OriginPolicy::with_extra(&scenario.monitor.foxglove_origins);
+            let started = match control {
+                Some(setup) => foxglove::FoxgloveServer::start_operable(addr, &channels, limits, origins, setup).map(
+                    |(server, l)| {
+                        link = Some(l);
+                        server
+                    },
+                ),
+                None => foxglove::FoxgloveServer::start_with(addr, &channels, limits, origins),
+            };
+            match started {
+                Ok(server) => {
+                    tracing::info!(
+                        "monitor: Foxglove live at ws://{} (open a connection to it in Foxglove; parameter changes: \
+                         monitor.foxglove_control = {:?})",
+                        server.addr(),
+                        scenario.monitor.foxglove_control
+                    );
+                    if let Some(sink) = server.sink() {
+                        recorder.set_live(sink);
+                    }
+                    Some(server)
                 }
-                Some(server)
+                Err(e) => {
+                    tracing::warn!("monitor: no Foxglove live view: {e:#}");
+                    None
+                }
             }
-            Err(e) => {
-                tracing::warn!("monitor: no Foxglove live view: {e:#}");
-                None
-            }
-        },
+        }
         None => None,
     };
     let life = Lifecycle::new(monotonic_now_ns(), scenario.realtime.connect_timeout_ns);
@@ -148,6 +168,7 @@ fn record_run(scenario: &Scenario, stop: &AtomicBool, ports: Ports) -> anyhow::R
         reserve: Some(reserve),
         recording_error: None,
         cpu: None,
+        link,
     };
     tracing::info!(
         "monitor of rig {rig:?} recording into {} (waiting up to {:.1} s for the plant)",
@@ -249,11 +270,17 @@ struct Ports {
     heartbeat_pub: Option<Pub<Heartbeat>>,
     /// `None` for a remote monitor.
     events_pub: Option<EventLog>,
-    /// The terminal view's emergency stop to the plant (`None` for a remote monitor).
+    /// The terminal view's and Foxglove's stops to the plant (`None` for a remote monitor).
     estop_pub: Option<Pub<OperatorRequest>>,
-    /// The parameters page's requests to the controller, and the replies (`None` for a remote
+    /// Orderly stops from Foxglove to the plant (`None` for a remote monitor); e-stops go on
+    /// `estop_pub`'s own service.
+    stop_pub: Option<Pub<OperatorRequest>>,
+    /// The parameters page's and Foxglove's requests to the controller (`None` for a remote
     /// monitor).
-    param_pub: Option<(Pub<OperatorRequest>, Sub<OperatorReply>)>,
+    param_pub: Option<Pub<OperatorRequest>>,
+    /// The rig's replies to operator requests, read once a poll for the page and for Foxglove
+    /// (`None` for a remote monitor).
+    replies: Option<Sub<OperatorReply>>,
     /// Last, so that the ports are dropped before the node.
     node: RigNode,
 }
@@ -284,12 +311,18 @@ impl Ports {
             } else {
                 None
             },
+            stop_pub: if publishing {
+                Some(node.publisher(&OperatorServices::for_rig(node.rig_name()).stop_request)?)
+            } else {
+                None
+            },
             param_pub: if publishing {
-                let names = OperatorServices::for_rig(node.rig_name());
-                Some((
-                    node.publisher(&names.param_request)?,
-                    node.subscriber(&names.reply, 16)?,
-                ))
+                Some(node.publisher(&OperatorServices::for_rig(node.rig_name()).param_request)?)
+            } else {
+                None
+            },
+            replies: if publishing {
+                Some(node.subscriber(&OperatorServices::for_rig(node.rig_name()).reply, SUBSCRIBER_BUFFER)?)
             } else {
                 None
             },
@@ -313,6 +346,8 @@ struct Session<'a> {
     recording_error: Option<String>,
     /// The monitor's own CPU use, from the first poll at or after the motion start.
     cpu: Option<CpuClock>,
+    /// The Foxglove server's requests and the rig's replies (None: no Foxglove control).
+    link: Option<foxglove::ControlLink>,
 }
 
 impl Session<'_> {
@@ -375,7 +410,7 @@ impl Session<'_> {
                     },
                 );
             }
-            self.parameter_requests(ports, now);
+            self.operator_exchange(ports, now);
             match self.intake.life.check(now, stop.load(Ordering::Relaxed)) {
                 Verdict::Continue => {}
                 Verdict::Done(outcome) => {
@@ -399,11 +434,19 @@ impl Session<'_> {
         }
     }
 
-    /// The parameters page's side of the loop (see [`serve_params`]).
-    fn parameter_requests(&mut self, ports: &Ports, now: TimeNs) {
+    /// The operators' exchange with the rig, once a poll and never waiting: the replies read
+    /// once and handed to the parameters page ([`serve_params`]) and to Foxglove
+    /// ([`Self::pump_control`]), each taking its own.
+    fn operator_exchange(&mut self, ports: &Ports, now: TimeNs) {
+        let Some(replies) = &ports.replies else {
+            return;
+        };
+        let mut arrived = Vec::new();
+        transport::drain(replies, |r: OperatorReply| arrived.push(r));
+        self.pump_control(ports, &arrived);
         let start = self.intake.rec.motion_start_ns;
-        if let (Some((requests, replies)), Some(page)) = (&ports.param_pub, self.live.params()) {
-            serve_params(page, requests, replies, now, start);
+        if let (Some(requests), Some(page)) = (&ports.param_pub, self.live.params()) {
+            serve_params(page, requests, &arrived, now, start);
         }
     }
 
@@ -470,6 +513,34 @@ impl Session<'_> {
         });
     }
 
+    /// Publishes the Foxglove clients' stop and parameter requests and hands the rig's replies
+    /// back to the server; never waits.
+    fn pump_control(&self, ports: &Ports, replies: &[OperatorReply]) {
+        let (Some(link), Some(estops), Some(stops), Some(params)) =
+            (&self.link, &ports.estop_pub, &ports.stop_pub, &ports.param_pub)
+        else {
+            return;
+        };
+        if let Some(r) = link.take_stop() {
+            // Anything on the e-stop service is an e-stop: an orderly stop takes the other.
+            let (what, service) = match RequestKind::from_code(r.kind) {
+                Some(RequestKind::EmergencyStop) => ("EMERGENCY STOP", estops),
+                _ => ("stop", stops),
+            };
+            tracing::warn!(
+                "monitor: {what} from {}",
+                r.origin.text().unwrap_or("a Foxglove client")
+            );
+            transport::publish(service, r);
+        }
+        link.take_requests(|r| {
+            transport::publish(params, r);
+        });
+        for r in replies {
+            link.reply(*r);
+        }
+    }
+
     /// Leaves the terminal view and shows the state at the end once more.
     fn final_frame(&mut self) {
         self.live.finish(&self.intake.rec);
@@ -498,7 +569,7 @@ impl Session<'_> {
 fn serve_params(
     page: &mut ParamsPage,
     requests: &Pub<OperatorRequest>,
-    replies: &Sub<OperatorReply>,
+    replies: &[OperatorReply],
     now: TimeNs,
     motion_start_ns: Option<TimeNs>,
 ) {
@@ -515,9 +586,9 @@ fn serve_params(
             );
         }
     }
-    transport::drain(replies, |r| {
-        page.on_reply(&r, motion_start_ns);
-    });
+    for r in replies {
+        page.on_reply(r, motion_start_ns);
+    }
     page.tick(now);
 }
 
@@ -650,7 +721,12 @@ mod tests {
         page.on_key(ParamKey::Increase);
         page.on_key(ParamKey::Send);
         let t0 = monotonic_now_ns();
-        serve_params(&mut page, &requests, &replies, t0, Some(t0));
+        let arrived = |replies: &Sub<OperatorReply>| {
+            let mut all = Vec::new();
+            transport::drain(replies, |r: OperatorReply| all.push(r));
+            all
+        };
+        serve_params(&mut page, &requests, &arrived(&replies), t0, Some(t0));
         assert!(page.waiting());
         let mut asked = Vec::new();
         port.poll(|r| asked.push(r));
@@ -661,10 +737,10 @@ mod tests {
         assert_eq!((r.key.text(), r.value.text()), (Some("controller.r"), Some("1.1")));
         assert_eq!(r.requester_pid, std::process::id());
         // Nothing answered yet: the page goes on waiting, the call returns at once.
-        serve_params(&mut page, &requests, &replies, t0 + 1, Some(t0));
+        serve_params(&mut page, &requests, &arrived(&replies), t0 + 1, Some(t0));
         assert!(page.waiting());
         port.reply(&r, ReplyStatus::Done, t0 + 2_000_000_000, "controller.r: 1.0 → 1.1");
-        serve_params(&mut page, &requests, &replies, t0 + 2, Some(t0));
+        serve_params(&mut page, &requests, &arrived(&replies), t0 + 2, Some(t0));
         assert!(!page.waiting());
         assert!(
             matches!(&page.answer, Some(ParamAnswer::Applied { at_s: Some(t), .. }) if (t - 2.0).abs() < 1e-9),
