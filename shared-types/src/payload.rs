@@ -250,6 +250,60 @@ pub struct TimingStats {
     /// Controller with an external law: periods in which no command passed (late, rejected or
     /// none).
     pub external_missed: u64,
+    /// Which loop's stages [`Self::stages`] holds: a [`StageSet`] code (0: none).
+    pub stage_set: u32,
+    /// How many of [`Self::stages`] are in use ([`StageSet::names`]'s length; the rest empty).
+    pub stage_count: u32,
+    /// Each stage's duration per cycle, in [`StageSet::names`] order; one value per cycle in
+    /// each, so the stages of a cycle add up to it (from one wake-up to the next).
+    pub stages: [LatencySummary; MAX_STAGES],
+}
+
+/// The most stages a loop's cycle is split into ([`TimingStats::stages`]).
+pub const MAX_STAGES: usize = 8;
+
+/// The stages of each loop's cycle, in the order a cycle runs them; the last one is the idle
+/// time (asleep or waiting) until the next cycle's wake-up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StageSet {
+    /// The controller: wait for the sample, compute, publish the torque, book the timing, idle.
+    Controller = 1,
+    /// The simulated plant: receive commands and requests, integrate to the sample instant,
+    /// publish the sample, integrate ahead, book, idle.
+    Plant = 2,
+    /// The hardware bridge: read and decode, estimate, publish, receive commands, encode and
+    /// write, book, idle.
+    Bridge = 3,
+}
+
+impl StageSet {
+    /// Decodes a wire code.
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::Controller),
+            2 => Some(Self::Plant),
+            3 => Some(Self::Bridge),
+            _ => None,
+        }
+    }
+
+    /// The process's name in traces and reports.
+    pub fn process(self) -> &'static str {
+        match self {
+            Self::Controller => "controller",
+            Self::Plant => "plant",
+            Self::Bridge => "bridge",
+        }
+    }
+
+    /// The stages' names, in cycle order (at most [`MAX_STAGES`], the last `"idle"`).
+    pub fn names(self) -> &'static [&'static str] {
+        match self {
+            Self::Controller => &["wait", "compute", "publish", "book", "idle"],
+            Self::Plant => &["receive", "integrate", "publish", "lookahead", "book", "idle"],
+            Self::Bridge => &["read", "estimate", "publish", "receive", "write", "book", "idle"],
+        }
+    }
 }
 
 /// What happened in the rig. Each event names the service that reports it ([`RigEvent::source`]).
@@ -495,10 +549,17 @@ mod tests {
         assert_eq!(std::mem::size_of::<LatencySummary>(), 9 * 8);
         assert_eq!(std::mem::size_of::<RigEvent>(), 8 + 8 + 8 + 8);
         assert_eq!(std::mem::size_of::<Heartbeat>(), 8 + 8 + 16);
-        // seq, sent_ns; role, is_final; 9 counters; 6 latency summaries; 5 CPU figures.
+        // seq, sent_ns; role, is_final; 9 counters; 7 latency summaries; 5 CPU figures and 4
+        // external counters; stage set and count; the stages.
         assert_eq!(
             std::mem::size_of::<TimingStats>(),
-            2 * 8 + 2 * 4 + 9 * 8 + 7 * std::mem::size_of::<LatencySummary>() + 9 * 8
+            2 * 8 + 2 * 4 + 9 * 8 + 7 * std::mem::size_of::<LatencySummary>() + 9 * 8 + 2 * 4
+                + MAX_STAGES * std::mem::size_of::<LatencySummary>()
         );
+        for set in [StageSet::Controller, StageSet::Plant, StageSet::Bridge] {
+            assert_eq!(StageSet::from_code(set as u32), Some(set));
+            assert!(set.names().len() <= MAX_STAGES);
+            assert_eq!(set.names().last(), Some(&"idle"));
+        }
     }
 }

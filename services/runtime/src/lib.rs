@@ -55,6 +55,7 @@ pub mod clock;
 pub mod cpu;
 pub mod periodic;
 pub mod rt_setup;
+pub mod stages;
 pub mod stats;
 
 /// The histogram crate of [`LatencyStats::histogram`] and [`histogram_from_base64`], re-exported
@@ -65,4 +66,5 @@ pub use clock::{monotonic_now_ns, sleep_until_ns};
 pub use cpu::{CpuClock, CpuSpan, CpuUsage};
 pub use periodic::{GridPosition, PeriodicLoop, Tick, ZeroPeriodError, grid_deadline_ns, grid_position};
 pub use rt_setup::{RtOutcome, RtReport, RtRequest, RtRequestError, online_cpus};
+pub use stages::{MAX_TRACE_CYCLES, StageTimer, TracedCycle};
 pub use stats::{LatencyStats, StatsError, StatsSummary, histogram_from_base64};
