@@ -76,6 +76,8 @@ pub struct RealTime {
     pub connect_timeout_ns: TimeNs,
     /// A larger fraction of missed cycles fails the run.
     pub max_deadline_miss_fraction: f64,
+    /// `rig.trace_s`: how long each process traces its cycles' stages from its first one, ns.
+    pub trace_ns: TimeNs,
     /// Start the motion only with the monitor connected.
     pub wait_for_monitor: bool,
     /// The controller's scheduling.

@@ -118,6 +118,9 @@ pub struct RigSection {
     pub connect_timeout_s: f64,
     /// Real-time rig: a larger fraction of controller cycles missing their deadline fails the run.
     pub max_deadline_miss_fraction: f64,
+    /// Real-time rig: the first this many seconds of every cycle's stages, of every process,
+    /// go into the run folder's `trace.json` (Perfetto); 0: no trace.
+    pub trace_s: f64,
 }
 
 impl Default for RigSection {
@@ -129,6 +132,7 @@ impl Default for RigSection {
             wait_for_monitor: true,
             connect_timeout_s: 10.0,
             max_deadline_miss_fraction: 0.01,
+            trace_s: 0.0,
         }
     }
 }

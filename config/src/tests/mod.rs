@@ -285,6 +285,9 @@ fn bad_configurations_name_the_problem() {
             &["rig.max_deadline_miss_fraction=2"],
             &["rig.max_deadline_miss_fraction", "[0, 1]"],
         ),
+        ("", &["rig.trace_s=61"], &["rig.trace_s", "61", "(0, 60] seconds"]),
+        ("", &["rig.trace_s=-1"], &["rig.trace_s", "-1"]),
+        ("", &["rig.trace_s=nan"], &["rig.trace_s"]),
     ];
     for (text, overrides, words) in cases {
         let message = error_text(text, overrides);

@@ -13,6 +13,9 @@ use twip_shared_types::seconds_to_ns;
 /// The longest bounded run, s (24 h: the monitor's memory does not grow with the run).
 pub const MAX_DURATION_S: f64 = 86_400.0;
 
+/// The longest trace, s (`rig.trace_s`): each process holds its traced cycles in memory.
+pub const MAX_TRACE_S: f64 = 60.0;
+
 /// The `[rig]` keys, each on its own.
 pub(super) fn check(check: &Checker<'_>, rig: &RigSection) -> Result<(), ConfigError> {
     check.range(
@@ -43,6 +46,7 @@ pub(super) fn check(check: &Checker<'_>, rig: &RigSection) -> Result<(), ConfigE
     let ranges = [
         ("rig.max_deadline_miss_fraction", rig.max_deadline_miss_fraction, closed(0.0, 1.0), "[0, 1]"),
         ("rig.connect_timeout_s", rig.connect_timeout_s, left_open(0.0, 600.0), "(0, 600] seconds"),
+        ("rig.trace_s", rig.trace_s, closed(0.0, MAX_TRACE_S), "0 (no trace) or (0, 60] seconds"),
     ];
     check.ranges(&ranges)
 }
@@ -85,6 +89,7 @@ pub(super) fn realtime(file: &LaunchFile, grid: &Grid, controller_rt: RtRequest,
         trigger: c.trigger,
         connect_timeout_ns: seconds_to_ns(rig.connect_timeout_s),
         max_deadline_miss_fraction: rig.max_deadline_miss_fraction,
+        trace_ns: seconds_to_ns(rig.trace_s),
         wait_for_monitor: rig.wait_for_monitor,
         controller_rt,
         plant_rt,

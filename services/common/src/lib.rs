@@ -17,4 +17,5 @@ pub mod service;
 pub mod shm;
 pub mod supervision;
 pub mod timing;
+pub mod trace;
 pub mod transport;

@@ -4,8 +4,9 @@
 use crate::health::SequenceTracker;
 use twip_runtime::cpu::CpuClock;
 use twip_runtime::periodic::Tick;
+use twip_runtime::stages::StageTimer;
 use twip_runtime::stats::LatencyStats;
-use twip_shared_types::payload::{Role, TimingStats};
+use twip_shared_types::payload::{Role, StageSet, TimingStats};
 
 /// An external controller's commands, counted by the controller process.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -61,6 +62,8 @@ pub struct LoopStats {
     pub external_latency: LatencyStats,
     /// Controller with an external law: commands passed on, late, rejected; periods missed.
     pub external: ExternalCounts,
+    /// Each cycle split into its stages (a cycle runs from one wake-up to the next).
+    pub stages: StageTimer,
 }
 
 impl LoopStats {
@@ -88,7 +91,27 @@ impl LoopStats {
             achieved_delay: LatencyStats::new(),
             external_latency: LatencyStats::new(),
             external: ExternalCounts::default(),
+            stages: StageTimer::new(
+                match role {
+                    Role::Controller => StageSet::Controller,
+                    _ => StageSet::Plant,
+                },
+                0,
+                period_ns,
+            ),
         }
+    }
+
+    /// The same statistics with `set`'s stages, tracing the first `trace_ns` of cycles
+    /// (`rig.trace_s`; 0: none). Allocates the trace now, never in the loop.
+    pub fn with_stages(mut self, set: StageSet, trace_ns: u64) -> Self {
+        self.stages = StageTimer::new(set, trace_ns, self.period_ns);
+        self
+    }
+
+    /// Stage `stage` of this cycle ended at `now_ns` (an instant the loop read).
+    pub fn mark(&mut self, stage: usize, now_ns: u64) {
+        self.stages.mark(stage, now_ns);
     }
 
     /// Notes a wake-up: lateness (with the periods a stall hid, as cyclictest would not) and period.
@@ -97,6 +120,7 @@ impl LoopStats {
         if self.cpu.is_none() {
             self.cpu = Some(CpuClock::start());
         }
+        self.stages.begin(tick.woke_ns);
         self.cycles += 1;
         self.skipped_cycles += tick.skipped;
         self.wake_lateness
@@ -119,8 +143,12 @@ impl LoopStats {
     }
 
     /// The statistics as a payload sent at `now_ns`, with the process's CPU use read now (zero
-    /// before the first wake-up).
+    /// before the first wake-up). The final one closes the last cycle at `now_ns`, so its stage
+    /// counts are the cycles run; a periodic one's count the cycles closed (one fewer).
     pub fn report(&mut self, now_ns: u64, is_final: bool) -> TimingStats {
+        if is_final {
+            self.stages.finish(now_ns);
+        }
         self.reports += 1;
         let cpu = self.cpu.map(|c| c.elapsed()).unwrap_or_default();
         TimingStats {
@@ -153,6 +181,9 @@ impl LoopStats {
             cpu_wall_ns: cpu.wall_ns,
             voluntary_switches: cpu.usage.voluntary_switches,
             involuntary_switches: cpu.usage.involuntary_switches,
+            stage_set: self.stages.set() as u32,
+            stage_count: self.stages.count() as u32,
+            stages: self.stages.summaries(),
         }
     }
 }

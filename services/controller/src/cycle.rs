@@ -20,6 +20,17 @@ use twip_controller::{Controller, Design, Measurement, StepStatus};
 use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::payload::{EventKind, Phase, Role, STATE_FINISHED, StateSample, TorqueSample};
 
+/// The controller's stages ([`twip_shared_types::payload::StageSet::Controller`]): the wait for
+/// the cycle's sample (with `trigger = "sample"` the wait is before the wake-up, in the idle
+/// stage), the checks and the step (with an external law: the exchange with it), the torque
+/// published, the timing booked (heartbeat, stats report); the rest is idle.
+pub(crate) mod stage {
+    pub(crate) const WAIT: usize = 0;
+    pub(crate) const COMPUTE: usize = 1;
+    pub(crate) const PUBLISH: usize = 2;
+    pub(crate) const BOOK: usize = 3;
+}
+
 /// The control loop's state, from the start instant to the end of the run.
 pub(crate) struct Control<'a> {
     scenario: &'a Scenario,
@@ -152,6 +163,8 @@ impl<'a> Control<'a> {
         if let Some(until) = stall_until {
             // The schedule's controller stall: the loop blocks, as a real stall would.
             sleep_until_ns(self.start_ns + until);
+            // Booked as the compute it stands for.
+            self.stats.mark(stage::COMPUTE, monotonic_now_ns());
             return None;
         }
         if self.stop.load(Ordering::Relaxed) {
@@ -164,6 +177,7 @@ impl<'a> Control<'a> {
             TriggerName::Sample => std::mem::take(&mut self.paced),
         };
         let now = monotonic_now_ns();
+        self.stats.mark(stage::WAIT, now);
         if let Some(outcome) = self.check_inbox(ports, &inbox, now) {
             return Some(outcome);
         }
@@ -186,6 +200,7 @@ impl<'a> Control<'a> {
         }
         if self.external.is_some() {
             let (outcome, done) = self.relay(ports, &sample, now, nan_torque);
+            self.stats.mark(stage::COMPUTE, monotonic_now_ns());
             self.book(ports, &tick, &sample, now, done);
             return outcome;
         }
@@ -446,11 +461,13 @@ impl<'a> Control<'a> {
             },
             now,
         );
+        let sent_ns = monotonic_now_ns();
+        self.stats.mark(stage::COMPUTE, sent_ns);
         let command = TorqueSample {
             seq: self.seq,
             issued_ns: out.issued_ns,
             acts_at_ns: out.acts_at_ns,
-            sent_ns: monotonic_now_ns(),
+            sent_ns,
             state_seq: sample.seq,
             state_sampled_ns: sample.sampled_ns,
             torque_nm: if nan_torque { f64::NAN } else { out.torque_nm },
@@ -475,6 +492,7 @@ impl<'a> Control<'a> {
         done: u64,
     ) {
         let rt = self.rt;
+        self.stats.mark(stage::PUBLISH, done);
         self.stats.sample_age.record(now.saturating_sub(sample.sampled_ns));
         if self.stats.done(tick, done, rt.lateness_budget_ns) {
             self.stats.periods_without_command += 1; // the command came too late for its period
@@ -496,6 +514,7 @@ impl<'a> Control<'a> {
             publish(&ports.stats_pub, self.stats.report(done, false));
             self.next_stats_ns = done + STATS_PERIOD_NS;
         }
+        self.stats.mark(stage::BOOK, monotonic_now_ns());
     }
 
     /// The periods the miss budget is a fraction of: the whole run's; until stopped, those so

@@ -31,7 +31,7 @@ use twip_common::transport::publish;
 use twip_config::Scenario;
 use twip_controller::Design;
 use twip_runtime::monotonic_now_ns;
-use twip_shared_types::payload::{EventKind, Phase, Role};
+use twip_shared_types::payload::{EventKind, Phase, Role, StageSet};
 
 /// This many fresh samples in a row with an identical state of non-zero velocity is a frozen
 /// sensor: a moving pendulum never repeats its state exactly.
@@ -73,7 +73,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
         None => None,
     };
     // The loop's statistics before the memory is locked, so they are resident when first touched.
-    let stats = LoopStats::new(Role::Controller, scenario.controller_cycle_ns());
+    let stats = LoopStats::new(Role::Controller, scenario.controller_cycle_ns())
+        .with_stages(StageSet::Controller, rt.trace_ns);
     let report = twip_runtime::rt_setup::apply(&rt.controller_rt);
     tracing::info!("controller scheduling: {report}");
 
@@ -113,6 +114,7 @@ fn finish(
         law.finish();
     }
     publish(&ports.stats_pub, control.stats.report(now, true));
+    twip_common::trace::write_part_or_warn(&scenario.out_dir, &control.stats.stages);
     let outcome = verdict(scenario, control, outcome);
     if outcome == RigExit::ExternalRejected {
         ports

@@ -18,8 +18,19 @@ use twip_plant::Plant;
 use twip_runtime::{LatencyStats, PeriodicLoop, Tick, monotonic_now_ns};
 use twip_shared_types::operate::{ReplyStatus, RequestKind};
 use twip_shared_types::payload::{
-    EventKind, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, operator_code,
+    EventKind, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StageSet, operator_code,
 };
+
+/// The plant's stages ([`StageSet::Plant`]): the checks, requests and commands received; the
+/// model integrated to the sample instant; the sample published; the model integrated ahead;
+/// the timing booked (heartbeat, stats report); the rest is idle.
+mod stage {
+    pub(super) const RECEIVE: usize = 0;
+    pub(super) const INTEGRATE: usize = 1;
+    pub(super) const PUBLISH: usize = 2;
+    pub(super) const LOOKAHEAD: usize = 3;
+    pub(super) const BOOK: usize = 4;
+}
 
 /// What the motion loop keeps, made before the memory is locked (so it is resident when the
 /// loop first touches it) and long before the start instant: made at the start instant, it
@@ -35,7 +46,8 @@ pub(crate) struct Records {
 impl Records {
     /// The plant's timing statistics, command history and sensor faults.
     pub(crate) fn new(scenario: &Scenario) -> Self {
-        let mut stats = LoopStats::new(Role::Plant, scenario.realtime.sensor_period_ns);
+        let mut stats = LoopStats::new(Role::Plant, scenario.realtime.sensor_period_ns)
+            .with_stages(StageSet::Plant, scenario.realtime.trace_ns);
         // Both include a constant τ, which they never undercut: recorded above it, their
         // percentiles resolve what lies beyond τ to 0.1 % of that, not of τ (8 µs buckets at 10 ms).
         if scenario.plant.delay.is_constant() {
@@ -148,12 +160,14 @@ impl<'a> Motion<'a> {
         self.take_commands(ports, now, since_start);
         let finished = self.sample_and_integrate(ports, &tick);
         let done = monotonic_now_ns();
+        self.stats.mark(stage::LOOKAHEAD, done);
         self.stats.done(&tick, done, self.loop_ns);
         ports.beacon.poll(done, Phase::Running);
         if done >= self.next_stats_ns {
             publish(&ports.stats_pub, self.stats.report(done, false));
             self.next_stats_ns = done + STATS_PERIOD_NS;
         }
+        self.stats.mark(stage::BOOK, monotonic_now_ns());
         finished.then_some(self.outcome)
     }
 
@@ -246,7 +260,9 @@ impl<'a> Motion<'a> {
     /// of the run or at a fall.
     fn sample_and_integrate(&mut self, ports: &mut Ports, tick: &Tick) -> bool {
         let next_deadline = tick.deadline_ns + (tick.skipped + 1) * self.loop_ns;
-        let sample_ns = monotonic_now_ns().min(self.end_ns).max(self.plant.time_ns());
+        let received_ns = monotonic_now_ns();
+        self.stats.mark(stage::RECEIVE, received_ns);
+        let sample_ns = received_ns.min(self.end_ns).max(self.plant.time_ns());
         let horizon_ns = (sample_ns + self.lookahead_ns).min(next_deadline).min(self.end_ns);
         let mut published = false;
         loop {
@@ -258,7 +274,10 @@ impl<'a> Motion<'a> {
                     return false;
                 }
                 published = true;
-                if self.publish_sample(ports, sample_ns) {
+                self.stats.mark(stage::INTEGRATE, monotonic_now_ns());
+                let ended = self.publish_sample(ports, sample_ns);
+                self.stats.mark(stage::PUBLISH, monotonic_now_ns());
+                if ended {
                     return true;
                 }
                 continue;

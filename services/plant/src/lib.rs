@@ -77,6 +77,7 @@ fn finish(
 
     let now = monotonic_now_ns();
     publish(&ports.stats_pub, stats.report(now, true));
+    twip_common::trace::write_part_or_warn(&scenario.out_dir, &stats.stages);
     let phase = if outcome == RigExit::Finished {
         Phase::Finished
     } else {
