@@ -222,6 +222,10 @@ pub struct LaunchArgs {
     /// The launch file (also accepted as `--config FILE`).
     #[arg(value_name = "FILE")]
     pub file: Option<PathBuf>,
+    /// Trace every cycle's stages of every process for the first N seconds into the run
+    /// folder's `trace.json` (Perfetto); the same as `--set rig.trace_s=N`.
+    #[arg(long, value_name = "N")]
+    pub trace: Option<f64>,
     #[command(flatten)]
     #[allow(missing_docs)]
     pub config: ConfigArgs,

@@ -41,6 +41,7 @@ fn main() -> ExitCode {
     let command = cli.command.unwrap_or_else(|| {
         Command::Launch(LaunchArgs {
             file: None,
+            trace: None,
             config: ConfigArgs {
                 config: "launch.toml".into(),
                 overrides: Vec::new(),
@@ -85,7 +86,12 @@ fn install_stop_handler() -> anyhow::Result<()> {
 fn run_launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
     install_stop_handler()?;
     let file = args.file.unwrap_or(args.config.config);
-    let outcome = launch::launch(&file, &args.config.overrides, &STOP)?;
+    let mut overrides = args.config.overrides;
+    // After the `--set`s: `--trace` wins (the key's checks apply to it as to any value).
+    if let Some(seconds) = args.trace {
+        overrides.push(format!("rig.trace_s={seconds}"));
+    }
+    let outcome = launch::launch(&file, &overrides, &STOP)?;
     Ok(outcome.exit().into())
 }
 

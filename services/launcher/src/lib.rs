@@ -251,6 +251,11 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
     let mut watch = Watch::open(&rig)?;
     // A summary left by an earlier run in the same folder must not pass for this run's.
     let _ = std::fs::remove_file(scenario.out_dir.join("summary.json"));
+    // So are an earlier run's stage traces.
+    let _ = std::fs::remove_file(scenario.out_dir.join(twip_common::trace::TRACE_FILE));
+    for process in twip_common::trace::TRACE_PROCESSES {
+        let _ = std::fs::remove_file(twip_common::trace::part_path(&scenario.out_dir, process));
+    }
     // The emulated microcontroller of the hardware bridge, when asked for: up before the bridge.
     let _emulator = match scenario.hardware.emulator_enabled {
         true => {
@@ -294,6 +299,7 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
     if let Some(m) = obs.services.iter_mut().find(|s| s.role == Role::Monitor) {
         m.error = recording_error(&scenario.out_dir);
     }
+    merge_trace(&scenario, motion_start(&obs.events));
     let verdict = judge(&obs);
     if let Err(e) = write_verdict(&scenario.out_dir, &verdict) {
         tracing::error!("cannot write the verdict into {}: {e:#}", scenario.out_dir.display());
@@ -305,6 +311,31 @@ pub fn launch(config_path: &Path, overrides: &[String], stop: &AtomicBool) -> an
         tracing::info!("verdict: {}", verdict.sentence());
     }
     Ok(verdict.outcome)
+}
+
+/// `rig.trace_s > 0`: the processes' stage traces merged into the run folder's `trace.json`,
+/// times from the motion start; a missing part (a killed process writes none) or a damaged one
+/// is named in the log and left out.
+fn merge_trace(scenario: &Scenario, origin_ns: Option<u64>) {
+    if scenario.realtime.trace_ns == 0 {
+        return;
+    }
+    let plant = match scenario.hardware.backend {
+        twip_config::hardware::PlantBackend::Hardware => "bridge",
+        _ => "plant",
+    };
+    match twip_common::trace::merge_run(&scenario.out_dir, origin_ns, &["controller", plant]) {
+        Ok(problems) => {
+            for p in &problems {
+                tracing::warn!("{p}");
+            }
+            tracing::info!(
+                "stage trace: {} (open it in ui.perfetto.dev)",
+                scenario.out_dir.join(twip_common::trace::TRACE_FILE).display()
+            );
+        }
+        Err(e) => tracing::error!("no stage trace: {e:#}"),
+    }
 }
 
 /// Writes `processes.json`, logs who runs where, and diverts the log to `rig.log` when the

@@ -83,3 +83,32 @@ pub fn stats(role: Role, seq: u64, is_final: bool) -> TimingStats {
         ..TimingStats::default()
     }
 }
+
+/// [`stats`] with the controller's (or plant's) stages: every stage counts every cycle, stage
+/// `i` takes (i + 1) · 10 µs at p50 and the idle stage the rest of a 1 ms period.
+pub fn stats_with_stages(role: Role, seq: u64, is_final: bool) -> TimingStats {
+    use twip_shared_types::payload::StageSet;
+    let mut st = stats(role, seq, is_final);
+    let set = match role {
+        Role::Controller => StageSet::Controller,
+        _ => StageSet::Plant,
+    };
+    let n = set.names().len();
+    st.stage_set = set as u32;
+    st.stage_count = n as u32;
+    for (i, slot) in st.stages.iter_mut().take(n).enumerate() {
+        let p50 = if i + 1 == n { 1_000_000 - 10_000 * (n as u64 - 1) * n as u64 / 2 } else { 10_000 * (i as u64 + 1) };
+        *slot = LatencySummary {
+            count: st.cycles,
+            min_ns: p50 / 2,
+            p50_ns: p50,
+            p90_ns: p50 + 1_000,
+            p99_ns: p50 + 2_000,
+            p999_ns: p50 + 3_000,
+            max_ns: p50 + 4_000,
+            mean_ns: p50 as f64,
+            stddev_ns: 500.0,
+        };
+    }
+    st
+}

@@ -15,7 +15,8 @@ use std::collections::VecDeque;
 use twip_shared_types::TimeNs;
 use twip_shared_types::check::{SequenceTracker, all_finite};
 use twip_shared_types::payload::{
-    EventKind, Heartbeat, LatencySummary, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, StateSample, TimingStats,
+    EventKind, Heartbeat, LatencySummary, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, StageSet, StateSample,
+    TimingStats,
     TorqueSample,
 };
 
@@ -266,6 +267,50 @@ fn latency_finite(l: &LatencySummary) -> bool {
     l.mean_ns.is_finite() && l.stddev_ns.is_finite()
 }
 
+/// Checks a timing report's stages as another process's values: a known stage set with its
+/// number of stages (or none at all), every stage's mean and deviation finite and
+/// non-negative, its percentiles in order within min..=max, all stages counting the same
+/// cycles and no more than the report's; the unused slots empty. The error names the field.
+pub fn check_stages(st: &TimingStats) -> Result<(), String> {
+    let used = match StageSet::from_code(st.stage_set) {
+        None if st.stage_set != 0 => return Err(format!("stage_set = {} is not a known stage set (0..=3)", st.stage_set)),
+        None => 0,
+        Some(set) => set.names().len(),
+    };
+    if st.stage_count as usize != used {
+        return Err(format!(
+            "stage_count = {} but stage set {} has {used} stages",
+            st.stage_count, st.stage_set
+        ));
+    }
+    let count = st.stages.first().map_or(0, |l| l.count);
+    for (i, l) in st.stages.iter().enumerate() {
+        let field = format!("stages[{i}]");
+        if i >= used {
+            if *l != LatencySummary::default() {
+                return Err(format!("{field} is beyond the {used} stages of the set but not empty"));
+            }
+            continue;
+        }
+        for (name, v) in [("mean_ns", l.mean_ns), ("stddev_ns", l.stddev_ns)] {
+            if !v.is_finite() || v < 0.0 {
+                return Err(format!("{field}.{name} = {v}: expected a finite value >= 0"));
+            }
+        }
+        if l.count != count {
+            return Err(format!("{field}.count = {} but stages[0].count = {count}: every stage counts every cycle", l.count));
+        }
+        let order = [l.min_ns, l.p50_ns, l.p90_ns, l.p99_ns, l.p999_ns, l.max_ns];
+        if l.count > 0 && order.windows(2).any(|w| w[0] > w[1]) {
+            return Err(format!("{field}: min, p50, p90, p99, p99.9, max are not in order: {order:?}"));
+        }
+    }
+    if count > st.cycles {
+        return Err(format!("stages count {count} cycles, the report {}", st.cycles));
+    }
+    Ok(())
+}
+
 impl Recording {
     /// A state sample arrived.
     pub fn on_state(&mut self, s: &StateSample) -> Ingest {
@@ -385,6 +430,7 @@ impl Recording {
         ]
         .into_iter()
         .all(latency_finite);
+        let finite = finite && check_stages(st).is_ok();
         let (tracker, slot) = match role {
             Some(Role::Controller) if finite => (&mut self.controller_stats_seq, &mut self.controller_stats),
             Some(Role::Plant) if finite => (&mut self.plant_stats_seq, &mut self.plant_stats),
@@ -509,6 +555,41 @@ mod tests {
             rec.recent_events.back().map(|e| e.seq),
             Some(LISTED_EVENTS as u64 + 499)
         );
+    }
+
+    #[test]
+    fn hostile_stage_statistics_are_refused_and_honest_ones_kept() {
+        use crate::fixtures::{stats, stats_with_stages};
+        let good = stats_with_stages(Role::Controller, 0, false);
+        assert_eq!(check_stages(&good), Ok(()));
+        assert_eq!(check_stages(&stats(Role::Plant, 0, false)), Ok(()), "a report without stages");
+        type Spoil = fn(&mut TimingStats);
+        let cases: [(&str, Spoil, &str); 8] = [
+            ("NaN mean", |s| s.stages[1].mean_ns = f64::NAN, "stages[1].mean_ns = NaN"),
+            ("negative deviation", |s| s.stages[2].stddev_ns = -1.0, "stages[2].stddev_ns = -1"),
+            ("infinite mean", |s| s.stages[0].mean_ns = f64::INFINITY, "stages[0].mean_ns = inf"),
+            ("count mismatch", |s| s.stages[3].count += 1, "stages[3].count"),
+            ("more than the cycles", |s| {
+                for l in &mut s.stages[..5] {
+                    l.count = 2_000;
+                }
+            }, "the report 1000"),
+            ("percentiles out of order", |s| s.stages[1].p99_ns = 1, "not in order"),
+            ("unknown set", |s| s.stage_set = 9, "stage_set = 9"),
+            ("slot beyond the set", |s| s.stages[6].count = 1, "stages[6]"),
+        ];
+        for (what, spoil, words) in cases {
+            let mut bad = good;
+            spoil(&mut bad);
+            let e = check_stages(&bad).expect_err(what);
+            assert!(e.contains(words), "{what}: {e:?} lacks {words:?}");
+            let mut rec = Recording::default();
+            assert!(!rec.on_stats(&bad).accepted, "{what}");
+            assert_eq!((rec.stats_counts.rejected, rec.controller_stats.latest), (1, None), "{what}");
+        }
+        let mut rec = Recording::default();
+        assert!(rec.on_stats(&good).accepted);
+        assert_eq!(rec.controller_stats.latest.map(|s| s.stages[1]), Some(good.stages[1]));
     }
 
     #[test]
