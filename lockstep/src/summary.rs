@@ -15,7 +15,8 @@ use twip_monitor::ingest::{MonitorOutcome, Recording, since_s};
 use twip_monitor::{Panel, Series};
 use twip_runtime::cpu::{CpuSpan, CpuUsage};
 use twip_shared_types::payload::{
-    EventKind, LatencySummary, Role, STATE_FELL, STATE_FINISHED, StateSample, TimingStats, TorqueSample,
+    EventKind, LatencySummary, MAX_STAGES, Role, STATE_FELL, STATE_FINISHED, StageSet, StateSample, TimingStats,
+    TorqueSample,
 };
 use twip_shared_types::{TimeNs, state as sx};
 
@@ -101,6 +102,45 @@ pub struct TimingReport {
     pub external_rejected: u64,
     /// Controller, external law: periods in which no command passed.
     pub external_missed: u64,
+    /// Each cycle's stages (wake-up to wake-up), in cycle order: `[{"stage": "wait", count,
+    /// min_ns, …}, …]`; empty when the process sent none.
+    pub stages: StageTimes,
+}
+
+/// A timing report's per-stage statistics, with their names ([`StageSet::names`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StageTimes {
+    /// Whose stages (None: the report had none).
+    pub set: Option<StageSet>,
+    /// In [`StageSet::names`] order; the slots beyond the set's stages empty.
+    pub stages: [LatencySummary; MAX_STAGES],
+}
+
+impl StageTimes {
+    /// The stages of `st` (already checked by the monitor).
+    pub fn of(st: &TimingStats) -> Self {
+        Self {
+            set: StageSet::from_code(st.stage_set),
+            stages: st.stages,
+        }
+    }
+
+    /// Each stage's name and statistics, in cycle order.
+    pub fn rows(&self) -> impl Iterator<Item = (&'static str, &LatencySummary)> {
+        self.set.map_or(&[][..], |s| s.names()).iter().copied().zip(self.stages.iter())
+    }
+}
+
+impl Serialize for StageTimes {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        #[derive(Serialize)]
+        struct Row<'a> {
+            stage: &'a str,
+            #[serde(flatten)]
+            latency: &'a LatencySummary,
+        }
+        serializer.collect_seq(self.rows().map(|(stage, latency)| Row { stage, latency }))
+    }
 }
 
 impl TimingReport {
@@ -130,6 +170,7 @@ impl TimingReport {
             external_late: st.external_late,
             external_rejected: st.external_rejected,
             external_missed: st.external_missed,
+            stages: StageTimes::of(st),
         }
     }
 }

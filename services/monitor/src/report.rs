@@ -370,6 +370,35 @@ fn paper_law_section(o: &mut String, scenario: &Scenario, twin: &Scenario, locks
     o.push('\n');
 }
 
+/// A process's cycle split into its stages: p50, p99, max, mean, and the mean's share of the
+/// cycle (the stages add up to the cycle, wake-up to wake-up; the last one is idle time).
+fn stage_table(o: &mut String, stages: &twip_lockstep::summary::StageTimes) {
+    let Some(set) = stages.set else {
+        return;
+    };
+    let cycle: f64 = stages.rows().map(|(_, l)| l.mean_ns).sum();
+    let _ = writeln!(
+        o,
+        "Stages of a {} cycle (from one wake-up to the next; the stages add up to it):\n",
+        set.process()
+    );
+    let _ = writeln!(o, "| stage | count | p50 [µs] | p99 [µs] | max [µs] | mean [µs] | share of the cycle |");
+    let _ = writeln!(o, "|---|---:|---:|---:|---:|---:|---:|");
+    for (name, l) in stages.rows() {
+        let share = if cycle > 0.0 { format!("{:.1} %", 100.0 * l.mean_ns / cycle) } else { "—".into() };
+        let _ = writeln!(
+            o,
+            "| {name} | {} | {} | {} | {} | {} | {share} |",
+            l.count,
+            us(l.p50_ns),
+            us(l.p99_ns),
+            us(l.max_ns),
+            us_f(l.mean_ns)
+        );
+    }
+    o.push('\n');
+}
+
 /// "Timing": each process's latency table and counters, and sensor-to-actuation beyond τ.
 fn timing_section(o: &mut String, summary: &RigSummary) {
     let _ = writeln!(o, "## Timing\n");
@@ -446,6 +475,7 @@ fn timing_section(o: &mut String, summary: &RigSummary) {
             t.reordered_samples,
             t.stale_cycles
         );
+        stage_table(o, &t.stages);
         if external {
             let _ = writeln!(
                 o,
@@ -616,6 +646,37 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("over the same 0.100 s"), "{text}");
+    }
+
+    #[test]
+    fn the_report_has_a_stage_table_per_process() {
+        let scenario = Scenario::paper();
+        let p = SummaryParams::from_scenario(&scenario);
+        let mut rec = Recording::default();
+        rec.on_state(&state(0, 0, [0.001, 0.0, 0.0, 0.0], 1.0, 0));
+        rec.on_stats(&twip_monitor::fixtures::stats_with_stages(Role::Controller, 0, true));
+        rec.on_stats(&twip_monitor::fixtures::stats_with_stages(Role::Plant, 0, true));
+        let tracker = MotionTracker::replay(&rec, &p);
+        let s = summarize(&rec, &tracker, &p, MonitorOutcome::Completed);
+        let text = report_markdown(&scenario, &s, &rec, &tracker, &Err("no design".into()));
+        // The fixture: stage i at (i + 1)·10 µs, the idle stage the rest of 1 ms; 1000 cycles.
+        for needle in [
+            "Stages of a controller cycle",
+            "| wait | 1000 | 10.0 | 12.0 | 14.0 | 10.0 | 1.0 % |",
+            "| book | 1000 | 40.0 | 42.0 | 44.0 | 40.0 | 4.0 % |",
+            "| idle | 1000 | 900.0 | 902.0 | 904.0 | 900.0 | 90.0 % |",
+            "Stages of a plant cycle",
+            "| lookahead | 1000 | 40.0 |",
+            "| idle | 1000 | 850.0 |",
+        ] {
+            assert!(text.contains(needle), "{needle:?} not in:\n{text}");
+        }
+        let json = serde_json::to_value(&s).unwrap();
+        let stages = &json["timing"]["controller"]["stages"];
+        assert_eq!(stages[1]["stage"], "compute");
+        assert_eq!(stages[1]["p50_ns"], 20_000);
+        assert_eq!(stages[4]["count"], 1000);
+        assert_eq!(json["timing"]["plant"]["stages"].as_array().map(Vec::len), Some(6));
     }
 
     #[test]
