@@ -11,8 +11,8 @@ use serde::ser::SerializeMap;
 use std::path::{Path, PathBuf};
 use twip_shared_types::operate::{ParamChange, Requester};
 use twip_shared_types::payload::{
-    EventKind, Heartbeat, LatencySummary, Phase, RigEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StateSample,
-    TimingStats, TorqueSample,
+    EventKind, Heartbeat, LatencySummary, MAX_STAGES, Phase, RigEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StateSample,
+    StageSet, TimingStats, TorqueSample,
 };
 use twip_shared_types::{TimeNs, state as sx};
 
@@ -222,6 +222,23 @@ pub const LATENCY_COLUMNS: [[&str; 9]; 7] = [
     latency_names!("external_latency"),
 ];
 
+macro_rules! stage_names {
+    ($($i:literal),*) => {
+        [$([
+            concat!("stage", $i, "_name"),
+            concat!("stage", $i, "_count"),
+            concat!("stage", $i, "_p50_ns"),
+            concat!("stage", $i, "_p99_ns"),
+            concat!("stage", $i, "_max_ns"),
+            concat!("stage", $i, "_mean_ns"),
+        ]),*]
+    };
+}
+
+/// Column names of a report's stages in `stats.csv` and `/stats`, slot by slot (the slot's
+/// stage named in `stage<i>_name`, empty where the process's loop has fewer stages).
+pub const STAGE_COLUMNS: [[&str; 6]; MAX_STAGES] = stage_names!(0, 1, 2, 3, 4, 5, 6, 7);
+
 /// The seven latency summaries of a report, in [`LATENCY_COLUMNS`] order.
 pub fn latencies(st: &TimingStats) -> [&LatencySummary; 7] {
     [
@@ -247,8 +264,8 @@ pub const LATENCY_LABELS: [&str; 7] = [
 ];
 
 /// The fields of a timing report received at `recv_ns`: 24 scalars (five of them the process's
-/// CPU use since the motion start, four the external controller's commands) and 7 latency
-/// summaries.
+/// CPU use since the motion start, four the external controller's commands), 7 latency
+/// summaries, and the stage set and its stages ([`STAGE_COLUMNS`]).
 pub fn stats_fields(
     st: &TimingStats,
     recv_ns: TimeNs,
@@ -297,6 +314,21 @@ pub fn stats_fields(
             Val::F(l.stddev_ns),
         ];
         f.extend(names.iter().copied().zip(values));
+    }
+    let set = StageSet::from_code(st.stage_set);
+    f.push(("stage_set", Val::U(u64::from(st.stage_set))));
+    f.push(("stage_process", Val::S(set.map_or("", StageSet::process))));
+    let names = set.map_or(&[][..], StageSet::names);
+    for (i, (columns, l)) in STAGE_COLUMNS.iter().zip(&st.stages).enumerate() {
+        let values = [
+            Val::S(names.get(i).copied().unwrap_or("")),
+            Val::U(l.count),
+            Val::U(l.p50_ns),
+            Val::U(l.p99_ns),
+            Val::U(l.max_ns),
+            Val::F(l.mean_ns),
+        ];
+        f.extend(columns.iter().copied().zip(values));
     }
     f
 }
@@ -663,9 +695,11 @@ mod tests {
                 }
             }
         }
-        // 24 scalars and 7 latency summaries of 9 values, one of them (role_name) not in the CSV.
-        assert_eq!(checks[2].len(), 24 + 63);
-        assert_eq!(checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(), 23 + 63);
+        // 24 scalars and 7 latency summaries of 9 values, one of them (role_name) not in the CSV;
+        // the stage set, its process (not in the CSV) and 8 stage slots of a name (not in the
+        // CSV) and 5 values.
+        assert_eq!(checks[2].len(), 24 + 63 + 2 + 8 * 6);
+        assert_eq!(checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(), 23 + 63 + 1 + 8 * 5);
         assert!(checks[2].contains(&("cpu_wall_ns", Val::U(2000 * MS))));
         let s = &checks[0];
         assert!(s.contains(&("recv_age_ns", Val::U(MS))));
@@ -694,7 +728,7 @@ mod tests {
                     &state_fields(&s, s.sampled_ns + 100, true),
                 )?;
             }
-            let st = stats(Role::Plant, 0, true);
+            let st = crate::fixtures::stats_with_stages(Role::Plant, 0, true);
             r.write(
                 Stream::Stats,
                 0,
@@ -731,6 +765,10 @@ mod tests {
             .position(|c| c == "sensor_to_actuation_p99_ns")
             .unwrap_or(usize::MAX);
         assert_eq!(stats_rows[0][p99], 10_050_000.0);
+        // The stages: the fixture's stage 1 (integrate) at 20 µs p50, every cycle counted.
+        let column = |name: &str| stats_columns.iter().position(|c| c == name).unwrap_or(usize::MAX);
+        assert_eq!(stats_rows[0][column("stage1_p50_ns")], 20_000.0);
+        assert_eq!(stats_rows[0][column("stage5_count")], 1_000.0);
         let bytes = std::fs::read(dir.path().join("run.mcap")).unwrap_or_default();
         // A finished MCAP file ends with the magic bytes after its footer.
         assert!(bytes.ends_with(b"\x89MCAP0\r\n"), "{} bytes", bytes.len());
