@@ -17,7 +17,7 @@ use ratatui::symbols::Marker;
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType, Paragraph, Row, Table};
 use std::collections::VecDeque;
-use twip_shared_types::payload::{EventKind, LatencySummary, Phase, StateSample, TorqueSample};
+use twip_shared_types::payload::{EventKind, LatencySummary, Phase, StageSet, StateSample, TorqueSample};
 use twip_shared_types::{TimeNs, state as sx};
 
 /// The sliding window's shortest and longest span, s.
@@ -368,6 +368,14 @@ fn draw_timing(frame: &mut Frame, area: Rect, inputs: &TuiInputs) {
             cells.push(st.map_or("—".into(), |s| s.cycles.to_string()));
             rows.push(Row::new(cells));
         }
+        // Each stage of the cycle (wake-up to wake-up; they add up to it), the idle one last.
+        let Some(st) = st else { continue };
+        let names = StageSet::from_code(st.stage_set).map_or(&[][..], StageSet::names);
+        for (name, l) in names.iter().zip(&st.stages) {
+            let mut cells = vec![String::new(), format!("  stage {name}")];
+            cells.extend(percentile_cells(Some(l)));
+            rows.push(Row::new(cells));
+        }
     }
     let header = Row::new([
         "process", "µs", "count", "p50", "p90", "p99", "max", "budget", "misses", "skipped", "cycles",
@@ -533,6 +541,31 @@ mod tests {
             "x = +0.3000 m, x̄ = +0.6000 m",
             "u = -1.000 N·m (u0 -0.750, u1 -0.250)",
             "s = +0.12500",
+        ] {
+            assert!(text.contains(needle), "{needle:?} not on the screen:\n{text}");
+        }
+    }
+
+    #[test]
+    fn the_timing_page_shows_each_stage_of_each_process() {
+        let mut rec = Recording::default();
+        rec.on_state(&state(0, 0, [0.0; 4], 0.0, 0));
+        rec.on_stats(&crate::fixtures::stats_with_stages(Role::Controller, 1, true));
+        rec.on_stats(&crate::fixtures::stats_with_stages(Role::Plant, 1, true));
+        let state = TuiState {
+            page: Page::Timing,
+            ..TuiState::default()
+        };
+        let text = screen(&state, &rec);
+        println!("{text}");
+        let text: String = text.split_whitespace().collect::<Vec<_>>().join(" ");
+        // The fixture: stage i at (i + 1)·10 µs p50, the idle stage the rest of 1 ms; 1001 cycles.
+        for needle in [
+            "stage wait 1001 10.0 11.0 12.0 14.0",
+            "stage compute 1001 20.0",
+            "stage idle 1001 900.0",
+            "stage lookahead 1001 40.0",
+            "stage idle 1001 850.0",
         ] {
             assert!(text.contains(needle), "{needle:?} not on the screen:\n{text}");
         }
