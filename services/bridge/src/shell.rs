@@ -27,7 +27,21 @@ use twip_common::transport::{Beacon, Notify, Peers, Pub, RigNode, Sub, notify, p
 use twip_config::{Scenario, WakeName};
 use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
 use twip_shared_types::operate::{OperatorRequest, OperatorServices, ReplyStatus, RequestKind};
-use twip_shared_types::payload::operator_code;
+use twip_shared_types::payload::{StageSet, operator_code};
+
+/// The bridge's stages ([`StageSet::Bridge`]): the serial port (and CAN bus) read; the frames
+/// decoded and estimated; each state published; commands and requests received; the torque
+/// encoded and written; the timing booked; the rest idle. Decoding and publishing alternate per
+/// frame: each is booked its total, and a wait for a command's own acting instant is idle time.
+mod stage {
+    pub(super) const READ: usize = 0;
+    pub(super) const ESTIMATE: usize = 1;
+    pub(super) const PUBLISH: usize = 2;
+    pub(super) const RECEIVE: usize = 3;
+    pub(super) const WRITE: usize = 4;
+    pub(super) const BOOK: usize = 5;
+    pub(super) const IDLE: usize = 6;
+}
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample,
     TimingStats, TorqueSample,
@@ -174,7 +188,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             can,
             core: BridgeCore::new(hw.bridge, motors, created),
             timer: PeriodicLoop::new(LOOP_NS, created)?,
-            stats: LoopStats::new(Role::Plant, LOOP_NS),
+            stats: LoopStats::new(Role::Plant, LOOP_NS).with_stages(StageSet::Bridge, rt.trace_ns),
             watchdog: Watchdog::new(rt.controller_timeout_ns, created),
             parent: std::os::unix::process::parent_id(),
             created,
@@ -200,7 +214,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         self.stats.woke(tick);
         let start = self.core.motion_start_ns();
         self.read_device(now, start);
+        self.stats.mark(stage::ESTIMATE, monotonic_now_ns());
         self.read_can(now);
+        self.stats.mark(stage::READ, monotonic_now_ns());
         self.ports.peers.update(now);
         self.take_commands(now, start);
         let (inputs, controller_alive) = self.inputs(now, start, stop);
@@ -222,9 +238,11 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             .is_some()
             .then(|| self.core.link_mut().trip_with(now, DisarmReason::Error, failed_io))
             .flatten();
+        self.stats.mark(stage::RECEIVE, monotonic_now_ns());
         let transition = self.tick_core(now, &inputs);
         self.write_device();
         self.record_acting(now + self.torque_wire_ns);
+        self.stats.mark(stage::WRITE, monotonic_now_ns());
         let transition = bus_off.or(not_armed).or(failed).or(self.pending.take()).or(transition);
         match transition {
             Some(Transition::Armed) => self.on_armed(now),
@@ -239,6 +257,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         {
             sleep_until_ns(acts_at);
             let now = monotonic_now_ns();
+            self.stats.mark(stage::IDLE, now);
             self.out.clear();
             // A transition here (a disarm) is handled with the next tick's.
             self.pending = self.tick_core(now, &inputs);
@@ -246,6 +265,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             self.record_acting(now + self.torque_wire_ns);
         }
         let done = monotonic_now_ns();
+        self.stats.mark(stage::WRITE, done);
         self.stats.done(tick, done, LOOP_NS);
         let phase = if start.is_some() { Phase::Running } else { Phase::Ready };
         self.ports.beacon.poll(done, phase);
@@ -253,13 +273,17 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             publish(&self.ports.stats, self.stats.report(done, false));
             self.next_stats_ns = done + STATS_PERIOD_NS;
         }
+        self.stats.mark(stage::BOOK, monotonic_now_ns());
     }
 
     /// Bytes from the device: state estimates, published at once.
     fn read_device(&mut self, now: u64, start: Option<u64>) {
         let port = &self.scenario.hardware.port;
         let n = match serial::read_some(&mut self.tty, &mut self.buf) {
-            Ok(n) => n,
+            Ok(n) => {
+                self.stats.mark(stage::READ, monotonic_now_ns());
+                n
+            }
             Err(e) => {
                 if self.error.is_none() {
                     self.failed_io = io_detail(IoOp::ReadSerial, Some(&e));
@@ -281,16 +305,19 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             samples,
             rejections_logged,
             buf,
+            stats,
             ..
         } = self;
         core.receive(now, &buf[..n], |e| match e {
             LinkEvent::State(s) => {
+                let sent_ns = monotonic_now_ns();
+                stats.mark(stage::ESTIMATE, sent_ns);
                 publish(
                     &ports.state,
                     StateSample {
                         seq: *samples,
                         sampled_ns: s.measured_ns,
-                        sent_ns: monotonic_now_ns(),
+                        sent_ns,
                         motion_start_ns: start.unwrap_or(0),
                         state: s.state,
                         applied_torque_nm: applied,
@@ -303,6 +330,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 if let Some(notifier) = &ports.state_ready {
                     notify(notifier);
                 }
+                stats.mark(stage::PUBLISH, monotonic_now_ns());
                 *samples += 1;
             }
             LinkEvent::Hello(h) => {
@@ -602,6 +630,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         }
         self.publish_last_sample(now, reason);
         publish(&self.ports.stats, self.stats.report(now, true));
+        twip_common::trace::write_part_or_warn(&self.scenario.out_dir, &self.stats.stages);
         let link = self.core.link();
         let c = link.counters();
         tracing::info!(
