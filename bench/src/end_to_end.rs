@@ -21,6 +21,9 @@ use twip_shared_types::payload::LatencySummary;
 /// "external"`), when it is built: its sensor-to-actuation against the poll run's is the hop
 /// an external controller adds (state → client → checked command), with the client's latency
 /// on its own.
+///
+/// A fifth traces every cycle's stages (`rig.trace_s`): `trace-on-…` against `trace-off-…` (the
+/// poll run's) is what the trace costs.
 pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Series>> {
     let mut rows = run_variant(scenario, opts, "", &["controller.wake=poll".to_string()])?;
     let no_lead = run_variant(
@@ -58,7 +61,37 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
         rows.push(row);
     }
     rows.extend(external(scenario, opts, &rows)?);
+    rows.extend(traced(scenario, opts, &rows)?);
     Ok(rows)
+}
+
+/// The prefixes of the stage-trace pair.
+const TRACE_OFF: &str = "trace-off-";
+const TRACE_ON: &str = "trace-on-";
+
+/// The poll run again with every cycle's stages traced (`rig.trace_s` as long as the run, at
+/// most 60 s): its series against the poll run's (trace off, renamed `trace-off-…`): what
+/// recording the trace costs the loops' timing.
+fn traced(scenario: &Scenario, opts: &BenchOptions, rows: &[Series]) -> anyhow::Result<Vec<Series>> {
+    let trace_s = if opts.quick { 2.0 } else { 20.0_f64 }.min(60.0);
+    let on = run_variant(
+        scenario,
+        opts,
+        TRACE_ON,
+        &["controller.wake=poll".to_string(), format!("rig.trace_s={trace_s}")],
+    )?;
+    let mut pair = Vec::new();
+    for row in on {
+        let off_name = row.name.replacen(TRACE_ON, "", 1);
+        let Some(off) = rows.iter().find(|r| r.name == off_name && r.p50_ns > 0.0 && r.p99_ns > 0.0) else {
+            continue;
+        };
+        let mut off = off.clone();
+        off.name = row.name.replacen(TRACE_ON, TRACE_OFF, 1);
+        pair.push(row.against(&off));
+        pair.push(off);
+    }
+    Ok(pair)
 }
 
 /// The prefix of the external controller's run.

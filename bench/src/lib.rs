@@ -194,7 +194,11 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions, groups: &[Group]) -> anyhow
         .find_map(|name| series.iter().find(|s| s.name == *name))
         .cloned();
         if let Some(floor) = floor {
-            for s in e2e.iter_mut().filter(|s| s.name.contains("sensor-to-actuation")) {
+            // The trace pair keeps its own baseline (trace on against off).
+            for s in e2e
+                .iter_mut()
+                .filter(|s| s.name.contains("sensor-to-actuation") && !s.name.contains("/trace-"))
+            {
                 *s = s.clone().against(&floor);
             }
         }

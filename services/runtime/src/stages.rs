@@ -53,13 +53,17 @@ impl StageTimer {
                 .saturating_add(16)
                 .min(MAX_TRACE_CYCLES),
         };
+        // Written once here, so its pages are resident (and locked with the rest) before the
+        // loop first touches them: no page fault in a traced cycle.
+        let mut trace = vec![TracedCycle::default(); capacity];
+        trace.clear();
         Self {
             set,
             count,
             open: None,
             current: [0; MAX_STAGES],
             stats: (0..count).map(|_| LatencyStats::new()).collect(),
-            trace: Vec::with_capacity(capacity),
+            trace,
             trace_until_ns: 0,
             trace_ns,
         }
