@@ -16,18 +16,24 @@ use std::time::Duration;
 const CONTROLLER: [&str; 5] = ["wait", "compute", "publish", "book", "idle"];
 const PLANT: [&str; 6] = ["receive", "integrate", "publish", "lookahead", "book", "idle"];
 
+/// Complete events by track name.
+type Tracks = BTreeMap<String, Vec<Value>>;
+
 /// The trace's processes by name: pid, the stage names of its tracks (tid order), and its
 /// complete events by track name.
-fn processes(trace: &Value) -> BTreeMap<String, (u64, Vec<String>, BTreeMap<String, Vec<Value>>)> {
+fn processes(trace: &Value) -> BTreeMap<String, (u64, Vec<String>, Tracks)> {
     let events = trace["traceEvents"].as_array().expect("traceEvents is an array");
-    let mut by_pid: BTreeMap<u64, (String, BTreeMap<u64, String>, BTreeMap<String, Vec<Value>>)> = BTreeMap::new();
+    let mut by_pid: BTreeMap<u64, (String, BTreeMap<u64, String>, Tracks)> = BTreeMap::new();
     for e in events {
         let pid = e["pid"].as_u64().expect("every event has a pid");
         let entry = by_pid.entry(pid).or_default();
         match (e["ph"].as_str(), e["name"].as_str()) {
             (Some("M"), Some("process_name")) => entry.0 = e["args"]["name"].as_str().unwrap().to_string(),
             (Some("M"), Some("thread_name")) => {
-                entry.1.insert(e["tid"].as_u64().unwrap(), e["args"]["name"].as_str().unwrap().to_string());
+                entry.1.insert(
+                    e["tid"].as_u64().unwrap(),
+                    e["args"]["name"].as_str().unwrap().to_string(),
+                );
             }
             (Some("M"), _) => {}
             (Some("X"), Some(name)) => {
@@ -70,7 +76,11 @@ fn a_traced_run_gives_a_perfetto_trace_and_per_stage_statistics() {
         assert_eq!(tracks, &expected, "{name}: one track per stage");
         let cycles = &events["cycle"];
         // The first second of a 1 kHz loop: about 1000 cycles (a loaded machine skips some).
-        assert!((900..=1_010).contains(&cycles.len()), "{name}: {} cycles traced", cycles.len());
+        assert!(
+            (900..=1_010).contains(&cycles.len()),
+            "{name}: {} cycles traced",
+            cycles.len()
+        );
         for stage in stages {
             assert_eq!(events[*stage].len(), cycles.len(), "{name}: {stage} in every cycle");
         }
@@ -84,14 +94,23 @@ fn a_traced_run_gives_a_perfetto_trace_and_per_stage_statistics() {
                 assert!((e["ts"].as_f64().unwrap() - at).abs() < 1e-3, "{name} cycle {k}: {e}");
                 at += e["dur"].as_f64().unwrap();
             }
-            assert!((at - start - cycle["dur"].as_f64().unwrap()).abs() < 1e-3, "{name} cycle {k}");
+            assert!(
+                (at - start - cycle["dur"].as_f64().unwrap()).abs() < 1e-3,
+                "{name} cycle {k}"
+            );
             if let Some(next) = cycles.get(k + 1) {
-                assert!((next["ts"].as_f64().unwrap() - at).abs() < 1e-3, "{name}: cycle {k} ends at the next");
+                assert!(
+                    (next["ts"].as_f64().unwrap() - at).abs() < 1e-3,
+                    "{name}: cycle {k} ends at the next"
+                );
             }
         }
         // Times from the rig's start instant: the first cycles within a few ms of 0.
         let first = cycles[0]["ts"].as_f64().unwrap();
-        assert!((-5_000.0..5_000.0).contains(&first), "{name}: first cycle at {first} µs");
+        assert!(
+            (-5_000.0..5_000.0).contains(&first),
+            "{name}: first cycle at {first} µs"
+        );
     }
     for process in ["controller", "plant"] {
         assert!(
@@ -111,7 +130,11 @@ fn a_traced_run_gives_a_perfetto_trace_and_per_stage_statistics() {
         assert_eq!(names, stages, "{role}");
         for r in rows {
             assert_eq!(r["count"].as_u64(), Some(cycles), "{role}: {r}");
-            let (p50, p99, max) = (r["p50_ns"].as_u64().unwrap(), r["p99_ns"].as_u64().unwrap(), r["max_ns"].as_u64().unwrap());
+            let (p50, p99, max) = (
+                r["p50_ns"].as_u64().unwrap(),
+                r["p99_ns"].as_u64().unwrap(),
+                r["max_ns"].as_u64().unwrap(),
+            );
             assert!(p50 <= p99 && p99 <= max, "{role}: {r}");
         }
         // The mean cycle is the mean of the stages' sum: about the 1 ms period.
@@ -119,7 +142,10 @@ fn a_traced_run_gives_a_perfetto_trace_and_per_stage_statistics() {
         assert!((0.9e6..1.1e6).contains(&cycle_ns), "{role}: mean cycle {cycle_ns} ns");
     }
     let report = std::fs::read_to_string(rig.out().join("report.md")).unwrap();
-    assert!(report.contains("Stages of a controller cycle") && report.contains("| lookahead |"), "{report}");
+    assert!(
+        report.contains("Stages of a controller cycle") && report.contains("| lookahead |"),
+        "{report}"
+    );
 }
 
 #[test]

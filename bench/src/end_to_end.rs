@@ -60,8 +60,8 @@ pub fn run(scenario: &Scenario, opts: &BenchOptions) -> anyhow::Result<Vec<Serie
         };
         rows.push(row);
     }
-    rows.extend(external(scenario, opts, &rows)?);
     rows.extend(traced(scenario, opts, &rows)?);
+    rows.extend(external(scenario, opts, &rows)?);
     Ok(rows)
 }
 
@@ -83,7 +83,10 @@ fn traced(scenario: &Scenario, opts: &BenchOptions, rows: &[Series]) -> anyhow::
     let mut pair = Vec::new();
     for row in on {
         let off_name = row.name.replacen(TRACE_ON, "", 1);
-        let Some(off) = rows.iter().find(|r| r.name == off_name && r.p50_ns > 0.0 && r.p99_ns > 0.0) else {
+        let Some(off) = rows
+            .iter()
+            .find(|r| r.name == off_name && r.p50_ns > 0.0 && r.p99_ns > 0.0)
+        else {
             continue;
         };
         let mut off = off.clone();

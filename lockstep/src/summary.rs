@@ -127,7 +127,11 @@ impl StageTimes {
 
     /// Each stage's name and statistics, in cycle order.
     pub fn rows(&self) -> impl Iterator<Item = (&'static str, &LatencySummary)> {
-        self.set.map_or(&[][..], |s| s.names()).iter().copied().zip(self.stages.iter())
+        self.set
+            .map_or(&[][..], |s| s.names())
+            .iter()
+            .copied()
+            .zip(self.stages.iter())
     }
 }
 

@@ -553,7 +553,12 @@ mod tests {
         // external counters; stage set and count; the stages.
         assert_eq!(
             std::mem::size_of::<TimingStats>(),
-            2 * 8 + 2 * 4 + 9 * 8 + 7 * std::mem::size_of::<LatencySummary>() + 9 * 8 + 2 * 4
+            2 * 8
+                + 2 * 4
+                + 9 * 8
+                + 7 * std::mem::size_of::<LatencySummary>()
+                + 9 * 8
+                + 2 * 4
                 + MAX_STAGES * std::mem::size_of::<LatencySummary>()
         );
         for set in [StageSet::Controller, StageSet::Plant, StageSet::Bridge] {

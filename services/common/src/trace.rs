@@ -82,7 +82,10 @@ impl TracePart {
                 ));
             }
             if c[0] < last {
-                return Err(format!("cycle {i} woke at {} ns, before the cycle ahead of it ({last} ns)", c[0]));
+                return Err(format!(
+                    "cycle {i} woke at {} ns, before the cycle ahead of it ({last} ns)",
+                    c[0]
+                ));
             }
             last = c[0];
         }
@@ -141,7 +144,9 @@ pub fn merge(parts: &[(String, Result<String, String>)], origin_ns: Option<u64>)
         for (i, stage) in p.stages.iter().enumerate() {
             let tid = i + 1;
             events.push(json!({"ph": "M", "name": "thread_name", "pid": pid, "tid": tid, "args": {"name": stage}}));
-            events.push(json!({"ph": "M", "name": "thread_sort_index", "pid": pid, "tid": tid, "args": {"sort_index": tid}}));
+            events.push(
+                json!({"ph": "M", "name": "thread_sort_index", "pid": pid, "tid": tid, "args": {"sort_index": tid}}),
+            );
         }
         for (n, c) in p.cycles.iter().enumerate() {
             let woke = c[0];
@@ -221,7 +226,10 @@ mod tests {
         assert_eq!(x.len(), 18);
         let compute: Vec<&&Value> = x.iter().filter(|e| e["name"] == "compute").collect();
         assert_eq!(compute.len(), 3);
-        assert_eq!((compute[1]["ts"].as_f64(), compute[1]["dur"].as_f64()), (Some(1_010.0), Some(20.0)));
+        assert_eq!(
+            (compute[1]["ts"].as_f64(), compute[1]["dur"].as_f64()),
+            (Some(1_010.0), Some(20.0))
+        );
         assert_eq!(compute[1]["pid"], 41);
         assert_eq!(compute[1]["tid"], 2);
         let cycles: Vec<&&Value> = x.iter().filter(|e| e["name"] == "cycle").collect();
@@ -257,7 +265,12 @@ mod tests {
         }
         assert!(problems[2].contains("cycle 1 has 5 values"), "{}", problems[2]);
         assert!(problems[3].contains("\"toaster\""), "{}", problems[3]);
-        let x = trace["traceEvents"].as_array().unwrap().iter().filter(|e| e["ph"] == "X").count();
+        let x = trace["traceEvents"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|e| e["ph"] == "X")
+            .count();
         assert_eq!(x, 18, "the good part is merged");
     }
 
@@ -271,6 +284,9 @@ mod tests {
         let text = std::fs::read_to_string(dir.path().join(TRACE_FILE)).unwrap();
         let trace: Value = serde_json::from_str(&text).unwrap();
         assert!(trace["traceEvents"].as_array().unwrap().len() > 18);
-        assert!(!part_path(dir.path(), "controller").exists(), "merged parts are removed");
+        assert!(
+            !part_path(dir.path(), "controller").exists(),
+            "merged parts are removed"
+        );
     }
 }

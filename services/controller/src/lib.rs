@@ -73,8 +73,8 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
         None => None,
     };
     // The loop's statistics before the memory is locked, so they are resident when first touched.
-    let stats = LoopStats::new(Role::Controller, scenario.controller_cycle_ns())
-        .with_stages(StageSet::Controller, rt.trace_ns);
+    let stats =
+        LoopStats::new(Role::Controller, scenario.controller_cycle_ns()).with_stages(StageSet::Controller, rt.trace_ns);
     let report = twip_runtime::rt_setup::apply(&rt.controller_rt);
     tracing::info!("controller scheduling: {report}");
 

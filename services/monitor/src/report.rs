@@ -382,10 +382,17 @@ fn stage_table(o: &mut String, stages: &twip_lockstep::summary::StageTimes) {
         "Stages of a {} cycle (from one wake-up to the next; the stages add up to it):\n",
         set.process()
     );
-    let _ = writeln!(o, "| stage | count | p50 [µs] | p99 [µs] | max [µs] | mean [µs] | share of the cycle |");
+    let _ = writeln!(
+        o,
+        "| stage | count | p50 [µs] | p99 [µs] | max [µs] | mean [µs] | share of the cycle |"
+    );
     let _ = writeln!(o, "|---|---:|---:|---:|---:|---:|---:|");
     for (name, l) in stages.rows() {
-        let share = if cycle > 0.0 { format!("{:.1} %", 100.0 * l.mean_ns / cycle) } else { "—".into() };
+        let share = if cycle > 0.0 {
+            format!("{:.1} %", 100.0 * l.mean_ns / cycle)
+        } else {
+            "—".into()
+        };
         let _ = writeln!(
             o,
             "| {name} | {} | {} | {} | {} | {} | {share} |",

@@ -168,7 +168,10 @@ mod tests {
         let cycle = t.trace()[0];
         assert_eq!(cycle.woke_ns, 100);
         assert_eq!(&cycle.durations_ns[..5], &[30, 50, 5, 5, 910]);
-        assert_eq!(cycle.durations_ns[..5].iter().map(|d| u64::from(*d)).sum::<u64>(), 1_000);
+        assert_eq!(
+            cycle.durations_ns[..5].iter().map(|d| u64::from(*d)).sum::<u64>(),
+            1_000
+        );
         // An unreached stage is a 0 of its own: every stage counts every closed cycle.
         t.mark(1, 1_400);
         t.finish(2_100);
@@ -209,7 +212,10 @@ mod tests {
             dense.begin(k * 1_000);
         }
         assert_eq!(dense.trace().len(), capacity, "never beyond what was allocated");
-        assert_eq!(StageTimer::new(StageSet::Plant, u64::MAX, 1).trace.capacity(), MAX_TRACE_CYCLES);
+        assert_eq!(
+            StageTimer::new(StageSet::Plant, u64::MAX, 1).trace.capacity(),
+            MAX_TRACE_CYCLES
+        );
     }
 
     proptest! {

@@ -97,7 +97,11 @@ pub fn stats_with_stages(role: Role, seq: u64, is_final: bool) -> TimingStats {
     st.stage_set = set as u32;
     st.stage_count = n as u32;
     for (i, slot) in st.stages.iter_mut().take(n).enumerate() {
-        let p50 = if i + 1 == n { 1_000_000 - 10_000 * (n as u64 - 1) * n as u64 / 2 } else { 10_000 * (i as u64 + 1) };
+        let p50 = if i + 1 == n {
+            1_000_000 - 10_000 * (n as u64 - 1) * n as u64 / 2
+        } else {
+            10_000 * (i as u64 + 1)
+        };
         *slot = LatencySummary {
             count: st.cycles,
             min_ns: p50 / 2,

@@ -16,8 +16,7 @@ use twip_shared_types::TimeNs;
 use twip_shared_types::check::{SequenceTracker, all_finite};
 use twip_shared_types::payload::{
     EventKind, Heartbeat, LatencySummary, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, StageSet, StateSample,
-    TimingStats,
-    TorqueSample,
+    TimingStats, TorqueSample,
 };
 
 /// Once the plant was heard, this long without a state sample or plant heartbeat means it is lost, ns.
@@ -273,7 +272,9 @@ fn latency_finite(l: &LatencySummary) -> bool {
 /// cycles and no more than the report's; the unused slots empty. The error names the field.
 pub fn check_stages(st: &TimingStats) -> Result<(), String> {
     let used = match StageSet::from_code(st.stage_set) {
-        None if st.stage_set != 0 => return Err(format!("stage_set = {} is not a known stage set (0..=3)", st.stage_set)),
+        None if st.stage_set != 0 => {
+            return Err(format!("stage_set = {} is not a known stage set (0..=3)", st.stage_set));
+        }
         None => 0,
         Some(set) => set.names().len(),
     };
@@ -298,11 +299,16 @@ pub fn check_stages(st: &TimingStats) -> Result<(), String> {
             }
         }
         if l.count != count {
-            return Err(format!("{field}.count = {} but stages[0].count = {count}: every stage counts every cycle", l.count));
+            return Err(format!(
+                "{field}.count = {} but stages[0].count = {count}: every stage counts every cycle",
+                l.count
+            ));
         }
         let order = [l.min_ns, l.p50_ns, l.p90_ns, l.p99_ns, l.p999_ns, l.max_ns];
         if l.count > 0 && order.windows(2).any(|w| w[0] > w[1]) {
-            return Err(format!("{field}: min, p50, p90, p99, p99.9, max are not in order: {order:?}"));
+            return Err(format!(
+                "{field}: min, p50, p90, p99, p99.9, max are not in order: {order:?}"
+            ));
         }
     }
     if count > st.cycles {
@@ -562,18 +568,38 @@ mod tests {
         use crate::fixtures::{stats, stats_with_stages};
         let good = stats_with_stages(Role::Controller, 0, false);
         assert_eq!(check_stages(&good), Ok(()));
-        assert_eq!(check_stages(&stats(Role::Plant, 0, false)), Ok(()), "a report without stages");
+        assert_eq!(
+            check_stages(&stats(Role::Plant, 0, false)),
+            Ok(()),
+            "a report without stages"
+        );
         type Spoil = fn(&mut TimingStats);
         let cases: [(&str, Spoil, &str); 8] = [
-            ("NaN mean", |s| s.stages[1].mean_ns = f64::NAN, "stages[1].mean_ns = NaN"),
-            ("negative deviation", |s| s.stages[2].stddev_ns = -1.0, "stages[2].stddev_ns = -1"),
-            ("infinite mean", |s| s.stages[0].mean_ns = f64::INFINITY, "stages[0].mean_ns = inf"),
+            (
+                "NaN mean",
+                |s| s.stages[1].mean_ns = f64::NAN,
+                "stages[1].mean_ns = NaN",
+            ),
+            (
+                "negative deviation",
+                |s| s.stages[2].stddev_ns = -1.0,
+                "stages[2].stddev_ns = -1",
+            ),
+            (
+                "infinite mean",
+                |s| s.stages[0].mean_ns = f64::INFINITY,
+                "stages[0].mean_ns = inf",
+            ),
             ("count mismatch", |s| s.stages[3].count += 1, "stages[3].count"),
-            ("more than the cycles", |s| {
-                for l in &mut s.stages[..5] {
-                    l.count = 2_000;
-                }
-            }, "the report 1000"),
+            (
+                "more than the cycles",
+                |s| {
+                    for l in &mut s.stages[..5] {
+                        l.count = 2_000;
+                    }
+                },
+                "the report 1000",
+            ),
             ("percentiles out of order", |s| s.stages[1].p99_ns = 1, "not in order"),
             ("unknown set", |s| s.stage_set = 9, "stage_set = 9"),
             ("slot beyond the set", |s| s.stages[6].count = 1, "stages[6]"),
@@ -585,7 +611,11 @@ mod tests {
             assert!(e.contains(words), "{what}: {e:?} lacks {words:?}");
             let mut rec = Recording::default();
             assert!(!rec.on_stats(&bad).accepted, "{what}");
-            assert_eq!((rec.stats_counts.rejected, rec.controller_stats.latest), (1, None), "{what}");
+            assert_eq!(
+                (rec.stats_counts.rejected, rec.controller_stats.latest),
+                (1, None),
+                "{what}"
+            );
         }
         let mut rec = Recording::default();
         assert!(rec.on_stats(&good).accepted);

@@ -11,8 +11,8 @@ use serde::ser::SerializeMap;
 use std::path::{Path, PathBuf};
 use twip_shared_types::operate::{ParamChange, Requester};
 use twip_shared_types::payload::{
-    EventKind, Heartbeat, LatencySummary, MAX_STAGES, Phase, RigEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StateSample,
-    StageSet, TimingStats, TorqueSample,
+    EventKind, Heartbeat, LatencySummary, MAX_STAGES, Phase, RigEvent, Role, STATE_FELL, STATE_ZERO_TORQUE, StageSet,
+    StateSample, TimingStats, TorqueSample,
 };
 use twip_shared_types::{TimeNs, state as sx};
 
@@ -699,7 +699,10 @@ mod tests {
         // the stage set, its process (not in the CSV) and 8 stage slots of a name (not in the
         // CSV) and 5 values.
         assert_eq!(checks[2].len(), 24 + 63 + 2 + 8 * 6);
-        assert_eq!(checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(), 23 + 63 + 1 + 8 * 5);
+        assert_eq!(
+            checks[2].iter().filter(|(_, v)| v.csv().is_some()).count(),
+            23 + 63 + 1 + 8 * 5
+        );
         assert!(checks[2].contains(&("cpu_wall_ns", Val::U(2000 * MS))));
         let s = &checks[0];
         assert!(s.contains(&("recv_age_ns", Val::U(MS))));
