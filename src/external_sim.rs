@@ -184,9 +184,11 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<(Option<SimRun>, Option<RigExi
     result
 }
 
-/// The lockstep run's own rig name: `<rig>-sim<pid>`, shortened to fit the name limit.
+/// The lockstep run's own rig name: `<rig>-sim<pid>`, shortened to fit the name limit and its
+/// event listeners' socket paths here.
 fn sim_rig_name(rig: &str) -> String {
     let suffix = format!("-sim{}", std::process::id());
-    let keep = twip_config::RIG_NAME_MAX_LEN.saturating_sub(suffix.len());
+    let limit = twip_config::RIG_NAME_MAX_LEN.min(twip_common::shm::max_event_rig_name_len());
+    let keep = limit.saturating_sub(suffix.len());
     format!("{}{suffix}", &rig[..rig.len().min(keep)])
 }

@@ -363,6 +363,15 @@ pub fn event_socket_problem(rig_name: &str) -> Option<String> {
     event_socket_problem_in(&base, uid, rig_name)
 }
 
+/// The longest rig name whose event listeners' socket paths fit here ([`event_socket_problem`]);
+/// [`RIG_NAME_MAX_LEN`] when this user has no private directory yet.
+pub fn max_event_rig_name_len() -> usize {
+    let uid = euid();
+    base_dir(uid, false).map_or(RIG_NAME_MAX_LEN, |base| {
+        UNIX_SOCKET_PATH_MAX.saturating_sub(longest_event_socket_path(&base, uid, ""))
+    })
+}
+
 fn event_socket_problem_in(base: &Path, uid: u32, rig_name: &str) -> Option<String> {
     let longest = longest_event_socket_path(base, uid, rig_name);
     (longest > UNIX_SOCKET_PATH_MAX).then(|| {
