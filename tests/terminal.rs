@@ -144,3 +144,78 @@ fn the_plant_wakes_on_time_from_the_motion_start() {
         .collect();
     assert!(early_stalls.is_empty(), "{early_stalls:?}");
 }
+
+#[test]
+fn an_e_typed_in_the_terminal_view_is_an_emergency_stop_named_tui() {
+    use serialport::SerialPort;
+    use std::io::{Read, Write};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let _turn = turn();
+    let rig = TestRig::new("tui_estop");
+    let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+    master.set_timeout(Duration::from_millis(100)).unwrap();
+    let slave_path = slave.name().unwrap();
+    let size = std::process::Command::new("stty")
+        .args(["-F", &slave_path, "rows", "40", "cols", "120"])
+        .status()
+        .unwrap();
+    assert!(size.success());
+    let terminal = || {
+        std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(&slave_path)
+            .unwrap()
+    };
+    // The launcher on a terminal, as a user's shell runs it: in a session of its own whose
+    // controlling terminal is the pseudo-terminal (`setsid --ctty`), so the monitor draws its
+    // view there and reads its keys from /dev/tty.
+    let mut launcher = std::process::Command::new("setsid")
+        .args(["--ctty", "--wait", env!("CARGO_BIN_EXE_twip-rig")])
+        .arg("launch")
+        .arg(rig.config())
+        .args(rig.sets(&["rig.duration_s=30"]))
+        .stdin(terminal())
+        .stdout(terminal())
+        .stderr(terminal())
+        .spawn()
+        .unwrap();
+    // The view's output is read all along, so that the monitor never blocks on a full terminal.
+    let ended = std::sync::Arc::new(AtomicBool::new(false));
+    let mut reader = master.try_clone_native().unwrap();
+    let screen = {
+        let ended = ended.clone();
+        std::thread::spawn(move || {
+            let (mut all, mut buf) = (Vec::new(), [0u8; 4096]);
+            while !ended.load(Ordering::Relaxed) {
+                match reader.read(&mut buf) {
+                    Ok(n) => all.extend_from_slice(&buf[..n]),
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                    Err(_) => break,
+                }
+            }
+            String::from_utf8_lossy(&all).into_owned()
+        })
+    };
+    rig.wait_for_motion(Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(500));
+    master.write_all(b"E").unwrap();
+    let status = wait_with_limit(&mut launcher, Duration::from_secs(30));
+    ended.store(true, Ordering::Relaxed);
+    let screen = screen.join().unwrap();
+    let tail: String = screen
+        .chars()
+        .rev()
+        .take(3000)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect();
+    assert_eq!(status.code(), Some(38), "exit {status}; the terminal showed: {tail}");
+    let verdict = &rig.summary()["verdict"];
+    assert_eq!(verdict["outcome"], "emergency_stop", "{verdict}");
+    assert!(verdict.to_string().contains("EMERGENCY STOP by tui"), "{verdict}");
+    // The view was drawn on the terminal (its tabs), and the key came through it.
+    assert!(screen.contains("charts") && screen.contains("timing"), "{screen}");
+    drop(slave);
+}

@@ -81,9 +81,9 @@ const END_LIMIT: Duration = Duration::from_secs(30);
 const PLAUSIBLE_NS: u64 = 1_000_000_000;
 
 /// Every path's request → zero torque figures against `hop` (one iceoryx2 hop of this run),
-/// which leads the rows. `quick`: 5 stops per path, else 20.
+/// which leads the rows. `quick`: 2 stops per path (a smoke run), else 20.
 pub fn run(scenario: &Scenario, opts: &BenchOptions, hop: &Series) -> anyhow::Result<Vec<Series>> {
-    let stops = if opts.quick { 5 } else { 20 };
+    let stops = if opts.quick { 2 } else { 20 };
     let mut rows = vec![hop.clone()];
     for (p, path) in PATHS.iter().enumerate() {
         let mut latencies = Vec::with_capacity(stops);
