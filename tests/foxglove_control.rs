@@ -9,7 +9,7 @@
 
 mod common;
 
-use common::{TestRig, text, turn, twip, wait_with_limit};
+use common::{TestRig, mcap_messages, text, turn, twip, wait_with_limit};
 use serde_json::{Value, json};
 use std::net::{SocketAddr, TcpStream};
 use std::process::{Child, Command};
@@ -151,17 +151,6 @@ fn call(ws: &mut Ws, id: u32, call_id: u32) -> Value {
     assert_eq!(r[1..9], [id.to_le_bytes(), call_id.to_le_bytes()].concat());
     assert_eq!(&r[13..17], b"json");
     serde_json::from_slice(&r[17..]).unwrap()
-}
-
-/// The messages of `topic` in `run.mcap`, as JSON.
-fn mcap_messages(path: &std::path::Path, topic: &str) -> Vec<Value> {
-    let bytes = std::fs::read(path).unwrap();
-    mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == topic)
-        .map(|m| serde_json::from_slice(&m.data).unwrap())
-        .collect()
 }
 
 /// This machine's address on its default route, if it has one that is not a loopback address

@@ -7,22 +7,11 @@
 
 mod common;
 
-use common::{TestRig, text, turn, twip, wait_with_limit};
+use common::{TestRig, mcap_messages, text, turn, twip, wait_with_limit};
 use std::time::Duration;
 use twip_common::operate::ask;
 use twip_shared_types::operate::{FixedText, KEY_BYTES, OperatorRequest, OperatorServices, ReplyStatus, RequestKind};
 use twip_shared_types::payload::Role;
-
-/// The messages of `topic` in `run.mcap`, as JSON.
-fn mcap_messages(path: &std::path::Path, topic: &str) -> Vec<serde_json::Value> {
-    let bytes = std::fs::read(path).unwrap();
-    mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == topic)
-        .map(|m| serde_json::from_slice(&m.data).unwrap())
-        .collect()
-}
 
 #[test]
 fn live_changes_from_the_cli_are_validated_recorded_and_twinned_and_an_estop_ends_the_run() {

@@ -237,3 +237,15 @@ pub fn text(o: &std::process::Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     )
 }
+
+/// The messages of `topic` in the MCAP file at `path`, as JSON (read with the `mcap` crate,
+/// independent of the rig's writer).
+pub fn mcap_messages(path: &Path, topic: &str) -> Vec<serde_json::Value> {
+    let bytes = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == topic)
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .collect()
+}
