@@ -333,7 +333,8 @@ fn lost_commands_or_states_end_in_a_safe_state_named_by_cause() {
         ]);
         let status = wait_with_limit(&mut child, Duration::from_secs(40));
         assert_eq!(status.code(), Some(3), "{case}");
-        assert_eq!(failure(&rig), (blamed.into(), "silent".into()), "{case}");
+        let judged = verdict(&rig);
+        assert_eq!(failure(&rig), (blamed.into(), "silent".into()), "{case}: {judged}");
         let row = fault_row(&rig, 0);
         assert_eq!(row["detected_by"], by, "{row}");
         let detected = row["detected_at_s"].as_f64().unwrap();

@@ -635,7 +635,10 @@ impl<'a> Judge<'a> {
         if let Some(first) = candidates.first()
             && first.1.how == "silent"
             && let Some(i) = candidates.iter().position(|(t, f)| {
-                f.how != "silent" && f.how != "deadline_budget" && t.abs_diff(first.0) <= STALL_MATCH_NS
+                f.service == first.1.service
+                    && f.how != "silent"
+                    && f.how != "deadline_budget"
+                    && t.abs_diff(first.0) <= STALL_MATCH_NS
             })
         {
             let cause = candidates.remove(i);
@@ -1008,6 +1011,23 @@ mod tests {
         assert_eq!((f.service, f.how), ("controller", "stalled"), "{f:?}");
         assert!(f.detail.contains("200.0 ms"), "{}", f.detail);
         assert!((f.at_s.unwrap_or(f64::NAN) - 1.9995).abs() < 1e-6, "{f:?}");
+    }
+
+    #[test]
+    fn a_silent_plant_is_not_blamed_on_the_controller_that_stopped_after_it() {
+        // States dropped at 1.000 s: the controller reports the plant lost at 1.050 s and stops;
+        // its heartbeat ends there too. That end is the silence's consequence, not its cause.
+        let mut obs = healthy();
+        obs.events
+            .push(event(Role::Controller, EventKind::PlantLost, START + 1_050 * MS, 0.050));
+        set_exit(&mut obs, Role::Controller, Exit::Code(3), START + 1_700 * MS);
+        set_exit(&mut obs, Role::Plant, Exit::Code(3), START + 1_800 * MS);
+        if let Some(c) = obs.services.iter_mut().find(|s| s.role == Role::Controller) {
+            c.stall = Some((START + 1_050 * MS, START + 1_600 * MS, Some('S')));
+        }
+        let f = judge(&obs).failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("plant", "silent"), "{f:?}");
+        assert!((f.at_s.unwrap_or(f64::NAN) - 1.0).abs() < 1e-9, "{f:?}");
     }
 
     #[test]
