@@ -240,13 +240,15 @@ fn on_the_can_bus(
     each_trigger(scenario, opts, &can_sets, &link, prefix, &extra, floor)
 }
 
-/// The CAN profile's floor per control period: the IMU frame on its serial link and the bus's
-/// frames back to back.
+/// The CAN profile's floor of sensor-to-actuation: the IMU frame on its serial link (the
+/// sample's instant is the IMU's), then the period's command frames on the bus, one per wheel,
+/// back to back (the command acts when its last frame has crossed). The drives' replies carry
+/// the wheel readings of a later sample: they load the bus but are not on this path.
 #[derive(Debug)]
 struct CanFloor {
     /// The IMU frame's wire time, ns.
     imu_ns: u64,
-    /// The bus's frames, ns.
+    /// The command frames, ns.
     bus_ns: u64,
     name: String,
     /// What is on the bus.
@@ -256,27 +258,37 @@ struct CanFloor {
 
 /// The floor of the CAN profile of `s` (its motors' protocol, bit rates and the IMU's baud).
 fn can_floor(s: &Scenario) -> anyhow::Result<CanFloor> {
-    use twip_bridge::can::{CanFrame, frame_time_ns};
+    use twip_bridge::can::{CanFrame, frame_time_fd_ns, frame_time_ns};
     use twip_config::hardware::CanMotors;
     let can = s.hardware.can.as_ref().context("the CAN profile")?;
     let baud = s.hardware.bridge.link.baud;
     let mbit = |b: u32| format!("{}Mbit", f64::from(b) / 1e6);
     let (bus_ns, name, bus) = match can.motors {
-        CanMotors::Moteus(c, _) => (
-            2 * c.frames_ns(can.bit_rate),
-            format!("bridge/moteus-floor/{}-{}", mbit(can.bit_rate), mbit(can.data_bit_rate)),
-            format!(
-                "2 × (command with query + reply) at CAN-FD lengths, data phase {} bit/s",
-                can.data_bit_rate
-            ),
-        ),
-        _ => {
-            let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
-            let estimate = CanFrame::standard(0x009, &[0; 8]).context("an encoder-estimate frame")?;
+        CanMotors::Moteus(c, _) => {
+            let [command, _reply] = c.frames();
             (
-                2 * (frame_time_ns(&torque, can.bit_rate) + frame_time_ns(&estimate, can.bit_rate)),
+                2 * frame_time_fd_ns(&command, can.bit_rate, can.data_bit_rate),
+                format!("bridge/moteus-floor/{}-{}", mbit(can.bit_rate), mbit(can.data_bit_rate)),
+                format!(
+                    "2 commands with query at CAN-FD length, data phase {} bit/s",
+                    can.data_bit_rate
+                ),
+            )
+        }
+        CanMotors::Mit(..) => {
+            let command = CanFrame::standard(0x001, &[0; 8]).context("an MIT command frame")?;
+            (
+                2 * frame_time_ns(&command, can.bit_rate),
                 format!("bridge/can-floor/{}", mbit(can.bit_rate)),
-                "2 Set_Input_Torque + 2 encoder estimates".to_string(),
+                "2 MIT commands".to_string(),
+            )
+        }
+        CanMotors::Odrive(..) => {
+            let torque = CanFrame::standard(0x00E, &[0; 4]).context("a torque frame")?;
+            (
+                2 * frame_time_ns(&torque, can.bit_rate),
+                format!("bridge/can-floor/{}", mbit(can.bit_rate)),
+                "2 Set_Input_Torque".to_string(),
             )
         }
     };
@@ -298,8 +310,8 @@ impl CanFloor {
             &constant(self.imu_ns + self.bus_ns),
         );
         floor.conditions = format!(
-            "per period: the IMU frame on its serial link ({IMU_WIRE_BYTES} B at {} baud, {:.1} µs) + on the bus {}, \
-             back to back, worst-case stuffing ({:.1} µs)",
+            "the IMU frame on its serial link ({IMU_WIRE_BYTES} B at {} baud, {:.1} µs) + on the bus {}, back to \
+             back, worst-case stuffing ({:.1} µs; the drives' replies are not on the path)",
             self.baud,
             self.imu_ns as f64 / 1e3,
             self.bus,
@@ -440,7 +452,7 @@ mod tests {
     }
 
     #[test]
-    fn the_can_floors_count_the_imu_on_its_serial_link_and_the_bus() {
+    fn the_can_floors_count_the_imu_on_its_serial_link_and_the_command_frames() {
         for s in [
             can("odrive-0.6", "slcan:/dev/ttyACM0"),
             can("moteus", "fdcanusb:/dev/ttyACM0"),
@@ -457,10 +469,15 @@ mod tests {
                 row.conditions
             );
         }
-        // moteus at 1 kHz fills 43.4 % of the 1 / 5 Mbit/s bus (tests/can.rs, from the ISO
-        // 11898-1:2015 lengths): its two command-and-reply pairs take 434 µs of each period.
+        // Set_Input_Torque, ISO 11898-1 classic base frame with 4 data bytes: SOF 1, id 11,
+        // RTR 1, IDE 1, r0 1, DLC 4, data 32, CRC 15 (66 bits that stuff: at most 16 stuff bits),
+        // CRC delimiter 1, ACK 2, EOF 7, IFS 3: 95 bits, 95 µs at 1 Mbit/s; two wheels.
+        let o = can_floor(&can("odrive-0.6", "slcan:/dev/ttyACM0")).unwrap();
+        assert_eq!(o.bus_ns, 2 * 95_000, "{o:?}");
+        // moteus at 1 kHz fills 43.4 % of the 1 / 5 Mbit/s bus with two command-and-reply pairs
+        // (tests/can.rs, from the ISO 11898-1:2015 lengths): the commands alone are less.
         let m = can_floor(&can("moteus", "fdcanusb:/dev/ttyACM0")).unwrap();
-        assert!(m.bus_ns.abs_diff(434_000) < 1_000, "{m:?}");
+        assert!(m.bus_ns > 100_000 && m.bus_ns < 434_000 - 100_000, "{m:?}");
         assert_eq!(m.name, "bridge/moteus-floor/1Mbit-5Mbit");
     }
 }

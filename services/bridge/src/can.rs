@@ -51,6 +51,8 @@ pub trait CanPort: embedded_can::nb::Can<Frame = CanFrame, Error = TransportErro
     fn is_bus_off(&self) -> bool;
     /// What it is, for the logs.
     fn describe(&self) -> String;
+    /// The descriptor that becomes readable when frames come (the bridge sleeps on it).
+    fn fd(&self) -> std::os::fd::RawFd;
 }
 
 /// Opens `interface` at `bit_rate` (SLCAN: sets the adapter's rate in `dialect`; SocketCAN: the
@@ -197,6 +199,10 @@ impl embedded_can::nb::Can for SlcanPort {
 impl CanPort for SlcanPort {
     fn is_bus_off(&self) -> bool {
         self.health.bus_off()
+    }
+
+    fn fd(&self) -> std::os::fd::RawFd {
+        std::os::fd::AsRawFd::as_raw_fd(&self.tty)
     }
 
     fn describe(&self) -> String {
@@ -406,6 +412,10 @@ impl embedded_can::nb::Can for SocketCanPort {
 impl CanPort for SocketCanPort {
     fn is_bus_off(&self) -> bool {
         self.state.bus_off
+    }
+
+    fn fd(&self) -> std::os::fd::RawFd {
+        std::os::fd::AsRawFd::as_raw_fd(&self.socket)
     }
 
     fn describe(&self) -> String {

@@ -98,6 +98,10 @@ impl CanPort for FdcanusbPort {
         self.refused()
     }
 
+    fn fd(&self) -> std::os::fd::RawFd {
+        std::os::fd::AsRawFd::as_raw_fd(&self.tty)
+    }
+
     fn describe(&self) -> String {
         let c = self.counts;
         format!(
@@ -203,6 +207,10 @@ impl embedded_can::nb::Can for SocketCanFdPort {
 impl CanPort for SocketCanFdPort {
     fn is_bus_off(&self) -> bool {
         self.state.bus_off
+    }
+
+    fn fd(&self) -> std::os::fd::RawFd {
+        std::os::fd::AsRawFd::as_raw_fd(&self.socket)
     }
 
     fn describe(&self) -> String {

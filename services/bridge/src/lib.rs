@@ -87,7 +87,8 @@ impl DriveMode {
 /// Bad samples logged one by one, at most; the rest are counted (the last log line).
 const LOGGED_REJECTIONS: u32 = 10;
 
-/// The loop period: reads the port and ticks the core 4 000 times a second.
+/// The loop period: ticks the core 4 000 times a second. Between ticks the bridge sleeps on its
+/// ports: bytes are read as they come and a delayed command goes out at its own instant.
 const LOOP_NS: u64 = 250_000;
 /// From arming to the motion start, so every peer sees the start instant before it comes.
 const START_MARGIN_NS: u64 = 50_000_000;

@@ -1,5 +1,6 @@
-//! Opening the serial port of a device: raw 8N1, exclusive, non-blocking reads with a short
-//! timeout; a warning when a USB-serial chip's latency timer would delay every sample.
+//! Opening the serial port of a device: raw 8N1, exclusive, non-blocking reads; waiting on
+//! several descriptors at once; a warning when a USB-serial chip's latency timer would delay
+//! every sample.
 
 use anyhow::Context;
 use serialport::TTYPort;
@@ -14,7 +15,9 @@ pub fn open(port: &Path, baud: u32) -> anyhow::Result<TTYPort> {
     // TIOCEXCL would outlive this process and lock the next run out: share it.
     let is_pty = std::fs::canonicalize(port).is_ok_and(|p| p.starts_with("/dev/pts"));
     let tty = serialport::new(&name, baud)
-        .timeout(Duration::from_micros(200))
+        // Reads never wait: the bridge sleeps in [`wait_readable`] until bytes come, so a read
+        // cannot hold back a command that falls due.
+        .timeout(Duration::ZERO)
         .exclusive(!is_pty)
         .open_native()
         .with_context(|| {
@@ -61,6 +64,37 @@ pub fn read_some(port: &mut TTYPort, buf: &mut [u8]) -> std::io::Result<usize> {
         }
         Err(e) => Err(e),
     }
+}
+
+/// Sleeps until one of `fds` is readable (or hung up) or `timeout_ns` passed, with the
+/// nanosecond resolution of `ppoll` (`poll` rounds to milliseconds); each `revents` says which.
+/// An interrupted wait returns early with none set.
+#[allow(unsafe_code)]
+pub fn wait_readable(fds: &mut [libc::pollfd], timeout_ns: u64) -> std::io::Result<()> {
+    for fd in fds.iter_mut() {
+        fd.events = libc::POLLIN;
+        fd.revents = 0;
+    }
+    let timeout = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000).min(i32::MAX as u64) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: `fds` is a valid, exclusively borrowed array of `fds.len()` pollfd structs and
+    // `timeout` outlives the call; no signal mask is passed.
+    let n = unsafe { libc::ppoll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, &timeout, std::ptr::null()) };
+    if n < 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() == ErrorKind::Interrupted {
+            return Ok(());
+        }
+        return Err(e);
+    }
+    Ok(())
+}
+
+/// `fd` of a [`wait_readable`] set has bytes to read, or its peer hung up (the read says which).
+pub fn is_readable(fd: &libc::pollfd) -> bool {
+    fd.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0
 }
 
 /// Writes all of `bytes`.

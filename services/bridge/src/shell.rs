@@ -1,4 +1,5 @@
-//! The bridge's loop: set-up, one 250 µs tick, teardown.
+//! The bridge's loop: set-up, one 250 µs tick, the wait between ticks (woken by the ports'
+//! bytes and by the next command's acting instant), teardown.
 //!
 //! [`run_with`] opens the rig's ports and the device, then ticks [`Bridge::tick`] until a disarm
 //! has had [`STOP_FLUSH_NS`] to reach the wire, then [`Bridge::finish`] stops the drives once
@@ -56,7 +57,7 @@ pub(crate) fn run_with<M: ShellMotors>(
 ) -> anyhow::Result<RigExit> {
     let mut bridge = Bridge::open(scenario, motors, can)?;
     loop {
-        let tick = bridge.timer.wait_next();
+        let tick = bridge.wait_next();
         bridge.tick(&tick, stop);
         if bridge.outcome.is_some_and(|(_, at)| tick.woke_ns >= at + STOP_FLUSH_NS) {
             break;
@@ -117,6 +118,10 @@ struct Bridge<'a, M: ShellMotors> {
     pending: Option<Transition>,
     /// The operator's stop or e-stop the run ends by, if one did.
     operator: Option<(RequestKind, OperatorRequest)>,
+    /// The last tick's inputs, for a command that falls due between ticks.
+    inputs: Option<Inputs>,
+    /// The acting instant last handled between ticks (each is handled once).
+    acted_due_ns: Option<u64>,
 }
 
 impl<'a, M: ShellMotors> Bridge<'a, M> {
@@ -201,6 +206,8 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             torque_wire_ns,
             pending: None,
             operator: None,
+            inputs: None,
+            acted_due_ns: None,
         })
     }
 
@@ -245,21 +252,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             Some(Transition::Disarmed(reason)) => self.on_disarmed(now, reason),
             None => {}
         }
-        // A command due to act before the next tick goes out at its own instant, not up to a
-        // tick late: τ is the injected delay, not τ plus the loop's phase.
-        if self.outcome.is_none()
-            && let Some(acts_at) = self.core.next_acting_ns()
-            && acts_at < tick.deadline_ns + LOOP_NS
-        {
-            sleep_until_ns(acts_at);
-            let now = monotonic_now_ns();
-            self.stats.mark(stage::IDLE, now);
-            self.out.clear();
-            // A transition here (a disarm) is handled with the next tick's.
-            self.pending = self.tick_core(now, &inputs);
-            self.write_device();
-            self.record_acting(now + self.torque_wire_ns);
-        }
+        self.inputs = Some(inputs);
         let done = monotonic_now_ns();
         self.stats.mark(stage::WRITE, done);
         self.stats.done(tick, done, LOOP_NS);
@@ -270,6 +263,71 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             self.next_stats_ns = done + STATS_PERIOD_NS;
         }
         self.stats.mark(stage::BOOK, monotonic_now_ns());
+    }
+
+    /// Sleeps until the loop's next deadline, and meanwhile reads the device and the drives
+    /// as their bytes come (a sample is published at once) and sends a delayed command at its
+    /// own instant: neither waits for the loop's phase (τ is the injected delay, not τ plus up
+    /// to a period).
+    fn wait_next(&mut self) -> Tick {
+        loop {
+            let deadline = self.timer.next_deadline_ns();
+            let now = monotonic_now_ns();
+            if now >= deadline {
+                break;
+            }
+            let due = self
+                .core
+                .next_acting_ns()
+                .filter(|&d| self.outcome.is_none() && self.inputs.is_some() && self.acted_due_ns != Some(d));
+            if let Some(due) = due
+                && due <= now
+            {
+                self.act_between_ticks(due, now);
+                continue;
+            }
+            let wake = due.map_or(deadline, |d| d.min(deadline));
+            // A port that failed is not waited on (it would stay readable: hung up).
+            let mut fds = [libc::pollfd {
+                fd: -1,
+                events: 0,
+                revents: 0,
+            }; 2];
+            if self.error.is_none() {
+                fds[0].fd = std::os::fd::AsRawFd::as_raw_fd(&self.tty);
+                if let Some(c) = &self.can {
+                    fds[1].fd = c.port.fd();
+                }
+            }
+            if serial::wait_readable(&mut fds, wake - now).is_err() {
+                sleep_until_ns(wake);
+            }
+            let now = monotonic_now_ns();
+            self.stats.mark(stage::IDLE, now);
+            if serial::is_readable(&fds[0]) {
+                self.read_device(now, self.core.motion_start_ns());
+            }
+            if serial::is_readable(&fds[1]) {
+                self.read_can(now);
+                self.stats.mark(stage::READ, monotonic_now_ns());
+            }
+        }
+        self.timer.wait_next()
+    }
+
+    /// The command acting from `due` goes out now (`now_ns`), with the last tick's inputs; a
+    /// transition (a disarm) is handled with the next tick's.
+    fn act_between_ticks(&mut self, due: u64, now_ns: u64) {
+        let Some(inputs) = self.inputs else {
+            return;
+        };
+        self.acted_due_ns = Some(due);
+        self.out.clear();
+        let transition = self.tick_core(now_ns, &inputs);
+        self.pending = self.pending.take().or(transition);
+        self.write_device();
+        self.record_acting(now_ns + self.torque_wire_ns);
+        self.stats.mark(stage::WRITE, monotonic_now_ns());
     }
 
     /// Bytes from the device: state estimates, published at once.
