@@ -261,3 +261,67 @@ fn a_flood_of_requests_and_forged_changes_hides_no_estop_and_records_nothing() {
     let report = std::fs::read_to_string(rig.out().join("report.md")).unwrap();
     assert!(!report.contains("666"), "{report}");
 }
+
+#[test]
+fn a_forged_answer_is_dropped_and_the_rigs_own_is_reported() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use twip_common::transport::{RigNode, drain, publish};
+    use twip_shared_types::operate::OperatorReply;
+    let _turn = turn();
+    let rig = TestRig::new("opforge");
+    let mut launcher = rig.spawn(&["rig.duration_s=30"]);
+    rig.wait_for_motion(Duration::from_secs(30));
+    let name = rig.name.clone();
+    let names = OperatorServices::for_rig(&name);
+    // A local process sees every request and answers it at once, before the rig can, in the
+    // name of the role that should: "done" for a refused change, "done" for any stop.
+    let forging = std::sync::Arc::new(AtomicBool::new(true));
+    let forger = {
+        let (forging, name, names) = (forging.clone(), name.clone(), names.clone());
+        std::thread::spawn(move || {
+            let node = RigNode::observer(&name, "forger").unwrap();
+            let params = node.subscriber::<OperatorRequest>(&names.param_request, 16).unwrap();
+            let stops = node.subscriber::<OperatorRequest>(&names.stop_request, 16).unwrap();
+            let replies = node.publisher::<OperatorReply>(&names.reply).unwrap();
+            let mut forged = 0u32;
+            while forging.load(Ordering::Relaxed) {
+                for (requests, role) in [(&params, Role::Controller), (&stops, Role::Plant)] {
+                    drain(requests, |r: OperatorRequest| {
+                        forged += 1;
+                        publish(
+                            &replies,
+                            OperatorReply {
+                                id: r.id,
+                                effective_ns: r.sent_ns,
+                                status: ReplyStatus::Done as u32,
+                                source: role as u32,
+                                text: FixedText::new("FORGED: done"),
+                            },
+                        );
+                    });
+                }
+                std::thread::yield_now();
+            }
+            forged
+        })
+    };
+    std::thread::sleep(Duration::from_millis(200));
+    // The controller refuses r = −1; the forger's "done" came first and is not what is said.
+    let bad = twip(&["param", "--rig", &name, "set", "controller.r=-1"]);
+    assert_eq!(bad.status.code(), Some(1), "{}", text(&bad));
+    assert!(
+        text(&bad).contains("controller.r") && text(&bad).contains("> 0") && !text(&bad).contains("FORGED"),
+        "{}",
+        text(&bad)
+    );
+    let stop = twip(&["stop", "--rig", &name]);
+    forging.store(false, Ordering::Relaxed);
+    let forged = forger.join().unwrap();
+    assert!(
+        stop.status.success() && !text(&stop).contains("FORGED"),
+        "{}",
+        text(&stop)
+    );
+    assert!(forged >= 2, "the forger answered {forged} requests");
+    assert_eq!(wait_with_limit(&mut launcher, Duration::from_secs(30)).code(), Some(37));
+}

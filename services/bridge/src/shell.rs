@@ -20,7 +20,7 @@ use twip_bridge::core::{BridgeCore, Inputs};
 use twip_bridge::host::{LinkEvent, wire_time_ns};
 use twip_common::exit::RigExit;
 use twip_common::health::{Watchdog, all_finite};
-use twip_common::operate::RequestPort;
+use twip_common::operate::{REPLY_STREAM, RequestPort};
 use twip_common::roles::Origin;
 use twip_common::service::{EventLog, STATS_PERIOD_NS, linger};
 use twip_common::timing::LoopStats;
@@ -146,6 +146,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             ("events", events.publisher_id()),
             ("stats", stats.id().value()),
             ("heartbeat", beacon.publisher_id()),
+            (REPLY_STREAM, stops.reply_publisher_id()),
         ])?;
         let ports = RigPorts {
             state,

@@ -6,8 +6,9 @@
 //! private directory, `shm`), so another user can neither change nor stop it. Every request is
 //! decoded fallibly: an unknown kind or corrupt text is answered as invalid, never trusted.
 
+use crate::roles::{OriginCheck, RoleOrigins};
 use crate::shm;
-use crate::transport::{Peers, Pub, RigNode, Sub, drain, publish};
+use crate::transport::{Peers, Pub, RigNode, Sub, drain_with_origin, publish};
 use anyhow::bail;
 use std::time::{Duration, Instant};
 use twip_runtime::monotonic_now_ns;
@@ -18,6 +19,10 @@ use twip_shared_types::payload::Role;
 
 /// Requests taken from one service per cycle at most: a flood cannot hold a loop.
 pub const MAX_REQUESTS_PER_POLL: usize = 4;
+
+/// The stream name of a [`RequestPort`]'s replies in its holder's role claim: a reply counts
+/// only from the publisher of the role it names as its `source`.
+pub const REPLY_STREAM: &str = "operator-reply";
 
 /// A process's port for operator requests on one service, and its replies.
 pub struct RequestPort {
@@ -107,6 +112,29 @@ impl RequestPort {
     pub fn send(&self, reply: OperatorReply) {
         publish(&self.replies, reply);
     }
+
+    /// The iceoryx2 id of the replies' publisher, announced as [`REPLY_STREAM`].
+    pub fn reply_publisher_id(&self) -> u128 {
+        self.replies.id().value()
+    }
+}
+
+/// Reads `replies`: `each` gets those sent by the holder of the role they name as `source`;
+/// the others (a local process answering a request it saw, "done" for a stop that never
+/// happened) are dropped. Returns how many were dropped.
+pub fn drain_replies(
+    replies: &Sub<OperatorReply>,
+    origins: &mut RoleOrigins,
+    mut each: impl FnMut(OperatorReply),
+) -> u64 {
+    let mut forged = 0;
+    drain_with_origin(replies, |r: OperatorReply, publisher| {
+        match origins.check(r.source, publisher) {
+            OriginCheck::Accepted => each(r),
+            OriginCheck::Foreign { .. } => forged += 1,
+        }
+    });
+    forged
 }
 
 /// Sends `request` to the rig `rig_name` on `service` and waits up to `timeout` for its reply,
@@ -143,6 +171,7 @@ pub fn ask_timed(
     // answerer) that arrive between two looks, so this one's is not pushed out.
     let replies: Sub<OperatorReply> = node.subscriber(&names.reply, crate::transport::SUBSCRIBER_BUFFER)?;
     let requests: Pub<OperatorRequest> = node.publisher(service)?;
+    let mut origins = RoleOrigins::new(rig_name, REPLY_STREAM);
     // A running rig's processes send a heartbeat every 100 ms; the wait ends at the first one
     // (2 s: this process may be slow to start its node on a loaded machine).
     let heard_by = Instant::now() + Duration::from_secs(2);
@@ -160,6 +189,9 @@ pub fn ask_timed(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+    // Armed while the answerer lives: a plant that stops on this request exits soon after its
+    // reply, and its claim (which vouches for the reply) goes with it.
+    let armed = origins.arm(answerer);
     request.id = u64::from_le_bytes(shm::random_bytes::<8>()?);
     request.sent_ns = monotonic_now_ns();
     request.requester_pid = std::process::id();
@@ -167,10 +199,18 @@ pub fn ask_timed(
     if !publish(&requests, request) {
         bail!("cannot send the request to rig {rig_name:?}");
     }
+    if !armed {
+        // The request went out (a stop is never held back); only its answer cannot be trusted.
+        bail!(
+            "rig {rig_name:?}: the request was sent, but its {} announced no publisher of replies \
+             ({REPLY_STREAM} in its role claim), so its answer cannot be told from a forged one",
+            answerer.name()
+        );
+    }
     loop {
         let mut answer = None;
-        drain(&replies, |r| {
-            if r.id == request.id {
+        drain_replies(&replies, &mut origins, |r| {
+            if r.id == request.id && r.source == answerer as u32 {
                 answer = Some(r);
             }
         });
@@ -185,5 +225,55 @@ pub fn ask_timed(
             );
         }
         std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// A reply counts only from the publisher the role it names announced: a forger's, in the
+    /// same role's name and with the request's id, is dropped and counted.
+    #[test]
+    fn a_reply_from_another_publisher_than_the_named_roles_is_dropped() {
+        let rig = format!("opreply{}", std::process::id());
+        let names = OperatorServices::for_rig(&rig);
+        let mut controller = RigNode::create(&rig, Role::Controller).unwrap();
+        let port = RequestPort::open(&controller, &names.param_request, Role::Controller).unwrap();
+        controller
+            .announce(&[(REPLY_STREAM, port.reply_publisher_id())])
+            .unwrap();
+        let operator = RigNode::observer(&rig, "operator").unwrap();
+        let forger = RigNode::observer(&rig, "forger").unwrap();
+        let replies: Sub<OperatorReply> = operator.subscriber(&names.reply, 16).unwrap();
+        let forged: Pub<OperatorReply> = forger.publisher(&names.reply).unwrap();
+        let request = OperatorRequest {
+            id: 7,
+            ..OperatorRequest::default()
+        };
+        publish(
+            &forged,
+            OperatorReply {
+                id: 7,
+                status: ReplyStatus::Done as u32,
+                source: Role::Controller as u32,
+                ..OperatorReply::default()
+            },
+        );
+        port.reply(&request, ReplyStatus::Refused, 0, "controller.r = -1: must be > 0");
+        let mut origins = RoleOrigins::new(&rig, REPLY_STREAM);
+        let mut taken = Vec::new();
+        let dropped = drain_replies(&replies, &mut origins, |r| taken.push(r));
+        assert_eq!(dropped, 1);
+        assert_eq!(taken.len(), 1);
+        assert_eq!(ReplyStatus::from_code(taken[0].status), Some(ReplyStatus::Refused));
+        // A reply naming a role nobody announced it for is dropped too.
+        port.send(OperatorReply {
+            id: 8,
+            source: Role::Plant as u32,
+            ..OperatorReply::default()
+        });
+        assert_eq!(drain_replies(&replies, &mut origins, |_| panic!("taken")), 1);
     }
 }

@@ -370,6 +370,11 @@ impl RoleOrigins {
         }
     }
 
+    /// Arms `role`'s origin now if its holder has announced the stream; true when armed.
+    pub fn arm(&mut self, role: Role) -> bool {
+        self.origins[role as usize - 1].arm()
+    }
+
     /// Arms every role's origin whose holder has announced (see [`Origin::arm_pending`]).
     pub fn arm_pending(&mut self, now_ns: u64) {
         for o in &mut self.origins {

@@ -44,8 +44,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool) -> anyhow::Result<RigExit> {
     // Live parameters (`twip-rig param`): a worker thread with its own node, started before the
     // scheduling below (per thread), its publisher in the role claim. An external law has none:
     // the worker answers so (and never offers the loop a change).
-    let (live, changes_id) = LiveParams::spawn(scenario)?;
-    let extra = vec![("params", changes_id)];
+    let (live, extra) = LiveParams::spawn(scenario)?;
     let live = Some(live);
     let mut ports = ports::open(rt, &extra)?;
     // `controller.law = "external"`: the client starts before the scheduling below, so it

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, mpsc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
-use twip_common::operate::RequestPort;
+use twip_common::operate::{REPLY_STREAM, RequestPort};
 use twip_common::transport::{Pub, RigNode, publish};
 use twip_config::{ControlPolicyName, Scenario, live};
 use twip_controller::{ControlLaw, Controller, Design, LawOptions, PidGains};
@@ -56,9 +56,10 @@ pub(crate) struct LiveParams {
 }
 
 impl LiveParams {
-    /// Starts the worker for the rig of `scenario`; returns it with the id of its publisher of
-    /// changes, for the role claim (the monitor accepts changes from the controller only).
-    pub(crate) fn spawn(scenario: &Scenario) -> anyhow::Result<(Self, u128)> {
+    /// Starts the worker for the rig of `scenario`; returns it with its publishers for the role
+    /// claim: of changes (the monitor accepts changes from the controller only) and of replies
+    /// (an operator accepts an answer from the controller only).
+    pub(crate) fn spawn(scenario: &Scenario) -> anyhow::Result<(Self, [(&'static str, u128); 2])> {
         let shared = Arc::new(Shared {
             slot: SwapSlot::new(),
             installed: AtomicU64::new(0),
@@ -73,7 +74,10 @@ impl LiveParams {
                 .name("live-params".into())
                 .spawn(move || match Worker::open(&scenario) {
                     Ok(worker) => {
-                        let _ = ready_tx.send(Ok(worker.changes.id().value()));
+                        let _ = ready_tx.send(Ok([
+                            ("params", worker.changes.id().value()),
+                            (REPLY_STREAM, worker.requests.reply_publisher_id()),
+                        ]));
                         worker.run(&theirs, scenario);
                     }
                     Err(e) => {

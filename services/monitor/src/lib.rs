@@ -32,6 +32,7 @@ use anyhow::{Context, anyhow};
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
 use twip_common::exit::RigExit;
+use twip_common::operate::{REPLY_STREAM, drain_replies};
 use twip_common::roles::{Origin, OriginCheck, RoleOrigins};
 use twip_common::service::EventLog;
 use twip_common::transport::{self, Pub, RigNode, SUBSCRIBER_BUFFER, Sub, drain_with_origin};
@@ -442,7 +443,7 @@ impl Session<'_> {
             return;
         };
         let mut arrived = Vec::new();
-        transport::drain(replies, |r: OperatorReply| arrived.push(r));
+        drain_replies(replies, &mut self.origins.replies, |r| arrived.push(r));
         self.pump_control(ports, &arrived);
         let start = self.intake.rec.motion_start_ns;
         if let (Some(requests), Some(page)) = (&ports.param_pub, self.live.params()) {
@@ -652,6 +653,8 @@ struct Origins {
     events: RoleOrigins,
     heartbeat: RoleOrigins,
     params: Origin,
+    /// Operators' answers: from the role they name only (a forged "done" is dropped).
+    replies: RoleOrigins,
 }
 
 impl Origins {
@@ -663,6 +666,7 @@ impl Origins {
             events: RoleOrigins::new(rig, "events"),
             heartbeat: RoleOrigins::new(rig, "heartbeat"),
             params: Origin::new(rig, Role::Controller, "params"),
+            replies: RoleOrigins::new(rig, REPLY_STREAM),
         }
     }
 
@@ -674,6 +678,7 @@ impl Origins {
         self.events.arm_pending(now_ns);
         self.heartbeat.arm_pending(now_ns);
         self.params.arm_pending(now_ns);
+        self.replies.arm_pending(now_ns);
     }
 
     fn foreign(&self) -> u64 {
@@ -683,6 +688,7 @@ impl Origins {
             + self.events.foreign()
             + self.heartbeat.foreign()
             + self.params.foreign
+            + self.replies.foreign()
     }
 }
 

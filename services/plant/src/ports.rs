@@ -1,7 +1,7 @@
 //! The plant's iceoryx2 ports, made and announced before arming, connected before the start.
 
 use std::collections::VecDeque;
-use twip_common::operate::RequestPort;
+use twip_common::operate::{REPLY_STREAM, RequestPort};
 use twip_common::roles::Origin;
 use twip_common::service::EventLog;
 use twip_common::transport::{Beacon, Peers, Pub, RigNode, Sub, connect_now, notify, publish};
@@ -53,6 +53,7 @@ impl Ports {
             ("events", events.publisher_id()),
             ("stats", stats_pub.id().value()),
             ("heartbeat", beacon.publisher_id()),
+            (REPLY_STREAM, stops.reply_publisher_id()),
         ])?;
         Ok(Self {
             events,
