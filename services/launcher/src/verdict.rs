@@ -630,12 +630,14 @@ impl<'a> Judge<'a> {
         // Prefer the earliest; a budget overrun only when nothing else failed (it is a degraded run,
         // not a broken one); at equal times a death or stall over its symptom (silence).
         candidates.sort_by_key(|(t, f)| (f.how == "deadline_budget", *t, f.how == "silent"));
-        // A silence a peer saw is a symptom: a death, stall or self-reported fault of the silent
-        // service that begins with it is the cause.
+        // A silence a peer saw is a symptom: a death or stall of the silent service, or a fault
+        // a service reported (a frozen sensor the controller stopped commanding on), that begins
+        // with it is the cause. Another service's death or stall is not: it followed the silence
+        // (a controller that stopped on losing the plant sends no more heartbeats either).
         if let Some(first) = candidates.first()
             && first.1.how == "silent"
             && let Some(i) = candidates.iter().position(|(t, f)| {
-                f.service == first.1.service
+                (f.service == first.1.service || !matches!(f.how, "stalled" | "died"))
                     && f.how != "silent"
                     && f.how != "deadline_budget"
                     && t.abs_diff(first.0) <= STALL_MATCH_NS
@@ -1028,6 +1030,28 @@ mod tests {
         let f = judge(&obs).failure.unwrap_or_else(|| panic!("no failure"));
         assert_eq!((f.service, f.how), ("plant", "silent"), "{f:?}");
         assert!((f.at_s.unwrap_or(f64::NAN) - 1.0).abs() < 1e-9, "{f:?}");
+    }
+
+    #[test]
+    fn a_controller_silent_because_it_saw_a_frozen_sensor_blames_the_sensor() {
+        // The controller stops commanding on a frozen sensor at 1.015 s; the plant's watchdog
+        // dates the controller's silence from its last command, a little earlier.
+        let mut obs = healthy();
+        obs.events.push(event(
+            Role::Controller,
+            EventKind::FrozenSensor,
+            START + 1_015 * MS,
+            20.0,
+        ));
+        obs.events.push(event(
+            Role::Plant,
+            EventKind::ControllerLost,
+            START + 1_065 * MS,
+            0.0515,
+        ));
+        set_exit(&mut obs, Role::Controller, Exit::Code(3), START + 1_600 * MS);
+        let f = judge(&obs).failure.unwrap_or_else(|| panic!("no failure"));
+        assert_eq!((f.service, f.how), ("plant", "frozen_sensor"), "{f:?}");
     }
 
     #[test]
