@@ -81,7 +81,9 @@ struct Device {
 }
 
 impl Device {
-    fn start(scenario: &Scenario, link: &Path, mut tamper: Tamper, mut act: Act) -> Self {
+    /// The device; from [`TAMPER_AFTER_ARM_NS`] after the arm on, `noise` junk bytes follow
+    /// its frames on every turn of its loop, a turn every 20 µs (a flood).
+    fn start(scenario: &Scenario, link: &Path, mut tamper: Tamper, mut act: Act, noise: usize) -> Self {
         let config = scenario.hardware.emulator;
         let (inheritable, slave) = TTYPort::pair().unwrap();
         // The pair's master is opened without O_CLOEXEC: a clone that has it, so that no child
@@ -111,6 +113,7 @@ impl Device {
             let mut armed_at: Option<u64> = None;
             let mut buf = [0u8; 4096];
             let mut out: Vec<u8> = Vec::with_capacity(4096);
+            let mut junk = 0x2545_f491_4f6c_dd1d_u64;
             while !stop_in.load(Ordering::Relaxed) {
                 let now = monotonic_now_ns();
                 let Ok(n) = read_some(&mut master, &mut buf) else { break };
@@ -151,13 +154,29 @@ impl Device {
                         }
                     })
                 });
+                let flooding = noise > 0 && ctx.armed_for_ns.is_some_and(|t| t >= TAMPER_AFTER_ARM_NS);
+                if flooding {
+                    for _ in 0..noise {
+                        // xorshift: bytes with no pattern a decoder could lock onto.
+                        junk ^= junk << 13;
+                        junk ^= junk >> 7;
+                        junk ^= junk << 17;
+                        out.push(junk as u8);
+                    }
+                    // Ended by a delimiter, so the next frame decodes (docs/serial-protocol.md:
+                    // a receiver resynchronizes at any 0x00).
+                    out.push(0);
+                }
                 match write_all(&mut master, &out) {
                     Ok(()) => {}
                     Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {} // nobody reading yet
                     Err(_) => break,
                 }
+                // Flooding, the next turn comes after 20 µs whatever is due: 256 bytes per turn
+                // is about 10 MB/s, a hundred times a 921 600-baud UART.
                 let next = device.next_output_ns().unwrap_or(u64::MAX).min(now + 100_000);
-                sleep_until_ns(next.max(now + 10_000));
+                let wait = if flooding { 20_000 } else { 10_000 };
+                sleep_until_ns(if flooding { now + wait } else { next.max(now + wait) });
             }
         });
         Self {
@@ -255,11 +274,16 @@ fn sets(rig: &TestRig, link: &Path, extra: &[&str]) -> Vec<String> {
 
 /// One run of the rig against the device with `tamper` and `act`.
 fn run(tag: &str, extra: &[&str], tamper: Tamper, act: Act) -> Outcome {
+    run_noisy(tag, extra, tamper, act, 0)
+}
+
+/// [`run`] with `noise` junk bytes after each turn's frames once the tampering starts.
+fn run_noisy(tag: &str, extra: &[&str], tamper: Tamper, act: Act, noise: usize) -> Outcome {
     let rig = TestRig::new(tag);
     let link = rig.out().with_file_name("tty");
     let sets = sets(&rig, &link, extra);
     let scenario = Scenario::load(rig.config(), &sets).unwrap();
-    let device = Device::start(&scenario, &link, tamper, act);
+    let device = Device::start(&scenario, &link, tamper, act, noise);
     let mut command = Command::new(env!("CARGO_BIN_EXE_twip-rig"));
     command.arg("launch").arg(rig.config());
     for s in &sets {
@@ -610,6 +634,20 @@ fn a_driver_fault_is_named_by_its_bit() {
     assert_torque_bounded(&r);
 }
 
+/// A device that floods its link with junk between its frames (about 10 MB/s, far beyond a
+/// UART's 92 kB/s, each burst ending in a delimiter so the frames between stay whole): the
+/// bridge, which reads as bytes come, takes the bursts as the bad frames they are and disarms on
+/// their burst, by name, never driving beyond the healthy bound.
+#[test]
+fn a_device_flooding_junk_between_its_frames_is_disarmed_by_name() {
+    let _turn = common::turn();
+    let r = run_noisy("hostile_flood", &[], untouched(), no_act(), 256);
+    assert_ended(&r, 22, &["bad_frame_burst"]);
+    assert_torque_bounded(&r);
+    // It ran until the flood (from 0.3 s after the arm), not refused before.
+    assert!(r.seen.asked_to_arm() && r.seen.torques.len() > 100, "{}", r.explain());
+}
+
 #[test]
 fn a_port_that_closes_while_armed_is_named_with_the_documented_code() {
     let _turn = common::turn();
@@ -670,7 +708,7 @@ fn probe_names_a_port_that_disappears() {
     let link: PathBuf = rig.out().with_file_name("tty");
     let sets = sets(&rig, &link, &[]);
     let scenario = Scenario::load(rig.config(), &sets).unwrap();
-    let device = Device::start(&scenario, &link, untouched(), no_act());
+    let device = Device::start(&scenario, &link, untouched(), no_act(), 0);
     let probe = Command::new(env!("CARGO_BIN_EXE_twip-rig"))
         .args(["hw", "probe", "--seconds", "5", "--port"])
         .arg(&link)

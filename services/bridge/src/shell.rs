@@ -66,6 +66,10 @@ pub(crate) fn run_with<M: ShellMotors>(
     bridge.finish(stop)
 }
 
+/// Wake-ups on the ports' bytes between two ticks at most (a 64-byte sample frame at 921 600
+/// baud takes 694 µs; a tick is 250 µs).
+const MAX_READS_BETWEEN_TICKS: usize = 16;
+
 /// The rig's side of the bridge: its iceoryx2 ports.
 struct RigPorts {
     state: Pub<StateSample>,
@@ -271,6 +275,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
     /// own instant: neither waits for the loop's phase (τ is the injected delay, not τ plus up
     /// to a period).
     fn wait_next(&mut self) -> Tick {
+        // A device that never stops sending (a flood of well-formed nonsense) gets this many
+        // reads until the tick, then waits for it: the loop's CPU stays bounded.
+        let mut reads = 0;
         loop {
             let deadline = self.timer.next_deadline_ns();
             let now = monotonic_now_ns();
@@ -294,7 +301,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 events: 0,
                 revents: 0,
             }; 2];
-            if self.error.is_none() {
+            if self.error.is_none() && reads < MAX_READS_BETWEEN_TICKS {
                 fds[0].fd = std::os::fd::AsRawFd::as_raw_fd(&self.tty);
                 if let Some(c) = &self.can {
                     fds[1].fd = c.port.fd();
@@ -305,6 +312,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             }
             let now = monotonic_now_ns();
             self.stats.mark(stage::IDLE, now);
+            reads += usize::from(serial::is_readable(&fds[0]) || serial::is_readable(&fds[1]));
             if serial::is_readable(&fds[0]) {
                 self.read_device(now, self.core.motion_start_ns());
             }
