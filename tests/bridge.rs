@@ -201,6 +201,29 @@ fn the_rig_on_the_bridge_steps_on_each_device_sample() {
 }
 
 #[test]
+fn with_no_injected_delay_the_bridge_takes_each_command_between_its_ticks() {
+    let _turn = common::turn();
+    // τ = 0 (the hardware's own delay only): the bridge looks for the command of each sample it
+    // published between its ticks, and sends it as soon as it comes.
+    let s = balances_on_emulator(
+        "hw_tau0",
+        &[
+            "controller.trigger=sample",
+            "controller.wake=event",
+            "plant.input_delay_s=0",
+        ],
+    );
+    let plant = &s["timing"]["plant"];
+    let acted = plant["achieved_delay"]["count"].as_u64().unwrap();
+    let torques = s["samples"]["torque"].as_u64().unwrap();
+    // Every command acted (one per sample, 2 s at 1 kHz), none was left for a later one.
+    assert!(
+        torques > 1_500 && acted + 50 >= torques,
+        "{acted} of {torques} acted: {plant}"
+    );
+}
+
+#[test]
 fn hardware_keys_are_validated_by_name() {
     let err = |set: &str| {
         Scenario::paper()

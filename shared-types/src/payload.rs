@@ -296,13 +296,62 @@ impl StageSet {
         }
     }
 
-    /// The stages' names, in cycle order (at most [`MAX_STAGES`], the last `"idle"`).
+    /// The stages' names, in cycle order (at most [`MAX_STAGES`], the last `"idle"`); the
+    /// loops mark them by the indices of [`stage`].
     pub fn names(self) -> &'static [&'static str] {
         match self {
             Self::Controller => &["wait", "compute", "publish", "book", "idle"],
             Self::Plant => &["receive", "integrate", "publish", "lookahead", "book", "idle"],
             Self::Bridge => &["read", "estimate", "publish", "receive", "write", "book", "idle"],
         }
+    }
+}
+
+/// Each loop's stage indices into [`StageSet::names`], the one table the loops mark by (a test
+/// checks each index names its stage).
+pub mod stage {
+    /// [`super::StageSet::Controller`].
+    pub mod controller {
+        /// Waiting for the state sample.
+        pub const WAIT: usize = 0;
+        /// The control law.
+        pub const COMPUTE: usize = 1;
+        /// Publishing the torque.
+        pub const PUBLISH: usize = 2;
+        /// Booking the timing, the heartbeat, the report.
+        pub const BOOK: usize = 3;
+    }
+
+    /// [`super::StageSet::Plant`].
+    pub mod plant {
+        /// Taking commands and requests.
+        pub const RECEIVE: usize = 0;
+        /// Integrating to the sample instant.
+        pub const INTEGRATE: usize = 1;
+        /// Publishing the sample.
+        pub const PUBLISH: usize = 2;
+        /// Integrating ahead.
+        pub const LOOKAHEAD: usize = 3;
+        /// Booking the timing.
+        pub const BOOK: usize = 4;
+    }
+
+    /// [`super::StageSet::Bridge`].
+    pub mod bridge {
+        /// Reading and decoding the ports.
+        pub const READ: usize = 0;
+        /// The state estimate.
+        pub const ESTIMATE: usize = 1;
+        /// Publishing the sample.
+        pub const PUBLISH: usize = 2;
+        /// Taking commands and requests.
+        pub const RECEIVE: usize = 3;
+        /// Encoding and writing the frames.
+        pub const WRITE: usize = 4;
+        /// Booking the timing.
+        pub const BOOK: usize = 5;
+        /// Asleep on the ports until the next tick.
+        pub const IDLE: usize = 6;
     }
 }
 
@@ -512,6 +561,50 @@ pub struct Heartbeat {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_stage_index_names_its_stage() {
+        use stage::{bridge, controller, plant};
+        let table: [(StageSet, &[(usize, &str)]); 3] = [
+            (
+                StageSet::Controller,
+                &[
+                    (controller::WAIT, "wait"),
+                    (controller::COMPUTE, "compute"),
+                    (controller::PUBLISH, "publish"),
+                    (controller::BOOK, "book"),
+                ],
+            ),
+            (
+                StageSet::Plant,
+                &[
+                    (plant::RECEIVE, "receive"),
+                    (plant::INTEGRATE, "integrate"),
+                    (plant::PUBLISH, "publish"),
+                    (plant::LOOKAHEAD, "lookahead"),
+                    (plant::BOOK, "book"),
+                ],
+            ),
+            (
+                StageSet::Bridge,
+                &[
+                    (bridge::READ, "read"),
+                    (bridge::ESTIMATE, "estimate"),
+                    (bridge::PUBLISH, "publish"),
+                    (bridge::RECEIVE, "receive"),
+                    (bridge::WRITE, "write"),
+                    (bridge::BOOK, "book"),
+                    (bridge::IDLE, "idle"),
+                ],
+            ),
+        ];
+        for (set, stages) in table {
+            for &(index, name) in stages {
+                assert_eq!(set.names().get(index), Some(&name), "{set:?}");
+            }
+            assert!(set.names().len() <= MAX_STAGES && set.names().last() == Some(&"idle"));
+        }
+    }
 
     #[test]
     fn codes_round_trip_and_unknown_codes_are_none() {

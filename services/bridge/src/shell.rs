@@ -33,16 +33,9 @@ use twip_shared_types::payload::{StageSet, operator_code};
 /// The bridge's stages ([`StageSet::Bridge`]): the serial port (and CAN bus) read; the frames
 /// decoded and estimated; each state published; commands and requests received; the torque
 /// encoded and written; the timing booked; the rest idle. Decoding and publishing alternate per
-/// frame: each is booked its total, and a wait for a command's own acting instant is idle time.
-mod stage {
-    pub(super) const READ: usize = 0;
-    pub(super) const ESTIMATE: usize = 1;
-    pub(super) const PUBLISH: usize = 2;
-    pub(super) const RECEIVE: usize = 3;
-    pub(super) const WRITE: usize = 4;
-    pub(super) const BOOK: usize = 5;
-    pub(super) const IDLE: usize = 6;
-}
+/// frame: each is booked its total. The sleep between ticks is idle; the reads and the writes
+/// of due commands done in it are booked to read and write.
+use twip_shared_types::payload::stage::bridge as stage;
 use twip_shared_types::payload::{
     EventKind, HEARTBEAT_PERIOD_NS, Phase, RigEvent, Role, STATE_FELL, STATE_FINISHED, STATE_ZERO_TORQUE, StateSample,
     TimingStats, TorqueSample,
@@ -65,6 +58,12 @@ pub(crate) fn run_with<M: ShellMotors>(
     }
     bridge.finish(stop)
 }
+
+/// With τ shorter than a tick, the bridge looks for the command of a sample it published this
+/// often until [`COMMAND_LOOK_FOR_NS`] after it (the controller answers in tens of µs).
+const COMMAND_LOOK_NS: u64 = 20_000;
+/// How long after a sample the bridge looks for its command between ticks.
+const COMMAND_LOOK_FOR_NS: u64 = 240_000;
 
 /// Wake-ups on the ports' bytes between two ticks at most (a 64-byte sample frame at 921 600
 /// baud takes 694 µs; a tick is 250 µs).
@@ -126,6 +125,9 @@ struct Bridge<'a, M: ShellMotors> {
     inputs: Option<Inputs>,
     /// The acting instant last handled between ticks (each is handled once).
     acted_due_ns: Option<u64>,
+    /// With τ shorter than a tick: when to look for the command of the sample last published,
+    /// and until when (between ticks the controller's commands are otherwise taken at the tick).
+    command_look: Option<(u64, u64)>,
 }
 
 impl<'a, M: ShellMotors> Bridge<'a, M> {
@@ -213,6 +215,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             operator: None,
             inputs: None,
             acted_due_ns: None,
+            command_look: None,
         })
     }
 
@@ -226,7 +229,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         self.read_can(now);
         self.stats.mark(stage::READ, monotonic_now_ns());
         self.ports.peers.update(now);
-        self.take_commands(now, start);
+        let _ = self.take_commands(now, start);
         let (inputs, controller_alive) = self.inputs(now, start, stop);
         let not_armed = self
             .operator_stop(now)
@@ -294,7 +297,22 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 self.act_between_ticks(due, now);
                 continue;
             }
-            let wake = due.map_or(deadline, |d| d.min(deadline));
+            if let Some((at, until)) = self.command_look
+                && at <= now
+            {
+                let start = self.core.motion_start_ns();
+                let taken = self.take_commands(now, start);
+                self.stats.mark(stage::RECEIVE, monotonic_now_ns());
+                self.command_look =
+                    (taken == 0 && at + COMMAND_LOOK_NS <= until).then_some((at + COMMAND_LOOK_NS, until));
+                continue;
+            }
+            let look = self.command_look.map(|(at, _)| at);
+            let wake = [Some(deadline), due, look]
+                .into_iter()
+                .flatten()
+                .min()
+                .unwrap_or(deadline);
             // A port that failed is not waited on (it would stay readable: hung up).
             let mut fds = [libc::pollfd {
                 fd: -1,
@@ -362,6 +380,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         let applied = self.core.link().commanded_total_nm();
         let (acting_issued_ns, acting_since_ns) = self.last_acting.unwrap_or((0, 0));
         let control_hz = 1e9 / self.scenario.period_ns.max(1) as f64;
+        let short_delay = self.scenario.hardware.bridge.input_delay_ns < LOOP_NS;
         let Self {
             core,
             ports,
@@ -369,6 +388,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
             rejections_logged,
             buf,
             stats,
+            command_look,
             ..
         } = self;
         core.receive(now, &buf[..n], |e| match e {
@@ -395,6 +415,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 }
                 stats.mark(stage::PUBLISH, monotonic_now_ns());
                 *samples += 1;
+                if short_delay {
+                    *command_look = Some((sent_ns + COMMAND_LOOK_NS, sent_ns + COMMAND_LOOK_FOR_NS));
+                }
             }
             LinkEvent::Hello(h) => {
                 tracing::info!(
@@ -460,7 +483,9 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
     }
 
     /// Commands, under their own stamps, into the delay line; rejected and foreign ones counted.
-    fn take_commands(&mut self, now: u64, start: Option<u64>) {
+    /// Returns how many went into the delay line.
+    fn take_commands(&mut self, now: u64, start: Option<u64>) -> usize {
+        let mut taken = 0;
         let mut rejected = None;
         let mut foreign = false;
         let Self {
@@ -487,6 +512,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 }
                 watchdog.feed(cmd.issued_ns);
                 if core.command(cmd.issued_ns, cmd.torque_nm) {
+                    taken += 1;
                     if origins.len() == origins.capacity() {
                         origins.pop_front();
                     }
@@ -506,6 +532,7 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 .events
                 .send(now, EventKind::ForeignSample, stats.foreign_samples as f64);
         }
+        taken
     }
 
     /// What the core decides on this tick, and whether the controller counts as alive.

@@ -24,12 +24,7 @@ use twip_shared_types::payload::{EventKind, Phase, Role, STATE_FINISHED, StateSa
 /// the cycle's sample (with `trigger = "sample"` the wait is before the wake-up, in the idle
 /// stage), the checks and the step (with an external law: the exchange with it), the torque
 /// published, the timing booked (heartbeat, stats report); the rest is idle.
-pub(crate) mod stage {
-    pub(crate) const WAIT: usize = 0;
-    pub(crate) const COMPUTE: usize = 1;
-    pub(crate) const PUBLISH: usize = 2;
-    pub(crate) const BOOK: usize = 3;
-}
+pub(crate) use twip_shared_types::payload::stage::controller as stage;
 
 /// The control loop's state, from the start instant to the end of the run.
 pub(crate) struct Control<'a> {

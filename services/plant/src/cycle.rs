@@ -24,13 +24,7 @@ use twip_shared_types::payload::{
 /// The plant's stages ([`StageSet::Plant`]): the checks, requests and commands received; the
 /// model integrated to the sample instant; the sample published; the model integrated ahead;
 /// the timing booked (heartbeat, stats report); the rest is idle.
-mod stage {
-    pub(super) const RECEIVE: usize = 0;
-    pub(super) const INTEGRATE: usize = 1;
-    pub(super) const PUBLISH: usize = 2;
-    pub(super) const LOOKAHEAD: usize = 3;
-    pub(super) const BOOK: usize = 4;
-}
+use twip_shared_types::payload::stage::plant as stage;
 
 /// What the motion loop keeps, made before the memory is locked (so it is resident when the
 /// loop first touches it) and long before the start instant: made at the start instant, it
