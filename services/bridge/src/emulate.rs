@@ -11,10 +11,11 @@
 //! its bus, or an fdcanusb with two emulated moteus ([`CanEmulator`]): the same plant, driven by
 //! the drives' torques.
 
-use crate::serial::{read_some, wait_readable, write_all};
+use crate::serial::{pollfd, read_some, sleep_or_readable, write_all};
 use anyhow::Context;
 use serialport::{SerialPort, TTYPort};
 use std::io::Write;
+use std::os::fd::AsRawFd;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -32,7 +33,7 @@ const POLL_NS: u64 = 100_000;
 /// (kept open so reads never see EIO while the peer is away) and its path.
 fn linked_pty(link: &Path) -> anyhow::Result<(TTYPort, TTYPort, String)> {
     let (mut master, slave) = TTYPort::pair().context("cannot create a pseudo-terminal for the emulator")?;
-    // Reads and writes never wait: the loop sleeps in `wait_readable` until bytes come or
+    // Reads and writes never wait: the loop sleeps in `sleep_or_readable` until bytes come or
     // the next frame is due, so a frame leaves on time.
     master
         .set_timeout(Duration::ZERO)
@@ -44,23 +45,6 @@ fn linked_pty(link: &Path) -> anyhow::Result<(TTYPort, TTYPort, String)> {
     std::os::unix::fs::symlink(&slave_path, link)
         .with_context(|| format!("cannot link {} to {slave_path} (emulator.link)", link.display()))?;
     Ok((master, slave, slave_path))
-}
-
-/// `master` in a [`wait_readable`] set.
-fn pollfd(master: &TTYPort) -> libc::pollfd {
-    libc::pollfd {
-        fd: std::os::fd::AsRawFd::as_raw_fd(master),
-        events: 0,
-        revents: 0,
-    }
-}
-
-/// Sleeps until `until` or until the bridge writes to one of `fds` (its bytes are taken at
-/// once, as a UART's receive interrupt would); a failed wait sleeps the whole time.
-fn sleep_or_read(fds: &mut [libc::pollfd], until: u64, now: u64) {
-    if wait_readable(fds, until.saturating_sub(now)).is_err() {
-        sleep_until_ns(until);
-    }
 }
 
 /// Writes `bytes` to a PTY master; a full PTY with no reader loses them (counted), as a UART
@@ -164,8 +148,9 @@ fn run_can(scenario: &Scenario, can: &CanProfile, stop: &AtomicBool, link: &Path
             .min()
             .unwrap_or(u64::MAX)
             .min(now + POLL_NS);
-        let mut fds = [pollfd(&master), pollfd(&can_master)];
-        sleep_or_read(&mut fds, next.max(now + 10_000), now);
+        // Woken at once by the bridge's bytes, as a UART's receive interrupt would.
+        let mut fds = [pollfd(master.as_raw_fd()), pollfd(can_master.as_raw_fd())];
+        sleep_or_readable(&mut fds, next.max(now + 10_000));
     };
     let b = robot.bus().counters();
     tracing::info!(
@@ -189,7 +174,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool, link: Option<&Path>) -> anyho
     // The slave stays open here (unlocked), so reads of the master never see EIO while the
     // bridge is away; the bridge opens it by its path.
     let (mut master, slave) = TTYPort::pair().context("cannot create a pseudo-terminal for the emulator")?;
-    // Reads and writes never wait: the loop sleeps in `wait_readable` until bytes come or
+    // Reads and writes never wait: the loop sleeps in `sleep_or_readable` until bytes come or
     // the next frame is due, so a frame leaves on time.
     master
         .set_timeout(Duration::ZERO)
@@ -261,7 +246,7 @@ pub fn run(scenario: &Scenario, stop: &AtomicBool, link: Option<&Path>) -> anyho
             break Err(anyhow::Error::new(e).context("emulator: writing the pseudo-terminal failed"));
         }
         let next = device.next_output_ns().unwrap_or(u64::MAX).min(now + POLL_NS);
-        sleep_or_read(&mut [pollfd(&master)], next.max(now + 10_000), now);
+        sleep_or_readable(&mut [pollfd(master.as_raw_fd())], next.max(now + 10_000));
     };
     let c = device.counters();
     tracing::info!(

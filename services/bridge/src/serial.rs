@@ -92,6 +92,24 @@ pub fn wait_readable(fds: &mut [libc::pollfd], timeout_ns: u64) -> std::io::Resu
     Ok(())
 }
 
+/// `fd` in a [`wait_readable`] set (a negative `fd` is not waited on).
+pub fn pollfd(fd: std::os::fd::RawFd) -> libc::pollfd {
+    libc::pollfd {
+        fd,
+        events: 0,
+        revents: 0,
+    }
+}
+
+/// Sleeps until `until_ns` (`CLOCK_MONOTONIC`) or until one of `fds` is readable; a failed wait
+/// sleeps the whole time.
+pub fn sleep_or_readable(fds: &mut [libc::pollfd], until_ns: u64) {
+    let now = twip_runtime::monotonic_now_ns();
+    if wait_readable(fds, until_ns.saturating_sub(now)).is_err() {
+        twip_runtime::sleep_until_ns(until_ns);
+    }
+}
+
 /// `fd` of a [`wait_readable`] set has bytes to read, or its peer hung up (the read says which).
 pub fn is_readable(fd: &libc::pollfd) -> bool {
     fd.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0

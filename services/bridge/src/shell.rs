@@ -26,7 +26,7 @@ use twip_common::service::{EventLog, STATS_PERIOD_NS, linger};
 use twip_common::timing::LoopStats;
 use twip_common::transport::{Beacon, Notify, Peers, Pub, RigNode, Sub, notify, publish};
 use twip_config::{Scenario, WakeName};
-use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns, sleep_until_ns};
+use twip_runtime::{PeriodicLoop, Tick, monotonic_now_ns};
 use twip_shared_types::operate::{OperatorRequest, ReplyStatus, RequestKind};
 use twip_shared_types::payload::{StageSet, operator_code};
 
@@ -291,10 +291,10 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 .core
                 .next_acting_ns()
                 .filter(|&d| self.outcome.is_none() && self.inputs.is_some() && self.acted_due_ns != Some(d));
-            if let Some(due) = due
+            if let (Some(due), Some(inputs)) = (due, self.inputs)
                 && due <= now
             {
-                self.act_between_ticks(due, now);
+                self.act_between_ticks(due, now, &inputs);
                 continue;
             }
             if let Some((at, until)) = self.command_look
@@ -314,20 +314,14 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
                 .min()
                 .unwrap_or(deadline);
             // A port that failed is not waited on (it would stay readable: hung up).
-            let mut fds = [libc::pollfd {
-                fd: -1,
-                events: 0,
-                revents: 0,
-            }; 2];
+            let mut fds = [serial::pollfd(-1); 2];
             if self.error.is_none() && reads < MAX_READS_BETWEEN_TICKS {
                 fds[0].fd = std::os::fd::AsRawFd::as_raw_fd(&self.tty);
                 if let Some(c) = &self.can {
                     fds[1].fd = c.port.fd();
                 }
             }
-            if serial::wait_readable(&mut fds, wake - now).is_err() {
-                sleep_until_ns(wake);
-            }
+            serial::sleep_or_readable(&mut fds, wake);
             let now = monotonic_now_ns();
             self.stats.mark(stage::IDLE, now);
             reads += usize::from(serial::is_readable(&fds[0]) || serial::is_readable(&fds[1]));
@@ -342,15 +336,12 @@ impl<'a, M: ShellMotors> Bridge<'a, M> {
         self.timer.wait_next()
     }
 
-    /// The command acting from `due` goes out now (`now_ns`), with the last tick's inputs; a
+    /// The command acting from `due` goes out now (`now_ns`), with the last tick's `inputs`; a
     /// transition (a disarm) is handled with the next tick's.
-    fn act_between_ticks(&mut self, due: u64, now_ns: u64) {
-        let Some(inputs) = self.inputs else {
-            return;
-        };
+    fn act_between_ticks(&mut self, due: u64, now_ns: u64, inputs: &Inputs) {
         self.acted_due_ns = Some(due);
         self.out.clear();
-        let transition = self.tick_core(now_ns, &inputs);
+        let transition = self.tick_core(now_ns, inputs);
         self.pending = self.pending.take().or(transition);
         self.write_device();
         self.record_acting(now_ns + self.torque_wire_ns);
